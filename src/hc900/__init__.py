@@ -1,0 +1,33 @@
+"""The Honeywell HC900 device profile: register map as data, float word orders, tuning units.
+
+Nothing here does I/O: the soft-PLC serves this profile and the HMI client reads it, so a
+correction to the map (or a custom map for a real controller) is one edit in one place.
+"""
+
+from __future__ import annotations
+
+from hc900.codec import FloatFormat, decode_value, encode_value
+from hc900.errors import HC900Error, MapError, TagNotFound, ValueOutOfRange
+from hc900.registers import Access, Area, DataType, RegisterMap, Table, Tag, builtin_map
+from hc900.tuning import HC900Tuning, PidGains, from_hc900, to_hc900
+
+__all__ = [
+    "Access",
+    "Area",
+    "DataType",
+    "FloatFormat",
+    "HC900Error",
+    "HC900Tuning",
+    "MapError",
+    "PidGains",
+    "RegisterMap",
+    "Table",
+    "Tag",
+    "TagNotFound",
+    "ValueOutOfRange",
+    "builtin_map",
+    "decode_value",
+    "encode_value",
+    "from_hc900",
+    "to_hc900",
+]

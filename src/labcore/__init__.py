@@ -1,0 +1,1 @@
+"""Plumbing every part of the lab shares: layered configuration and structured logs."""

@@ -1,0 +1,116 @@
+"""The rig's control scheme as a pure scan: level loop cascaded onto the flow loop.
+
+    loop 1 (level):  PV = measured level, output = flow setpoint in % of the flow span
+    loop 2 (flow):   PV = inflow, remote SP = loop 1's output, output = pump speed %
+
+Each loop runs on its own sample time, a whole number of scans (level loop every 1 s of plant
+time, flow loop every scan by default); between samples its output holds. ``scan`` advances
+the whole rig by one scan period and is what the soft-PLC's scan task calls.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from plc_emulator import pid, plant
+from plc_emulator.pid import LoopGains, PidState
+from plc_emulator.plant import PlantInputs, PlantParams, PlantState
+
+
+class LoopSettings(NamedTuple):
+    """Operator-visible settings of one loop, in engineering units."""
+
+    gains: LoopGains
+    every: int  # sample time in scans
+    sp: float  # local setpoint, PV units
+    auto: bool
+    remote: bool  # use the remote setpoint (cascade) instead of ``sp``
+    manual_out: float  # output while in manual, %
+    out_lo: float  # %
+    out_hi: float  # %
+    pv_lo: float  # PV span, PV units: the PID works in % of this span
+    pv_hi: float
+
+
+class RigSettings(NamedTuple):
+    level: LoopSettings
+    flow: LoopSettings
+    valve_pct: float
+    pump_run: bool
+
+
+class LoopState(NamedTuple):
+    pid: PidState
+    out: float  # output held until the next sample, %
+    wsp: float  # working setpoint, PV units
+
+
+class RigState(NamedTuple):
+    plant: PlantState
+    level: LoopState
+    flow: LoopState
+    scan: int  # scans completed
+
+
+def _pct(value: float, lo: float, hi: float) -> float:
+    return (value - lo) * 100.0 / (hi - lo)
+
+
+def _loop_sample(
+    loop: LoopState, s: LoopSettings, pv: float, remote_sp: float, dt: float
+) -> LoopState:
+    wsp = remote_sp if s.remote else s.sp
+    y = _pct(pv, s.pv_lo, s.pv_hi)
+    y_sp = _pct(wsp, s.pv_lo, s.pv_hi)
+    if s.auto:
+        state, out = pid.step(loop.pid, y, y_sp, s.gains, dt, s.out_lo, s.out_hi)
+    else:
+        out = min(max(s.manual_out, s.out_lo), s.out_hi)
+        state = pid.track(loop.pid, y, y_sp, out, dt, s.gains.tf)
+    return LoopState(state, out, wsp)
+
+
+def initial_state(settings: RigSettings, level_cm: float, params: PlantParams) -> RigState:
+    """The rig at rest at ``level_cm`` with both loops holding it there."""
+    x = params.steady_state(level_cm, settings.valve_pct)
+    fl = settings.flow
+    flow_out = x.pump_pct
+    flow_sp_pct = _pct(x.inflow_lpm, fl.pv_lo, fl.pv_hi)
+    lv = settings.level
+    level_y = _pct(level_cm, lv.pv_lo, lv.pv_hi)
+    level_sp = level_cm if lv.auto and not lv.remote else lv.sp
+    return RigState(
+        plant=x,
+        level=LoopState(
+            pid.initial_state(level_y, _pct(level_sp, lv.pv_lo, lv.pv_hi), flow_sp_pct),
+            flow_sp_pct,
+            level_sp,
+        ),
+        flow=LoopState(pid.initial_state(flow_sp_pct, flow_sp_pct, flow_out), flow_out, x.inflow_lpm),
+        scan=0,
+    )
+
+
+def flow_sp_from_level_out(out_pct: float, flow: LoopSettings) -> float:
+    """Loop 1's output (% of the flow span) as loop 2's remote setpoint in L/min."""
+    return flow.pv_lo + out_pct * (flow.pv_hi - flow.pv_lo) / 100.0
+
+
+def scan(
+    state: RigState, settings: RigSettings, dt: float, params: PlantParams, noise_cm: float = 0.0
+) -> RigState:
+    """One scan of ``dt`` seconds: sample the loops that are due, then advance the plant.
+
+    ``noise_cm`` is added to the level measurement the level loop sees in this scan.
+    """
+    lv, fl = settings.level, settings.flow
+    level, flow, n = state.level, state.flow, state.scan
+    x = state.plant
+    if n % lv.every == 0:
+        level = _loop_sample(level, lv, x.meas_cm + noise_cm, lv.sp, lv.every * dt)
+    if n % fl.every == 0:
+        flow_rsp = flow_sp_from_level_out(level.out, fl)
+        flow = _loop_sample(flow, fl, x.inflow_lpm, flow_rsp, fl.every * dt)
+    pump_cmd = flow.out if settings.pump_run else 0.0
+    x = plant.step(x, PlantInputs(pump_cmd, settings.valve_pct), dt, params)
+    return RigState(x, level, flow, n + 1)

@@ -1,0 +1,125 @@
+"""``plc-emulator``: serve the soft-PLC over Modbus/TCP, or print its register map.
+
+    plc-emulator serve [--host 127.0.0.1] [--port 5020] [--unit 1] [--scan-ms 100]
+                       [--speed 1|N|max] [--seed N] [--float-format FP_B] [--config lab.toml]
+    plc-emulator registers [--json | --markdown]
+
+Exit codes: 0 after a clean stop (SIGINT/SIGTERM), 2 for a bad flag or configuration,
+1 if the server could not start or the scan task failed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+import structlog
+
+from hc900 import FloatFormat, MapError
+from hc900.docs import render_markdown
+from labcore import config as labconfig
+from labcore import logs
+from plc_emulator.config import EmulatorConfig
+from plc_emulator.plc import SoftPlc
+from plc_emulator.scan import load_map
+
+log = structlog.get_logger("plc_emulator")
+
+
+def _speed(text: str) -> float | str:
+    if text == "max":
+        return "max"
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number or 'max'") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError("must be > 0 or 'max'")
+    return value
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="plc-emulator", description="HC900 soft-PLC for the two-tank lab")
+    sub = p.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("serve", help="run the plant and both loops and serve Modbus/TCP")
+    s.add_argument("--config", type=Path, help="lab.toml; its [plc] section (env TANKLAB_PLC_* overrides it)")
+    s.add_argument("--host", help="address to listen on (default 127.0.0.1)")
+    s.add_argument("--port", type=int, help="TCP port (default 5020; 0 = any free port)")
+    s.add_argument("--unit", type=int, help="Modbus unit id answered, besides 0 (default 1)")
+    s.add_argument("--scan-ms", type=float, help="scan period in ms of plant time (default 100)")
+    s.add_argument("--speed", type=_speed, help="1 = real time, N = N times faster, max (default 1)")
+    s.add_argument("--seed", type=int, help="seed for measurement noise (default: fresh, logged)")
+    s.add_argument("--float-format", choices=[f.value for f in FloatFormat], help="32-bit word order (default FP_B)")
+    s.add_argument("--map", type=Path, dest="map_file", help="custom register map (TOML or JSON)")
+    s.add_argument("--noise-cm", type=float, help="level measurement noise std, cm (default 0)")
+    s.add_argument("--watchdog-s", type=float, help="heartbeat timeout in plant s, 0 = off (default 0)")
+    s.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    s.add_argument("--log-json", action="store_true", default=None, help="JSON logs even on a terminal")
+    r = sub.add_parser("registers", help="print the register map")
+    fmt = r.add_mutually_exclusive_group()
+    fmt.add_argument("--json", action="store_true", help="a JSON list of tags")
+    fmt.add_argument("--markdown", action="store_true", help="the docs/registers.md page")
+    r.add_argument("--config", type=Path, help="lab.toml (for a custom map_file)")
+    r.add_argument("--map", type=Path, dest="map_file", help="custom register map (TOML or JSON)")
+    return p
+
+
+def _config(args: argparse.Namespace) -> EmulatorConfig:
+    keys = ("host", "port", "unit", "scan_ms", "speed", "seed", "float_format", "map_file",
+            "noise_cm", "watchdog_s")
+    overrides: dict[str, Any] = {k: getattr(args, k, None) for k in keys}
+    return labconfig.load(EmulatorConfig, section="plc", path=args.config, overrides=overrides)
+
+
+async def _serve(cfg: EmulatorConfig) -> int:
+    loop = asyncio.get_running_loop()
+    plc = SoftPlc(cfg)
+    try:
+        await plc.start()
+    except (OSError, RuntimeError) as exc:
+        print(f"plc-emulator: cannot listen on {cfg.host}:{cfg.port}: {exc}", file=sys.stderr)
+        return 1
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, plc.stop)
+    try:
+        await plc.wait()
+    except Exception as exc:  # the scan task died: say so, stop serving
+        log.error("scan_failed", error=repr(exc))
+        return 1
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+        await plc.close()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse has printed the message naming the flag
+        return int(exc.code or 0)
+    try:
+        cfg = _config(args) if args.command == "serve" else labconfig.load(
+            EmulatorConfig, section="plc", path=args.config, overrides={"map_file": args.map_file})
+        regmap = load_map(cfg)
+    except (labconfig.ConfigInvalid, MapError) as exc:
+        print(f"plc-emulator: error: {exc}", file=sys.stderr)
+        return 2
+    if args.command == "registers":
+        if args.json:
+            print(json.dumps(regmap.as_json(), indent=2))
+        else:
+            print(render_markdown(regmap), end="")
+        return 0
+    logs.configure(level=args.log_level, json=args.log_json)
+    return asyncio.run(_serve(cfg))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

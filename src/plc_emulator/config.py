@@ -1,0 +1,94 @@
+"""The soft-PLC's configuration: the ``[plc]`` section of lab.toml, env ``TANKLAB_PLC_*``, flags."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from hc900 import FloatFormat
+from plc_emulator.plant import PlantParams
+
+
+class LoopConfig(BaseModel):
+    """Start-up tuning and settings of one loop (per-second gain units, as in the paper)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    kp: float = Field(gt=0, description="proportional gain, % output per % PV")
+    ki: float = Field(ge=0, description="integral gain, 1/s")
+    kd: float = Field(ge=0, description="derivative gain, s")
+    ktau: float = Field(default=0.1, ge=0, le=1, description="anti-windup gain ktau, 1/s")
+    tf: float = Field(default=0.1, ge=0, le=1, description="derivative filter coefficient Tf")
+    dt_s: float = Field(gt=0, description="sample time, s (a whole number of scans)")
+    sp: float = Field(default=0.0, ge=0, description="local setpoint, PV units")
+    out_lo: float = Field(default=0.0, ge=0, le=100, description="output low limit, %")
+    out_hi: float = Field(default=100.0, ge=0, le=100, description="output high limit, %")
+    auto: bool = Field(default=True, description="start in automatic")
+
+    @model_validator(mode="after")
+    def _limits(self) -> LoopConfig:
+        if self.out_lo >= self.out_hi:
+            raise ValueError("out_lo must be below out_hi")
+        return self
+
+
+def _level_default() -> LoopConfig:
+    kp = 4.0  # the paper's starting tuning: ki = kp/60, kd = 0.01 kp
+    return LoopConfig(kp=kp, ki=kp / 60, kd=0.01 * kp, dt_s=1.0, sp=60.0)
+
+
+def _flow_default() -> LoopConfig:
+    kp = 0.2  # the paper's flow controller "as found": ki = kp/3, kd = 0.67 kp, Tf = 0.1
+    return LoopConfig(kp=kp, ki=kp / 3, kd=0.67 * kp, tf=0.1, dt_s=0.1)
+
+
+class SafeGains(BaseModel):
+    """Known-stabilising level-loop gains the PLC falls back to (default: the start-up ones)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    kp: float = Field(default=4.0, gt=0, description="proportional gain")
+    ki: float = Field(default=4.0 / 60, ge=0, description="integral gain, 1/s")
+    kd: float = Field(default=0.04, ge=0, description="derivative gain, s")
+
+
+class EmulatorConfig(BaseModel):
+    """Everything the soft-PLC runs with."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    host: str = Field(default="127.0.0.1", description="address to listen on")
+    port: int = Field(default=5020, ge=0, le=65535, description="Modbus/TCP port (0 = any free port)")
+    unit: int = Field(default=1, ge=1, le=247, description="Modbus unit id answered (and 0)")
+    float_format: FloatFormat = Field(default=FloatFormat.FP_B, description="32-bit word order")
+    scan_ms: float = Field(default=100.0, gt=0, le=10_000, description="scan period, ms of plant time")
+    speed: float | Literal["max"] = Field(
+        default=1.0, description="plant seconds per wall second, or 'max' for as fast as possible"
+    )
+    seed: int | None = Field(default=None, ge=0, description="noise seed; none = fresh, logged")
+    initial_level_cm: float = Field(default=60.0, ge=0, description="level at start, cm (at rest)")
+    flow_span_lpm: float = Field(default=30.0, gt=0, description="flow transmitter span, L/min")
+    valve_pct: float = Field(default=100.0, ge=0, le=100, description="outflow valve opening, %")
+    noise_cm: float = Field(default=0.0, ge=0, le=5, description="level measurement noise std, cm")
+    watchdog_s: float = Field(default=0.0, ge=0, description="heartbeat timeout, plant s; 0 = off")
+    level: LoopConfig = Field(default_factory=_level_default, description="loop 1 (level)")
+    flow: LoopConfig = Field(default_factory=_flow_default, description="loop 2 (flow)")
+    safe: SafeGains = Field(default_factory=SafeGains, description="level loop safe gains")
+    plant: PlantParams = Field(default_factory=PlantParams, description="plant constants")
+    map_file: Path | None = Field(default=None, description="custom register map (TOML/JSON)")
+
+    @model_validator(mode="after")
+    def _checks(self) -> EmulatorConfig:
+        if isinstance(self.speed, float | int) and self.speed <= 0:
+            raise ValueError("speed must be > 0 or 'max'")
+        for name, loop in (("level", self.level), ("flow", self.flow)):
+            scans = loop.dt_s * 1000.0 / self.scan_ms
+            if scans < 1 - 1e-9 or abs(scans - round(scans)) > 1e-6:
+                raise ValueError(f"{name}.dt_s must be a whole number of scans of {self.scan_ms:g} ms")
+        return self
+
+    @property
+    def max_speed(self) -> bool:
+        return self.speed == "max"

@@ -1,0 +1,337 @@
+"""Modbus/TCP front end of the soft-PLC: the only module here that imports pymodbus.
+
+The data path is pymodbus's own (``SimDevice`` blocks covering each mapped area, with an
+``action`` hook that serves reads from the register image and hands writes to it for
+validation). Where pymodbus answers differently from an HC900, a request class of ours takes
+over, registered through ``custom_pdu``:
+
+- FC03/FC04 accept 1..127 registers (the HC900's limit); otherwise exception 03 echoing the
+  request's function code (pymodbus would answer 0x80/01, which strict masters reject).
+- FC16 accepts 1..127 registers; FC05 takes FF00 on, 0000 off, FFFF release (= off here).
+- FC08 answers sub-function 00 (loopback) only; FC17 answers the HC900's ID layout.
+- Every other function code (15 and 43 included) is answered with exception 01.
+- A request for another unit id than the configured one (or 0) gets exception 0B.
+
+The request handler is the error boundary: a refused request is answered with its exception
+code and nothing of it is applied; anything unexpected becomes exception 04 and the server keeps
+serving.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Callable
+from typing import Any
+
+import structlog
+from pymodbus.constants import ExcCodes
+from pymodbus.pdu import ExceptionResponse, ModbusPDU
+from pymodbus.pdu.bit_message import (
+    ReadCoilsResponse,
+    ReadDiscreteInputsResponse,
+    WriteSingleCoilResponse,
+)
+from pymodbus.pdu.register_message import (
+    ReadHoldingRegistersResponse,
+    ReadInputRegistersResponse,
+    WriteMultipleRegistersResponse,
+    WriteSingleRegisterResponse,
+)
+from pymodbus.server import ModbusTcpServer
+from pymodbus.simulator import DataType as SimType
+from pymodbus.simulator import SimData, SimDevice
+
+from hc900 import RegisterMap, Table
+from plc_emulator.errors import ExceptionCode, RequestRejected
+from plc_emulator.image import RegisterImage
+
+log = structlog.get_logger("plc_emulator")
+
+HC900_MAX_REGISTERS = 127  # Table 4-3: FC03, FC04 and FC16
+HC900_MAX_BITS = 2040  # FC01/FC02
+SUPPORTED = frozenset({1, 2, 3, 4, 5, 6, 8, 16, 17})
+_FC_TABLE = {1: Table.COIL, 2: Table.DISCRETE, 3: Table.HOLDING, 4: Table.INPUT,
+             5: Table.COIL, 6: Table.HOLDING, 16: Table.HOLDING}
+
+
+def _exc(fc: int, code: int) -> ExceptionResponse:
+    return ExceptionResponse(fc, code)
+
+
+# ----- request classes ---------------------------------------------------------------------
+class _ReadRegisters(ModbusPDU):
+    """FC03 with the HC900's 127-register limit (FC04 subclasses it)."""
+
+    function_code = 3
+    rtu_frame_size = 8
+    response: type[ModbusPDU] = ReadHoldingRegistersResponse
+
+    def decode(self, data: bytes) -> None:
+        self.address, self.count = struct.unpack(">HH", data[:4])
+
+    async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
+        if not 1 <= self.count <= HC900_MAX_REGISTERS:
+            return _exc(self.function_code, ExcCodes.ILLEGAL_VALUE)
+        values = await context.async_getValues(device_id, self.function_code, self.address, self.count)
+        if isinstance(values, ExcCodes):
+            return _exc(self.function_code, values)
+        return self.response(registers=values, dev_id=device_id, transaction_id=self.transaction_id)
+
+
+class _ReadInputRegisters(_ReadRegisters):
+    function_code = 4
+    response = ReadInputRegistersResponse
+
+
+class _ReadBits(ModbusPDU):
+    function_code = 1
+    rtu_frame_size = 8
+    response: type[ModbusPDU] = ReadCoilsResponse
+
+    def decode(self, data: bytes) -> None:
+        self.address, self.count = struct.unpack(">HH", data[:4])
+
+    async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
+        if not 1 <= self.count <= HC900_MAX_BITS:
+            return _exc(self.function_code, ExcCodes.ILLEGAL_VALUE)
+        values = await context.async_getValues(device_id, self.function_code, self.address, self.count)
+        if isinstance(values, ExcCodes):
+            return _exc(self.function_code, values)
+        return self.response(bits=values, dev_id=device_id, transaction_id=self.transaction_id)
+
+
+class _ReadDiscreteInputs(_ReadBits):
+    function_code = 2
+    response = ReadDiscreteInputsResponse
+
+
+class _WriteCoil(ModbusPDU):
+    function_code = 5
+    rtu_frame_size = 8
+    _VALUES = {0xFF00: True, 0x0000: False, 0xFFFF: False}  # FFFF: release a forced output
+
+    def decode(self, data: bytes) -> None:
+        self.address, self.raw = struct.unpack(">HH", data[:4])
+
+    async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
+        if self.raw not in self._VALUES:
+            return _exc(self.function_code, ExcCodes.ILLEGAL_VALUE)
+        bit = self._VALUES[self.raw]
+        if rc := await context.async_setValues(device_id, self.function_code, self.address, [bit]):
+            return _exc(self.function_code, rc)
+        return WriteSingleCoilResponse(address=self.address, bits=[bit], dev_id=device_id,
+                                       transaction_id=self.transaction_id)
+
+
+class _WriteRegister(ModbusPDU):
+    function_code = 6
+    rtu_frame_size = 8
+
+    def decode(self, data: bytes) -> None:
+        self.address, value = struct.unpack(">HH", data[:4])
+        self.registers = [value]
+
+    async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
+        if rc := await context.async_setValues(device_id, self.function_code, self.address, list(self.registers)):
+            return _exc(self.function_code, rc)
+        return WriteSingleRegisterResponse(address=self.address, registers=list(self.registers),
+                                           dev_id=device_id, transaction_id=self.transaction_id)
+
+
+class _WriteRegisters(ModbusPDU):
+    function_code = 16
+    rtu_byte_count_pos = 6
+
+    def decode(self, data: bytes) -> None:
+        self.address, self.count, self.byte_count = struct.unpack(">HHB", data[:5])
+        payload = data[5:]
+        self.payload_ok = len(payload) == self.byte_count == 2 * self.count
+        self.registers = [int.from_bytes(payload[i : i + 2], "big") for i in range(0, len(payload) - 1, 2)]
+
+    async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
+        if not 1 <= self.count <= HC900_MAX_REGISTERS or not self.payload_ok:
+            return _exc(self.function_code, ExcCodes.ILLEGAL_VALUE)
+        if rc := await context.async_setValues(device_id, self.function_code, self.address, list(self.registers)):
+            return _exc(self.function_code, rc)
+        return WriteMultipleRegistersResponse(address=self.address, count=self.count, dev_id=device_id,
+                                              transaction_id=self.transaction_id)
+
+
+class _Diagnostics(ModbusPDU):
+    """FC08: the HC900 offers loopback (sub-function 00) only."""
+
+    function_code = 8
+
+    def decode(self, data: bytes) -> None:
+        self.data = bytes(data)
+
+    def encode(self) -> bytes:
+        return self.data
+
+    async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
+        if len(self.data) < 2 or self.data[:2] != b"\x00\x00":
+            return _exc(self.function_code, ExcCodes.ILLEGAL_FUNCTION)
+        echo = _Diagnostics(dev_id=device_id, transaction_id=self.transaction_id)
+        echo.data = self.data
+        return echo
+
+
+class _Raw(ModbusPDU):
+    """A response whose data bytes are prepared in full."""
+
+    def __init__(self, function_code: int, payload: bytes, **kw: Any) -> None:
+        super().__init__(**kw)
+        self.function_code = function_code
+        self.payload = payload
+
+    def encode(self) -> bytes:
+        return self.payload
+
+
+def hc900_id_payload(regmap: RegisterMap, *, description: str = "HC900 C50 2.000") -> bytes:
+    """FC17 response data as an HC900 sends it: ID 95h (C50), run FFh, 16 ASCII characters,
+    model 00, class 00 (fixed-address mappable), then 5-byte records of what is mapped."""
+    def count(prefix: str, table: Table) -> int:
+        return sum(1 for t in regmap if t.name.startswith(prefix) and t.table is table)
+
+    var_area = next((a for a in regmap.areas if a.name == "variables"), None)
+    n_vars = sum(1 for t in regmap if var_area is not None and var_area.contains(t.table, t.address, t.words))
+    records = [
+        (0x04, 0x0040, 2),  # control loops
+        (0x06, 0x18C0, n_vars),  # variables
+        (0x00, 0x1800, count("ai.", Table.HOLDING)),  # analog inputs (FC03)
+        (0x13, 0x07D0, count("ai_in.", Table.INPUT)),  # analog inputs via 3x registers
+        (0x03, 0x0000, len(regmap.in_table(Table.COIL))),  # digital outputs
+        (0x02, 0x0000, len(regmap.in_table(Table.DISCRETE))),  # digital inputs
+    ]
+    text = description.encode("ascii")[:16].ljust(16, b"\x00")
+    body = bytes([0x95, 0xFF]) + text + bytes([0x00, 0x00, len(records)])
+    for kind, start, n in records:
+        body += struct.pack(">BHH", kind, start, n)
+    return bytes([len(body)]) + body
+
+
+def _report_id_class(payload: bytes) -> type[ModbusPDU]:
+    class _ReportId(ModbusPDU):
+        function_code = 17
+        rtu_frame_size = 4
+
+        def decode(self, data: bytes) -> None:
+            pass
+
+        async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
+            return _Raw(17, payload, dev_id=device_id, transaction_id=self.transaction_id)
+
+    return _ReportId
+
+
+def _illegal_function_class(fc: int) -> type[ModbusPDU]:
+    def decode(self: ModbusPDU, data: bytes) -> None:
+        pass
+
+    async def datastore_update(self: ModbusPDU, context: Any, device_id: int) -> ModbusPDU:
+        return _exc(fc, ExcCodes.ILLEGAL_FUNCTION)
+
+    return type(f"_Unsupported{fc:02X}", (ModbusPDU,),
+                {"function_code": fc, "decode": decode, "datastore_update": datastore_update})
+
+
+class _WrongUnit(ModbusPDU):
+    """Stands in for a request addressed to another unit id."""
+
+    def __init__(self, original: ModbusPDU) -> None:
+        super().__init__(dev_id=original.dev_id, transaction_id=original.transaction_id)
+        self.function_code = original.function_code
+
+    async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
+        return _exc(self.function_code, ExcCodes.GATEWAY_NO_RESPONSE)
+
+
+# ----- the data path -----------------------------------------------------------------------
+def _blocks(regmap: RegisterMap) -> tuple[list[SimData], list[SimData], list[SimData], list[SimData]]:
+    def regs(table: Table) -> list[SimData]:
+        return [SimData(a.start, count=a.end - a.start + 1, datatype=SimType.REGISTERS)
+                for a in sorted(regmap.areas, key=lambda a: a.start) if a.table is table]
+
+    def bits(table: Table) -> list[SimData]:
+        # Bit areas are whole registers of 16 bits in pymodbus's block mode.
+        return [SimData(a.start // 16, count=(a.end // 16) - (a.start // 16) + 1, datatype=SimType.BITS)
+                for a in sorted(regmap.areas, key=lambda a: a.start) if a.table is table]
+
+    return bits(Table.COIL), bits(Table.DISCRETE), regs(Table.HOLDING), regs(Table.INPUT)
+
+
+def make_action(image: RegisterImage) -> Callable[..., Any]:
+    """The SimDevice hook: serve reads from the image, hand writes to it."""
+
+    async def action(fc: int, start: int, address: int, count: int,
+                     registers: list[int], values: list[int] | list[bool] | None) -> ExcCodes | None:
+        table = _FC_TABLE[fc]
+        try:
+            if table in (Table.COIL, Table.DISCRETE):
+                # pymodbus hands bit blocks over as packed 16-bit registers.
+                first = (address // 16) * 16
+                if values is not None:
+                    image.write(table, address, [1 if b else 0 for b in values])
+                bits = image.read(table, first, count * 16)
+                for r in range(count):
+                    word = 0
+                    for k in range(16):
+                        if bits[16 * r + k]:
+                            word |= 1 << k
+                    registers[address // 16 - start + r] = word
+                return None
+            if values is not None:
+                image.write(table, address, [int(v) for v in values], single=fc == 6)
+                return None
+            registers[address - start : address - start + count] = image.read(table, address, count)
+            return None
+        except RequestRejected as exc:
+            log.warning("write_rejected" if values is not None else "read_rejected",
+                        function_code=fc, address=f"0x{address:04X}", count=count,
+                        exception_code=int(exc.code), reason=exc.reason, tag=exc.tag)
+            return ExcCodes(int(exc.code))
+
+    return action
+
+
+class ModbusFrontEnd:
+    """A pymodbus TCP server answering like an HC900 from a register image."""
+
+    def __init__(self, image: RegisterImage, *, host: str, port: int, unit: int) -> None:
+        self.image = image
+        self.host = host
+        self.requested_port = port
+        self.unit = unit
+        self._server: ModbusTcpServer | None = None
+
+    def _trace_pdu(self, sending: bool, pdu: ModbusPDU) -> ModbusPDU:
+        if not sending and pdu.dev_id not in (0, self.unit):
+            return _WrongUnit(pdu)
+        return pdu
+
+    async def start(self) -> int:
+        """Listen; return the bound port (useful with port 0)."""
+        device = SimDevice(id=0, simdata=_blocks(self.image.map), action=make_action(self.image))
+        custom: list[type[ModbusPDU]] = [
+            _ReadRegisters, _ReadInputRegisters, _ReadBits, _ReadDiscreteInputs, _WriteCoil,
+            _WriteRegister, _WriteRegisters, _Diagnostics, _report_id_class(hc900_id_payload(self.image.map)),
+        ]
+        custom += [_illegal_function_class(fc) for fc in range(1, 128) if fc not in SUPPORTED]
+        server = ModbusTcpServer(device, address=(self.host, self.requested_port), custom_pdu=custom,
+                                 trace_pdu=self._trace_pdu)
+        await server.serve_forever(background=True)
+        self._server = server
+        return self.port
+
+    @property
+    def port(self) -> int:
+        if self._server is None or self._server.transport is None:
+            raise RuntimeError("server not started")
+        sockets = self._server.transport.sockets  # asyncio.Server
+        return int(sockets[0].getsockname()[1])
+
+    async def stop(self) -> None:
+        if self._server is not None:
+            await self._server.shutdown()
+            self._server = None

@@ -1,0 +1,81 @@
+"""The paper's incremental PID law (eq. SS2), as a pure step function.
+
+Every quantity is in percent of range, as in Honeywell's controllers: ``y`` and ``y_sp`` in % of
+the PV span, ``u`` in % of the output span. One call is one sample of the loop:
+
+    e_t      = y_sp - y_t ;  de_t = e_t - e_{t-1}
+    dyf_t    = Tf * dyf_{t-1} + (1 - Tf) * (y_t - y_{t-1}) / dt
+    d2yf_t   = (dyf_t - dyf_{t-1}) / dt
+    eu_{t-1} = u_hat_{t-1} - u_{t-1}
+    u_hat_t  = kp*de_t + ki*dt*e_t - kd*d2yf_t + ktau*dt*eu_{t-1} + u_{t-1}
+    u_t      = clip(u_hat_t, u_lo, u_hi)
+
+The observation the RL agent sees is ``[de, dt*e, -d2yf, dt*eu, u_{t-1}]``: exactly the
+features the gains multiply, so the PLC's PID and the agent's actor share them (``features``).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+
+class LoopGains(NamedTuple):
+    """Gains of one loop in the law's own units."""
+
+    kp: float  # % output per % PV
+    ki: float  # 1/s
+    kd: float  # s (see hc900.tuning for how the law scales it)
+    ktau: float  # anti-windup gain, 1/s, in [0, 1]
+    tf: float  # derivative filter coefficient, in [0, 1]
+
+
+class PidState(NamedTuple):
+    """What the law remembers from the previous sample."""
+
+    y: float  # PV, % of span
+    e: float  # error, % of span
+    dyf: float  # filtered PV slope, %/s
+    u: float  # output sent, % of span
+    u_hat: float  # output proposed before saturation, % of span
+
+
+class Features(NamedTuple):
+    """The observation o_t: the four terms the gains multiply, and the previous output."""
+
+    de: float
+    dt_e: float
+    neg_d2yf: float
+    dt_eu: float
+    u_prev: float
+
+
+def initial_state(y: float, y_sp: float, u: float) -> PidState:
+    """State of a loop at rest: PV steady at ``y``, output ``u``, no excess over the limits."""
+    return PidState(y=y, e=y_sp - y, dyf=0.0, u=u, u_hat=u)
+
+
+def features(state: PidState, y: float, y_sp: float, dt: float, tf: float) -> tuple[Features, float]:
+    """The observation for this sample and the new filtered slope ``dyf_t``."""
+    e = y_sp - y
+    dyf = tf * state.dyf + (1.0 - tf) * (y - state.y) / dt
+    d2yf = (dyf - state.dyf) / dt
+    return Features(e - state.e, dt * e, -d2yf, dt * (state.u_hat - state.u), state.u), dyf
+
+
+def step(
+    state: PidState, y: float, y_sp: float, gains: LoopGains, dt: float, u_lo: float, u_hi: float
+) -> tuple[PidState, float]:
+    """One sample of the law: the new state and the saturated output ``u_t``."""
+    f, dyf = features(state, y, y_sp, dt, gains.tf)
+    u_hat = (
+        gains.kp * f.de + gains.ki * f.dt_e + gains.kd * f.neg_d2yf + gains.ktau * f.dt_eu + f.u_prev
+    )
+    u = u_lo if u_hat < u_lo else u_hi if u_hat > u_hi else u_hat
+    return PidState(y, y_sp - y, dyf, u, u_hat), u
+
+
+def track(state: PidState, y: float, y_sp: float, u: float, dt: float, tf: float) -> PidState:
+    """Follow a loop in manual: remember PV, error and the operator's output, so that the
+    first automatic sample continues from ``u`` without a bump."""
+    dyf = tf * state.dyf + (1.0 - tf) * (y - state.y) / dt
+    return PidState(y=y, e=y_sp - y, dyf=dyf, u=u, u_hat=u)

@@ -1,0 +1,70 @@
+"""The soft-PLC as one object: scan engine + Modbus front end, with an ``async with`` lifecycle.
+
+    async with SoftPlc(cfg) as plc:      # listening and scanning
+        print(plc.port)
+        await plc.wait()                 # until stop() (e.g. from a signal handler)
+
+A start that fails half-way (port in use) undoes what it started before raising.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from types import TracebackType
+
+import structlog
+
+from plc_emulator.config import EmulatorConfig
+from plc_emulator.modbus_server import ModbusFrontEnd
+from plc_emulator.scan import ScanEngine
+
+log = structlog.get_logger("plc_emulator")
+
+
+class SoftPlc:
+    def __init__(self, cfg: EmulatorConfig, *, engine: ScanEngine | None = None) -> None:
+        self.cfg = cfg
+        self.engine = engine or ScanEngine(cfg)
+        self.front = ModbusFrontEnd(self.engine.image, host=cfg.host, port=cfg.port, unit=cfg.unit)
+        self._stop = asyncio.Event()
+        self._task: asyncio.Task[None] | None = None
+        self.port = 0
+
+    async def start(self) -> None:
+        self.port = await self.front.start()
+        try:
+            self._task = asyncio.create_task(self.engine.run(self._stop), name="plc-scan")
+        except BaseException:
+            await self.front.stop()
+            raise
+        log.info("plc_started", host=self.cfg.host, port=self.port, unit=self.cfg.unit,
+                 float_format=str(self.cfg.float_format), scan_ms=self.cfg.scan_ms, speed=self.cfg.speed,
+                 seed=self.engine.seed)
+
+    def stop(self) -> None:
+        """Ask the PLC to stop (safe from a signal handler)."""
+        self._stop.set()
+
+    async def wait(self) -> None:
+        """Until stopped; re-raises if the scan task died."""
+        if self._task is not None:
+            await self._task
+
+    async def close(self) -> None:
+        self._stop.set()
+        if self._task is not None:
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+            self._task = None
+        await self.front.stop()
+        log.info("plc_stopped", scans=self.engine.state.scan, plant_time_s=self.engine.plant_time,
+                 overruns=self.engine.overruns)
+
+    async def __aenter__(self) -> SoftPlc:
+        await self.start()
+        return self
+
+    async def __aexit__(self, et: type[BaseException] | None, e: BaseException | None,
+                        tb: TracebackType | None) -> None:
+        await self.close()

@@ -1,0 +1,282 @@
+"""The scan engine: reads the register image, calls the pure rig core, writes back.
+
+Plant time belongs to the PLC: every scan advances the plant by exactly ``scan_ms``; the wall
+pace is ``scan_ms / speed``, kept against an absolute schedule (deadline n = start + n*period)
+so that asyncio's ~1 ms sleep rounding does not accumulate. A scan that starts more than one
+period late is an overrun: it is counted and the schedule restarts from now (plant time stays
+exact; only the pace slips). At ``speed = 'max'`` scans run in batches of about 2 ms of wall
+time between which the event loop serves clients; clients never see a half-updated image
+because the image is published at the end of every batch.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import random
+import secrets
+import time
+from collections import deque
+
+import structlog
+
+from hc900 import HC900Tuning, PidGains, RegisterMap, Tag, builtin_map, from_hc900, to_hc900
+from plc_emulator import cascade
+from plc_emulator.cascade import LoopSettings, RigSettings, RigState
+from plc_emulator.config import EmulatorConfig, LoopConfig
+from plc_emulator.image import RegisterImage, Write
+from plc_emulator.pid import LoopGains
+
+log = structlog.get_logger("plc_emulator")
+
+_BATCH_WALL_S = 0.002  # at max speed: wall time per batch of scans before serving clients
+LEVEL_SPAN_CM = (0.0, 100.0)  # level transmitter range: 1 cm = 1 % of span
+
+
+def load_map(cfg: EmulatorConfig) -> RegisterMap:
+    regmap = builtin_map()
+    return regmap.with_file(cfg.map_file) if cfg.map_file is not None else regmap
+
+
+class ScanEngine:
+    """The soft-PLC's program: loops, plant, watchdog and statistics over a register image."""
+
+    def __init__(self, cfg: EmulatorConfig, regmap: RegisterMap | None = None) -> None:
+        self.cfg = cfg
+        self.image = RegisterImage(regmap or load_map(cfg), cfg.float_format)
+        self.image.policy = self._policy
+        self.dt = cfg.scan_ms / 1000.0
+        self.seed = cfg.seed if cfg.seed is not None else secrets.randbits(32)
+        self._rng = random.Random(self.seed)
+        self._noise = 0.0
+        self._local_sp = {"loop1": cfg.level.sp, "loop2": cfg.flow.sp}
+        self._init_image()
+        self._settings = self._read_settings()
+        self.state: RigState = cascade.initial_state(self._settings, cfg.initial_level_cm, cfg.plant)
+        self._last_heartbeat_t = 0.0
+        self._tripped = False
+        self.fallbacks = 0
+        self.overruns = 0
+        self.scan_last_ms = 0.0
+        self.scan_max_ms = 0.0
+        self.start_log: deque[float] | None = None  # wall start times, when a caller wants them
+        self.publish()
+
+    # ----- set-up ------------------------------------------------------------------------
+    def _init_image(self) -> None:
+        cfg = self.cfg
+        img = self.image
+        for n, loop in (("loop1", cfg.level), ("loop2", cfg.flow)):
+            hc = to_hc900(PidGains(kp=loop.kp, ki=loop.ki, kd=loop.kd))
+            img.set_many(
+                [
+                    (f"{n}.gain", hc.gain), (f"{n}.reset", hc.reset), (f"{n}.rate", hc.rate),
+                    (f"{n}.ktau", loop.ktau), (f"{n}.tf", loop.tf), (f"{n}.dt_s", loop.dt_s),
+                    (f"{n}.cycle_s", loop.dt_s), (f"{n}.direction", 1.0),
+                    (f"{n}.out_lo", loop.out_lo), (f"{n}.out_hi", loop.out_hi),
+                    (f"{n}.auto", 1.0 if loop.auto else 0.0), (f"{n}.wsp", loop.sp),
+                ]
+            )
+        img.set_many([("loop1.sp_lo", 0.0), ("loop1.sp_hi", LEVEL_SPAN_CM[1]), ("loop1.remote", 0.0),
+                      ("loop2.sp_lo", 0.0), ("loop2.sp_hi", cfg.flow_span_lpm), ("loop2.remote", 1.0)])
+        safe = to_hc900(PidGains(kp=cfg.safe.kp, ki=cfg.safe.ki, kd=cfg.safe.kd))
+        img.set_many(
+            [
+                ("loop1.safe_gain", safe.gain), ("loop1.safe_reset", safe.reset),
+                ("loop1.safe_rate", safe.rate), ("plant.outflow_valve_pct", cfg.valve_pct),
+                ("plant.noise_cm", cfg.noise_cm), ("lab.watchdog_s", cfg.watchdog_s),
+                ("lab.scan_ms", cfg.scan_ms), ("lab.speed", 0.0 if cfg.max_speed else float(cfg.speed)),
+                ("plant.pump_run", 1.0),
+            ]
+        )
+        # With the level loop in auto at start the rig is at rest at the initial level.
+        if cfg.level.auto:
+            self._local_sp["loop1"] = cfg.level.sp if cfg.level.sp > 0 else cfg.initial_level_cm
+
+    def _loop_settings(self, n: str, every: int, pv_span: tuple[float, float]) -> LoopSettings:
+        v = self.image.values
+        g = from_hc900(HC900Tuning(gain=v[f"{n}.gain"], reset=v[f"{n}.reset"], rate=v[f"{n}.rate"]))
+        return LoopSettings(
+            gains=LoopGains(g.kp, g.ki, g.kd, v[f"{n}.ktau"], v[f"{n}.tf"]),
+            every=every,
+            sp=self._local_sp[n],
+            auto=v[f"{n}.auto"] >= 0.5,
+            remote=v[f"{n}.remote"] >= 0.5,
+            manual_out=v[f"{n}.out"],
+            out_lo=v[f"{n}.out_lo"],
+            out_hi=v[f"{n}.out_hi"],
+            pv_lo=pv_span[0],
+            pv_hi=pv_span[1],
+        )
+
+    def _scans(self, dt_s: float) -> int:
+        return max(1, round(dt_s / self.dt))
+
+    def _read_settings(self) -> RigSettings:
+        v = self.image.values
+        level = self._loop_settings("loop1", self._scans(v["loop1.dt_s"]), LEVEL_SPAN_CM)
+        flow = self._loop_settings("loop2", self._scans(v["loop2.dt_s"]), (0.0, self.cfg.flow_span_lpm))
+        if level.remote:
+            level = level._replace(sp=v["loop1.rsp"])
+        return RigSettings(level, flow, v["plant.outflow_valve_pct"], v["plant.pump_run"] >= 0.5)
+
+    # ----- what a client may write -------------------------------------------------------
+    def _policy(self, tag: Tag, value: float) -> str | None:
+        v = self.image.values
+        name = tag.name
+        loop, _, field = name.partition(".")
+        if field == "out" and v[f"{loop}.auto"] >= 0.5:
+            return "the output is writable in manual only"
+        if name == "loop2.rsp":
+            return "wired to loop1.out (cascade)"
+        if field == "wsp" and not v[f"{loop}.sp_lo"] <= value <= v[f"{loop}.sp_hi"]:
+            return f"outside the setpoint limits {v[f'{loop}.sp_lo']:g}..{v[f'{loop}.sp_hi']:g}"
+        if field == "out_lo" and value >= v[f"{loop}.out_hi"]:
+            return "must be below out_hi"
+        if field == "out_hi" and value <= v[f"{loop}.out_lo"]:
+            return "must be above out_lo"
+        if field == "dt_s":
+            scans = value / self.dt
+            if abs(scans - round(scans)) > 1e-3 or round(scans) < 1:
+                return f"must be a whole number of {self.cfg.scan_ms:g} ms scans"
+        return None
+
+    def _apply(self, writes: list[Write]) -> None:
+        img = self.image
+        for w in writes:
+            loop, _, field = w.tag.partition(".")
+            if field == "wsp":
+                self._local_sp[loop] = w.value
+            elif w.tag == "lab.heartbeat" or w.tag == "lab.watchdog_s":
+                self._last_heartbeat_t = self.plant_time
+                if self._tripped:
+                    self._tripped = False
+                    log.info("watchdog_cleared", plant_time_s=self.plant_time)
+            elif w.tag == "lab.fallback" and w.value:
+                self.fall_back("requested")
+                img.set("lab.fallback", 0.0)
+            elif field == "dt_s":
+                img.set(f"{loop}.cycle_s", w.value)
+
+    def fall_back(self, reason: str) -> None:
+        """Put the level loop on its safe gains."""
+        v = self.image.values
+        self.image.set_many(
+            [("loop1.gain", v["loop1.safe_gain"]), ("loop1.reset", v["loop1.safe_reset"]),
+             ("loop1.rate", v["loop1.safe_rate"])]
+        )
+        self.fallbacks += 1
+        log.warning("safe_gains_applied", reason=reason, plant_time_s=self.plant_time,
+                    gain=v["loop1.safe_gain"], reset=v["loop1.safe_reset"], rate=v["loop1.safe_rate"])
+
+    # ----- the scan ----------------------------------------------------------------------
+    @property
+    def plant_time(self) -> float:
+        return self.state.scan * self.dt
+
+    def scan_once(self) -> None:
+        """One scan: latch writes, run the rig for ``scan_ms`` of plant time, check the watchdog."""
+        writes = self.image.drain()
+        if writes:
+            self._apply(writes)
+            self._settings = self._read_settings()
+        noise_sd = self.image.values["plant.noise_cm"]
+        self._noise = self._rng.gauss(0.0, noise_sd) if noise_sd > 0 else 0.0
+        self.state = cascade.scan(self.state, self._settings, self.dt, self.cfg.plant, self._noise)
+        wd = self.image.values["lab.watchdog_s"]
+        if wd > 0 and not self._tripped and self.plant_time - self._last_heartbeat_t > wd:
+            self._tripped = True
+            log.warning("watchdog_tripped", plant_time_s=self.plant_time, timeout_s=wd)
+            self.fall_back("watchdog")
+            self._settings = self._read_settings()
+        if self.image.pending:  # gains applied by a fallback
+            self._settings = self._read_settings()
+
+    def advance(self, scans: int) -> None:
+        """Run ``scans`` scans as fast as possible, then publish (tests, benchmarks)."""
+        for _ in range(scans):
+            self.scan_once()
+        self.publish()
+
+    def publish(self) -> None:
+        """Write the live values into the register image."""
+        s = self.state
+        x = s.plant
+        pv_level = x.meas_cm + self._noise
+        auto1 = self.image.values["loop1.auto"] >= 0.5
+        auto2 = self.image.values["loop2.auto"] >= 0.5
+        wsp1, wsp2 = s.level.wsp, s.flow.wsp
+        rsp2 = cascade.flow_sp_from_level_out(s.level.out, self._settings.flow)
+        items: list[tuple[str, float]] = [
+            ("loop1.pv", pv_level), ("loop1.wsp", wsp1), ("loop1.dev", wsp1 - pv_level),
+            ("loop1.status", (1 if auto1 else 0) | (4 if self._settings.level.remote else 0)),
+            ("loop2.pv", x.inflow_lpm), ("loop2.rsp", rsp2), ("loop2.wsp", wsp2),
+            ("loop2.dev", wsp2 - x.inflow_lpm),
+            ("loop2.status", (1 if auto2 else 0) | (4 if self._settings.flow.remote else 0)),
+            ("plant.time_s", self.plant_time), ("plant.scan_count", s.scan),
+            ("plant.level_cm", x.level_cm), ("plant.inflow_lpm", x.inflow_lpm),
+            ("plant.outflow_lpm", x.outflow_lpm), ("plant.pump_pct", x.pump_pct),
+            ("ai.level_cm", pv_level), ("ai.inflow_lpm", x.inflow_lpm),
+            ("ai.outflow_lpm", x.outflow_lpm), ("ai.pump_pct", x.pump_pct),
+            ("ai_in.level_cm", pv_level), ("ai_in.inflow_lpm", x.inflow_lpm),
+            ("ai_in.outflow_lpm", x.outflow_lpm), ("ai_in.pump_pct", x.pump_pct),
+            ("lab.scan_last_ms", self.scan_last_ms), ("lab.scan_max_ms", self.scan_max_ms),
+            ("lab.overruns", self.overruns), ("lab.fallback_count", self.fallbacks),
+            ("plant.level_high", float(x.level_cm >= 0.95 * self.cfg.plant.height_cm)),
+            ("plant.level_low", float(x.level_cm <= 5.0)),
+            ("lab.watchdog_tripped", float(self._tripped)),
+        ]
+        if auto1:
+            items.append(("loop1.out", s.level.out))
+        if auto2:
+            items.append(("loop2.out", s.flow.out))
+        present = self.image.values
+        self.image.set_many(item for item in items if item[0] in present)
+
+    # ----- pacing ------------------------------------------------------------------------
+    def _timed_scan(self) -> None:
+        t = time.perf_counter()
+        self.scan_once()
+        ms = (time.perf_counter() - t) * 1000.0
+        self.scan_last_ms = ms
+        if ms > self.scan_max_ms:
+            self.scan_max_ms = ms
+
+    async def run(self, stop: asyncio.Event, *, max_scans: int | None = None) -> None:
+        """Scan until ``stop`` is set (or ``max_scans`` scans have run)."""
+        done = 0
+        log.info("scan_started", scan_ms=self.cfg.scan_ms, speed=self.cfg.speed, seed=self.seed)
+        if self.cfg.max_speed:
+            while not stop.is_set() and (max_scans is None or done < max_scans):
+                batch_end = time.perf_counter() + _BATCH_WALL_S
+                while time.perf_counter() < batch_end and (max_scans is None or done < max_scans):
+                    self._timed_scan()
+                    done += 1
+                self.publish()
+                await asyncio.sleep(0)
+            return
+        assert not isinstance(self.cfg.speed, str)
+        period = self.dt / self.cfg.speed
+        await asyncio.sleep(0)  # let the caller finish starting up before the clock starts
+        start = time.monotonic()
+        k = 0
+        while not stop.is_set() and (max_scans is None or done < max_scans):
+            deadline = start + k * period
+            now = time.monotonic()
+            if now < deadline:
+                try:
+                    await asyncio.wait_for(stop.wait(), timeout=deadline - now)
+                    break
+                except TimeoutError:
+                    pass
+                now = time.monotonic()
+            if now - deadline > period:
+                self.overruns += 1
+                if self.overruns & (self.overruns - 1) == 0:  # 1, 2, 4, 8, ...: no log floods
+                    log.warning("scan_overrun", late_ms=(now - deadline) * 1000.0, overruns=self.overruns)
+                start, k = now, 0
+            if self.start_log is not None:
+                self.start_log.append(now)
+            self._timed_scan()
+            self.publish()
+            k += 1
+            done += 1
