@@ -1,0 +1,98 @@
+"""Shared fixtures: a real soft-PLC on a free loopback port, stopped cleanly; a leak check."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+from collections.abc import Iterator
+from concurrent.futures import Future
+from typing import Any
+
+import pytest
+
+from plc_emulator.config import EmulatorConfig
+from plc_emulator.plc import SoftPlc
+
+LOOPBACK = "127.0.0.1"
+
+
+class RunningPlc:
+    """A SoftPlc serving from its own thread and event loop, as a separate process would."""
+
+    def __init__(self, cfg: EmulatorConfig) -> None:
+        self.cfg = cfg
+        self._loop = asyncio.new_event_loop()
+        self._ready: Future[SoftPlc] = Future()
+        self._thread = threading.Thread(target=self._main, name="soft-plc", daemon=True)
+        self._thread.start()
+        self.plc = self._ready.result(timeout=10)
+        self.port = self.plc.port
+        self.engine = self.plc.engine
+
+    def _main(self) -> None:
+        asyncio.set_event_loop(self._loop)
+
+        async def serve() -> None:
+            plc = SoftPlc(self.cfg)
+            try:
+                await plc.start()
+            except BaseException as exc:
+                self._ready.set_exception(exc)
+                return
+            self._ready.set_result(plc)
+            try:
+                await plc.wait()
+            finally:
+                await plc.close()
+
+        self._loop.run_until_complete(serve())
+        self._loop.close()
+
+    def call(self, fn: Any, *args: Any) -> Any:
+        """Run ``fn(*args)`` on the PLC's loop thread (engine state is not thread safe)."""
+        fut: Future[Any] = Future()
+
+        def run() -> None:
+            try:
+                fut.set_result(fn(*args))
+            except BaseException as exc:
+                fut.set_exception(exc)
+
+        self._loop.call_soon_threadsafe(run)
+        return fut.result(timeout=10)
+
+    def value(self, tag: str) -> float:
+        return float(self.call(lambda: self.engine.image.values[tag]))
+
+    def stop(self) -> None:
+        if self._thread.is_alive():
+            self._loop.call_soon_threadsafe(self.plc.stop)
+            self._thread.join(timeout=10)
+        assert not self._thread.is_alive(), "soft-PLC thread did not stop"
+
+
+@pytest.fixture
+def start_plc() -> Iterator[Any]:
+    """Factory: ``start_plc(speed='max', float_format='FP_LB', ...)`` -> RunningPlc."""
+    running: list[RunningPlc] = []
+
+    def start(**overrides: Any) -> RunningPlc:
+        cfg = EmulatorConfig(**{"host": LOOPBACK, "port": 0, "seed": 1, **overrides})
+        plc = RunningPlc(cfg)
+        running.append(plc)
+        return plc
+
+    yield start
+    for plc in running:
+        plc.stop()
+
+
+@pytest.fixture(autouse=True)
+def _no_leaked_threads() -> Iterator[None]:
+    before = {t.ident for t in threading.enumerate()}
+    yield
+    leaked = [t for t in threading.enumerate() if t.ident not in before and t.is_alive()]
+    for t in leaked:
+        t.join(timeout=5)
+    leaked = [t.name for t in leaked if t.is_alive()]
+    assert not leaked, f"test leaked threads: {leaked}"
