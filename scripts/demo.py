@@ -33,8 +33,20 @@ def _f32(words: list[int]) -> float:
 def main() -> int:
     port = _free_port()
     plc = subprocess.Popen(
-        [sys.executable, "-m", "plc_emulator.cli", "serve", "--port", str(port), "--speed", str(SPEED),
-         "--seed", "1", "--log-level", "warning"],
+        [
+            sys.executable,
+            "-m",
+            "plc_emulator.cli",
+            "serve",
+            "--port",
+            str(port),
+            "--speed",
+            str(SPEED),
+            "--seed",
+            "1",
+            "--log-level",
+            "warning",
+        ],
     )
     client = ModbusTcpClient("127.0.0.1", port=port, timeout=2)
     try:
@@ -45,8 +57,14 @@ def main() -> int:
         else:
             print("demo: the emulator did not start", file=sys.stderr)
             return 1
-        print(f"soft-PLC on 127.0.0.1:{port}, speed {SPEED:g}x; level loop SP 60 cm, step to 65 cm at t={STEP_AT_S:g} s")
-        print(f"{'plant t [s]':>11} {'SP [cm]':>8} {'level [cm]':>10} {'flow SP [%]':>11} {'inflow [L/min]':>14} {'pump [%]':>8}")
+        print(
+            f"soft-PLC on 127.0.0.1:{port}, speed {SPEED:g}x; "
+            f"level loop SP 60 cm, step to 65 cm at t={STEP_AT_S:g} s"
+        )
+        print(
+            f"{'plant t [s]':>11} {'SP [cm]':>8} {'level [cm]':>10} {'flow SP [%]':>11} "
+            f"{'inflow [L/min]':>14} {'pump [%]':>8}"
+        )
         stepped = False
         next_print = 0.0
         while True:
@@ -56,10 +74,15 @@ def main() -> int:
             pump = _f32(client.read_holding_registers(0x18CA, count=2, device_id=1).registers)
             pv, wsp, out = _f32(loop1[0:2]), _f32(loop1[4:6]), _f32(loop1[6:8])
             if t >= next_print:
-                print(f"{t:11.1f} {wsp:8.2f} {pv:10.3f} {out:11.2f} {_f32(loop2):14.3f} {pump:8.2f}", flush=True)
+                print(
+                    f"{t:11.1f} {wsp:8.2f} {pv:10.3f} {out:11.2f} {_f32(loop2):14.3f} {pump:8.2f}",
+                    flush=True,
+                )
                 next_print += 20.0
             if not stepped and t >= STEP_AT_S:
-                client.write_registers(0x0044, list(struct.unpack(">HH", struct.pack(">f", 65.0))), device_id=1)
+                client.write_registers(
+                    0x0044, list(struct.unpack(">HH", struct.pack(">f", 65.0))), device_id=1
+                )
                 stepped = True
             if t >= RUN_PLANT_S:
                 break

@@ -96,3 +96,77 @@ def _no_leaked_threads() -> Iterator[None]:
         t.join(timeout=5)
     leaked = [t.name for t in leaked if t.is_alive()]
     assert not leaked, f"test leaked threads: {leaked}"
+
+
+class PlcProcess:
+    """`plc-emulator serve` as its own process (what users and the HMI talk to)."""
+
+    def __init__(self, args: list[str], log_path: Any) -> None:
+        import json
+        import subprocess
+        import sys
+        import time
+
+        self.log_path = log_path
+        self._log = open(log_path, "w", encoding="utf-8")  # noqa: SIM115 - closed in stop()
+        self.proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "plc_emulator.cli",
+                "serve",
+                "--host",
+                LOOPBACK,
+                "--port",
+                "0",
+                "--log-json",
+                *args,
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=self._log,
+            stdin=subprocess.DEVNULL,
+        )
+        deadline = time.monotonic() + 20
+        self.port = 0
+        while time.monotonic() < deadline and not self.port:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"plc-emulator exited {self.proc.returncode}: {self.log()}")
+            for line in self.log().splitlines():
+                if '"plc_started"' in line:
+                    self.port = int(json.loads(line)["port"])
+            time.sleep(0.05)
+        if not self.port:
+            self.stop()
+            raise RuntimeError(f"plc-emulator did not start: {self.log()}")
+
+    def log(self) -> str:
+        return self.log_path.read_text(encoding="utf-8")
+
+    def stop(self, sig: int | None = None) -> int:
+        import signal
+        import subprocess
+
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig or signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=10)
+        self._log.close()
+        return self.proc.returncode
+
+
+@pytest.fixture
+def plc_process(tmp_path: Any) -> Iterator[Any]:
+    """Factory: ``plc_process('--speed', 'max')`` -> PlcProcess on a free loopback port."""
+    started: list[PlcProcess] = []
+
+    def start(*args: str) -> PlcProcess:
+        p = PlcProcess(list(args), tmp_path / f"plc-{len(started)}.log")
+        started.append(p)
+        return p
+
+    yield start
+    for p in started:
+        p.stop()

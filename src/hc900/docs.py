@@ -28,7 +28,8 @@ def render_markdown(regmap: RegisterMap) -> str:
         "Generated from `hc900.registers` by `plc-emulator registers --markdown`; do not edit.",
         "Addresses are 0-based protocol addresses in hex (the HC900 manual's register number is",
         "the address + 1). 32-bit values take two registers in the configured word order",
-        "(FP B by default). A write outside a tag's range, NaN or inf is refused with exception 03;",
+        "(FP B by default). A write outside a tag's range, NaN or inf is refused with",
+        "exception 03;",
         "a write to a read-only tag with exception 02. Unmapped addresses inside an area read 0.",
         "",
         "## Areas",
@@ -42,9 +43,13 @@ def render_markdown(regmap: RegisterMap) -> str:
         tags = sorted(regmap.in_table(table), key=lambda t: t.address)
         if not tags:
             continue
-        lines += ["", f"## {_TABLE_TITLES[table]}", "",
-                  "| address | tag | type | access | unit | range | description |",
-                  "|---|---|---|---|---|---|---|"]
+        lines += [
+            "",
+            f"## {_TABLE_TITLES[table]}",
+            "",
+            "| address | tag | type | access | unit | range | description |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for t in tags:
             rng = f"{_num(t.lo)} .. {_num(t.hi)}" if t.writable else ""
             lines.append(

@@ -1,9 +1,9 @@
 """Errors of the device profile.
 
-    HC900Error (ValueError)
-    ├── MapError          a register map (built-in or custom file) is inconsistent
-    ├── TagNotFound       (also KeyError) no tag of that name in the map
-    └── ValueOutOfRange   a value outside the tag's range, NaN or inf
+HC900Error (ValueError)
+├── MapError          a register map (built-in or custom file) is inconsistent
+├── TagNotFound       (also KeyError) no tag of that name in the map
+└── ValueOutOfRange   a value outside the tag's range, NaN or inf
 """
 
 from __future__ import annotations

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import difflib
 import enum
+import itertools
 import json
 import math
 import tomllib
@@ -62,7 +63,9 @@ class Tag(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    name: str = Field(description="dotted tag name, e.g. loop1.pv", pattern=r"^[a-z0-9_]+(\.[a-z0-9_]+)+$")
+    name: str = Field(
+        description="dotted tag name, e.g. loop1.pv", pattern=r"^[a-z0-9_]+(\.[a-z0-9_]+)+$"
+    )
     address: int = Field(ge=0, le=0xFFFF, description="0-based protocol address of the first word")
     table: Table = Field(default=Table.HOLDING, description="Modbus table")
     type: DataType = Field(default=DataType.FLOAT32, description="wire type")
@@ -159,7 +162,7 @@ class RegisterMap:
                 )
         for table in Table:
             ordered = sorted(self.in_table(table), key=lambda t: t.address)
-            for prev, nxt in zip(ordered, ordered[1:], strict=False):
+            for prev, nxt in itertools.pairwise(ordered):
                 if nxt.address < prev.end:
                     raise MapError(f"{prev.name} and {nxt.name} overlap at 0x{nxt.address:04X}")
 
@@ -205,7 +208,9 @@ class RegisterMap:
         return [t.as_json() for t in self.tags]
 
     # ----- custom maps -----------------------------------------------------------------
-    def merged(self, tags: Iterable[Tag], areas: Iterable[Area] = (), *, replace: bool) -> RegisterMap:
+    def merged(
+        self, tags: Iterable[Tag], areas: Iterable[Area] = (), *, replace: bool
+    ) -> RegisterMap:
         """A new map with ``tags`` replacing same-named tags (or replacing the whole map)."""
         new_tags = list(tags)
         if replace:
@@ -229,7 +234,9 @@ class RegisterMap:
         except OSError as exc:
             raise MapError(f"cannot read map file {path}: {exc.strerror}") from exc
         except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-            raise MapError(f"map file {path} is not valid {path.suffix[1:] or 'TOML'}: {exc}") from exc
+            raise MapError(
+                f"map file {path} is not valid {path.suffix[1:] or 'TOML'}: {exc}"
+            ) from exc
         return self.with_data(data, source=str(path))
 
     def with_data(self, data: Mapping[str, Any], *, source: str = "map") -> RegisterMap:
@@ -239,8 +246,12 @@ class RegisterMap:
         replace = data.get("replace", False)
         if not isinstance(replace, bool):
             raise MapError(f"{source}: replace must be true or false")
-        tags = [_parse(Tag, raw, f"{source}: tag[{i}]") for i, raw in enumerate(data.get("tag", []))]
-        areas = [_parse(Area, raw, f"{source}: area[{i}]") for i, raw in enumerate(data.get("area", []))]
+        tags = [
+            _parse(Tag, raw, f"{source}: tag[{i}]") for i, raw in enumerate(data.get("tag", []))
+        ]
+        areas = [
+            _parse(Area, raw, f"{source}: area[{i}]") for i, raw in enumerate(data.get("area", []))
+        ]
         return self.merged(tags, areas, replace=replace)
 
 
@@ -290,79 +301,345 @@ def _loop_tags(n: int, *, pv_unit: str, pv_hi: float, out_unit: str, what: str) 
     b = loop_base(n)
     p = f"loop{n}"
 
-    def t(off: int, name: str, desc: str, *, access: Access = Access.R, unit: str = "",
-          lo: float = -math.inf, hi: float = math.inf, dtype: DataType = DataType.FLOAT32) -> Tag:
-        return Tag(name=f"{p}.{name}", address=b + off, type=dtype, access=access, unit=unit,
-                   lo=lo, hi=hi, description=desc)
+    def t(
+        off: int,
+        name: str,
+        desc: str,
+        *,
+        access: Access = Access.R,
+        unit: str = "",
+        lo: float = -math.inf,
+        hi: float = math.inf,
+        dtype: DataType = DataType.FLOAT32,
+    ) -> Tag:
+        return Tag(
+            name=f"{p}.{name}",
+            address=b + off,
+            type=dtype,
+            access=access,
+            unit=unit,
+            lo=lo,
+            hi=hi,
+            description=desc,
+        )
 
     rw = Access.RW
     return [
         t(0x00, "pv", f"process variable: {what}", unit=pv_unit),
         t(0x02, "rsp", "remote setpoint (cascade input)", access=rw, unit=pv_unit, lo=0, hi=pv_hi),
-        t(0x04, "wsp", "working setpoint; a write changes the local setpoint", access=rw,
-          unit=pv_unit, lo=0, hi=pv_hi),
-        t(0x06, "out", f"output ({out_unit}); writable in manual only", access=rw, unit="%",
-          lo=0, hi=100),
+        t(
+            0x04,
+            "wsp",
+            "working setpoint; a write changes the local setpoint",
+            access=rw,
+            unit=pv_unit,
+            lo=0,
+            hi=pv_hi,
+        ),
+        t(
+            0x06,
+            "out",
+            f"output ({out_unit}); writable in manual only",
+            access=rw,
+            unit="%",
+            lo=0,
+            hi=100,
+        ),
         t(0x0C, "gain", "Gain #1: % output per % PV (PB = 100/gain)", access=rw, lo=0.1, hi=1000),
         t(0x0E, "direction", "0.0 direct acting, 1.0 reverse acting"),
-        t(0x10, "reset", "Reset #1, repeats/min (ki = gain*reset/60)", access=rw, unit="1/min",
-          lo=0.02, hi=50),
-        t(0x12, "rate", "Rate #1, minutes (kd = gain*rate*60); the emulator accepts 0-10 min, an "
-          "HC900 0 or 0.1-10", access=rw, unit="min", lo=0, hi=10),
+        t(
+            0x10,
+            "reset",
+            "Reset #1, repeats/min (ki = gain*reset/60)",
+            access=rw,
+            unit="1/min",
+            lo=0.02,
+            hi=50,
+        ),
+        t(
+            0x12,
+            "rate",
+            "Rate #1, minutes (kd = gain*rate*60); the emulator accepts 0-10 min, an "
+            "HC900 0 or 0.1-10",
+            access=rw,
+            unit="min",
+            lo=0,
+            hi=10,
+        ),
         t(0x28, "cycle_s", "loop sample time", unit="s"),
         t(0x34, "sp_lo", "setpoint low limit", access=rw, unit=pv_unit, lo=0, hi=pv_hi),
         t(0x36, "sp_hi", "setpoint high limit", access=rw, unit=pv_unit, lo=0, hi=pv_hi),
         t(0x3A, "out_lo", "output low limit", access=rw, unit="%", lo=0, hi=100),
         t(0x3C, "out_hi", "output high limit", access=rw, unit="%", lo=0, hi=100),
         t(0x4A, "dev", "deviation SP - PV", unit=pv_unit),
-        t(0xBA, "auto", "1 = automatic, 0 = manual (bumpless both ways)", access=rw, lo=0, hi=1,
-          dtype=DataType.UINT16),
-        t(0xBC, "remote", "setpoint source: 0 local SP, 1 remote SP", access=rw, lo=0, hi=1,
-          dtype=DataType.UINT16),
-        t(0xBE, "status", "bits: 0 auto, 1 SP2, 2 remote SP, 3 tune set 2, 4 IMAN, 5 LO", dtype=DataType.UINT16),
+        t(
+            0xBA,
+            "auto",
+            "1 = automatic, 0 = manual (bumpless both ways)",
+            access=rw,
+            lo=0,
+            hi=1,
+            dtype=DataType.UINT16,
+        ),
+        t(
+            0xBC,
+            "remote",
+            "setpoint source: 0 local SP, 1 remote SP",
+            access=rw,
+            lo=0,
+            hi=1,
+            dtype=DataType.UINT16,
+        ),
+        t(
+            0xBE,
+            "status",
+            "bits: 0 auto, 1 SP2, 2 remote SP, 3 tune set 2, 4 IMAN, 5 LO",
+            dtype=DataType.UINT16,
+        ),
     ]
 
 
 # Variables: (n, name, description, access, unit, lo, hi, type). Numbers are fixed once
 # published: a real HC900 configured for this lab would hold them in the same places.
 _VARIABLES: list[tuple[int, str, str, Access, str, float, float, DataType]] = [
-    (1, "plant.time_s", "plant time since start (display; use scan_count for keys)", Access.R, "s", -math.inf, math.inf, DataType.FLOAT32),
-    (2, "plant.scan_count", "scans since start; plant time = scan_count * scan_ms", Access.R, "", 0, 2**32 - 1, DataType.UINT32),
-    (3, "plant.level_cm", "true level in the top tank", Access.R, "cm", -math.inf, math.inf, DataType.FLOAT32),
-    (4, "plant.inflow_lpm", "inflow to the top tank", Access.R, "L/min", -math.inf, math.inf, DataType.FLOAT32),
-    (5, "plant.outflow_lpm", "outflow from the top tank", Access.R, "L/min", -math.inf, math.inf, DataType.FLOAT32),
+    (
+        1,
+        "plant.time_s",
+        "plant time since start (display; use scan_count for keys)",
+        Access.R,
+        "s",
+        -math.inf,
+        math.inf,
+        DataType.FLOAT32,
+    ),
+    (
+        2,
+        "plant.scan_count",
+        "scans since start; plant time = scan_count * scan_ms",
+        Access.R,
+        "",
+        0,
+        2**32 - 1,
+        DataType.UINT32,
+    ),
+    (
+        3,
+        "plant.level_cm",
+        "true level in the top tank",
+        Access.R,
+        "cm",
+        -math.inf,
+        math.inf,
+        DataType.FLOAT32,
+    ),
+    (
+        4,
+        "plant.inflow_lpm",
+        "inflow to the top tank",
+        Access.R,
+        "L/min",
+        -math.inf,
+        math.inf,
+        DataType.FLOAT32,
+    ),
+    (
+        5,
+        "plant.outflow_lpm",
+        "outflow from the top tank",
+        Access.R,
+        "L/min",
+        -math.inf,
+        math.inf,
+        DataType.FLOAT32,
+    ),
     (6, "plant.pump_pct", "pump speed", Access.R, "%", -math.inf, math.inf, DataType.FLOAT32),
-    (7, "plant.outflow_valve_pct", "outflow valve opening (perturbation; 100 = as calibrated)", Access.RW, "%", 0, 100, DataType.FLOAT32),
-    (8, "plant.noise_cm", "std. dev. of measurement noise on the level", Access.RW, "cm", 0, 5, DataType.FLOAT32),
+    (
+        7,
+        "plant.outflow_valve_pct",
+        "outflow valve opening (perturbation; 100 = as calibrated)",
+        Access.RW,
+        "%",
+        0,
+        100,
+        DataType.FLOAT32,
+    ),
+    (
+        8,
+        "plant.noise_cm",
+        "std. dev. of measurement noise on the level",
+        Access.RW,
+        "cm",
+        0,
+        5,
+        DataType.FLOAT32,
+    ),
     (9, "loop1.ktau", "level loop anti-windup gain ktau", Access.RW, "", 0, 1, DataType.FLOAT32),
-    (10, "loop1.tf", "level loop derivative filter coefficient Tf", Access.RW, "", 0, 1, DataType.FLOAT32),
-    (11, "loop1.dt_s", "level loop sample time (whole scans)", Access.RW, "s", 0.01, 60, DataType.FLOAT32),
-    (12, "loop1.safe_gain", "safe Gain the level loop falls back to", Access.RW, "", 0.1, 1000, DataType.FLOAT32),
+    (
+        10,
+        "loop1.tf",
+        "level loop derivative filter coefficient Tf",
+        Access.RW,
+        "",
+        0,
+        1,
+        DataType.FLOAT32,
+    ),
+    (
+        11,
+        "loop1.dt_s",
+        "level loop sample time (whole scans)",
+        Access.RW,
+        "s",
+        0.01,
+        60,
+        DataType.FLOAT32,
+    ),
+    (
+        12,
+        "loop1.safe_gain",
+        "safe Gain the level loop falls back to",
+        Access.RW,
+        "",
+        0.1,
+        1000,
+        DataType.FLOAT32,
+    ),
     (13, "loop1.safe_reset", "safe Reset", Access.RW, "1/min", 0.02, 50, DataType.FLOAT32),
     (14, "loop1.safe_rate", "safe Rate", Access.RW, "min", 0, 10, DataType.FLOAT32),
     (15, "loop2.ktau", "flow loop anti-windup gain ktau", Access.RW, "", 0, 1, DataType.FLOAT32),
-    (16, "loop2.tf", "flow loop derivative filter coefficient Tf", Access.RW, "", 0, 1, DataType.FLOAT32),
-    (17, "loop2.dt_s", "flow loop sample time (whole scans)", Access.RW, "s", 0.01, 60, DataType.FLOAT32),
-    (18, "lab.watchdog_s", "heartbeat timeout in plant seconds; 0 = watchdog off", Access.RW, "s", 0, 86400, DataType.FLOAT32),
-    (19, "lab.heartbeat", "any write restarts the watchdog; clients write a counter", Access.RW, "", -math.inf, math.inf, DataType.FLOAT32),
-    (20, "lab.fallback_count", "times the level loop fell back to its safe gains", Access.R, "", 0, 2**32 - 1, DataType.UINT32),
-    (21, "lab.episode", "episode id written by the HMI, recorded with the data", Access.RW, "", 0, 2**32 - 1, DataType.UINT32),
-    (22, "lab.scan_ms", "scan period in plant time", Access.R, "ms", -math.inf, math.inf, DataType.FLOAT32),
-    (23, "lab.speed", "plant seconds per wall second; 0 = as fast as possible", Access.R, "", -math.inf, math.inf, DataType.FLOAT32),
-    (24, "lab.scan_last_ms", "wall time the last scan took", Access.R, "ms", -math.inf, math.inf, DataType.FLOAT32),
-    (25, "lab.scan_max_ms", "longest scan since start", Access.R, "ms", -math.inf, math.inf, DataType.FLOAT32),
-    (26, "lab.overruns", "scans that started later than one period after their deadline", Access.R, "", 0, 2**32 - 1, DataType.UINT32),
+    (
+        16,
+        "loop2.tf",
+        "flow loop derivative filter coefficient Tf",
+        Access.RW,
+        "",
+        0,
+        1,
+        DataType.FLOAT32,
+    ),
+    (
+        17,
+        "loop2.dt_s",
+        "flow loop sample time (whole scans)",
+        Access.RW,
+        "s",
+        0.01,
+        60,
+        DataType.FLOAT32,
+    ),
+    (
+        18,
+        "lab.watchdog_s",
+        "heartbeat timeout in plant seconds; 0 = watchdog off",
+        Access.RW,
+        "s",
+        0,
+        86400,
+        DataType.FLOAT32,
+    ),
+    (
+        19,
+        "lab.heartbeat",
+        "any write restarts the watchdog; clients write a counter",
+        Access.RW,
+        "",
+        -math.inf,
+        math.inf,
+        DataType.FLOAT32,
+    ),
+    (
+        20,
+        "lab.fallback_count",
+        "times the level loop fell back to its safe gains",
+        Access.R,
+        "",
+        0,
+        2**32 - 1,
+        DataType.UINT32,
+    ),
+    (
+        21,
+        "lab.episode",
+        "episode id written by the HMI, recorded with the data",
+        Access.RW,
+        "",
+        0,
+        2**32 - 1,
+        DataType.UINT32,
+    ),
+    (
+        22,
+        "lab.scan_ms",
+        "scan period in plant time",
+        Access.R,
+        "ms",
+        -math.inf,
+        math.inf,
+        DataType.FLOAT32,
+    ),
+    (
+        23,
+        "lab.speed",
+        "plant seconds per wall second; 0 = as fast as possible",
+        Access.R,
+        "",
+        -math.inf,
+        math.inf,
+        DataType.FLOAT32,
+    ),
+    (
+        24,
+        "lab.scan_last_ms",
+        "wall time the last scan took",
+        Access.R,
+        "ms",
+        -math.inf,
+        math.inf,
+        DataType.FLOAT32,
+    ),
+    (
+        25,
+        "lab.scan_max_ms",
+        "longest scan since start",
+        Access.R,
+        "ms",
+        -math.inf,
+        math.inf,
+        DataType.FLOAT32,
+    ),
+    (
+        26,
+        "lab.overruns",
+        "scans that started later than one period after their deadline",
+        Access.R,
+        "",
+        0,
+        2**32 - 1,
+        DataType.UINT32,
+    ),
 ]
 
 
 def _builtin_tags() -> list[Tag]:
-    tags = _loop_tags(1, pv_unit="cm", pv_hi=100, out_unit="flow setpoint, % of flow span",
-                      what="measured level")
-    tags += _loop_tags(2, pv_unit="L/min", pv_hi=1000, out_unit="pump speed",
-                       what="inflow to the top tank")
+    tags = _loop_tags(
+        1, pv_unit="cm", pv_hi=100, out_unit="flow setpoint, % of flow span", what="measured level"
+    )
+    tags += _loop_tags(
+        2, pv_unit="L/min", pv_hi=1000, out_unit="pump speed", what="inflow to the top tank"
+    )
     for n, name, desc, access, unit, lo, hi, dtype in _VARIABLES:
-        tags.append(Tag(name=name, address=variable_address(n), type=dtype, access=access,
-                        unit=unit, lo=lo, hi=hi, description=f"Variable {n}: {desc}"))
+        tags.append(
+            Tag(
+                name=name,
+                address=variable_address(n),
+                type=dtype,
+                access=access,
+                unit=unit,
+                lo=lo,
+                hi=hi,
+                description=f"Variable {n}: {desc}",
+            )
+        )
     field = [
         ("level_cm", "cm", "measured level (loop 1 PV)"),
         ("inflow_lpm", "L/min", "inflow"),
@@ -370,37 +647,100 @@ def _builtin_tags() -> list[Tag]:
         ("pump_pct", "%", "pump speed"),
     ]
     for i, (sig, unit, desc) in enumerate(field):
-        tags.append(Tag(name=f"ai.{sig}", address=AI_FC03_BASE + 2 * i, unit=unit,
-                        description=f"AI {i + 1} (FC03): {desc}"))
-        tags.append(Tag(name=f"ai_in.{sig}", address=AI_FC04_BASE + 2 * i, table=Table.INPUT,
-                        unit=unit, description=f"AI {i + 1} (FC04, input registers): {desc}"))
+        tags.append(
+            Tag(
+                name=f"ai.{sig}",
+                address=AI_FC03_BASE + 2 * i,
+                unit=unit,
+                description=f"AI {i + 1} (FC03): {desc}",
+            )
+        )
+        tags.append(
+            Tag(
+                name=f"ai_in.{sig}",
+                address=AI_FC04_BASE + 2 * i,
+                table=Table.INPUT,
+                unit=unit,
+                description=f"AI {i + 1} (FC04, input registers): {desc}",
+            )
+        )
     bit = DataType.BIT
     tags += [
-        Tag(name="plant.pump_run", address=0, table=Table.COIL, type=bit, access=Access.RW,
-            lo=0, hi=1, description="DO 1: pump enable; off stops the pump"),
-        Tag(name="lab.fallback", address=1, table=Table.COIL, type=bit, access=Access.RW,
-            lo=0, hi=1, description="DO 2: write on to switch the level loop to its safe gains "
-            "now (reads back off once applied)"),
-        Tag(name="plant.level_high", address=0, table=Table.DISCRETE, type=bit,
-            description="DI 1: level at or above 95 % of the tank height"),
-        Tag(name="plant.level_low", address=1, table=Table.DISCRETE, type=bit,
-            description="DI 2: level at or below 5 cm"),
-        Tag(name="lab.watchdog_tripped", address=2, table=Table.DISCRETE, type=bit,
-            description="DI 3: no heartbeat within lab.watchdog_s; safe gains in force"),
+        Tag(
+            name="plant.pump_run",
+            address=0,
+            table=Table.COIL,
+            type=bit,
+            access=Access.RW,
+            lo=0,
+            hi=1,
+            description="DO 1: pump enable; off stops the pump",
+        ),
+        Tag(
+            name="lab.fallback",
+            address=1,
+            table=Table.COIL,
+            type=bit,
+            access=Access.RW,
+            lo=0,
+            hi=1,
+            description="DO 2: write on to switch the level loop to its safe gains "
+            "now (reads back off once applied)",
+        ),
+        Tag(
+            name="plant.level_high",
+            address=0,
+            table=Table.DISCRETE,
+            type=bit,
+            description="DI 1: level at or above 95 % of the tank height",
+        ),
+        Tag(
+            name="plant.level_low",
+            address=1,
+            table=Table.DISCRETE,
+            type=bit,
+            description="DI 2: level at or below 5 cm",
+        ),
+        Tag(
+            name="lab.watchdog_tripped",
+            address=2,
+            table=Table.DISCRETE,
+            type=bit,
+            description="DI 3: no heartbeat within lab.watchdog_s; safe gains in force",
+        ),
     ]
     return tags
 
 
 def _builtin_areas() -> list[Area]:
     areas = [
-        Area(name=f"loop {n}", table=Table.HOLDING, start=loop_base(n), end=loop_base(n) + LOOP_SIZE - 1)
+        Area(
+            name=f"loop {n}",
+            table=Table.HOLDING,
+            start=loop_base(n),
+            end=loop_base(n) + LOOP_SIZE - 1,
+        )
         for n in (1, 2)
     ]
     areas += [
-        Area(name="analog inputs (FC03)", table=Table.HOLDING, start=AI_FC03_BASE, end=VARIABLE_BASE - 1),
-        Area(name="variables", table=Table.HOLDING, start=VARIABLE_BASE,
-             end=VARIABLE_BASE + 2 * VARIABLE_COUNT - 1),
-        Area(name="analog inputs (FC04)", table=Table.INPUT, start=AI_FC04_BASE, end=AI_FC04_BASE + 510),
+        Area(
+            name="analog inputs (FC03)",
+            table=Table.HOLDING,
+            start=AI_FC03_BASE,
+            end=VARIABLE_BASE - 1,
+        ),
+        Area(
+            name="variables",
+            table=Table.HOLDING,
+            start=VARIABLE_BASE,
+            end=VARIABLE_BASE + 2 * VARIABLE_COUNT - 1,
+        ),
+        Area(
+            name="analog inputs (FC04)",
+            table=Table.INPUT,
+            start=AI_FC04_BASE,
+            end=AI_FC04_BASE + 510,
+        ),
         Area(name="digital outputs", table=Table.COIL, start=0, end=15),
         Area(name="digital inputs", table=Table.DISCRETE, start=0, end=15),
     ]

@@ -86,7 +86,9 @@ def initial_state(settings: RigSettings, level_cm: float, params: PlantParams) -
             flow_sp_pct,
             level_sp,
         ),
-        flow=LoopState(pid.initial_state(flow_sp_pct, flow_sp_pct, flow_out), flow_out, x.inflow_lpm),
+        flow=LoopState(
+            pid.initial_state(flow_sp_pct, flow_sp_pct, flow_out), flow_out, x.inflow_lpm
+        ),
         scan=0,
     )
 

@@ -44,22 +44,36 @@ def _speed(text: str) -> float | str:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="plc-emulator", description="HC900 soft-PLC for the two-tank lab")
+    p = argparse.ArgumentParser(
+        prog="plc-emulator", description="HC900 soft-PLC for the two-tank lab"
+    )
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("serve", help="run the plant and both loops and serve Modbus/TCP")
-    s.add_argument("--config", type=Path, help="lab.toml; its [plc] section (env TANKLAB_PLC_* overrides it)")
+    s.add_argument(
+        "--config", type=Path, help="lab.toml; its [plc] section (env TANKLAB_PLC_* overrides it)"
+    )
     s.add_argument("--host", help="address to listen on (default 127.0.0.1)")
     s.add_argument("--port", type=int, help="TCP port (default 5020; 0 = any free port)")
     s.add_argument("--unit", type=int, help="Modbus unit id answered, besides 0 (default 1)")
     s.add_argument("--scan-ms", type=float, help="scan period in ms of plant time (default 100)")
-    s.add_argument("--speed", type=_speed, help="1 = real time, N = N times faster, max (default 1)")
+    s.add_argument(
+        "--speed", type=_speed, help="1 = real time, N = N times faster, max (default 1)"
+    )
     s.add_argument("--seed", type=int, help="seed for measurement noise (default: fresh, logged)")
-    s.add_argument("--float-format", choices=[f.value for f in FloatFormat], help="32-bit word order (default FP_B)")
+    s.add_argument(
+        "--float-format",
+        choices=[f.value for f in FloatFormat],
+        help="32-bit word order (default FP_B)",
+    )
     s.add_argument("--map", type=Path, dest="map_file", help="custom register map (TOML or JSON)")
     s.add_argument("--noise-cm", type=float, help="level measurement noise std, cm (default 0)")
-    s.add_argument("--watchdog-s", type=float, help="heartbeat timeout in plant s, 0 = off (default 0)")
+    s.add_argument(
+        "--watchdog-s", type=float, help="heartbeat timeout in plant s, 0 = off (default 0)"
+    )
     s.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
-    s.add_argument("--log-json", action="store_true", default=None, help="JSON logs even on a terminal")
+    s.add_argument(
+        "--log-json", action="store_true", default=None, help="JSON logs even on a terminal"
+    )
     r = sub.add_parser("registers", help="print the register map")
     fmt = r.add_mutually_exclusive_group()
     fmt.add_argument("--json", action="store_true", help="a JSON list of tags")
@@ -70,8 +84,18 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _config(args: argparse.Namespace) -> EmulatorConfig:
-    keys = ("host", "port", "unit", "scan_ms", "speed", "seed", "float_format", "map_file",
-            "noise_cm", "watchdog_s")
+    keys = (
+        "host",
+        "port",
+        "unit",
+        "scan_ms",
+        "speed",
+        "seed",
+        "float_format",
+        "map_file",
+        "noise_cm",
+        "watchdog_s",
+    )
     overrides: dict[str, Any] = {k: getattr(args, k, None) for k in keys}
     return labconfig.load(EmulatorConfig, section="plc", path=args.config, overrides=overrides)
 
@@ -105,8 +129,16 @@ def main(argv: list[str] | None = None) -> int:
     except SystemExit as exc:  # argparse has printed the message naming the flag
         return int(exc.code or 0)
     try:
-        cfg = _config(args) if args.command == "serve" else labconfig.load(
-            EmulatorConfig, section="plc", path=args.config, overrides={"map_file": args.map_file})
+        cfg = (
+            _config(args)
+            if args.command == "serve"
+            else labconfig.load(
+                EmulatorConfig,
+                section="plc",
+                path=args.config,
+                overrides={"map_file": args.map_file},
+            )
+        )
         regmap = load_map(cfg)
     except (labconfig.ConfigInvalid, MapError) as exc:
         print(f"plc-emulator: error: {exc}", file=sys.stderr)

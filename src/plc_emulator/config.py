@@ -60,10 +60,14 @@ class EmulatorConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     host: str = Field(default="127.0.0.1", description="address to listen on")
-    port: int = Field(default=5020, ge=0, le=65535, description="Modbus/TCP port (0 = any free port)")
+    port: int = Field(
+        default=5020, ge=0, le=65535, description="Modbus/TCP port (0 = any free port)"
+    )
     unit: int = Field(default=1, ge=1, le=247, description="Modbus unit id answered (and 0)")
     float_format: FloatFormat = Field(default=FloatFormat.FP_B, description="32-bit word order")
-    scan_ms: float = Field(default=100.0, gt=0, le=10_000, description="scan period, ms of plant time")
+    scan_ms: float = Field(
+        default=100.0, gt=0, le=10_000, description="scan period, ms of plant time"
+    )
     speed: float | Literal["max"] = Field(
         default=1.0, description="plant seconds per wall second, or 'max' for as fast as possible"
     )
@@ -86,7 +90,9 @@ class EmulatorConfig(BaseModel):
         for name, loop in (("level", self.level), ("flow", self.flow)):
             scans = loop.dt_s * 1000.0 / self.scan_ms
             if scans < 1 - 1e-9 or abs(scans - round(scans)) > 1e-6:
-                raise ValueError(f"{name}.dt_s must be a whole number of scans of {self.scan_ms:g} ms")
+                raise ValueError(
+                    f"{name}.dt_s must be a whole number of scans of {self.scan_ms:g} ms"
+                )
         return self
 
     @property

@@ -1,8 +1,8 @@
 """Errors of the soft-PLC.
 
-    EmulatorError (Exception)
-    ├── ConfigError (ValueError)   a bad configuration value; names the field
-    └── RequestRejected            a Modbus request the PLC refuses; carries the exception code
+EmulatorError (Exception)
+├── ConfigError (ValueError)   a bad configuration value; names the field
+└── RequestRejected            a Modbus request the PLC refuses; carries the exception code
 """
 
 from __future__ import annotations

@@ -74,7 +74,9 @@ class RegisterImage:
         self._area(table, address, count)
         return self._words[table][address : address + count]
 
-    def write(self, table: Table, address: int, words: list[int], *, single: bool = False) -> list[Write]:
+    def write(
+        self, table: Table, address: int, words: list[int], *, single: bool = False
+    ) -> list[Write]:
         """Validate and apply a write of ``words`` (bits as 0/1) at ``address``.
 
         ``single`` marks FC06, which the HC900 takes for 16-bit integers only.
@@ -87,11 +89,14 @@ class RegisterImage:
             hit = self.map.at(table, address + i)
             if hit is None:
                 raise RequestRejected(
-                    ExceptionCode.ILLEGAL_ADDRESS, f"nothing is mapped at {table} 0x{address + i:04X}"
+                    ExceptionCode.ILLEGAL_ADDRESS,
+                    f"nothing is mapped at {table} 0x{address + i:04X}",
                 )
             tag, offset = hit
             if not tag.writable:
-                raise RequestRejected(ExceptionCode.ILLEGAL_ADDRESS, f"{tag.name} is read only", tag=tag.name)
+                raise RequestRejected(
+                    ExceptionCode.ILLEGAL_ADDRESS, f"{tag.name} is read only", tag=tag.name
+                )
             if single and tag.type is not DataType.UINT16 and tag.type is not DataType.BIT:
                 raise RequestRejected(
                     ExceptionCode.ILLEGAL_ADDRESS,
@@ -104,13 +109,19 @@ class RegisterImage:
                     f"{tag.name} is a {tag.type}: a write must cover all {tag.words} registers",
                     tag=tag.name,
                 )
-            value = decode_value(words[i : i + tag.words], tag.type, self.format) if tag.type is not DataType.BIT else float(words[i])
+            value = (
+                decode_value(words[i : i + tag.words], tag.type, self.format)
+                if tag.type is not DataType.BIT
+                else float(words[i])
+            )
             try:
                 tag.check(value)
             except ValueOutOfRange as exc:
                 raise RequestRejected(ExceptionCode.ILLEGAL_VALUE, str(exc), tag=tag.name) from exc
             if self.policy is not None and (reason := self.policy(tag, value)) is not None:
-                raise RequestRejected(ExceptionCode.ILLEGAL_VALUE, f"{tag.name}: {reason}", tag=tag.name)
+                raise RequestRejected(
+                    ExceptionCode.ILLEGAL_VALUE, f"{tag.name}: {reason}", tag=tag.name
+                )
             staged.append((tag, value))
             i += tag.words
         applied = []

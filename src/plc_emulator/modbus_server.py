@@ -19,9 +19,10 @@ serving.
 
 from __future__ import annotations
 
+import asyncio
 import struct
 from collections.abc import Callable
-from typing import Any
+from typing import Any, ClassVar
 
 import structlog
 from pymodbus.constants import ExcCodes
@@ -42,7 +43,7 @@ from pymodbus.simulator import DataType as SimType
 from pymodbus.simulator import SimData, SimDevice
 
 from hc900 import RegisterMap, Table
-from plc_emulator.errors import ExceptionCode, RequestRejected
+from plc_emulator.errors import RequestRejected
 from plc_emulator.image import RegisterImage
 
 log = structlog.get_logger("plc_emulator")
@@ -50,8 +51,15 @@ log = structlog.get_logger("plc_emulator")
 HC900_MAX_REGISTERS = 127  # Table 4-3: FC03, FC04 and FC16
 HC900_MAX_BITS = 2040  # FC01/FC02
 SUPPORTED = frozenset({1, 2, 3, 4, 5, 6, 8, 16, 17})
-_FC_TABLE = {1: Table.COIL, 2: Table.DISCRETE, 3: Table.HOLDING, 4: Table.INPUT,
-             5: Table.COIL, 6: Table.HOLDING, 16: Table.HOLDING}
+_FC_TABLE = {
+    1: Table.COIL,
+    2: Table.DISCRETE,
+    3: Table.HOLDING,
+    4: Table.INPUT,
+    5: Table.COIL,
+    6: Table.HOLDING,
+    16: Table.HOLDING,
+}
 
 
 def _exc(fc: int, code: int) -> ExceptionResponse:
@@ -72,7 +80,9 @@ class _ReadRegisters(ModbusPDU):
     async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
         if not 1 <= self.count <= HC900_MAX_REGISTERS:
             return _exc(self.function_code, ExcCodes.ILLEGAL_VALUE)
-        values = await context.async_getValues(device_id, self.function_code, self.address, self.count)
+        values = await context.async_getValues(
+            device_id, self.function_code, self.address, self.count
+        )
         if isinstance(values, ExcCodes):
             return _exc(self.function_code, values)
         return self.response(registers=values, dev_id=device_id, transaction_id=self.transaction_id)
@@ -94,7 +104,9 @@ class _ReadBits(ModbusPDU):
     async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
         if not 1 <= self.count <= HC900_MAX_BITS:
             return _exc(self.function_code, ExcCodes.ILLEGAL_VALUE)
-        values = await context.async_getValues(device_id, self.function_code, self.address, self.count)
+        values = await context.async_getValues(
+            device_id, self.function_code, self.address, self.count
+        )
         if isinstance(values, ExcCodes):
             return _exc(self.function_code, values)
         return self.response(bits=values, dev_id=device_id, transaction_id=self.transaction_id)
@@ -108,7 +120,8 @@ class _ReadDiscreteInputs(_ReadBits):
 class _WriteCoil(ModbusPDU):
     function_code = 5
     rtu_frame_size = 8
-    _VALUES = {0xFF00: True, 0x0000: False, 0xFFFF: False}  # FFFF: release a forced output
+    # FF00 on, 0000 off, FFFF releases a forced output (here: back to off)
+    _VALUES: ClassVar[dict[int, bool]] = {0xFF00: True, 0x0000: False, 0xFFFF: False}
 
     def decode(self, data: bytes) -> None:
         self.address, self.raw = struct.unpack(">HH", data[:4])
@@ -119,8 +132,9 @@ class _WriteCoil(ModbusPDU):
         bit = self._VALUES[self.raw]
         if rc := await context.async_setValues(device_id, self.function_code, self.address, [bit]):
             return _exc(self.function_code, rc)
-        return WriteSingleCoilResponse(address=self.address, bits=[bit], dev_id=device_id,
-                                       transaction_id=self.transaction_id)
+        return WriteSingleCoilResponse(
+            address=self.address, bits=[bit], dev_id=device_id, transaction_id=self.transaction_id
+        )
 
 
 class _WriteRegister(ModbusPDU):
@@ -132,10 +146,16 @@ class _WriteRegister(ModbusPDU):
         self.registers = [value]
 
     async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
-        if rc := await context.async_setValues(device_id, self.function_code, self.address, list(self.registers)):
+        if rc := await context.async_setValues(
+            device_id, self.function_code, self.address, list(self.registers)
+        ):
             return _exc(self.function_code, rc)
-        return WriteSingleRegisterResponse(address=self.address, registers=list(self.registers),
-                                           dev_id=device_id, transaction_id=self.transaction_id)
+        return WriteSingleRegisterResponse(
+            address=self.address,
+            registers=list(self.registers),
+            dev_id=device_id,
+            transaction_id=self.transaction_id,
+        )
 
 
 class _WriteRegisters(ModbusPDU):
@@ -146,15 +166,23 @@ class _WriteRegisters(ModbusPDU):
         self.address, self.count, self.byte_count = struct.unpack(">HHB", data[:5])
         payload = data[5:]
         self.payload_ok = len(payload) == self.byte_count == 2 * self.count
-        self.registers = [int.from_bytes(payload[i : i + 2], "big") for i in range(0, len(payload) - 1, 2)]
+        self.registers = [
+            int.from_bytes(payload[i : i + 2], "big") for i in range(0, len(payload) - 1, 2)
+        ]
 
     async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
         if not 1 <= self.count <= HC900_MAX_REGISTERS or not self.payload_ok:
             return _exc(self.function_code, ExcCodes.ILLEGAL_VALUE)
-        if rc := await context.async_setValues(device_id, self.function_code, self.address, list(self.registers)):
+        if rc := await context.async_setValues(
+            device_id, self.function_code, self.address, list(self.registers)
+        ):
             return _exc(self.function_code, rc)
-        return WriteMultipleRegistersResponse(address=self.address, count=self.count, dev_id=device_id,
-                                              transaction_id=self.transaction_id)
+        return WriteMultipleRegistersResponse(
+            address=self.address,
+            count=self.count,
+            dev_id=device_id,
+            transaction_id=self.transaction_id,
+        )
 
 
 class _Diagnostics(ModbusPDU):
@@ -191,11 +219,14 @@ class _Raw(ModbusPDU):
 def hc900_id_payload(regmap: RegisterMap, *, description: str = "HC900 C50 2.000") -> bytes:
     """FC17 response data as an HC900 sends it: ID 95h (C50), run FFh, 16 ASCII characters,
     model 00, class 00 (fixed-address mappable), then 5-byte records of what is mapped."""
+
     def count(prefix: str, table: Table) -> int:
         return sum(1 for t in regmap if t.name.startswith(prefix) and t.table is table)
 
     var_area = next((a for a in regmap.areas if a.name == "variables"), None)
-    n_vars = sum(1 for t in regmap if var_area is not None and var_area.contains(t.table, t.address, t.words))
+    n_vars = sum(
+        1 for t in regmap if var_area is not None and var_area.contains(t.table, t.address, t.words)
+    )
     records = [
         (0x04, 0x0040, 2),  # control loops
         (0x06, 0x18C0, n_vars),  # variables
@@ -232,8 +263,11 @@ def _illegal_function_class(fc: int) -> type[ModbusPDU]:
     async def datastore_update(self: ModbusPDU, context: Any, device_id: int) -> ModbusPDU:
         return _exc(fc, ExcCodes.ILLEGAL_FUNCTION)
 
-    return type(f"_Unsupported{fc:02X}", (ModbusPDU,),
-                {"function_code": fc, "decode": decode, "datastore_update": datastore_update})
+    return type(
+        f"_Unsupported{fc:02X}",
+        (ModbusPDU,),
+        {"function_code": fc, "decode": decode, "datastore_update": datastore_update},
+    )
 
 
 class _WrongUnit(ModbusPDU):
@@ -248,15 +282,23 @@ class _WrongUnit(ModbusPDU):
 
 
 # ----- the data path -----------------------------------------------------------------------
-def _blocks(regmap: RegisterMap) -> tuple[list[SimData], list[SimData], list[SimData], list[SimData]]:
+def _blocks(
+    regmap: RegisterMap,
+) -> tuple[list[SimData], list[SimData], list[SimData], list[SimData]]:
     def regs(table: Table) -> list[SimData]:
-        return [SimData(a.start, count=a.end - a.start + 1, datatype=SimType.REGISTERS)
-                for a in sorted(regmap.areas, key=lambda a: a.start) if a.table is table]
+        return [
+            SimData(a.start, count=a.end - a.start + 1, datatype=SimType.REGISTERS)
+            for a in sorted(regmap.areas, key=lambda a: a.start)
+            if a.table is table
+        ]
 
     def bits(table: Table) -> list[SimData]:
         # Bit areas are whole registers of 16 bits in pymodbus's block mode.
-        return [SimData(a.start // 16, count=(a.end // 16) - (a.start // 16) + 1, datatype=SimType.BITS)
-                for a in sorted(regmap.areas, key=lambda a: a.start) if a.table is table]
+        return [
+            SimData(a.start // 16, count=(a.end // 16) - (a.start // 16) + 1, datatype=SimType.BITS)
+            for a in sorted(regmap.areas, key=lambda a: a.start)
+            if a.table is table
+        ]
 
     return bits(Table.COIL), bits(Table.DISCRETE), regs(Table.HOLDING), regs(Table.INPUT)
 
@@ -264,8 +306,14 @@ def _blocks(regmap: RegisterMap) -> tuple[list[SimData], list[SimData], list[Sim
 def make_action(image: RegisterImage) -> Callable[..., Any]:
     """The SimDevice hook: serve reads from the image, hand writes to it."""
 
-    async def action(fc: int, start: int, address: int, count: int,
-                     registers: list[int], values: list[int] | list[bool] | None) -> ExcCodes | None:
+    async def action(
+        fc: int,
+        start: int,
+        address: int,
+        count: int,
+        registers: list[int],
+        values: list[int] | list[bool] | None,
+    ) -> ExcCodes | None:
         table = _FC_TABLE[fc]
         try:
             if table in (Table.COIL, Table.DISCRETE):
@@ -287,9 +335,15 @@ def make_action(image: RegisterImage) -> Callable[..., Any]:
             registers[address - start : address - start + count] = image.read(table, address, count)
             return None
         except RequestRejected as exc:
-            log.warning("write_rejected" if values is not None else "read_rejected",
-                        function_code=fc, address=f"0x{address:04X}", count=count,
-                        exception_code=int(exc.code), reason=exc.reason, tag=exc.tag)
+            log.warning(
+                "write_rejected" if values is not None else "read_rejected",
+                function_code=fc,
+                address=f"0x{address:04X}",
+                count=count,
+                exception_code=int(exc.code),
+                reason=exc.reason,
+                tag=exc.tag,
+            )
             return ExcCodes(int(exc.code))
 
     return action
@@ -314,12 +368,23 @@ class ModbusFrontEnd:
         """Listen; return the bound port (useful with port 0)."""
         device = SimDevice(id=0, simdata=_blocks(self.image.map), action=make_action(self.image))
         custom: list[type[ModbusPDU]] = [
-            _ReadRegisters, _ReadInputRegisters, _ReadBits, _ReadDiscreteInputs, _WriteCoil,
-            _WriteRegister, _WriteRegisters, _Diagnostics, _report_id_class(hc900_id_payload(self.image.map)),
+            _ReadRegisters,
+            _ReadInputRegisters,
+            _ReadBits,
+            _ReadDiscreteInputs,
+            _WriteCoil,
+            _WriteRegister,
+            _WriteRegisters,
+            _Diagnostics,
+            _report_id_class(hc900_id_payload(self.image.map)),
         ]
         custom += [_illegal_function_class(fc) for fc in range(1, 128) if fc not in SUPPORTED]
-        server = ModbusTcpServer(device, address=(self.host, self.requested_port), custom_pdu=custom,
-                                 trace_pdu=self._trace_pdu)
+        server = ModbusTcpServer(
+            device,
+            address=(self.host, self.requested_port),
+            custom_pdu=custom,
+            trace_pdu=self._trace_pdu,
+        )
         await server.serve_forever(background=True)
         self._server = server
         return self.port
@@ -328,10 +393,11 @@ class ModbusFrontEnd:
     def port(self) -> int:
         if self._server is None or self._server.transport is None:
             raise RuntimeError("server not started")
-        sockets = self._server.transport.sockets  # asyncio.Server
-        return int(sockets[0].getsockname()[1])
+        listener = self._server.transport  # pymodbus keeps the asyncio.Server it listens with
+        assert isinstance(listener, asyncio.Server)
+        return int(listener.sockets[0].getsockname()[1])
 
     async def stop(self) -> None:
         if self._server is not None:
-            await self._server.shutdown()
+            await self._server.shutdown()  # type: ignore[no-untyped-call]
             self._server = None

@@ -54,7 +54,9 @@ def initial_state(y: float, y_sp: float, u: float) -> PidState:
     return PidState(y=y, e=y_sp - y, dyf=0.0, u=u, u_hat=u)
 
 
-def features(state: PidState, y: float, y_sp: float, dt: float, tf: float) -> tuple[Features, float]:
+def features(
+    state: PidState, y: float, y_sp: float, dt: float, tf: float
+) -> tuple[Features, float]:
     """The observation for this sample and the new filtered slope ``dyf_t``."""
     e = y_sp - y
     dyf = tf * state.dyf + (1.0 - tf) * (y - state.y) / dt
@@ -68,7 +70,11 @@ def step(
     """One sample of the law: the new state and the saturated output ``u_t``."""
     f, dyf = features(state, y, y_sp, dt, gains.tf)
     u_hat = (
-        gains.kp * f.de + gains.ki * f.dt_e + gains.kd * f.neg_d2yf + gains.ktau * f.dt_eu + f.u_prev
+        gains.kp * f.de
+        + gains.ki * f.dt_e
+        + gains.kd * f.neg_d2yf
+        + gains.ktau * f.dt_eu
+        + f.u_prev
     )
     u = u_lo if u_hat < u_lo else u_hi if u_hat > u_hi else u_hat
     return PidState(y, y_sp - y, dyf, u, u_hat), u

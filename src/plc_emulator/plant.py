@@ -35,7 +35,9 @@ class PlantParams(BaseModel):
     r_tank_cm: float = Field(default=11.85, gt=0, description="top tank radius, cm")
     height_cm: float = Field(default=100.0, gt=0, description="top tank height, cm")
     r_pipe_cm: float = Field(default=0.52, gt=0, description="outlet pipe radius, cm")
-    discharge_coeff: float = Field(default=0.6, gt=0, le=1, description="outlet discharge coefficient f_c")
+    discharge_coeff: float = Field(
+        default=0.6, gt=0, le=1, description="outlet discharge coefficient f_c"
+    )
     f_max_lpm: float = Field(default=60.0, gt=0, description="pump flow at 100 % speed, L/min")
     tau_p_s: float = Field(default=1.0, ge=0, description="pump time constant, s")
     tau_in_s: float = Field(default=1.5, ge=0, description="inflow time constant, s")
@@ -100,7 +102,9 @@ class PlantInputs(NamedTuple):
     valve_pct: float = 100.0
 
 
-def derivatives(x: PlantState | tuple[float, ...], u: PlantInputs, c: _Coeffs) -> tuple[float, float, float, float, float]:
+def derivatives(
+    x: PlantState | tuple[float, ...], u: PlantInputs, c: _Coeffs
+) -> tuple[float, float, float, float, float]:
     """dx/dt of the five equations (per second)."""
     p, f_in, f_out, level, meas = x
     bern = u.valve_pct * 0.01 * c.out_lpm_per_sqrt_cm * math.sqrt(level if level > 0.0 else 0.0)

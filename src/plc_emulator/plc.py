@@ -38,9 +38,16 @@ class SoftPlc:
         except BaseException:
             await self.front.stop()
             raise
-        log.info("plc_started", host=self.cfg.host, port=self.port, unit=self.cfg.unit,
-                 float_format=str(self.cfg.float_format), scan_ms=self.cfg.scan_ms, speed=self.cfg.speed,
-                 seed=self.engine.seed)
+        log.info(
+            "plc_started",
+            host=self.cfg.host,
+            port=self.port,
+            unit=self.cfg.unit,
+            float_format=str(self.cfg.float_format),
+            scan_ms=self.cfg.scan_ms,
+            speed=self.cfg.speed,
+            seed=self.engine.seed,
+        )
 
     def stop(self) -> None:
         """Ask the PLC to stop (safe from a signal handler)."""
@@ -58,13 +65,18 @@ class SoftPlc:
                 await self._task
             self._task = None
         await self.front.stop()
-        log.info("plc_stopped", scans=self.engine.state.scan, plant_time_s=self.engine.plant_time,
-                 overruns=self.engine.overruns)
+        log.info(
+            "plc_stopped",
+            scans=self.engine.state.scan,
+            plant_time_s=self.engine.plant_time,
+            overruns=self.engine.overruns,
+        )
 
     async def __aenter__(self) -> SoftPlc:
         await self.start()
         return self
 
-    async def __aexit__(self, et: type[BaseException] | None, e: BaseException | None,
-                        tb: TracebackType | None) -> None:
+    async def __aexit__(
+        self, et: type[BaseException] | None, e: BaseException | None, tb: TracebackType | None
+    ) -> None:
         await self.close()

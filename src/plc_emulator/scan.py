@@ -22,13 +22,14 @@ import structlog
 from hc900 import HC900Tuning, PidGains, RegisterMap, Tag, builtin_map, from_hc900, to_hc900
 from plc_emulator import cascade
 from plc_emulator.cascade import LoopSettings, RigSettings, RigState
-from plc_emulator.config import EmulatorConfig, LoopConfig
+from plc_emulator.config import EmulatorConfig
 from plc_emulator.image import RegisterImage, Write
 from plc_emulator.pid import LoopGains
 
 log = structlog.get_logger("plc_emulator")
 
 _BATCH_WALL_S = 0.002  # at max speed: wall time per batch of scans before serving clients
+_YIELDS_PER_BATCH = 6
 LEVEL_SPAN_CM = (0.0, 100.0)  # level transmitter range: 1 cm = 1 % of span
 
 
@@ -51,7 +52,9 @@ class ScanEngine:
         self._local_sp = {"loop1": cfg.level.sp, "loop2": cfg.flow.sp}
         self._init_image()
         self._settings = self._read_settings()
-        self.state: RigState = cascade.initial_state(self._settings, cfg.initial_level_cm, cfg.plant)
+        self.state: RigState = cascade.initial_state(
+            self._settings, cfg.initial_level_cm, cfg.plant
+        )
         self._last_heartbeat_t = 0.0
         self._tripped = False
         self.fallbacks = 0
@@ -69,22 +72,41 @@ class ScanEngine:
             hc = to_hc900(PidGains(kp=loop.kp, ki=loop.ki, kd=loop.kd))
             img.set_many(
                 [
-                    (f"{n}.gain", hc.gain), (f"{n}.reset", hc.reset), (f"{n}.rate", hc.rate),
-                    (f"{n}.ktau", loop.ktau), (f"{n}.tf", loop.tf), (f"{n}.dt_s", loop.dt_s),
-                    (f"{n}.cycle_s", loop.dt_s), (f"{n}.direction", 1.0),
-                    (f"{n}.out_lo", loop.out_lo), (f"{n}.out_hi", loop.out_hi),
-                    (f"{n}.auto", 1.0 if loop.auto else 0.0), (f"{n}.wsp", loop.sp),
+                    (f"{n}.gain", hc.gain),
+                    (f"{n}.reset", hc.reset),
+                    (f"{n}.rate", hc.rate),
+                    (f"{n}.ktau", loop.ktau),
+                    (f"{n}.tf", loop.tf),
+                    (f"{n}.dt_s", loop.dt_s),
+                    (f"{n}.cycle_s", loop.dt_s),
+                    (f"{n}.direction", 1.0),
+                    (f"{n}.out_lo", loop.out_lo),
+                    (f"{n}.out_hi", loop.out_hi),
+                    (f"{n}.auto", 1.0 if loop.auto else 0.0),
+                    (f"{n}.wsp", loop.sp),
                 ]
             )
-        img.set_many([("loop1.sp_lo", 0.0), ("loop1.sp_hi", LEVEL_SPAN_CM[1]), ("loop1.remote", 0.0),
-                      ("loop2.sp_lo", 0.0), ("loop2.sp_hi", cfg.flow_span_lpm), ("loop2.remote", 1.0)])
+        img.set_many(
+            [
+                ("loop1.sp_lo", 0.0),
+                ("loop1.sp_hi", LEVEL_SPAN_CM[1]),
+                ("loop1.remote", 0.0),
+                ("loop2.sp_lo", 0.0),
+                ("loop2.sp_hi", cfg.flow_span_lpm),
+                ("loop2.remote", 1.0),
+            ]
+        )
         safe = to_hc900(PidGains(kp=cfg.safe.kp, ki=cfg.safe.ki, kd=cfg.safe.kd))
         img.set_many(
             [
-                ("loop1.safe_gain", safe.gain), ("loop1.safe_reset", safe.reset),
-                ("loop1.safe_rate", safe.rate), ("plant.outflow_valve_pct", cfg.valve_pct),
-                ("plant.noise_cm", cfg.noise_cm), ("lab.watchdog_s", cfg.watchdog_s),
-                ("lab.scan_ms", cfg.scan_ms), ("lab.speed", 0.0 if cfg.max_speed else float(cfg.speed)),
+                ("loop1.safe_gain", safe.gain),
+                ("loop1.safe_reset", safe.reset),
+                ("loop1.safe_rate", safe.rate),
+                ("plant.outflow_valve_pct", cfg.valve_pct),
+                ("plant.noise_cm", cfg.noise_cm),
+                ("lab.watchdog_s", cfg.watchdog_s),
+                ("lab.scan_ms", cfg.scan_ms),
+                ("lab.speed", 0.0 if cfg.max_speed else float(cfg.speed)),
                 ("plant.pump_run", 1.0),
             ]
         )
@@ -114,7 +136,9 @@ class ScanEngine:
     def _read_settings(self) -> RigSettings:
         v = self.image.values
         level = self._loop_settings("loop1", self._scans(v["loop1.dt_s"]), LEVEL_SPAN_CM)
-        flow = self._loop_settings("loop2", self._scans(v["loop2.dt_s"]), (0.0, self.cfg.flow_span_lpm))
+        flow = self._loop_settings(
+            "loop2", self._scans(v["loop2.dt_s"]), (0.0, self.cfg.flow_span_lpm)
+        )
         if level.remote:
             level = level._replace(sp=v["loop1.rsp"])
         return RigSettings(level, flow, v["plant.outflow_valve_pct"], v["plant.pump_run"] >= 0.5)
@@ -161,12 +185,21 @@ class ScanEngine:
         """Put the level loop on its safe gains."""
         v = self.image.values
         self.image.set_many(
-            [("loop1.gain", v["loop1.safe_gain"]), ("loop1.reset", v["loop1.safe_reset"]),
-             ("loop1.rate", v["loop1.safe_rate"])]
+            [
+                ("loop1.gain", v["loop1.safe_gain"]),
+                ("loop1.reset", v["loop1.safe_reset"]),
+                ("loop1.rate", v["loop1.safe_rate"]),
+            ]
         )
         self.fallbacks += 1
-        log.warning("safe_gains_applied", reason=reason, plant_time_s=self.plant_time,
-                    gain=v["loop1.safe_gain"], reset=v["loop1.safe_reset"], rate=v["loop1.safe_rate"])
+        log.warning(
+            "safe_gains_applied",
+            reason=reason,
+            plant_time_s=self.plant_time,
+            gain=v["loop1.safe_gain"],
+            reset=v["loop1.safe_reset"],
+            rate=v["loop1.safe_rate"],
+        )
 
     # ----- the scan ----------------------------------------------------------------------
     @property
@@ -207,20 +240,33 @@ class ScanEngine:
         wsp1, wsp2 = s.level.wsp, s.flow.wsp
         rsp2 = cascade.flow_sp_from_level_out(s.level.out, self._settings.flow)
         items: list[tuple[str, float]] = [
-            ("loop1.pv", pv_level), ("loop1.wsp", wsp1), ("loop1.dev", wsp1 - pv_level),
+            ("loop1.pv", pv_level),
+            ("loop1.wsp", wsp1),
+            ("loop1.dev", wsp1 - pv_level),
             ("loop1.status", (1 if auto1 else 0) | (4 if self._settings.level.remote else 0)),
-            ("loop2.pv", x.inflow_lpm), ("loop2.rsp", rsp2), ("loop2.wsp", wsp2),
+            ("loop2.pv", x.inflow_lpm),
+            ("loop2.rsp", rsp2),
+            ("loop2.wsp", wsp2),
             ("loop2.dev", wsp2 - x.inflow_lpm),
             ("loop2.status", (1 if auto2 else 0) | (4 if self._settings.flow.remote else 0)),
-            ("plant.time_s", self.plant_time), ("plant.scan_count", s.scan),
-            ("plant.level_cm", x.level_cm), ("plant.inflow_lpm", x.inflow_lpm),
-            ("plant.outflow_lpm", x.outflow_lpm), ("plant.pump_pct", x.pump_pct),
-            ("ai.level_cm", pv_level), ("ai.inflow_lpm", x.inflow_lpm),
-            ("ai.outflow_lpm", x.outflow_lpm), ("ai.pump_pct", x.pump_pct),
-            ("ai_in.level_cm", pv_level), ("ai_in.inflow_lpm", x.inflow_lpm),
-            ("ai_in.outflow_lpm", x.outflow_lpm), ("ai_in.pump_pct", x.pump_pct),
-            ("lab.scan_last_ms", self.scan_last_ms), ("lab.scan_max_ms", self.scan_max_ms),
-            ("lab.overruns", self.overruns), ("lab.fallback_count", self.fallbacks),
+            ("plant.time_s", self.plant_time),
+            ("plant.scan_count", s.scan),
+            ("plant.level_cm", x.level_cm),
+            ("plant.inflow_lpm", x.inflow_lpm),
+            ("plant.outflow_lpm", x.outflow_lpm),
+            ("plant.pump_pct", x.pump_pct),
+            ("ai.level_cm", pv_level),
+            ("ai.inflow_lpm", x.inflow_lpm),
+            ("ai.outflow_lpm", x.outflow_lpm),
+            ("ai.pump_pct", x.pump_pct),
+            ("ai_in.level_cm", pv_level),
+            ("ai_in.inflow_lpm", x.inflow_lpm),
+            ("ai_in.outflow_lpm", x.outflow_lpm),
+            ("ai_in.pump_pct", x.pump_pct),
+            ("lab.scan_last_ms", self.scan_last_ms),
+            ("lab.scan_max_ms", self.scan_max_ms),
+            ("lab.overruns", self.overruns),
+            ("lab.fallback_count", self.fallbacks),
             ("plant.level_high", float(x.level_cm >= 0.95 * self.cfg.plant.height_cm)),
             ("plant.level_low", float(x.level_cm <= 5.0)),
             ("lab.watchdog_tripped", float(self._tripped)),
@@ -252,7 +298,10 @@ class ScanEngine:
                     self._timed_scan()
                     done += 1
                 self.publish()
-                await asyncio.sleep(0)
+                # A request takes several loop iterations through pymodbus (data, handler,
+                # task, datastore, reply): give it those before the next batch.
+                for _ in range(_YIELDS_PER_BATCH):
+                    await asyncio.sleep(0)
             return
         assert not isinstance(self.cfg.speed, str)
         period = self.dt / self.cfg.speed
@@ -272,7 +321,9 @@ class ScanEngine:
             if now - deadline > period:
                 self.overruns += 1
                 if self.overruns & (self.overruns - 1) == 0:  # 1, 2, 4, 8, ...: no log floods
-                    log.warning("scan_overrun", late_ms=(now - deadline) * 1000.0, overruns=self.overruns)
+                    log.warning(
+                        "scan_overrun", late_ms=(now - deadline) * 1000.0, overruns=self.overruns
+                    )
                 start, k = now, 0
             if self.start_log is not None:
                 self.start_log.append(now)

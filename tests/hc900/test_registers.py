@@ -10,14 +10,46 @@ from hc900 import Access, DataType, MapError, Table, TagNotFound, ValueOutOfRang
 from hc900.registers import loop_base, variable_address
 
 REQUIRED = [
-    "loop1.pv", "loop1.wsp", "loop1.out", "loop1.gain", "loop1.reset", "loop1.rate",
-    "loop1.out_lo", "loop1.out_hi", "loop1.auto", "loop1.status", "loop1.rsp",
-    "loop2.pv", "loop2.wsp", "loop2.out", "loop2.gain", "loop2.reset", "loop2.rate",
-    "loop2.out_lo", "loop2.out_hi", "loop2.auto", "loop2.status", "loop2.rsp",
-    "plant.time_s", "plant.scan_count", "plant.level_cm", "plant.inflow_lpm",
-    "plant.outflow_lpm", "plant.pump_pct", "plant.outflow_valve_pct", "loop1.ktau", "loop1.tf",
-    "loop1.dt_s", "loop1.safe_gain", "loop1.safe_reset", "loop1.safe_rate", "lab.watchdog_s",
-    "lab.heartbeat", "lab.scan_last_ms", "lab.scan_max_ms", "lab.overruns",
+    "loop1.pv",
+    "loop1.wsp",
+    "loop1.out",
+    "loop1.gain",
+    "loop1.reset",
+    "loop1.rate",
+    "loop1.out_lo",
+    "loop1.out_hi",
+    "loop1.auto",
+    "loop1.status",
+    "loop1.rsp",
+    "loop2.pv",
+    "loop2.wsp",
+    "loop2.out",
+    "loop2.gain",
+    "loop2.reset",
+    "loop2.rate",
+    "loop2.out_lo",
+    "loop2.out_hi",
+    "loop2.auto",
+    "loop2.status",
+    "loop2.rsp",
+    "plant.time_s",
+    "plant.scan_count",
+    "plant.level_cm",
+    "plant.inflow_lpm",
+    "plant.outflow_lpm",
+    "plant.pump_pct",
+    "plant.outflow_valve_pct",
+    "loop1.ktau",
+    "loop1.tf",
+    "loop1.dt_s",
+    "loop1.safe_gain",
+    "loop1.safe_reset",
+    "loop1.safe_rate",
+    "lab.watchdog_s",
+    "lab.heartbeat",
+    "lab.scan_last_ms",
+    "lab.scan_max_ms",
+    "lab.overruns",
 ]
 
 
@@ -28,8 +60,19 @@ def test_required_tags_exist(name: str) -> None:
 
 @pytest.mark.parametrize(
     ("suffix", "offset"),
-    [("pv", 0x00), ("rsp", 0x02), ("wsp", 0x04), ("out", 0x06), ("gain", 0x0C), ("reset", 0x10),
-     ("rate", 0x12), ("out_lo", 0x3A), ("out_hi", 0x3C), ("auto", 0xBA), ("status", 0xBE)],
+    [
+        ("pv", 0x00),
+        ("rsp", 0x02),
+        ("wsp", 0x04),
+        ("out", 0x06),
+        ("gain", 0x0C),
+        ("reset", 0x10),
+        ("rate", 0x12),
+        ("out_lo", 0x3A),
+        ("out_hi", 0x3C),
+        ("auto", 0xBA),
+        ("status", 0xBE),
+    ],
 )
 @pytest.mark.parametrize("loop", [1, 2])
 def test_loop_offsets_follow_the_fixed_map(loop: int, suffix: str, offset: int) -> None:
@@ -66,12 +109,12 @@ def test_range_check_rejects_nan_inf_and_out_of_range() -> None:
     gain = builtin_map()["loop1.gain"]
     assert gain.check(4.0) == 4.0
     for bad in (math.nan, math.inf, -1.0, 0.05, 1001.0):
-        with pytest.raises(ValueOutOfRange, match="loop1.gain"):
+        with pytest.raises(ValueOutOfRange, match=r"loop1\.gain"):
             gain.check(bad)
 
 
 def test_unknown_tag_suggests_close_names() -> None:
-    with pytest.raises(TagNotFound, match="did you mean loop1.gain"):
+    with pytest.raises(TagNotFound, match=r"did you mean loop1\.gain"):
         builtin_map()["loop1.gian"]
 
 
@@ -86,8 +129,14 @@ def test_lookup_by_address_covers_both_words_of_a_float() -> None:
 def test_json_schema() -> None:
     row = next(r for r in builtin_map().as_json() if r["name"] == "loop1.gain")
     assert row == {
-        "name": "loop1.gain", "address": 0x4C, "table": "holding", "type": "float32",
-        "access": "RW", "unit": "", "range": [0.1, 1000.0], "description": row["description"],
+        "name": "loop1.gain",
+        "address": 0x4C,
+        "table": "holding",
+        "type": "float32",
+        "access": "RW",
+        "unit": "",
+        "range": [0.1, 1000.0],
+        "description": row["description"],
     }
     json.dumps(builtin_map().as_json())  # serialisable: no inf
 
@@ -119,8 +168,10 @@ description = "moved"
 
 def test_custom_json_replace(tmp_path: Path) -> None:
     f = tmp_path / "only.json"
-    f.write_text(json.dumps({"replace": True, "tag": [
-        {"name": "loop1.pv", "address": 64, "unit": "cm"}]}), encoding="utf-8")
+    f.write_text(
+        json.dumps({"replace": True, "tag": [{"name": "loop1.pv", "address": 64, "unit": "cm"}]}),
+        encoding="utf-8",
+    )
     m = builtin_map().with_file(f)
     assert [t.name for t in m] == ["loop1.pv"]
 

@@ -9,5 +9,7 @@ from plc_emulator.image import RegisterImage
 
 def write_tag(image: RegisterImage, name: str, value: float) -> None:
     tag = image.map[name]
-    words = [int(value)] if tag.type is DataType.BIT else encode_value(value, tag.type, image.format)
+    words = (
+        [int(value)] if tag.type is DataType.BIT else encode_value(value, tag.type, image.format)
+    )
     image.write(tag.table, tag.address, words, single=tag.type is DataType.UINT16)

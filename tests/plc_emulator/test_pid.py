@@ -8,8 +8,14 @@ from plc_emulator import pid
 from plc_emulator.pid import LoopGains
 
 
-def run(gains: LoopGains, state: pid.PidState, samples: list[tuple[float, float]], dt: float,
-        lo: float, hi: float) -> list[tuple[float, float]]:
+def run(
+    gains: LoopGains,
+    state: pid.PidState,
+    samples: list[tuple[float, float]],
+    dt: float,
+    lo: float,
+    hi: float,
+) -> list[tuple[float, float]]:
     out = []
     for y, sp in samples:
         state, u = pid.step(state, y, sp, gains, dt, lo, hi)
@@ -34,7 +40,11 @@ def test_saturation_and_anti_windup_by_hand() -> None:
     # 1: 4*1 + 1*.5*1 + 0 + 1 = 5.5 -> u = 2 (eu = 3.5)
     # 2: 0 + .5 + .5*.5*3.5 + 2 = 3.375 -> u = 2 (eu = 1.375)
     # 3: 4*(-2) + .5*(-1) + .25*1.375 + 2 = -6.15625 -> u = 0
-    assert got == [pytest.approx((2.0, 5.5)), pytest.approx((2.0, 3.375)), pytest.approx((0.0, -6.15625))]
+    assert got == [
+        pytest.approx((2.0, 5.5)),
+        pytest.approx((2.0, 3.375)),
+        pytest.approx((0.0, -6.15625)),
+    ]
 
 
 def test_without_ktau_the_excess_is_forgotten() -> None:

@@ -26,16 +26,24 @@ def test_rk4_matches_solve_ivp_over_a_long_mixed_run() -> None:
     dt = 0.1
     rng = np.random.default_rng(7)
     # 20 phases of 30 s: random pump commands around the operating point, valve changes too
-    phases = [PlantInputs(float(rng.uniform(14, 21)), float(rng.choice([100.0, 90.0, 80.0])))
-              for _ in range(20)]
+    phases = [
+        PlantInputs(float(rng.uniform(14, 21)), float(rng.choice([100.0, 90.0, 80.0])))
+        for _ in range(20)
+    ]
     x = p.steady_state(60.0)
     ref = np.array(x, dtype=float)
     worst = 0.0
     for u in phases:
         for _ in range(300):
             x = plant.step(x, u, dt, p)
-        sol = solve_ivp(lambda t, y, u=u: plant.derivatives(tuple(y), u, c), (0.0, 30.0), ref,
-                        method="DOP853", rtol=1e-11, atol=1e-11)
+        sol = solve_ivp(
+            lambda t, y, u=u: plant.derivatives(tuple(y), u, c),
+            (0.0, 30.0),
+            ref,
+            method="DOP853",
+            rtol=1e-11,
+            atol=1e-11,
+        )
         ref = sol.y[:, -1]
         assert 1.0 < ref[3] < 99.0, "the run must stay clear of the tank limits"
         worst = max(worst, float(np.max(np.abs(np.array(x) - ref))))

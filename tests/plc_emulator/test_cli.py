@@ -1,0 +1,108 @@
+from __future__ import annotations
+
+import json
+import signal
+import socket
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from hc900 import builtin_map
+from plc_emulator.cli import main
+
+
+def test_registers_json_lists_every_tag(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["registers", "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    assert len(rows) == len(builtin_map())
+    assert set(rows[0]) == {
+        "name",
+        "address",
+        "table",
+        "type",
+        "access",
+        "unit",
+        "range",
+        "description",
+    }
+    pv = next(r for r in rows if r["name"] == "loop1.pv")
+    assert (pv["address"], pv["table"], pv["type"], pv["access"]) == (64, "holding", "float32", "R")
+
+
+def test_registers_markdown_is_the_docs_page(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["registers", "--markdown"]) == 0
+    doc = Path(__file__).resolve().parents[2] / "docs" / "registers.md"
+    assert capsys.readouterr().out == doc.read_text(encoding="utf-8")
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["serve", "--speed", "fast"], "--speed"),
+        (["serve", "--speed", "-2"], "--speed"),
+        (["serve", "--port", "x"], "--port"),
+        (["serve", "--float-format", "ABCD"], "--float-format"),
+        (["serve", "--scan-ms", "0"], "plc.scan_ms"),
+        (["serve", "--port", "70000"], "plc.port"),
+        (["serve", "--unit", "0"], "plc.unit"),
+        (["serve", "--bogus"], "--bogus"),
+        (["frobnicate"], "invalid choice"),
+    ],
+)
+def test_bad_flags_exit_2_naming_the_field(
+    argv: list[str], needle: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(argv) == 2
+    assert needle in capsys.readouterr().err
+
+
+def test_bad_config_file_names_the_field(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    cfg = tmp_path / "lab.toml"
+    cfg.write_text(
+        "[plc]\nscan_ms = 100\n[plc.level]\nkp = -1\nki = 0\nkd = 0\ndt_s = 1\n", encoding="utf-8"
+    )
+    assert main(["serve", "--config", str(cfg)]) == 2
+    assert "plc.level.kp" in capsys.readouterr().err
+    cfg.write_text("[plc]\nlevel = { kp = 4, ki = 0.1, kd = 0, dt_s = 0.15 }\n", encoding="utf-8")
+    assert main(["serve", "--config", str(cfg)]) == 2
+    assert "whole number of scans" in capsys.readouterr().err
+    assert main(["serve", "--config", str(tmp_path / "missing.toml")]) == 2
+    assert "cannot read" in capsys.readouterr().err
+
+
+def test_bad_environment_names_the_field(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setenv("TANKLAB_PLC_SCAN_MS", "often")
+    assert main(["serve"]) == 2
+    assert "plc.scan_ms" in capsys.readouterr().err
+
+
+def test_bad_map_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    m = tmp_path / "map.toml"
+    m.write_text('[[tag]]\nname = "loop1.gain"\naddress = 64\n', encoding="utf-8")
+    assert main(["serve", "--map", str(m)]) == 2
+    assert "overlap" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_serve_stops_cleanly_on_signals(plc_process: Any, sig: int) -> None:
+    plc = plc_process("--speed", "5")
+    with socket.create_connection(("127.0.0.1", plc.port), timeout=5):
+        pass
+    assert plc.stop(sig) == 0
+    events = [json.loads(line)["event"] for line in plc.log().splitlines() if line.startswith("{")]
+    assert events[0] == "plc_started" or "plc_started" in events
+    assert events[-1] == "plc_stopped"
+
+
+def test_port_in_use_exits_1(capsys: pytest.CaptureFixture[str]) -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        assert main(["serve", "--port", str(port), "--log-level", "error"]) == 1
+    assert "cannot listen" in capsys.readouterr().err

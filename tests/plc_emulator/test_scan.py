@@ -1,0 +1,190 @@
+"""The scan engine through its register image: what a client's writes do to the PLC."""
+
+from __future__ import annotations
+
+import pytest
+
+from hc900 import DataType, Table, encode_value
+from plc_emulator.config import EmulatorConfig, LoopConfig
+from plc_emulator.errors import ExceptionCode, RequestRejected
+from plc_emulator.scan import ScanEngine
+from tests.plc_emulator.helpers import write_tag
+
+
+def engine(**kw: object) -> ScanEngine:
+    return ScanEngine(EmulatorConfig(seed=3, **kw))  # type: ignore[arg-type]
+
+
+def test_starts_at_rest_at_the_initial_level() -> None:
+    e = engine()
+    e.advance(3000)
+    v = e.image.values
+    assert v["loop1.pv"] == pytest.approx(60.0, abs=1e-9)
+    assert v["plant.time_s"] == pytest.approx(300.0)
+    assert v["plant.scan_count"] == 3000
+    assert v["loop2.rsp"] == pytest.approx(v["loop1.out"] * 30.0 / 100.0)
+
+
+def test_level_follows_a_setpoint_change() -> None:
+    e = engine()
+    write_tag(e.image, "loop1.wsp", 65.0)
+    e.advance(6000)
+    assert e.image.values["loop1.pv"] == pytest.approx(65.0, abs=0.01)
+    assert e.image.values["loop1.wsp"] == 65.0
+
+
+def test_level_loop_samples_once_a_second() -> None:
+    e = engine()
+    write_tag(e.image, "loop1.wsp", 62.0)
+    outs = []
+    for _ in range(30):
+        e.advance(1)
+        outs.append(e.image.values["loop1.out"])
+    changes = [i for i in range(1, 30) if outs[i] != outs[i - 1]]
+    assert changes == [10, 20]  # the first sample is scan 0 ... it sees the new SP at scan 10
+
+
+def test_safe_gain_fallback_on_request() -> None:
+    e = engine()
+    write_tag(e.image, "loop1.gain", 9.0)
+    write_tag(e.image, "lab.fallback", 1)
+    e.advance(1)
+    v = e.image.values
+    assert v["loop1.gain"] == v["loop1.safe_gain"] == pytest.approx(4.0)
+    assert v["lab.fallback"] == 0.0  # the command reads back off once applied
+    assert v["lab.fallback_count"] == 1
+
+
+def test_watchdog_trips_and_clears() -> None:
+    e = engine(watchdog_s=5.0)
+    write_tag(e.image, "loop1.gain", 9.0)
+    e.advance(40)
+    write_tag(e.image, "lab.heartbeat", 1.0)
+    e.advance(40)  # 4 s after the heartbeat: still fine
+    assert e.image.values["loop1.gain"] == pytest.approx(9.0)
+    e.advance(20)  # 6 s: tripped
+    v = e.image.values
+    assert v["lab.watchdog_tripped"] == 1.0
+    assert v["loop1.gain"] == pytest.approx(4.0)
+    assert v["lab.fallback_count"] == 1
+    e.advance(100)
+    assert e.image.values["lab.fallback_count"] == 1  # trips once per silence
+    write_tag(e.image, "lab.heartbeat", 2.0)
+    e.advance(1)
+    assert e.image.values["lab.watchdog_tripped"] == 0.0
+
+
+def test_watchdog_off_by_default() -> None:
+    e = engine()
+    write_tag(e.image, "loop1.gain", 9.0)
+    e.advance(5000)
+    assert e.image.values["loop1.gain"] == pytest.approx(9.0)
+
+
+def test_manual_output_and_bumpless_return_to_auto() -> None:
+    e = engine()
+    out0 = e.image.values["loop1.out"]
+    with pytest.raises(RequestRejected, match="manual only") as rej:
+        write_tag(e.image, "loop1.out", 50.0)
+    assert rej.value.code is ExceptionCode.ILLEGAL_VALUE
+    write_tag(e.image, "loop1.auto", 0)
+    e.advance(5)
+    assert e.image.values["loop1.out"] == pytest.approx(out0)  # auto -> manual holds the output
+    write_tag(e.image, "loop1.out", out0 + 1.0)
+    e.advance(100)
+    assert e.image.values["loop1.out"] == pytest.approx(out0 + 1.0)
+    write_tag(e.image, "loop1.auto", 1)
+    e.advance(10)
+    # back in auto: continues from the manual output (plus a little integral action), no kick
+    assert abs(e.image.values["loop1.out"] - (out0 + 1.0)) < 0.5
+
+
+@pytest.mark.parametrize(
+    ("tag", "value", "reason"),
+    [
+        ("loop1.gain", float("nan"), "outside"),
+        ("loop1.gain", float("inf"), "outside"),
+        ("loop1.reset", 0.0, "outside"),
+        ("loop1.wsp", 120.0, "outside"),
+        ("loop1.out_lo", 100.0, "below out_hi"),
+        ("loop1.dt_s", 0.25, "whole number"),
+        ("loop2.rsp", 10.0, "wired"),
+        ("plant.outflow_valve_pct", -1.0, "outside"),
+    ],
+)
+def test_bad_writes_change_nothing(tag: str, value: float, reason: str) -> None:
+    e = engine()
+    before = dict(e.image.values)
+    with pytest.raises(RequestRejected, match=reason) as rej:
+        write_tag(e.image, tag, value)
+    assert rej.value.code is ExceptionCode.ILLEGAL_VALUE
+    assert e.image.values == before
+    assert e.image.pending == []
+
+
+def test_a_multi_tag_write_is_all_or_nothing() -> None:
+    e = engine()
+    before = dict(e.image.values)
+    ktau, tf = e.image.map["loop1.ktau"], e.image.map["loop1.tf"]
+    assert tf.address == ktau.end  # adjacent Variables
+    words = encode_value(0.5, DataType.FLOAT32) + encode_value(2.0, DataType.FLOAT32)
+    with pytest.raises(RequestRejected, match=r"loop1\.tf") as rej:
+        e.image.write(Table.HOLDING, ktau.address, words)  # ktau fine, tf out of range
+    assert rej.value.code is ExceptionCode.ILLEGAL_VALUE
+    words = encode_value(5.0, DataType.FLOAT32) + encode_value(1.0, DataType.FLOAT32)
+    with pytest.raises(RequestRejected, match="direction is read only") as rej:
+        e.image.write(Table.HOLDING, 0x004C, words)  # gain fine, direction read only
+    assert rej.value.code is ExceptionCode.ILLEGAL_ADDRESS
+    assert e.image.values == before
+    assert e.image.pending == []
+
+
+def test_writes_to_read_only_and_unmapped_words_are_address_errors() -> None:
+    e = engine()
+    for address, words in [
+        (0x0040, encode_value(1.0, DataType.FLOAT32)),
+        (0x0048, [0, 0]),
+        (0x004D, [0]),
+        (0x4000, [0]),
+    ]:
+        with pytest.raises(RequestRejected) as rej:
+            e.image.write(Table.HOLDING, address, words)
+        assert rej.value.code is ExceptionCode.ILLEGAL_ADDRESS
+
+
+def test_changing_the_level_sample_time() -> None:
+    e = engine()
+    write_tag(e.image, "loop1.dt_s", 2.0)
+    e.advance(1)
+    assert e.image.values["loop1.cycle_s"] == 2.0
+    write_tag(e.image, "loop1.wsp", 61.0)
+    outs = []
+    for _ in range(45):
+        e.advance(1)
+        outs.append(e.image.values["loop1.out"])
+    assert len({round(o, 12) for o in outs}) <= 4  # a new output every 20 scans only
+
+
+def test_a_seed_makes_a_noisy_run_repeatable() -> None:
+    def trace(seed: int) -> list[float]:
+        e = ScanEngine(EmulatorConfig(seed=seed, noise_cm=0.3))
+        write_tag(e.image, "loop1.wsp", 63.0)
+        out = []
+        for _ in range(300):
+            e.advance(1)
+            out.append(e.image.values["loop1.pv"])
+        return out
+
+    a, b, c = trace(11), trace(11), trace(12)
+    assert a == b  # bit for bit
+    assert a != c
+
+
+def test_constrained_output_saturates() -> None:
+    cfg = EmulatorConfig(
+        seed=0, level=LoopConfig(kp=4, ki=4 / 60, kd=0.04, dt_s=1.0, sp=60, out_hi=40)
+    )
+    e = ScanEngine(cfg)
+    write_tag(e.image, "loop1.wsp", 70.0)
+    e.advance(200)
+    assert e.image.values["loop1.out"] == 40.0
