@@ -35,7 +35,7 @@ docs: setup
 	$(BIN)/plc-emulator registers --markdown > docs/registers.md
 
 bench: setup
-	$(BIN)/python bench/run_all.py
+	$(BIN)/python -m bench.run_all
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

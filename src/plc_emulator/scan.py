@@ -30,6 +30,7 @@ log = structlog.get_logger("plc_emulator")
 
 _BATCH_WALL_S = 0.002  # at max speed: wall time per batch of scans before serving clients
 _YIELDS_PER_BATCH = 6
+_SPIN_S = 0.0015  # paced scans: wait the last 1.5 ms before a deadline on the clock
 LEVEL_SPAN_CM = (0.0, 100.0)  # level transmitter range: 1 cm = 1 % of span
 
 
@@ -305,19 +306,23 @@ class ScanEngine:
             return
         assert not isinstance(self.cfg.speed, str)
         period = self.dt / self.cfg.speed
+        spin = _SPIN_S if period >= 10 * _SPIN_S else 0.0
         await asyncio.sleep(0)  # let the caller finish starting up before the clock starts
         start = time.monotonic()
         k = 0
         while not stop.is_set() and (max_scans is None or done < max_scans):
             deadline = start + k * period
             now = time.monotonic()
-            if now < deadline:
+            if now < deadline - spin:
                 try:
-                    await asyncio.wait_for(stop.wait(), timeout=deadline - now)
+                    await asyncio.wait_for(stop.wait(), timeout=deadline - spin - now)
                     break
                 except TimeoutError:
                     pass
-                now = time.monotonic()
+            # asyncio wakes up to ~1 ms late (epoll rounds its timeout up to whole ms): sleep to
+            # just short of the deadline, then wait out the rest on the clock.
+            while (now := time.monotonic()) < deadline:
+                pass
             if now - deadline > period:
                 self.overruns += 1
                 if self.overruns & (self.overruns - 1) == 0:  # 1, 2, 4, 8, ...: no log floods
