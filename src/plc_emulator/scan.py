@@ -63,6 +63,7 @@ class ScanEngine:
         self.scan_last_ms = 0.0
         self.scan_max_ms = 0.0
         self.start_log: deque[float] | None = None  # wall start times, when a caller wants them
+        self._sample: list[tuple[str, float]] = []
         self.publish()
 
     # ----- set-up ------------------------------------------------------------------------
@@ -215,7 +216,11 @@ class ScanEngine:
             self._settings = self._read_settings()
         noise_sd = self.image.values["plant.noise_cm"]
         self._noise = self._rng.gauss(0.0, noise_sd) if noise_sd > 0 else 0.0
+        scan = self.state.scan
+        sampled = scan % self._settings.level.every == 0
         self.state = cascade.scan(self.state, self._settings, self.dt, self.cfg.plant, self._noise)
+        if sampled:
+            self._latch_sample(scan)
         wd = self.image.values["lab.watchdog_s"]
         if wd > 0 and not self._tripped and self.plant_time - self._last_heartbeat_t > wd:
             self._tripped = True
@@ -224,6 +229,22 @@ class ScanEngine:
             self._settings = self._read_settings()
         if self.image.pending:  # gains applied by a fallback
             self._settings = self._read_settings()
+
+    def _latch_sample(self, scan: int) -> None:
+        """Keep the level loop's sample just taken (published as the ``sample.*`` block)."""
+        v = self.image.values
+        lv = self.state.level
+        x = self.state.plant
+        self._sample = [
+            ("sample.scan", scan), ("sample.pv", lv.pid.y), ("sample.sp", lv.wsp),
+            ("sample.out", lv.out), ("sample.u_hat", lv.pid.u_hat),
+            ("sample.gain", v["loop1.gain"]), ("sample.reset", v["loop1.reset"]),
+            ("sample.rate", v["loop1.rate"]), ("sample.ktau", v["loop1.ktau"]),
+            ("sample.auto", 1.0 if self._settings.level.auto else 0.0),
+            ("sample.episode", v["lab.episode"]), ("sample.flow_pv", x.inflow_lpm),
+            ("sample.pump_pct", x.pump_pct), ("sample.fallbacks", self.fallbacks),
+            ("sample.valve_pct", self._settings.valve_pct), ("sample.flow_gain", v["loop2.gain"]),
+        ]  # fmt: skip
 
     def advance(self, scans: int) -> None:
         """Run ``scans`` scans as fast as possible, then publish (tests, benchmarks)."""
@@ -276,6 +297,7 @@ class ScanEngine:
             items.append(("loop1.out", s.level.out))
         if auto2:
             items.append(("loop2.out", s.flow.out))
+        items += self._sample
         present = self.image.values
         self.image.set_many(item for item in items if item[0] in present)
 

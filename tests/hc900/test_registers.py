@@ -92,7 +92,7 @@ def test_manual_anchor_addresses() -> None:
 def test_extras_live_in_the_variables_area() -> None:
     m = builtin_map()
     for tag in m:
-        if tag.name.split(".")[0] in ("plant", "lab") and tag.table is Table.HOLDING:
+        if tag.name.split(".")[0] in ("plant", "lab", "sample") and tag.table is Table.HOLDING:
             assert 0x18C0 <= tag.address < 0x18C0 + 1200
             assert (tag.address - 0x18C0) % 2 == 0
 

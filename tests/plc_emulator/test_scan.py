@@ -188,3 +188,19 @@ def test_constrained_output_saturates() -> None:
     write_tag(e.image, "loop1.wsp", 70.0)
     e.advance(200)
     assert e.image.values["loop1.out"] == 40.0
+
+
+def test_sample_block_latches_each_level_loop_sample() -> None:
+    e = engine(noise_cm=0.2)
+    write_tag(e.image, "loop1.wsp", 62.0)
+    seen = {}
+    for _ in range(35):
+        e.advance(1)
+        v = e.image.values
+        seen[v["sample.scan"]] = (v["sample.pv"], v["sample.sp"], v["sample.out"])
+        if e.state.scan % 10 == 1:  # the scan just run was a level sample: live PV is that sample's
+            assert v["sample.pv"] == pytest.approx(v["loop1.pv"])
+            assert v["sample.out"] == v["loop1.out"]
+    assert sorted(seen) == [0, 10, 20, 30]
+    assert seen[10][1] == 62.0
+    assert e.image.values["sample.gain"] == e.image.values["loop1.gain"]
