@@ -191,16 +191,19 @@ def test_constrained_output_saturates() -> None:
 
 
 def test_sample_block_latches_each_level_loop_sample() -> None:
-    e = engine(noise_cm=0.2)
+    e = engine()
     write_tag(e.image, "loop1.wsp", 62.0)
     seen = {}
+    pv_before = e.image.values["loop1.pv"]
     for _ in range(35):
+        sampling = e.state.scan % 10 == 0
         e.advance(1)
         v = e.image.values
         seen[v["sample.scan"]] = (v["sample.pv"], v["sample.sp"], v["sample.out"])
-        if e.state.scan % 10 == 1:  # the scan just run was a level sample: live PV is that sample's
-            assert v["sample.pv"] == pytest.approx(v["loop1.pv"])
+        if sampling:  # the sample is what the PLC read at the start of that scan
+            assert v["sample.pv"] == pv_before
             assert v["sample.out"] == v["loop1.out"]
+        pv_before = v["loop1.pv"]
     assert sorted(seen) == [0, 10, 20, 30]
     assert seen[10][1] == 62.0
     assert e.image.values["sample.gain"] == e.image.values["loop1.gain"]
