@@ -218,9 +218,10 @@ class ScanEngine:
         self._noise = self._rng.gauss(0.0, noise_sd) if noise_sd > 0 else 0.0
         scan = self.state.scan
         sampled = scan % self._settings.level.every == 0
+        pv_seen = self.state.plant.meas_cm + self._noise
         self.state = cascade.scan(self.state, self._settings, self.dt, self.cfg.plant, self._noise)
         if sampled:
-            self._latch_sample(scan)
+            self._latch_sample(scan, pv_seen)
         wd = self.image.values["lab.watchdog_s"]
         if wd > 0 and not self._tripped and self.plant_time - self._last_heartbeat_t > wd:
             self._tripped = True
@@ -230,13 +231,13 @@ class ScanEngine:
         if self.image.pending:  # gains applied by a fallback
             self._settings = self._read_settings()
 
-    def _latch_sample(self, scan: int) -> None:
+    def _latch_sample(self, scan: int, pv: float) -> None:
         """Keep the level loop's sample just taken (published as the ``sample.*`` block)."""
         v = self.image.values
         lv = self.state.level
         x = self.state.plant
         self._sample = [
-            ("sample.scan", scan), ("sample.pv", lv.pid.y), ("sample.sp", lv.wsp),
+            ("sample.scan", scan), ("sample.pv", pv), ("sample.sp", lv.wsp),
             ("sample.out", lv.out), ("sample.u_hat", lv.pid.u_hat),
             ("sample.gain", v["loop1.gain"]), ("sample.reset", v["loop1.reset"]),
             ("sample.rate", v["loop1.rate"]), ("sample.ktau", v["loop1.ktau"]),
