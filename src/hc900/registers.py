@@ -425,12 +425,13 @@ _VARIABLES: list[tuple[int, str, str, Access, str, float, float, DataType]] = [
     (18, "lab.watchdog_s", "heartbeat timeout in plant seconds; 0 = watchdog off", Access.RW, "s", 0, 86400, DataType.FLOAT32),
     (19, "lab.heartbeat", "any write restarts the watchdog; clients write a counter", Access.RW, "", -math.inf, math.inf, DataType.FLOAT32),
     (20, "lab.fallback_count", "times the level loop fell back to its safe gains", Access.R, "", 0, U32, DataType.UINT32),
-    (21, "lab.episode", "episode id written by the HMI, recorded with the data", Access.RW, "", 0, U32, DataType.UINT32),
+    (21, "lab.episode", "episode id written by the HMI (0 between episodes), recorded with the data", Access.RW, "", 0, U32, DataType.UINT32),
     (22, "lab.scan_ms", "scan period in plant time", Access.R, "ms", -math.inf, math.inf, DataType.FLOAT32),
     (23, "lab.speed", "plant seconds per wall second; 0 = as fast as possible", Access.R, "", -math.inf, math.inf, DataType.FLOAT32),
     (24, "lab.scan_last_ms", "wall time the last scan took", Access.R, "ms", -math.inf, math.inf, DataType.FLOAT32),
     (25, "lab.scan_max_ms", "longest scan since start", Access.R, "ms", -math.inf, math.inf, DataType.FLOAT32),
     (26, "lab.overruns", "scans that started later than one period after their deadline", Access.R, "", 0, U32, DataType.UINT32),
+    (27, "lab.agent_ack", "last episode the agent has trained on and answered with gains", Access.RW, "", 0, U32, DataType.UINT32),
     # The level loop's last sample, latched as one block so that one read is one consistent
     # sample: what a recorder keys its rows on.
     (30, "sample.scan", "scan count at the level loop's last sample", Access.R, "", 0, U32, DataType.UINT32),

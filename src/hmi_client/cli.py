@@ -1,0 +1,259 @@
+"""``hmi-client``: the operator station from the command line.
+
+    hmi-client read TAG... [--json]
+    hmi-client write TAG=VALUE...           (loop1.kp=, loop1.ki=, loop1.kd= convert to Gain/Reset/Rate)
+    hmi-client record --out DIR [--rate-hz 20]
+    hmi-client run EXPERIMENT.toml|PRESET [--out DIR]
+    hmi-client dashboard [--http-port 8080]
+
+Common flags (before or after the command): --host --port --unit --float-format --map FILE
+--config lab.toml --timeout --read-only --real-hc900. Exit codes: 0 done, 1 PLC error,
+2 bad flag, tag or value (nothing was sent).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import signal
+import sys
+from collections.abc import Callable, Coroutine
+from pathlib import Path
+from typing import Any
+
+import structlog
+
+from hc900 import FloatFormat, HC900Tuning, MapError, PidGains, from_hc900
+from hmi_client.config import PlcConnection
+from hmi_client.errors import HmiError, PlcError, TagError
+from hmi_client.tags import TagClient
+from labcore import config as labconfig
+from labcore import logs
+
+log = structlog.get_logger("hmi_client")
+Command = Callable[[argparse.Namespace, PlcConnection], Coroutine[Any, Any, int]]
+_COMMANDS: dict[str, Command] = {}
+GAIN_PSEUDO = ("kp", "ki", "kd")
+
+
+def command(name: str) -> Callable[[Command], Command]:
+    def register(fn: Command) -> Command:
+        _COMMANDS[name] = fn
+        return fn
+
+    return register
+
+
+def common_flags(*, suppress: bool = False) -> argparse.ArgumentParser:
+    """The connection flags; ``suppress`` for sub-commands, so that a flag given before the
+    command is not reset by the sub-command's default."""
+    p = argparse.ArgumentParser(
+        add_help=False, argument_default=argparse.SUPPRESS if suppress else None
+    )
+    g = p.add_argument_group("connection")
+    g.add_argument(
+        "--config", type=Path, help="lab.toml; its [hmi] section (env TANKLAB_HMI_* overrides)"
+    )
+    g.add_argument("--host", help="PLC host or IP (default 127.0.0.1)")
+    g.add_argument("--port", type=int, help="Modbus/TCP port (default 5020; a real HC900: 502)")
+    g.add_argument("--unit", type=int, help="Modbus unit id (default 1)")
+    g.add_argument(
+        "--float-format", choices=[f.value for f in FloatFormat], help="word order (default FP_B)"
+    )
+    g.add_argument("--map", type=Path, dest="map_file", help="custom register map (TOML or JSON)")
+    g.add_argument(
+        "--timeout", type=float, dest="timeout_s", help="seconds per request (default 2)"
+    )
+    flag_default = argparse.SUPPRESS if suppress else None
+    g.add_argument(
+        "--read-only",
+        action="store_true",
+        default=flag_default,
+        help="refuse every write (dry run)",
+    )
+    g.add_argument(
+        "--real-hc900",
+        action="store_true",
+        default=flag_default,
+        help="target is a real HC900: round Rate below 0.1 min to 0, with a warning",
+    )
+    g.add_argument(
+        "--log-level",
+        default=argparse.SUPPRESS if suppress else "warning",
+        choices=["debug", "info", "warning", "error"],
+    )
+    return p
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="hmi-client", description="HMI for the two-tank lab's PLC", parents=[common_flags()]
+    )
+    common = common_flags(suppress=True)
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("read", parents=[common], help="read tags")
+    r.add_argument("tags", nargs="+", metavar="TAG")
+    r.add_argument("--json", action="store_true", help="one JSON object")
+    w = sub.add_parser("write", parents=[common], help="write tags: TAG=VALUE ...")
+    w.add_argument("assignments", nargs="+", metavar="TAG=VALUE")
+    rec = sub.add_parser("record", parents=[common], help="record process data until Ctrl-C")
+    rec.add_argument("--out", type=Path, required=True, help="data directory")
+    rec.add_argument(
+        "--rate-hz", type=_positive, help="poll rate (default: twice the PLC's sample rate)"
+    )
+    rec.add_argument("--seconds", type=_positive, help="stop after this many wall seconds")
+    return p
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError("must be > 0")
+    return value
+
+
+def stop_on_signals(stop: asyncio.Event) -> None:
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+
+
+@command("record")
+async def _record(args: argparse.Namespace, conn: PlcConnection) -> int:
+    from hmi_client.recorder import Recorder
+
+    stop = asyncio.Event()
+    stop_on_signals(stop)
+    if args.seconds:
+        asyncio.get_running_loop().call_later(args.seconds, stop.set)
+    rec = Recorder(TagClient(conn), args.out, rate_hz=args.rate_hz)
+    print(f"recording to {rec.path} (Ctrl-C stops)", file=sys.stderr)
+    stats = await rec.run(stop)
+    print(
+        f"{stats.rows} rows, {stats.missed} samples missed, {stats.reconnects} reconnects: {rec.path}",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def connection(args: argparse.Namespace) -> PlcConnection:
+    keys = (
+        "host",
+        "port",
+        "unit",
+        "float_format",
+        "map_file",
+        "timeout_s",
+        "read_only",
+        "real_hc900",
+    )
+    overrides = {k: getattr(args, k, None) for k in keys}
+    return labconfig.load(PlcConnection, section="hmi", path=args.config, overrides=overrides)
+
+
+@command("read")
+async def _read(args: argparse.Namespace, conn: PlcConnection) -> int:
+    plc = TagClient(conn)
+    for name in args.tags:
+        plc.tag(name)  # unknown names fail before anything is sent
+    async with plc:
+        values = await plc.read(*args.tags)
+    if args.json:
+        print(json.dumps(values))
+    else:
+        width = max(len(n) for n in values)
+        for name, value in values.items():
+            tag = plc.tag(name)
+            print(f"{name:<{width}}  {value:>12.6g} {tag.unit}".rstrip())
+    return 0
+
+
+def parse_assignments(items: list[str]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for item in items:
+        name, eq, text = item.partition("=")
+        if not eq or not name:
+            raise TagError(f"{item!r} is not TAG=VALUE")
+        try:
+            out[name.strip()] = float(text)
+        except ValueError:
+            raise TagError(f"{name}: {text!r} is not a number") from None
+    return out
+
+
+async def resolve_gain_pseudo_tags(plc: TagClient, values: dict[str, float]) -> dict[str, float]:
+    """Turn loopN.kp/ki/kd into loopN.gain/reset/rate (missing ones taken from the PLC)."""
+    out = dict(values)
+    for loop in sorted({k.split(".")[0] for k in values if k.split(".")[-1] in GAIN_PSEUDO}):
+        given = {g: out.pop(f"{loop}.{g}") for g in GAIN_PSEUDO if f"{loop}.{g}" in out}
+        for g, v in given.items():
+            if v < 0 or (g == "kp" and v <= 0):
+                raise TagError(f"{loop}.{g}: {v:g} must be {'> 0' if g == 'kp' else '>= 0'}")
+        now = await plc.read(f"{loop}.gain", f"{loop}.reset", f"{loop}.rate")
+        cur = from_hc900(
+            HC900Tuning(
+                gain=now[f"{loop}.gain"], reset=now[f"{loop}.reset"], rate=now[f"{loop}.rate"]
+            )
+        )
+        gains = PidGains(**{**cur.model_dump(), **given})
+        hc = plc.tuning_for(gains)
+        out.update({f"{loop}.gain": hc.gain, f"{loop}.reset": hc.reset, f"{loop}.rate": hc.rate})
+    return out
+
+
+@command("write")
+async def _write(args: argparse.Namespace, conn: PlcConnection) -> int:
+    values = parse_assignments(args.assignments)
+    plc = TagClient(conn)
+    plain = {k: v for k, v in values.items() if k.split(".")[-1] not in GAIN_PSEUDO}
+    plc.check_write(plain)  # refuse bad names and values before anything is sent
+    for name in values:
+        loop, _, field = name.rpartition(".")
+        if field in GAIN_PSEUDO:
+            plc.tag(f"{loop}.gain")
+    async with plc:
+        resolved = await resolve_gain_pseudo_tags(plc, values)
+        plc.check_write(resolved)
+        await plc.write(resolved)
+    for name, value in resolved.items():
+        print(f"{name} = {value:.6g}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = parser()
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    logs.configure(level=args.log_level)
+    try:
+        conn = connection(args)
+        if conn.map_file is not None:
+            from hc900 import builtin_map
+
+            builtin_map().with_file(conn.map_file)
+    except (labconfig.ConfigInvalid, MapError) as exc:
+        print(f"hmi-client: error: {exc}", file=sys.stderr)
+        return 2
+    try:
+        return asyncio.run(_COMMANDS[args.command](args, conn))
+    except TagError as exc:
+        print(f"hmi-client: error: {exc} (nothing was sent)", file=sys.stderr)
+        return 2
+    except PlcError as exc:
+        print(f"hmi-client: PLC error: {exc}", file=sys.stderr)
+        return 1
+    except HmiError as exc:
+        print(f"hmi-client: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

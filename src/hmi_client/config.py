@@ -1,0 +1,40 @@
+"""Connection settings: the ``[hmi]`` section of lab.toml, env ``TANKLAB_HMI_*``, CLI flags."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from hc900 import FloatFormat
+
+
+class PlcConnection(BaseModel):
+    """Where the PLC is and how to talk to it."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    host: str = Field(default="127.0.0.1", description="PLC host name or IP address")
+    port: int = Field(default=5020, ge=1, le=65535, description="Modbus/TCP port (an HC900: 502)")
+    unit: int = Field(default=1, ge=0, le=255, description="Modbus unit id")
+    float_format: FloatFormat = Field(default=FloatFormat.FP_B, description="32-bit word order")
+    map_file: Path | None = Field(default=None, description="custom register map (TOML/JSON)")
+    timeout_s: float = Field(default=2.0, gt=0, le=60, description="answer timeout per request, s")
+    retries: int = Field(default=3, ge=0, le=100, description="reconnect attempts per request")
+    backoff_s: float = Field(
+        default=0.2, ge=0, le=30, description="first reconnect delay, s (doubles)"
+    )
+    backoff_max_s: float = Field(
+        default=5.0, ge=0, le=300, description="longest reconnect delay, s"
+    )
+    max_registers: int = Field(
+        default=127, ge=1, le=127, description="registers per read request (HC900: 127)"
+    )
+    max_gap: int = Field(
+        default=32, ge=0, le=127, description="unused registers a batched read may span, words"
+    )
+    real_hc900: bool = Field(
+        default=False,
+        description="target is a real HC900: rates below 0.1 min are rounded to 0 (with a warning)",
+    )
+    read_only: bool = Field(default=False, description="refuse every write (dry run)")

@@ -1,0 +1,54 @@
+"""Errors of the HMI client. Every failure names the tag and the cause.
+
+HmiError (Exception)
+├── TagError (ValueError)        bad tag name, value out of range, write to a read-only tag:
+│                                refused before anything is sent
+└── PlcError                     the PLC did not do what was asked
+    ├── PlcUnavailable (ConnectionError)   no connection after the configured retries
+    ├── PlcTimeout (TimeoutError)          no answer within the timeout
+    └── RequestRefused                     a Modbus exception response; ``.code`` holds it
+"""
+
+from __future__ import annotations
+
+EXCEPTION_NAMES = {
+    1: "illegal function",
+    2: "illegal data address",
+    3: "illegal data value",
+    4: "server device failure",
+    6: "server device busy",
+    11: "gateway target device failed to respond",
+}
+
+
+class HmiError(Exception):
+    """Base of the HMI client's errors."""
+
+
+class TagError(HmiError, ValueError):
+    """A request refused by the client itself: nothing was sent to the PLC."""
+
+
+class PlcError(HmiError):
+    """The PLC (or the way to it) failed a request."""
+
+    def __init__(self, message: str, *, tags: tuple[str, ...] = ()) -> None:
+        super().__init__(message)
+        self.tags = tags
+
+
+class PlcUnavailable(PlcError, ConnectionError):
+    """No connection to the PLC."""
+
+
+class PlcTimeout(PlcError, TimeoutError):
+    """The PLC did not answer in time."""
+
+
+class RequestRefused(PlcError):
+    """The PLC answered with a Modbus exception."""
+
+    def __init__(self, code: int, what: str, *, tags: tuple[str, ...] = ()) -> None:
+        name = EXCEPTION_NAMES.get(code, "exception")
+        super().__init__(f"{what}: PLC refused with exception {code:02d} ({name})", tags=tags)
+        self.code = code

@@ -1,0 +1,218 @@
+"""The recorder: polls the PLC's latched level-loop sample and appends it to process data.
+
+Every row is one level-loop sample, keyed by the PLC's scan counter, so poll jitter neither
+duplicates nor misplaces samples. The poll rate defaults to twice the sample rate the PLC
+reports (speed / level sample time), so at any speed the PLC can keep up with, every sample is
+captured; what is missed anyway is recorded (``missed`` count and ``gap`` flag). When the PLC
+goes away the recorder notes it, retries with backoff, and resumes by itself; a PLC restart
+(scan counter going back) starts a new ``plc_run``.
+
+A PLC without the ``sample.*`` block (a real HC900 with a custom map) is recorded from the
+live loop tags instead, keyed by wall time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import time
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import structlog
+
+from hc900 import HC900Tuning, from_hc900
+from hmi_client import data
+from hmi_client.errors import PlcError
+from hmi_client.tags import TagClient
+
+log = structlog.get_logger("hmi_client")
+
+SAMPLE_TAGS = (
+    "sample.scan", "sample.pv", "sample.sp", "sample.out", "sample.u_hat", "sample.gain",
+    "sample.reset", "sample.rate", "sample.ktau", "sample.auto", "sample.episode",
+    "sample.flow_pv", "sample.pump_pct", "sample.fallbacks", "sample.valve_pct", "sample.flow_gain",
+)  # fmt: skip
+LIVE_TAGS = (
+    "loop1.pv",
+    "loop1.wsp",
+    "loop1.out",
+    "loop1.gain",
+    "loop1.reset",
+    "loop1.rate",
+    "loop1.auto",
+)
+MAX_RATE_HZ = 200.0
+
+
+@dataclass
+class RecorderStats:
+    rows: int = 0
+    missed: int = 0
+    gaps: int = 0
+    reconnects: int = 0
+    restarts: int = 0
+    duplicates: int = 0
+
+
+class Recorder:
+    def __init__(
+        self,
+        plc: TagClient,
+        out_dir: Path,
+        *,
+        rate_hz: float | None = None,
+        fsync_every_s: float = 1.0,
+    ) -> None:
+        self.plc = plc
+        self.out_dir = out_dir
+        self.rate_hz = rate_hz
+        self.stats = RecorderStats()
+        out_dir.mkdir(parents=True, exist_ok=True)
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
+        self.path = out_dir / f"process-{stamp}.csv"
+        self._csv = data.AppendOnlyCsv(self.path, fsync_every_s=fsync_every_s)
+        self._events = data.EventLog(out_dir)
+        self._sampled = "sample.scan" in plc.map
+        self._plc_run = 0
+        self._last_scan: int | None = None
+        self._last_fallbacks: int | None = None
+        self._pending_flags: set[str] = set()
+        self._every = 10
+        self._scan_s = 0.1
+        self._poll_s = 0.05
+
+    async def _configure(self) -> None:
+        """Learn the PLC's pace (on every (re)connection: it may have restarted differently)."""
+        if not self._sampled:
+            self._poll_s = 1.0 / (self.rate_hz or 2.0)
+            return
+        v = await self.plc.read("lab.scan_ms", "loop1.dt_s", "lab.speed")
+        self._scan_s = v["lab.scan_ms"] / 1000.0
+        self._every = max(1, round(v["loop1.dt_s"] / self._scan_s))
+        speed = v["lab.speed"]
+        if self.rate_hz:
+            rate = self.rate_hz
+        elif speed <= 0:  # as fast as possible: poll as fast as we may, record the gaps
+            rate = MAX_RATE_HZ
+        else:
+            rate = min(MAX_RATE_HZ, max(2.0, 2.0 * speed / v["loop1.dt_s"]))
+        self._poll_s = 1.0 / rate
+        log.info(
+            "recorder_configured",
+            poll_hz=rate,
+            scan_ms=v["lab.scan_ms"],
+            level_dt_s=v["loop1.dt_s"],
+            speed=speed,
+            path=str(self.path),
+        )
+
+    def _row(self, v: dict[str, float]) -> None:
+        scan = int(v["sample.scan"])
+        flags = set(self._pending_flags)
+        missed = 0
+        if self._last_scan is not None:
+            if scan == self._last_scan:
+                self.stats.duplicates += 1
+                return
+            if scan < self._last_scan:
+                self._plc_run += 1
+                self.stats.restarts += 1
+                flags.add(data.FLAG_RESTART)
+                self._last_fallbacks = None
+            else:
+                missed = max(0, (scan - self._last_scan) // self._every - 1)
+        if missed:
+            flags.add(data.FLAG_GAP)
+            self.stats.gaps += 1
+            self.stats.missed += missed
+        fallbacks = int(v["sample.fallbacks"])
+        if self._last_fallbacks is not None and fallbacks > self._last_fallbacks:
+            flags.add(data.FLAG_FALLBACK)
+        g = from_hc900(
+            HC900Tuning(gain=v["sample.gain"], reset=v["sample.reset"], rate=v["sample.rate"])
+        )
+        self._csv.append((
+            time.time(), self._plc_run, scan, round(scan * self._scan_s, 6), int(v["sample.episode"]),
+            v["sample.sp"], v["sample.pv"], v["sample.out"], v["sample.u_hat"], v["sample.gain"],
+            v["sample.reset"], v["sample.rate"], g.kp, g.ki, g.kd, v["sample.ktau"], int(v["sample.auto"]),
+            v["sample.flow_pv"], v["sample.pump_pct"], v["sample.valve_pct"], v["sample.flow_gain"],
+            fallbacks, missed, ";".join(sorted(flags)),
+        ))  # fmt: skip
+        self.stats.rows += 1
+        self._pending_flags.clear()
+        self._last_scan = scan
+        self._last_fallbacks = fallbacks
+
+    def _live_row(self, v: dict[str, float], t0: float) -> None:
+        now = time.time()
+        g = from_hc900(
+            HC900Tuning(gain=v["loop1.gain"], reset=v["loop1.reset"], rate=v["loop1.rate"])
+        )
+        scan = self.stats.rows
+        self._csv.append((
+            now, self._plc_run, scan, round(now - t0, 3), 0, v["loop1.wsp"], v["loop1.pv"], v["loop1.out"],
+            v["loop1.out"], v["loop1.gain"], v["loop1.reset"], v["loop1.rate"], g.kp, g.ki, g.kd, 0.0,
+            int(v["loop1.auto"]), 0.0, 0.0, 100.0, 0.0, 0, 0, ";".join(sorted(self._pending_flags)),
+        ))  # fmt: skip
+        self._pending_flags.clear()
+        self.stats.rows += 1
+
+    async def run(self, stop: asyncio.Event) -> RecorderStats:
+        """Record until ``stop`` is set; the file stays readable whenever it ends."""
+        t0 = time.time()
+        connected = False
+        delay = self.plc.conn.backoff_s
+        next_poll = time.monotonic()
+        try:
+            while not stop.is_set():
+                try:
+                    if not connected:
+                        await self.plc.connect()
+                        await self._configure()
+                        if self._last_scan is not None or self.stats.reconnects:
+                            self._events.emit("plc_back", path=self.path.name)
+                        connected = True
+                        delay = self.plc.conn.backoff_s
+                    if self._sampled:
+                        self._row(await self.plc.read(*SAMPLE_TAGS))
+                    else:
+                        self._live_row(await self.plc.read(*LIVE_TAGS), t0)
+                except PlcError as exc:
+                    if connected:
+                        self.stats.reconnects += 1
+                        self._pending_flags.add(data.FLAG_RECONNECT)
+                        self._events.emit("plc_lost", error=str(exc), last_scan=self._last_scan)
+                        log.warning("recorder_lost_plc", error=str(exc))
+                    connected = False
+                    await self.plc.close()
+                    await _sleep_or_stop(stop, delay)
+                    delay = min(max(delay * 2, 0.05), self.plc.conn.backoff_max_s)
+                    next_poll = time.monotonic()
+                    continue
+                next_poll += self._poll_s
+                wait = next_poll - time.monotonic()
+                if wait < -self._poll_s:  # fell behind: do not try to catch up in a burst
+                    next_poll = time.monotonic()
+                await _sleep_or_stop(stop, max(0.0, wait))
+        finally:
+            self._csv.close()
+            self._events.close()
+            await self.plc.close()
+        log.info(
+            "recorder_stopped",
+            rows=self.stats.rows,
+            missed=self.stats.missed,
+            reconnects=self.stats.reconnects,
+            path=str(self.path),
+        )
+        return self.stats
+
+
+async def _sleep_or_stop(stop: asyncio.Event, seconds: float) -> None:
+    if seconds <= 0:
+        await asyncio.sleep(0)
+        return
+    with contextlib.suppress(TimeoutError):
+        await asyncio.wait_for(stop.wait(), timeout=seconds)
