@@ -79,5 +79,5 @@ class CountingTransport:
 
 
 @pytest.fixture(params=["in-process", "modbus"])
-def front_door(request: pytest.FixtureRequest) -> Iterator[str]:
-    yield request.param
+def front_door(request: pytest.FixtureRequest) -> str:
+    return request.param

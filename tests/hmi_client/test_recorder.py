@@ -123,7 +123,7 @@ def test_a_torn_last_line_is_never_read(tmp_path: Path) -> None:
         "",
     )
     f.append(row)
-    f.append(row[:2] + (20,) + row[3:])
+    f.append((*row[:2], 20, *row[3:]))
     f.close()
     with open(tmp_path / "process-x.csv", "a", encoding="utf-8") as torn:
         torn.write("1.5,0,30,3.0,1,60.0,5")  # a crash mid-row
