@@ -432,6 +432,7 @@ _VARIABLES: list[tuple[int, str, str, Access, str, float, float, DataType]] = [
     (25, "lab.scan_max_ms", "longest scan since start", Access.R, "ms", -math.inf, math.inf, DataType.FLOAT32),
     (26, "lab.overruns", "scans that started later than one period after their deadline", Access.R, "", 0, U32, DataType.UINT32),
     (27, "lab.agent_ack", "last episode the agent has trained on and answered with gains", Access.RW, "", 0, U32, DataType.UINT32),
+    (28, "lab.hold_at_scan", "emulator only: scan until scan_count reaches this, then hold (0 = run freely); lets an HMI step the plant in lockstep at any speed", Access.RW, "", 0, U32, DataType.UINT32),
     # The level loop's last sample, latched as one block so that one read is one consistent
     # sample: what a recorder keys its rows on.
     (30, "sample.scan", "scan count at the level loop's last sample", Access.R, "", 0, U32, DataType.UINT32),

@@ -40,6 +40,7 @@ class RegisterImage:
         self._words: dict[Table, list[int]] = {t: [0] * _SPACE for t in Table}
         self.pending: list[Write] = []
         self.policy: WritePolicy | None = None
+        self.on_write: Callable[[], None] | None = None  # told after every applied client write
         self._tags = {t.name: t for t in regmap}
 
     # ----- the PLC side: no checks, the scan engine owns these values --------------------
@@ -129,6 +130,8 @@ class RegisterImage:
             self.set(tag.name, value)
             applied.append(Write(tag.name, value))
         self.pending.extend(applied)
+        if self.on_write is not None:
+            self.on_write()
         return applied
 
     def drain(self) -> list[Write]:

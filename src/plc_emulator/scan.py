@@ -12,6 +12,7 @@ because the image is published at the end of every batch.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import random
 import secrets
 import time
@@ -311,14 +312,42 @@ class ScanEngine:
         if ms > self.scan_max_ms:
             self.scan_max_ms = ms
 
+    @property
+    def held(self) -> bool:
+        """True while ``lab.hold_at_scan`` asks the PLC to wait (an HMI stepping in lockstep)."""
+        hold = self.image.values.get("lab.hold_at_scan", 0.0)
+        return hold > 0 and self.state.scan >= hold
+
+    async def _wait_while_held(self, stop: asyncio.Event) -> bool:
+        """Serve clients without scanning until released; True if it held at all."""
+        if not self.held:
+            return False
+        self.publish()
+        woke = asyncio.Event()
+        self.image.on_write = woke.set
+        try:
+            while self.held and not stop.is_set():
+                woke.clear()
+                # a write to lab.hold_at_scan shows in the image at once: no scan needed to see it
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(woke.wait(), timeout=0.5)
+        finally:
+            self.image.on_write = None
+        return True
+
     async def run(self, stop: asyncio.Event, *, max_scans: int | None = None) -> None:
         """Scan until ``stop`` is set (or ``max_scans`` scans have run)."""
         done = 0
         log.info("scan_started", scan_ms=self.cfg.scan_ms, speed=self.cfg.speed, seed=self.seed)
         if self.cfg.max_speed:
             while not stop.is_set() and (max_scans is None or done < max_scans):
+                await self._wait_while_held(stop)
                 batch_end = time.perf_counter() + _BATCH_WALL_S
-                while time.perf_counter() < batch_end and (max_scans is None or done < max_scans):
+                while (
+                    time.perf_counter() < batch_end
+                    and (max_scans is None or done < max_scans)
+                    and not self.held
+                ):
                     self._timed_scan()
                     done += 1
                 self.publish()
@@ -334,6 +363,8 @@ class ScanEngine:
         start = time.monotonic()
         k = 0
         while not stop.is_set() and (max_scans is None or done < max_scans):
+            if await self._wait_while_held(stop):
+                start, k = time.monotonic(), 0  # a hold is no overrun: restart the schedule
             deadline = start + k * period
             now = time.monotonic()
             if now < deadline - spin:

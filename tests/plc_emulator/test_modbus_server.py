@@ -225,3 +225,40 @@ def test_level_follows_a_setpoint_written_over_modbus(plc_process: Any) -> None:
         assert t >= t0 + 900, "the plant did not advance 900 s at max speed within 60 s"
         pv = f32_from_wire(c.read_holding_registers(0x0040, count=2, device_id=1).registers, "FP_B")
     assert pv == pytest.approx(65.0, abs=0.05)
+
+
+@pytest.mark.parametrize("speed", ["max", "20"])
+def test_hold_at_scan_steps_the_plant_in_lockstep(plc_process: Any, speed: str) -> None:
+    plc = plc_process("--speed", speed)
+    with ModbusTcpClient("127.0.0.1", port=plc.port, timeout=5) as c:
+
+        def scan_count() -> int:
+            r = c.read_holding_registers(0x18C2, count=2, device_id=1).registers
+            return (r[0] << 16) | r[1]
+
+        def hold(n: int) -> None:
+            assert not c.write_registers(0x18C0 + 2 * 27, [n >> 16, n & 0xFFFF], device_id=1).isError()
+
+        hold(1)  # hold right away (at max speed the plant would run past any target we guessed)
+        time.sleep(0.2)
+        start = scan_count()
+        time.sleep(0.2)
+        assert scan_count() == start
+        target = start + 200
+        hold(target)
+        deadline = time.monotonic() + 30
+        while scan_count() < target and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.2)
+        assert scan_count() == target  # held exactly there
+        sample = c.read_holding_registers(0x18C0 + 2 * 29, count=2, device_id=1).registers
+        assert ((sample[0] << 16) | sample[1]) == (target - 1) // 10 * 10
+        hold(target + 7)
+        deadline = time.monotonic() + 10
+        while scan_count() < target + 7 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.1)
+        assert scan_count() == target + 7
+        hold(0)  # free running again
+        time.sleep(0.3)
+        assert scan_count() > target + 7
