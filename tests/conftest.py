@@ -170,3 +170,10 @@ def plc_process(tmp_path: Any) -> Iterator[Any]:
     yield start
     for p in started:
         p.stop()
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _quiet_logs() -> None:
+    from labcore import logs
+
+    logs.configure(level="warning", json=False)

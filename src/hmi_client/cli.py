@@ -27,6 +27,14 @@ import structlog
 from hc900 import FloatFormat, HC900Tuning, MapError, PidGains, from_hc900
 from hmi_client.config import PlcConnection
 from hmi_client.errors import HmiError, PlcError, TagError
+from hmi_client.experiment import (
+    PRESETS,
+    Experiment,
+    ExperimentError,
+    ExperimentRunner,
+    load_experiment,
+    preset,
+)
 from hmi_client.tags import TagClient
 from labcore import config as labconfig
 from labcore import logs
@@ -103,6 +111,20 @@ def parser() -> argparse.ArgumentParser:
         "--rate-hz", type=_positive, help="poll rate (default: twice the PLC's sample rate)"
     )
     rec.add_argument("--seconds", type=_positive, help="stop after this many wall seconds")
+    run = sub.add_parser("run", parents=[common], help="run an experiment file or a preset")
+    run.add_argument("experiment", help="EXPERIMENT.toml, or a preset: " + ", ".join(PRESETS))
+    run.add_argument("--out", type=Path, required=True, help="data directory")
+    run.add_argument("--cycles", type=int, help="preset: passes over its setpoints")
+    run.add_argument("--hold-s", type=_positive, help="preset: plant seconds per episode")
+    run.add_argument(
+        "--wait-for-gains",
+        action="store_true",
+        help="wait for the agent after each training episode",
+    )
+    run.add_argument(
+        "--no-lockstep", action="store_true", help="follow the plant instead of stepping it"
+    )
+    run.add_argument("--json", action="store_true", help="print the summary as JSON")
     return p
 
 
@@ -224,6 +246,54 @@ async def _write(args: argparse.Namespace, conn: PlcConnection) -> int:
     return 0
 
 
+def experiment_from_args(args: argparse.Namespace) -> Experiment:
+    path = Path(args.experiment)
+    if path.suffix == ".toml" or path.exists():
+        exp = load_experiment(path)
+    else:
+        kw: dict[str, Any] = {}
+        if args.cycles is not None:
+            kw["cycles"] = args.cycles
+        if args.hold_s is not None:
+            kw["hold_s"] = args.hold_s
+        try:
+            exp = preset(args.experiment, **kw)
+        except TypeError as exc:
+            raise ExperimentError(f"preset {args.experiment}: {exc}") from None
+    updates: dict[str, Any] = {}
+    if args.wait_for_gains:
+        updates["wait_for_gains"] = True
+    if args.no_lockstep:
+        updates["lockstep"] = False
+    return exp.model_copy(update=updates)
+
+
+@command("run")
+async def _run(args: argparse.Namespace, conn: PlcConnection) -> int:
+    from hmi_client.progress import ProgressDisplay
+
+    exp = experiment_from_args(args)
+    stop = asyncio.Event()
+    stop_on_signals(stop)
+    with ProgressDisplay(exp.name, enabled=not args.json) as show:
+        runner = ExperimentRunner(TagClient(conn), exp, args.out, on_progress=show.update)
+        summary = await runner.run(stop)
+    result = {
+        "experiment": summary.experiment, "data_file": str(summary.data_file), "lockstep": summary.lockstep,
+        "episodes": len(summary.episodes), "fallbacks": summary.fallbacks, "wall_s": round(summary.wall_s, 3),
+        "per_episode": [{"episode": e.episode, "setpoint": e.setpoint, "output": e.output, "iae": e.iae,
+                         "fallback": e.fallback} for e in summary.episodes],
+    }  # fmt: skip
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(
+            f"{exp.name}: {len(summary.episodes)} episodes, {summary.fallbacks} fallbacks, "
+            f"{summary.wall_s:.1f} s; data in {summary.data_file}"
+        )
+    return 0 if len(summary.episodes) == runner.total else 1
+
+
 def main(argv: list[str] | None = None) -> int:
     p = parser()
     try:
@@ -242,6 +312,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return asyncio.run(_COMMANDS[args.command](args, conn))
+    except ExperimentError as exc:
+        print(f"hmi-client: error: {exc}", file=sys.stderr)
+        return 2
     except TagError as exc:
         print(f"hmi-client: error: {exc} (nothing was sent)", file=sys.stderr)
         return 2

@@ -56,6 +56,87 @@ class RecorderStats:
     duplicates: int = 0
 
 
+class SampleLog:
+    """Turns the PLC's latched samples into rows: no duplicates, gaps and restarts flagged."""
+
+    def __init__(self, out_dir: Path, *, fsync_every_s: float = 1.0) -> None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
+        self.path = out_dir / f"process-{stamp}.csv"
+        self.stats = RecorderStats()
+        self._csv = data.AppendOnlyCsv(self.path, fsync_every_s=fsync_every_s)
+        self.plc_run = 0
+        self.last_scan: int | None = None
+        self._last_fallbacks: int | None = None
+        self.pending_flags: set[str] = set()
+        self.every = 10  # scans per level-loop sample
+        self.scan_s = 0.1
+
+    def add(self, v: dict[str, float]) -> bool:
+        """Record one read of the ``sample.*`` block; False if it was the sample already had."""
+        scan = int(v["sample.scan"])
+        flags = set(self.pending_flags)
+        missed = 0
+        if self.last_scan is not None:
+            if scan == self.last_scan:
+                self.stats.duplicates += 1
+                return False
+            if scan < self.last_scan:
+                self.plc_run += 1
+                self.stats.restarts += 1
+                flags.add(data.FLAG_RESTART)
+                self._last_fallbacks = None
+            else:
+                missed = max(0, (scan - self.last_scan) // self.every - 1)
+        if missed:
+            flags.add(data.FLAG_GAP)
+            self.stats.gaps += 1
+            self.stats.missed += missed
+        fallbacks = int(v["sample.fallbacks"])
+        if self._last_fallbacks is not None and fallbacks > self._last_fallbacks:
+            flags.add(data.FLAG_FALLBACK)
+        g = from_hc900(
+            HC900Tuning(gain=v["sample.gain"], reset=v["sample.reset"], rate=v["sample.rate"])
+        )
+        self._csv.append((
+            time.time(), self.plc_run, scan, round(scan * self.scan_s, 6), int(v["sample.episode"]),
+            v["sample.sp"], v["sample.pv"], v["sample.out"], v["sample.u_hat"], v["sample.gain"],
+            v["sample.reset"], v["sample.rate"], g.kp, g.ki, g.kd, v["sample.ktau"], int(v["sample.auto"]),
+            v["sample.flow_pv"], v["sample.pump_pct"], v["sample.valve_pct"], v["sample.flow_gain"],
+            fallbacks, missed, ";".join(sorted(flags)),
+        ))  # fmt: skip
+        self.stats.rows += 1
+        self.pending_flags.clear()
+        self.last_scan = scan
+        self._last_fallbacks = fallbacks
+        return True
+
+    def add_live(self, v: dict[str, float], t0: float) -> None:
+        """Record the live loop tags of a PLC without the sample block (wall-clock keyed)."""
+        now = time.time()
+        g = from_hc900(
+            HC900Tuning(gain=v["loop1.gain"], reset=v["loop1.reset"], rate=v["loop1.rate"])
+        )
+        self._csv.append((
+            now, self.plc_run, self.stats.rows, round(now - t0, 3), 0, v["loop1.wsp"], v["loop1.pv"],
+            v["loop1.out"], v["loop1.out"], v["loop1.gain"], v["loop1.reset"], v["loop1.rate"], g.kp,
+            g.ki, g.kd, 0.0, int(v["loop1.auto"]), 0.0, 0.0, 100.0, 0.0, 0, 0,
+            ";".join(sorted(self.pending_flags)),
+        ))  # fmt: skip
+        self.pending_flags.clear()
+        self.stats.rows += 1
+
+    def close(self) -> None:
+        self._csv.close()
+
+
+async def plc_pace(plc: TagClient) -> tuple[float, int, float]:
+    """The PLC's scan period (s), scans per level-loop sample, and speed (0 = max)."""
+    v = await plc.read("lab.scan_ms", "loop1.dt_s", "lab.speed")
+    scan_s = v["lab.scan_ms"] / 1000.0
+    return scan_s, max(1, round(v["loop1.dt_s"] / scan_s)), v["lab.speed"]
+
+
 class Recorder:
     def __init__(
         self,
@@ -68,19 +149,11 @@ class Recorder:
         self.plc = plc
         self.out_dir = out_dir
         self.rate_hz = rate_hz
-        self.stats = RecorderStats()
-        out_dir.mkdir(parents=True, exist_ok=True)
-        stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
-        self.path = out_dir / f"process-{stamp}.csv"
-        self._csv = data.AppendOnlyCsv(self.path, fsync_every_s=fsync_every_s)
+        self.log = SampleLog(out_dir, fsync_every_s=fsync_every_s)
+        self.stats = self.log.stats
+        self.path = self.log.path
         self._events = data.EventLog(out_dir)
         self._sampled = "sample.scan" in plc.map
-        self._plc_run = 0
-        self._last_scan: int | None = None
-        self._last_fallbacks: int | None = None
-        self._pending_flags: set[str] = set()
-        self._every = 10
-        self._scan_s = 0.1
         self._poll_s = 0.05
 
     async def _configure(self) -> None:
@@ -88,76 +161,23 @@ class Recorder:
         if not self._sampled:
             self._poll_s = 1.0 / (self.rate_hz or 2.0)
             return
-        v = await self.plc.read("lab.scan_ms", "loop1.dt_s", "lab.speed")
-        self._scan_s = v["lab.scan_ms"] / 1000.0
-        self._every = max(1, round(v["loop1.dt_s"] / self._scan_s))
-        speed = v["lab.speed"]
+        self.log.scan_s, self.log.every, speed = await plc_pace(self.plc)
+        level_dt = self.log.scan_s * self.log.every
         if self.rate_hz:
             rate = self.rate_hz
         elif speed <= 0:  # as fast as possible: poll as fast as we may, record the gaps
             rate = MAX_RATE_HZ
         else:
-            rate = min(MAX_RATE_HZ, max(2.0, 2.0 * speed / v["loop1.dt_s"]))
+            rate = min(MAX_RATE_HZ, max(2.0, 2.0 * speed / level_dt))
         self._poll_s = 1.0 / rate
         log.info(
             "recorder_configured",
             poll_hz=rate,
-            scan_ms=v["lab.scan_ms"],
-            level_dt_s=v["loop1.dt_s"],
+            scan_s=self.log.scan_s,
+            level_dt_s=level_dt,
             speed=speed,
             path=str(self.path),
         )
-
-    def _row(self, v: dict[str, float]) -> None:
-        scan = int(v["sample.scan"])
-        flags = set(self._pending_flags)
-        missed = 0
-        if self._last_scan is not None:
-            if scan == self._last_scan:
-                self.stats.duplicates += 1
-                return
-            if scan < self._last_scan:
-                self._plc_run += 1
-                self.stats.restarts += 1
-                flags.add(data.FLAG_RESTART)
-                self._last_fallbacks = None
-            else:
-                missed = max(0, (scan - self._last_scan) // self._every - 1)
-        if missed:
-            flags.add(data.FLAG_GAP)
-            self.stats.gaps += 1
-            self.stats.missed += missed
-        fallbacks = int(v["sample.fallbacks"])
-        if self._last_fallbacks is not None and fallbacks > self._last_fallbacks:
-            flags.add(data.FLAG_FALLBACK)
-        g = from_hc900(
-            HC900Tuning(gain=v["sample.gain"], reset=v["sample.reset"], rate=v["sample.rate"])
-        )
-        self._csv.append((
-            time.time(), self._plc_run, scan, round(scan * self._scan_s, 6), int(v["sample.episode"]),
-            v["sample.sp"], v["sample.pv"], v["sample.out"], v["sample.u_hat"], v["sample.gain"],
-            v["sample.reset"], v["sample.rate"], g.kp, g.ki, g.kd, v["sample.ktau"], int(v["sample.auto"]),
-            v["sample.flow_pv"], v["sample.pump_pct"], v["sample.valve_pct"], v["sample.flow_gain"],
-            fallbacks, missed, ";".join(sorted(flags)),
-        ))  # fmt: skip
-        self.stats.rows += 1
-        self._pending_flags.clear()
-        self._last_scan = scan
-        self._last_fallbacks = fallbacks
-
-    def _live_row(self, v: dict[str, float], t0: float) -> None:
-        now = time.time()
-        g = from_hc900(
-            HC900Tuning(gain=v["loop1.gain"], reset=v["loop1.reset"], rate=v["loop1.rate"])
-        )
-        scan = self.stats.rows
-        self._csv.append((
-            now, self._plc_run, scan, round(now - t0, 3), 0, v["loop1.wsp"], v["loop1.pv"], v["loop1.out"],
-            v["loop1.out"], v["loop1.gain"], v["loop1.reset"], v["loop1.rate"], g.kp, g.ki, g.kd, 0.0,
-            int(v["loop1.auto"]), 0.0, 0.0, 100.0, 0.0, 0, 0, ";".join(sorted(self._pending_flags)),
-        ))  # fmt: skip
-        self._pending_flags.clear()
-        self.stats.rows += 1
 
     async def run(self, stop: asyncio.Event) -> RecorderStats:
         """Record until ``stop`` is set; the file stays readable whenever it ends."""
@@ -171,19 +191,19 @@ class Recorder:
                     if not connected:
                         await self.plc.connect()
                         await self._configure()
-                        if self._last_scan is not None or self.stats.reconnects:
+                        if self.log.last_scan is not None or self.stats.reconnects:
                             self._events.emit("plc_back", path=self.path.name)
                         connected = True
                         delay = self.plc.conn.backoff_s
                     if self._sampled:
-                        self._row(await self.plc.read(*SAMPLE_TAGS))
+                        self.log.add(await self.plc.read(*SAMPLE_TAGS))
                     else:
-                        self._live_row(await self.plc.read(*LIVE_TAGS), t0)
+                        self.log.add_live(await self.plc.read(*LIVE_TAGS), t0)
                 except PlcError as exc:
                     if connected:
                         self.stats.reconnects += 1
-                        self._pending_flags.add(data.FLAG_RECONNECT)
-                        self._events.emit("plc_lost", error=str(exc), last_scan=self._last_scan)
+                        self.log.pending_flags.add(data.FLAG_RECONNECT)
+                        self._events.emit("plc_lost", error=str(exc), last_scan=self.log.last_scan)
                         log.warning("recorder_lost_plc", error=str(exc))
                     connected = False
                     await self.plc.close()
@@ -197,7 +217,7 @@ class Recorder:
                     next_poll = time.monotonic()
                 await _sleep_or_stop(stop, max(0.0, wait))
         finally:
-            self._csv.close()
+            self.log.close()
             self._events.close()
             await self.plc.close()
         log.info(

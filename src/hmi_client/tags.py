@@ -209,7 +209,7 @@ class TagClient:
         """Write tags in the order given, each checked first (see module docstring)."""
         for tag, value in self.check_write(values):
             await self._write_one(tag, value)
-            log.info("tag_written", tag=tag.name, value=value)
+            log.debug("tag_written", tag=tag.name, value=value)
 
     async def _write_one(self, tag: Tag, value: float) -> None:
         async def once() -> None:

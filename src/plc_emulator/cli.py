@@ -70,6 +70,12 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--watchdog-s", type=float, help="heartbeat timeout in plant s, 0 = off (default 0)"
     )
+    s.add_argument(
+        "--start-held",
+        action="store_true",
+        default=None,
+        help="hold after the first scan until a client writes lab.hold_at_scan",
+    )
     s.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
     s.add_argument(
         "--log-json", action="store_true", default=None, help="JSON logs even on a terminal"
@@ -95,6 +101,7 @@ def _config(args: argparse.Namespace) -> EmulatorConfig:
         "map_file",
         "noise_cm",
         "watchdog_s",
+        "start_held",
     )
     overrides: dict[str, Any] = {k: getattr(args, k, None) for k in keys}
     return labconfig.load(EmulatorConfig, section="plc", path=args.config, overrides=overrides)

@@ -77,6 +77,10 @@ class EmulatorConfig(BaseModel):
     valve_pct: float = Field(default=100.0, ge=0, le=100, description="outflow valve opening, %")
     noise_cm: float = Field(default=0.0, ge=0, le=5, description="level measurement noise std, cm")
     watchdog_s: float = Field(default=0.0, ge=0, description="heartbeat timeout, plant s; 0 = off")
+    start_held: bool = Field(
+        default=False,
+        description="hold after the first scan until a client writes lab.hold_at_scan (lockstep runs)",
+    )
     level: LoopConfig = Field(default_factory=_level_default, description="loop 1 (level)")
     flow: LoopConfig = Field(default_factory=_flow_default, description="loop 2 (flow)")
     safe: SafeGains = Field(default_factory=SafeGains, description="level loop safe gains")

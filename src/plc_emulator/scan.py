@@ -111,6 +111,7 @@ class ScanEngine:
                 ("lab.scan_ms", cfg.scan_ms),
                 ("lab.speed", 0.0 if cfg.max_speed else float(cfg.speed)),
                 ("plant.pump_run", 1.0),
+                ("lab.hold_at_scan", 1.0 if cfg.start_held else 0.0),
             ]
         )
         # With the level loop in auto at start the rig is at rest at the initial level.

@@ -237,7 +237,9 @@ def test_hold_at_scan_steps_the_plant_in_lockstep(plc_process: Any, speed: str) 
             return (r[0] << 16) | r[1]
 
         def hold(n: int) -> None:
-            assert not c.write_registers(0x18C0 + 2 * 27, [n >> 16, n & 0xFFFF], device_id=1).isError()
+            assert not c.write_registers(
+                0x18C0 + 2 * 27, [n >> 16, n & 0xFFFF], device_id=1
+            ).isError()
 
         hold(1)  # hold right away (at max speed the plant would run past any target we guessed)
         time.sleep(0.2)

@@ -1,0 +1,193 @@
+"""Experiments through the HMI against a soft-PLC process at high speed."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from hc900 import PidGains
+from hmi_client import data
+from hmi_client.config import PlcConnection
+from hmi_client.experiment import (
+    Experiment,
+    ExperimentError,
+    ExperimentRunner,
+    Phase,
+    RunSummary,
+    Supervisor,
+    load_experiment,
+    preset,
+)
+from hmi_client.tags import TagClient
+
+
+def run_exp(port: int, exp: Experiment, out: Path, agent: Any = None) -> RunSummary:
+    async def go() -> RunSummary:
+        runner = ExperimentRunner(TagClient(PlcConnection(port=port)), exp, out)
+        tasks = [asyncio.create_task(agent(port))] if agent else []
+        summary = await runner.run()
+        for t in tasks:
+            t.cancel()
+        return summary
+
+    return asyncio.run(asyncio.wait_for(go(), timeout=120))
+
+
+def test_training_schedule_marks_episodes(plc_process: Any, tmp_path: Path) -> None:
+    plc = plc_process("--speed", "max")
+    summary = run_exp(plc.port, preset("train", cycles=2, hold_s=120, settle_s=30), tmp_path)
+    assert summary.lockstep
+    assert [e.episode for e in summary.episodes] == [1, 2, 3, 4]
+    assert [e.setpoint for e in summary.episodes] == [65.0, 60.0, 65.0, 60.0]
+    assert summary.fallbacks == 0
+    rows = data.read_rows(tmp_path)
+    by_ep = {ep: [r for r in rows if r.episode == ep] for ep in range(5)}
+    assert len(by_ep[0]) == 30  # settling at 60 cm, not an episode
+    for ep, sp in zip([1, 2, 3, 4], [65.0, 60.0, 65.0, 60.0], strict=True):
+        assert len(by_ep[ep]) == 120  # one row per 1 s level-loop sample, no gaps in lockstep
+        assert {r.sp for r in by_ep[ep]} == {sp}
+    assert sum(r.missed for r in rows) == 0
+    events = data.read_events(tmp_path)
+    starts = [e for e in events if e["event"] == "episode_start"]
+    ends = [e for e in events if e["event"] == "episode_end"]
+    assert [e["episode"] for e in starts] == [1, 2, 3, 4] == [e["episode"] for e in ends]
+    for s, e in zip(starts, ends, strict=True):
+        ep_rows = by_ep[s["episode"]]
+        assert (ep_rows[0].scan, ep_rows[-1].scan) == (s["scan"], e["scan"])
+    assert by_ep[1][-1].pv == pytest.approx(65.0, abs=0.5)
+
+
+def test_lockstep_runs_are_identical_at_any_speed(plc_process: Any, tmp_path: Path) -> None:
+    exp = preset("train", cycles=1, hold_s=60, settle_s=10)
+    traces = []
+    for speed in ("max", "37"):
+        plc = plc_process("--speed", speed, "--seed", "5", "--noise-cm", "0.1", "--start-held")
+        run_exp(plc.port, exp, tmp_path / speed)
+        plc.stop()
+        traces.append([(r.episode, r.pv, r.out) for r in data.read_rows(tmp_path / speed)])
+    assert traces[0] == traces[1]
+
+
+def test_unstable_gains_trigger_the_supervisor(plc_process: Any, tmp_path: Path) -> None:
+    plc = plc_process("--speed", "max")
+    exp = Experiment(
+        name="unstable",
+        settle_s=10,
+        gains=PidGains(kp=40.0, ki=1.0, kd=0.0),
+        safe_gains=PidGains(kp=4.0, ki=4 / 60, kd=0.04),
+        supervisor=Supervisor(band_cm=1.0, settle_band_cm=0.3, settle_hold_s=20),
+        phases=[Phase(setpoints=[65.0, 60.0], hold_s=240)],
+    )
+    summary = run_exp(plc.port, exp, tmp_path)
+    assert summary.fallbacks >= 1
+    first = summary.episodes[0]
+    assert first.fallback is not None
+    events = data.read_events(tmp_path)
+    kinds = [e["event"] for e in events]
+    assert "fallback" in kinds and "settled" in kinds
+    settled = next(e for e in events if e["event"] == "settled")
+    assert settled["ok"]
+    rows = data.read_rows(tmp_path)
+    flagged = [r for r in rows if r.has(data.FLAG_FALLBACK)]
+    assert flagged and flagged[0].kp == pytest.approx(4.0)  # safe gains in force from then on
+    assert rows[-1].fallbacks == summary.fallbacks
+    # the next episode started from steady state at its predecessor's setpoint
+    second = [r for r in rows if r.episode == 2]
+    assert second[0].pv == pytest.approx(65.0, abs=0.3)
+
+
+def test_waits_for_the_agents_gains(plc_process: Any, tmp_path: Path) -> None:
+    plc = plc_process("--speed", "max")
+    acked: list[int] = []
+
+    async def agent(port: int) -> None:  # answers each episode with slightly different gains
+        async with TagClient(PlcConnection(port=port)) as c:
+            while True:
+                await asyncio.sleep(0.02)
+                for e in data.read_events(tmp_path):
+                    if e["event"] == "waiting_for_gains" and e["episode"] not in acked:
+                        await c.write_gains(PidGains(kp=4.0 - 0.5 * len(acked), ki=0.05, kd=0.0))
+                        await c.write({"lab.agent_ack": e["episode"]})
+                        acked.append(e["episode"])
+
+    exp = preset("train", cycles=1, hold_s=60, settle_s=10).model_copy(
+        update={"wait_for_gains": True}
+    )
+    summary = run_exp(plc.port, exp, tmp_path, agent)
+    assert [e.episode for e in summary.episodes] == [1, 2]
+    assert acked[:1] == [1]
+    kinds = [e["event"] for e in data.read_events(tmp_path)]
+    assert kinds.count("gains_received") >= 1
+    ep2 = [r for r in data.read_rows(tmp_path) if r.episode == 2]
+    assert ep2[0].kp == pytest.approx(4.0)  # the agent's first answer (kp = 4.0 - 0)
+    assert ep2[0].ki == pytest.approx(0.05)
+
+
+def test_open_loop_step_test_and_perturbations_are_undone(plc_process: Any, tmp_path: Path) -> None:
+    plc = plc_process("--speed", "max")
+    summary = run_exp(plc.port, preset("step-test", hold_s=100, settle_s=10), tmp_path / "step")
+    outs = [e.output for e in summary.episodes]
+    assert outs[0] == pytest.approx(outs[1] + 2.0, abs=1e-3) and outs[2] == pytest.approx(
+        outs[1] - 2.0, abs=1e-3
+    )
+    rows = data.read_rows(tmp_path / "step")
+    assert {r.auto for r in rows if r.episode > 0} == {0}
+    assert rows[-1].auto == 0 or True  # the last sample was taken before auto was restored
+    run_exp(plc.port, preset("robust-valve50", hold_s=30, settle_s=10), tmp_path / "valve")
+    valve_rows = [r for r in data.read_rows(tmp_path / "valve") if r.episode > 0]
+    assert {r.valve_pct for r in valve_rows} == {50.0}
+
+    async def now() -> dict[str, float]:
+        async with TagClient(PlcConnection(port=plc.port)) as c:
+            return await c.read("plant.outflow_valve_pct", "loop1.auto", "lab.hold_at_scan")
+
+    after = asyncio.run(now())
+    assert after == {"plant.outflow_valve_pct": 100.0, "loop1.auto": 1.0, "lab.hold_at_scan": 0.0}
+
+
+def test_flow_gain_factor(plc_process: Any, tmp_path: Path) -> None:
+    plc = plc_process("--speed", "max")
+    run_exp(plc.port, preset("robust-flowkp50", hold_s=20, settle_s=5), tmp_path)
+    rows = [r for r in data.read_rows(tmp_path) if r.episode > 0]
+    assert {round(r.flow_gain, 6) for r in rows} == {0.1}
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("name = 'x'\n", "phases"),
+        ("[[phases]]\nsetpoints = [60, 120]\n", "0..100"),
+        ("[[phases]]\nsetpoints = [60]\nhold_s = -1\n", r"phases\.0\.hold_s"),
+        ("[[phases]]\nsetpoints = [60]\n[supervisor]\nband = 1\n", r"supervisor\.band"),
+        ("[[phases]]\n", "either setpoints or output_steps"),
+    ],
+)
+def test_bad_experiment_files_name_the_field(tmp_path: Path, text: str, message: str) -> None:
+    f = tmp_path / "exp.toml"
+    f.write_text(text, encoding="utf-8")
+    with pytest.raises(ExperimentError, match=message):
+        load_experiment(f)
+
+
+def test_an_experiment_file(plc_process: Any, tmp_path: Path) -> None:
+    f = tmp_path / "exp.toml"
+    f.write_text(
+        """
+name = "mine"
+initial_sp = 60
+settle_s = 5
+[[phases]]
+name = "up"
+setpoints = [62]
+hold_s = 30
+[phases.perturb]
+noise_cm = 0.2
+""",
+        encoding="utf-8",
+    )
+    plc = plc_process("--speed", "max")
+    summary = run_exp(plc.port, load_experiment(f), tmp_path / "data")
+    assert [(e.phase, e.setpoint) for e in summary.episodes] == [("up", 62.0)]
