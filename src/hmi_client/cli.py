@@ -125,6 +125,14 @@ def parser() -> argparse.ArgumentParser:
         "--no-lockstep", action="store_true", help="follow the plant instead of stepping it"
     )
     run.add_argument("--json", action="store_true", help="print the summary as JSON")
+    dash = sub.add_parser("dashboard", parents=[common], help="serve the live web HMI")
+    dash.add_argument(
+        "--http-host", default="127.0.0.1", help="address for the web page (default 127.0.0.1)"
+    )
+    dash.add_argument(
+        "--http-port", type=int, default=8080, help="port for the web page (default 8080; 0 = any)"
+    )
+    dash.add_argument("--poll-hz", type=_positive, default=5.0, help="PLC poll rate (default 5)")
     return p
 
 
@@ -292,6 +300,24 @@ async def _run(args: argparse.Namespace, conn: PlcConnection) -> int:
             f"{summary.wall_s:.1f} s; data in {summary.data_file}"
         )
     return 0 if len(summary.episodes) == runner.total else 1
+
+
+@command("dashboard")
+async def _dashboard(args: argparse.Namespace, conn: PlcConnection) -> int:
+    from hmi_client.dashboard.server import Dashboard
+
+    stop = asyncio.Event()
+    stop_on_signals(stop)
+    async with Dashboard(
+        TagClient(conn), host=args.http_host, port=args.http_port, poll_hz=args.poll_hz
+    ) as d:
+        print(
+            f"dashboard on {d.url} (PLC {conn.host}:{conn.port}; Ctrl-C stops)",
+            file=sys.stderr,
+            flush=True,
+        )
+        await stop.wait()
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
