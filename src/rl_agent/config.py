@@ -1,0 +1,97 @@
+"""The agent's configuration: the ``[agent]`` section of lab.toml, env ``TANKLAB_AGENT_*``, flags.
+
+Defaults are the paper's table (actor and critic learning rate 0.002, gamma 0.99, polyak 0.995,
+policy delay 2, batch 256, replay 10,000, target noise 0.2); every field says what it does.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+RewardName = Literal["abs_du2", "sq_du2", "hybrid", "hybrid_du2"]
+
+
+class GainBounds(BaseModel):
+    """Gains outside these are never written to the PLC (the last good ones stay)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    kp: tuple[float, float] = Field(default=(0.1, 20.0), description="kp range, % per %")
+    ki: tuple[float, float] = Field(default=(0.0, 0.5), description="ki range, 1/s")
+    kd: tuple[float, float] = Field(default=(0.0, 5.0), description="kd range, s")
+
+
+class AgentConfig(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    # --- TD3 (Algorithm 1 and the paper's hyperparameter table) ---
+    actor_lr: float = Field(default=0.002, gt=0, description="Adam learning rate of the PID actor")
+    critic_lr: float = Field(default=0.002, gt=0, description="Adam learning rate of the critics")
+    gamma: float = Field(
+        default=0.99, ge=0, lt=1, description="discount factor per level-loop sample"
+    )
+    polyak: float = Field(
+        default=0.995,
+        ge=0,
+        le=1,
+        description="target update rate rho: target = rho*target + (1-rho)*online",
+    )
+    policy_delay: int = Field(default=2, ge=1, description="critic updates per actor update")
+    batch_size: int = Field(default=256, ge=1, description="transitions per update")
+    replay_size: int = Field(default=10_000, ge=1, description="replay memory, transitions")
+    target_noise: float = Field(
+        default=0.2, ge=0, description="std of target policy smoothing noise, % of output"
+    )
+    noise_clip: float = Field(default=0.5, ge=0, description="clip of that noise, % of output")
+    updates_per_episode: int = Field(
+        default=240, ge=1, description="TD3 updates after each episode's data"
+    )
+    # --- networks ---
+    history: int = Field(
+        default=10, ge=1, description="observations in a state, d + 1 (one per 1 s sample)"
+    )
+    hidden: int = Field(
+        default=64, ge=1, description="GRU hidden size and MLP width of each critic"
+    )
+    # --- problem ---
+    reward: RewardName = Field(
+        default="abs_du2",
+        description="cost: abs_du2 |e|+0.1du^2, sq_du2 e^2+0.1du^2, hybrid, hybrid_du2",
+    )
+    reward_scale: float = Field(
+        default=0.1, gt=0, description="reward multiplier seen by the critic (conditioning only)"
+    )
+    constrained: bool = Field(
+        default=False, description="scale dQ/du by the inverting-gradients rule at u_lo/u_hi"
+    )
+    u_lo: float = Field(default=0.0, description="level loop output low limit, %")
+    u_hi: float = Field(default=100.0, description="level loop output high limit, %")
+    tf: float = Field(
+        default=0.1,
+        ge=0,
+        le=1,
+        description="derivative filter Tf of the level loop (as in the PLC)",
+    )
+    init_kp: float = Field(
+        default=4.0, gt=0, description="initial kp; ki = kp/60 and kd = 0.01 kp unless given"
+    )
+    init_ki: float | None = Field(default=None, ge=0, description="initial ki, 1/s (default kp/60)")
+    init_kd: float | None = Field(default=None, ge=0, description="initial kd, s (default 0.01 kp)")
+    init_ktau: float = Field(default=0.1, gt=0, lt=1, description="initial anti-windup gain ktau")
+    bounds: GainBounds = Field(default_factory=GainBounds, description="gains allowed on the PLC")
+    seed: int = Field(default=0, ge=0, description="seed for torch, numpy and random")
+
+    @model_validator(mode="after")
+    def _checks(self) -> AgentConfig:
+        if self.u_lo >= self.u_hi:
+            raise ValueError("u_lo must be below u_hi")
+        return self
+
+    @property
+    def initial_gains(self) -> tuple[float, float, float, float]:
+        kp = self.init_kp
+        ki = self.init_ki if self.init_ki is not None else kp / 60.0
+        kd = self.init_kd if self.init_kd is not None else 0.01 * kp
+        return kp, ki, kd, self.init_ktau

@@ -1,0 +1,109 @@
+"""The networks: the PID as the actor, a GRU critic, twin critics.
+
+Shapes: a state is a history of observations, ``(B, H, 5)`` with o = [de, dt*e, -d2yf, dt*eu,
+u_prev] (the features the PID's gains multiply); an action is the PID output ``(B, 1)`` in %.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+OBS_DIM = 5
+
+
+def inverse_softplus(x: float) -> float:
+    """theta with softplus(theta) = x (x > 0)."""
+    return x + math.log(-math.expm1(-x))
+
+
+def inverse_sigmoid(x: float) -> float:
+    return math.log(x / (1.0 - x))
+
+
+class PidActor(nn.Module):
+    """The incremental PID law (eq. SS2) as a shallow network.
+
+    Its weights are the inverse-softplus of kp, ki, kd and the inverse-sigmoid of ktau, so the
+    gains stay positive and ktau in (0, 1). ``forward`` returns u_hat (before saturation): the
+    PLC saturates, and the actor update handles the limits by inverting gradients.
+    """
+
+    def __init__(self, kp: float, ki: float, kd: float, ktau: float) -> None:
+        super().__init__()
+        tiny = 1e-6  # softplus never reaches 0: a zero gain starts as a tiny one
+        self.theta = nn.Parameter(torch.tensor([
+            inverse_softplus(max(kp, tiny)), inverse_softplus(max(ki, tiny)),
+            inverse_softplus(max(kd, tiny)), inverse_sigmoid(ktau),
+        ], dtype=torch.float64))  # fmt: skip
+
+    def gains(self) -> torch.Tensor:
+        """(kp, ki, kd, ktau)."""
+        g = nn.functional.softplus(self.theta[:3])
+        return torch.cat([g, torch.sigmoid(self.theta[3:])])
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        """u_hat for the last observation of each state: (B, H, 5) -> (B, 1)."""
+        o = state[:, -1, :]
+        return (o[:, :4] * self.gains()).sum(dim=1, keepdim=True) + o[:, 4:5]
+
+    def as_tuple(self) -> tuple[float, float, float, float]:
+        kp, ki, kd, ktau = (float(x) for x in self.gains().detach())
+        return kp, ki, kd, ktau
+
+
+class GruCritic(nn.Module):
+    """Q(s, u): a GRU over the state history; its last hidden state, with the action, into an MLP.
+
+    Inputs are standardised with fixed offsets and scales (buffers, saved with the weights),
+    set from the first data the agent sees."""
+
+    obs_scale: torch.Tensor
+    obs_offset: torch.Tensor
+    u_norm: torch.Tensor
+
+    def __init__(
+        self,
+        hidden: int = 64,
+        obs_scale: torch.Tensor | None = None,
+        obs_offset: torch.Tensor | None = None,
+        u_offset: float = 0.0,
+        u_scale: float = 1.0,
+    ) -> None:
+        super().__init__()
+        self.gru = nn.GRU(OBS_DIM, hidden, batch_first=True, dtype=torch.float64)
+        self.mlp = nn.Sequential(
+            nn.Linear(hidden + 1, hidden, dtype=torch.float64), nn.ReLU(),
+            nn.Linear(hidden, hidden, dtype=torch.float64), nn.ReLU(),
+            nn.Linear(hidden, 1, dtype=torch.float64),
+        )  # fmt: skip
+        self.register_buffer(
+            "obs_scale",
+            obs_scale if obs_scale is not None else torch.ones(OBS_DIM, dtype=torch.float64),
+        )
+        self.register_buffer(
+            "obs_offset",
+            obs_offset if obs_offset is not None else torch.zeros(OBS_DIM, dtype=torch.float64),
+        )
+        self.register_buffer("u_norm", torch.tensor([u_offset, u_scale], dtype=torch.float64))
+
+    def forward(self, state: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """(B, H, 5), (B, 1) -> (B, 1)."""
+        x = (state - self.obs_offset) / self.obs_scale
+        _, h = self.gru(x)
+        un = (u - self.u_norm[0]) / self.u_norm[1]
+        return self.mlp(torch.cat([h[-1], un], dim=1))  # type: ignore[no-any-return]
+
+
+class TwinCritic(nn.Module):
+    """Q1 and Q2, for the clipped double-Q target."""
+
+    def __init__(self, hidden: int = 64, **norm: object) -> None:
+        super().__init__()
+        self.q1 = GruCritic(hidden, **norm)  # type: ignore[arg-type]
+        self.q2 = GruCritic(hidden, **norm)  # type: ignore[arg-type]
+
+    def forward(self, state: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.q1(state, u), self.q2(state, u)

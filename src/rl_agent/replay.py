@@ -1,0 +1,149 @@
+"""Replay memory built from the HMI's process data.
+
+Rows are level-loop samples. Within a run of contiguous samples of one training episode
+(consecutive scans of one PLC run, no gap, restart or reconnect between them), the PID's
+observation is rebuilt from the recorded PV, setpoint, output and pre-saturation output,
+exactly as the PLC computed it, and every window of ``history`` observations becomes a state.
+Transitions never cross an episode boundary or a recorded gap.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import torch
+
+from hmi_client.data import FLAG_GAP, FLAG_RECONNECT, FLAG_RESTART, Row
+from rl_agent.networks import OBS_DIM
+from rl_agent.rewards import reward
+from rl_agent.td3 import Batch
+
+F64 = npt.NDArray[np.float64]
+BREAKS = (FLAG_GAP, FLAG_RESTART, FLAG_RECONNECT)
+FILTER_WARMUP = 3  # samples for the derivative filter to forget its unknown start (Tf^3 << 1)
+
+
+def segments(rows: Sequence[Row], episodes: set[int], every: int) -> list[list[Row]]:
+    """Runs of contiguous samples, each inside one of ``episodes``."""
+    out: list[list[Row]] = []
+    cur: list[Row] = []
+    for r in rows:
+        joined = (
+            cur
+            and r.episode == cur[-1].episode
+            and r.plc_run == cur[-1].plc_run
+            and r.scan - cur[-1].scan == every
+            and not any(r.has(f) for f in BREAKS)
+        )
+        if not joined:
+            if len(cur) > 1:
+                out.append(cur)
+            cur = []
+        if r.episode in episodes:
+            cur.append(r)
+    if len(cur) > 1:
+        out.append(cur)
+    return out
+
+
+def observations(seg: Sequence[Row], dt: float, tf: float) -> tuple[F64, F64, F64]:
+    """o_t for t = 1..n-1 of a segment (row 0 only seeds the differences), with e_t and u_t."""
+    y = np.array([r.pv for r in seg])
+    sp = np.array([r.sp for r in seg])
+    u = np.array([r.out for r in seg])
+    u_hat = np.array([r.u_hat for r in seg])
+    e = sp - y
+    n = len(seg)
+    obs = np.zeros((n - 1, OBS_DIM))
+    dyf_prev = 0.0
+    for t in range(1, n):
+        dyf = tf * dyf_prev + (1.0 - tf) * (y[t] - y[t - 1]) / dt
+        obs[t - 1] = (
+            e[t] - e[t - 1],
+            dt * e[t],
+            -(dyf - dyf_prev) / dt,
+            dt * (u_hat[t - 1] - u[t - 1]),
+            u[t - 1],
+        )
+        dyf_prev = dyf
+    return obs, e[1:], u[1:]
+
+
+@dataclass
+class Transitions:
+    s: F64  # (N, H, 5)
+    u: F64  # (N, 1)
+    r: F64  # (N, 1)
+    s2: F64  # (N, H, 5)
+
+    def __len__(self) -> int:
+        return len(self.u)
+
+
+def transitions(
+    rows: Sequence[Row],
+    episodes: set[int],
+    *,
+    every: int,
+    dt: float,
+    tf: float,
+    history: int,
+    reward_name: str,
+    reward_scale: float = 1.0,
+) -> Transitions:
+    """(s, u, r, s') from process data; r_t = -cost(e_{t+1}, u_t - u_{t-1})."""
+    ss, us, rs, s2s = [], [], [], []
+    for seg in segments(rows, episodes, every):
+        obs, e, u = observations(seg, dt, tf)
+        first = FILTER_WARMUP + history - 1
+        for t in range(first, len(obs) - 1):
+            ss.append(obs[t - history + 1 : t + 1])
+            s2s.append(obs[t - history + 2 : t + 2])
+            us.append(u[t])
+            du = u[t] - obs[t, 4]  # u_t - u_{t-1}
+            rs.append(reward(reward_name, np.array(e[t + 1]), np.array(du)) * reward_scale)
+    if not us:
+        empty = np.zeros((0, history, OBS_DIM))
+        return Transitions(empty, np.zeros((0, 1)), np.zeros((0, 1)), empty.copy())
+    return Transitions(
+        np.array(ss), np.array(us)[:, None], np.array(rs, dtype=float).reshape(-1, 1), np.array(s2s)
+    )
+
+
+class ReplayBuffer:
+    """A ring of the last ``size`` transitions."""
+
+    def __init__(self, size: int, history: int) -> None:
+        self.size = size
+        self.s = np.zeros((size, history, OBS_DIM))
+        self.s2 = np.zeros((size, history, OBS_DIM))
+        self.u = np.zeros((size, 1))
+        self.r = np.zeros((size, 1))
+        self.ptr = 0
+        self.n = 0
+
+    def __len__(self) -> int:
+        return self.n
+
+    def add(self, tr: Transitions) -> None:
+        for i in range(len(tr)):
+            self.s[self.ptr], self.s2[self.ptr] = tr.s[i], tr.s2[i]
+            self.u[self.ptr], self.r[self.ptr] = tr.u[i], tr.r[i]
+            self.ptr = (self.ptr + 1) % self.size
+            self.n = min(self.n + 1, self.size)
+
+    def sample(self, batch: int, rng: np.random.Generator) -> Batch:
+        idx = rng.integers(0, self.n, size=batch)
+        t = torch.from_numpy
+        return Batch(t(self.s[idx]), t(self.u[idx]), t(self.r[idx]), t(self.s2[idx]))
+
+    def state_dict(self) -> dict[str, object]:
+        return {"s": self.s, "s2": self.s2, "u": self.u, "r": self.r, "ptr": self.ptr, "n": self.n}
+
+    def load_state_dict(self, d: dict[str, object]) -> None:
+        for k in ("s", "s2", "u", "r"):
+            setattr(self, k, np.asarray(d[k]))
+        self.ptr, self.n = int(d["ptr"]), int(d["n"])  # type: ignore[call-overload]

@@ -1,0 +1,129 @@
+"""TD3 (Algorithm 1) as named, pure pieces plus one small stateful updater.
+
+Names follow Spinning Up: ``q1``, ``q1_target``, ``policy_delay``, ``target_noise``, ``polyak``.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from rl_agent.config import AgentConfig
+from rl_agent.networks import PidActor, TwinCritic
+
+
+@dataclass
+class Batch:
+    """Transitions: s (B,H,5), u (B,1) applied output %, r (B,1), s2 (B,H,5)."""
+
+    s: torch.Tensor
+    u: torch.Tensor
+    r: torch.Tensor
+    s2: torch.Tensor
+
+
+def target_actions(
+    actor_target: PidActor,
+    s2: torch.Tensor,
+    *,
+    target_noise: float,
+    noise_clip: float,
+    u_lo: float,
+    u_hi: float,
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
+    """Target policy smoothing: mu'(s') + clip(N(0, sigma), -c, c), saturated like the PLC."""
+    u2: torch.Tensor = actor_target(s2)
+    noise = torch.randn(u2.shape, generator=generator, dtype=u2.dtype) * target_noise
+    return (u2 + noise.clamp(-noise_clip, noise_clip)).clamp(u_lo, u_hi)
+
+
+def td_target(
+    r: torch.Tensor, q1_target: torch.Tensor, q2_target: torch.Tensor, gamma: float
+) -> torch.Tensor:
+    """Clipped double-Q target y = r + gamma * min(Q1', Q2') (no terminal states: episodes are timers)."""
+    return r + gamma * torch.minimum(q1_target, q2_target)
+
+
+def critic_loss(q1: torch.Tensor, q2: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    return ((q1 - y) ** 2).mean() + ((q2 - y) ** 2).mean()
+
+
+def invert_gradients(
+    dq_du: torch.Tensor, u: torch.Tensor, u_lo: float, u_hi: float
+) -> torch.Tensor:
+    """eq. Gradients: scale dQ/du by (u_hi - u)/(u_hi - u_lo) where it pushes u up, by
+    (u - u_lo)/(u_hi - u_lo) where it pushes u down; beyond a bound the sign reverses."""
+    width = u_hi - u_lo
+    scaled: torch.Tensor = torch.where(dq_du > 0, dq_du * (u_hi - u) / width, dq_du * (u - u_lo) / width)
+    return scaled
+
+
+@torch.no_grad()
+def polyak_update(target: nn.Module, online: nn.Module, polyak: float) -> None:
+    """target <- polyak * target + (1 - polyak) * online."""
+    for t, o in zip(target.parameters(), online.parameters(), strict=True):
+        t.mul_(polyak).add_(o, alpha=1.0 - polyak)
+
+
+class TD3:
+    """Owns the actor, the twin critics, their targets and optimisers."""
+
+    def __init__(self, cfg: AgentConfig, actor: PidActor, critic: TwinCritic) -> None:
+        self.cfg = cfg
+        self.actor = actor
+        self.critic = critic
+        self.actor_target = copy.deepcopy(actor).requires_grad_(False)
+        self.critic_target = copy.deepcopy(critic).requires_grad_(False)
+        self.actor_opt = torch.optim.Adam(actor.parameters(), lr=cfg.actor_lr)
+        self.critic_opt = torch.optim.Adam(critic.parameters(), lr=cfg.critic_lr)
+        self.updates = 0
+        self.generator = torch.Generator().manual_seed(cfg.seed)
+
+    def update(self, b: Batch) -> dict[str, float]:
+        """One critic step; every ``policy_delay`` steps one actor step and the polyak updates."""
+        cfg = self.cfg
+        with torch.no_grad():
+            u2 = target_actions(
+                self.actor_target,
+                b.s2,
+                target_noise=cfg.target_noise,
+                noise_clip=cfg.noise_clip,
+                u_lo=cfg.u_lo,
+                u_hi=cfg.u_hi,
+                generator=self.generator,
+            )
+            q1_t, q2_t = self.critic_target(b.s2, u2)
+            y = td_target(b.r, q1_t, q2_t, cfg.gamma)
+        q1, q2 = self.critic(b.s, b.u)
+        loss_q = critic_loss(q1, q2, y)
+        self.critic_opt.zero_grad()
+        loss_q.backward()  # type: ignore[no-untyped-call]
+        self.critic_opt.step()
+        self.updates += 1
+        out = {"loss_q": float(loss_q), "q": float(q1.mean())}
+        if self.updates % cfg.policy_delay == 0:
+            out["loss_pi"] = self.actor_step(b.s)
+            polyak_update(self.actor_target, self.actor, cfg.polyak)
+            polyak_update(self.critic_target, self.critic, cfg.polyak)
+        return out
+
+    def actor_step(self, s: torch.Tensor) -> float:
+        """Ascend Q1(s, mu(s)); with ``constrained``, through inverted gradients at the limits."""
+        self.critic.requires_grad_(False)
+        try:
+            u = self.actor(s)
+            u_d = u.detach().requires_grad_(True)
+            q = self.critic.q1(s, u_d)
+            (dq,) = torch.autograd.grad(q.sum(), u_d)
+            if self.cfg.constrained:
+                dq = invert_gradients(dq, u_d.detach(), self.cfg.u_lo, self.cfg.u_hi)
+            self.actor_opt.zero_grad()
+            u.backward(-dq / u.shape[0])  # d(-mean Q)/d theta
+            self.actor_opt.step()
+            return float(-q.mean())
+        finally:
+            self.critic.requires_grad_(True)
