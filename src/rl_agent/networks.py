@@ -73,11 +73,11 @@ class GruCritic(nn.Module):
         u_scale: float = 1.0,
     ) -> None:
         super().__init__()
-        self.gru = nn.GRU(OBS_DIM, hidden, batch_first=True, dtype=torch.float64)
+        self.gru = nn.GRU(OBS_DIM, hidden, batch_first=True, dtype=torch.float32)
         self.mlp = nn.Sequential(
-            nn.Linear(hidden + 1, hidden, dtype=torch.float64), nn.ReLU(),
-            nn.Linear(hidden, hidden, dtype=torch.float64), nn.ReLU(),
-            nn.Linear(hidden, 1, dtype=torch.float64),
+            nn.Linear(hidden + 1, hidden), nn.ReLU(),
+            nn.Linear(hidden, hidden), nn.ReLU(),
+            nn.Linear(hidden, 1),
         )  # fmt: skip
         self.register_buffer(
             "obs_scale",
@@ -91,10 +91,11 @@ class GruCritic(nn.Module):
 
     def forward(self, state: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """(B, H, 5), (B, 1) -> (B, 1)."""
-        x = (state - self.obs_offset) / self.obs_scale
+        x = ((state - self.obs_offset) / self.obs_scale).float()
         _, h = self.gru(x)
-        un = (u - self.u_norm[0]) / self.u_norm[1]
-        return self.mlp(torch.cat([h[-1], un], dim=1))  # type: ignore[no-any-return]
+        un = ((u - self.u_norm[0]) / self.u_norm[1]).float()
+        q: torch.Tensor = self.mlp(torch.cat([h[-1], un], dim=1))
+        return q.double()
 
 
 class TwinCritic(nn.Module):

@@ -58,7 +58,9 @@ def invert_gradients(
     """eq. Gradients: scale dQ/du by (u_hi - u)/(u_hi - u_lo) where it pushes u up, by
     (u - u_lo)/(u_hi - u_lo) where it pushes u down; beyond a bound the sign reverses."""
     width = u_hi - u_lo
-    scaled: torch.Tensor = torch.where(dq_du > 0, dq_du * (u_hi - u) / width, dq_du * (u - u_lo) / width)
+    scaled: torch.Tensor = torch.where(
+        dq_du > 0, dq_du * (u_hi - u) / width, dq_du * (u - u_lo) / width
+    )
     return scaled
 
 
@@ -82,6 +84,7 @@ class TD3:
         self.critic_opt = torch.optim.Adam(critic.parameters(), lr=cfg.critic_lr)
         self.updates = 0
         self.generator = torch.Generator().manual_seed(cfg.seed)
+        self.u_lo, self.u_hi = cfg.u_lo, cfg.u_hi  # the PLC's output limits; the trainer keeps them current
 
     def update(self, b: Batch) -> dict[str, float]:
         """One critic step; every ``policy_delay`` steps one actor step and the polyak updates."""
@@ -92,8 +95,8 @@ class TD3:
                 b.s2,
                 target_noise=cfg.target_noise,
                 noise_clip=cfg.noise_clip,
-                u_lo=cfg.u_lo,
-                u_hi=cfg.u_hi,
+                u_lo=self.u_lo,
+                u_hi=self.u_hi,
                 generator=self.generator,
             )
             q1_t, q2_t = self.critic_target(b.s2, u2)
@@ -104,7 +107,7 @@ class TD3:
         loss_q.backward()  # type: ignore[no-untyped-call]
         self.critic_opt.step()
         self.updates += 1
-        out = {"loss_q": float(loss_q), "q": float(q1.mean())}
+        out = {"loss_q": float(loss_q.detach()), "q": float(q1.detach().mean())}
         if self.updates % cfg.policy_delay == 0:
             out["loss_pi"] = self.actor_step(b.s)
             polyak_update(self.actor_target, self.actor, cfg.polyak)
@@ -120,7 +123,7 @@ class TD3:
             q = self.critic.q1(s, u_d)
             (dq,) = torch.autograd.grad(q.sum(), u_d)
             if self.cfg.constrained:
-                dq = invert_gradients(dq, u_d.detach(), self.cfg.u_lo, self.cfg.u_hi)
+                dq = invert_gradients(dq, u_d.detach(), self.u_lo, self.u_hi)
             self.actor_opt.zero_grad()
             u.backward(-dq / u.shape[0])  # d(-mean Q)/d theta
             self.actor_opt.step()

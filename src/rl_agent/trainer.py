@@ -1,0 +1,300 @@
+"""The training loop through the lab.
+
+For each training episode the HMI finishes (``episode_end`` in ``events.jsonl``), the trainer
+reads the new rows of process data, adds their transitions to replay, runs the TD3 updates,
+writes the actor's gains to the level loop (Gain/Reset/Rate, ktau) through the HMI's tag client
+and acknowledges the episode (``lab.agent_ack``), so that an HMI waiting for gains starts the
+next one. After each episode a checkpoint (networks, optimisers, replay, data cursor, gains
+history) is written atomically: ``--resume`` after a kill -9 loses no episode's data.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import csv
+import os
+import random
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import structlog
+import torch
+
+from hc900 import PidGains
+from hmi_client import data
+from hmi_client.errors import PlcError
+from hmi_client.recorder import plc_pace
+from hmi_client.tags import TagClient
+from rl_agent.config import AgentConfig
+from rl_agent.networks import OBS_DIM, PidActor, TwinCritic
+from rl_agent.replay import ReplayBuffer, transitions
+from rl_agent.td3 import TD3
+
+log = structlog.get_logger("rl_agent")
+GAINS_COLUMNS = ("episode", "kp", "ki", "kd", "ktau", "return", "iae", "written", "compute_s")
+
+
+@dataclass
+class EpisodeLog:
+    episode: int
+    kp: float
+    ki: float
+    kd: float
+    ktau: float
+    ret: float  # sum of rewards over the episode's transitions (unscaled)
+    iae: float  # cm*s over the episode's samples
+    written: bool
+    compute_s: float
+
+
+@dataclass
+class TrainState:
+    episodes_done: int = 0
+    last_episode: int = 0
+    cursor: dict[str, int] = field(default_factory=dict)
+    history: list[EpisodeLog] = field(default_factory=list)
+    normalised: bool = False
+
+
+def seed_everything(seed: int) -> np.random.Generator:
+    """One place for every source of randomness the agent uses."""
+    random.seed(seed)
+    torch.manual_seed(seed)
+    return np.random.default_rng(seed)
+
+
+class Trainer:
+    def __init__(
+        self,
+        cfg: AgentConfig,
+        plc: TagClient,
+        data_dir: Path,
+        *,
+        checkpoint_dir: Path | None = None,
+        episodes: int = 15,
+        resume: bool = False,
+        threads: int = 1,
+        on_episode: Callable[[EpisodeLog], None] | None = None,
+    ) -> None:
+        self.cfg = cfg
+        self.plc = plc
+        self.data_dir = data_dir
+        self.ckpt_dir = checkpoint_dir or data_dir / "agent"
+        self.episodes = episodes
+        self.on_episode = on_episode
+        torch.set_num_threads(threads)
+        self.rng = seed_everything(cfg.seed)
+        self.actor = PidActor(*cfg.initial_gains)
+        self.critic = TwinCritic(cfg.hidden)
+        self.td3 = TD3(cfg, self.actor, self.critic)
+        self.replay = ReplayBuffer(cfg.replay_size, cfg.history)
+        self.state = TrainState()
+        self.u_lo, self.u_hi = cfg.u_lo, cfg.u_hi
+        self.tf = cfg.tf
+        self.every, self.dt = 10, 1.0
+        self.resume = resume
+
+    # ----- checkpoints ------------------------------------------------------------------
+    @property
+    def ckpt_path(self) -> Path:
+        return self.ckpt_dir / "checkpoint.pt"
+
+    def save(self) -> None:
+        self.ckpt_dir.mkdir(parents=True, exist_ok=True)
+        blob = {
+            "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
+            "actor_target": self.td3.actor_target.state_dict(), "critic_target": self.td3.critic_target.state_dict(),
+            "actor_opt": self.td3.actor_opt.state_dict(), "critic_opt": self.td3.critic_opt.state_dict(),
+            "updates": self.td3.updates, "replay": self.replay.state_dict(), "state": self.state,
+            "rng": self.rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+            "gen": self.td3.generator.get_state(), "config": self.cfg.model_dump(),
+        }  # fmt: skip
+        tmp = self.ckpt_path.with_suffix(".tmp")
+        torch.save(blob, tmp)
+        with open(tmp, "rb+") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, self.ckpt_path)  # atomic: a reader sees the old or the new, never half
+
+    def load(self) -> bool:
+        if not self.ckpt_path.exists():
+            return False
+        blob = torch.load(self.ckpt_path, weights_only=False)
+        self.actor.load_state_dict(blob["actor"])
+        self.critic.load_state_dict(blob["critic"])
+        self.td3.actor_target.load_state_dict(blob["actor_target"])
+        self.td3.critic_target.load_state_dict(blob["critic_target"])
+        self.td3.actor_opt.load_state_dict(blob["actor_opt"])
+        self.td3.critic_opt.load_state_dict(blob["critic_opt"])
+        self.td3.updates = blob["updates"]
+        self.replay.load_state_dict(blob["replay"])
+        self.state = blob["state"]
+        self.rng.bit_generator.state = blob["rng"]
+        torch.set_rng_state(blob["torch_rng"])
+        self.td3.generator.set_state(blob["gen"])
+        log.info(
+            "resumed", episodes_done=self.state.episodes_done, last_episode=self.state.last_episode
+        )
+        return True
+
+    def _write_history(self) -> None:
+        path = self.ckpt_dir / "gains.csv"
+        tmp = path.with_suffix(".tmp")
+        with open(tmp, "w", newline="", encoding="utf-8") as f:
+            w = csv.writer(f)
+            w.writerow(GAINS_COLUMNS)
+            for h in self.state.history:
+                w.writerow(
+                    [
+                        h.episode,
+                        h.kp,
+                        h.ki,
+                        h.kd,
+                        h.ktau,
+                        h.ret,
+                        h.iae,
+                        int(h.written),
+                        round(h.compute_s, 4),
+                    ]
+                )
+        os.replace(tmp, path)
+
+    # ----- one episode ------------------------------------------------------------------
+    def _normalise(self, s: np.ndarray, u: np.ndarray) -> None:
+        flat = s.reshape(-1, OBS_DIM)
+        offset = torch.from_numpy(flat.mean(axis=0))
+        scale = torch.from_numpy(np.maximum(flat.std(axis=0), 1e-3))
+        u_off, u_sc = float(u.mean()), float(max(u.std(), 0.5))
+        for net in (self.critic, self.td3.critic_target):
+            for q in (net.q1, net.q2):
+                q.obs_offset.copy_(offset)
+                q.obs_scale.copy_(scale)
+                q.u_norm.copy_(torch.tensor([u_off, u_sc], dtype=torch.float64))
+        self.state.normalised = True
+
+    def learn_episode(self, episode: int) -> EpisodeLog:
+        """Data of ``episode`` into replay, the updates, the new gains (not yet written)."""
+        t0 = time.process_time()
+        rows, cursor = data.read_new_rows(self.data_dir, data.Cursor(dict(self.state.cursor)))
+        tr = transitions(
+            rows,
+            {episode},
+            every=self.every,
+            dt=self.dt,
+            tf=self.tf,
+            history=self.cfg.history,
+            reward_name=self.cfg.reward,
+            reward_scale=self.cfg.reward_scale,
+        )
+        ep_rows = [r for r in rows if r.episode == episode]
+        iae = float(sum(abs(r.sp - r.pv) for r in ep_rows) * self.dt)
+        if len(tr) and not self.state.normalised:
+            self._normalise(tr.s, tr.u)
+        self.replay.add(tr)
+        self.td3.u_lo, self.td3.u_hi = self.u_lo, self.u_hi  # the limits in force this episode
+        stats: dict[str, float] = {}
+        if len(self.replay):
+            for _ in range(self.cfg.updates_per_episode):
+                stats = self.td3.update(self.replay.sample(self.cfg.batch_size, self.rng))
+        self.state.cursor = cursor.offsets
+        kp, ki, kd, ktau = self.actor.as_tuple()
+        ret = float(tr.r.sum() / self.cfg.reward_scale) if len(tr) else 0.0
+        entry = EpisodeLog(episode, kp, ki, kd, ktau, ret, iae, False, time.process_time() - t0)
+        log.info(
+            "td3_updates",
+            episode=episode,
+            transitions=len(tr),
+            replay=len(self.replay),
+            updates=self.cfg.updates_per_episode,
+            kp=kp,
+            ki=ki,
+            kd=kd,
+            ktau=ktau,
+            **stats,
+        )
+        return entry
+
+    def in_bounds(self, kp: float, ki: float, kd: float) -> bool:
+        b = self.cfg.bounds
+        return b.kp[0] <= kp <= b.kp[1] and b.ki[0] <= ki <= b.ki[1] and b.kd[0] <= kd <= b.kd[1]
+
+    async def write_gains(self, entry: EpisodeLog) -> bool:
+        if not self.in_bounds(entry.kp, entry.ki, entry.kd):
+            log.warning(
+                "gains_out_of_bounds", episode=entry.episode, kp=entry.kp, ki=entry.ki, kd=entry.kd
+            )
+            return False
+        hc = await self.plc.write_gains(PidGains(kp=entry.kp, ki=entry.ki, kd=entry.kd))
+        if "loop1.ktau" in self.plc.map:
+            await self.plc.write({"loop1.ktau": entry.ktau})
+        log.info(
+            "gains_written",
+            episode=entry.episode,
+            kp=entry.kp,
+            ki=entry.ki,
+            kd=entry.kd,
+            ktau=entry.ktau,
+            gain=hc.gain,
+            reset=hc.reset,
+            rate=hc.rate,
+        )
+        return True
+
+    # ----- the loop ---------------------------------------------------------------------
+    def _pending_episodes(self) -> list[int]:
+        done = self.state.last_episode
+        return sorted(
+            {
+                e["episode"]
+                for e in data.read_events(self.data_dir)
+                if e["event"] == "episode_end" and e.get("training") and e["episode"] > done
+            }
+        )
+
+    async def run(self, stop: asyncio.Event | None = None) -> TrainState:
+        stop = stop or asyncio.Event()
+        if self.resume:
+            self.load()
+        await self.plc.connect()
+        try:
+            self.dt_from_plc = await plc_pace(self.plc)
+            scan_s, self.every, _ = self.dt_from_plc
+            self.dt = scan_s * self.every
+            if "loop1.tf" in self.plc.map:
+                self.tf = (await self.plc.read("loop1.tf"))["loop1.tf"]
+            if self.state.episodes_done == 0 and not self.resume:
+                kp, ki, kd, ktau = self.actor.as_tuple()
+                await self.write_gains(EpisodeLog(0, kp, ki, kd, ktau, 0.0, 0.0, False, 0.0))
+            while self.state.episodes_done < self.episodes and not stop.is_set():
+                pending = self._pending_episodes()
+                if not pending:
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(stop.wait(), timeout=0.05)
+                    continue
+                ep = pending[0]
+                lim = await self.plc.read("loop1.out_lo", "loop1.out_hi")
+                self.u_lo, self.u_hi = lim["loop1.out_lo"], lim["loop1.out_hi"]
+                entry = self.learn_episode(ep)
+                entry.written = await self.write_gains(entry)
+                self.state.history.append(entry)
+                self.state.last_episode = ep
+                self.state.episodes_done += 1
+                self.save()
+                self._write_history()
+                await self.plc.write({"lab.agent_ack": ep})
+                if self.on_episode is not None:
+                    self.on_episode(entry)
+        except PlcError:
+            self.save()
+            raise
+        finally:
+            await self.plc.close()
+        return self.state
+
+
+def summary(state: TrainState) -> dict[str, Any]:
+    return {"episodes": state.episodes_done, "gains": [h.__dict__ for h in state.history]}
