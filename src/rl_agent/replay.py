@@ -23,7 +23,7 @@ from rl_agent.td3 import Batch
 
 F64 = npt.NDArray[np.float64]
 BREAKS = (FLAG_GAP, FLAG_RESTART, FLAG_RECONNECT)
-FILTER_WARMUP = 3  # samples for the derivative filter to forget its unknown start (Tf^3 << 1)
+FILTER_WARMUP = 6  # samples for the derivative filter to forget its unknown start (Tf^6 ~ 1e-6)
 
 
 def segments(rows: Sequence[Row], episodes: set[int], every: int) -> list[list[Row]]:

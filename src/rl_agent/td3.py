@@ -84,7 +84,10 @@ class TD3:
         self.critic_opt = torch.optim.Adam(critic.parameters(), lr=cfg.critic_lr)
         self.updates = 0
         self.generator = torch.Generator().manual_seed(cfg.seed)
-        self.u_lo, self.u_hi = cfg.u_lo, cfg.u_hi  # the PLC's output limits; the trainer keeps them current
+        self.u_lo, self.u_hi = (
+            cfg.u_lo,
+            cfg.u_hi,
+        )  # the PLC's output limits; the trainer keeps them current
 
     def update(self, b: Batch) -> dict[str, float]:
         """One critic step; every ``policy_delay`` steps one actor step and the polyak updates."""
@@ -127,6 +130,6 @@ class TD3:
             self.actor_opt.zero_grad()
             u.backward(-dq / u.shape[0])  # d(-mean Q)/d theta
             self.actor_opt.step()
-            return float(-q.mean())
+            return float(-q.detach().mean())
         finally:
             self.critic.requires_grad_(True)

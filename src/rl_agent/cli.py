@@ -1,0 +1,164 @@
+"""``rl-agent train``: tune the level loop's PID with TD3 from the HMI's process data.
+
+    rl-agent train --host 127.0.0.1 --port 5020 --data DIR [--episodes 15] [--init-kp 4.0]
+                   [--reward abs_du2] [--constrained] [--resume] [--seed 0]
+
+It writes its starting gains, then for every training episode the HMI finishes it learns
+from the episode's data, writes the new gains and acknowledges the episode (start the HMI
+with ``hmi-client run train --wait-for-gains`` so that it waits for them). Exit codes: 0 done,
+1 PLC error, 2 bad flag or configuration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from hc900 import FloatFormat
+from hmi_client.config import PlcConnection
+from hmi_client.errors import PlcError
+from hmi_client.tags import TagClient
+from labcore import config as labconfig
+from labcore import logs
+from rl_agent.config import AgentConfig
+from rl_agent.rewards import COSTS
+from rl_agent.trainer import EpisodeLog, Trainer, summary
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="rl-agent", description="TD3 with the PID as actor, through the lab"
+    )
+    sub = p.add_subparsers(dest="command", required=True)
+    t = sub.add_parser("train", help="train from process data, writing gains to the PLC")
+    t.add_argument(
+        "--config", type=Path, help="lab.toml: [agent] and [hmi] sections (env TANKLAB_AGENT_*)"
+    )
+    t.add_argument("--host", help="PLC host (default 127.0.0.1)")
+    t.add_argument("--port", type=int, help="PLC Modbus/TCP port (default 5020)")
+    t.add_argument("--unit", type=int, help="Modbus unit id (default 1)")
+    t.add_argument(
+        "--float-format", choices=[f.value for f in FloatFormat], help="word order (default FP_B)"
+    )
+    t.add_argument("--map", type=Path, dest="map_file", help="custom register map")
+    t.add_argument("--data", type=Path, required=True, help="the HMI's data directory")
+    t.add_argument("--checkpoint", type=Path, help="checkpoint directory (default DATA/agent)")
+    t.add_argument(
+        "--episodes", type=int, default=15, help="training episodes to learn from (default 15)"
+    )
+    t.add_argument(
+        "--init-kp", type=float, help="initial kp (default 4.0; ki = kp/60, kd = 0.01 kp)"
+    )
+    t.add_argument("--reward", choices=sorted(COSTS), help="cost (default abs_du2: |e| + 0.1 du^2)")
+    t.add_argument(
+        "--constrained",
+        action="store_true",
+        default=None,
+        help="inverting gradients at the output limits",
+    )
+    t.add_argument(
+        "--updates",
+        type=int,
+        dest="updates_per_episode",
+        help="TD3 updates per episode (default 240)",
+    )
+    t.add_argument("--resume", action="store_true", help="continue from the checkpoint")
+    t.add_argument("--seed", type=int, help="seed (default 0)")
+    t.add_argument("--json", action="store_true", help="print the summary as JSON")
+    t.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = parser()
+    try:
+        args = p.parse_args(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    if args.episodes < 1:
+        print("rl-agent: error: --episodes must be >= 1", file=sys.stderr)
+        return 2
+    logs.configure(level=args.log_level)
+    try:
+        conn = labconfig.load(
+            PlcConnection,
+            section="hmi",
+            path=args.config,
+            overrides={
+                k: getattr(args, k) for k in ("host", "port", "unit", "float_format", "map_file")
+            },
+        )
+        agent_over: dict[str, Any] = {
+            "init_kp": args.init_kp,
+            "reward": args.reward,
+            "constrained": args.constrained,
+            "updates_per_episode": args.updates_per_episode,
+            "seed": args.seed,
+        }
+        cfg = labconfig.load(AgentConfig, section="agent", path=args.config, overrides=agent_over)
+    except labconfig.ConfigInvalid as exc:
+        print(f"rl-agent: error: {exc}", file=sys.stderr)
+        return 2
+    return asyncio.run(_train(args, conn, cfg))
+
+
+async def _train(args: argparse.Namespace, conn: PlcConnection, cfg: AgentConfig) -> int:
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    progress = Progress(
+        TextColumn("[bold]TD3"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[detail]}"),
+        TimeElapsedColumn(),
+        console=Console(stderr=True),
+        disable=args.json or not sys.stderr.isatty(),
+    )
+    task = progress.add_task("train", total=args.episodes, detail="waiting for the first episode")
+
+    def show(e: EpisodeLog) -> None:
+        progress.update(
+            task,
+            advance=1,
+            detail=f"episode {e.episode}: kp {e.kp:.3f} ki {e.ki:.4f} kd {e.kd:.3f} "
+            f"return {e.ret:.0f} IAE {e.iae:.0f}",
+        )
+
+    trainer = Trainer(
+        cfg,
+        TagClient(conn),
+        args.data,
+        checkpoint_dir=args.checkpoint,
+        episodes=args.episodes,
+        resume=args.resume,
+        on_episode=show,
+    )
+    try:
+        with progress:
+            state = await trainer.run(stop)
+    except PlcError as exc:
+        print(f"rl-agent: PLC error: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(summary(state)))
+    elif state.history:
+        h = state.history[-1]
+        print(
+            f"{state.episodes_done} episodes; gains now kp {h.kp:.4f}, ki {h.ki:.5f} 1/s, kd {h.kd:.4f} s, "
+            f"ktau {h.ktau:.3f}; history in {trainer.ckpt_dir / 'gains.csv'}"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,112 @@
+"""The PID actor is the PLC's PID; the critic's shapes; seeding."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from hc900 import HC900Tuning, from_hc900
+from hmi_client.data import Row
+from plc_emulator import pid
+from plc_emulator.config import EmulatorConfig, LoopConfig
+from plc_emulator.scan import ScanEngine
+from rl_agent.networks import PidActor, TwinCritic, inverse_sigmoid, inverse_softplus
+from rl_agent.replay import FILTER_WARMUP, observations
+from tests.plc_emulator.helpers import write_tag
+
+
+def test_weights_are_the_inverse_transforms_of_the_gains() -> None:
+    a = PidActor(4.0, 4 / 60, 0.04, 0.1)
+    assert a.theta.detach().tolist() == pytest.approx(
+        [np.log(np.expm1(4.0)), np.log(np.expm1(4 / 60)), np.log(np.expm1(0.04)), np.log(0.1 / 0.9)]
+    )
+    assert a.as_tuple() == pytest.approx((4.0, 4 / 60, 0.04, 0.1), rel=1e-12)
+    assert inverse_softplus(20.0) == pytest.approx(20.0, abs=1e-8)
+    assert inverse_sigmoid(0.5) == 0.0
+
+
+def test_actor_matches_the_plc_pid_including_saturation() -> None:
+    g = pid.LoopGains(kp=4.0, ki=0.05, kd=0.5, ktau=0.3, tf=0.1)
+    actor = PidActor(g.kp, g.ki, g.kd, g.ktau)
+    rng = np.random.default_rng(3)
+    state = pid.initial_state(60.0, 60.0, 35.0)
+    obs, us = [], []
+    for t in range(300):
+        y = 60.0 + 4 * np.sin(t / 15) + rng.normal(0, 0.3)
+        sp = 65.0 if t % 100 < 50 else 58.0
+        f, _ = pid.features(state, y, sp, 1.0, g.tf)
+        state, u = pid.step(state, y, sp, g, 1.0, 20.0, 45.0)  # tight limits: saturates often
+        obs.append(list(f))
+        us.append((u, state.u_hat))
+    x = torch.tensor(obs, dtype=torch.float64)[:, None, :]
+    u_hat = actor(x).detach().numpy()[:, 0]
+    assert u_hat == pytest.approx([h for _, h in us], abs=1e-6)
+    assert np.clip(u_hat, 20.0, 45.0) == pytest.approx([u for u, _ in us], abs=1e-6)
+    assert sum(1 for u, h in us if u != h) > 30  # the run did saturate
+
+
+def test_observations_rebuilt_from_process_data_drive_the_actor_to_the_plcs_output() -> None:
+    """Rows as the recorder writes them -> replay's observations -> actor == the PLC's own u_hat."""
+    cfg = EmulatorConfig(
+        seed=2,
+        noise_cm=0.2,
+        level=LoopConfig(kp=4, ki=0.05, kd=0.3, ktau=0.2, dt_s=1.0, sp=60, out_hi=42),
+    )
+    e = ScanEngine(cfg)
+    rows = []
+    for k in range(400):
+        if k in (20, 200):
+            write_tag(e.image, "loop1.wsp", 66.0 if k == 20 else 61.0)
+        e.advance(10)
+        v = e.image.values
+        g = from_hc900(
+            HC900Tuning(gain=v["sample.gain"], reset=v["sample.reset"], rate=v["sample.rate"])
+        )
+        rows.append(
+            Row(
+                0.0,
+                0,
+                int(v["sample.scan"]),
+                0.0,
+                1,
+                v["sample.sp"],
+                v["sample.pv"],
+                v["sample.out"],
+                v["sample.u_hat"],
+                v["sample.gain"],
+                v["sample.reset"],
+                v["sample.rate"],
+                g.kp,
+                g.ki,
+                g.kd,
+                v["sample.ktau"],
+                1,
+                0.0,
+                0.0,
+                100.0,
+                0.0,
+                0,
+                0,
+                "",
+            )
+        )
+    obs, _, _ = observations(rows, dt=1.0, tf=0.1)
+    actor = PidActor(4.0, 0.05, 0.3, 0.2)
+    u_hat = actor(torch.tensor(obs)[:, None, :]).detach().numpy()[:, 0]
+    w = FILTER_WARMUP  # the derivative filter's unknown start has faded by then
+    got, want = u_hat[w:], np.array([r.u_hat for r in rows[1:]])[w:]
+    assert got == pytest.approx(want, abs=1e-6)
+    assert np.clip(u_hat[w:], 0.0, 42.0) == pytest.approx([r.out for r in rows[1 + w :]], abs=1e-6)
+    assert any(r.out == 42.0 for r in rows)  # saturated at the constraint
+
+
+def test_critic_shapes_and_twins_differ() -> None:
+    torch.manual_seed(0)
+    c = TwinCritic(hidden=16)
+    s = torch.randn(8, 10, 5, dtype=torch.float64)
+    u = torch.randn(8, 1, dtype=torch.float64)
+    q1, q2 = c(s, u)
+    assert q1.shape == q2.shape == (8, 1)
+    assert q1.dtype == torch.float64
+    assert not torch.allclose(q1, q2)

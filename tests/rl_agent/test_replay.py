@@ -1,0 +1,99 @@
+"""Transitions from process data: never across an episode boundary or a gap."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hmi_client.data import Row
+from rl_agent.replay import FILTER_WARMUP, ReplayBuffer, segments, transitions
+
+
+def row(
+    scan: int,
+    episode: int,
+    *,
+    pv: float = 60.0,
+    sp: float = 60.0,
+    out: float = 35.0,
+    flags: str = "",
+    run: int = 0,
+) -> Row:
+    return Row(
+        0.0,
+        run,
+        scan,
+        scan / 10,
+        episode,
+        sp,
+        pv,
+        out,
+        out,
+        4.0,
+        1.0,
+        0.0,
+        4.0,
+        0.0667,
+        0.0,
+        0.1,
+        1,
+        10.0,
+        17.0,
+        100.0,
+        0.2,
+        0,
+        0,
+        flags,
+    )
+
+
+def test_segments_break_at_episodes_gaps_and_restarts() -> None:
+    rows = [row(10 * k, 1) for k in range(30)]
+    rows += [row(300 + 10 * k, 2) for k in range(30)]  # next episode
+    rows += [row(600 + 10 * k, 2) for k in range(5, 30)]  # 50 scans missing: a hole
+    rows += [row(900, 2, flags="gap")] + [row(910 + 10 * k, 2) for k in range(10)]
+    rows += [row(10 * k, 2, run=1) for k in range(12)]  # the PLC restarted
+    segs = segments(rows, {1, 2}, every=10)
+    assert [len(s) for s in segs] == [30, 30, 25, 11, 12]
+    assert segments(rows, {1}, every=10) == [rows[:30]]
+
+
+def test_transitions_count_and_reward() -> None:
+    n, h = 40, 10
+    rows = [row(10 * k, 1, pv=60.0 + 0.01 * k, sp=62.0, out=35.0 + 0.1 * k) for k in range(n)]
+    tr = transitions(rows, {1}, every=10, dt=1.0, tf=0.1, history=h, reward_name="abs_du2")
+    # n rows -> n-1 observations; the first FILTER_WARMUP + h - 1 seed the history, the last has no s'
+    assert len(tr) == (n - 1) - (FILTER_WARMUP + h - 1) - 1
+    assert tr.s.shape == (len(tr), h, 5) and tr.s2.shape == tr.s.shape
+    assert np.array_equal(tr.s[1:], tr.s2[:-1])  # s' of one is s of the next
+    # r_t = -(|e_{t+1}| + 0.1 du_t^2): first transition is t = FILTER_WARMUP + h - 1 of the observations,
+    # whose u_t is row t+1's output and e_{t+1} is row t+2's error
+    t = FILTER_WARMUP + h - 1
+    e_next = 62.0 - (60.0 + 0.01 * (t + 2))
+    assert float(tr.r[0, 0]) == pytest.approx(-(abs(e_next) + 0.1 * 0.1**2))
+    assert float(tr.u[0, 0]) == pytest.approx(35.0 + 0.1 * (t + 1))
+
+
+def test_other_episodes_and_short_runs_give_nothing() -> None:
+    rows = [row(10 * k, 3) for k in range(40)]
+    assert (
+        len(transitions(rows, {1}, every=10, dt=1.0, tf=0.1, history=10, reward_name="abs_du2"))
+        == 0
+    )
+    assert (
+        len(
+            transitions(rows[:12], {3}, every=10, dt=1.0, tf=0.1, history=10, reward_name="abs_du2")
+        )
+        == 0
+    )
+
+
+def test_ring_buffer_keeps_the_newest() -> None:
+    rows = [row(10 * k, 1, out=30.0 + k) for k in range(60)]
+    tr = transitions(rows, {1}, every=10, dt=1.0, tf=0.1, history=4, reward_name="abs_du2")
+    buf = ReplayBuffer(size=10, history=4)
+    buf.add(tr)
+    assert len(buf) == 10
+    assert sorted(buf.u[:, 0].tolist()) == sorted(tr.u[-10:, 0].tolist())
+    b = buf.sample(64, np.random.default_rng(0))
+    assert b.s.shape == (64, 4, 5) and b.u.shape == (64, 1)
