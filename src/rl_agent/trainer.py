@@ -269,6 +269,11 @@ class Trainer:
             if self.state.episodes_done == 0 and not self.resume:
                 kp, ki, kd, ktau = self.actor.as_tuple()
                 await self.write_gains(EpisodeLog(0, kp, ki, kd, ktau, 0.0, 0.0, False, 0.0))
+            elif self.state.last_episode:
+                # killed between the checkpoint and the acknowledgement: answer again (idempotent)
+                last = self.state.history[-1]
+                await self.write_gains(last)
+                await self.plc.write({"lab.agent_ack": self.state.last_episode})
             while self.state.episodes_done < self.episodes and not stop.is_set():
                 pending = self._pending_episodes()
                 if not pending:

@@ -1,0 +1,114 @@
+"""The agent through the lab: HMI experiment waiting for gains, agent writing them over Modbus."""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from hmi_client import data
+from hmi_client.config import PlcConnection
+from hmi_client.experiment import ExperimentRunner, preset
+from hmi_client.tags import TagClient
+from rl_agent.config import AgentConfig
+from rl_agent.trainer import Trainer
+
+
+def read_plc(port: int, *names: str) -> dict[str, float]:
+    async def go() -> dict[str, float]:
+        async with TagClient(PlcConnection(port=port)) as c:
+            return await c.read(*names)
+
+    return asyncio.run(go())
+
+
+def test_agent_writes_gains_each_episode(plc_process: Any, tmp_path: Path) -> None:
+    plc = plc_process("--speed", "max", "--start-held")
+    cfg = AgentConfig(updates_per_episode=20, batch_size=32, hidden=16, seed=1)
+    exp = preset("train", cycles=2, hold_s=60, settle_s=20).model_copy(update={"wait_for_gains": True, "gains_timeout_s": 60})
+
+    async def go() -> Any:
+        trainer = Trainer(cfg, TagClient(PlcConnection(port=plc.port)), tmp_path, episodes=4)
+        t = asyncio.create_task(trainer.run())
+        await asyncio.sleep(0.2)
+        summary = await ExperimentRunner(TagClient(PlcConnection(port=plc.port)), exp, tmp_path).run()
+        return summary, await asyncio.wait_for(t, timeout=60)
+
+    summary, state = asyncio.run(asyncio.wait_for(go(), timeout=180))
+    assert [e.episode for e in summary.episodes] == [1, 2, 3, 4]
+    assert [h.episode for h in state.history] == [1, 2, 3, 4]
+    assert all(h.written for h in state.history)
+    v = read_plc(plc.port, "loop1.gain", "loop1.reset", "loop1.rate", "loop1.ktau", "lab.agent_ack")
+    last = state.history[-1]
+    assert v["loop1.gain"] == pytest.approx(last.kp, rel=1e-6)
+    assert v["loop1.reset"] == pytest.approx(60 * last.ki / last.kp, rel=1e-5)
+    assert v["loop1.ktau"] == pytest.approx(last.ktau, rel=1e-6)
+    assert v["lab.agent_ack"] == 4
+    with open(tmp_path / "agent" / "gains.csv", encoding="utf-8") as f:
+        hist = list(csv.DictReader(f))
+    assert [int(r["episode"]) for r in hist] == [1, 2, 3, 4]
+    # episode 2 ran with the gains the agent wrote after episode 1
+    rows2 = [r for r in data.read_rows(tmp_path) if r.episode == 2]
+    assert rows2[0].kp == pytest.approx(state.history[0].kp, rel=1e-5)
+    assert (tmp_path / "agent" / "checkpoint.pt").exists()
+
+
+def test_out_of_bounds_gains_are_never_written(plc_process: Any, tmp_path: Path) -> None:
+    plc = plc_process("--speed", "max")
+    cfg = AgentConfig(bounds={"kp": (0.1, 3.0)})  # type: ignore[arg-type]  # the start, kp = 4, is outside
+    trainer = Trainer(cfg, TagClient(PlcConnection(port=plc.port)), tmp_path, episodes=1)
+
+    async def go() -> bool:
+        async with trainer.plc:
+            kp, ki, kd, ktau = trainer.actor.as_tuple()
+            from rl_agent.trainer import EpisodeLog
+
+            return await trainer.write_gains(EpisodeLog(0, kp, ki, kd, ktau, 0, 0, False, 0))
+
+    before = read_plc(plc.port, "loop1.gain")
+    assert asyncio.run(go()) is False
+    assert read_plc(plc.port, "loop1.gain") == before
+
+
+def test_resume_after_kill_9_loses_no_episode(plc_process: Any, tmp_path: Path) -> None:
+    plc = plc_process("--speed", "max", "--start-held")
+    agent = [sys.executable, "-m", "rl_agent.cli", "train", "--port", str(plc.port), "--data", str(tmp_path),
+             "--episodes", "4", "--updates", "10", "--json"]
+    first = subprocess.Popen(agent, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    exp = preset("train", cycles=2, hold_s=40, settle_s=10).model_copy(update={"wait_for_gains": True, "gains_timeout_s": 60})
+
+    async def hmi() -> Any:
+        return await ExperimentRunner(TagClient(PlcConnection(port=plc.port)), exp, tmp_path).run()
+
+    def killer() -> None:  # kill -9 the agent once it has checkpointed episode 2 (maybe before its ack)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            hist = tmp_path / "agent" / "gains.csv"
+            if hist.exists() and len(hist.read_text().splitlines()) >= 3:
+                first.send_signal(signal.SIGKILL)
+                return
+            time.sleep(0.01)
+
+    async def scenario() -> Any:
+        task = asyncio.create_task(hmi())
+        await asyncio.to_thread(killer)
+        await asyncio.to_thread(first.wait, 10)
+        second = await asyncio.create_subprocess_exec(*agent, "--resume", stdout=subprocess.PIPE,
+                                                      stderr=subprocess.PIPE, stdin=subprocess.DEVNULL)
+        out, err = await asyncio.wait_for(second.communicate(), timeout=120)
+        assert second.returncode == 0, err.decode()
+        return await asyncio.wait_for(task, timeout=60), json.loads(out)
+
+    summary, result = asyncio.run(asyncio.wait_for(scenario(), timeout=240))
+    assert first.returncode == -signal.SIGKILL
+    assert [e.episode for e in summary.episodes] == [1, 2, 3, 4]
+    assert [g["episode"] for g in result["gains"]] == [1, 2, 3, 4]  # nothing lost, nothing twice
+    assert read_plc(plc.port, "lab.agent_ack")["lab.agent_ack"] == 4
