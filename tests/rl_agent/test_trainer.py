@@ -33,13 +33,17 @@ def read_plc(port: int, *names: str) -> dict[str, float]:
 def test_agent_writes_gains_each_episode(plc_process: Any, tmp_path: Path) -> None:
     plc = plc_process("--speed", "max", "--start-held")
     cfg = AgentConfig(updates_per_episode=20, batch_size=32, hidden=16, seed=1)
-    exp = preset("train", cycles=2, hold_s=60, settle_s=20).model_copy(update={"wait_for_gains": True, "gains_timeout_s": 60})
+    exp = preset("train", cycles=2, hold_s=60, settle_s=20).model_copy(
+        update={"wait_for_gains": True, "gains_timeout_s": 60}
+    )
 
     async def go() -> Any:
         trainer = Trainer(cfg, TagClient(PlcConnection(port=plc.port)), tmp_path, episodes=4)
         t = asyncio.create_task(trainer.run())
         await asyncio.sleep(0.2)
-        summary = await ExperimentRunner(TagClient(PlcConnection(port=plc.port)), exp, tmp_path).run()
+        summary = await ExperimentRunner(
+            TagClient(PlcConnection(port=plc.port)), exp, tmp_path
+        ).run()
         return summary, await asyncio.wait_for(t, timeout=60)
 
     summary, state = asyncio.run(asyncio.wait_for(go(), timeout=180))
@@ -80,15 +84,34 @@ def test_out_of_bounds_gains_are_never_written(plc_process: Any, tmp_path: Path)
 
 def test_resume_after_kill_9_loses_no_episode(plc_process: Any, tmp_path: Path) -> None:
     plc = plc_process("--speed", "max", "--start-held")
-    agent = [sys.executable, "-m", "rl_agent.cli", "train", "--port", str(plc.port), "--data", str(tmp_path),
-             "--episodes", "4", "--updates", "10", "--json"]
-    first = subprocess.Popen(agent, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    exp = preset("train", cycles=2, hold_s=40, settle_s=10).model_copy(update={"wait_for_gains": True, "gains_timeout_s": 60})
+    agent = [
+        sys.executable,
+        "-m",
+        "rl_agent.cli",
+        "train",
+        "--port",
+        str(plc.port),
+        "--data",
+        str(tmp_path),
+        "--episodes",
+        "4",
+        "--updates",
+        "10",
+        "--json",
+    ]
+    first = subprocess.Popen(
+        agent, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    exp = preset("train", cycles=2, hold_s=40, settle_s=10).model_copy(
+        update={"wait_for_gains": True, "gains_timeout_s": 60}
+    )
 
     async def hmi() -> Any:
         return await ExperimentRunner(TagClient(PlcConnection(port=plc.port)), exp, tmp_path).run()
 
-    def killer() -> None:  # kill -9 the agent once it has checkpointed episode 2 (maybe before its ack)
+    def killer() -> (
+        None
+    ):  # kill -9 the agent once it has checkpointed episode 2 (maybe before its ack)
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             hist = tmp_path / "agent" / "gains.csv"
@@ -101,8 +124,13 @@ def test_resume_after_kill_9_loses_no_episode(plc_process: Any, tmp_path: Path) 
         task = asyncio.create_task(hmi())
         await asyncio.to_thread(killer)
         await asyncio.to_thread(first.wait, 10)
-        second = await asyncio.create_subprocess_exec(*agent, "--resume", stdout=subprocess.PIPE,
-                                                      stderr=subprocess.PIPE, stdin=subprocess.DEVNULL)
+        second = await asyncio.create_subprocess_exec(
+            *agent,
+            "--resume",
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            stdin=subprocess.DEVNULL,
+        )
         out, err = await asyncio.wait_for(second.communicate(), timeout=120)
         assert second.returncode == 0, err.decode()
         return await asyncio.wait_for(task, timeout=60), json.loads(out)
