@@ -33,6 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from hc900 import PidGains
 from hmi_client import data
+from hmi_client.config import PlcConnection
 from hmi_client.errors import HmiError, PlcError
 from hmi_client.recorder import SAMPLE_TAGS, SampleLog, plc_pace
 from hmi_client.tags import TagClient
@@ -563,3 +564,39 @@ class ExperimentRunner:
             await asyncio.sleep(0.05)
         self.events.emit("gains_timeout", episode=ep)
         log.warning("agent_did_not_answer", episode=ep, waited_s=self.exp.gains_timeout_s)
+
+
+CONDITIONS = {"nominal": "evaluate", "valve50": "robust-valve50", "flowkp50": "robust-flowkp50"}
+
+
+async def evaluate(
+    conn: PlcConnection,
+    gains: PidGains | None,
+    out_dir: Path,
+    *,
+    condition: str = "nominal",
+    hold_s: float = 240.0,
+    settle_s: float = 300.0,
+) -> dict[str, Any]:
+    """Run the paper's evaluation sequence (60, 65, 60, 63 cm) with ``gains`` under a condition
+    (nominal, valve50, flowkp50) and return per-step and averaged metrics."""
+    from hmi_client.analysis.evaluation import episode_metrics
+    from hmi_client.analysis.metrics import average
+
+    if condition not in CONDITIONS:
+        raise ExperimentError(
+            f"unknown condition {condition!r}; choose from {', '.join(CONDITIONS)}"
+        )
+    exp = preset(CONDITIONS[condition], hold_s=hold_s, settle_s=settle_s)
+    if gains is not None:
+        exp = exp.model_copy(update={"gains": gains})
+    summary = await ExperimentRunner(TagClient(conn), exp, out_dir).run()
+    rows = [r for r in data.read_rows(out_dir) if r.scan >= 0]
+    per_step = episode_metrics(rows)
+    return {
+        "condition": condition,
+        "gains": None if gains is None else gains.model_dump(),
+        "steps": {ep: m.as_dict() for ep, m in per_step.items()},
+        "average": average(list(per_step.values())),
+        "data_file": str(summary.data_file),
+    }

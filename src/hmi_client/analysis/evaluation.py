@@ -1,0 +1,38 @@
+"""Metrics of a recorded run: one StepMetrics per episode that was a step change."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from hmi_client.analysis.metrics import MetricsError, StepMetrics, average, step_metrics
+from hmi_client.data import Row
+
+
+def episode_metrics(
+    rows: Sequence[Row], *, dt: float = 1.0, band: float = 0.05, min_step: float = 0.5
+) -> dict[int, StepMetrics]:
+    """Metrics of each episode (episode id > 0) whose setpoint differs from the level at its
+    start by at least ``min_step`` cm. Each response starts from the last sample before the
+    episode, so that the step and the first output move (the proportional kick) are seen."""
+    out: dict[int, StepMetrics] = {}
+    for ep in sorted({r.episode for r in rows if r.episode > 0}):
+        idx = [i for i, r in enumerate(rows) if r.episode == ep]
+        if len(idx) < 3:
+            continue
+        before = rows[idx[0] - 1] if idx[0] > 0 else rows[idx[0]]
+        first = rows[idx[0]]
+        rs = [before._replace(sp=first.sp), *(rows[i] for i in idx)]
+        if abs(rs[0].sp - rs[0].pv) < min_step:
+            continue
+        try:
+            out[ep] = step_metrics(
+                [r.pv for r in rs], [r.sp for r in rs], [r.out for r in rs], dt, band=band
+            )
+        except MetricsError:
+            continue
+    return out
+
+
+def summarise(rows: Sequence[Row], **kw: float) -> dict[str, float]:
+    """The average of each metric over the step changes of a run."""
+    return average(list(episode_metrics(rows, **kw).values()))

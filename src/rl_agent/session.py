@@ -1,0 +1,54 @@
+"""A training session through the lab, in one call: the HMI's training schedule (waiting for
+gains after each episode) and the trainer, side by side, each talking to the PLC over Modbus.
+
+Used by ``tanklab`` and by the end-to-end tests and benchmarks; a deployment runs the two as
+separate processes (``hmi-client run train --wait-for-gains`` and ``rl-agent train``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+from collections.abc import Callable
+from pathlib import Path
+
+from hmi_client.config import PlcConnection
+from hmi_client.experiment import Experiment, ExperimentRunner, preset
+from hmi_client.tags import TagClient
+from rl_agent.config import AgentConfig
+from rl_agent.trainer import EpisodeLog, Trainer, TrainState
+
+
+def training_schedule(
+    episodes: int, *, constrained: bool = False, hold_s: float = 240.0
+) -> Experiment:
+    """The paper's schedule with enough cycles for ``episodes`` episodes, waiting for gains."""
+    if constrained:
+        exp = preset("train-constrained", cycles=(episodes + 3) // 4, hold_s=hold_s)
+    else:
+        exp = preset("train", cycles=(episodes + 1) // 2, hold_s=hold_s)
+    return exp.model_copy(update={"wait_for_gains": True, "gains_timeout_s": 600.0})
+
+
+async def train_in_lab(
+    conn: PlcConnection,
+    cfg: AgentConfig,
+    data_dir: Path,
+    *,
+    episodes: int,
+    hold_s: float = 240.0,
+    on_episode: Callable[[EpisodeLog], None] | None = None,
+) -> TrainState:
+    trainer = Trainer(cfg, TagClient(conn), data_dir, episodes=episodes, on_episode=on_episode)
+    train = asyncio.create_task(trainer.run())
+    await asyncio.sleep(0.2)  # the agent writes its starting gains before the first episode
+    stop = asyncio.Event()
+    exp = training_schedule(episodes, constrained=cfg.constrained, hold_s=hold_s)
+    hmi = asyncio.create_task(ExperimentRunner(TagClient(conn), exp, data_dir).run(stop))
+    try:
+        state = await train
+    finally:
+        stop.set()  # the schedule may have an episode left over: stop it cleanly
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(hmi, timeout=30)
+    return state
