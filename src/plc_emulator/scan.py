@@ -262,7 +262,15 @@ class ScanEngine:
         pv_level = x.meas_cm + self._noise
         auto1 = self.image.values["loop1.auto"] >= 0.5
         auto2 = self.image.values["loop2.auto"] >= 0.5
-        wsp1, wsp2 = s.level.wsp, s.flow.wsp
+        # The working SP a client reads is the one in force from the next scan on: an operator's
+        # write shows at once (the loop state only learns it at its next sample).
+        v = self.image.values
+        wsp1 = v["loop1.rsp"] if v["loop1.remote"] >= 0.5 else v["loop1.wsp"]
+        wsp2 = (
+            cascade.flow_sp_from_level_out(s.level.out, self._settings.flow)
+            if v["loop2.remote"] >= 0.5
+            else v["loop2.wsp"]
+        )
         rsp2 = cascade.flow_sp_from_level_out(s.level.out, self._settings.flow)
         items: list[tuple[str, float]] = [
             ("loop1.pv", pv_level),

@@ -207,3 +207,12 @@ def test_sample_block_latches_each_level_loop_sample() -> None:
     assert sorted(seen) == [0, 10, 20, 30]
     assert seen[10][1] == 62.0
     assert e.image.values["sample.gain"] == e.image.values["loop1.gain"]
+
+
+def test_a_written_setpoint_reads_back_at_once() -> None:
+    e = engine()
+    e.advance(3)  # the next level-loop sample is 7 scans away
+    write_tag(e.image, "loop1.wsp", 63.0)
+    for _ in range(12):  # across a level-loop sample: never shows the old setpoint again
+        e.advance(1)
+        assert e.image.values["loop1.wsp"] == 63.0

@@ -26,7 +26,9 @@ def test_fifteen_episodes_from_kp4_beat_simc_on_iae(plc_process: Any, tmp_path: 
     conn = PlcConnection(port=plc.port)
 
     async def go() -> tuple[Any, ...]:
-        state = await train_in_lab(conn, AgentConfig(seed=0, init_kp=4.0), tmp_path / "train", episodes=15)
+        state = await train_in_lab(
+            conn, AgentConfig(seed=0, init_kp=4.0), tmp_path / "train", episodes=15
+        )
         h = state.history[-1]
         tuned = await evaluate(conn, PidGains(kp=h.kp, ki=h.ki, kd=h.kd), tmp_path / "tuned")
         simc = await evaluate(conn, SIMC_TC20, tmp_path / "simc")
@@ -38,6 +40,8 @@ def test_fifteen_episodes_from_kp4_beat_simc_on_iae(plc_process: Any, tmp_path: 
     assert all(h.written for h in state.history)
     assert tuned["iae"] < simc["iae"]
     assert tuned["ise"] < simc["ise"]
-    assert tuned["os_pct"] < start["os_pct"]  # the agent has taken out much of the start's overshoot
+    assert (
+        tuned["os_pct"] < start["os_pct"]
+    )  # the agent has taken out much of the start's overshoot
     curve = [h.iae for h in state.history]
     assert min(curve[-3:]) < 0.8 * curve[0]  # the training episodes got better
