@@ -18,7 +18,7 @@ system-deps:
 	scripts/install-system-deps.sh
 
 lab: setup
-	$(BIN)/python scripts/demo.py
+	$(BIN)/tanklab lab --speed 50 --episodes 12 --out out/lab
 
 lint: setup
 	$(BIN)/ruff check src tests bench scripts

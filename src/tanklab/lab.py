@@ -1,0 +1,265 @@
+"""``tanklab lab``: the PLC emulator, the HMI (training schedule), the dashboard and the agent,
+each its own process on 127.0.0.1, then an evaluation of the start and the tuned gains against
+SIMC Tc = 20, summarised in ``OUT/summary.json``."""
+
+from __future__ import annotations
+
+import asyncio
+import csv
+import json
+import signal
+import socket
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from hc900 import PidGains
+from hmi_client.config import PlcConnection
+from hmi_client.experiment import evaluate
+from labcore import logs
+from tanklab.parts import Part, died, stop_all, wait_for_port
+
+SIMC_TC20 = PidGains(kp=2.997, ki=2.997 / 116.8, kd=0.0)
+
+
+class LabConfig(BaseModel):
+    """The ``[lab]`` section of lab.toml (env ``TANKLAB_LAB_*``), overridden by flags."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    speed: float = Field(default=50.0, gt=0, description="plant seconds per wall second")
+    episodes: int = Field(default=12, ge=1, le=1000, description="training episodes")
+    out: Path = Field(default=Path("out/lab"), description="directory for data, logs, summary")
+    http_port: int = Field(
+        default=8080, ge=0, le=65535, description="dashboard port (0 = any free port)"
+    )
+    plc_port: int = Field(
+        default=0, ge=0, le=65535, description="Modbus port of the emulator (0 = any free port)"
+    )
+    init_kp: float = Field(
+        default=4.0, gt=0, description="agent's initial kp (ki = kp/60, kd = 0.01 kp)"
+    )
+    hold_s: float = Field(default=240.0, gt=0, description="plant seconds per training episode")
+    eval_hold_s: float = Field(
+        default=240.0, gt=0, description="plant seconds per evaluation step (the paper: 240)"
+    )
+    seed: int = Field(default=0, ge=0, description="seed of the emulator's noise and the agent")
+    evaluate: bool = Field(
+        default=True, description="evaluate start, tuned and SIMC gains at the end"
+    )
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Lab:
+    def __init__(self, cfg: LabConfig, *, config_file: Path | None = None) -> None:
+        self.cfg = cfg
+        self.out = cfg.out
+        self.data = self.out / "data"
+        self.logs = self.out / "logs"
+        self.port = cfg.plc_port or _free_port()
+        self.http_port = cfg.http_port if cfg.http_port else _free_port()
+        self.config_file = config_file
+        self.parts: list[Part] = []
+        self._stop = False
+
+    def _part(self, name: str, *args: str, expected_exit: bool = False) -> Part:
+        conf = ["--config", str(self.config_file)] if self.config_file else []
+        part = Part(name, [*args, *conf], self.logs / f"{name}.log", expected_exit=expected_exit)
+        self.parts.append(part)
+        return part
+
+    def _say(self, text: str) -> None:
+        print(text, file=sys.stderr, flush=True)
+
+    def run(self) -> int:
+        cfg = self.cfg
+        self.out.mkdir(parents=True, exist_ok=True)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._on_signal)
+        port = str(self.port)
+        cycles = str((cfg.episodes + 1) // 2)
+        plc = self._part(
+            "plc",
+            "plc_emulator.cli",
+            "serve",
+            "--port",
+            port,
+            "--speed",
+            f"{cfg.speed:g}",
+            "--seed",
+            str(cfg.seed),
+            "--log-json",
+            "--log-level",
+            "warning",
+        )
+        dash = self._part(
+            "dashboard",
+            "hmi_client.cli",
+            "dashboard",
+            "--port",
+            port,
+            "--http-port",
+            str(self.http_port),
+            "--log-level",
+            "warning",
+        )
+        agent = self._part(
+            "agent",
+            "rl_agent.cli",
+            "train",
+            "--port",
+            port,
+            "--data",
+            str(self.data),
+            "--episodes",
+            str(cfg.episodes),
+            "--init-kp",
+            f"{cfg.init_kp:g}",
+            "--seed",
+            str(cfg.seed),
+            "--json",
+            expected_exit=True,
+        )
+        hmi = self._part(
+            "hmi",
+            "hmi_client.cli",
+            "run",
+            "train",
+            "--cycles",
+            cycles,
+            "--hold-s",
+            f"{cfg.hold_s:g}",
+            "--wait-for-gains",
+            "--out",
+            str(self.data),
+            "--port",
+            port,
+            "--json",
+            expected_exit=True,
+        )
+        t0 = time.monotonic()
+        try:
+            plc.start()
+            wait_for_port(self.port, plc)
+            dash.start()
+            wait_for_port(self.http_port, dash)
+            self._say(
+                f"tanklab: PLC on 127.0.0.1:{self.port} (speed {cfg.speed:g}x); "
+                f"dashboard http://127.0.0.1:{self.http_port}/; data in {self.data}"
+            )
+            agent.start()
+            time.sleep(1.0)  # the agent writes its starting gains before the first episode
+            hmi.start()
+            seen = 0
+            while not self._stop:
+                bad = died(self.parts)
+                if bad is not None:
+                    return self._fail(bad)
+                seen = self._progress(seen)
+                if agent.returncode == 0:
+                    break
+                time.sleep(0.2)
+            if self._stop:
+                self._say("tanklab: stopping (signal)")
+                return 130
+            hmi.stop()
+            result = self._finish(time.monotonic() - t0)
+            self._say(self._table(result))
+            return 0
+        except RuntimeError as exc:
+            self._say(f"tanklab: {exc}")
+            return 1
+        finally:
+            stop_all(self.parts)
+
+    def _on_signal(self, signum: int, frame: Any) -> None:
+        self._stop = True
+
+    def _fail(self, part: Part) -> int:
+        self._say(
+            f"tanklab: {part.name} exited with code {part.returncode}; stopping the others.\n"
+            f"--- last lines of {part.log_path} ---\n{part.tail()}"
+        )
+        return 1
+
+    def _progress(self, seen: int) -> int:
+        path = self.data / "agent" / "gains.csv"
+        if not path.exists():
+            return seen
+        with open(path, encoding="utf-8") as f:
+            rows = list(csv.DictReader(f))
+        for r in rows[seen:]:
+            self._say(
+                f"  episode {int(r['episode']):3d}/{self.cfg.episodes}: kp {float(r['kp']):.3f} "
+                f"ki {float(r['ki']):.5f} kd {float(r['kd']):.4f}  IAE {float(r['iae']):7.1f}"
+            )
+        return len(rows)
+
+    def _history(self) -> list[dict[str, float]]:
+        with open(self.data / "agent" / "gains.csv", encoding="utf-8") as f:
+            return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+
+    def _finish(self, wall_s: float) -> dict[str, Any]:
+        cfg = self.cfg
+        hist = self._history()
+        last = hist[-1]
+        kp0 = cfg.init_kp
+        start = {"kp": kp0, "ki": kp0 / 60, "kd": 0.01 * kp0, "ktau": 0.1}
+        tuned = {k: last[k] for k in ("kp", "ki", "kd", "ktau")}
+        result: dict[str, Any] = {
+            "initial": start, "tuned": tuned, "episodes": len(hist), "wall_s": round(wall_s, 1),
+            "paths": {"data": str(self.data), "logs": str(self.logs), "gains_history": str(self.data / "agent" / "gains.csv"),
+                      "checkpoint": str(self.data / "agent" / "checkpoint.pt"), "summary": str(self.out / "summary.json")},
+            "dashboard": f"http://127.0.0.1:{self.http_port}/",
+        }  # fmt: skip
+        if cfg.evaluate:
+            conn = PlcConnection(port=self.port, timeout_s=5)
+
+            async def evaluations() -> dict[str, Any]:
+                return {
+                    name: (await evaluate(conn, g, self.out / "evaluation" / name, hold_s=cfg.eval_hold_s))["average"]
+                    for name, g in (("initial", PidGains(kp=start["kp"], ki=start["ki"], kd=start["kd"])),
+                                    ("tuned", PidGains(kp=tuned["kp"], ki=tuned["ki"], kd=tuned["kd"])),
+                                    ("simc_tc20", SIMC_TC20))
+                }  # fmt: skip
+
+            self._say(
+                "tanklab: evaluating the start, the tuned gains and SIMC Tc=20 on 60, 65, 60, 63 cm ..."
+            )
+            result["metrics"] = asyncio.run(evaluations())
+            result["paths"]["evaluation"] = str(self.out / "evaluation")
+        (self.out / "summary.json").write_text(json.dumps(result, indent=2), encoding="utf-8")
+        return result
+
+    @staticmethod
+    def _table(r: dict[str, Any]) -> str:
+        i, t = r["initial"], r["tuned"]
+        lines = [
+            f"tanklab: {r['episodes']} episodes in {r['wall_s']:.0f} s",
+            f"  initial gains  kp {i['kp']:.4f}  ki {i['ki']:.5f} 1/s  kd {i['kd']:.4f} s  ktau {i['ktau']:.3f}",
+            f"  tuned gains    kp {t['kp']:.4f}  ki {t['ki']:.5f} 1/s  kd {t['kd']:.4f} s  ktau {t['ktau']:.3f}",
+        ]
+        if "metrics" in r:
+            lines.append(
+                f"  {'evaluation':<12} {'IAE':>7} {'ISE':>7} {'TV':>6} {'TV_u':>6} {'%OS':>6} {'ST [s]':>7}"
+            )
+            for name, m in r["metrics"].items():
+                lines.append(
+                    f"  {name:<12} {m['iae']:7.2f} {m['ise']:7.2f} {m['tv']:6.2f} {m['tv_u']:6.2f} "
+                    f"{m['os_pct']:6.2f} {m['st_s']:7.1f}"
+                )
+        lines.append(f"  data {r['paths']['data']}; summary {r['paths']['summary']}")
+        return "\n".join(lines)
+
+
+def run_lab(cfg: LabConfig, *, config_file: Path | None = None) -> int:
+    logs.configure(level="error", json=False)
+    return Lab(cfg, config_file=config_file).run()
