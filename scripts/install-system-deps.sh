@@ -3,7 +3,7 @@
 # chromium (the dashboard's end-to-end test drives it headless through playwright),
 # docker-compose (offline validation of docker-compose.yml). Idempotent; needs root or sudo.
 set -euo pipefail
-pkgs=(mbpoll chromium)
+pkgs=(mbpoll chromium docker-compose)
 missing=()
 for p in "${pkgs[@]}"; do
   command -v "$p" >/dev/null 2>&1 || missing+=("$p")

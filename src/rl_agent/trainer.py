@@ -266,7 +266,7 @@ class Trainer:
             self.dt = scan_s * self.every
             if "loop1.tf" in self.plc.map:
                 self.tf = (await self.plc.read("loop1.tf"))["loop1.tf"]
-            if self.state.episodes_done == 0 and not self.resume:
+            if self.state.episodes_done == 0:  # a fresh start (or a --resume with nothing saved)
                 kp, ki, kd, ktau = self.actor.as_tuple()
                 await self.write_gains(EpisodeLog(0, kp, ki, kd, ktau, 0.0, 0.0, False, 0.0))
             elif self.state.last_episode:

@@ -1,0 +1,155 @@
+"""docker-compose.yml: valid offline, and its services' commands work as local processes.
+
+Docker cannot run here, so each service's command (interpolated by docker-compose itself) is run
+as a process on loopback, host names mapped to 127.0.0.1, the named volume to a directory.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from hmi_client.config import PlcConnection
+from hmi_client.tags import TagClient
+
+ROOT = Path(__file__).resolve().parents[2]
+COMPOSE = shutil.which("docker-compose")
+needs_compose = pytest.mark.skipif(
+    COMPOSE is None and not os.environ.get("CI"), reason="docker-compose not installed"
+)
+
+
+def compose_config(env: dict[str, str]) -> dict[str, Any]:
+    assert COMPOSE is not None, "docker-compose is missing: `make test` installs it"
+    out = subprocess.run(
+        [COMPOSE, "-f", str(ROOT / "docker-compose.yml"), "config"],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={**os.environ, **env},
+        timeout=60,
+        cwd=ROOT,
+    )
+    return yaml.safe_load(out.stdout)  # type: ignore[no-any-return]
+
+
+@needs_compose
+def test_compose_file_is_valid() -> None:
+    assert COMPOSE is not None
+    r = subprocess.run(
+        [COMPOSE, "-f", "docker-compose.yml", "config", "-q"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert r.returncode == 0, r.stderr
+    cfg = compose_config({})
+    assert set(cfg["services"]) == {"plc", "hmi", "dashboard", "agent"}
+    plc = cfg["services"]["plc"]
+    assert (
+        "healthcheck" in plc
+        and plc["ports"][0]["target"] == 502
+        and plc["ports"][0]["published"] == 5020
+    )
+    for name in ("hmi", "agent", "dashboard"):
+        assert cfg["services"][name]["depends_on"]["plc"]["condition"] == "service_healthy"
+    volumes = [
+        v if isinstance(v, str) else f"{v['source']}:{v['target']}"
+        for n in ("hmi", "agent")
+        for v in cfg["services"][n]["volumes"]
+    ]
+    assert {v.split(":")[0] for v in volumes} == {"data"}
+    assert "data" in cfg["volumes"]
+    assert all("restart" in s for s in cfg["services"].values())
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def localise(words: list[str], mapping: dict[str, str]) -> list[str]:
+    return [mapping.get(w, w) for w in words]
+
+
+@needs_compose
+def test_services_run_as_local_processes(tmp_path: Path) -> None:
+    cfg = compose_config(
+        {
+            "TANKLAB_SPEED": "max",
+            "TANKLAB_EPISODES": "2",
+            "TANKLAB_CYCLES": "1",
+            "TANKLAB_HOLD_S": "30",
+        }
+    )
+    modbus, http = free_port(), free_port()
+    mapping = {
+        "502": str(modbus),
+        "8080": str(http),
+        "0.0.0.0": "127.0.0.1",
+        "plc": "127.0.0.1",
+        "/data": str(tmp_path / "data"),
+    }
+    bindir = Path(sys.executable).parent
+    procs: dict[str, subprocess.Popen[bytes]] = {}
+
+    def start(name: str) -> None:
+        svc = cfg["services"][name]
+        cmd = localise(svc["command"], mapping)
+        cmd[0] = str(bindir / cmd[0])  # the console script installed with the package
+        env = {
+            **os.environ,
+            **{k: mapping.get(str(v), str(v)) for k, v in svc.get("environment", {}).items()},
+        }
+        log = open(tmp_path / f"{name}.log", "wb")  # noqa: SIM115 - the process owns it
+        procs[name] = subprocess.Popen(
+            cmd, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+        )
+
+    def healthy(name: str) -> bool:
+        test = localise(cfg["services"][name]["healthcheck"]["test"][1:], mapping)
+        test[0] = str(bindir / test[0])
+        return subprocess.run(test, capture_output=True, timeout=30, check=False).returncode == 0
+
+    try:
+        start("plc")
+        deadline = time.monotonic() + 30
+        while not healthy("plc"):
+            assert time.monotonic() < deadline, (tmp_path / "plc.log").read_text()
+            time.sleep(0.3)
+        start("agent")
+        start("dashboard")
+        time.sleep(1.0)
+        start("hmi")
+        assert procs["agent"].wait(timeout=180) == 0, (tmp_path / "agent.log").read_text()
+        assert procs["hmi"].wait(timeout=60) == 0, (tmp_path / "hmi.log").read_text()
+
+        async def read() -> dict[str, float]:
+            async with TagClient(PlcConnection(port=modbus)) as c:
+                return await c.read("lab.agent_ack", "loop1.gain")
+
+        v = asyncio.run(read())
+        assert v["lab.agent_ack"] == 2  # the agent answered both episodes with gains
+        assert v["loop1.gain"] != 4.0
+        import urllib.request
+
+        with urllib.request.urlopen(f"http://127.0.0.1:{http}/api/state", timeout=10) as r:
+            assert r.status == 200
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.terminate()
+                p.wait(timeout=10)
