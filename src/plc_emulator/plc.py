@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 from types import TracebackType
 
 import structlog
@@ -33,6 +34,10 @@ class SoftPlc:
 
     async def start(self) -> None:
         self.port = await self.front.start()
+        # Everything built so far lives for the whole run: keep it out of the collector's
+        # full passes, which otherwise pause the scan for tens of ms now and then.
+        gc.collect()
+        gc.freeze()
         try:
             self._task = asyncio.create_task(self.engine.run(self._stop), name="plc-scan")
         except BaseException:
