@@ -38,7 +38,9 @@ def test_imports_point_down(path: Path) -> None:
     pkg = path.relative_to(SRC).parts[0]
     used = imports(path)
     project = used & set(ALLOWED)
-    assert project - {pkg} <= ALLOWED[pkg], f"{pkg} may not import {sorted(project - {pkg} - ALLOWED[pkg])}"
+    assert project - {pkg} <= ALLOWED[pkg], (
+        f"{pkg} may not import {sorted(project - {pkg} - ALLOWED[pkg])}"
+    )
     rel = str(path.relative_to(SRC))
     if "pymodbus" in used:
         assert rel in PYMODBUS_ADAPTERS, f"{rel} imports pymodbus outside the adapters"

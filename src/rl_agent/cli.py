@@ -22,7 +22,7 @@ from typing import Any
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from hc900 import FloatFormat
+from hmi_client import cli as hmi_cli
 from hmi_client.config import PlcConnection
 from hmi_client.errors import PlcError
 from hmi_client.tags import TagClient
@@ -38,17 +38,12 @@ def parser() -> argparse.ArgumentParser:
         prog="rl-agent", description="TD3 with the PID as actor, through the lab"
     )
     sub = p.add_subparsers(dest="command", required=True)
-    t = sub.add_parser("train", help="train from process data, writing gains to the PLC")
-    t.add_argument(
-        "--config", type=Path, help="lab.toml: [agent] and [hmi] sections (env TANKLAB_AGENT_*)"
+    # The PLC connection flags are the HMI's own: the agent reaches the PLC through its tag client.
+    t = sub.add_parser(
+        "train",
+        parents=[hmi_cli.common_flags()],
+        help="train from process data, writing gains to the PLC",
     )
-    t.add_argument("--host", help="PLC host (default 127.0.0.1)")
-    t.add_argument("--port", type=int, help="PLC Modbus/TCP port (default 5020)")
-    t.add_argument("--unit", type=int, help="Modbus unit id (default 1)")
-    t.add_argument(
-        "--float-format", choices=[f.value for f in FloatFormat], help="word order (default FP_B)"
-    )
-    t.add_argument("--map", type=Path, dest="map_file", help="custom register map")
     t.add_argument("--data", type=Path, required=True, help="the HMI's data directory")
     t.add_argument("--checkpoint", type=Path, help="checkpoint directory (default DATA/agent)")
     t.add_argument(
@@ -73,7 +68,6 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument("--resume", action="store_true", help="continue from the checkpoint")
     t.add_argument("--seed", type=int, help="seed (default 0)")
     t.add_argument("--json", action="store_true", help="print the summary as JSON")
-    t.add_argument("--log-level", default="warning", choices=["debug", "info", "warning", "error"])
     return p
 
 
@@ -88,14 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     logs.configure(level=args.log_level)
     try:
-        conn = labconfig.load(
-            PlcConnection,
-            section="hmi",
-            path=args.config,
-            overrides={
-                k: getattr(args, k) for k in ("host", "port", "unit", "float_format", "map_file")
-            },
-        )
+        conn = hmi_cli.connection(args)
         agent_over: dict[str, Any] = {
             "init_kp": args.init_kp,
             "reward": args.reward,
