@@ -1,0 +1,26 @@
+"""Tuning rules from models: SIMC PI (Skogestad 2003)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from hc900 import HC900Tuning, PidGains, to_hc900
+
+
+@dataclass(frozen=True)
+class SimcResult:
+    tc: float  # s, the closed-loop time constant asked for
+    kc: float  # controller gain
+    tau_i: float  # s, integral time
+    gains: PidGains
+    hc900: HC900Tuning
+
+
+def simc_pi(k: float, tau: float, theta: float, tc: float) -> SimcResult:
+    """Kc = tau / (K (Tc + theta)), tau_I = min(tau, 4 (Tc + theta)); ki = Kc / tau_I."""
+    if k <= 0 or tau <= 0 or theta < 0 or tc <= 0:
+        raise ValueError("SIMC needs K > 0, tau > 0, theta >= 0 and Tc > 0")
+    kc = tau / (k * (tc + theta))
+    tau_i = min(tau, 4.0 * (tc + theta))
+    gains = PidGains(kp=kc, ki=kc / tau_i, kd=0.0)
+    return SimcResult(tc, kc, tau_i, gains, to_hc900(gains))
