@@ -33,6 +33,15 @@ def mbpoll(port: int, *args: str) -> subprocess.CompletedProcess[str]:
     )
 
 
+def mbpoll_write(port: int, *args: str, value: str) -> subprocess.CompletedProcess[str]:
+    """mbpoll writing ``value`` (FC16 for floats); it polls once when given values."""
+    assert MBPOLL is not None
+    return subprocess.run(
+        [MBPOLL, "-m", "tcp", "-p", str(port), "-o", "2", *args, "127.0.0.1", value],
+        capture_output=True, text=True, timeout=20, check=False, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+
+
 def values(out: str) -> dict[int, float]:
     return {int(m[1]): float(m[2]) for m in re.finditer(r"^\[(\d+)\]:\s+(\S+)", out, re.M)}
 
@@ -46,31 +55,7 @@ def test_mbpoll_reads_pv_and_writes_the_setpoint(
     r = mbpoll(plc.port, "-a", "1", "-r", "65", "-c", "1", "-t", "4:float", *flags)
     assert r.returncode == 0, r.stderr
     assert values(r.stdout)[65] == pytest.approx(60.0, abs=0.05)  # loop 1 PV, register 65
-    w = subprocess.run(
-        [
-            MBPOLL,
-            "-m",
-            "tcp",
-            "-p",
-            str(plc.port),
-            "-o",
-            "2",
-            "-a",
-            "1",
-            "-r",
-            "69",
-            "-t",
-            "4:float",
-            *flags,
-            "127.0.0.1",
-            "62.5",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=20,
-        check=False,
-        stdin=subprocess.DEVNULL,
-    )
+    w = mbpoll_write(plc.port, "-a", "1", "-r", "69", "-t", "4:float", *flags, value="62.5")
     assert w.returncode == 0 and "Written 1 references" in w.stdout, w.stdout + w.stderr
     assert plc.value("loop1.wsp") == 62.5
     r = mbpoll(plc.port, "-a", "1", "-r", "69", "-c", "1", "-t", "4:float", *flags)
@@ -81,31 +66,7 @@ def test_mbpoll_understands_the_exceptions(start_plc: Any) -> None:
     plc = start_plc()
     r = mbpoll(plc.port, "-a", "1", "-r", "513", "-c", "2")  # 0x0200: outside every area
     assert "Illegal data address" in r.stdout + r.stderr
-    w = subprocess.run(
-        [
-            MBPOLL,
-            "-m",
-            "tcp",
-            "-p",
-            str(plc.port),
-            "-o",
-            "2",
-            "-a",
-            "1",
-            "-r",
-            "77",
-            "-t",
-            "4:float",
-            "-B",
-            "127.0.0.1",
-            "5000",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=20,
-        check=False,
-        stdin=subprocess.DEVNULL,
-    )
+    w = mbpoll_write(plc.port, "-a", "1", "-r", "77", "-t", "4:float", "-B", value="5000")
     assert "Illegal data value" in w.stdout + w.stderr
     assert plc.value("loop1.gain") == pytest.approx(4.0)
     r = mbpoll(plc.port, "-a", "1", "-r", "65", "-c", "8", "-t", "4:float", "-B")  # still serving
