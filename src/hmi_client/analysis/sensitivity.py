@@ -1,0 +1,65 @@
+"""Maximum sensitivity Ms = max_w |1 / (1 + L(jw))| of the loop the PLC actually runs.
+
+The controller is the paper's incremental PID at sample time T (derivative on the filtered
+measurement, coefficient Tf), seen from the measurement: with q = exp(-jwT),
+
+    C_y = [kp (1 - q) + ki T + kd (1 - Tf) (1 - q)^2 / (T^2 (1 - Tf q))] / (1 - q)
+
+and the plant is the FOPDT model with its exact delay behind the PLC's zero-order hold:
+
+    L(jw) = C_y(e^{jwT}) * (1 - e^{-jwT}) / (jwT) * K e^{-jw theta} / (tau jw + 1)
+
+evaluated from w -> 0 up to the Nyquist frequency pi/T.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+C128 = npt.NDArray[np.complex128]
+F64 = npt.NDArray[np.float64]
+
+
+def frequencies(dt: float, n: int = 4000) -> F64:
+    """Log-spaced frequencies (rad/s) from far below the loop's dynamics to Nyquist."""
+    return np.logspace(-5, np.log10(np.pi / dt * 0.999), n)
+
+
+def loop_response(
+    w: F64,
+    *,
+    kp: float,
+    ki: float,
+    kd: float,
+    tf: float,
+    dt: float,
+    k: float,
+    tau: float,
+    theta: float,
+) -> C128:
+    """L(jw) for the incremental PID against the FOPDT model (see the module docstring)."""
+    q = np.exp(-1j * w * dt)
+    c = (kp * (1 - q) + ki * dt + kd * (1 - tf) * (1 - q) ** 2 / (dt**2 * (1 - tf * q))) / (1 - q)
+    zoh = (1 - np.exp(-1j * w * dt)) / (1j * w * dt)
+    g = k * np.exp(-1j * w * theta) / (tau * 1j * w + 1)
+    out: C128 = c * zoh * g
+    return out
+
+
+def max_sensitivity(
+    *,
+    kp: float,
+    ki: float,
+    kd: float,
+    k: float,
+    tau: float,
+    theta: float,
+    dt: float = 1.0,
+    tf: float = 0.1,
+    w: F64 | None = None,
+) -> float:
+    """Ms of the loop (>= 1; larger is less robust)."""
+    w = frequencies(dt) if w is None else w
+    loop = loop_response(w, kp=kp, ki=ki, kd=kd, tf=tf, dt=dt, k=k, tau=tau, theta=theta)
+    return float(np.max(np.abs(1.0 / (1.0 + loop))))

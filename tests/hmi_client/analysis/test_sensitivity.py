@@ -1,0 +1,45 @@
+"""Ms against python-control's stability margin on the same frequency data, and closed forms."""
+
+from __future__ import annotations
+
+import control
+import numpy as np
+import pytest
+
+from hmi_client.analysis.sensitivity import frequencies, loop_response, max_sensitivity
+
+PAPER = {"k": 3.44, "tau": 301.19, "theta": 9.21}
+
+
+@pytest.mark.parametrize(
+    "gains",
+    [
+        {"kp": 2.997, "ki": 2.997 / 116.8, "kd": 0.0},  # SIMC Tc = 20
+        {"kp": 4.0, "ki": 4 / 60, "kd": 0.04},  # the paper's start
+        {"kp": 5.6, "ki": 0.019, "kd": 0.45},  # what our agent ends with
+    ],
+)
+def test_ms_is_one_over_pythoncontrols_stability_margin(gains: dict[str, float]) -> None:
+    w = frequencies(1.0)
+    L = loop_response(w, tf=0.1, dt=1.0, **gains, **PAPER)
+    _, _, sm, _, _, _ = control.stability_margins(control.frd(L, w))
+    assert max_sensitivity(**gains, **PAPER, w=w) == pytest.approx(1.0 / sm, rel=1e-6)
+
+
+def test_simc_ms_is_in_the_papers_range() -> None:
+    ms = max_sensitivity(kp=2.997, ki=2.997 / 116.8, kd=0.0, **PAPER)
+    assert 1.1 < ms < 1.5  # the paper reports 1.25 for SIMC Tc = 20
+
+
+def test_proportional_control_of_a_lag_without_delay() -> None:
+    # L = kp K / (tau s + 1), no delay, fast sampling: |S| = |(tau jw + 1) / (tau jw + 1 + kp K)| <= 1,
+    # approached at high frequency
+    ms = max_sensitivity(kp=1.0, ki=0.0, kd=0.0, k=2.0, tau=100.0, theta=0.0, dt=0.01)
+    assert ms == pytest.approx(1.0, abs=0.02)
+
+
+def test_more_gain_less_robust() -> None:
+    lo = max_sensitivity(kp=2.0, ki=0.02, kd=0.0, **PAPER)
+    hi = max_sensitivity(kp=8.0, ki=0.02, kd=0.0, **PAPER)
+    assert hi > lo > 1.0
+    assert np.isfinite(hi)
