@@ -23,7 +23,8 @@ def test_ms_is_one_over_pythoncontrols_stability_margin(gains: dict[str, float])
     w = frequencies(1.0)
     L = loop_response(w, tf=0.1, dt=1.0, **gains, **PAPER)
     _, _, sm, _, _, _ = control.stability_margins(control.frd(L, w))
-    assert max_sensitivity(**gains, **PAPER, w=w) == pytest.approx(1.0 / sm, rel=1e-6)
+    # python-control interpolates between frequency points when it looks for the smallest |1 + L|
+    assert max_sensitivity(**gains, **PAPER, w=w) == pytest.approx(1.0 / sm, rel=1e-4)
 
 
 def test_simc_ms_is_in_the_papers_range() -> None:
