@@ -600,3 +600,72 @@ async def evaluate(
         "average": average(list(per_step.values())),
         "data_file": str(summary.data_file),
     }
+
+
+async def relay_test(
+    conn: PlcConnection,
+    out_dir: Path,
+    *,
+    sp: float = 60.0,
+    d: float = 5.0,
+    hysteresis: float = 0.1,
+    settle_s: float = 300.0,
+    max_s: float = 3600.0,
+    min_cycles: int = 4,
+) -> Any:
+    """Accutune-style relay test on the level loop: loop 1 in manual, its output switched
+    between u0 + d and u0 - d as the level crosses ``sp`` (with ``hysteresis`` cm), until a
+    steady limit cycle of ``min_cycles`` cycles forms (returns it) or ``max_s`` plant seconds
+    pass (raises RelayError). The loop goes back to automatic at its old output either way."""
+    from hmi_client.analysis.relay import LimitCycle, RelayError, limit_cycle
+
+    exp = Experiment(
+        name="relay",
+        initial_sp=sp,
+        settle_s=settle_s,
+        supervisor=Supervisor(enabled=False),
+        phases=[Phase(name="relay", setpoints=[sp], hold_s=1.0, training=False)],
+    )
+    runner = ExperimentRunner(TagClient(conn), exp, out_dir)
+    plc = runner.plc
+    await plc.connect()
+    try:
+        await runner._start_clock()
+        await plc.write({"lab.episode": 0, "loop1.auto": 1, "loop1.wsp": sp})
+        await runner.run_for(settle_s)
+        u0 = (await plc.read("loop1.out"))["loop1.out"]
+        await plc.write({"loop1.auto": 0, "lab.episode": 1})
+        runner.events.emit("relay_start", setpoint=sp, d=d, hysteresis=hysteresis, u0=u0)
+        ts: list[float] = []
+        es: list[float] = []
+        out = u0 + d
+        await plc.write({"loop1.out": min(100.0, out)})
+        cycle: LimitCycle | None = None
+        for k in range(max(1, round(max_s / runner._dt))):
+            v = await runner.next_sample()
+            e = sp - v["sample.pv"]
+            ts.append(k * runner._dt)
+            es.append(e)
+            want = u0 + d if e > hysteresis else u0 - d if e < -hysteresis else out
+            if want != out:
+                out = want
+                await plc.write({"loop1.out": min(100.0, max(0.0, out))})
+            if k % 20 == 0:
+                try:
+                    cycle = limit_cycle(ts, es, relay_d=d, min_cycles=min_cycles)
+                    break
+                except RelayError:
+                    continue
+        runner.events.emit("relay_end", ok=cycle is not None)
+        if cycle is None:
+            raise RelayError(f"no steady limit cycle within {max_s:g} s of plant time")
+        return cycle
+    finally:
+        with contextlib.suppress(PlcError):
+            await plc.write({"loop1.out": u0 if "u0" in locals() else 0.0})
+            await plc.write({"loop1.auto": 1, "lab.episode": 0})
+            if runner.lockstep:
+                await plc.write({"lab.hold_at_scan": 0})
+        runner.samples.close()
+        runner.events.close()
+        await plc.close()

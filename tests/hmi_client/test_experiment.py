@@ -191,3 +191,29 @@ noise_cm = 0.2
     plc = plc_process("--speed", "max")
     summary = run_exp(plc.port, load_experiment(f), tmp_path / "data")
     assert [(e.phase, e.setpoint) for e in summary.episodes] == [("up", 62.0)]
+
+
+def test_relay_test_finds_a_limit_cycle_and_the_rules_tune_from_it(
+    plc_process: Any, tmp_path: Path
+) -> None:
+    from hmi_client.analysis.relay import relay_tuning
+    from hmi_client.experiment import relay_test
+
+    plc = plc_process("--speed", "max")
+    cycle = asyncio.run(
+        asyncio.wait_for(
+            relay_test(PlcConnection(port=plc.port), tmp_path, settle_s=60), timeout=120
+        )
+    )
+    assert 10 < cycle.period_s < 200  # the loop's ultimate period: tens of seconds with a 9 s delay
+    assert cycle.amplitude > 0.05
+    slow, fast = relay_tuning(cycle, "slow"), relay_tuning(cycle, "fast")
+    assert 0 < slow.kp < fast.kp  # the conservative rule is gentler
+    rows = data.read_rows(tmp_path)
+    assert {r.auto for r in rows if r.episode == 1} == {0}  # the relay ran in manual
+
+    async def after() -> dict[str, float]:
+        async with TagClient(PlcConnection(port=plc.port)) as c:
+            return await c.read("loop1.auto", "lab.hold_at_scan")
+
+    assert asyncio.run(after()) == {"loop1.auto": 1.0, "lab.hold_at_scan": 0.0}
