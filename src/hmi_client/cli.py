@@ -125,6 +125,9 @@ def parser() -> argparse.ArgumentParser:
         "--no-lockstep", action="store_true", help="follow the plant instead of stepping it"
     )
     run.add_argument("--json", action="store_true", help="print the summary as JSON")
+    from hmi_client import cli_study
+
+    cli_study.add_parsers(sub, common)
     dash = sub.add_parser("dashboard", parents=[common], help="serve the live web HMI")
     dash.add_argument(
         "--http-host", default="127.0.0.1", help="address for the web page (default 127.0.0.1)"
@@ -300,6 +303,25 @@ async def _run(args: argparse.Namespace, conn: PlcConnection) -> int:
             f"{summary.wall_s:.1f} s; data in {summary.data_file}"
         )
     return 0 if len(summary.episodes) == runner.total else 1
+
+
+def _study(name: str) -> Command:
+    async def run(args: argparse.Namespace, conn: PlcConnection) -> int:
+        from hmi_client import cli_study
+
+        fn = {
+            "step-test": cli_study.step_test,
+            "tune": cli_study.tune,
+            "evaluate": cli_study.run_evaluate,
+            "metrics": cli_study.metrics,
+        }[name]
+        return await fn(args, conn)
+
+    return run
+
+
+for _name in ("step-test", "tune", "evaluate", "metrics"):
+    _COMMANDS[_name] = _study(_name)
 
 
 @command("dashboard")

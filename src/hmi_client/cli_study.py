@@ -1,0 +1,232 @@
+"""The baseline sub-commands of ``hmi-client``: step-test, tune simc|relay, evaluate, metrics.
+
+Each prints a readable table, or one JSON object with ``--json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hc900 import PidGains
+from hmi_client import data
+from hmi_client.analysis.evaluation import episode_metrics
+from hmi_client.analysis.fopdt import FitError, Fopdt, StepData, fit
+from hmi_client.analysis.metrics import average
+from hmi_client.analysis.relay import RelayError, relay_tuning
+from hmi_client.analysis.tuning_rules import simc_pi
+from hmi_client.config import PlcConnection
+from hmi_client.errors import TagError
+from hmi_client.experiment import CONDITIONS, ExperimentRunner, evaluate, preset, relay_test
+from hmi_client.tags import TagClient
+
+METRIC_KEYS = ("iae", "ise", "tv", "tv_u", "os_pct", "st_s")
+
+
+def add_parsers(sub: Any, common: argparse.ArgumentParser) -> None:
+    st = sub.add_parser(
+        "step-test", parents=[common], help="open-loop flow-setpoint steps, fit a FOPDT model"
+    )
+    st.add_argument("--out", type=Path, required=True, help="data directory")
+    st.add_argument("--du", type=float, default=2.0, help="step of loop 1's output, %% (default 2)")
+    st.add_argument(
+        "--hold-s", type=float, default=1200.0, help="plant seconds per step (default 1200)"
+    )
+    st.add_argument(
+        "--model-out", type=Path, help="write the model as JSON here (default OUT/model.json)"
+    )
+    st.add_argument("--json", action="store_true")
+    tune = sub.add_parser("tune", parents=[common], help="gains from a rule: simc or relay")
+    tsub = tune.add_subparsers(dest="rule", required=True)
+    simc = tsub.add_parser("simc", parents=[common], help="SIMC PI from a FOPDT model")
+    simc.add_argument(
+        "--tc",
+        type=float,
+        action="append",
+        required=True,
+        help="closed-loop time constant, s (repeatable)",
+    )
+    src = simc.add_mutually_exclusive_group(required=True)
+    src.add_argument("--model", help="K,tau,theta")
+    src.add_argument("--from", dest="model_file", type=Path, help="model JSON from step-test")
+    simc.add_argument("--json", action="store_true")
+    relay = tsub.add_parser("relay", parents=[common], help="relay autotuning on the PLC")
+    relay.add_argument("--mode", choices=["slow", "fast"], default="slow")
+    relay.add_argument(
+        "--d", type=float, default=5.0, help="relay amplitude, %% of output (default 5)"
+    )
+    relay.add_argument("--hysteresis", type=float, default=0.1, help="cm (default 0.1)")
+    relay.add_argument("--out", type=Path, required=True, help="data directory")
+    relay.add_argument("--json", action="store_true")
+    ev = sub.add_parser(
+        "evaluate", parents=[common], help="the paper's evaluation sequence and its metrics"
+    )
+    ev.add_argument("--gains", help="kp,ki,kd to evaluate (default: the gains in the PLC)")
+    ev.add_argument("--condition", choices=list(CONDITIONS), default="nominal")
+    ev.add_argument("--out", type=Path, required=True, help="data directory")
+    ev.add_argument(
+        "--hold-s", type=float, default=240.0, help="plant seconds per step (default 240)"
+    )
+    ev.add_argument("--json", action="store_true")
+    me = sub.add_parser(
+        "metrics", parents=[common], help="metrics of the step changes in recorded data"
+    )
+    me.add_argument("file", type=Path, help="a data directory or one process-*.csv file")
+    me.add_argument("--json", action="store_true")
+
+
+def _numbers(text: str, n: int, what: str) -> list[float]:
+    try:
+        vals = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise TagError(f"{what}: {text!r} is not {n} comma-separated numbers") from None
+    if len(vals) != n:
+        raise TagError(f"{what}: {text!r} is not {n} comma-separated numbers")
+    return vals
+
+
+def _table(rows: dict[str, dict[str, float]]) -> str:
+    head = f"{'':<14}" + "".join(f"{k:>10}" for k in METRIC_KEYS)
+    return "\n".join(
+        [
+            head,
+            *(
+                f"{name:<14}" + "".join(f"{m[k]:10.2f}" for k in METRIC_KEYS)
+                for name, m in rows.items()
+            ),
+        ]
+    )
+
+
+def _emit(args: argparse.Namespace, result: dict[str, Any], text: str) -> int:
+    print(json.dumps(result) if args.json else text)
+    return 0
+
+
+def steps_from_rows(rows: list[data.Row]) -> list[StepData]:
+    """Each output step of a step test, from the sample before it to the next step."""
+    steps = []
+    for ep in sorted({r.episode for r in rows if r.episode > 0}):
+        idx = [i for i, r in enumerate(rows) if r.episode == ep]
+        before = rows[idx[0] - 1]
+        du = rows[idx[0]].out - before.out
+        if abs(du) < 1e-9:
+            continue
+        rs = [rows[i] for i in idx]
+        dt = rs[1].plant_time_s - rs[0].plant_time_s
+        t = np.arange(1, len(rs) + 1, dtype=np.float64) * dt
+        steps.append(StepData(t, np.asarray([r.pv for r in rs], dtype=np.float64), du, before.pv))
+    return steps
+
+
+async def step_test(args: argparse.Namespace, conn: PlcConnection) -> int:
+    exp = preset("step-test", du=args.du, hold_s=args.hold_s)
+    await ExperimentRunner(TagClient(conn), exp, args.out).run()
+    try:
+        model = fit(steps_from_rows(data.read_rows(args.out)))
+    except FitError as exc:
+        raise TagError(f"step test: {exc}") from exc
+    path = args.model_out or args.out / "model.json"
+    path.write_text(json.dumps(model.as_dict(), indent=2), encoding="utf-8")
+    text = (
+        f"FOPDT: K {model.k:.3f}, tau {model.tau:.2f} s, theta {model.theta:.2f} s "
+        f"(rms {model.rms:.3f}, R^2 {model.r2:.4f}); written to {path}"
+    )
+    return _emit(args, {**model.as_dict(), "model_file": str(path)}, text)
+
+
+def _load_model(args: argparse.Namespace) -> Fopdt:
+    if args.model:
+        k, tau, theta = _numbers(args.model, 3, "--model")
+        return Fopdt(k, tau, theta, float("nan"), float("nan"))
+    try:
+        d = json.loads(args.model_file.read_text(encoding="utf-8"))
+        return Fopdt(float(d["K"]), float(d["tau"]), float(d["theta"]), float("nan"), float("nan"))
+    except (OSError, KeyError, ValueError) as exc:
+        raise TagError(f"--from {args.model_file}: {exc}") from exc
+
+
+async def tune(args: argparse.Namespace, conn: PlcConnection) -> int:
+    if args.rule == "simc":
+        m = _load_model(args)
+        try:
+            results = [simc_pi(m.k, m.tau, m.theta, tc) for tc in args.tc]
+        except ValueError as exc:
+            raise TagError(str(exc)) from exc
+        out = [
+            {
+                "tc": r.tc,
+                "kc": r.kc,
+                "tau_i": r.tau_i,
+                **r.gains.model_dump(),
+                **r.hc900.model_dump(),
+            }
+            for r in results
+        ]
+        lines = [
+            f"{'Tc [s]':>8} {'kp':>8} {'ki [1/s]':>10} {'tau_I [s]':>10} {'Gain':>8} {'Reset':>8}"
+        ]
+        lines += [
+            f"{o['tc']:8.2f} {o['kp']:8.3f} {o['ki']:10.5f} {o['tau_i']:10.2f} {o['gain']:8.3f} {o['reset']:8.4f}"
+            for o in out
+        ]
+        return _emit(
+            args,
+            {"model": {"K": m.k, "tau": m.tau, "theta": m.theta}, "simc": out},
+            "\n".join(lines),
+        )
+    try:
+        cycle = await relay_test(conn, args.out, d=args.d, hysteresis=args.hysteresis)
+    except RelayError as exc:
+        raise TagError(f"relay test aborted: {exc}") from exc
+    g = relay_tuning(cycle, args.mode)
+    hc = TagClient(conn).tuning_for(g)
+    result = {
+        "ku": cycle.ku,
+        "pu_s": cycle.period_s,
+        "amplitude": cycle.amplitude,
+        "mode": args.mode,
+        **g.model_dump(),
+        **hc.model_dump(),
+    }
+    text = (
+        f"limit cycle: Ku {cycle.ku:.3f}, Pu {cycle.period_s:.2f} s; {args.mode} rule: kp {g.kp:.4f}, "
+        f"ki {g.ki:.5f} 1/s, kd {g.kd:.4f} s (Gain {hc.gain:.3f}, Reset {hc.reset:.4f}, Rate {hc.rate:.5f})"
+    )
+    return _emit(args, result, text)
+
+
+async def run_evaluate(args: argparse.Namespace, conn: PlcConnection) -> int:
+    gains = None
+    if args.gains:
+        kp, ki, kd = _numbers(args.gains, 3, "--gains")
+        try:
+            gains = PidGains(kp=kp, ki=ki, kd=kd)
+        except ValueError as exc:
+            raise TagError(f"--gains: {exc}") from None
+    r = await evaluate(conn, gains, args.out, condition=args.condition, hold_s=args.hold_s)
+    rows = {f"step {ep}": m for ep, m in r["steps"].items()} | {"average": r["average"]}
+    return _emit(args, r, f"evaluation ({args.condition})\n" + _table(rows))
+
+
+def _rows_of(path: Path) -> list[data.Row]:
+    if path.is_dir():
+        return data.read_rows(path)
+    if path.exists():
+        lines, _ = data.complete_lines(path)
+        return [data.Row.parse(line.split(",")) for line in lines[1:] if line]
+    raise TagError(f"{path}: no such file or directory")
+
+
+async def metrics(args: argparse.Namespace, conn: PlcConnection) -> int:
+    per = episode_metrics(_rows_of(args.file))
+    if not per:
+        raise TagError(f"{args.file}: no step changes in the data")
+    avg = average(list(per.values()))
+    result = {"steps": {ep: m.as_dict() for ep, m in per.items()}, "average": avg}
+    table = {f"episode {ep}": m.as_dict() for ep, m in per.items()} | {"average": avg}
+    return _emit(args, result, _table(table))
