@@ -5,6 +5,8 @@
     hmi-client record --out DIR [--rate-hz 20]
     hmi-client run EXPERIMENT.toml|PRESET [--out DIR]
     hmi-client dashboard [--http-port 8080]
+    hmi-client step-test --out DIR | tune simc --tc 20 --model K,tau,theta | tune relay --mode slow
+    hmi-client evaluate [--gains kp,ki,kd] [--condition nominal|valve50|flowkp50] | metrics FILE
 
 Common flags (before or after the command): --host --port --unit --float-format --map FILE
 --config lab.toml --timeout --read-only --real-hc900. Exit codes: 0 done, 1 PLC error,
