@@ -16,6 +16,15 @@ from plc_emulator.plc import SoftPlc
 LOOPBACK = "127.0.0.1"
 
 
+def free_port() -> int:
+    """A loopback TCP port nothing listens on right now."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind((LOOPBACK, 0))
+        return int(s.getsockname()[1])
+
+
 class RunningPlc:
     """A SoftPlc serving from its own thread and event loop, as a separate process would."""
 

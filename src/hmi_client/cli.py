@@ -27,6 +27,7 @@ from typing import Any
 import structlog
 
 from hc900 import FloatFormat, HC900Tuning, MapError, PidGains, from_hc900
+from hmi_client import cli_study
 from hmi_client.config import PlcConnection
 from hmi_client.errors import HmiError, PlcError, TagError
 from hmi_client.experiment import (
@@ -127,8 +128,6 @@ def parser() -> argparse.ArgumentParser:
         "--no-lockstep", action="store_true", help="follow the plant instead of stepping it"
     )
     run.add_argument("--json", action="store_true", help="print the summary as JSON")
-    from hmi_client import cli_study
-
     cli_study.add_parsers(sub, common)
     dash = sub.add_parser("dashboard", parents=[common], help="serve the live web HMI")
     dash.add_argument(
@@ -307,23 +306,14 @@ async def _run(args: argparse.Namespace, conn: PlcConnection) -> int:
     return 0 if len(summary.episodes) == runner.total else 1
 
 
-def _study(name: str) -> Command:
-    async def run(args: argparse.Namespace, conn: PlcConnection) -> int:
-        from hmi_client import cli_study
-
-        fn = {
-            "step-test": cli_study.step_test,
-            "tune": cli_study.tune,
-            "evaluate": cli_study.run_evaluate,
-            "metrics": cli_study.metrics,
-        }[name]
-        return await fn(args, conn)
-
-    return run
-
-
-for _name in ("step-test", "tune", "evaluate", "metrics"):
-    _COMMANDS[_name] = _study(_name)
+_COMMANDS.update(
+    {
+        "step-test": cli_study.step_test,
+        "tune": cli_study.tune,
+        "evaluate": cli_study.run_evaluate,
+        "metrics": cli_study.metrics,
+    }
+)
 
 
 @command("dashboard")

@@ -309,7 +309,13 @@ class ExperimentRunner:
         self._last_beat = 0.0
 
     # ----- the sample clock ---------------------------------------------------------------
-    async def _start_clock(self) -> None:
+    @property
+    def dt(self) -> float:
+        """Level-loop sample time, s (known once the clock has started)."""
+        return self._dt
+
+    async def start_clock(self) -> None:
+        """Learn the PLC's pace and, against the emulator, hold it for lockstep stepping."""
         scan_s, every, _speed = await plc_pace(self.plc)
         self.samples.scan_s, self.samples.every = scan_s, every
         self._dt = scan_s * every
@@ -368,7 +374,7 @@ class ExperimentRunner:
         exp = self.exp
         await self.plc.connect()
         try:
-            await self._start_clock()
+            await self.start_clock()
             summary.lockstep = self.lockstep
             self.events.emit(
                 "experiment_start",
@@ -630,7 +636,7 @@ async def relay_test(
     plc = runner.plc
     await plc.connect()
     try:
-        await runner._start_clock()
+        await runner.start_clock()
         await plc.write({"lab.episode": 0, "loop1.auto": 1, "loop1.wsp": sp})
         await runner.run_for(settle_s)
         u0 = (await plc.read("loop1.out"))["loop1.out"]
@@ -641,10 +647,10 @@ async def relay_test(
         out = u0 + d
         await plc.write({"loop1.out": min(100.0, out)})
         cycle: LimitCycle | None = None
-        for k in range(max(1, round(max_s / runner._dt))):
+        for k in range(max(1, round(max_s / runner.dt))):
             v = await runner.next_sample()
             e = sp - v["sample.pv"]
-            ts.append(k * runner._dt)
+            ts.append(k * runner.dt)
             es.append(e)
             want = u0 + d if e > hysteresis else u0 - d if e < -hysteresis else out
             if want != out:

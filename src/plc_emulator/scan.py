@@ -266,12 +266,8 @@ class ScanEngine:
         # write shows at once (the loop state only learns it at its next sample).
         v = self.image.values
         wsp1 = v["loop1.rsp"] if v["loop1.remote"] >= 0.5 else v["loop1.wsp"]
-        wsp2 = (
-            cascade.flow_sp_from_level_out(s.level.out, self._settings.flow)
-            if v["loop2.remote"] >= 0.5
-            else v["loop2.wsp"]
-        )
         rsp2 = cascade.flow_sp_from_level_out(s.level.out, self._settings.flow)
+        wsp2 = rsp2 if v["loop2.remote"] >= 0.5 else v["loop2.wsp"]
         items: list[tuple[str, float]] = [
             ("loop1.pv", pv_level),
             ("loop1.wsp", wsp1),

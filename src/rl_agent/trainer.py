@@ -261,8 +261,7 @@ class Trainer:
             self.load()
         await self.plc.connect()
         try:
-            self.dt_from_plc = await plc_pace(self.plc)
-            scan_s, self.every, _ = self.dt_from_plc
+            scan_s, self.every, _ = await plc_pace(self.plc)
             self.dt = scan_s * self.every
             if "loop1.tf" in self.plc.map:
                 self.tf = (await self.plc.read("loop1.tf"))["loop1.tf"]

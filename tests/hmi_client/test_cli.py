@@ -14,6 +14,7 @@ from hc900 import PidGains
 from hmi_client.cli import main
 from hmi_client.config import PlcConnection
 from hmi_client.sync import SyncTagClient
+from tests.conftest import free_port
 
 
 def test_read_json_and_table(start_plc: Any, capsys: pytest.CaptureFixture[str]) -> None:
@@ -73,11 +74,7 @@ def test_read_only_mode_refuses_writes(start_plc: Any, capsys: pytest.CaptureFix
 
 
 def test_no_plc_exits_1(capsys: pytest.CaptureFixture[str]) -> None:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     assert main(["read", "loop1.pv", "--port", str(port), "--timeout", "0.3"]) == 1
     assert f"127.0.0.1:{port}" in capsys.readouterr().err
 

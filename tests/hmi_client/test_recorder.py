@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import socket
 from pathlib import Path
 from typing import Any
 
@@ -13,12 +12,7 @@ from hmi_client import data
 from hmi_client.config import PlcConnection
 from hmi_client.recorder import Recorder
 from hmi_client.tags import TagClient
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from tests.conftest import free_port
 
 
 def test_recorder_survives_a_plc_restart(plc_process: Any, tmp_path: Path) -> None:

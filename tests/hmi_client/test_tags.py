@@ -15,6 +15,7 @@ from hmi_client.errors import PlcUnavailable, RequestRefused, TagError
 from hmi_client.modbus_client import ModbusTransport
 from hmi_client.recorder import SAMPLE_TAGS
 from hmi_client.tags import TagClient, plan_reads
+from tests.conftest import free_port
 from tests.hmi_client.conftest import CountingTransport, ImageTransport
 
 
@@ -220,11 +221,7 @@ def test_unit_and_format_mismatch_are_visible(start_plc: Any) -> None:
 
 
 def test_reconnects_after_the_plc_comes_back(plc_process: Any) -> None:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
     first = plc_process("--port", str(port))
     conn = PlcConnection(port=port, retries=8, backoff_s=0.1, backoff_max_s=0.5, timeout_s=1)
 
@@ -240,11 +237,7 @@ def test_reconnects_after_the_plc_comes_back(plc_process: Any) -> None:
 
 
 def test_no_plc_is_a_clear_error() -> None:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port()
 
     async def go() -> None:
         async with TagClient(

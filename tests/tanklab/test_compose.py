@@ -9,7 +9,6 @@ from __future__ import annotations
 import asyncio
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import time
@@ -21,6 +20,7 @@ import yaml
 
 from hmi_client.config import PlcConnection
 from hmi_client.tags import TagClient
+from tests.conftest import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
 COMPOSE = shutil.which("docker-compose")
@@ -73,12 +73,6 @@ def test_compose_file_is_valid() -> None:
     assert {v.split(":")[0] for v in volumes} == {"data"}
     assert "data" in cfg["volumes"]
     assert all("restart" in s for s in cfg["services"].values())
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def localise(words: list[str], mapping: dict[str, str]) -> list[str]:
