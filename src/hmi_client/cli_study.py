@@ -10,18 +10,16 @@ import json
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from hc900 import PidGains
 from hmi_client import data
 from hmi_client.analysis.evaluation import episode_metrics
-from hmi_client.analysis.fopdt import FitError, Fopdt, StepData, fit
+from hmi_client.analysis.fopdt import FitError, Fopdt
 from hmi_client.analysis.metrics import average
 from hmi_client.analysis.relay import RelayError, relay_tuning
 from hmi_client.analysis.tuning_rules import simc_pi
 from hmi_client.config import PlcConnection
 from hmi_client.errors import TagError
-from hmi_client.experiment import CONDITIONS, ExperimentRunner, evaluate, preset, relay_test
+from hmi_client.experiment import CONDITIONS, evaluate, relay_test, run_step_test
 from hmi_client.tags import TagClient
 
 METRIC_KEYS = ("iae", "ise", "tv", "tv_u", "os_pct", "st_s")
@@ -107,27 +105,9 @@ def _emit(args: argparse.Namespace, result: dict[str, Any], text: str) -> int:
     return 0
 
 
-def steps_from_rows(rows: list[data.Row]) -> list[StepData]:
-    """Each output step of a step test, from the sample before it to the next step."""
-    steps = []
-    for ep in sorted({r.episode for r in rows if r.episode > 0}):
-        idx = [i for i, r in enumerate(rows) if r.episode == ep]
-        before = rows[idx[0] - 1]
-        du = rows[idx[0]].out - before.out
-        if abs(du) < 1e-9:
-            continue
-        rs = [rows[i] for i in idx]
-        dt = rs[1].plant_time_s - rs[0].plant_time_s
-        t = np.arange(1, len(rs) + 1, dtype=np.float64) * dt
-        steps.append(StepData(t, np.asarray([r.pv for r in rs], dtype=np.float64), du, before.pv))
-    return steps
-
-
 async def step_test(args: argparse.Namespace, conn: PlcConnection) -> int:
-    exp = preset("step-test", du=args.du, hold_s=args.hold_s)
-    await ExperimentRunner(TagClient(conn), exp, args.out).run()
     try:
-        model = fit(steps_from_rows(data.read_rows(args.out)))
+        model = await run_step_test(conn, args.out, du=args.du, hold_s=args.hold_s)
     except FitError as exc:
         raise TagError(f"step test: {exc}") from exc
     path = args.model_out or args.out / "model.json"

@@ -33,6 +33,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from hc900 import PidGains
 from hmi_client import data
+from hmi_client.analysis.fopdt import Fopdt, fit, steps_from_rows
 from hmi_client.config import PlcConnection
 from hmi_client.errors import HmiError, PlcError
 from hmi_client.recorder import SAMPLE_TAGS, SampleLog, plc_pace
@@ -606,6 +607,17 @@ async def evaluate(
         "average": average(list(per_step.values())),
         "data_file": str(summary.data_file),
     }
+
+
+async def run_step_test(
+    conn: PlcConnection, out_dir: Path, *, du: float = 2.0, hold_s: float = 1200.0
+) -> Fopdt:
+    """Open-loop steps of loop 1's output (+du, back, -du, back) from rest at 60 cm, recorded
+    in ``out_dir``; returns the FOPDT model fitted to them (raises FitError if it cannot)."""
+    await ExperimentRunner(
+        TagClient(conn), preset("step-test", du=du, hold_s=hold_s), out_dir
+    ).run()
+    return fit(steps_from_rows(data.read_rows(out_dir)))
 
 
 async def relay_test(

@@ -4,13 +4,17 @@ Rows are level-loop samples. Within a run of contiguous samples of one training 
 (consecutive scans of one PLC run, no gap, restart or reconnect between them), the PID's
 observation is rebuilt from the recorded PV, setpoint, output and pre-saturation output,
 exactly as the PLC computed it, and every window of ``history`` observations becomes a state.
-Transitions never cross an episode boundary or a recorded gap.
+Transitions never cross an episode boundary or a recorded gap: an episode's u_t, r_t and s'
+all lie inside it. Its first states may look back at the contiguous samples just before it
+(the plant's real past, whatever the gains were), so that the step itself, the proportional
+kick and the start of the response are learned from, rather than lost to an empty history.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -26,26 +30,45 @@ BREAKS = (FLAG_GAP, FLAG_RESTART, FLAG_RECONNECT)
 FILTER_WARMUP = 6  # samples for the derivative filter to forget its unknown start (Tf^6 ~ 1e-6)
 
 
-def segments(rows: Sequence[Row], episodes: set[int], every: int) -> list[list[Row]]:
-    """Runs of contiguous samples, each inside one of ``episodes``."""
-    out: list[list[Row]] = []
-    cur: list[Row] = []
+class Segment(NamedTuple):
+    """Contiguous samples; ``rows[start:]`` belong to one episode, ``rows[:start]`` are the
+    samples just before it (its lead: the plant's real past, used only as state history)."""
+
+    rows: list[Row]
+    start: int
+
+
+def segments(rows: Sequence[Row], episodes: set[int], every: int, lead: int = 0) -> list[Segment]:
+    """Runs of contiguous samples, each inside one of ``episodes``, with up to ``lead``
+    contiguous samples before each (same PLC run, no gap, restart or reconnect between)."""
+    out: list[Segment] = []
+    run: list[Row] = []  # the current contiguous run, any episode
+    cur = -1  # index in ``run`` where the current episode's samples start, -1 for none
+
+    def close() -> None:
+        if cur >= 0 and len(run) - cur > 1:
+            lo = max(0, cur - lead)
+            out.append(Segment(run[lo:], cur - lo))
+
     for r in rows:
-        joined = (
-            cur
-            and r.episode == cur[-1].episode
-            and r.plc_run == cur[-1].plc_run
-            and r.scan - cur[-1].scan == every
+        contiguous = (
+            run
+            and r.plc_run == run[-1].plc_run
+            and r.scan - run[-1].scan == every
             and not any(r.has(f) for f in BREAKS)
         )
-        if not joined:
-            if len(cur) > 1:
-                out.append(cur)
-            cur = []
-        if r.episode in episodes:
-            cur.append(r)
-    if len(cur) > 1:
-        out.append(cur)
+        if not contiguous:
+            close()
+            run, cur = [], -1
+        elif cur >= 0 and r.episode != run[-1].episode:
+            close()
+            cur = -1
+        if cur < 0:
+            run = run[-lead:] if lead else []  # only the lead is needed before one
+        run.append(r)
+        if cur < 0 and r.episode in episodes:
+            cur = len(run) - 1
+    close()
     return out
 
 
@@ -96,9 +119,11 @@ def transitions(
 ) -> Transitions:
     """(s, u, r, s') from process data; r_t = -cost(e_{t+1}, u_t - u_{t-1})."""
     ss, us, rs, s2s = [], [], [], []
-    for seg in segments(rows, episodes, every):
+    for seg, start in segments(rows, episodes, every, lead=FILTER_WARMUP + history):
         obs, e, u = observations(seg, dt, tf)
-        first = FILTER_WARMUP + history - 1
+        # u_t is row t+1's output: the first action of the episode is t = start - 1 (the step's
+        # proportional kick), when enough lead came before it to fill the history
+        first = max(FILTER_WARMUP + history - 1, start - 1)
         for t in range(first, len(obs) - 1):
             ss.append(obs[t - history + 1 : t + 1])
             s2s.append(obs[t - history + 2 : t + 2])

@@ -32,7 +32,7 @@ from hmi_client.recorder import plc_pace
 from hmi_client.tags import TagClient
 from rl_agent.config import AgentConfig
 from rl_agent.networks import OBS_DIM, PidActor, TwinCritic
-from rl_agent.replay import ReplayBuffer, transitions
+from rl_agent.replay import FILTER_WARMUP, ReplayBuffer, transitions
 from rl_agent.td3 import TD3
 
 log = structlog.get_logger("rl_agent")
@@ -59,6 +59,7 @@ class TrainState:
     cursor: dict[str, int] = field(default_factory=dict)
     history: list[EpisodeLog] = field(default_factory=list)
     normalised: bool = False
+    tail: list[data.Row] = field(default_factory=list)  # last rows read: the next one's lead
 
 
 def seed_everything(seed: int) -> np.random.Generator:
@@ -179,7 +180,8 @@ class Trainer:
     def learn_episode(self, episode: int) -> EpisodeLog:
         """Data of ``episode`` into replay, the updates, the new gains (not yet written)."""
         t0 = time.process_time()
-        rows, cursor = data.read_new_rows(self.data_dir, data.Cursor(dict(self.state.cursor)))
+        new, cursor = data.read_new_rows(self.data_dir, data.Cursor(dict(self.state.cursor)))
+        rows = self.state.tail + new
         tr = transitions(
             rows,
             {episode},
@@ -190,7 +192,7 @@ class Trainer:
             reward_name=self.cfg.reward,
             reward_scale=self.cfg.reward_scale,
         )
-        ep_rows = [r for r in rows if r.episode == episode]
+        ep_rows = [r for r in new if r.episode == episode]
         iae = float(sum(abs(r.sp - r.pv) for r in ep_rows) * self.dt)
         if len(tr) and not self.state.normalised:
             self._normalise(tr.s, tr.u)
@@ -201,6 +203,7 @@ class Trainer:
             for _ in range(self.cfg.updates_per_episode):
                 stats = self.td3.update(self.replay.sample(self.cfg.batch_size, self.rng))
         self.state.cursor = cursor.offsets
+        self.state.tail = rows[-(FILTER_WARMUP + self.cfg.history) :]
         kp, ki, kd, ktau = self.actor.as_tuple()
         ret = float(tr.r.sum() / self.cfg.reward_scale) if len(tr) else 0.0
         entry = EpisodeLog(episode, kp, ki, kd, ktau, ret, iae, False, time.process_time() - t0)

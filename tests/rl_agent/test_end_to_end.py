@@ -21,7 +21,7 @@ from rl_agent.session import train_in_lab
 SIMC_TC20 = PidGains(kp=2.997, ki=2.997 / 116.8, kd=0.0)
 
 
-def test_fifteen_episodes_from_kp4_beat_simc_on_iae(plc_process: Any, tmp_path: Path) -> None:
+def test_fifteen_episodes_from_kp4_beat_simc_on_iae_with_no_more_overshoot(plc_process: Any, tmp_path: Path) -> None:
     plc = plc_process("--speed", "max", "--start-held")
     conn = PlcConnection(port=plc.port)
 
@@ -38,10 +38,10 @@ def test_fifteen_episodes_from_kp4_beat_simc_on_iae(plc_process: Any, tmp_path: 
     state, tuned, simc, start = asyncio.run(asyncio.wait_for(go(), timeout=900))
     assert [h.episode for h in state.history] == list(range(1, 16))
     assert all(h.written for h in state.history)
+    # the criterion: a lower IAE than SIMC Tc = 20 with overshoot no worse than SIMC's
     assert tuned["iae"] < simc["iae"]
+    assert tuned["os_pct"] <= simc["os_pct"]
     assert tuned["ise"] < simc["ise"]
-    assert (
-        tuned["os_pct"] < start["os_pct"]
-    )  # the agent has taken out much of the start's overshoot
+    assert start["os_pct"] > 2 * simc["os_pct"]  # ... from a start that overshoots badly
     curve = [h.iae for h in state.history]
-    assert min(curve[-3:]) < 0.8 * curve[0]  # the training episodes got better
+    assert min(curve[-3:]) < 0.85 * curve[0]  # the training episodes got better

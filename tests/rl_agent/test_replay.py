@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hmi_client.data import Row
-from rl_agent.replay import FILTER_WARMUP, ReplayBuffer, segments, transitions
+from rl_agent.replay import FILTER_WARMUP, ReplayBuffer, Segment, segments, transitions
 
 
 def row(
@@ -54,8 +54,29 @@ def test_segments_break_at_episodes_gaps_and_restarts() -> None:
     rows += [row(900, 2, flags="gap")] + [row(910 + 10 * k, 2) for k in range(10)]
     rows += [row(10 * k, 2, run=1) for k in range(12)]  # the PLC restarted
     segs = segments(rows, {1, 2}, every=10)
-    assert [len(s) for s in segs] == [30, 30, 25, 11, 12]
-    assert segments(rows, {1}, every=10) == [rows[:30]]
+    assert [len(s.rows) for s in segs] == [30, 30, 25, 11, 12]
+    assert all(s.start == 0 for s in segs)
+    assert segments(rows, {1}, every=10) == [Segment(rows[:30], 0)]
+    # with a lead, a segment takes the contiguous samples before it, of any episode, but never
+    # across the hole, the gap or the restart
+    led = segments(rows, {2}, every=10, lead=5)
+    assert led[0] == Segment(rows[25:60], 5)
+    assert [(len(s.rows), s.start) for s in led] == [(35, 5), (25, 0), (11, 0), (12, 0)]
+
+
+def test_an_episode_learns_from_its_first_action_when_a_lead_is_recorded() -> None:
+    h = 4
+    lead = [row(10 * k, 0, pv=60.0, sp=60.0, out=35.0) for k in range(FILTER_WARMUP + h)]
+    # the step: the first row of episode 1 has the new setpoint and the kicked output
+    ep = [row(10 * (len(lead) + k), 1, pv=60.0, sp=65.0, out=55.0) for k in range(20)]
+    tr = transitions(lead + ep, {1}, every=10, dt=1.0, tf=0.1, history=h, reward_name="abs_du2")
+    assert len(tr) == len(ep) - 1  # every action of the episode but the last (no s')
+    assert float(tr.u[0, 0]) == 55.0  # the kick ...
+    assert float(tr.r[0, 0]) == pytest.approx(-(5.0 + 0.1 * 20.0**2))  # ... and its cost
+    assert float(tr.s[0, -1, 0]) == pytest.approx(5.0)  # the setpoint jump: de = e_t - e_(t-1)
+    # without the lead the same episode starts FILTER_WARMUP + h samples late
+    alone = transitions(ep, {1}, every=10, dt=1.0, tf=0.1, history=h, reward_name="abs_du2")
+    assert len(alone) == len(ep) - 1 - (FILTER_WARMUP + h)
 
 
 def test_transitions_count_and_reward() -> None:
