@@ -1,6 +1,7 @@
 """``tanklab``: the whole lab on one machine.
 
     tanklab lab [--speed 50] [--episodes 12] [--out DIR] [--http-port 8080] [--config lab.toml]
+    tanklab reproduce --out DIR [--speed max] [--seeds N] [--episodes 15] [--config lab.toml]
 
 Exit codes: 0 done, 1 a part failed (the lab says which and why), 2 bad flag or configuration,
 130 stopped by Ctrl-C or SIGTERM (every part stopped, data left readable).
@@ -12,7 +13,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from hmi_client.errors import HmiError
 from labcore import config as labconfig
+from labcore import logs
 from tanklab.lab import LabConfig, run_lab
 
 
@@ -43,7 +46,67 @@ def parser() -> argparse.ArgumentParser:
     lab.add_argument(
         "--config", type=Path, help="lab.toml: [lab], and [plc]/[hmi]/[agent] for the parts"
     )
+    rep = sub.add_parser(
+        "reproduce", help="the paper's study through Modbus: RL, SIMC, relay, robustness; a report"
+    )
+    rep.add_argument("--out", type=Path, help="report directory (default out/reproduce)")
+    rep.add_argument("--speed", help="emulator speed: max (default) or plant s per wall s")
+    rep.add_argument("--seeds", type=int, help="runs of each RL experiment (default 1)")
+    rep.add_argument("--seed", type=int, help="first seed (default 0)")
+    rep.add_argument("--episodes", type=int, help="training episodes per RL run (default 15)")
+    rep.add_argument("--hold-s", type=float, help="plant s per training episode (default 240)")
+    rep.add_argument("--eval-hold-s", type=float, help="plant s per evaluation step (default 240)")
+    rep.add_argument("--settle-s", type=float, help="plant s of settling before runs (default 300)")
+    rep.add_argument("--step-hold-s", type=float, help="plant s per step-test step (default 1200)")
+    rep.add_argument("--tc", type=float, action="append", dest="tcs",
+                     help="SIMC Tc, s (repeatable; default 9.21 15 20 25 30)")  # fmt: skip
+    rep.add_argument("--noise-cm", type=float, help="level measurement noise, cm (default 0)")
+    rep.add_argument(
+        "--no-curve",
+        dest="curve",
+        action="store_false",
+        default=None,
+        help="skip evaluating every episode's gains (the learning curve uses training IAE)",
+    )
+    rep.add_argument("--config", type=Path, help="lab.toml: its [reproduce] section")
     return p
+
+
+def reproduce(args: argparse.Namespace) -> int:
+    from tanklab import report
+    from tanklab.study import Study, StudyConfig
+
+    keys = ("out", "speed", "seeds", "seed", "episodes", "hold_s", "eval_hold_s", "settle_s",
+            "step_hold_s", "tcs", "noise_cm", "curve")  # fmt: skip
+    try:
+        cfg = labconfig.load(
+            StudyConfig,
+            section="reproduce",
+            path=args.config,
+            overrides={k: getattr(args, k) for k in keys},
+        )
+    except labconfig.ConfigInvalid as exc:
+        print(f"tanklab: error: {exc}", file=sys.stderr)
+        return 2
+    logs.configure(level="error", json=False)
+    try:
+        results = Study(cfg).run()
+        full = report.write(results, cfg.out)
+    except KeyboardInterrupt:
+        print(
+            "tanklab: stopped (signal); the emulator is stopped, data so far kept", file=sys.stderr
+        )
+        return 130
+    except (RuntimeError, OSError, HmiError) as exc:
+        print(f"tanklab: reproduce failed: {exc}", file=sys.stderr)
+        return 1
+    v = full["verdict"]
+    print(f"tanklab reproduce: done in {full['wall_s'] / 60:.1f} min; the paper's ordering "
+          f"{'reproduced' if v['reproduced'] else 'NOT reproduced'}:")  # fmt: skip
+    for c in v["checks"]:
+        print(f"  {'ok ' if c['holds'] else 'NO '} {c['check']}: {c['detail']}")
+    print(f"  report {full['files']['report']}; numbers {cfg.out / 'results.json'}")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -51,6 +114,8 @@ def main(argv: list[str] | None = None) -> int:
         args = parser().parse_args(argv)
     except SystemExit as exc:
         return int(exc.code or 0)
+    if args.command == "reproduce":
+        return reproduce(args)
     keys = (
         "speed",
         "episodes",

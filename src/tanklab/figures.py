@@ -1,0 +1,178 @@
+"""The study's figures (matplotlib, Agg backend), drawn from the recorded process data.
+
+- ``evaluation.png``: the nominal evaluation of every tuning, one panel each, on one page
+- ``training_heatmap.png``: the paper's tracking heatmap, the level's distribution per episode
+- ``gains.png``: kp, ki, kd over training for each RL run
+- ``learning_curve.png``: evaluation IAE of each episode's gains, against SIMC Tc = 20
+- ``step_test.png``: the step test's data against the fitted FOPDT model
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from hmi_client import data
+from hmi_client.analysis.fopdt import response, steps_from_rows
+
+RESPONSE_BINS = np.linspace(-0.3, 1.6, 77)  # (level - start) / step
+
+
+def _rows(path: str | Path) -> list[data.Row]:
+    p = Path(path)
+    if p.is_dir():
+        return [r for r in data.read_rows(p) if r.scan >= 0]
+    lines, _ = data.complete_lines(p)
+    return [data.Row.parse(line.split(",")) for line in lines[1:] if line]
+
+
+def _save(fig: Any, path: Path) -> str:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return str(path)
+
+
+def evaluation(results: dict[str, Any], path: Path) -> str:
+    names = list(results["tunings"])
+    ncol = 3
+    nrow = math.ceil(len(names) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(5.0 * ncol, 2.6 * nrow), sharex=True, sharey=True,
+                             squeeze=False)  # fmt: skip
+    for ax, name in zip(axes.flat, names, strict=False):
+        rows = [
+            r for r in _rows(results["evaluations"][name]["nominal"]["data_file"]) if r.episode > 0
+        ]
+        if not rows:
+            continue
+        t0 = rows[0].plant_time_s
+        t = np.array([r.plant_time_s - t0 for r in rows])
+        ax.plot(t, [r.sp for r in rows], "k--", lw=0.9, label="SP")
+        ax.plot(t, [r.pv for r in rows], "C0", lw=1.2, label="level")
+        m = results["evaluations"][name]["nominal"]["average"]
+        ax.set_title(f"{results['tunings'][name]['label']}: IAE {m['iae']:.1f}, OS {m['os_pct']:.1f} %",
+                     fontsize=9)  # fmt: skip
+        tw = ax.twinx()
+        tw.plot(t, [r.out for r in rows], color="0.6", lw=0.7)
+        tw.set_ylim(0, 100)
+        tw.tick_params(labelsize=7, colors="0.5")
+        ax.tick_params(labelsize=7)
+        ax.grid(alpha=0.3)
+    for ax in axes.flat[len(names) :]:
+        ax.axis("off")
+    for ax in axes[-1]:
+        ax.set_xlabel("time (s)", fontsize=8)
+    for ax in axes[:, 0]:
+        ax.set_ylabel("level (cm)", fontsize=8)
+    axes.flat[0].legend(fontsize=7, loc="lower right")
+    fig.suptitle("Nominal evaluation (60, 65, 60, 63 cm); grey: level loop output, % (right axis)")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def training_heatmap(results: dict[str, Any], path: Path) -> str:
+    """Per training episode, the distribution of the normalised response (level - start) /
+    (setpoint - start): 0 is where the step began, 1 the setpoint, above 1 overshoot."""
+    runs = list(results["training"].items())
+    fig, axes = plt.subplots(1, len(runs), figsize=(4.2 * len(runs), 3.4), squeeze=False)
+    for ax, (_, tr) in zip(axes[0], runs, strict=True):
+        rows = _rows(tr["data_dir"])
+        eps = sorted({r.episode for r in rows if r.episode > 0})
+        img = np.zeros((len(RESPONSE_BINS) - 1, max(1, len(eps))))
+        for j, ep in enumerate(eps):
+            idx = [i for i, r in enumerate(rows) if r.episode == ep]
+            y0 = rows[idx[0] - 1].pv if idx[0] > 0 else rows[idx[0]].pv
+            step = rows[idx[0]].sp - y0
+            if abs(step) < 1e-6:
+                continue
+            h, _ = np.histogram([(rows[i].pv - y0) / step for i in idx], bins=RESPONSE_BINS)
+            img[:, j] = h / max(1, h.sum())
+        ax.imshow(img, aspect="auto", origin="lower", cmap="Greys", vmax=max(1e-9, float(np.quantile(img, 0.99))),
+                  extent=(0.5, len(eps) + 0.5, RESPONSE_BINS[0], RESPONSE_BINS[-1]))  # fmt: skip
+        ax.axhline(1.0, color="C3", lw=0.8, ls="--")
+        ax.set_title(tr["label"], fontsize=9)
+        ax.set_xlabel("training episode")
+        ax.set_ylabel("normalised response")
+        ax.xaxis.get_major_locator().set_params(integer=True)
+    fig.suptitle("Training heatmap: time spent at each normalised level per episode "
+                 "(darker = more; 1 = setpoint, above it overshoot)")  # fmt: skip
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def gains(results: dict[str, Any], path: Path) -> str:
+    fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
+    for run, tr in results["training"].items():
+        ep = [h["episode"] for h in tr["history"]]
+        for ax, k in zip(axes, ("kp", "ki", "kd"), strict=True):
+            ax.plot(ep, [h[k] for h in tr["history"]], marker=".", label=f"{tr['label']} ({run})")
+    for ax, (k, unit) in zip(axes, (("kp", ""), ("ki", " (1/s)"), ("kd", " (s)")), strict=True):
+        ax.set_ylabel(k + unit)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    axes[-1].set_xlabel("episode (0 = initial gains)")
+    fig.suptitle("Gains over training")
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def learning_curve(results: dict[str, Any], path: Path) -> str:
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for run, tr in results["training"].items():
+        if tr["curve"]:
+            ax.plot([c["episode"] for c in tr["curve"]], [c["iae"] for c in tr["curve"]],
+                    marker="o", ms=3, label=f"{tr['label']} ({run})")  # fmt: skip
+            what = "normalised IAE of the evaluation with each episode's gains"
+        else:
+            h = tr["history"][1:]
+            ax.plot([x["episode"] for x in h], [x["iae"] for x in h], marker="o", ms=3,
+                    label=f"{tr['label']} ({run})")  # fmt: skip
+            what = "IAE of each training episode (cm s)"
+    simc = next((n for n, t in results["tunings"].items() if t["label"] == "SIMC Tc=20"), None)
+    if simc is not None and any(tr["curve"] for tr in results["training"].values()):
+        ax.axhline(results["evaluations"][simc]["nominal"]["average"]["iae"], color="k", ls="--",
+                   lw=1, label="SIMC Tc=20")  # fmt: skip
+    ax.set_xlabel("episode (0 = initial gains)")
+    ax.set_ylabel("IAE")
+    ax.set_title(f"Learning curve: {what}" if results["training"] else "Learning curve", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def step_test(results: dict[str, Any], path: Path) -> str:
+    m = results["model"]
+    steps = steps_from_rows(_rows(Path(results["data"]) / "step-test"))
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for i, s in enumerate(steps):
+        ax.plot(s.t, s.y - s.y0, color=f"C{i}", lw=1.5, label=f"data, du = {s.du:+.1f} %")
+        ax.plot(s.t, response(s.t, m["K"], m["tau"], m["theta"], s.du), "k--", lw=0.8)
+    ax.set_xlabel("time from the step (s)")
+    ax.set_ylabel("level change (cm)")
+    ax.set_title(f"Step test and FOPDT fit (dashed): K {m['K']:.3f}, tau {m['tau']:.1f} s, "
+                 f"theta {m['theta']:.2f} s, R^2 {m['r2']:.4f}", fontsize=9)  # fmt: skip
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return _save(fig, path)
+
+
+def all_figures(results: dict[str, Any], directory: Path) -> dict[str, str]:
+    out = {
+        "evaluation": evaluation(results, directory / "evaluation.png"),
+        "step_test": step_test(results, directory / "step_test.png"),
+    }
+    if results["training"]:
+        out["training_heatmap"] = training_heatmap(results, directory / "training_heatmap.png")
+        out["gains"] = gains(results, directory / "gains.png")
+        out["learning_curve"] = learning_curve(results, directory / "learning_curve.png")
+    return out

@@ -1,0 +1,283 @@
+"""The study's report: tables and the paper's ordering (pure), then files and figures.
+
+``tables(results)`` and ``ordering(tables)`` are pure functions of the study's results;
+``write(results, out)`` writes ``results.json`` (results + tables + verdict), the CSVs,
+the matplotlib figures and ``report.md``. Every number in the report comes from results.json.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hmi_client import data
+from tanklab import paper
+
+METRICS = paper.METRICS  # iae, ise, tv, tv_u, os_pct, st_s, ms
+EVAL_METRICS = METRICS[:6]
+HEADERS = {"iae": "IAE", "ise": "ISE", "tv": "TV", "tv_u": "TV_u", "os_pct": "% OS",
+           "st_s": "ST (s)", "ms": "Ms"}  # fmt: skip
+# "Comparable" for the ordering check, as the paper uses the word ("similar TV, TV_u and OS"):
+TV_RATIO = 1.25  # RL's TV at most 25 % above SIMC's
+OS_POINTS = 5.0  # RL's % OS at most 5 percentage points above SIMC's
+
+
+def mean_std(values: Sequence[float]) -> tuple[float, float]:
+    """Mean and sample standard deviation (ddof = 1, as the paper's tables; 0 for one value)."""
+    v = [x for x in values if not math.isnan(x)]
+    if not v:
+        return float("nan"), float("nan")
+    m = float(np.mean(v))
+    return m, float(np.std(v, ddof=1)) if len(v) > 1 else 0.0
+
+
+def _metrics(results: dict[str, Any], name: str, cond: str) -> dict[str, float]:
+    avg = results["evaluations"][name][cond]["average"]
+    return {**{k: float(avg[k]) for k in EVAL_METRICS}, "ms": float(results["tunings"][name]["ms"])}
+
+
+def tables(results: dict[str, Any]) -> dict[str, Any]:
+    """The nominal table (RL mean +- std over its runs, the baselines) and the robustness table
+    (each tuning, mean +- std over nominal and the two robustness conditions)."""
+    tun = results["tunings"]
+    conds = list(next(iter(results["evaluations"].values())))
+    per = {n: {c: _metrics(results, n, c) for c in conds} for n in tun}
+    rl = [n for n, t in tun.items() if t["family"] == "rl"]
+    nominal: dict[str, dict[str, tuple[float, float]]] = {}
+    if rl:
+        nominal[f"RL ({len(rl)} runs)"] = {
+            k: mean_std([per[n]["nominal"][k] for n in rl]) for k in METRICS
+        }
+    for n, t in tun.items():
+        if t["family"] != "rl":
+            nominal[t["label"]] = {k: (per[n]["nominal"][k], 0.0) for k in METRICS}
+    robustness = {
+        t["label"]: {
+            **{k: mean_std([per[n][c][k] for c in conds]) for k in EVAL_METRICS},
+            "ms": (per[n]["nominal"]["ms"], 0.0),
+        }
+        for n, t in tun.items()
+    }
+    return {"conditions": conds, "per_tuning": per, "nominal": nominal, "robustness": robustness}
+
+
+def ordering(tab: dict[str, Any], results: dict[str, Any]) -> dict[str, Any]:
+    """The paper's ordering on our rig: RL beats SIMC Tc=20 on IAE and ISE at comparable TV and
+    % OS, and the relay tuner has the worst TV_u. Each check says what it compared."""
+    nom = tab["nominal"]
+    rl_key = next((k for k in nom if k.startswith("RL (")), None)
+    simc_key = "SIMC Tc=20"
+    checks: list[dict[str, Any]] = []
+    if rl_key is None or simc_key not in nom:
+        return {"reproduced": False, "checks": [], "missing": "RL runs or SIMC Tc=20"}
+    rl, simc = nom[rl_key], nom[simc_key]
+
+    def check(name: str, holds: bool, text: str) -> None:
+        checks.append({"check": name, "holds": bool(holds), "detail": text})
+
+    for k in ("iae", "ise"):
+        check(f"RL beats SIMC Tc=20 on {HEADERS[k]}", rl[k][0] < simc[k][0],
+              f"RL {rl[k][0]:.2f} vs SIMC {simc[k][0]:.2f}")  # fmt: skip
+    check("RL's TV comparable to SIMC's", rl["tv"][0] <= TV_RATIO * simc["tv"][0],
+          f"RL {rl['tv'][0]:.2f} vs SIMC {simc['tv'][0]:.2f} (comparable: at most {TV_RATIO:g}x)")  # fmt: skip
+    check("RL's % OS comparable to SIMC's", rl["os_pct"][0] <= simc["os_pct"][0] + OS_POINTS,
+          f"RL {rl['os_pct'][0]:.2f} vs SIMC {simc['os_pct'][0]:.2f} "
+          f"(comparable: at most {OS_POINTS:g} points above)")  # fmt: skip
+    tun = results["tunings"]
+    per = tab["per_tuning"]
+    others = {
+        t["label"]: per[n]["nominal"]["tv_u"] for n, t in tun.items() if t["family"] != "relay"
+    }
+    worst_other = max(others.values()) if others else float("nan")
+    for n, t in tun.items():
+        if t["family"] == "relay":
+            tvu = per[n]["nominal"]["tv_u"]
+            role = " (the paper's Accutune III mode)" if t.get("mode") == "slow" else ""
+            check(f"{t['label']}{role} has the worst TV_u", tvu > worst_other,
+                  f"{t['label']} {tvu:.2f} vs the highest of RL and SIMC {worst_other:.2f}")  # fmt: skip
+    relay_checks = [c for c in checks if "worst TV_u" in c["check"]]
+    core = [c for c in checks if c not in relay_checks]
+    reproduced = all(c["holds"] for c in core) and any(c["holds"] for c in relay_checks)
+    return {"reproduced": reproduced, "checks": checks}
+
+
+# ----- files ------------------------------------------------------------------------------
+def _fmt(v: float, k: str) -> str:
+    if math.isnan(v):
+        return "n/a"
+    return f"{v:.1f}" if k == "st_s" else f"{v:.2f}"
+
+
+def _cell(c: Sequence[float], k: str) -> str:
+    m, s = c
+    return _fmt(m, k) if s == 0 or math.isnan(s) else f"{_fmt(m, k)} ± {_fmt(s, k)}"
+
+
+def _md_table(head: Sequence[str], rows: Iterable[Sequence[str]]) -> list[str]:
+    def line(cells: Sequence[str]) -> str:
+        return "| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |"
+
+    return [line(head), "|" + "---|" * len(head), *(line(r) for r in rows)]
+
+
+def _write_csv(path: Path, head: Sequence[str], rows: Iterable[Sequence[Any]]) -> None:
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(head)
+        w.writerows(rows)
+
+
+def write_csvs(results: dict[str, Any], tab: dict[str, Any], out: Path) -> dict[str, str]:
+    files = {}
+    tun = results["tunings"]
+    p = out / "tunings.csv"
+    cols = ("kp", "ki", "kd", "ktau", "gain", "reset", "rate", "ms")
+    _write_csv(p, ("tuning", "label", "family", *cols),
+               [(n, t["label"], t["family"], *(t.get(c, "") for c in cols)) for n, t in tun.items()])  # fmt: skip
+    files["tunings"] = str(p)
+    p = out / "metrics.csv"
+    _write_csv(p, ("tuning", "label", "family", "condition", *METRICS),
+               [(n, tun[n]["label"], tun[n]["family"], c, *(m[k] for k in METRICS))
+                for n, cs in tab["per_tuning"].items() for c, m in cs.items()])  # fmt: skip
+    files["metrics"] = str(p)
+    for key in ("nominal", "robustness"):
+        p = out / f"{key}.csv"
+        head = ["method", *(f"{k}_{s}" for k in METRICS for s in ("mean", "std"))]
+        _write_csv(p, head, [(name, *(v for k in METRICS for v in row[k]))
+                             for name, row in tab[key].items()])  # fmt: skip
+        files[key] = str(p)
+    p = out / "learning_curve.csv"
+    rows = []
+    for run, tr in results["training"].items():
+        curve = {c["episode"]: c for c in tr["curve"]}
+        for h in tr["history"]:
+            c = curve.get(h["episode"], {})
+            rows.append((run, h["episode"], h["kp"], h["ki"], h["kd"], h["ktau"], h["iae"],
+                         h["return"], *(c.get(k, "") for k in EVAL_METRICS)))  # fmt: skip
+    _write_csv(p, ("run", "episode", "kp", "ki", "kd", "ktau", "train_iae", "train_return",
+                   *(f"eval_{k}" for k in EVAL_METRICS)), rows)  # fmt: skip
+    files["learning_curve"] = str(p)
+    return files
+
+
+def report_md(results: dict[str, Any], tab: dict[str, Any], verdict: dict[str, Any],
+              figures: dict[str, str]) -> str:  # fmt: skip
+    cfg, model, tun = results["config"], results["model"], results["tunings"]
+    lines = [
+        "# tanklab reproduce: the paper's study on the virtual rig",
+        "",
+        f"Started {results['started']}; the whole study took **{results['wall_s'] / 60:.1f} min** "
+        f"of wall time on this machine ({os.cpu_count()} CPUs), the emulator at speed "
+        f"`{cfg['speed']}` in lockstep with the HMI. {cfg['episodes']} training episodes of "
+        f"{cfg['hold_s']:g} s per RL run, {cfg['seeds']} seed(s) per RL experiment, evaluation "
+        f"steps of {cfg['eval_hold_s']:g} s (60, 65, 60, 63 cm), measurement noise "
+        f"{cfg['noise_cm']:g} cm. Everything ran through Modbus/TCP against the soft-PLC.",
+        "",
+        "## Verdict: the paper's ordering",
+        "",
+    ]
+    if verdict["reproduced"]:
+        lines.append(
+            "**Reproduced**: every check below holds (the TV_u check needs one relay mode)."
+        )
+    else:
+        lines.append("**Not reproduced on this rig**: the checks marked ✗ below fail; "
+                     "the numbers are as measured.")  # fmt: skip
+    lines.append("")
+    lines += [
+        f"- {'✓' if c['holds'] else '✗'} {c['check']}: {c['detail']}" for c in verdict["checks"]
+    ]
+    lines += ["", "## The FOPDT model (step test, flow setpoint -> level)", ""]
+    lines += _md_table(
+        ("", "K (cm/%)", "tau (s)", "theta (s)", "rms (cm)", "R^2"),
+        [("ours (fitted)", f"{model['K']:.3f}", f"{model['tau']:.2f}", f"{model['theta']:.2f}",
+          f"{model['rms']:.4f}", f"{model['r2']:.5f}"),
+         ("paper", f"{paper.MODEL['K']:.2f}", f"{paper.MODEL['tau']:.2f}",
+          f"{paper.MODEL['theta']:.2f}", "", "")],
+    )  # fmt: skip
+    relay = results["relay"]
+    if "error" in relay:
+        lines += ["", f"Relay test: **aborted** ({relay['error']})."]
+    else:
+        lines += ["", f"Relay test: Ku {relay['ku']:.3f}, Pu {relay['pu_s']:.1f} s "
+                      f"(relay ±{relay['d']:g} %, limit cycle amplitude {relay['amplitude']:.3f} cm)."]  # fmt: skip
+    lines += ["", "## Tunings", "", "SIMC from the fitted model; Ms against the fitted model, "
+              "for the incremental PID with its filter as the PLC runs it.", ""]  # fmt: skip
+    lines += _md_table(
+        ("tuning", "kp", "ki (1/s)", "kd (s)", "Gain", "Reset (1/min)", "Rate (min)", "Ms"),
+        [(t["label"], f"{t['kp']:.4f}", f"{t['ki']:.5f}", f"{t['kd']:.4f}", f"{t['gain']:.4f}",
+          f"{t['reset']:.4f}", f"{t['rate']:.5f}", f"{t['ms']:.3f}") for t in tun.values()],
+    )  # fmt: skip
+    lines += ["", "## Nominal performance (the paper's nominal table beside ours)", "",
+              "Normalised metrics averaged over the evaluation's step changes; RL is the mean ± "
+              "std over its runs.", ""]  # fmt: skip
+    pairs = [(k, v, "ours") for k, v in tab["nominal"].items()]
+    pairs += [(k, v, "paper") for k, v in paper.NOMINAL.items()]
+    lines += _md_table(
+        ("method", "source", *(HEADERS[k] for k in METRICS)),
+        [(name, src, *(_cell(row[k], k) for k in METRICS)) for name, row, src in pairs],
+    )
+    lines += ["", "## Robustness (mean ± std over nominal, top valve at 50 %, flow kp halved)", ""]
+    by_row = {t["label"]: t.get("paper_row") for t in tun.values()}
+    rows = []
+    for name, row in tab["robustness"].items():
+        rows.append((name, "ours", *(_cell(row[k], k) for k in METRICS)))
+        pr = by_row.get(name)
+        if pr and pr in paper.ROBUSTNESS:
+            rows.append((pr, "paper", *(_cell(paper.ROBUSTNESS[pr][k], k) for k in METRICS)))
+    lines += _md_table(("method", "source", *(HEADERS[k] for k in METRICS)), rows)
+    lines += ["", "## Figures", ""]
+    lines += [f"![{k}]({Path(v).relative_to(Path(results['out']))})" for k, v in figures.items()]
+    lines += ["", "## Files", "",
+              "- `results.json`: every number above, the tables and the verdict",
+              "- `tunings.csv`, `metrics.csv` (every tuning × condition), `nominal.csv`, "
+              "`robustness.csv`, `learning_curve.csv`",
+              f"- raw process data of every run (HMI recorder CSV + events): `{results['data']}`",
+              "- logs of the emulator: `logs/plc.log`", ""]  # fmt: skip
+    return "\n".join(lines)
+
+
+def write(results: dict[str, Any], out: Path) -> dict[str, Any]:
+    """Every file of the report; returns results with tables, verdict and paths added."""
+    from tanklab import figures as figs
+
+    out.mkdir(parents=True, exist_ok=True)
+    results = {**results, "out": str(out)}
+    tab = tables(results)
+    verdict = ordering(tab, results)
+    files = write_csvs(results, tab, out)
+    fig_paths = figs.all_figures(results, out / "figures")
+    full = {
+        **results,
+        "tables": {k: tab[k] for k in ("conditions", "per_tuning", "nominal", "robustness")},
+        "verdict": verdict,
+        "paper": {"model": paper.MODEL, "nominal": paper.NOMINAL, "robustness": paper.ROBUSTNESS},
+        "files": {**files, "figures": fig_paths, "report": str(out / "report.md")},
+    }
+    (out / "report.md").write_text(report_md(results, tab, verdict, fig_paths), encoding="utf-8")
+    tmp = out / "results.json.tmp"
+    tmp.write_text(json.dumps(_json_safe(full), indent=2, allow_nan=False), encoding="utf-8")
+    os.replace(tmp, out / "results.json")
+    return full
+
+
+def _json_safe(x: Any) -> Any:
+    """NaN (a metric that does not exist, e.g. no overshoot crossing) as null: strict JSON."""
+    if isinstance(x, float):
+        return None if math.isnan(x) or math.isinf(x) else x
+    if isinstance(x, dict):
+        return {str(k): _json_safe(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_json_safe(v) for v in x]
+    return x
+
+
+def rows_of(directory: str | Path) -> list[data.Row]:
+    return [r for r in data.read_rows(Path(directory)) if r.scan >= 0]

@@ -1,0 +1,364 @@
+"""``tanklab reproduce``: the paper's study, unattended, through the Modbus path.
+
+A soft-PLC runs as its own process; everything else talks to it over Modbus/TCP exactly as it
+would to a real HC900: the HMI's step test (FOPDT model), SIMC for each Tc from that model,
+the relay test (slow and fast rules), the three RL experiments of the paper (kp = 4 and kp = 2
+unconstrained, kp = 4 constrained; reward |e| + 0.1 du^2), each episode's gains evaluated for
+the learning curve, then every final tuning evaluated nominally and under both robustness
+conditions. The numbers go to ``results.json``; ``tanklab.report`` turns them into tables,
+figures and ``report.md``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import socket
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from hc900 import PidGains, to_hc900
+from hmi_client.analysis.relay import RelayError, relay_tuning
+from hmi_client.analysis.sensitivity import max_sensitivity
+from hmi_client.analysis.tuning_rules import simc_pi
+from hmi_client.config import PlcConnection
+from hmi_client.experiment import CONDITIONS, evaluate, relay_test, run_step_test
+from hmi_client.tags import TagClient
+from rl_agent.config import AgentConfig
+from rl_agent.session import train_in_lab
+from rl_agent.trainer import EpisodeLog
+from tanklab.parts import Part, wait_for_port
+
+
+class StudyConfig(BaseModel):
+    """The ``[reproduce]`` section of lab.toml (env ``TANKLAB_REPRODUCE_*``), overridden by flags."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    out: Path = Field(default=Path("out/reproduce"), description="directory for the report")
+    speed: str = Field(default="max", description="emulator speed: max, or plant s per wall s")
+    seeds: int = Field(default=1, ge=1, le=20, description="runs of each RL experiment")
+    seed: int = Field(default=0, ge=0, description="first seed (agent and emulator noise)")
+    episodes: int = Field(default=15, ge=1, le=200, description="training episodes per RL run")
+    hold_s: float = Field(default=240.0, gt=0, description="plant s per training episode")
+    eval_hold_s: float = Field(default=240.0, gt=0, description="plant s per evaluation step")
+    settle_s: float = Field(default=300.0, ge=0, description="plant s of settling before a run")
+    step_hold_s: float = Field(default=1200.0, gt=0, description="plant s per step-test step")
+    tcs: tuple[float, ...] = Field(
+        default=(9.21, 15.0, 20.0, 25.0, 30.0), min_length=1, description="SIMC Tc values, s"
+    )
+    relay_d: float = Field(default=5.0, gt=0, le=50, description="relay amplitude, % output")
+    curve: bool = Field(
+        default=True, description="evaluate every episode's gains for the learning curve"
+    )
+    noise_cm: float = Field(default=0.0, ge=0, le=5, description="level measurement noise, cm")
+    plc_port: int = Field(default=0, ge=0, le=65535, description="emulator port (0 = any free)")
+
+    @field_validator("speed")
+    @classmethod
+    def _speed(cls, v: str) -> str:
+        if v == "max":
+            return v
+        try:
+            x = float(v)
+        except ValueError:
+            raise ValueError("must be max or a number of plant seconds per wall second") from None
+        if not x > 0 or not math.isfinite(x):
+            raise ValueError("must be max or a positive number")
+        return f"{x:g}"
+
+    @field_validator("tcs")
+    @classmethod
+    def _tcs(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if any(not tc > 0 for tc in v):
+            raise ValueError("every Tc must be positive")
+        return v
+
+
+@dataclass(frozen=True)
+class RlExperiment:
+    key: str
+    label: str
+    init_kp: float
+    constrained: bool
+    paper_row: str
+
+
+RL_EXPERIMENTS = (
+    RlExperiment("rl_kp4", "RL kp=4", 4.0, False, "RL-2 (kp=4, |e|+0.1du^2)"),
+    RlExperiment("rl_kp2", "RL kp=2", 2.0, False, "RL-3 (kp=2, |e|+0.1du^2)"),
+    RlExperiment("rl_kp4c", "RL kp=4 constrained", 4.0, True, "RL-8 (kp=4, constrained)"),
+)
+TF, DT = 0.1, 1.0  # the level loop's derivative filter and sample time (as run by the PLC)
+DEFAULT_KTAU = 0.1  # the emulator's anti-windup gain, for tunings that do not set one
+
+
+def _tc_name(tc: float) -> str:
+    return f"simc_tc{tc:g}".replace(".", "_")
+
+
+class StudyProgress:
+    """Which run is going and the time left, estimated from the plant seconds still to run.
+
+    On a terminal a rich progress bar; otherwise one line per run (CI logs, files)."""
+
+    def __init__(self, total_plant_s: float, runs: int) -> None:
+        from rich.console import Console
+        from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+        self.total, self.done, self.runs, self.k = total_plant_s, 0.0, runs, 0
+        self.t0 = time.monotonic()
+        self.console = Console(stderr=True)
+        self.live = self.console.is_terminal
+        self._bar = Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            TextColumn("{task.fields[left]}"),
+            TimeElapsedColumn(),
+            console=self.console,
+            disable=not self.live,
+        )
+        self._task = self._bar.add_task("tanklab reproduce", total=total_plant_s, left="")
+
+    def __enter__(self) -> StudyProgress:
+        self._bar.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._bar.stop()
+
+    def left_s(self) -> float | None:
+        if self.done <= 0:
+            return None
+        return (time.monotonic() - self.t0) * (self.total - self.done) / self.done
+
+    def _left_text(self) -> str:
+        left = self.left_s()
+        return "time left: estimating" if left is None else f"about {left / 60:.1f} min left"
+
+    def start(self, name: str) -> None:
+        self.k += 1
+        text = f"[{self.k}/{self.runs}] {name}"
+        self._bar.update(self._task, description=text, left=self._left_text())
+        if not self.live:
+            el = time.monotonic() - self.t0
+            print(f"tanklab reproduce {text} (elapsed {el:.0f} s, {self._left_text()})",
+                  file=sys.stderr, flush=True)  # fmt: skip
+
+    def advance(self, plant_s: float) -> None:
+        self.done = min(self.total, self.done + plant_s)
+        self._bar.update(self._task, completed=self.done, left=self._left_text())
+
+
+class Study:
+    def __init__(self, cfg: StudyConfig, *, python_args: list[str] | None = None) -> None:
+        self.cfg = cfg
+        self.out = cfg.out
+        self.runs_dir = self.out / "runs"
+        self.port = cfg.plc_port or _free_port()
+        self.conn = PlcConnection(port=self.port, timeout_s=10)
+        self.plc = Part(
+            "plc",
+            [
+                "plc_emulator.cli", "serve", "--port", str(self.port), "--speed", cfg.speed,
+                "--start-held", "--seed", str(cfg.seed), "--noise-cm", f"{cfg.noise_cm:g}",
+                "--log-json", "--log-level", "warning", *(python_args or []),
+            ],
+            self.out / "logs" / "plc.log",
+        )  # fmt: skip
+
+    # ----- the plan ------------------------------------------------------------------------
+    def _eval_plant_s(self) -> float:
+        return self.cfg.settle_s + 4 * self.cfg.eval_hold_s
+
+    def tuning_names(self) -> list[str]:
+        rl = [f"{e.key}_s{s}" for e in RL_EXPERIMENTS for s in self._seeds()]
+        return [*rl, *(_tc_name(tc) for tc in self.cfg.tcs), "relay_slow", "relay_fast"]
+
+    def _seeds(self) -> range:
+        return range(self.cfg.seed, self.cfg.seed + self.cfg.seeds)
+
+    def plan(self) -> tuple[int, float]:
+        """(runs, plant seconds) the study will take, for the progress display."""
+        c = self.cfg
+        per_rl = c.episodes * c.hold_s + (c.episodes * self._eval_plant_s() if c.curve else 0.0)
+        n_rl = len(RL_EXPERIMENTS) * c.seeds
+        n_eval = len(self.tuning_names()) * len(CONDITIONS)
+        plant = (
+            c.settle_s + 4 * c.step_hold_s  # step test
+            + c.settle_s + 600.0  # relay test, typically
+            + n_rl * per_rl
+            + n_eval * self._eval_plant_s()
+        )  # fmt: skip
+        return 2 + n_rl + n_eval, plant
+
+    # ----- running -------------------------------------------------------------------------
+    def run(self, on_progress: Callable[[StudyProgress], None] | None = None) -> dict[str, Any]:
+        self.out.mkdir(parents=True, exist_ok=True)
+        t0 = time.monotonic()
+        started = datetime.now(UTC).isoformat(timespec="seconds")
+        self.plc.start()
+        try:
+            wait_for_port(self.port, self.plc)
+            runs, plant_s = self.plan()
+            with StudyProgress(plant_s, runs) as progress:
+                if on_progress is not None:
+                    on_progress(progress)
+                results = asyncio.run(self._run(progress))
+        finally:
+            rc = self.plc.stop()
+        if rc not in (0, None, -15):
+            raise RuntimeError(f"the emulator exited with code {rc}:\n{self.plc.tail()}")
+        results["started"] = started
+        results["wall_s"] = round(time.monotonic() - t0, 1)
+        return results
+
+    def _check_plc(self) -> None:
+        if self.plc.returncode is not None:
+            raise RuntimeError(
+                f"the emulator exited with code {self.plc.returncode}:\n{self.plc.tail()}"
+            )
+
+    async def _run(self, progress: StudyProgress) -> dict[str, Any]:
+        c = self.cfg
+        conn = self.conn
+        tunings: dict[str, dict[str, Any]] = {}
+
+        progress.start("step test (FOPDT model of flow setpoint -> level)")
+        model = await run_step_test(conn, self.runs_dir / "step-test", hold_s=c.step_hold_s)
+        progress.advance(c.settle_s + 4 * c.step_hold_s)
+        for tc in c.tcs:
+            r = simc_pi(model.k, model.tau, model.theta, tc)
+            tunings[_tc_name(tc)] = {
+                "label": f"SIMC Tc={tc:g}", "family": "simc", "tc": tc, "kc": r.kc,
+                "tau_i": r.tau_i, "paper_row": f"SIMC Tc={tc:g}", **r.gains.model_dump(),
+            }  # fmt: skip
+
+        self._check_plc()
+        progress.start("relay test (Accutune-style limit cycle)")
+        relay: dict[str, Any]
+        try:
+            cycle = await relay_test(
+                conn, self.runs_dir / "relay", d=c.relay_d, settle_s=c.settle_s
+            )
+            relay = {"ku": cycle.ku, "pu_s": cycle.period_s, "amplitude": cycle.amplitude,
+                     "d": c.relay_d, "cycles": cycle.cycles}  # fmt: skip
+            for mode in ("slow", "fast"):
+                g = relay_tuning(cycle, mode)
+                tunings[f"relay_{mode}"] = {
+                    "label": f"relay {mode}", "family": "relay", "mode": mode,
+                    "paper_row": "Accutune III slow" if mode == "slow" else None, **g.model_dump(),
+                }  # fmt: skip
+        except RelayError as exc:
+            relay = {"error": str(exc)}
+        progress.advance(c.settle_s + 600.0)
+
+        training: dict[str, dict[str, Any]] = {}
+        for exp in RL_EXPERIMENTS:
+            for seed in self._seeds():
+                self._check_plc()
+                name = f"{exp.key}_s{seed}"
+                progress.start(f"{exp.label}, seed {seed}: {c.episodes} episodes")
+                training[name] = await self._train(exp, seed, progress)
+                last = training[name]["history"][-1]
+                tunings[name] = {
+                    "label": f"{exp.label} (seed {seed})", "family": "rl", "experiment": exp.key,
+                    "seed": seed, "paper_row": exp.paper_row,
+                    "kp": last["kp"], "ki": last["ki"], "kd": last["kd"], "ktau": last["ktau"],
+                }  # fmt: skip
+
+        evaluations: dict[str, dict[str, Any]] = {}
+        for name, t in tunings.items():
+            evaluations[name] = {}
+            for cond in CONDITIONS:
+                self._check_plc()
+                progress.start(f"evaluate {t['label']}, {cond}")
+                evaluations[name][cond] = await self._evaluate(name, t, cond)
+                progress.advance(self._eval_plant_s())
+        for t in tunings.values():
+            hc = to_hc900(PidGains(kp=t["kp"], ki=t["ki"], kd=t["kd"]))
+            t.update(hc.model_dump())
+            t["ms"] = max_sensitivity(
+                kp=t["kp"], ki=t["ki"], kd=t["kd"], k=model.k, tau=model.tau, theta=model.theta,
+                dt=DT, tf=TF,
+            )  # fmt: skip
+        order = ("rl", "simc", "relay")  # the paper's order: RL first, then the baselines
+        tunings = dict(sorted(tunings.items(), key=lambda kv: order.index(kv[1]["family"])))
+        evaluations = {n: evaluations[n] for n in tunings}
+        return {
+            "config": c.model_dump(mode="json"),
+            "model": model.as_dict(),
+            "relay": relay,
+            "tunings": tunings,
+            "evaluations": evaluations,
+            "training": training,
+            "data": str(self.runs_dir),
+        }
+
+    async def _train(self, exp: RlExperiment, seed: int, progress: StudyProgress) -> dict[str, Any]:
+        c = self.cfg
+        d = self.runs_dir / "training" / f"{exp.key}_s{seed}"
+        cfg = AgentConfig(seed=seed, init_kp=exp.init_kp, constrained=exp.constrained)
+        logs: list[EpisodeLog] = []
+
+        def on_episode(h: EpisodeLog) -> None:
+            logs.append(h)
+            progress.advance(c.hold_s)
+
+        await train_in_lab(conn=self.conn, cfg=cfg, data_dir=d / "data", episodes=c.episodes,
+                           hold_s=c.hold_s, on_episode=on_episode)  # fmt: skip
+        kp0, ki0, kd0, ktau0 = cfg.initial_gains
+        history: list[dict[str, Any]] = [{"episode": 0, "kp": kp0, "ki": ki0, "kd": kd0, "ktau": ktau0,
+                    "return": None, "iae": None}]  # fmt: skip
+        history += [
+            {"episode": h.episode, "kp": h.kp, "ki": h.ki, "kd": h.kd, "ktau": h.ktau,
+             "return": h.ret, "iae": h.iae, "compute_s": h.compute_s}
+            for h in logs
+        ]  # fmt: skip
+        curve: list[dict[str, Any]] = []
+        if c.curve:
+            for h in history:
+                g = PidGains(kp=h["kp"], ki=h["ki"], kd=h["kd"])
+                await self._set_ktau(h["ktau"])
+                r = await evaluate(self.conn, g, d / "curve" / f"episode-{h['episode']:03d}",
+                                   hold_s=c.eval_hold_s, settle_s=c.settle_s)  # fmt: skip
+                curve.append({"episode": h["episode"], **r["average"]})
+                if h["episode"] > 0:
+                    progress.advance(self._eval_plant_s())
+        return {
+            "experiment": exp.key,
+            "label": exp.label,
+            "seed": seed,
+            "history": history,
+            "curve": curve,
+            "data_dir": str(d / "data"),
+        }
+
+    async def _set_ktau(self, ktau: float) -> None:
+        """The anti-windup gain of the tuning (the agent's own, else the PLC's default)."""
+        plc = TagClient(self.conn)
+        await plc.connect()
+        try:
+            await plc.write({"loop1.ktau": ktau})
+        finally:
+            await plc.close()
+
+    async def _evaluate(self, name: str, t: dict[str, Any], cond: str) -> dict[str, Any]:
+        g = PidGains(kp=t["kp"], ki=t["ki"], kd=t["kd"])
+        await self._set_ktau(float(t.get("ktau", DEFAULT_KTAU)))
+        r = await evaluate(self.conn, g, self.runs_dir / "evaluation" / name / cond,
+                           condition=cond, hold_s=self.cfg.eval_hold_s, settle_s=self.cfg.settle_s)  # fmt: skip
+        return {"average": r["average"], "steps": r["steps"], "data_file": r["data_file"]}
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])

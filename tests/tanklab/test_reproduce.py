@@ -1,0 +1,185 @@
+"""`tanklab reproduce` shortened (2 episodes, short holds) at max speed, as a user runs it, and
+the report's parts checked against each other and against the raw data they came from."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from hmi_client.analysis.evaluation import summarise
+from hmi_client.data import Row, complete_lines
+from tanklab import report
+from tanklab.report import mean_std, ordering, tables
+
+REPRODUCE = [sys.executable, "-m", "tanklab.cli", "reproduce"]
+SHORT = ["--episodes", "2", "--hold-s", "60", "--eval-hold-s", "60", "--settle-s", "30",
+         "--step-hold-s", "400", "--tc", "20", "--tc", "30"]  # fmt: skip
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def run(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [*REPRODUCE, *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+        stdin=subprocess.DEVNULL,
+    )
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any], str]:
+    out = tmp_path_factory.mktemp("reproduce") / "study"
+    r = run("--out", str(out), *SHORT)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return out, json.loads((out / "results.json").read_text(encoding="utf-8")), r.stdout + r.stderr
+
+
+def _rows(path: str) -> list[Row]:
+    lines, _ = complete_lines(Path(path))
+    return [Row.parse(line.split(",")) for line in lines[1:] if line]
+
+
+def test_the_study_writes_every_part_of_the_report(study: tuple[Path, dict[str, Any], str]) -> None:
+    out, res, text = study
+    assert (out / "report.md").stat().st_size > 1000
+    for name in ("evaluation", "step_test", "training_heatmap", "gains", "learning_curve"):
+        png = Path(res["files"]["figures"][name])
+        assert png.parent == out / "figures"
+        assert png.read_bytes()[:8] == PNG and png.stat().st_size > 10_000, name
+    for name in ("tunings", "metrics", "nominal", "robustness", "learning_curve"):
+        assert Path(res["files"][name]).exists(), name
+    # the grid of the paper: 3 RL experiments, the SIMC Tc asked for, relay slow and fast;
+    # each evaluated nominally and under both robustness conditions
+    assert list(res["tunings"]) == ["rl_kp4_s0", "rl_kp2_s0", "rl_kp4c_s0",
+                                    "simc_tc20", "simc_tc30", "relay_slow", "relay_fast"]  # fmt: skip
+    for name, ev in res["evaluations"].items():
+        assert set(ev) == {"nominal", "valve50", "flowkp50"}, name
+    # progress: which run, and the time left
+    assert "[1/" in text and "min left" in text and "evaluate relay fast, flowkp50" in text
+    assert "the paper's ordering" in text and res["wall_s"] > 0
+
+
+def test_numbers_agree_between_json_csv_report_and_raw_data(
+    study: tuple[Path, dict[str, Any], str],
+) -> None:
+    out, res, _ = study
+    per = res["tables"]["per_tuning"]
+    # metrics.csv holds the same numbers as results.json
+    with open(out / "metrics.csv", encoding="utf-8") as f:
+        for row in csv.DictReader(f):
+            for k in ("iae", "ise", "tv", "tv_u", "os_pct", "ms"):
+                assert float(row[k]) == pytest.approx(per[row["tuning"]][row["condition"]][k])
+    # the evaluation's metrics are those of its recorded data
+    for name in ("simc_tc20", "rl_kp4_s0", "relay_fast"):
+        ev = res["evaluations"][name]["valve50"]
+        again = summarise(_rows(ev["data_file"]))
+        assert again["iae"] == pytest.approx(ev["average"]["iae"])
+        assert again["os_pct"] == pytest.approx(ev["average"]["os_pct"])
+    # the RL row is the mean and std of the RL runs
+    rl = [n for n, t in res["tunings"].items() if t["family"] == "rl"]
+    m, s = res["tables"]["nominal"]["RL (3 runs)"]["iae"]
+    assert m == pytest.approx(sum(per[n]["nominal"]["iae"] for n in rl) / 3)
+    assert s == pytest.approx(mean_std([per[n]["nominal"]["iae"] for n in rl])[1])
+    # the tuned gains are the agent's last written gains
+    for n in rl:
+        gains_csv = Path(res["training"][n]["data_dir"]) / "agent" / "gains.csv"
+        with open(gains_csv, encoding="utf-8") as f:
+            last = list(csv.DictReader(f))[-1]
+        assert float(last["kp"]) == pytest.approx(res["tunings"][n]["kp"])
+        assert float(last["ki"]) == pytest.approx(res["tunings"][n]["ki"])
+    # report.md shows the same numbers and the same verdict
+    md = (out / "report.md").read_text(encoding="utf-8")
+    assert f"| RL (3 runs) | ours | {m:.2f} ± {s:.2f} |" in md
+    simc = per["simc_tc20"]["nominal"]
+    assert f"| SIMC Tc=20 | ours | {simc['iae']:.2f} | {simc['ise']:.2f} |" in md
+    assert ("**Reproduced**" in md) == res["verdict"]["reproduced"]
+    for c in res["verdict"]["checks"]:
+        assert f"- {'✓' if c['holds'] else '✗'} {c['check']}: {c['detail']}" in md
+    # the fitted model and the paper's, side by side
+    assert f"| ours (fitted) | {res['model']['K']:.3f} |" in md and "| paper | 3.44 |" in md
+    # the learning curve has the initial gains and one point per episode for every run
+    with open(out / "learning_curve.csv", encoding="utf-8") as f:
+        curve = list(csv.DictReader(f))
+    assert len(curve) == 3 * 3 and {r["episode"] for r in curve} == {"0", "1", "2"}
+
+
+def _fake(values: dict[str, tuple[str, dict[str, float]]]) -> dict[str, Any]:
+    """Results with given nominal metrics (and the same under the two other conditions)."""
+    tun, ev = {}, {}
+    for name, (family, m) in values.items():
+        label = {"simc_tc20": "SIMC Tc=20", "relay_slow": "relay slow"}.get(name, name)
+        tun[name] = {"label": label, "family": family, "ms": 1.3,
+                     **({"mode": "slow"} if family == "relay" else {})}  # fmt: skip
+        full = {"iae": 1.0, "ise": 1.0, "tv": 1.0, "tv_u": 1.0, "os_pct": 1.0, "st_s": 1.0, **m}
+        ev[name] = {c: {"average": full} for c in ("nominal", "valve50", "flowkp50")}
+    return {"tunings": tun, "evaluations": ev}
+
+
+def test_ordering_holds_when_rl_is_better_and_the_relay_noisiest() -> None:
+    res = _fake({
+        "rl_a": ("rl", {"iae": 30.0, "ise": 20.0, "tv": 1.1, "os_pct": 8.0, "tv_u": 2.0}),
+        "rl_b": ("rl", {"iae": 34.0, "ise": 22.0, "tv": 1.2, "os_pct": 6.0, "tv_u": 2.1}),
+        "simc_tc20": ("simc", {"iae": 40.0, "ise": 25.0, "tv": 1.0, "os_pct": 7.0, "tv_u": 2.0}),
+        "relay_slow": ("relay", {"tv_u": 9.0}),
+    })  # fmt: skip
+    tab = tables(res)
+    assert tab["nominal"]["RL (2 runs)"]["iae"] == (32.0, pytest.approx(math.sqrt(8.0)))
+    v = ordering(tab, res)
+    assert v["reproduced"] and all(c["holds"] for c in v["checks"])
+
+
+@pytest.mark.parametrize(
+    ("rl", "failing"),
+    [
+        ({"iae": 45.0}, "RL beats SIMC Tc=20 on IAE"),
+        ({"os_pct": 12.5}, "RL's % OS comparable to SIMC's"),  # 7 + 5 points is the limit
+        ({"tv": 1.3}, "RL's TV comparable to SIMC's"),  # 1.25 x SIMC's 1.0 is the limit
+        ({"tv_u": 9.5}, "relay slow (the paper's Accutune III mode) has the worst TV_u"),
+    ],
+)
+def test_ordering_fails_plainly(rl: dict[str, float], failing: str) -> None:
+    base = {"iae": 30.0, "ise": 20.0, "tv": 1.1, "os_pct": 8.0, "tv_u": 2.0, **rl}
+    res = _fake({
+        "rl_a": ("rl", base),
+        "simc_tc20": ("simc", {"iae": 40.0, "ise": 25.0, "tv": 1.0, "os_pct": 7.0, "tv_u": 2.0}),
+        "relay_slow": ("relay", {"tv_u": 9.0}),
+    })  # fmt: skip
+    v = ordering(tables(res), res)
+    assert not v["reproduced"]
+    assert [c["check"] for c in v["checks"] if not c["holds"]] == [failing]
+
+
+def test_mean_std_is_the_sample_std_and_skips_missing() -> None:
+    assert mean_std([1.0, 2.0, 3.0]) == (2.0, 1.0)
+    assert mean_std([5.0]) == (5.0, 0.0)
+    assert mean_std([4.0, float("nan")]) == (4.0, 0.0)
+    assert all(math.isnan(x) for x in mean_std([float("nan")]))
+    assert report._json_safe({"a": [float("nan"), 1.0]}) == {"a": [None, 1.0]}
+
+
+@pytest.mark.parametrize(
+    ("args", "field"),
+    [
+        (["--seeds", "0"], "seeds"),
+        (["--speed", "fast"], "speed"),
+        (["--tc", "-5"], "tcs"),
+        (["--episodes", "x"], "--episodes"),
+    ],
+)
+def test_bad_flags_name_the_field_and_start_nothing(
+    tmp_path: Path, args: list[str], field: str
+) -> None:
+    out = tmp_path / "never"
+    r = run("--out", str(out), *args, timeout=60)
+    assert r.returncode == 2
+    assert field in r.stderr
+    assert not out.exists()
