@@ -104,6 +104,12 @@ class Phase(BaseModel):
     perturb: Perturbation = Field(
         default_factory=Perturbation, description="conditions for this phase"
     )
+    settle_s: float = Field(
+        default=0.0,
+        ge=0,
+        description="plant s under this phase's conditions, at the setpoint in force, before "
+        "its first episode (a changed plant reaches its new steady state first)",
+    )
 
     @model_validator(mode="after")
     def _one_kind(self) -> Phase:
@@ -202,16 +208,23 @@ def _train_constrained(
     return Experiment(name="train-constrained", phases=[ph], **kw)
 
 
+PERTURBED_SETTLE_S = 900.0  # a few integral times of the slowest tunings studied
+
+
 def _evaluate(
     perturb: Perturbation | None = None, name: str = "evaluate", hold_s: float = 240.0, **kw: Any
 ) -> Experiment:
     # Settled at 63 cm first, so that each of the four setpoints is a step change (-3, +5, -5, +3).
+    # A robustness condition is a changed plant, not a disturbance: it is applied, then the loop
+    # settles under it (``perturbed_settle_s``) before the first step.
+    perturbed_settle = kw.pop("perturbed_settle_s", PERTURBED_SETTLE_S) if perturb else 0.0
     ph = Phase(
         name=name,
         setpoints=EVALUATION,
         hold_s=hold_s,
         training=False,
         perturb=perturb or Perturbation(),
+        settle_s=perturbed_settle,
     )
     kw.setdefault("supervisor", Supervisor(enabled=False))
     return Experiment(
@@ -444,6 +457,8 @@ class ExperimentRunner:
         restore = await self._apply(phase.perturb)
         self.events.emit("phase_start", phase=phase.name)
         try:
+            if phase.settle_s > 0:
+                await self.run_for(phase.settle_s)
             if phase.output_steps:
                 await self._open_loop(phase, summary)
             else:
@@ -584,9 +599,11 @@ async def evaluate(
     condition: str = "nominal",
     hold_s: float = 240.0,
     settle_s: float = 300.0,
+    perturbed_settle_s: float = PERTURBED_SETTLE_S,
 ) -> dict[str, Any]:
     """Run the paper's evaluation sequence (60, 65, 60, 63 cm) with ``gains`` under a condition
-    (nominal, valve50, flowkp50) and return per-step and averaged metrics."""
+    (nominal, valve50, flowkp50: applied, then settled under for ``perturbed_settle_s``) and
+    return per-step and averaged metrics."""
     from hmi_client.analysis.evaluation import episode_metrics
     from hmi_client.analysis.metrics import average
 
@@ -594,7 +611,8 @@ async def evaluate(
         raise ExperimentError(
             f"unknown condition {condition!r}; choose from {', '.join(CONDITIONS)}"
         )
-    exp = preset(CONDITIONS[condition], hold_s=hold_s, settle_s=settle_s)
+    kw = {"perturbed_settle_s": perturbed_settle_s} if condition != "nominal" else {}
+    exp = preset(CONDITIONS[condition], hold_s=hold_s, settle_s=settle_s, **kw)
     if gains is not None:
         exp = exp.model_copy(update={"gains": gains})
     summary = await ExperimentRunner(TagClient(conn), exp, out_dir).run()

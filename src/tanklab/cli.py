@@ -57,6 +57,8 @@ def parser() -> argparse.ArgumentParser:
     rep.add_argument("--hold-s", type=float, help="plant s per training episode (default 240)")
     rep.add_argument("--eval-hold-s", type=float, help="plant s per evaluation step (default 240)")
     rep.add_argument("--settle-s", type=float, help="plant s of settling before runs (default 300)")
+    rep.add_argument("--perturbed-settle-s", type=float,
+                     help="plant s settling under a robustness condition (default 900)")  # fmt: skip
     rep.add_argument("--step-hold-s", type=float, help="plant s per step-test step (default 1200)")
     rep.add_argument("--tc", type=float, action="append", dest="tcs",
                      help="SIMC Tc, s (repeatable; default 9.21 15 20 25 30)")  # fmt: skip
@@ -77,7 +79,7 @@ def reproduce(args: argparse.Namespace) -> int:
     from tanklab.study import Study, StudyConfig
 
     keys = ("out", "speed", "seeds", "seed", "episodes", "hold_s", "eval_hold_s", "settle_s",
-            "step_hold_s", "tcs", "noise_cm", "curve")  # fmt: skip
+            "perturbed_settle_s", "step_hold_s", "tcs", "noise_cm", "curve")  # fmt: skip
     try:
         cfg = labconfig.load(
             StudyConfig,

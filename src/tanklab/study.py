@@ -50,6 +50,9 @@ class StudyConfig(BaseModel):
     hold_s: float = Field(default=240.0, gt=0, description="plant s per training episode")
     eval_hold_s: float = Field(default=240.0, gt=0, description="plant s per evaluation step")
     settle_s: float = Field(default=300.0, ge=0, description="plant s of settling before a run")
+    perturbed_settle_s: float = Field(
+        default=900.0, ge=0, description="plant s settling under a robustness condition first"
+    )
     step_hold_s: float = Field(default=1200.0, gt=0, description="plant s per step-test step")
     tcs: tuple[float, ...] = Field(
         default=(9.21, 15.0, 20.0, 25.0, 30.0), min_length=1, description="SIMC Tc values, s"
@@ -97,7 +100,15 @@ RL_EXPERIMENTS = (
     RlExperiment("rl_kp4c", "RL kp=4 constrained", 4.0, True, "RL-8 (kp=4, constrained)"),
 )
 TF, DT = 0.1, 1.0  # the level loop's derivative filter and sample time (as run by the PLC)
-DEFAULT_KTAU = 0.1  # the emulator's anti-windup gain, for tunings that do not set one
+DEFAULT_KTAU = 0.1
+# For the time-left estimate only (it corrects itself as runs finish): plant s per wall s of a
+# lockstep run at --speed max on a 2-core machine, the agent's wall s per episode, and the
+# plant s a relay test usually takes.
+LOCKSTEP_PACE, AGENT_S, RELAY_PLANT_S = (
+    1300.0,
+    2.2,
+    600.0,
+)  # the emulator's anti-windup gain, for tunings that do not set one
 
 
 def _tc_name(tc: float) -> str:
@@ -105,15 +116,15 @@ def _tc_name(tc: float) -> str:
 
 
 class StudyProgress:
-    """Which run is going and the time left, estimated from the plant seconds still to run.
+    """Which run is going and the time left, from the estimated work done and still to do.
 
     On a terminal a rich progress bar; otherwise one line per run (CI logs, files)."""
 
-    def __init__(self, total_plant_s: float, runs: int) -> None:
+    def __init__(self, total: float, runs: int) -> None:
         from rich.console import Console
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-        self.total, self.done, self.runs, self.k = total_plant_s, 0.0, runs, 0
+        self.total, self.done, self.runs, self.k = total, 0.0, runs, 0
         self.t0 = time.monotonic()
         self.console = Console(stderr=True)
         self.live = self.console.is_terminal
@@ -125,7 +136,7 @@ class StudyProgress:
             console=self.console,
             disable=not self.live,
         )
-        self._task = self._bar.add_task("tanklab reproduce", total=total_plant_s, left="")
+        self._task = self._bar.add_task("tanklab reproduce", total=total, left="")
 
     def __enter__(self) -> StudyProgress:
         self._bar.start()
@@ -152,8 +163,8 @@ class StudyProgress:
             print(f"tanklab reproduce {text} (elapsed {el:.0f} s, {self._left_text()})",
                   file=sys.stderr, flush=True)  # fmt: skip
 
-    def advance(self, plant_s: float) -> None:
-        self.done = min(self.total, self.done + plant_s)
+    def advance(self, work: float) -> None:
+        self.done = min(self.total, self.done + work)
         self._bar.update(self._task, completed=self.done, left=self._left_text())
 
 
@@ -175,8 +186,17 @@ class Study:
         )  # fmt: skip
 
     # ----- the plan ------------------------------------------------------------------------
-    def _eval_plant_s(self) -> float:
-        return self.cfg.settle_s + 4 * self.cfg.eval_hold_s
+    def _eval_plant_s(self, cond: str = "nominal") -> float:
+        extra = self.cfg.perturbed_settle_s if cond != "nominal" else 0.0
+        return self.cfg.settle_s + extra + 4 * self.cfg.eval_hold_s
+
+    def _work(self, plant_s: float, episodes: int = 0) -> float:
+        """Estimated wall seconds of a run, the unit of the progress display: plant time at the
+        emulator's pace plus the agent's updates (about AGENT_S per episode)."""
+        pace = (
+            LOCKSTEP_PACE if self.cfg.speed == "max" else min(float(self.cfg.speed), LOCKSTEP_PACE)
+        )
+        return plant_s / pace + episodes * AGENT_S
 
     def tuning_names(self) -> list[str]:
         rl = [f"{e.key}_s{s}" for e in RL_EXPERIMENTS for s in self._seeds()]
@@ -186,18 +206,19 @@ class Study:
         return range(self.cfg.seed, self.cfg.seed + self.cfg.seeds)
 
     def plan(self) -> tuple[int, float]:
-        """(runs, plant seconds) the study will take, for the progress display."""
+        """(runs, estimated wall seconds) of the study, for the progress display."""
         c = self.cfg
-        per_rl = c.episodes * c.hold_s + (c.episodes * self._eval_plant_s() if c.curve else 0.0)
+        curve = c.episodes * self._eval_plant_s() if c.curve else 0.0
+        per_rl = self._work(c.episodes * c.hold_s + curve, c.episodes)
         n_rl = len(RL_EXPERIMENTS) * c.seeds
-        n_eval = len(self.tuning_names()) * len(CONDITIONS)
-        plant = (
-            c.settle_s + 4 * c.step_hold_s  # step test
-            + c.settle_s + 600.0  # relay test, typically
+        evals = sum(self._eval_plant_s(cond) for cond in CONDITIONS) * len(self.tuning_names())
+        work = (
+            self._work(c.settle_s + 4 * c.step_hold_s)  # step test
+            + self._work(c.settle_s + RELAY_PLANT_S)  # relay test, typically
             + n_rl * per_rl
-            + n_eval * self._eval_plant_s()
+            + self._work(evals)
         )  # fmt: skip
-        return 2 + n_rl + n_eval, plant
+        return 2 + n_rl + len(self.tuning_names()) * len(CONDITIONS), work
 
     # ----- running -------------------------------------------------------------------------
     def run(self, on_progress: Callable[[StudyProgress], None] | None = None) -> dict[str, Any]:
@@ -207,8 +228,8 @@ class Study:
         self.plc.start()
         try:
             wait_for_port(self.port, self.plc)
-            runs, plant_s = self.plan()
-            with StudyProgress(plant_s, runs) as progress:
+            runs, work = self.plan()
+            with StudyProgress(work, runs) as progress:
                 if on_progress is not None:
                     on_progress(progress)
                 results = asyncio.run(self._run(progress))
@@ -233,7 +254,7 @@ class Study:
 
         progress.start("step test (FOPDT model of flow setpoint -> level)")
         model = await run_step_test(conn, self.runs_dir / "step-test", hold_s=c.step_hold_s)
-        progress.advance(c.settle_s + 4 * c.step_hold_s)
+        progress.advance(self._work(c.settle_s + 4 * c.step_hold_s))
         for tc in c.tcs:
             r = simc_pi(model.k, model.tau, model.theta, tc)
             tunings[_tc_name(tc)] = {
@@ -258,7 +279,7 @@ class Study:
                 }  # fmt: skip
         except RelayError as exc:
             relay = {"error": str(exc)}
-        progress.advance(c.settle_s + 600.0)
+        progress.advance(self._work(c.settle_s + RELAY_PLANT_S))
 
         training: dict[str, dict[str, Any]] = {}
         for exp in RL_EXPERIMENTS:
@@ -281,7 +302,7 @@ class Study:
                 self._check_plc()
                 progress.start(f"evaluate {t['label']}, {cond}")
                 evaluations[name][cond] = await self._evaluate(name, t, cond)
-                progress.advance(self._eval_plant_s())
+                progress.advance(self._work(self._eval_plant_s(cond)))
         for t in tunings.values():
             hc = to_hc900(PidGains(kp=t["kp"], ki=t["ki"], kd=t["kd"]))
             t.update(hc.model_dump())
@@ -310,7 +331,7 @@ class Study:
 
         def on_episode(h: EpisodeLog) -> None:
             logs.append(h)
-            progress.advance(c.hold_s)
+            progress.advance(self._work(c.hold_s, 1))
 
         await train_in_lab(conn=self.conn, cfg=cfg, data_dir=d / "data", episodes=c.episodes,
                            hold_s=c.hold_s, on_episode=on_episode)  # fmt: skip
@@ -331,7 +352,7 @@ class Study:
                                    hold_s=c.eval_hold_s, settle_s=c.settle_s)  # fmt: skip
                 curve.append({"episode": h["episode"], **r["average"]})
                 if h["episode"] > 0:
-                    progress.advance(self._eval_plant_s())
+                    progress.advance(self._work(self._eval_plant_s()))
         return {
             "experiment": exp.key,
             "label": exp.label,
@@ -354,7 +375,8 @@ class Study:
         g = PidGains(kp=t["kp"], ki=t["ki"], kd=t["kd"])
         await self._set_ktau(float(t.get("ktau", DEFAULT_KTAU)))
         r = await evaluate(self.conn, g, self.runs_dir / "evaluation" / name / cond,
-                           condition=cond, hold_s=self.cfg.eval_hold_s, settle_s=self.cfg.settle_s)  # fmt: skip
+                           condition=cond, hold_s=self.cfg.eval_hold_s, settle_s=self.cfg.settle_s,
+                           perturbed_settle_s=self.cfg.perturbed_settle_s)  # fmt: skip
         return {"average": r["average"], "steps": r["steps"], "data_file": r["data_file"]}
 
 

@@ -136,9 +136,18 @@ def test_open_loop_step_test_and_perturbations_are_undone(plc_process: Any, tmp_
     rows = data.read_rows(tmp_path / "step")
     assert {r.auto for r in rows if r.episode > 0} == {0}
     assert rows[-1].auto == 0 or True  # the last sample was taken before auto was restored
-    run_exp(plc.port, preset("robust-valve50", hold_s=30, settle_s=10), tmp_path / "valve")
-    valve_rows = [r for r in data.read_rows(tmp_path / "valve") if r.episode > 0]
+    exp = preset("robust-valve50", hold_s=30, settle_s=10, perturbed_settle_s=600)
+    run_exp(plc.port, exp, tmp_path / "valve")
+    rows = data.read_rows(tmp_path / "valve")
+    valve_rows = [r for r in rows if r.episode > 0]
     assert {r.valve_pct for r in valve_rows} == {50.0}
+    # a changed plant, not a disturbance: the valve closes before the steps and the loop settles
+    # under it, so that the first step starts from rest at 63 cm
+    first = next(i for i, r in enumerate(rows) if r.episode > 0)
+    settle = [r for r in rows[:first] if r.valve_pct == 50.0]
+    assert len(settle) >= 590
+    assert abs(rows[first - 1].pv - 63.0) < 0.05
+    assert max(abs(r.pv - 63.0) for r in settle) > 0.2  # ... which had been disturbed by it
 
     async def now() -> dict[str, float]:
         async with TagClient(PlcConnection(port=plc.port)) as c:

@@ -21,7 +21,9 @@ from rl_agent.session import train_in_lab
 SIMC_TC20 = PidGains(kp=2.997, ki=2.997 / 116.8, kd=0.0)
 
 
-def test_fifteen_episodes_from_kp4_beat_simc_on_iae_with_no_more_overshoot(plc_process: Any, tmp_path: Path) -> None:
+def test_fifteen_episodes_from_kp4_beat_simc_on_iae_with_no_more_overshoot(
+    plc_process: Any, tmp_path: Path
+) -> None:
     plc = plc_process("--speed", "max", "--start-held")
     conn = PlcConnection(port=plc.port)
 
