@@ -125,26 +125,30 @@ def gains(results: dict[str, Any], path: Path) -> str:
 
 
 def learning_curve(results: dict[str, Any], path: Path) -> str:
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for run, tr in results["training"].items():
-        if tr["curve"]:
-            ax.plot([c["episode"] for c in tr["curve"]], [c["iae"] for c in tr["curve"]],
-                    marker="o", ms=3, label=f"{tr['label']} ({run})")  # fmt: skip
-            what = "normalised IAE of the evaluation with each episode's gains"
-        else:
-            h = tr["history"][1:]
-            ax.plot([x["episode"] for x in h], [x["iae"] for x in h], marker="o", ms=3,
-                    label=f"{tr['label']} ({run})")  # fmt: skip
-            what = "IAE of each training episode (cm s)"
+    """IAE (and % OS) of the evaluation with each episode's gains; without evaluations, the
+    IAE of each training episode."""
+    runs = results["training"]
+    evaluated = any(tr["curve"] for tr in runs.values())
+    fig, axes = plt.subplots(1, 2 if evaluated else 1, figsize=(12 if evaluated else 7, 4),
+                             squeeze=False)  # fmt: skip
     simc = next((n for n, t in results["tunings"].items() if t["label"] == "SIMC Tc=20"), None)
-    if simc is not None and any(tr["curve"] for tr in results["training"].values()):
-        ax.axhline(results["evaluations"][simc]["nominal"]["average"]["iae"], color="k", ls="--",
-                   lw=1, label="SIMC Tc=20")  # fmt: skip
-    ax.set_xlabel("episode (0 = initial gains)")
-    ax.set_ylabel("IAE")
-    ax.set_title(f"Learning curve: {what}" if results["training"] else "Learning curve", fontsize=9)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    keys = (
+        (("iae", "normalised IAE"), ("os_pct", "% OS")) if evaluated else (("iae", "IAE (cm s)"),)
+    )
+    for ax, (k, name) in zip(axes[0], keys, strict=True):
+        for run, tr in runs.items():
+            pts = tr["curve"] if evaluated else tr["history"][1:]
+            ax.plot([c["episode"] for c in pts], [c[k] for c in pts], marker="o", ms=3,
+                    label=f"{tr['label']} ({run})")  # fmt: skip
+        if evaluated and simc is not None:
+            ax.axhline(results["evaluations"][simc]["nominal"]["average"][k], color="k", ls="--",
+                       lw=1, label="SIMC Tc=20")  # fmt: skip
+        ax.set_xlabel("episode (0 = initial gains)")
+        ax.set_ylabel(name)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    what = "the evaluation with each episode's gains" if evaluated else "each training episode"
+    fig.suptitle(f"Learning curve: {what}", fontsize=10)
     fig.tight_layout()
     return _save(fig, path)
 
