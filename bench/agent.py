@@ -7,7 +7,7 @@
    gains are evaluated on the paper's sequence (60, 65, 60, 63 cm) and compared with SIMC Tc=20.
    Prints the learning curves (normalised IAE of the evaluation per episode) and the episodes
    needed to beat SIMC (on IAE alone, and on IAE with %OS no worse), median over the seeds.
-Usage: python bench/agent.py [--seeds 5] [--episodes 15] [--init-kp 4 2]
+Usage: python -m bench.agent [--seeds 5] [--episodes 15] [--init-kp 4 2] [--noise-cm 0]
 """
 
 from __future__ import annotations
@@ -51,6 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--episodes", type=int, default=15)
     ap.add_argument("--init-kp", type=float, nargs="+", default=[4.0, 2.0])
+    ap.add_argument("--noise-cm", type=float, default=0.0, help="level measurement noise, cm")
     a = ap.parse_args(argv)
     logs.configure(level="error", json=False)
     pin(1)
@@ -67,6 +68,10 @@ def main(argv: list[str] | None = None) -> int:
                 "max",
                 "--log-level",
                 "error",
+                "--noise-cm",
+                str(a.noise_cm),
+                "--seed",
+                "1",
             ],
             cpu=0,
         ),

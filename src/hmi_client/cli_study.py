@@ -13,7 +13,8 @@ from typing import Any
 from hc900 import PidGains
 from hmi_client import data
 from hmi_client.analysis.evaluation import episode_metrics
-from hmi_client.analysis.fopdt import FitError, Fopdt
+from hmi_client.analysis.fit_figure import fit_figure
+from hmi_client.analysis.fopdt import FitError, Fopdt, steps_from_rows
 from hmi_client.analysis.metrics import average
 from hmi_client.analysis.relay import RelayError, relay_tuning
 from hmi_client.analysis.tuning_rules import simc_pi
@@ -112,11 +113,12 @@ async def step_test(args: argparse.Namespace, conn: PlcConnection) -> int:
         raise TagError(f"step test: {exc}") from exc
     path = args.model_out or args.out / "model.json"
     path.write_text(json.dumps(model.as_dict(), indent=2), encoding="utf-8")
+    figure = fit_figure(steps_from_rows(data.read_rows(args.out)), model, path.with_suffix(".png"))
     text = (
         f"FOPDT: K {model.k:.3f}, tau {model.tau:.2f} s, theta {model.theta:.2f} s "
-        f"(rms {model.rms:.3f}, R^2 {model.r2:.4f}); written to {path}"
+        f"(rms {model.rms:.3f}, R^2 {model.r2:.4f}); written to {path}, fit figure {figure}"
     )
-    return _emit(args, {**model.as_dict(), "model_file": str(path)}, text)
+    return _emit(args, {**model.as_dict(), "model_file": str(path), "figure": str(figure)}, text)
 
 
 def _load_model(args: argparse.Namespace) -> Fopdt:

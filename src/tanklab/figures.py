@@ -4,7 +4,7 @@
 - ``training_heatmap.png``: the paper's tracking heatmap, the level's distribution per episode
 - ``gains.png``: kp, ki, kd over training for each RL run
 - ``learning_curve.png``: evaluation IAE of each episode's gains, against SIMC Tc = 20
-- ``step_test.png``: the step test's data against the fitted FOPDT model
+- ``step_test.png``: the step test's data against the fitted FOPDT model (fit quality)
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from hmi_client import data
-from hmi_client.analysis.fopdt import response, steps_from_rows
+from hmi_client.analysis.fit_figure import fit_figure
+from hmi_client.analysis.fopdt import Fopdt, steps_from_rows
 
 RESPONSE_BINS = np.linspace(-0.3, 1.6, 77)  # (level - start) / step
 
@@ -155,19 +156,9 @@ def learning_curve(results: dict[str, Any], path: Path) -> str:
 
 def step_test(results: dict[str, Any], path: Path) -> str:
     m = results["model"]
+    model = Fopdt(m["K"], m["tau"], m["theta"], m["rms"], m["r2"])
     steps = steps_from_rows(_rows(Path(results["data"]) / "step-test"))
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for i, s in enumerate(steps):
-        ax.plot(s.t, s.y - s.y0, color=f"C{i}", lw=1.5, label=f"data, du = {s.du:+.1f} %")
-        ax.plot(s.t, response(s.t, m["K"], m["tau"], m["theta"], s.du), "k--", lw=0.8)
-    ax.set_xlabel("time from the step (s)")
-    ax.set_ylabel("level change (cm)")
-    ax.set_title(f"Step test and FOPDT fit (dashed): K {m['K']:.3f}, tau {m['tau']:.1f} s, "
-                 f"theta {m['theta']:.2f} s, R^2 {m['r2']:.4f}", fontsize=9)  # fmt: skip
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    return _save(fig, path)
+    return str(fit_figure(steps, model, path))
 
 
 def all_figures(results: dict[str, Any], directory: Path) -> dict[str, str]:

@@ -211,8 +211,7 @@ class Lab:
         cfg = self.cfg
         hist = self._history()
         last = hist[-1]
-        kp0 = cfg.init_kp
-        start = {"kp": kp0, "ki": kp0 / 60, "kd": 0.01 * kp0, "ktau": 0.1}
+        start = self._start()
         tuned = {k: last[k] for k in ("kp", "ki", "kd", "ktau")}
         result: dict[str, Any] = {
             "initial": start, "tuned": tuned, "episodes": len(hist), "wall_s": round(wall_s, 1),
@@ -220,12 +219,13 @@ class Lab:
                       "checkpoint": str(self.data / "agent" / "checkpoint.pt"), "summary": str(self.out / "summary.json")},
             "dashboard": f"http://127.0.0.1:{self.http_port}/",
         }  # fmt: skip
+        evals: dict[str, Any] | None = None
         if cfg.evaluate:
             conn = PlcConnection(port=self.port, timeout_s=5)
 
             async def evaluations() -> dict[str, Any]:
                 return {
-                    name: (await evaluate(conn, g, self.out / "evaluation" / name, hold_s=cfg.eval_hold_s))["average"]
+                    name: await evaluate(conn, g, self.out / "evaluation" / name, hold_s=cfg.eval_hold_s)
                     for name, g in (("initial", PidGains(kp=start["kp"], ki=start["ki"], kd=start["kd"])),
                                     ("tuned", PidGains(kp=tuned["kp"], ki=tuned["ki"], kd=tuned["kd"])),
                                     ("simc_tc20", SIMC_TC20))
@@ -234,10 +234,43 @@ class Lab:
             self._say(
                 "tanklab: evaluating the start, the tuned gains and SIMC Tc=20 on 60, 65, 60, 63 cm ..."
             )
-            result["metrics"] = asyncio.run(evaluations())
+            evals = asyncio.run(evaluations())
+            result["metrics"] = {name: r["average"] for name, r in evals.items()}
             result["paths"]["evaluation"] = str(self.out / "evaluation")
+        result["paths"]["figures"] = self._figures(hist, evals)
         (self.out / "summary.json").write_text(json.dumps(result, indent=2), encoding="utf-8")
         return result
+
+    def _figures(
+        self, hist: list[dict[str, float]], evals: dict[str, Any] | None
+    ) -> dict[str, str]:
+        """The study's figures for this run: training heatmap, gains, learning curve (training
+        IAE) and, after an evaluation, the three evaluations on one page."""
+        from tanklab import figures
+
+        history = [{"episode": 0, **self._start()}, *hist]
+        results: dict[str, Any] = {
+            "training": {"lab": {"label": f"RL kp={self.cfg.init_kp:g}", "history": history,
+                                 "curve": [], "data_dir": str(self.data)}},
+            "tunings": {}, "evaluations": {},
+        }  # fmt: skip
+        labels = {"initial": "initial gains", "tuned": "tuned gains", "simc_tc20": "SIMC Tc=20"}
+        for name, r in (evals or {}).items():
+            results["tunings"][name] = {"label": labels[name]}
+            results["evaluations"][name] = {"nominal": r}
+        d = self.out / "figures"
+        out = {
+            "training_heatmap": figures.training_heatmap(results, d / "training_heatmap.png"),
+            "gains": figures.gains(results, d / "gains.png"),
+            "learning_curve": figures.learning_curve(results, d / "learning_curve.png"),
+        }
+        if evals:
+            out["evaluation"] = figures.evaluation(results, d / "evaluation.png")
+        return out
+
+    def _start(self) -> dict[str, float]:
+        kp0 = self.cfg.init_kp
+        return {"kp": kp0, "ki": kp0 / 60, "kd": 0.01 * kp0, "ktau": 0.1}
 
     @staticmethod
     def _table(r: dict[str, Any]) -> str:
@@ -257,6 +290,9 @@ class Lab:
                     f"{m['os_pct']:6.2f} {m['st_s']:7.1f}"
                 )
         lines.append(f"  data {r['paths']['data']}; summary {r['paths']['summary']}")
+        figs = r["paths"].get("figures", {})
+        if figs:
+            lines.append(f"  figures {Path(next(iter(figs.values()))).parent}: {', '.join(figs)}")
         return "\n".join(lines)
 
 

@@ -26,6 +26,9 @@ def test_step_test_then_simc(
     assert m["K"] == pytest.approx(3.44, rel=0.1)
     assert m["tau"] == pytest.approx(301.19, rel=0.1)
     assert m["theta"] == pytest.approx(9.21, rel=0.15)
+    fig = Path(m["figure"])  # the fit-quality figure beside the model
+    assert fig == Path(m["model_file"]).with_suffix(".png")
+    assert fig.read_bytes()[:4] == b"\x89PNG" and fig.stat().st_size > 10_000
     s = run_json(capsys, "tune", "simc", "--tc", "20", "--tc", "9.21", "--from", m["model_file"])
     assert [r["tc"] for r in s["simc"]] == [20.0, 9.21]
     assert s["simc"][0]["kp"] == pytest.approx(2.997, rel=0.12)

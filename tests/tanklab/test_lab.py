@@ -52,6 +52,11 @@ def test_lab_trains_and_summarises(tmp_path: Path) -> None:
     for key in ("data", "logs", "gains_history", "summary", "evaluation"):
         assert Path(s["paths"][key]).exists(), key
     assert "tuned gains" in r.stderr and "simc_tc20" in r.stderr
+    figs = s["paths"]["figures"]
+    assert set(figs) == {"training_heatmap", "gains", "learning_curve", "evaluation"}
+    for path in figs.values():
+        assert Path(path).read_bytes()[:4] == b"\x89PNG", path
+    assert f"figures {out / 'figures'}" in r.stderr
 
 
 def test_sigterm_stops_every_part(tmp_path: Path) -> None:
