@@ -12,11 +12,16 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TypeVar
+
+from pydantic import BaseModel
 
 from hmi_client.errors import HmiError
 from labcore import config as labconfig
 from labcore import logs
 from tanklab.lab import LabConfig, run_lab
+
+M = TypeVar("M", bound=BaseModel)
 
 
 def parser() -> argparse.ArgumentParser:
@@ -74,21 +79,24 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def _config(model: type[M], section: str, args: argparse.Namespace) -> M | None:
+    """The section's configuration: defaults < lab.toml < env < every flag given (each flag's
+    dest is the field's name, so a new field with a flag needs nothing here). None after
+    printing the field at fault."""
+    flags = {k: getattr(args, k) for k in model.model_fields if hasattr(args, k)}
+    try:
+        return labconfig.load(model, section=section, path=args.config, overrides=flags)
+    except labconfig.ConfigInvalid as exc:
+        print(f"tanklab: error: {exc}", file=sys.stderr)
+        return None
+
+
 def reproduce(args: argparse.Namespace) -> int:
     from tanklab import report
     from tanklab.study import Study, StudyConfig
 
-    keys = ("out", "speed", "seeds", "seed", "episodes", "hold_s", "eval_hold_s", "settle_s",
-            "perturbed_settle_s", "step_hold_s", "tcs", "noise_cm", "curve")  # fmt: skip
-    try:
-        cfg = labconfig.load(
-            StudyConfig,
-            section="reproduce",
-            path=args.config,
-            overrides={k: getattr(args, k) for k in keys},
-        )
-    except labconfig.ConfigInvalid as exc:
-        print(f"tanklab: error: {exc}", file=sys.stderr)
+    cfg = _config(StudyConfig, "reproduce", args)
+    if cfg is None:
         return 2
     logs.configure(level="error", json=False)
     try:
@@ -118,28 +126,10 @@ def main(argv: list[str] | None = None) -> int:
         return int(exc.code or 0)
     if args.command == "reproduce":
         return reproduce(args)
-    keys = (
-        "speed",
-        "episodes",
-        "out",
-        "http_port",
-        "plc_port",
-        "init_kp",
-        "hold_s",
-        "seed",
-        "evaluate",
-    )
-    try:
-        cfg = labconfig.load(
-            LabConfig,
-            section="lab",
-            path=args.config,
-            overrides={k: getattr(args, k) for k in keys},
-        )
-    except labconfig.ConfigInvalid as exc:
-        print(f"tanklab: error: {exc}", file=sys.stderr)
+    lab = _config(LabConfig, "lab", args)
+    if lab is None:
         return 2
-    return run_lab(cfg, config_file=args.config)
+    return run_lab(lab, config_file=args.config)
 
 
 if __name__ == "__main__":

@@ -57,15 +57,17 @@ def test_target_smoothing_is_clipped_and_saturated() -> None:
     s2 = torch.zeros(1000, 3, 5, dtype=torch.float64)
     s2[:, -1, 4] = 50.0  # u_prev = 50, everything else 0: mu(s') = 50
     g = torch.Generator().manual_seed(0)
-    u2 = target_actions(
-        actor, s2, target_noise=0.2, noise_clip=0.5, u_lo=0.0, u_hi=100.0, generator=g
-    )
+    with torch.no_grad():  # as in the update: targets carry no gradient
+        u2 = target_actions(
+            actor, s2, target_noise=0.2, noise_clip=0.5, u_lo=0.0, u_hi=100.0, generator=g
+        )
     assert float((u2 - 50).abs().max()) <= 0.5 + 1e-9
     assert 0.15 < float((u2 - 50).std()) < 0.25
     s2[:, -1, 4] = 99.9
-    u2 = target_actions(
-        actor, s2, target_noise=0.2, noise_clip=0.5, u_lo=0.0, u_hi=100.0, generator=g
-    )
+    with torch.no_grad():
+        u2 = target_actions(
+            actor, s2, target_noise=0.2, noise_clip=0.5, u_lo=0.0, u_hi=100.0, generator=g
+        )
     assert float(u2.max()) == 100.0
 
 

@@ -7,22 +7,17 @@ import os
 import signal
 import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
-LAB = [sys.executable, "-m", "tanklab.cli", "lab"]
+from hmi_client.data import read_rows
+from tests.tanklab.helpers import TANKLAB, run_tanklab
+
+LAB = [*TANKLAB, "lab"]
 
 
 def run_lab(*args: str, timeout: float = 300) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [*LAB, *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        check=False,
-        stdin=subprocess.DEVNULL,
-    )
+    return run_tanklab("lab", *args, timeout=timeout)
 
 
 def test_lab_trains_and_summarises(tmp_path: Path) -> None:
@@ -52,6 +47,9 @@ def test_lab_trains_and_summarises(tmp_path: Path) -> None:
     for key in ("data", "logs", "gains_history", "summary", "evaluation"):
         assert Path(s["paths"][key]).exists(), key
     assert "tuned gains" in r.stderr and "simc_tc20" in r.stderr
+    # every flag reaches the lab: the evaluation ran 40-s steps (--eval-hold-s 40)
+    rows = read_rows(out / "evaluation" / "tuned")
+    assert sum(1 for r in rows if r.episode == 1) == 40
     figs = s["paths"]["figures"]
     assert set(figs) == {"training_heatmap", "gains", "learning_curve", "evaluation"}
     for path in figs.values():

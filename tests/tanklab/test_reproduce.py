@@ -7,7 +7,6 @@ import csv
 import json
 import math
 import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -17,22 +16,15 @@ from hmi_client.analysis.evaluation import summarise
 from hmi_client.data import Row, complete_lines
 from tanklab import report
 from tanklab.report import mean_std, ordering, tables
+from tests.tanklab.helpers import run_tanklab
 
-REPRODUCE = [sys.executable, "-m", "tanklab.cli", "reproduce"]
 SHORT = ["--episodes", "2", "--hold-s", "60", "--eval-hold-s", "60", "--settle-s", "30",
          "--step-hold-s", "400", "--tc", "20", "--tc", "30"]  # fmt: skip
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
 def run(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [*REPRODUCE, *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        check=False,
-        stdin=subprocess.DEVNULL,
-    )
+    return run_tanklab("reproduce", *args, timeout=timeout)
 
 
 @pytest.fixture(scope="module")
