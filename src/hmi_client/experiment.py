@@ -408,6 +408,10 @@ class ExperimentRunner:
                 )
             if exp.gains is not None:
                 await self.plc.write_gains(exp.gains)
+            if exp.wait_for_gains:
+                # this schedule numbers its episodes from 1: an acknowledgement left in the PLC
+                # by an earlier session must not pass for the agent's answer to this one's
+                await self.plc.write({"lab.agent_ack": 0})
             await self.plc.write({"lab.episode": 0, "loop1.auto": 1, "loop1.wsp": exp.initial_sp})
             if exp.settle_s > 0:
                 await self.run_for(exp.settle_s)
@@ -506,6 +510,12 @@ class ExperimentRunner:
         end_scan = int(self._last["sample.scan"])
         if reason is None and sup.enabled and abs(sp - self._last["sample.pv"]) > sup.band_cm:
             reason = f"|e| = {abs(sp - self._last['sample.pv']):.2f} cm > {sup.band_cm:g} cm at the end of the timer"
+        if reason is not None:
+            summary.fallbacks += 1
+            await self._fall_back(ep, sp, reason)
+        # Only now, after any fallback has settled the loop on the safe gains: an agent answers
+        # this event with new gains, which must not override the safe ones mid-settle (and the
+        # samples it learns from must not depend on how fast it answers).
         self.events.emit(
             "episode_end",
             episode=ep,
@@ -514,9 +524,6 @@ class ExperimentRunner:
             fallback=reason,
             training=phase.training,
         )
-        if reason is not None:
-            summary.fallbacks += 1
-            await self._fall_back(ep, sp, reason)
         return EpisodeResult(
             ep, phase.name, sp, None, start_scan, end_scan, iae, reason, phase.training
         )

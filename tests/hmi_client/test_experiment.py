@@ -88,6 +88,8 @@ def test_unstable_gains_trigger_the_supervisor(plc_process: Any, tmp_path: Path)
     events = data.read_events(tmp_path)
     kinds = [e["event"] for e in events]
     assert "fallback" in kinds and "settled" in kinds
+    # the episode is declared over (the agent's cue) only once the safe gains have settled it
+    assert kinds.index("fallback") < kinds.index("settled") < kinds.index("episode_end")
     settled = next(e for e in events if e["event"] == "settled")
     assert settled["ok"]
     rows = data.read_rows(tmp_path)
@@ -103,13 +105,20 @@ def test_waits_for_the_agents_gains(plc_process: Any, tmp_path: Path) -> None:
     plc = plc_process("--speed", "max")
     acked: list[int] = []
 
-    async def agent(port: int) -> None:  # answers each episode with slightly different gains
+    async def stale_ack() -> None:  # an earlier session's agent acknowledged episode 99
+        async with TagClient(PlcConnection(port=plc.port)) as c:
+            await c.write({"lab.agent_ack": 99})
+
+    asyncio.run(stale_ack())
+
+    async def agent(port: int) -> None:  # a slow agent: each answer has different gains
         async with TagClient(PlcConnection(port=port)) as c:
             while True:
                 await asyncio.sleep(0.02)
                 for e in data.read_events(tmp_path):
                     if e["event"] == "waiting_for_gains" and e["episode"] not in acked:
-                        await c.write_gains(PidGains(kp=4.0 - 0.5 * len(acked), ki=0.05, kd=0.0))
+                        await asyncio.sleep(0.3)
+                        await c.write_gains(PidGains(kp=3.0 - 0.5 * len(acked), ki=0.05, kd=0.0))
                         await c.write({"lab.agent_ack": e["episode"]})
                         acked.append(e["episode"])
 
@@ -122,8 +131,9 @@ def test_waits_for_the_agents_gains(plc_process: Any, tmp_path: Path) -> None:
     kinds = [e["event"] for e in data.read_events(tmp_path)]
     assert kinds.count("gains_received") >= 1
     ep2 = [r for r in data.read_rows(tmp_path) if r.episode == 2]
-    assert ep2[0].kp == pytest.approx(4.0)  # the agent's first answer (kp = 4.0 - 0)
-    assert ep2[0].ki == pytest.approx(0.05)
+    # the agent's first answer is in force from episode 2's first sample (not the stale ack)
+    assert ep2[0].kp == pytest.approx(3.0) and ep2[0].ki == pytest.approx(0.05)
+    assert all(r.kp == pytest.approx(3.0) for r in ep2)
 
 
 def test_open_loop_step_test_and_perturbations_are_undone(plc_process: Any, tmp_path: Path) -> None:
