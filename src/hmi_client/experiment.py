@@ -149,6 +149,11 @@ class Experiment(BaseModel):
     lockstep: bool | None = Field(
         default=None, description="step the PLC sample by sample (None: when it can)"
     )
+    release: bool = Field(
+        default=True,
+        description="in lockstep, let the plant run on freely after the run (False: it stays "
+        "held where the run ended, so that a following run starts from exactly that state)",
+    )
 
 
 class ExperimentError(HmiError):
@@ -423,7 +428,7 @@ class ExperimentRunner:
         finally:
             with contextlib.suppress(PlcError):
                 await self.plc.write({"lab.episode": 0})
-                if self.lockstep:
+                if self.lockstep and exp.release:
                     await self.plc.write({"lab.hold_at_scan": 0})  # let the plant run freely again
             self.samples.close()
             summary.wall_s = time.monotonic() - t0
@@ -607,6 +612,7 @@ async def evaluate(
     hold_s: float = 240.0,
     settle_s: float = 300.0,
     perturbed_settle_s: float = PERTURBED_SETTLE_S,
+    release: bool = True,
 ) -> dict[str, Any]:
     """Run the paper's evaluation sequence (60, 65, 60, 63 cm) with ``gains`` under a condition
     (nominal, valve50, flowkp50: applied, then settled under for ``perturbed_settle_s``) and
@@ -619,7 +625,7 @@ async def evaluate(
             f"unknown condition {condition!r}; choose from {', '.join(CONDITIONS)}"
         )
     kw = {"perturbed_settle_s": perturbed_settle_s} if condition != "nominal" else {}
-    exp = preset(CONDITIONS[condition], hold_s=hold_s, settle_s=settle_s, **kw)
+    exp = preset(CONDITIONS[condition], hold_s=hold_s, settle_s=settle_s, release=release, **kw)
     if gains is not None:
         exp = exp.model_copy(update={"gains": gains})
     summary = await ExperimentRunner(TagClient(conn), exp, out_dir).run()
@@ -635,13 +641,17 @@ async def evaluate(
 
 
 async def run_step_test(
-    conn: PlcConnection, out_dir: Path, *, du: float = 2.0, hold_s: float = 1200.0
+    conn: PlcConnection,
+    out_dir: Path,
+    *,
+    du: float = 2.0,
+    hold_s: float = 1200.0,
+    release: bool = True,
 ) -> Fopdt:
     """Open-loop steps of loop 1's output (+du, back, -du, back) from rest at 60 cm, recorded
     in ``out_dir``; returns the FOPDT model fitted to them (raises FitError if it cannot)."""
-    await ExperimentRunner(
-        TagClient(conn), preset("step-test", du=du, hold_s=hold_s), out_dir
-    ).run()
+    exp = preset("step-test", du=du, hold_s=hold_s, release=release)
+    await ExperimentRunner(TagClient(conn), exp, out_dir).run()
     return fit(steps_from_rows(data.read_rows(out_dir)))
 
 
@@ -655,6 +665,7 @@ async def relay_test(
     settle_s: float = 300.0,
     max_s: float = 3600.0,
     min_cycles: int = 4,
+    release: bool = True,
 ) -> Any:
     """Accutune-style relay test on the level loop: loop 1 in manual, its output switched
     between u0 + d and u0 - d as the level crosses ``sp`` (with ``hysteresis`` cm), until a
@@ -707,7 +718,7 @@ async def relay_test(
         with contextlib.suppress(PlcError):
             await plc.write({"loop1.out": u0 if "u0" in locals() else 0.0})
             await plc.write({"loop1.auto": 1, "lab.episode": 0})
-            if runner.lockstep:
+            if runner.lockstep and release:
                 await plc.write({"lab.hold_at_scan": 0})
         runner.samples.close()
         runner.events.close()

@@ -22,12 +22,20 @@ from rl_agent.trainer import EpisodeLog, Trainer, TrainState
 def training_schedule(
     episodes: int, *, constrained: bool = False, hold_s: float = 240.0
 ) -> Experiment:
-    """The paper's schedule with enough cycles for ``episodes`` episodes, waiting for gains."""
-    if constrained:
-        exp = preset("train-constrained", cycles=(episodes + 3) // 4, hold_s=hold_s)
-    else:
-        exp = preset("train", cycles=(episodes + 1) // 2, hold_s=hold_s)
-    return exp.model_copy(update={"wait_for_gains": True, "gains_timeout_s": 600.0})
+    """The paper's schedule, exactly ``episodes`` episodes long, waiting for gains after each
+    (whole cycles over the setpoints, then the first few setpoints once more)."""
+    base = preset("train-constrained" if constrained else "train", cycles=1, hold_s=hold_s)
+    phase = base.phases[0]
+    per_cycle = len(phase.setpoints)
+    phases = []
+    if episodes // per_cycle:
+        phases.append(phase.model_copy(update={"cycles": episodes // per_cycle}))
+    if episodes % per_cycle:
+        rest = phase.setpoints[: episodes % per_cycle]
+        phases.append(phase.model_copy(update={"cycles": 1, "setpoints": rest}))
+    return base.model_copy(
+        update={"phases": phases, "wait_for_gains": True, "gains_timeout_s": 600.0}
+    )
 
 
 async def train_in_lab(
@@ -38,12 +46,14 @@ async def train_in_lab(
     episodes: int,
     hold_s: float = 240.0,
     on_episode: Callable[[EpisodeLog], None] | None = None,
+    release: bool = True,
 ) -> TrainState:
     trainer = Trainer(cfg, TagClient(conn), data_dir, episodes=episodes, on_episode=on_episode)
     train = asyncio.create_task(trainer.run())
     await asyncio.sleep(0.2)  # the agent writes its starting gains before the first episode
     stop = asyncio.Event()
     exp = training_schedule(episodes, constrained=cfg.constrained, hold_s=hold_s)
+    exp = exp.model_copy(update={"release": release})
     hmi = asyncio.create_task(ExperimentRunner(TagClient(conn), exp, data_dir).run(stop))
     try:
         state = await train

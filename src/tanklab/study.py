@@ -253,7 +253,9 @@ class Study:
         tunings: dict[str, dict[str, Any]] = {}
 
         progress.start("step test (FOPDT model of flow setpoint -> level)")
-        model = await run_step_test(conn, self.runs_dir / "step-test", hold_s=c.step_hold_s)
+        model = await run_step_test(
+            conn, self.runs_dir / "step-test", hold_s=c.step_hold_s, release=False
+        )
         progress.advance(self._work(c.settle_s + 4 * c.step_hold_s))
         for tc in c.tcs:
             r = simc_pi(model.k, model.tau, model.theta, tc)
@@ -267,7 +269,7 @@ class Study:
         relay: dict[str, Any]
         try:
             cycle = await relay_test(
-                conn, self.runs_dir / "relay", d=c.relay_d, settle_s=c.settle_s
+                conn, self.runs_dir / "relay", d=c.relay_d, settle_s=c.settle_s, release=False
             )
             relay = {"ku": cycle.ku, "pu_s": cycle.period_s, "amplitude": cycle.amplitude,
                      "d": c.relay_d, "cycles": cycle.cycles}  # fmt: skip
@@ -334,7 +336,7 @@ class Study:
             progress.advance(self._work(c.hold_s, 1))
 
         await train_in_lab(conn=self.conn, cfg=cfg, data_dir=d / "data", episodes=c.episodes,
-                           hold_s=c.hold_s, on_episode=on_episode)  # fmt: skip
+                           hold_s=c.hold_s, on_episode=on_episode, release=False)  # fmt: skip
         kp0, ki0, kd0, ktau0 = cfg.initial_gains
         history: list[dict[str, Any]] = [{"episode": 0, "kp": kp0, "ki": ki0, "kd": kd0, "ktau": ktau0,
                     "return": None, "iae": None}]  # fmt: skip
@@ -349,7 +351,7 @@ class Study:
                 g = PidGains(kp=h["kp"], ki=h["ki"], kd=h["kd"])
                 await self._set_ktau(h["ktau"])
                 r = await evaluate(self.conn, g, d / "curve" / f"episode-{h['episode']:03d}",
-                                   hold_s=c.eval_hold_s, settle_s=c.settle_s)  # fmt: skip
+                                   hold_s=c.eval_hold_s, settle_s=c.settle_s, release=False)  # fmt: skip
                 curve.append({"episode": h["episode"], **r["average"]})
                 if h["episode"] > 0:
                     progress.advance(self._work(self._eval_plant_s()))
@@ -376,7 +378,7 @@ class Study:
         await self._set_ktau(float(t.get("ktau", DEFAULT_KTAU)))
         r = await evaluate(self.conn, g, self.runs_dir / "evaluation" / name / cond,
                            condition=cond, hold_s=self.cfg.eval_hold_s, settle_s=self.cfg.settle_s,
-                           perturbed_settle_s=self.cfg.perturbed_settle_s)  # fmt: skip
+                           perturbed_settle_s=self.cfg.perturbed_settle_s, release=False)  # fmt: skip
         return {"average": r["average"], "steps": r["steps"], "data_file": r["data_file"]}
 
 
