@@ -104,6 +104,19 @@ def test_numbers_agree_between_json_csv_report_and_raw_data(
     assert len(curve) == 3 * 3 and {r["episode"] for r in curve} == {"0", "1", "2"}
 
 
+def test_a_study_is_repeatable_bit_for_bit(
+    study: tuple[Path, dict[str, Any], str], tmp_path: Path
+) -> None:
+    """Lockstep, the plant held between runs, seeded agents: the same numbers again."""
+    _, first, _ = study
+    r = run("--out", str(tmp_path / "again"), *SHORT)
+    assert r.returncode == 0, r.stderr[-3000:]
+    again = json.loads((tmp_path / "again" / "results.json").read_text(encoding="utf-8"))
+    assert again["tables"] == first["tables"]
+    assert again["tunings"] == first["tunings"]
+    assert again["verdict"] == first["verdict"]
+
+
 def _fake(values: dict[str, tuple[str, dict[str, float]]]) -> dict[str, Any]:
     """Results with given nominal metrics (and the same under the two other conditions)."""
     tun, ev = {}, {}
