@@ -63,7 +63,7 @@ def parser() -> argparse.ArgumentParser:
         "--updates",
         type=int,
         dest="updates_per_episode",
-        help="TD3 updates per episode (default 120)",
+        help="TD3 updates per episode (default 100)",
     )
     t.add_argument("--resume", action="store_true", help="continue from the checkpoint")
     t.add_argument("--seed", type=int, help="seed (default 0)")

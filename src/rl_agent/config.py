@@ -45,10 +45,11 @@ class AgentConfig(BaseModel):
         default=0.2, ge=0, description="std of target policy smoothing noise, % of output"
     )
     noise_clip: float = Field(default=0.5, ge=0, description="clip of that noise, % of output")
-    # The paper does not say; 120 per 4-minute episode (one per two samples) keeps an episode's
-    # compute under 2 s here, and came out best of 120/160/240 on the evaluation (IAE and %OS).
+    # The paper does not say. 100 per 4-minute episode keeps an episode's compute at 1.74 s
+    # (median, bench.agent) on a 2-core VM, under the 2 s target with room for a noisy machine
+    # (120 took 1.96-2.12 s and beat SIMC from kp = 4 two episodes sooner: 7 against 9).
     updates_per_episode: int = Field(
-        default=120, ge=1, description="TD3 updates after each episode's data"
+        default=100, ge=1, description="TD3 updates after each episode's data"
     )
     # --- networks ---
     history: int = Field(

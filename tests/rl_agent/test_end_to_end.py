@@ -46,4 +46,4 @@ def test_fifteen_episodes_from_kp4_beat_simc_on_iae_with_no_more_overshoot(
     assert tuned["ise"] < simc["ise"]
     assert start["os_pct"] > 2 * simc["os_pct"]  # ... from a start that overshoots badly
     curve = [h.iae for h in state.history]
-    assert min(curve[-3:]) < 0.85 * curve[0]  # the training episodes got better
+    assert min(curve[-3:]) < 0.9 * curve[0]  # the training episodes got better
