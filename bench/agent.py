@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from bench.common import free_port, pin, process, wait_port
+from bench.common import free_port, pin, process, soft_plc, wait_port
 from hc900 import PidGains
 from hmi_client.config import PlcConnection
 from hmi_client.experiment import evaluate
@@ -57,24 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     pin(1)
     port = free_port()
     with (
-        process(
-            [
-                "-m",
-                "plc_emulator.cli",
-                "serve",
-                "--port",
-                str(port),
-                "--speed",
-                "max",
-                "--log-level",
-                "error",
-                "--noise-cm",
-                str(a.noise_cm),
-                "--seed",
-                "1",
-            ],
-            cpu=0,
-        ),
+        process(soft_plc(port, "max", "--noise-cm", str(a.noise_cm), "--seed", "1"), cpu=0),
         tempfile.TemporaryDirectory() as tmpdir,
     ):
         wait_port(port)

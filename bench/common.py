@@ -48,6 +48,12 @@ def wait_port(port: int, timeout: float = 20.0) -> None:
     raise RuntimeError(f"nothing listens on {port}")
 
 
+def soft_plc(port: int, speed: str | float, *extra: str) -> list[str]:
+    """The ``python -m`` arguments of a soft-PLC on ``port`` at ``speed``, logging errors only."""
+    return ["-m", "plc_emulator.cli", "serve", "--port", str(port), "--speed", str(speed),
+            "--log-level", "error", *extra]  # fmt: skip
+
+
 @contextlib.contextmanager
 def process(args: list[str], *, cpu: int | None = None) -> Iterator[subprocess.Popen[bytes]]:
     """A child process (pinned to ``cpu``), stopped with SIGTERM at the end."""

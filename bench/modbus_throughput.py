@@ -16,7 +16,7 @@ import struct
 import sys
 import time
 
-from bench.common import free_port, median, percentile, pin, process, wait_port
+from bench.common import free_port, median, percentile, pin, process, soft_plc, wait_port
 
 CPU = 1
 REQUEST = struct.pack(">BHH", 3, 0x0040, 40)
@@ -49,21 +49,7 @@ async def load(port: int, clients: int, total: int) -> tuple[float, float]:
 
 def measure(kind: str, clients: int, total: int) -> tuple[float, float]:
     port = free_port()
-    args = (
-        ["bench/bare_server.py", str(port)]
-        if kind == "bare"
-        else [
-            "-m",
-            "plc_emulator.cli",
-            "serve",
-            "--port",
-            str(port),
-            "--speed",
-            "1",
-            "--log-level",
-            "error",
-        ]
-    )
+    args = ["bench/bare_server.py", str(port)] if kind == "bare" else soft_plc(port, 1)
     with process(args, cpu=CPU):
         wait_port(port)
         time.sleep(0.5)

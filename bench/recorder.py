@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bench.common import free_port, pin, process, wait_port
+from bench.common import free_port, pin, process, soft_plc, wait_port
 from hmi_client import data
 from hmi_client.config import PlcConnection
 from hmi_client.recorder import SAMPLE_TAGS, Recorder
@@ -54,20 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     seconds = a.plant_s / a.speed
     port = free_port()
     with (
-        process(
-            [
-                "-m",
-                "plc_emulator.cli",
-                "serve",
-                "--port",
-                str(port),
-                "--speed",
-                str(a.speed),
-                "--log-level",
-                "error",
-            ],
-            cpu=0,
-        ),
+        process(soft_plc(port, a.speed), cpu=0),
         tempfile.TemporaryDirectory() as tmp,
     ):
         wait_port(port)

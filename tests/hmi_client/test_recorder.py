@@ -13,6 +13,7 @@ from hmi_client.config import PlcConnection
 from hmi_client.recorder import Recorder
 from hmi_client.tags import TagClient
 from tests.conftest import free_port
+from tests.rows import sample_row
 
 
 def test_recorder_survives_a_plc_restart(plc_process: Any, tmp_path: Path) -> None:
@@ -90,34 +91,9 @@ def test_missed_samples_are_recorded_as_a_gap(plc_process: Any, tmp_path: Path) 
 
 def test_a_torn_last_line_is_never_read(tmp_path: Path) -> None:
     f = data.AppendOnlyCsv(tmp_path / "process-x.csv")
-    row = (
-        1.0,
-        0,
-        10,
-        1.0,
-        1,
-        60.0,
-        59.0,
-        30.0,
-        30.0,
-        4.0,
-        1.0,
-        0.0,
-        4.0,
-        0.0667,
-        0.0,
-        0.1,
-        1,
-        10.0,
-        17.0,
-        100.0,
-        0.2,
-        0,
-        0,
-        "",
-    )
+    row = sample_row(wall_time=1.0, scan=10, plant_time_s=1.0, pv=59.0, out=30.0, u_hat=30.0)
     f.append(row)
-    f.append((*row[:2], 20, *row[3:]))
+    f.append(row._replace(scan=20))
     f.close()
     with open(tmp_path / "process-x.csv", "a", encoding="utf-8") as torn:
         torn.write("1.5,0,30,3.0,1,60.0,5")  # a crash mid-row

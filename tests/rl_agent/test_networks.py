@@ -7,13 +7,13 @@ import pytest
 import torch
 
 from hc900 import HC900Tuning, from_hc900
-from hmi_client.data import Row
 from plc_emulator import pid
 from plc_emulator.config import EmulatorConfig, LoopConfig
 from plc_emulator.scan import ScanEngine
 from rl_agent.networks import PidActor, TwinCritic, inverse_sigmoid, inverse_softplus
 from rl_agent.replay import FILTER_WARMUP, observations
 from tests.plc_emulator.helpers import write_tag
+from tests.rows import sample_row
 
 
 def test_weights_are_the_inverse_transforms_of_the_gains() -> None:
@@ -64,31 +64,19 @@ def test_observations_rebuilt_from_process_data_drive_the_actor_to_the_plcs_outp
             HC900Tuning(gain=v["sample.gain"], reset=v["sample.reset"], rate=v["sample.rate"])
         )
         rows.append(
-            Row(
-                0.0,
-                0,
-                int(v["sample.scan"]),
-                0.0,
-                1,
-                v["sample.sp"],
-                v["sample.pv"],
-                v["sample.out"],
-                v["sample.u_hat"],
-                v["sample.gain"],
-                v["sample.reset"],
-                v["sample.rate"],
-                g.kp,
-                g.ki,
-                g.kd,
-                v["sample.ktau"],
-                1,
-                0.0,
-                0.0,
-                100.0,
-                0.0,
-                0,
-                0,
-                "",
+            sample_row(
+                scan=int(v["sample.scan"]),
+                sp=v["sample.sp"],
+                pv=v["sample.pv"],
+                out=v["sample.out"],
+                u_hat=v["sample.u_hat"],
+                gain=v["sample.gain"],
+                reset=v["sample.reset"],
+                rate=v["sample.rate"],
+                kp=g.kp,
+                ki=g.ki,
+                kd=g.kd,
+                ktau=v["sample.ktau"],
             )
         )
     obs, _, _ = observations(rows, dt=1.0, tf=0.1)

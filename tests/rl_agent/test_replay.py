@@ -7,6 +7,7 @@ import pytest
 
 from hmi_client.data import Row
 from rl_agent.replay import FILTER_WARMUP, ReplayBuffer, Segment, segments, transitions
+from tests.rows import sample_row
 
 
 def row(
@@ -19,32 +20,10 @@ def row(
     flags: str = "",
     run: int = 0,
 ) -> Row:
-    return Row(
-        0.0,
-        run,
-        scan,
-        scan / 10,
-        episode,
-        sp,
-        pv,
-        out,
-        out,
-        4.0,
-        1.0,
-        0.0,
-        4.0,
-        0.0667,
-        0.0,
-        0.1,
-        1,
-        10.0,
-        17.0,
-        100.0,
-        0.2,
-        0,
-        0,
-        flags,
-    )
+    return sample_row(
+        plc_run=run, scan=scan, plant_time_s=scan / 10, episode=episode, sp=sp, pv=pv, out=out,
+        u_hat=out, flags=flags,
+    )  # fmt: skip
 
 
 def test_segments_break_at_episodes_gaps_and_restarts() -> None:
