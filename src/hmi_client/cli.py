@@ -175,17 +175,7 @@ async def _record(args: argparse.Namespace, conn: PlcConnection) -> int:
 
 
 def connection(args: argparse.Namespace) -> PlcConnection:
-    keys = (
-        "host",
-        "port",
-        "unit",
-        "float_format",
-        "map_file",
-        "timeout_s",
-        "read_only",
-        "real_hc900",
-    )
-    overrides = {k: getattr(args, k, None) for k in keys}
+    overrides = labconfig.flags(PlcConnection, args)
     return labconfig.load(PlcConnection, section="hmi", path=args.config, overrides=overrides)
 
 

@@ -54,6 +54,13 @@ def read_section(path: str | Path | None, section: str) -> dict[str, Any]:
     return table
 
 
+def flags(model: type[BaseModel], args: object) -> dict[str, Any]:
+    """The CLI flags that set fields of ``model``: every attribute of ``args`` (an argparse
+    namespace) named like one of its fields, so that a flag whose dest is the field's name
+    cannot be parsed and then dropped. Unset flags are None and leave the field alone."""
+    return {k: getattr(args, k) for k in model.model_fields if hasattr(args, k)}
+
+
 def load(
     model: type[M],
     *,

@@ -16,7 +16,6 @@ import json
 import signal
 import sys
 from pathlib import Path
-from typing import Any
 
 import structlog
 
@@ -90,20 +89,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _config(args: argparse.Namespace) -> EmulatorConfig:
-    keys = (
-        "host",
-        "port",
-        "unit",
-        "scan_ms",
-        "speed",
-        "seed",
-        "float_format",
-        "map_file",
-        "noise_cm",
-        "watchdog_s",
-        "start_held",
-    )
-    overrides: dict[str, Any] = {k: getattr(args, k, None) for k in keys}
+    overrides = labconfig.flags(EmulatorConfig, args)
     return labconfig.load(EmulatorConfig, section="plc", path=args.config, overrides=overrides)
 
 

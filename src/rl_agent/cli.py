@@ -17,7 +17,6 @@ import json
 import signal
 import sys
 from pathlib import Path
-from typing import Any
 
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -83,13 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     logs.configure(level=args.log_level)
     try:
         conn = hmi_cli.connection(args)
-        agent_over: dict[str, Any] = {
-            "init_kp": args.init_kp,
-            "reward": args.reward,
-            "constrained": args.constrained,
-            "updates_per_episode": args.updates_per_episode,
-            "seed": args.seed,
-        }
+        agent_over = labconfig.flags(AgentConfig, args)
         cfg = labconfig.load(AgentConfig, section="agent", path=args.config, overrides=agent_over)
     except labconfig.ConfigInvalid as exc:
         print(f"rl-agent: error: {exc}", file=sys.stderr)

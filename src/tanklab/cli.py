@@ -83,9 +83,10 @@ def _config(model: type[M], section: str, args: argparse.Namespace) -> M | None:
     """The section's configuration: defaults < lab.toml < env < every flag given (each flag's
     dest is the field's name, so a new field with a flag needs nothing here). None after
     printing the field at fault."""
-    flags = {k: getattr(args, k) for k in model.model_fields if hasattr(args, k)}
     try:
-        return labconfig.load(model, section=section, path=args.config, overrides=flags)
+        return labconfig.load(
+            model, section=section, path=args.config, overrides=labconfig.flags(model, args)
+        )
     except labconfig.ConfigInvalid as exc:
         print(f"tanklab: error: {exc}", file=sys.stderr)
         return None

@@ -1,10 +1,12 @@
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 import pytest
+from pydantic import BaseModel
 
-from labcore.config import ConfigInvalid, load
+from labcore.config import ConfigInvalid, flags, load
 from plc_emulator.config import EmulatorConfig
 
 
@@ -46,3 +48,13 @@ def test_every_field_is_described() -> None:
                 walk(ann)
 
     walk(EmulatorConfig)
+
+
+def test_flags_are_the_namespace_attributes_named_like_fields() -> None:
+    class Model(BaseModel):
+        port: int = 1
+        speed: float = 1.0
+
+    ns = argparse.Namespace(port=502, speed=None, config=None, command="serve")
+    assert flags(Model, ns) == {"port": 502, "speed": None}
+    assert load(Model, section="x", overrides=flags(Model, ns)) == Model(port=502)
