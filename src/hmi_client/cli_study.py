@@ -196,12 +196,9 @@ async def run_evaluate(args: argparse.Namespace, conn: PlcConnection) -> int:
 
 
 def _rows_of(path: Path) -> list[data.Row]:
-    if path.is_dir():
-        return data.read_rows(path)
-    if path.exists():
-        lines, _ = data.complete_lines(path)
-        return [data.Row.parse(line.split(",")) for line in lines[1:] if line]
-    raise TagError(f"{path}: no such file or directory")
+    if not path.exists():
+        raise TagError(f"{path}: no such file or directory")
+    return data.read_rows(path)
 
 
 async def metrics(args: argparse.Namespace, conn: PlcConnection) -> int:

@@ -153,16 +153,22 @@ def read_new_rows(directory: Path, cursor: Cursor | None = None) -> tuple[list[R
     for path in data_files(directory):
         offset = cursor.offsets.get(path.name, 0)
         lines, new_offset = complete_lines(path, offset)
-        for line in lines:
-            if not line or line.startswith("wall_time"):
-                continue
-            rows.append(Row.parse(line.split(",")))
+        rows += _parse(lines)
         cursor.offsets[path.name] = new_offset
     return rows, cursor
 
 
-def read_rows(directory: Path) -> list[Row]:
-    return read_new_rows(directory)[0]
+def _parse(lines: list[str]) -> list[Row]:
+    return [
+        Row.parse(line.split(",")) for line in lines if line and not line.startswith("wall_time")
+    ]
+
+
+def read_rows(path: Path) -> list[Row]:
+    """Every complete row of a data directory (its files oldest first) or of one process CSV."""
+    if path.is_file():
+        return _parse(complete_lines(path)[0])
+    return read_new_rows(path)[0]
 
 
 class EventLog:

@@ -629,7 +629,7 @@ async def evaluate(
     if gains is not None:
         exp = exp.model_copy(update={"gains": gains})
     summary = await ExperimentRunner(TagClient(conn), exp, out_dir).run()
-    rows = [r for r in data.read_rows(out_dir) if r.scan >= 0]
+    rows = data.read_rows(out_dir)
     per_step = episode_metrics(rows)
     return {
         "condition": condition,

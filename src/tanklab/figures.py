@@ -27,14 +27,6 @@ from hmi_client.analysis.fopdt import Fopdt, steps_from_rows
 RESPONSE_BINS = np.linspace(-0.3, 1.6, 77)  # (level - start) / step
 
 
-def _rows(path: str | Path) -> list[data.Row]:
-    p = Path(path)
-    if p.is_dir():
-        return [r for r in data.read_rows(p) if r.scan >= 0]
-    lines, _ = data.complete_lines(p)
-    return [data.Row.parse(line.split(",")) for line in lines[1:] if line]
-
-
 def _save(fig: Any, path: Path) -> str:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -50,7 +42,9 @@ def evaluation(results: dict[str, Any], path: Path) -> str:
                              squeeze=False)  # fmt: skip
     for ax, name in zip(axes.flat, names, strict=False):
         rows = [
-            r for r in _rows(results["evaluations"][name]["nominal"]["data_file"]) if r.episode > 0
+            r
+            for r in data.read_rows(Path(results["evaluations"][name]["nominal"]["data_file"]))
+            if r.episode > 0
         ]
         if not rows:
             continue
@@ -85,7 +79,7 @@ def training_heatmap(results: dict[str, Any], path: Path) -> str:
     runs = list(results["training"].items())
     fig, axes = plt.subplots(1, len(runs), figsize=(4.2 * len(runs), 3.4), squeeze=False)
     for ax, (_, tr) in zip(axes[0], runs, strict=True):
-        rows = _rows(tr["data_dir"])
+        rows = data.read_rows(Path(tr["data_dir"]))
         eps = sorted({r.episode for r in rows if r.episode > 0})
         img = np.zeros((len(RESPONSE_BINS) - 1, max(1, len(eps))))
         for j, ep in enumerate(eps):
@@ -157,7 +151,7 @@ def learning_curve(results: dict[str, Any], path: Path) -> str:
 def step_test(results: dict[str, Any], path: Path) -> str:
     m = results["model"]
     model = Fopdt(m["K"], m["tau"], m["theta"], m["rms"], m["r2"])
-    steps = steps_from_rows(_rows(Path(results["data"]) / "step-test"))
+    steps = steps_from_rows(data.read_rows(Path(results["data"]) / "step-test"))
     return str(fit_figure(steps, model, path))
 
 

@@ -8,7 +8,6 @@ import asyncio
 import csv
 import json
 import signal
-import socket
 import sys
 import time
 from pathlib import Path
@@ -20,7 +19,7 @@ from hc900 import PidGains
 from hmi_client.config import PlcConnection
 from hmi_client.experiment import evaluate
 from labcore import logs
-from tanklab.parts import Part, died, stop_all, wait_for_port
+from tanklab.parts import Part, died, free_port, stop_all, wait_for_port
 
 SIMC_TC20 = PidGains(kp=2.997, ki=2.997 / 116.8, kd=0.0)
 
@@ -52,20 +51,14 @@ class LabConfig(BaseModel):
     )
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 class Lab:
     def __init__(self, cfg: LabConfig, *, config_file: Path | None = None) -> None:
         self.cfg = cfg
         self.out = cfg.out
         self.data = self.out / "data"
         self.logs = self.out / "logs"
-        self.port = cfg.plc_port or _free_port()
-        self.http_port = cfg.http_port if cfg.http_port else _free_port()
+        self.port = cfg.plc_port or free_port()
+        self.http_port = cfg.http_port if cfg.http_port else free_port()
         self.config_file = config_file
         self.parts: list[Part] = []
         self._stop = False

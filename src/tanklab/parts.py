@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -74,9 +75,14 @@ def stop_all(parts: Sequence[Part]) -> None:
         p.stop()
 
 
-def wait_for_port(port: int, part: Part, timeout: float = 30.0) -> None:
-    import socket
+def free_port() -> int:
+    """A loopback TCP port nothing listens on right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
+
+def wait_for_port(port: int, part: Part, timeout: float = 30.0) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if part.returncode is not None:

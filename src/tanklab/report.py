@@ -17,7 +17,6 @@ from typing import Any
 
 import numpy as np
 
-from hmi_client import data
 from tanklab import paper
 
 METRICS = paper.METRICS  # iae, ise, tv, tv_u, os_pct, st_s, ms
@@ -277,7 +276,3 @@ def _json_safe(x: Any) -> Any:
     if isinstance(x, list | tuple):
         return [_json_safe(v) for v in x]
     return x
-
-
-def rows_of(directory: str | Path) -> list[data.Row]:
-    return [r for r in data.read_rows(Path(directory)) if r.scan >= 0]

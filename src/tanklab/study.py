@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-import socket
 import sys
 import time
 from collections.abc import Callable
@@ -34,7 +33,7 @@ from hmi_client.tags import TagClient
 from rl_agent.config import AgentConfig
 from rl_agent.session import train_in_lab
 from rl_agent.trainer import EpisodeLog
-from tanklab.parts import Part, wait_for_port
+from tanklab.parts import Part, free_port, wait_for_port
 
 
 class StudyConfig(BaseModel):
@@ -173,7 +172,7 @@ class Study:
         self.cfg = cfg
         self.out = cfg.out
         self.runs_dir = self.out / "runs"
-        self.port = cfg.plc_port or _free_port()
+        self.port = cfg.plc_port or free_port()
         self.conn = PlcConnection(port=self.port, timeout_s=10)
         self.plc = Part(
             "plc",
@@ -380,9 +379,3 @@ class Study:
                            condition=cond, hold_s=self.cfg.eval_hold_s, settle_s=self.cfg.settle_s,
                            perturbed_settle_s=self.cfg.perturbed_settle_s, release=False)  # fmt: skip
         return {"average": r["average"], "steps": r["steps"], "data_file": r["data_file"]}
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])

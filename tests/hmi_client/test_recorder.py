@@ -99,6 +99,7 @@ def test_a_torn_last_line_is_never_read(tmp_path: Path) -> None:
         torn.write("1.5,0,30,3.0,1,60.0,5")  # a crash mid-row
     rows, cursor = data.read_new_rows(tmp_path)
     assert [r.scan for r in rows] == [10, 20]
+    assert data.read_rows(tmp_path / "process-x.csv") == rows  # one file reads as its directory
     more, cursor = data.read_new_rows(tmp_path, cursor)
     assert more == []
     with open(tmp_path / "process-x.csv", "a", encoding="utf-8") as rest:

@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 
 from hmi_client.analysis.evaluation import summarise
-from hmi_client.data import Row, complete_lines
+from hmi_client.data import read_rows
 from tanklab import report
 from tanklab.report import mean_std, ordering, tables
 from tests.tanklab.helpers import run_tanklab
@@ -33,11 +33,6 @@ def study(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any
     r = run("--out", str(out), *SHORT)
     assert r.returncode == 0, r.stderr[-3000:]
     return out, json.loads((out / "results.json").read_text(encoding="utf-8")), r.stdout + r.stderr
-
-
-def _rows(path: str) -> list[Row]:
-    lines, _ = complete_lines(Path(path))
-    return [Row.parse(line.split(",")) for line in lines[1:] if line]
 
 
 def test_the_study_writes_every_part_of_the_report(study: tuple[Path, dict[str, Any], str]) -> None:
@@ -73,7 +68,7 @@ def test_numbers_agree_between_json_csv_report_and_raw_data(
     # the evaluation's metrics are those of its recorded data
     for name in ("simc_tc20", "rl_kp4_s0", "relay_fast"):
         ev = res["evaluations"][name]["valve50"]
-        again = summarise(_rows(ev["data_file"]))
+        again = summarise(read_rows(Path(ev["data_file"])))
         assert again["iae"] == pytest.approx(ev["average"]["iae"])
         assert again["os_pct"] == pytest.approx(ev["average"]["os_pct"])
     # the RL row is the mean and std of the RL runs
