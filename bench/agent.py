@@ -29,8 +29,7 @@ from labcore import logs
 from rl_agent.config import AgentConfig
 from rl_agent.session import train_in_lab
 from rl_agent.trainer import EpisodeLog
-
-SIMC_TC20 = PidGains(kp=2.997, ki=2.997 / 116.8, kd=0.0)
+from tanklab.paper import SIMC_TC20
 
 
 async def learning_run(

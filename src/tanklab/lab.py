@@ -19,9 +19,8 @@ from hc900 import PidGains
 from hmi_client.config import PlcConnection
 from hmi_client.experiment import evaluate
 from labcore import logs
+from tanklab.paper import SIMC_TC20
 from tanklab.parts import Part, died, free_port, stop_all, wait_for_port
-
-SIMC_TC20 = PidGains(kp=2.997, ki=2.997 / 116.8, kd=0.0)
 
 
 class LabConfig(BaseModel):

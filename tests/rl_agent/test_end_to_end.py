@@ -17,8 +17,7 @@ from hmi_client.config import PlcConnection
 from hmi_client.experiment import evaluate
 from rl_agent.config import AgentConfig
 from rl_agent.session import train_in_lab
-
-SIMC_TC20 = PidGains(kp=2.997, ki=2.997 / 116.8, kd=0.0)
+from tanklab.paper import SIMC_TC20
 
 
 def test_fifteen_episodes_from_kp4_beat_simc_on_iae_with_no_more_overshoot(
