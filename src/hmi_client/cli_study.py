@@ -36,7 +36,9 @@ def add_parsers(sub: Any, common: argparse.ArgumentParser) -> None:
         "--hold-s", type=float, default=1200.0, help="plant seconds per step (default 1200)"
     )
     st.add_argument(
-        "--model-out", type=Path, help="write the model as JSON here (default OUT/model.json)"
+        "--model-out",
+        type=Path,
+        help="write the model as JSON here (default OUT/model.json), its fit figure beside it (.png)",
     )
     st.add_argument("--json", action="store_true")
     tune = sub.add_parser("tune", parents=[common], help="gains from a rule: simc or relay")
