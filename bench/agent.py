@@ -1,23 +1,31 @@
 """Benchmark 5: the agent through the lab, and its learning curve.
 
-1. Compute per episode (updates + data handling) with the paper's settings, on one core,
-   against the 2 s target; baseline in the same run: data handling alone.
-2. Learning: for each seed, 15 training episodes from kp = 4 (and from kp = 2), the HMI's
-   training schedule in lockstep against a soft-PLC at max speed; after every episode the
-   gains are evaluated on the paper's sequence (60, 65, 60, 63 cm) and compared with SIMC Tc=20.
-   Prints the learning curves (normalised IAE of the evaluation per episode) and the episodes
-   needed to beat SIMC (on IAE alone, and on IAE with %OS no worse), median over the seeds.
-Usage: python -m bench.agent [--seeds 5] [--episodes 15] [--init-kp 4 2] [--noise-cm 0]
+1. Compute per episode (updates + data handling) with the default settings, against the 2 s
+   target (run with ``--jobs 1`` for this figure: parallel runs share the two cores).
+2. Learning: for each start and seed, the training episodes (15) in lockstep against a soft-PLC
+   at max speed with its default sensor noise, through the same path as ``tanklab lab`` and
+   ``tanklab reproduce`` (``rl_agent.session.train_in_lab``: the HMI's schedule and the trainer
+   over Modbus/TCP). The gains after the episodes named by ``--eval-at`` (all by default) are
+   evaluated on the paper's sequence (60, 65, 60, 63 cm) against SIMC Tc = 20 and, with
+   ``--best``, the best PID found by ``hmi-client tune best``.
+Prints the learning curves, a variant table row per start (IAE after episodes 5, 10 and 15,
+final %OS, compute per episode) and the medians over the seeds.
+
+Usage: python -m bench.agent [--seeds 5] [--episodes 15] [--init-kp 4 2] [--noise-cm CM]
+       [--set explore_std=0.1 --set trust_step=0.25 ...] [--eval-at 5 10 15] [--jobs 2]
+       [--best KP,KI,KD]
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import json
 import statistics
 import sys
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -32,89 +40,152 @@ from rl_agent.trainer import EpisodeLog
 from tanklab.paper import SIMC_TC20
 
 
-async def learning_run(
-    port: int, cfg: AgentConfig, episodes: int, tmp: Path
-) -> tuple[list[dict[str, Any]], list[float]]:
-    conn = PlcConnection(port=port)
-    logs_: list[EpisodeLog] = []
-    await train_in_lab(conn, cfg, tmp / "train", episodes=episodes, on_episode=logs_.append)
-    curve = []
-    for h in logs_:
-        m = await evaluate(conn, PidGains(kp=h.kp, ki=h.ki, kd=h.kd), tmp / f"eval-{h.episode}")
-        curve.append({"episode": h.episode, "kp": h.kp, "ki": h.ki, "kd": h.kd, **m["average"]})
-    return curve, [h.compute_s for h in logs_]
+def plc_args(port: int, noise_cm: float | None, seed: int) -> list[str]:
+    extra = ["--seed", str(seed)]
+    if noise_cm is not None:
+        extra += ["--noise-cm", str(noise_cm)]
+    return soft_plc(port, "max", *extra)
+
+
+def one_run(job: dict[str, Any]) -> dict[str, Any]:
+    """One seed from one start, with its own soft-PLC (the plant's noise seeded by the seed)."""
+    logs.configure(level="error", json=False)
+    cpu = job["cpu"]
+    pin(cpu)  # the agent (and the HMI's schedule) on one core, its PLC on the other
+    port = free_port()
+    cfg = AgentConfig(seed=job["seed"], init_kp=job["init_kp"], **job["overrides"])
+    with process(plc_args(port, job["noise_cm"], job["seed"]), cpu=cpu + 1), tempfile.TemporaryDirectory() as d:
+        wait_port(port)
+        tmp = Path(d)
+        conn = PlcConnection(port=port)
+        hist: list[EpisodeLog] = []
+        t0 = time.perf_counter()
+        asyncio.run(
+            train_in_lab(conn, cfg, tmp / "train", episodes=job["episodes"], on_episode=hist.append)
+        )
+        train_s = time.perf_counter() - t0
+        curve = []
+        at = set(job["eval_at"] or range(1, job["episodes"] + 1)) | {job["episodes"]}
+        for h in hist:
+            if h.episode not in at:
+                continue
+            g = PidGains(kp=h.kp, ki=h.ki, kd=h.kd)
+            m = asyncio.run(evaluate(conn, g, tmp / f"eval-{h.episode}"))["average"]
+            curve.append({"episode": h.episode, "kp": h.kp, "ki": h.ki, "kd": h.kd, **m})
+    return {
+        **job,
+        "curve": curve,
+        "compute": [h.compute_s for h in hist],
+        "explored": sum(h.explored for h in hist),
+        "refused": sum(h.refused for h in hist),
+        "fallbacks": sum(bool(h.fallback) for h in hist),
+        "train_s": train_s,
+    }
+
+
+def reference(noise_cm: float | None, gains: dict[str, PidGains]) -> dict[str, dict[str, float]]:
+    logs.configure(level="error", json=False)
+    port = free_port()
+    out = {}
+    with process(plc_args(port, noise_cm, 1)), tempfile.TemporaryDirectory() as d:
+        wait_port(port)
+        conn = PlcConnection(port=port)
+        for name, g in gains.items():
+            out[name] = asyncio.run(evaluate(conn, g, Path(d) / name))["average"]
+    return out
+
+
+def parse_value(v: str) -> Any:
+    try:
+        return json.loads(v)
+    except json.JSONDecodeError:
+        return v
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--episodes", type=int, default=15)
     ap.add_argument("--init-kp", type=float, nargs="+", default=[4.0, 2.0])
-    ap.add_argument("--noise-cm", type=float, default=0.0, help="level measurement noise, cm")
+    ap.add_argument("--noise-cm", type=float, help="level noise std, cm (default: the PLC's)")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="an [agent] setting for this variant (JSON value), repeatable",
+    )
+    ap.add_argument(
+        "--eval-at",
+        type=int,
+        nargs="*",
+        default=None,
+        help="episodes whose gains are evaluated (default every one)",
+    )
+    ap.add_argument("--jobs", type=int, default=1, help="runs side by side (each with its own PLC)")
+    ap.add_argument("--best", help="kp,ki,kd of the best PID, for the ratio column")
+    ap.add_argument("--name", default="default", help="the variant's name in the table")
     a = ap.parse_args(argv)
-    logs.configure(level="error", json=False)
-    pin(1)
-    port = free_port()
-    with (
-        process(soft_plc(port, "max", "--noise-cm", str(a.noise_cm), "--seed", "1"), cpu=0),
-        tempfile.TemporaryDirectory() as tmpdir,
-    ):
-        wait_port(port)
-        tmp = Path(tmpdir)
-        conn = PlcConnection(port=port)
-        simc = asyncio.run(evaluate(conn, SIMC_TC20, tmp / "simc"))["average"]
-        print("bench 5: the agent through the lab (lockstep, soft-PLC at max speed)")
+    overrides = {k: parse_value(v) for k, v in (s.split("=", 1) for s in a.set)}
+    AgentConfig(**overrides)  # a bad setting fails here, before anything runs
+    refs: dict[str, PidGains] = {"simc": SIMC_TC20}
+    if a.best:
+        kp, ki, kd = (float(x) for x in a.best.split(","))
+        refs["best"] = PidGains(kp=kp, ki=ki, kd=kd)
+    for kp in a.init_kp:
+        refs[f"start{kp:g}"] = PidGains(kp=kp, ki=kp / 60, kd=0.01 * kp)
+    ref = reference(a.noise_cm, refs)
+    simc = ref["simc"]
+    print(
+        f"bench 5: the agent through the lab (lockstep, soft-PLC at max speed), variant {a.name}: {overrides}"
+    )
+    for name, m in ref.items():
         print(
-            f"  SIMC Tc=20 on the evaluation: IAE {simc['iae']:.2f}, ISE {simc['ise']:.2f}, %OS {simc['os_pct']:.2f}, "
-            f"TV {simc['tv']:.2f}, TV_u {simc['tv_u']:.2f}, ST {simc['st_s']:.1f} s"
+            f"  {name}: IAE {m['iae']:.2f}, ISE {m['ise']:.2f}, %OS {m['os_pct']:.2f}, "
+            f"TV {m['tv']:.2f}, TV_u {m['tv_u']:.2f}, ST {m['st_s']:.1f} s"
         )
-        ok = True
-        for kp in a.init_kp:
-            start = asyncio.run(
-                evaluate(conn, PidGains(kp=kp, ki=kp / 60, kd=0.01 * kp), tmp / f"start-{kp}")
-            )["average"]
-            print(f"  start kp={kp:g}: IAE {start['iae']:.2f}, %OS {start['os_pct']:.2f}")
-            beat_iae, beat_both, computes = [], [], []
-            for seed in range(a.seeds):
-                t0 = time.perf_counter()
-                curve, compute = asyncio.run(
-                    learning_run(
-                        port,
-                        AgentConfig(seed=seed, init_kp=kp),
-                        a.episodes,
-                        tmp / f"kp{kp}-s{seed}",
-                    )
-                )
-                computes += compute
-                first_iae = next((c["episode"] for c in curve if c["iae"] < simc["iae"]), None)
-                first_both = next(
-                    (
-                        c["episode"]
-                        for c in curve
-                        if c["iae"] < simc["iae"] and c["os_pct"] <= simc["os_pct"]
-                    ),
-                    None,
-                )
-                beat_iae.append(first_iae if first_iae is not None else float("inf"))
-                beat_both.append(first_both if first_both is not None else float("inf"))
-                last = curve[-1]
-                print(
-                    f"  kp0={kp:g} seed {seed}: IAE per episode "
-                    + " ".join(f"{c['iae']:.1f}" for c in curve)
-                    + f" | final kp {last['kp']:.3f} ki {last['ki']:.4f} kd {last['kd']:.3f}: IAE {last['iae']:.2f} "
-                    f"ISE {last['ise']:.2f} %OS {last['os_pct']:.2f} TV {last['tv']:.2f} TV_u {last['tv_u']:.2f} "
-                    f"({time.perf_counter() - t0:.0f} s)"
-                )
-            med = statistics.median(computes)
+    jobs = [
+        {"seed": seed, "init_kp": kp, "overrides": overrides, "noise_cm": a.noise_cm,
+         "episodes": a.episodes, "eval_at": a.eval_at, "cpu": i % 2}
+        for i, (kp, seed) in enumerate((kp, s) for kp in a.init_kp for s in range(a.seeds))
+    ]  # fmt: skip
+    with ProcessPoolExecutor(max_workers=a.jobs) as pool:
+        results = list(pool.map(one_run, jobs))
+    ok = True
+    for kp in a.init_kp:
+        runs = [r for r in results if r["init_kp"] == kp]
+        for r in runs:
+            c, last = r["curve"], r["curve"][-1]
             print(
-                f"  kp0={kp:g}: agent compute per episode median {med:.2f} s (max {max(computes):.2f}), "
-                f"{med / 2.0:.2f} of the 2 s target"
+                f"  kp0={kp:g} seed {r['seed']}: IAE at episodes "
+                + " ".join(f"{p['episode']}:{p['iae']:.1f}" for p in c)
+                + f" | final kp {last['kp']:.3f} ki {last['ki']:.4f} kd {last['kd']:.3f}: IAE {last['iae']:.2f} "
+                f"ISE {last['ise']:.2f} %OS {last['os_pct']:.2f} TV {last['tv']:.2f} TV_u {last['tv_u']:.2f}"
+                f" | explored {r['explored']} refused {r['refused']} fallbacks {r['fallbacks']} ({r['train_s']:.0f} s)"
             )
-            print(
-                f"  kp0={kp:g}: episodes to beat SIMC on IAE, median over {a.seeds} seeds: {statistics.median(beat_iae)}; "
-                f"on IAE with %OS no worse: {statistics.median(beat_both)} (target <= 10)"
-            )
-            ok = ok and statistics.median(beat_both) <= 10 and med <= 2.0
+
+        def med_at(ep: int, key: str = "iae", rs: list[dict[str, Any]] = runs) -> float:
+            vals = [p[key] for r in rs for p in r["curve"] if p["episode"] == ep]
+            return statistics.median(vals) if vals else float("nan")
+
+        computes = [c for r in runs for c in r["compute"]]
+        med = statistics.median(computes)
+        e = a.episodes
+        fin = {k: med_at(e, k) for k in ("iae", "ise", "os_pct")}
+        beats = (
+            fin["iae"] < simc["iae"]
+            and fin["ise"] < simc["ise"]
+            and fin["os_pct"] <= simc["os_pct"]
+        )
+        ratio = f", {fin['iae'] / ref['best']['iae']:.3f} x best" if "best" in ref else ""
+        print(
+            f"  | {a.name} | kp0={kp:g} | {a.seeds} | {med_at(5):.1f} | {med_at(10):.1f} | {fin['iae']:.1f} "
+            f"| {fin['ise']:.1f} | {fin['os_pct']:.1f} | {med:.2f} s |  (medians; final beats SIMC on IAE, ISE "
+            f"and %OS: {'yes' if beats else 'no'}{ratio}; compute max {max(computes):.2f} s)"
+        )
+        ok = ok and beats and med <= 2.0
     return 0 if ok else 1
 
 

@@ -6,6 +6,7 @@
     hmi-client run EXPERIMENT.toml|PRESET [--out DIR]
     hmi-client dashboard [--http-port 8080]
     hmi-client step-test --out DIR | tune simc --tc 20 --model K,tau,theta | tune relay --mode slow
+    hmi-client tune best|bo --out DIR [--budget N] [--max-os 8] [--start kp,ki,kd] [--apply]
     hmi-client evaluate [--gains kp,ki,kd] [--condition nominal|valve50|flowkp50] | metrics FILE
 
 Common flags (before or after the command): --host --port --unit --float-format --map FILE

@@ -1,4 +1,5 @@
-"""The baseline sub-commands of ``hmi-client``: step-test, tune simc|relay, evaluate, metrics.
+"""The baseline sub-commands of ``hmi-client``: step-test, tune simc|relay|best|bo, evaluate,
+metrics.
 
 Each prints a readable table, or one JSON object with ``--json``.
 """
@@ -20,7 +21,7 @@ from hmi_client.analysis.relay import RelayError, relay_tuning
 from hmi_client.analysis.tuning_rules import simc_pi
 from hmi_client.config import PlcConnection
 from hmi_client.errors import TagError
-from hmi_client.experiment import CONDITIONS, evaluate, relay_test, run_step_test
+from hmi_client.experiment import CONDITIONS, evaluate, relay_test, run_step_test, search_gains
 from hmi_client.tags import TagClient
 
 METRIC_KEYS = ("iae", "ise", "tv", "tv_u", "os_pct", "st_s")
@@ -41,7 +42,9 @@ def add_parsers(sub: Any, common: argparse.ArgumentParser) -> None:
         help="write the model as JSON here (default OUT/model.json), its fit figure beside it (.png)",
     )
     st.add_argument("--json", action="store_true")
-    tune = sub.add_parser("tune", parents=[common], help="gains from a rule: simc or relay")
+    tune = sub.add_parser(
+        "tune", parents=[common], help="gains from a rule (simc, relay) or a search (best, bo)"
+    )
     tsub = tune.add_subparsers(dest="rule", required=True)
     simc = tsub.add_parser("simc", parents=[common], help="SIMC PI from a FOPDT model")
     simc.add_argument(
@@ -63,6 +66,33 @@ def add_parsers(sub: Any, common: argparse.ArgumentParser) -> None:
     relay.add_argument("--hysteresis", type=float, default=0.1, help="cm (default 0.1)")
     relay.add_argument("--out", type=Path, required=True, help="data directory")
     relay.add_argument("--json", action="store_true")
+    for name, budget, what in (
+        ("best", 60, "the best PID this loop allows: a long Bayesian-optimisation search"),
+        ("bo", 15, "Bayesian optimisation with the agent's experiment budget (15 evaluations)"),
+    ):
+        se = tsub.add_parser(name, parents=[common], help=what + ", over the evaluation sequence")
+        se.add_argument(
+            "--budget", type=int, default=budget, help=f"evaluations (default {budget})"
+        )
+        se.add_argument(
+            "--max-os", type=float, default=8.0, help="overshoot limit, %% (default 8)"
+        )
+        se.add_argument("--seed", type=int, default=0, help="the search's seed (default 0)")
+        se.add_argument(
+            "--hold-s", type=float, default=240.0, help="plant seconds per step (default 240)"
+        )
+        se.add_argument(
+            "--start", action="append", default=[], metavar="KP,KI,KD",
+            help="a tuning to try first (repeatable), e.g. SIMC's",
+        )  # fmt: skip
+        se.add_argument(
+            "--apply", action="store_true", help="write the best gains to the loop at the end"
+        )
+        se.add_argument(
+            "--out", type=Path, required=True,
+            help="data directory: a trial-NNN run per evaluation, search.csv, best.json",
+        )  # fmt: skip
+        se.add_argument("--json", action="store_true")
     ev = sub.add_parser(
         "evaluate", parents=[common], help="the paper's evaluation sequence and its metrics"
     )
@@ -163,6 +193,8 @@ async def tune(args: argparse.Namespace, conn: PlcConnection) -> int:
             {"model": {"K": m.k, "tau": m.tau, "theta": m.theta}, "simc": out},
             "\n".join(lines),
         )
+    if args.rule in ("best", "bo"):
+        return await tune_search(args, conn)
     try:
         cycle = await relay_test(conn, args.out, d=args.d, hysteresis=args.hysteresis)
     except RelayError as exc:
@@ -184,14 +216,45 @@ async def tune(args: argparse.Namespace, conn: PlcConnection) -> int:
     return _emit(args, result, text)
 
 
+def _gains(text: str, what: str) -> PidGains:
+    kp, ki, kd = _numbers(text, 3, what)
+    try:
+        return PidGains(kp=kp, ki=ki, kd=kd)
+    except ValueError as exc:
+        raise TagError(f"{what}: {exc}") from None
+
+
+async def tune_search(args: argparse.Namespace, conn: PlcConnection) -> int:
+    if args.budget < 1:
+        raise TagError("--budget: must be at least 1 evaluation")
+    start = [_gains(g, "--start") for g in args.start]
+    gs = await search_gains(
+        conn, args.out, budget=args.budget, max_os=args.max_os, seed=args.seed,
+        hold_s=args.hold_s, start=start,
+    )  # fmt: skip
+    best = gs.best
+    result = {
+        "method": args.rule, "budget": args.budget, "max_os": args.max_os, "seed": args.seed,
+        "best": best.as_dict(), "history": str(args.out / "search.csv"),
+    }  # fmt: skip
+    (args.out / "best.json").write_text(json.dumps(result, indent=2), encoding="utf-8")
+    applied = ""
+    if args.apply:
+        async with TagClient(conn) as plc:
+            hc = await plc.write_gains(best.gains)
+        applied = f"; written to the loop (Gain {hc.gain:.3f}, Reset {hc.reset:.4f}, Rate {hc.rate:.5f})"
+    g = best.gains
+    text = (
+        f"{args.rule}: best of {len(gs.trials)} evaluations (trial {best.number}): kp {g.kp:.4f}, "
+        f"ki {g.ki:.5f} 1/s, kd {g.kd:.4f} s: IAE {best.iae:.2f}, %OS {best.os_pct:.2f}"
+        f"{'' if best.feasible else f' (no trial met %OS <= {args.max_os:g})'}; "
+        f"history in {args.out / 'search.csv'}{applied}"
+    )
+    return _emit(args, result, text)
+
+
 async def run_evaluate(args: argparse.Namespace, conn: PlcConnection) -> int:
-    gains = None
-    if args.gains:
-        kp, ki, kd = _numbers(args.gains, 3, "--gains")
-        try:
-            gains = PidGains(kp=kp, ki=ki, kd=kd)
-        except ValueError as exc:
-            raise TagError(f"--gains: {exc}") from None
+    gains = _gains(args.gains, "--gains") if args.gains else None
     r = await evaluate(conn, gains, args.out, condition=args.condition, hold_s=args.hold_s)
     rows = {f"step {ep}": m for ep, m in r["steps"].items()} | {"average": r["average"]}
     return _emit(args, r, f"evaluation ({args.condition})\n" + _table(rows))

@@ -34,6 +34,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from hc900 import PidGains
 from hmi_client import data
 from hmi_client.analysis.fopdt import Fopdt, fit, steps_from_rows
+from hmi_client.analysis.gain_search import GainSearch, Trial, search
 from hmi_client.config import PlcConnection
 from hmi_client.errors import HmiError, PlcError
 from hmi_client.recorder import SAMPLE_TAGS, SampleLog, plc_pace
@@ -638,6 +639,45 @@ async def evaluate(
         "average": average(list(per_step.values())),
         "data_file": str(summary.data_file),
     }
+
+
+async def search_gains(
+    conn: PlcConnection,
+    out_dir: Path,
+    *,
+    budget: int,
+    max_os: float = 8.0,
+    seed: int = 0,
+    hold_s: float = 240.0,
+    start: list[PidGains] | None = None,
+    release: bool = True,
+    on_trial: Callable[[Trial], None] | None = None,
+) -> GainSearch:
+    """Bayesian optimisation of the level loop's gains through the paper's evaluation sequence
+    on the PLC (``hmi_client.analysis.gain_search``): ``budget`` evaluations, each recorded in
+    ``out_dir/trial-NNN``, the history in ``out_dir/search.csv``; the objective is the
+    evaluation's normalised IAE with %OS <= ``max_os``."""
+    count = 0
+
+    async def objective(g: PidGains) -> tuple[float, float]:
+        nonlocal count
+        count += 1
+        r = await evaluate(conn, g, out_dir / f"trial-{count:03d}", hold_s=hold_s, release=release)
+        return float(r["average"]["iae"]), float(r["average"]["os_pct"])
+
+    def record(t: Trial) -> None:
+        row = t.as_dict()
+        out_dir.mkdir(parents=True, exist_ok=True)
+        with open(out_dir / "search.csv", "a" if t.number > 1 else "w", encoding="utf-8") as f:
+            if t.number == 1:
+                f.write(",".join(row) + "\n")
+            f.write(",".join(str(v) for v in row.values()) + "\n")
+        if on_trial is not None:
+            on_trial(t)
+
+    return await search(
+        objective, budget, max_os=max_os, seed=seed, start=start or [], on_trial=record
+    )
 
 
 async def run_step_test(

@@ -10,6 +10,10 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from hc900 import FloatFormat
 from plc_emulator.plant import PlantParams
 
+# The level transmitter's noise: white Gaussian on the measured level the loop samples, std
+# 0.0075 cm (0.0075 % of the 0-100 cm span). Chosen so that SIMC Tc = 20 shows the paper's
+# TV of 1.50 on the evaluation; see docs/design-notes.md ("Sensor noise") for the figures.
+NOISE_CM = 0.0075
 
 class LoopConfig(BaseModel):
     """Start-up tuning and settings of one loop (per-second gain units, as in the paper)."""
@@ -75,7 +79,12 @@ class EmulatorConfig(BaseModel):
     initial_level_cm: float = Field(default=60.0, ge=0, description="level at start, cm (at rest)")
     flow_span_lpm: float = Field(default=30.0, gt=0, description="flow transmitter span, L/min")
     valve_pct: float = Field(default=100.0, ge=0, le=100, description="outflow valve opening, %")
-    noise_cm: float = Field(default=0.0, ge=0, le=5, description="level measurement noise std, cm")
+    noise_cm: float = Field(
+        default=NOISE_CM,
+        ge=0,
+        le=5,
+        description="level measurement noise std, cm (white, seeded; 0 = the exact noise-free rig)",
+    )
     watchdog_s: float = Field(default=0.0, ge=0, description="heartbeat timeout, plant s; 0 = off")
     start_held: bool = Field(
         default=False,

@@ -23,6 +23,18 @@ class GainBounds(BaseModel):
     kd: tuple[float, float] = Field(default=(0.0, 5.0), description="kd range, s")
 
 
+class PlantModel(BaseModel):
+    """The level loop's FOPDT model (output % of the PV span per % of the output), used to check
+    each tuning's stability before it is written. Default: the paper's fitted model; on a real
+    plant use the one ``hmi-client step-test`` fits (``rl-agent train --model model.json``)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    k: float = Field(default=3.44, gt=0, description="process gain K, % PV per % output")
+    tau_s: float = Field(default=301.19, gt=0, description="time constant tau, s")
+    theta_s: float = Field(default=9.21, ge=0, description="dead time theta, s")
+
+
 class AgentConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
@@ -84,6 +96,37 @@ class AgentConfig(BaseModel):
     init_kd: float | None = Field(default=None, ge=0, description="initial kd, s (default 0.01 kp)")
     init_ktau: float = Field(default=0.1, gt=0, lt=1, description="initial anti-windup gain ktau")
     bounds: GainBounds = Field(default_factory=GainBounds, description="gains allowed on the PLC")
+    # --- exploration and what may be written (rl_agent.safety) ---
+    explore_std: float = Field(
+        default=0.0,
+        ge=0,
+        le=1,
+        description="per-episode exploration: each written gain is the actor's times "
+        "exp(explore_std * N(0,1)) (0 = none, the paper's u = mu(s))",
+    )
+    trust_step: float = Field(
+        default=0.25,
+        gt=0,
+        le=1,
+        description="trust region: each written gain within (1 +- trust_step) of the gains in force",
+    )
+    trust_floor: tuple[float, float, float] = Field(
+        default=(0.05, 0.0005, 0.01),
+        description="absolute step always allowed for kp, ki (1/s), kd (s), so a gain near 0 can move",
+    )
+    max_ms: float = Field(
+        default=2.0,
+        gt=1,
+        description="stability check: a tuning whose Ms against `model` exceeds this is not written",
+    )
+    model: PlantModel = Field(
+        default_factory=PlantModel, description="the loop's FOPDT model for the stability check"
+    )
+    relative_gains: bool = Field(
+        default=False,
+        description="actor weights are softplus^-1 of each gain over its starting value, so "
+        "kp, ki and kd move at comparable relative rates (False: of the gains themselves)",
+    )
     seed: int = Field(default=0, ge=0, description="seed for torch, numpy and random")
 
     @model_validator(mode="after")

@@ -29,19 +29,39 @@ class PidActor(nn.Module):
     Its weights are the inverse-softplus of kp, ki, kd and the inverse-sigmoid of ktau, so the
     gains stay positive and ktau in (0, 1). ``forward`` returns u_hat (before saturation): the
     PLC saturates, and the actor update handles the limits by inverting gradients.
+
+    With ``scale`` (kp0, ki0, kd0) the weights are the inverse-softplus of each gain over its
+    scale, so that one optimiser step moves kp, ki and kd by comparable fractions; the law and
+    its gains are the same.
     """
 
-    def __init__(self, kp: float, ki: float, kd: float, ktau: float) -> None:
+    scale: torch.Tensor
+
+    def __init__(
+        self,
+        kp: float,
+        ki: float,
+        kd: float,
+        ktau: float,
+        scale: tuple[float, float, float] | None = None,
+    ) -> None:
         super().__init__()
+        self.register_buffer("scale", torch.tensor(scale or (1.0, 1.0, 1.0), dtype=torch.float64))
+        self.theta = nn.Parameter(torch.zeros(4, dtype=torch.float64))
+        self.set_gains(kp, ki, kd, ktau)
+
+    @torch.no_grad()
+    def set_gains(self, kp: float, ki: float, kd: float, ktau: float) -> None:
         tiny = 1e-6  # softplus never reaches 0: a zero gain starts as a tiny one
-        self.theta = nn.Parameter(torch.tensor([
-            inverse_softplus(max(kp, tiny)), inverse_softplus(max(ki, tiny)),
-            inverse_softplus(max(kd, tiny)), inverse_sigmoid(ktau),
+        sc = [float(x) for x in self.scale]
+        self.theta.copy_(torch.tensor([
+            inverse_softplus(max(kp / sc[0], tiny)), inverse_softplus(max(ki / sc[1], tiny)),
+            inverse_softplus(max(kd / sc[2], tiny)), inverse_sigmoid(ktau),
         ], dtype=torch.float64))  # fmt: skip
 
     def gains(self) -> torch.Tensor:
         """(kp, ki, kd, ktau)."""
-        g = nn.functional.softplus(self.theta[:3])
+        g = nn.functional.softplus(self.theta[:3]) * self.scale
         return torch.cat([g, torch.sigmoid(self.theta[3:])])
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:

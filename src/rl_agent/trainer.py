@@ -33,14 +33,22 @@ from hmi_client.tags import TagClient
 from rl_agent.config import AgentConfig
 from rl_agent.networks import OBS_DIM, PidActor, TwinCritic
 from rl_agent.replay import FILTER_WARMUP, ReplayBuffer, transitions
+from rl_agent.safety import Gains, explore, in_bounds, safe_tuning
 from rl_agent.td3 import TD3
 
 log = structlog.get_logger("rl_agent")
-GAINS_COLUMNS = ("episode", "kp", "ki", "kd", "ktau", "return", "iae", "written", "compute_s")
+GAINS_COLUMNS = (
+    "episode", "kp", "ki", "kd", "ktau", "return", "iae", "written", "compute_s",
+    "written_kp", "written_ki", "written_kd", "ms", "explored", "refused", "clipped", "fallback",
+)  # fmt: skip
 
 
 @dataclass
 class EpisodeLog:
+    """One episode's outcome: the actor's gains after learning from it (``kp, ki, kd, ktau``)
+    and the tuning written for the next episode (``written_*``: the actor's, or an exploratory
+    draw around them, after the bounds, the trust region and the stability check)."""
+
     episode: int
     kp: float
     ki: float
@@ -50,6 +58,18 @@ class EpisodeLog:
     iae: float  # cm*s over the episode's samples
     written: bool
     compute_s: float
+    written_kp: float = 0.0
+    written_ki: float = 0.0
+    written_kd: float = 0.0
+    ms: float = 0.0  # Ms of the written tuning against the configured model
+    explored: bool = False  # the written tuning is an exploratory draw
+    refused: int = 0  # candidates the stability check refused before this one
+    clipped: bool = False  # the proposal was clipped to the bounds or the trust region
+    fallback: str = ""  # why the HMI fell back to safe gains in this episode, if it did
+
+    @property
+    def written_gains(self) -> Gains:
+        return Gains(self.written_kp, self.written_ki, self.written_kd)
 
 
 @dataclass
@@ -60,6 +80,8 @@ class TrainState:
     history: list[EpisodeLog] = field(default_factory=list)
     normalised: bool = False
     tail: list[data.Row] = field(default_factory=list)  # last rows read: the next one's lead
+    in_force: Gains | None = None  # the tuning last written to the PLC
+    mean: Gains | None = None  # the actor's gains when it was written (trust-region centre)
 
 
 def seed_everything(seed: int) -> np.random.Generator:
@@ -90,7 +112,9 @@ class Trainer:
         self.on_episode = on_episode
         torch.set_num_threads(threads)
         self.rng = seed_everything(cfg.seed)
-        self.actor = PidActor(*cfg.initial_gains)
+        kp0, ki0, kd0, ktau0 = cfg.initial_gains
+        scale = (kp0, max(ki0, 1e-6), max(kd0, 1e-6)) if cfg.relative_gains else None
+        self.actor = PidActor(kp0, ki0, kd0, ktau0, scale=scale)
         self.critic = TwinCritic(cfg.hidden)
         self.td3 = TD3(cfg, self.actor, self.critic)
         self.replay = ReplayBuffer(cfg.replay_size, cfg.history)
@@ -149,19 +173,9 @@ class Trainer:
             w = csv.writer(f)
             w.writerow(GAINS_COLUMNS)
             for h in self.state.history:
-                w.writerow(
-                    [
-                        h.episode,
-                        h.kp,
-                        h.ki,
-                        h.kd,
-                        h.ktau,
-                        h.ret,
-                        h.iae,
-                        int(h.written),
-                        round(h.compute_s, 4),
-                    ]
-                )
+                row = {**h.__dict__, "return": h.ret, "compute_s": round(h.compute_s, 4)}
+                row.update(written=int(h.written), explored=int(h.explored), clipped=int(h.clipped))
+                w.writerow([row[c] for c in GAINS_COLUMNS])
         os.replace(tmp, path)
 
     # ----- one episode ------------------------------------------------------------------
@@ -221,26 +235,53 @@ class Trainer:
         )
         return entry
 
-    def in_bounds(self, kp: float, ki: float, kd: float) -> bool:
-        b = self.cfg.bounds
-        return b.kp[0] <= kp <= b.kp[1] and b.ki[0] <= ki <= b.ki[1] and b.kd[0] <= kd <= b.kd[1]
+    def propose(self, entry: EpisodeLog, in_force: Gains, *, last: bool) -> None:
+        """Decide what to write after ``entry``'s updates (filled into ``entry``).
+
+        The actor's gains are first held to the trust region around the actor's previous ones and
+        to the stability check; where they were changed, the actor is set to the result, so it
+        learns on from what may run (a refused step is undone, not kept as a hidden state). Then,
+        unless this is the last episode, an exploratory draw around them, checked the same way
+        against the gains in force on the PLC."""
+        cfg = self.cfg
+        prev = self.state.mean or in_force
+        mean = safe_tuning(Gains(entry.kp, entry.ki, entry.kd), prev, cfg, dt=self.dt, tf=self.tf)
+        if mean.clipped or mean.refused:
+            self.actor.set_gains(*mean.gains, entry.ktau)
+            entry.kp, entry.ki, entry.kd = mean.gains
+            log.info("actor_projected", episode=entry.episode, refused=mean.refused, ms=mean.ms,
+                     kp=entry.kp, ki=entry.ki, kd=entry.kd)  # fmt: skip
+        self.state.mean = mean.gains
+        cand = mean.gains
+        explored = cfg.explore_std > 0 and not last
+        if explored:
+            cand = explore(mean.gains, cfg.explore_std, self.rng)
+        out = safe_tuning(cand, in_force, cfg, dt=self.dt, tf=self.tf)
+        entry.written_kp, entry.written_ki, entry.written_kd = out.gains
+        entry.ms, entry.explored = out.ms, explored
+        entry.refused, entry.clipped = mean.refused + out.refused, mean.clipped or out.clipped
+        if entry.refused:
+            log.warning("tuning_refused", episode=entry.episode, refused=entry.refused,
+                        max_ms=cfg.max_ms, written_ms=out.ms)  # fmt: skip
 
     async def write_gains(self, entry: EpisodeLog) -> bool:
-        if not self.in_bounds(entry.kp, entry.ki, entry.kd):
-            log.warning(
-                "gains_out_of_bounds", episode=entry.episode, kp=entry.kp, ki=entry.ki, kd=entry.kd
-            )
+        g = entry.written_gains
+        if not in_bounds(g, self.cfg.bounds):  # cannot happen after propose(); never write it
+            log.warning("gains_out_of_bounds", episode=entry.episode, kp=g.kp, ki=g.ki, kd=g.kd)
             return False
-        hc = await self.plc.write_gains(PidGains(kp=entry.kp, ki=entry.ki, kd=entry.kd))
+        hc = await self.plc.write_gains(PidGains(kp=g.kp, ki=g.ki, kd=g.kd))
         if "loop1.ktau" in self.plc.map:
             await self.plc.write({"loop1.ktau": entry.ktau})
+        self.state.in_force = g
         log.info(
             "gains_written",
             episode=entry.episode,
-            kp=entry.kp,
-            ki=entry.ki,
-            kd=entry.kd,
+            kp=g.kp,
+            ki=g.ki,
+            kd=g.kd,
             ktau=entry.ktau,
+            explored=entry.explored,
+            ms=entry.ms,
             gain=hc.gain,
             reset=hc.reset,
             rate=hc.rate,
@@ -248,11 +289,13 @@ class Trainer:
         return True
 
     # ----- the loop ---------------------------------------------------------------------
-    def _pending_episodes(self) -> list[int]:
+    def _pending_episodes(self) -> list[tuple[int, str]]:
+        """Training episodes the HMI has finished and the agent has not answered, with why the
+        HMI fell back in each ('' where it did not)."""
         done = self.state.last_episode
         return sorted(
             {
-                e["episode"]
+                (e["episode"], e.get("fallback") or "")
                 for e in data.read_events(self.data_dir)
                 if e["event"] == "episode_end" and e.get("training") and e["episode"] > done
             }
@@ -270,7 +313,9 @@ class Trainer:
                 self.tf = (await self.plc.read("loop1.tf"))["loop1.tf"]
             if self.state.episodes_done == 0:  # a fresh start (or a --resume with nothing saved)
                 kp, ki, kd, ktau = self.actor.as_tuple()
-                await self.write_gains(EpisodeLog(0, kp, ki, kd, ktau, 0.0, 0.0, False, 0.0))
+                start = EpisodeLog(0, kp, ki, kd, ktau, 0.0, 0.0, False, 0.0, kp, ki, kd)
+                await self.write_gains(start)
+                self.state.mean = start.written_gains
             elif self.state.last_episode:
                 # killed between the checkpoint and the acknowledgement: answer again (idempotent)
                 last = self.state.history[-1]
@@ -282,10 +327,14 @@ class Trainer:
                     with contextlib.suppress(TimeoutError):
                         await asyncio.wait_for(stop.wait(), timeout=0.05)
                     continue
-                ep = pending[0]
+                ep, why = pending[0]
                 lim = await self.plc.read("loop1.out_lo", "loop1.out_hi")
                 self.u_lo, self.u_hi = lim["loop1.out_lo"], lim["loop1.out_hi"]
                 entry = self.learn_episode(ep)
+                entry.fallback = why  # its samples are learned from all the same
+                in_force = self.state.in_force or Gains(entry.kp, entry.ki, entry.kd)
+                final = self.state.episodes_done + 1 >= self.episodes
+                self.propose(entry, in_force, last=final)
                 entry.written = await self.write_gains(entry)
                 self.state.history.append(entry)
                 self.state.last_episode = ep

@@ -67,7 +67,7 @@ def parser() -> argparse.ArgumentParser:
     rep.add_argument("--step-hold-s", type=float, help="plant s per step-test step (default 1200)")
     rep.add_argument("--tc", type=float, action="append", dest="tcs",
                      help="SIMC Tc, s (repeatable; default 9.21 15 20 25 30)")  # fmt: skip
-    rep.add_argument("--noise-cm", type=float, help="level measurement noise, cm (default 0)")
+    rep.add_argument("--noise-cm", type=float, help="level measurement noise std, cm (default 0.0075; 0 = noise-free)")
     rep.add_argument(
         "--no-curve",
         dest="curve",

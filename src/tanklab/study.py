@@ -30,6 +30,7 @@ from hmi_client.analysis.tuning_rules import simc_pi
 from hmi_client.config import PlcConnection
 from hmi_client.experiment import CONDITIONS, evaluate, relay_test, run_step_test
 from hmi_client.tags import TagClient
+from plc_emulator.config import NOISE_CM
 from rl_agent.config import AgentConfig
 from rl_agent.session import train_in_lab
 from rl_agent.trainer import EpisodeLog
@@ -60,7 +61,9 @@ class StudyConfig(BaseModel):
     curve: bool = Field(
         default=True, description="evaluate every episode's gains for the learning curve"
     )
-    noise_cm: float = Field(default=0.0, ge=0, le=5, description="level measurement noise, cm")
+    noise_cm: float = Field(
+        default=NOISE_CM, ge=0, le=5, description="level measurement noise std, cm (0 = none)"
+    )
     plc_port: int = Field(default=0, ge=0, le=65535, description="emulator port (0 = any free)")
 
     @field_validator("speed")

@@ -1,0 +1,101 @@
+"""What the agent may write: bounds, a trust region per episode, and a stability check.
+
+Pure functions over gains ``(kp, ki, kd)`` in per-second units. The trainer proposes a tuning
+(the actor's gains, or an exploratory draw around them); before anything reaches the PLC the
+tuning is clipped to the configured bounds and to a trust region around the gains in force,
+then checked against the loop's fitted FOPDT model: the PID as the PLC runs it (discrete,
+incremental, filtered derivative, behind the zero-order hold) must keep Ms at or below a
+limit. A tuning that fails is backed off towards the gains in force, halving the step until
+it passes; if none does, the gains in force stay.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from hmi_client.analysis.sensitivity import frequencies, max_sensitivity
+from rl_agent.config import AgentConfig, GainBounds, PlantModel
+
+
+class Gains(NamedTuple):
+    kp: float  # % output per % PV
+    ki: float  # 1/s
+    kd: float  # s
+
+    def scaled(self, f: tuple[float, float, float]) -> Gains:
+        return Gains(self.kp * f[0], self.ki * f[1], self.kd * f[2])
+
+
+def clip_bounds(g: Gains, b: GainBounds) -> Gains:
+    return Gains(
+        min(max(g.kp, b.kp[0]), b.kp[1]),
+        min(max(g.ki, b.ki[0]), b.ki[1]),
+        min(max(g.kd, b.kd[0]), b.kd[1]),
+    )
+
+
+def in_bounds(g: Gains, b: GainBounds) -> bool:
+    return clip_bounds(g, b) == g
+
+
+def clip_trust(g: Gains, ref: Gains, step: float, floor: Gains) -> Gains:
+    """Each gain within ``ref * (1 +- step)``, widened by its ``floor`` (an absolute step, so
+    that a gain at or near zero can still move)."""
+
+    def one(x: float, r: float, f: float) -> float:
+        lo, hi = r * (1.0 - step) - f, r * (1.0 + step) + f
+        return min(max(x, max(lo, 0.0)), hi)
+
+    return Gains(*(one(x, r, f) for x, r, f in zip(g, ref, floor, strict=True)))
+
+
+def within_trust(g: Gains, ref: Gains, step: float, floor: Gains, tol: float = 1e-9) -> bool:
+    c = clip_trust(g, ref, step, floor)
+    return all(abs(a - b) <= tol * max(1.0, abs(b)) for a, b in zip(c, g, strict=True))
+
+
+def explore(mean: Gains, std: float, rng: np.random.Generator) -> Gains:
+    """A log-normal draw around ``mean``: each gain times exp(std * N(0, 1))."""
+    return mean.scaled(tuple(math.exp(std * z) for z in rng.standard_normal(3)))  # type: ignore[arg-type]
+
+
+_W_CACHE: dict[float, np.ndarray] = {}
+
+
+def ms(g: Gains, model: PlantModel, *, dt: float, tf: float) -> float:
+    """Ms of the level loop with these gains against ``model`` (see hmi_client.analysis.sensitivity)."""
+    w = _W_CACHE.get(dt)
+    if w is None:
+        w = _W_CACHE[dt] = frequencies(dt, n=1500)
+    return max_sensitivity(
+        kp=g.kp, ki=g.ki, kd=g.kd, k=model.k, tau=model.tau_s, theta=model.theta_s,
+        dt=dt, tf=tf, w=w,
+    )  # fmt: skip
+
+
+class Verdict(NamedTuple):
+    gains: Gains  # what may be written
+    ms: float  # its Ms
+    refused: int  # candidates refused on the way (0: the proposal passed as it was)
+    clipped: bool  # the proposal was clipped to the bounds or the trust region
+
+
+def safe_tuning(
+    proposal: Gains, in_force: Gains, cfg: AgentConfig, *, dt: float, tf: float, halvings: int = 5
+) -> Verdict:
+    """The proposal clipped to bounds and trust region, then backed off towards ``in_force``
+    until Ms <= ``cfg.max_ms`` (``in_force`` itself if nothing between passes)."""
+    floor = Gains(*cfg.trust_floor)
+    cand = clip_trust(clip_bounds(proposal, cfg.bounds), in_force, cfg.trust_step, floor)
+    clipped = cand != proposal
+    refused = 0
+    for _ in range(halvings + 1):
+        m = ms(cand, cfg.model, dt=dt, tf=tf)
+        if m <= cfg.max_ms:
+            return Verdict(cand, m, refused, clipped)
+        refused += 1
+        cand = Gains(*((a + b) / 2.0 for a, b in zip(cand, in_force, strict=True)))
+    return Verdict(in_force, ms(in_force, cfg.model, dt=dt, tf=tf), refused, clipped)
