@@ -236,3 +236,17 @@ def test_relay_test_finds_a_limit_cycle_and_the_rules_tune_from_it(
             return await c.read("loop1.auto", "lab.hold_at_scan")
 
     assert asyncio.run(after()) == {"loop1.auto": 1.0, "lab.hold_at_scan": 0.0}
+
+    # as the rules are meant: slow is damped (Accutune III's slow mode: <= 5 % overshoot on the
+    # paper's evaluation), fast is aggressive (much more overshoot, a shorter rise)
+    from hmi_client.experiment import evaluate
+
+    def ev(g: Any, name: str) -> dict[str, float]:
+        r = asyncio.run(
+            asyncio.wait_for(evaluate(PlcConnection(port=plc.port), g, tmp_path / name), 120)
+        )
+        return dict(r["average"])
+
+    m_slow, m_fast = ev(slow, "slow"), ev(fast, "fast")
+    assert m_slow["os_pct"] <= 5.0
+    assert m_fast["os_pct"] > 4 * m_slow["os_pct"]

@@ -4,8 +4,14 @@ A relay of amplitude ``d`` (with hysteresis) on the loop output makes the PV osc
 amplitude ``a`` and period ``Pu``; the describing function gives the ultimate gain
 Ku = 4 d / (pi a). Two rules follow:
 
-- ``fast``: Ziegler-Nichols (quarter-amplitude damping), PID: Kc = 0.6 Ku, Ti = Pu/2, Td = Pu/8;
-- ``slow``: Tyreus-Luyben (conservative, little overshoot), PI: Kc = Ku/3.2, Ti = 2.2 Pu.
+- ``fast``: Ziegler-Nichols (aimed at quarter-amplitude damping), PID: Kc = 0.6 Ku, Ti = Pu/2,
+  Td = Pu/8;
+- ``slow``: a damped PI, as Accutune III's slow mode is meant to be: Kc = Ku/4, Ti = 4 Pu.
+  Tyreus-Luyben's PI (Kc = Ku/3.2, Ti = 2.2 Pu) assumes the cycle is set by dead time and a
+  comparable lag; on a lag-dominant loop such as this level (tau ~ 30 theta, Pu ~ 4 theta) its
+  integral is fast against the lag and a setpoint step overshoots by 14 %. With the integral
+  time at 4 Pu (~16 theta) and the gain a little lower the step overshoots by about 3 %
+  (measured on the soft-PLC: tests/hmi_client/analysis/test_relay.py).
 """
 
 from __future__ import annotations
@@ -70,6 +76,6 @@ def relay_tuning(cycle: LimitCycle, mode: Mode) -> PidGains:
         kc, ti, td = 0.6 * ku, pu / 2.0, pu / 8.0
         return PidGains(kp=kc, ki=kc / ti, kd=kc * td)
     if mode == "slow":
-        kc, ti = ku / 3.2, 2.2 * pu
+        kc, ti = ku / 4.0, 4.0 * pu
         return PidGains(kp=kc, ki=kc / ti, kd=0.0)
     raise ValueError(f"mode must be fast or slow, not {mode!r}")

@@ -29,4 +29,4 @@ def test_rules() -> None:
     fast = relay_tuning(c, "fast")
     assert (fast.kp, fast.ki, fast.kd) == pytest.approx((0.6, 0.6 / 20, 0.6 * 5))
     slow = relay_tuning(c, "slow")
-    assert (slow.kp, slow.ki, slow.kd) == pytest.approx((1 / 3.2, 1 / 3.2 / 88, 0.0))
+    assert (slow.kp, slow.ki, slow.kd) == pytest.approx((1 / 4, 1 / 4 / 160, 0.0))
