@@ -50,6 +50,13 @@ class AgentConfig(BaseModel):
         le=1,
         description="target update rate rho: target = rho*target + (1-rho)*online",
     )
+    n_step: int = Field(
+        default=1,
+        ge=1,
+        le=240,
+        description="n-step returns: the critic's target sums the next n rewards before it "
+        "bootstraps (1 = Algorithm 1's one-step target)",
+    )
     policy_delay: int = Field(default=2, ge=1, description="critic updates per actor update")
     batch_size: int = Field(default=256, ge=1, description="transitions per update")
     replay_size: int = Field(default=10_000, ge=1, description="replay memory, transitions")

@@ -97,13 +97,31 @@ def observations(seg: Sequence[Row], dt: float, tf: float) -> tuple[F64, F64, F6
 
 @dataclass
 class Transitions:
+    """(s, u, r, s', discount): with n-step returns r is the discounted sum of the next n
+    rewards, s' the state n samples on and discount gamma^n (fewer at a segment's end)."""
+
     s: F64  # (N, H, 5)
     u: F64  # (N, 1)
     r: F64  # (N, 1)
     s2: F64  # (N, H, 5)
+    discount: F64  # (N, 1)
+    r1: F64  # (N, 1) the one-step rewards (for the episode's return)
 
     def __len__(self) -> int:
         return len(self.u)
+
+
+def n_step(r: F64, n: int, gamma: float) -> tuple[F64, F64, npt.NDArray[np.int64]]:
+    """For one segment's one-step rewards r_0..r_{m-1}: R_t = sum_{k<n} gamma^k r_{t+k} (cut at
+    the segment's end), the bootstrap discount gamma^k and the index t + k - 1 of the transition
+    whose s' is bootstrapped from."""
+    m = len(r)
+    out, disc, last = np.zeros(m), np.zeros(m), np.zeros(m, dtype=np.int64)
+    for t in range(m):
+        k = min(n, m - t)
+        out[t] = float(np.dot(gamma ** np.arange(k), r[t : t + k]))
+        disc[t], last[t] = gamma**k, t + k - 1
+    return out, disc, last
 
 
 def transitions(
@@ -116,25 +134,39 @@ def transitions(
     history: int,
     reward_name: str,
     reward_scale: float = 1.0,
+    n: int = 1,
+    gamma: float = 0.99,
 ) -> Transitions:
-    """(s, u, r, s') from process data; r_t = -cost(e_{t+1}, u_t - u_{t-1})."""
-    ss, us, rs, s2s = [], [], [], []
+    """(s, u, r, s', discount) from process data; r_t = -cost(e_{t+1}, u_t - u_{t-1}), summed
+    over ``n`` steps (never past the segment, so never across an episode or a gap)."""
+    ss, us, rs, s2s, ds, r1s = [], [], [], [], [], []
     for seg, start in segments(rows, episodes, every, lead=FILTER_WARMUP + history):
         obs, e, u = observations(seg, dt, tf)
         # u_t is row t+1's output: the first action of the episode is t = start - 1 (the step's
         # proportional kick), when enough lead came before it to fill the history
         first = max(FILTER_WARMUP + history - 1, start - 1)
-        for t in range(first, len(obs) - 1):
+        ts = range(first, len(obs) - 1)
+        if not ts:
+            continue
+        du = np.array([u[t] - obs[t, 4] for t in ts])  # u_t - u_{t-1}
+        r1 = reward(reward_name, e[first + 1 : len(obs)], du) * reward_scale
+        rn, disc, last = n_step(np.asarray(r1, dtype=float), n, gamma)
+        for i, t in enumerate(ts):
             ss.append(obs[t - history + 1 : t + 1])
-            s2s.append(obs[t - history + 2 : t + 2])
+            t2 = ts[last[i]]
+            s2s.append(obs[t2 - history + 2 : t2 + 2])
             us.append(u[t])
-            du = u[t] - obs[t, 4]  # u_t - u_{t-1}
-            rs.append(reward(reward_name, np.array(e[t + 1]), np.array(du)) * reward_scale)
+        rs.append(rn)
+        ds.append(disc)
+        r1s.append(r1)
     if not us:
-        empty = np.zeros((0, history, OBS_DIM))
-        return Transitions(empty, np.zeros((0, 1)), np.zeros((0, 1)), empty.copy())
+        empty, none = np.zeros((0, history, OBS_DIM)), np.zeros((0, 1))
+        return Transitions(empty, none, none.copy(), empty.copy(), none.copy(), none.copy())
+    def col(xs: list[F64]) -> F64:
+        return np.concatenate(xs).astype(float).reshape(-1, 1)
+
     return Transitions(
-        np.array(ss), np.array(us)[:, None], np.array(rs, dtype=float).reshape(-1, 1), np.array(s2s)
+        np.array(ss), np.array(us)[:, None], col(rs), np.array(s2s), col(ds), col(r1s)
     )
 
 
@@ -147,6 +179,7 @@ class ReplayBuffer:
         self.s2 = np.zeros((size, history, OBS_DIM))
         self.u = np.zeros((size, 1))
         self.r = np.zeros((size, 1))
+        self.discount = np.zeros((size, 1))
         self.ptr = 0
         self.n = 0
 
@@ -157,18 +190,22 @@ class ReplayBuffer:
         for i in range(len(tr)):
             self.s[self.ptr], self.s2[self.ptr] = tr.s[i], tr.s2[i]
             self.u[self.ptr], self.r[self.ptr] = tr.u[i], tr.r[i]
+            self.discount[self.ptr] = tr.discount[i]
             self.ptr = (self.ptr + 1) % self.size
             self.n = min(self.n + 1, self.size)
 
     def sample(self, batch: int, rng: np.random.Generator) -> Batch:
         idx = rng.integers(0, self.n, size=batch)
         t = torch.from_numpy
-        return Batch(t(self.s[idx]), t(self.u[idx]), t(self.r[idx]), t(self.s2[idx]))
+        return Batch(
+            t(self.s[idx]), t(self.u[idx]), t(self.r[idx]), t(self.s2[idx]), t(self.discount[idx])
+        )
 
     def state_dict(self) -> dict[str, object]:
-        return {"s": self.s, "s2": self.s2, "u": self.u, "r": self.r, "ptr": self.ptr, "n": self.n}
+        return {"s": self.s, "s2": self.s2, "u": self.u, "r": self.r, "discount": self.discount,
+                "ptr": self.ptr, "n": self.n}  # fmt: skip
 
     def load_state_dict(self, d: dict[str, object]) -> None:
-        for k in ("s", "s2", "u", "r"):
+        for k in ("s", "s2", "u", "r", "discount"):
             setattr(self, k, np.asarray(d[k]))
         self.ptr, self.n = int(d["ptr"]), int(d["n"])  # type: ignore[call-overload]

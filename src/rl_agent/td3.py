@@ -17,12 +17,14 @@ from rl_agent.networks import PidActor, TwinCritic
 
 @dataclass
 class Batch:
-    """Transitions: s (B,H,5), u (B,1) applied output %, r (B,1), s2 (B,H,5)."""
+    """Transitions: s (B,H,5), u (B,1) applied output %, r (B,1), s2 (B,H,5) and the
+    bootstrap discount (B,1): gamma for one-step returns, gamma^n for n-step ones."""
 
     s: torch.Tensor
     u: torch.Tensor
     r: torch.Tensor
     s2: torch.Tensor
+    discount: torch.Tensor | None = None
 
 
 def target_actions(
@@ -42,7 +44,7 @@ def target_actions(
 
 
 def td_target(
-    r: torch.Tensor, q1_target: torch.Tensor, q2_target: torch.Tensor, gamma: float
+    r: torch.Tensor, q1_target: torch.Tensor, q2_target: torch.Tensor, gamma: float | torch.Tensor
 ) -> torch.Tensor:
     """Clipped double-Q target y = r + gamma * min(Q1', Q2') (no terminal states: episodes are timers)."""
     return r + gamma * torch.minimum(q1_target, q2_target)
@@ -103,7 +105,7 @@ class TD3:
                 generator=self.generator,
             )
             q1_t, q2_t = self.critic_target(b.s2, u2)
-            y = td_target(b.r, q1_t, q2_t, cfg.gamma)
+            y = td_target(b.r, q1_t, q2_t, cfg.gamma if b.discount is None else b.discount)
         q1, q2 = self.critic(b.s, b.u)
         loss_q = critic_loss(q1, q2, y)
         self.critic_opt.zero_grad()

@@ -205,6 +205,8 @@ class Trainer:
             history=self.cfg.history,
             reward_name=self.cfg.reward,
             reward_scale=self.cfg.reward_scale,
+            n=self.cfg.n_step,
+            gamma=self.cfg.gamma,
         )
         ep_rows = [r for r in new if r.episode == episode]
         iae = float(sum(abs(r.sp - r.pv) for r in ep_rows) * self.dt)
@@ -219,7 +221,7 @@ class Trainer:
         self.state.cursor = cursor.offsets
         self.state.tail = rows[-(FILTER_WARMUP + self.cfg.history) :]
         kp, ki, kd, ktau = self.actor.as_tuple()
-        ret = float(tr.r.sum() / self.cfg.reward_scale) if len(tr) else 0.0
+        ret = float(tr.r1.sum() / self.cfg.reward_scale) if len(tr) else 0.0
         entry = EpisodeLog(episode, kp, ki, kd, ktau, ret, iae, False, time.process_time() - t0)
         log.info(
             "td3_updates",

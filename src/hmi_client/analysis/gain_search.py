@@ -3,7 +3,7 @@
 The objective is whatever the caller measures for a tuning (here: the paper's evaluation
 sequence run on the PLC, its normalised IAE averaged over the steps), subject to an overshoot
 limit. The search is Bayesian optimisation with a Gaussian-process surrogate (optuna's
-``GPSampler``, the overshoot limit as a constraint) over log-scaled kp, ki and kd; the first
+``GPSampler``, the overshoot limit as a trial constraint) over log-scaled kp, ki and kd; the first
 trials are a seeded quasi-random design, or tunings the caller enqueues (e.g. SIMC).
 
 - ``hmi-client tune best --budget 60``: the oracle, "the best PID this loop allows" for the
@@ -78,7 +78,6 @@ class GainSearch:
             sampler = optuna.samplers.GPSampler(
                 seed=self.seed,
                 n_startup_trials=max(1, min(self.startup_trials, self.budget)),
-                constraints_func=lambda t: [float(t.user_attrs["os_pct"]) - self.max_os],
                 independent_sampler=optuna.samplers.QMCSampler(seed=self.seed, scramble=True),
                 warn_independent_sampling=False,
             )
@@ -112,6 +111,7 @@ class GainSearch:
         value = iae if math.isfinite(iae) else 1e9
         os_ = os_pct if math.isfinite(os_pct) else 1e9
         t.set_user_attr("os_pct", os_)
+        t.set_constraint("os_pct", os_ - self.max_os)  # feasible where <= 0
         self._study.tell(t, value)
         trial = Trial(len(self.trials) + 1, gains, value, os_, os_ <= self.max_os)
         self.trials.append(trial)

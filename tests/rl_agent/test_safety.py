@@ -1,0 +1,73 @@
+"""What the agent may write: bounds, the trust region and the stability check (rl_agent.safety)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hmi_client.analysis.sensitivity import max_sensitivity
+from rl_agent.config import AgentConfig
+from rl_agent.safety import Gains, clip_trust, explore, in_bounds, ms, safe_tuning, within_trust
+
+CFG = AgentConfig()
+FLOOR = Gains(*CFG.trust_floor)
+
+
+def test_ms_is_the_analysis_modules_for_the_configured_model() -> None:
+    g = Gains(2.997, 2.997 / 116.8, 0.0)
+    ref = max_sensitivity(kp=g.kp, ki=g.ki, kd=g.kd, k=3.44, tau=301.19, theta=9.21)
+    assert ms(g, CFG.model, dt=1.0, tf=0.1) == pytest.approx(ref, rel=1e-3)
+
+
+def test_the_unstable_tuning_an_agent_once_proposed_is_never_written() -> None:
+    # seen through `tanklab lab --init-kp 2`, seed 2: kp 1.50, ki 0.269 (from 0.033) oscillated
+    in_force = Gains(1.6, 0.033, 0.02)
+    bad = Gains(1.50, 0.269, 0.02)
+    assert ms(bad, CFG.model, dt=1.0, tf=0.1) > CFG.max_ms
+    v = safe_tuning(bad, in_force, CFG, dt=1.0, tf=0.1)
+    assert v.ms <= CFG.max_ms
+    assert within_trust(v.gains, in_force, CFG.trust_step, FLOOR)
+    assert v.gains.ki <= 0.033 * (1 + CFG.trust_step) + FLOOR.ki + 1e-12
+    # with a tighter stability limit than the proposal can meet, the step is backed off
+    tight = CFG.model_copy(update={"max_ms": 1.5, "trust_step": 1.0})
+    v2 = safe_tuning(bad, in_force, tight, dt=1.0, tf=0.1)
+    assert (v2.refused >= 1 and v2.ms <= 1.5) or v2.gains == in_force
+
+
+def test_a_tuning_that_cannot_be_made_stable_keeps_the_gains_in_force() -> None:
+    in_force = Gains(3.0, 0.02, 0.0)
+    cfg = CFG.model_copy(update={"max_ms": 1.01})  # nothing passes this
+    v = safe_tuning(Gains(3.2, 0.021, 0.0), in_force, cfg, dt=1.0, tf=0.1)
+    assert v.gains == in_force and v.refused == 6
+
+
+gain = st.floats(min_value=1e-4, max_value=50.0, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(kp=gain, ki=gain, kd=gain, seed=st.integers(0, 2**31 - 1), std=st.floats(0.0, 1.0))
+def test_exploration_never_leaves_bounds_trust_region_or_stability(
+    kp: float, ki: float, kd: float, seed: int, std: float
+) -> None:
+    in_force = Gains(4.0, 4 / 60, 0.04)
+    cand = explore(Gains(kp, ki, kd), std, np.random.default_rng(seed))
+    v = safe_tuning(cand, in_force, CFG, dt=1.0, tf=0.1)
+    assert in_bounds(v.gains, CFG.bounds)
+    assert within_trust(v.gains, in_force, CFG.trust_step, FLOOR)
+    assert v.ms <= CFG.max_ms
+
+
+def test_trust_region_is_relative_with_an_absolute_floor() -> None:
+    ref = Gains(2.0, 0.01, 0.0)
+    g = clip_trust(Gains(10.0, 0.0, 1.0), ref, 0.25, Gains(0.05, 0.0005, 0.01))
+    assert g == pytest.approx(Gains(2.55, 0.0075 - 0.0005, 0.01))
+
+
+def test_exploration_is_seeded_and_log_normal() -> None:
+    a = [explore(Gains(1, 1, 1), 0.1, np.random.default_rng(3)) for _ in range(2)]
+    assert a[0] == a[1]
+    draws = np.log([explore(Gains(1, 1, 1), 0.1, np.random.default_rng(i)) for i in range(2000)])
+    assert draws.mean() == pytest.approx(0.0, abs=0.01)
+    assert draws.std() == pytest.approx(0.1, rel=0.05)
