@@ -649,6 +649,7 @@ async def search_gains(
     max_os: float = 8.0,
     seed: int = 0,
     hold_s: float = 240.0,
+    settle_s: float = 300.0,
     start: list[PidGains] | None = None,
     release: bool = True,
     on_trial: Callable[[Trial], None] | None = None,
@@ -662,7 +663,10 @@ async def search_gains(
     async def objective(g: PidGains) -> tuple[float, float]:
         nonlocal count
         count += 1
-        r = await evaluate(conn, g, out_dir / f"trial-{count:03d}", hold_s=hold_s, release=release)
+        r = await evaluate(
+            conn, g, out_dir / f"trial-{count:03d}", hold_s=hold_s, settle_s=settle_s,
+            release=release,
+        )  # fmt: skip
         return float(r["average"]["iae"]), float(r["average"]["os_pct"])
 
     def record(t: Trial) -> None:

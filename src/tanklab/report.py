@@ -64,12 +64,21 @@ def tables(results: dict[str, Any]) -> dict[str, Any]:
         }
         for n, t in tun.items()
     }
-    return {"conditions": conds, "per_tuning": per, "nominal": nominal, "robustness": robustness}
+    best = next((n for n, t in tun.items() if t["family"] == "best"), None)
+    vs_best: dict[str, dict[str, float]] = {"nominal": {}, "robustness": {}}
+    if best is not None:
+        b_nom = per[best]["nominal"]["iae"]
+        b_rob = robustness[tun[best]["label"]]["iae"][0]
+        vs_best["nominal"] = {name: row["iae"][0] / b_nom for name, row in nominal.items()}
+        vs_best["robustness"] = {name: row["iae"][0] / b_rob for name, row in robustness.items()}
+    return {"conditions": conds, "per_tuning": per, "nominal": nominal, "robustness": robustness,
+            "iae_vs_best": vs_best}  # fmt: skip
 
 
 def ordering(tab: dict[str, Any], results: dict[str, Any]) -> dict[str, Any]:
-    """The paper's ordering on our rig: RL beats SIMC Tc=20 on IAE and ISE at comparable TV and
-    % OS, and the relay tuner has the worst TV_u. Each check says what it compared."""
+    """The paper's ordering on our rig: RL beats SIMC Tc=20 and the relay's slow rule (the
+    paper's Accutune III) on IAE and ISE at comparable TV and % OS to SIMC's, and the relay
+    tuner has the worst TV_u. Each check says what it compared and by how much."""
     nom = tab["nominal"]
     rl_key = next((k for k in nom if k.startswith("RL (")), None)
     simc_key = "SIMC Tc=20"
@@ -81,14 +90,24 @@ def ordering(tab: dict[str, Any], results: dict[str, Any]) -> dict[str, Any]:
     def check(name: str, holds: bool, text: str) -> None:
         checks.append({"check": name, "holds": bool(holds), "detail": text})
 
+    def vs(a: float, b: float) -> str:
+        return f"{a:.2f} vs {b:.2f}, {100 * (a - b) / b:+.1f} %"
+
     for k in ("iae", "ise"):
         check(f"RL beats SIMC Tc=20 on {HEADERS[k]}", rl[k][0] < simc[k][0],
-              f"RL {rl[k][0]:.2f} vs SIMC {simc[k][0]:.2f}")  # fmt: skip
+              f"RL vs SIMC: {vs(rl[k][0], simc[k][0])}")  # fmt: skip
+    slow = next((t["label"] for t in results["tunings"].values() if t.get("mode") == "slow"), None)
+    if slow is not None and slow in nom:
+        for k in ("iae", "ise"):
+            check(f"RL beats {slow} (the paper's Accutune III) on {HEADERS[k]}",
+                  rl[k][0] < nom[slow][k][0],
+                  f"RL vs {slow}: {vs(rl[k][0], nom[slow][k][0])}")  # fmt: skip
     check("RL's TV comparable to SIMC's", rl["tv"][0] <= TV_RATIO * simc["tv"][0],
-          f"RL {rl['tv'][0]:.2f} vs SIMC {simc['tv'][0]:.2f} (comparable: at most {TV_RATIO:g}x)")  # fmt: skip
+          f"RL {rl['tv'][0]:.2f} vs SIMC {simc['tv'][0]:.2f}, {rl['tv'][0] / simc['tv'][0]:.2f}x "
+          f"(comparable: at most {TV_RATIO:g}x)")  # fmt: skip
     check("RL's % OS comparable to SIMC's", rl["os_pct"][0] <= simc["os_pct"][0] + OS_POINTS,
-          f"RL {rl['os_pct'][0]:.2f} vs SIMC {simc['os_pct'][0]:.2f} "
-          f"(comparable: at most {OS_POINTS:g} points above)")  # fmt: skip
+          f"RL {rl['os_pct'][0]:.2f} vs SIMC {simc['os_pct'][0]:.2f}, "
+          f"{rl['os_pct'][0] - simc['os_pct'][0]:+.2f} points (comparable: at most {OS_POINTS:g} above)")  # fmt: skip
     tun = results["tunings"]
     per = tab["per_tuning"]
     others = {
@@ -100,7 +119,7 @@ def ordering(tab: dict[str, Any], results: dict[str, Any]) -> dict[str, Any]:
             tvu = per[n]["nominal"]["tv_u"]
             role = " (the paper's Accutune III mode)" if t.get("mode") == "slow" else ""
             check(f"{t['label']}{role} has the worst TV_u", tvu > worst_other,
-                  f"{t['label']} {tvu:.2f} vs the highest of RL and SIMC {worst_other:.2f}")  # fmt: skip
+                  f"{t['label']} vs the highest of the others: {vs(tvu, worst_other)}")  # fmt: skip
     relay_checks = [c for c in checks if "worst TV_u" in c["check"]]
     core = [c for c in checks if c not in relay_checks]
     reproduced = all(c["holds"] for c in core) and any(c["holds"] for c in relay_checks)
@@ -148,8 +167,9 @@ def write_csvs(results: dict[str, Any], tab: dict[str, Any], out: Path) -> dict[
     files["metrics"] = str(p)
     for key in ("nominal", "robustness"):
         p = out / f"{key}.csv"
-        head = ["method", *(f"{k}_{s}" for k in METRICS for s in ("mean", "std"))]
-        _write_csv(p, head, [(name, *(v for k in METRICS for v in row[k]))
+        head = ["method", *(f"{k}_{s}" for k in METRICS for s in ("mean", "std")), "iae_vs_best"]
+        vb = tab.get("iae_vs_best", {}).get(key, {})
+        _write_csv(p, head, [(name, *(v for k in METRICS for v in row[k]), vb.get(name, ""))
                              for name, row in tab[key].items()])  # fmt: skip
         files[key] = str(p)
     p = out / "learning_curve.csv"
@@ -217,21 +237,32 @@ def report_md(results: dict[str, Any], tab: dict[str, Any], verdict: dict[str, A
     lines += ["", "## Nominal performance (the paper's nominal table beside ours)", "",
               "Normalised metrics averaged over the evaluation's step changes; RL is the mean ± "
               "std over its runs.", ""]  # fmt: skip
+    ratio = tab.get("iae_vs_best", {})
+
+    def vs_best(table: str, name: str, src: str) -> str:
+        r = ratio.get(table, {}).get(name) if src == "ours" else None
+        return "" if r is None else f"{r:.2f}"
+
     pairs = [(k, v, "ours") for k, v in tab["nominal"].items()]
     pairs += [(k, v, "paper") for k, v in paper.NOMINAL.items()]
     lines += _md_table(
-        ("method", "source", *(HEADERS[k] for k in METRICS)),
-        [(name, src, *(_cell(row[k], k) for k in METRICS)) for name, row, src in pairs],
-    )
+        ("method", "source", *(HEADERS[k] for k in METRICS), "IAE / best"),
+        [(name, src, *(_cell(row[k], k) for k in METRICS), vs_best("nominal", name, src))
+         for name, row, src in pairs],
+    )  # fmt: skip
+    lines += ["", "TV and TV_u beside the paper's: see docs/design-notes.md (\"Sensor noise\") for "
+              "why a PI on this loop cannot show both the paper's TV (about 1.5) and its TV_u "
+              "(about 9) under the paper's normalisation.", ""]  # fmt: skip
     lines += ["", "## Robustness (mean ± std over nominal, top valve at 50 %, flow kp halved)", ""]
     by_row = {t["label"]: t.get("paper_row") for t in tun.values()}
     rows = []
     for name, row in tab["robustness"].items():
-        rows.append((name, "ours", *(_cell(row[k], k) for k in METRICS)))
+        rows.append((name, "ours", *(_cell(row[k], k) for k in METRICS),
+                     vs_best("robustness", name, "ours")))  # fmt: skip
         pr = by_row.get(name)
         if pr and pr in paper.ROBUSTNESS:
-            rows.append((pr, "paper", *(_cell(paper.ROBUSTNESS[pr][k], k) for k in METRICS)))
-    lines += _md_table(("method", "source", *(HEADERS[k] for k in METRICS)), rows)
+            rows.append((pr, "paper", *(_cell(paper.ROBUSTNESS[pr][k], k) for k in METRICS), ""))
+    lines += _md_table(("method", "source", *(HEADERS[k] for k in METRICS), "IAE / best"), rows)
     lines += ["", "## Figures", ""]
     lines += [f"![{k}]({Path(v).relative_to(Path(results['out']))})" for k, v in figures.items()]
     lines += ["", "## Files", "",
@@ -255,7 +286,9 @@ def write(results: dict[str, Any], out: Path) -> dict[str, Any]:
     fig_paths = figs.all_figures(results, out / "figures")
     full = {
         **results,
-        "tables": {k: tab[k] for k in ("conditions", "per_tuning", "nominal", "robustness")},
+        "tables": {
+            k: tab[k] for k in ("conditions", "per_tuning", "nominal", "robustness", "iae_vs_best")
+        },
         "verdict": verdict,
         "paper": {"model": paper.MODEL, "nominal": paper.NOMINAL, "robustness": paper.ROBUSTNESS},
         "files": {**files, "figures": fig_paths, "report": str(out / "report.md")},

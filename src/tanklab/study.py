@@ -24,14 +24,16 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from hc900 import PidGains, to_hc900
+from hmi_client.analysis.fopdt import Fopdt
+from hmi_client.analysis.gain_search import Trial
 from hmi_client.analysis.relay import RelayError, relay_tuning
 from hmi_client.analysis.sensitivity import max_sensitivity
 from hmi_client.analysis.tuning_rules import simc_pi
 from hmi_client.config import PlcConnection
-from hmi_client.experiment import CONDITIONS, evaluate, relay_test, run_step_test
+from hmi_client.experiment import CONDITIONS, evaluate, relay_test, run_step_test, search_gains
 from hmi_client.tags import TagClient
 from plc_emulator.config import NOISE_CM
-from rl_agent.config import AgentConfig
+from rl_agent.config import AgentConfig, PlantModel
 from rl_agent.session import train_in_lab
 from rl_agent.trainer import EpisodeLog
 from tanklab.parts import Part, free_port, wait_for_port
@@ -58,6 +60,17 @@ class StudyConfig(BaseModel):
         default=(9.21, 15.0, 20.0, 25.0, 30.0), min_length=1, description="SIMC Tc values, s"
     )
     relay_d: float = Field(default=5.0, gt=0, le=50, description="relay amplitude, % output")
+    best_budget: int = Field(
+        default=40, ge=0, le=500,
+        description="evaluations of the best-PID search (the oracle; 0 = leave it out)",
+    )  # fmt: skip
+    bo_budget: int = Field(
+        default=15, ge=0, le=500,
+        description="evaluations of the Bayesian-optimisation peer (0 = leave it out)",
+    )  # fmt: skip
+    max_os: float = Field(
+        default=8.0, gt=0, description="overshoot limit of both searches, % of the step"
+    )
     curve: bool = Field(
         default=True, description="evaluate every episode's gains for the learning curve"
     )
@@ -102,15 +115,11 @@ RL_EXPERIMENTS = (
     RlExperiment("rl_kp4c", "RL kp=4 constrained", 4.0, True, "RL-8 (kp=4, constrained)"),
 )
 TF, DT = 0.1, 1.0  # the level loop's derivative filter and sample time (as run by the PLC)
-DEFAULT_KTAU = 0.1
+DEFAULT_KTAU = 0.1  # the emulator's anti-windup gain, for tunings that do not set one
 # For the time-left estimate only (it corrects itself as runs finish): plant s per wall s of a
 # lockstep run at --speed max on a 2-core machine, the agent's wall s per episode, and the
 # plant s a relay test usually takes.
-LOCKSTEP_PACE, AGENT_S, RELAY_PLANT_S = (
-    1300.0,
-    2.2,
-    600.0,
-)  # the emulator's anti-windup gain, for tunings that do not set one
+LOCKSTEP_PACE, AGENT_S, RELAY_PLANT_S, SEARCH_S = 1000.0, 2.0, 600.0, 0.5
 
 
 def _tc_name(tc: float) -> str:
@@ -177,6 +186,7 @@ class Study:
         self.runs_dir = self.out / "runs"
         self.port = cfg.plc_port or free_port()
         self.conn = PlcConnection(port=self.port, timeout_s=10)
+        self.model: Fopdt | None = None  # the step test's, once it has run
         self.plc = Part(
             "plc",
             [
@@ -202,7 +212,8 @@ class Study:
 
     def tuning_names(self) -> list[str]:
         rl = [f"{e.key}_s{s}" for e in RL_EXPERIMENTS for s in self._seeds()]
-        return [*rl, *(_tc_name(tc) for tc in self.cfg.tcs), "relay_slow", "relay_fast"]
+        searches = [n for n, b in (("best", self.cfg.best_budget), ("bo", self.cfg.bo_budget)) if b]
+        return [*rl, *(_tc_name(tc) for tc in self.cfg.tcs), "relay_slow", "relay_fast", *searches]
 
     def _seeds(self) -> range:
         return range(self.cfg.seed, self.cfg.seed + self.cfg.seeds)
@@ -214,13 +225,15 @@ class Study:
         per_rl = self._work(c.episodes * c.hold_s + curve, c.episodes)
         n_rl = len(RL_EXPERIMENTS) * c.seeds
         evals = sum(self._eval_plant_s(cond) for cond in CONDITIONS) * len(self.tuning_names())
+        n_search = int(c.best_budget > 0) + int(c.bo_budget > 0)
         work = (
             self._work(c.settle_s + 4 * c.step_hold_s)  # step test
             + self._work(c.settle_s + RELAY_PLANT_S)  # relay test, typically
             + n_rl * per_rl
+            + self._work((c.best_budget + c.bo_budget) * self._eval_plant_s()) + SEARCH_S * (c.best_budget + c.bo_budget)
             + self._work(evals)
         )  # fmt: skip
-        return 2 + n_rl + len(self.tuning_names()) * len(CONDITIONS), work
+        return 2 + n_search + n_rl + len(self.tuning_names()) * len(CONDITIONS), work
 
     # ----- running -------------------------------------------------------------------------
     def run(self, on_progress: Callable[[StudyProgress], None] | None = None) -> dict[str, Any]:
@@ -259,6 +272,7 @@ class Study:
             conn, self.runs_dir / "step-test", hold_s=c.step_hold_s, release=False
         )
         progress.advance(self._work(c.settle_s + 4 * c.step_hold_s))
+        self.model = model
         for tc in c.tcs:
             r = simc_pi(model.k, model.tau, model.theta, tc)
             tunings[_tc_name(tc)] = {
@@ -284,6 +298,34 @@ class Study:
         except RelayError as exc:
             relay = {"error": str(exc)}
         progress.advance(self._work(c.settle_s + RELAY_PLANT_S))
+
+        searches: dict[str, dict[str, Any]] = {}
+        simc20 = simc_pi(model.k, model.tau, model.theta, 20.0).gains
+        for key, budget in (("best", c.best_budget), ("bo", c.bo_budget)):
+            if not budget:
+                continue
+            self._check_plc()
+            label = "best PID (oracle)" if key == "best" else f"BO ({budget} evaluations)"
+            progress.start(f"{label}: Bayesian optimisation, {budget} evaluations")
+            await self._set_ktau(DEFAULT_KTAU)
+
+            def on_trial(_: Trial) -> None:
+                progress.advance(self._work(self._eval_plant_s()) + SEARCH_S)
+
+            gs = await search_gains(
+                conn, self.runs_dir / "search" / key, budget=budget, max_os=c.max_os,
+                seed=c.seed, hold_s=c.eval_hold_s, settle_s=c.settle_s, start=[simc20],
+                release=False, on_trial=on_trial,
+            )  # fmt: skip
+            b = gs.best
+            searches[key] = {"budget": budget, "max_os": c.max_os, "best_trial": b.number,
+                             "feasible": b.feasible, "trials": [t.as_dict() for t in gs.trials]}  # fmt: skip
+            tunings[key] = {
+                "label": label,
+                "family": key,
+                "paper_row": None,
+                **b.gains.model_dump(),
+            }
 
         training: dict[str, dict[str, Any]] = {}
         for exp in RL_EXPERIMENTS:
@@ -314,13 +356,14 @@ class Study:
                 kp=t["kp"], ki=t["ki"], kd=t["kd"], k=model.k, tau=model.tau, theta=model.theta,
                 dt=DT, tf=TF,
             )  # fmt: skip
-        order = ("rl", "simc", "relay")  # the paper's order: RL first, then the baselines
+        order = ("rl", "simc", "relay", "bo", "best")  # the paper's order, then the peers
         tunings = dict(sorted(tunings.items(), key=lambda kv: order.index(kv[1]["family"])))
         evaluations = {n: evaluations[n] for n in tunings}
         return {
             "config": c.model_dump(mode="json"),
             "model": model.as_dict(),
             "relay": relay,
+            "searches": searches,
             "tunings": tunings,
             "evaluations": evaluations,
             "training": training,
@@ -330,7 +373,11 @@ class Study:
     async def _train(self, exp: RlExperiment, seed: int, progress: StudyProgress) -> dict[str, Any]:
         c = self.cfg
         d = self.runs_dir / "training" / f"{exp.key}_s{seed}"
-        cfg = AgentConfig(seed=seed, init_kp=exp.init_kp, constrained=exp.constrained)
+        # the agent checks each tuning's stability against the model the step test fitted
+        m = self.model
+        assert m is not None, "the step test runs first"
+        cfg = AgentConfig(seed=seed, init_kp=exp.init_kp, constrained=exp.constrained,
+                          model=PlantModel(k=m.k, tau_s=m.tau, theta_s=m.theta))  # fmt: skip
         logs: list[EpisodeLog] = []
 
         def on_episode(h: EpisodeLog) -> None:

@@ -19,7 +19,8 @@ from tanklab.report import mean_std, ordering, tables
 from tests.tanklab.helpers import run_tanklab
 
 SHORT = ["--episodes", "2", "--hold-s", "60", "--eval-hold-s", "60", "--settle-s", "30",
-         "--step-hold-s", "400", "--tc", "20", "--tc", "30"]  # fmt: skip
+         "--step-hold-s", "400", "--tc", "20", "--tc", "30", "--best-budget", "4",
+         "--bo-budget", "3"]  # fmt: skip
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
@@ -45,9 +46,17 @@ def test_the_study_writes_every_part_of_the_report(study: tuple[Path, dict[str, 
     for name in ("tunings", "metrics", "nominal", "robustness", "learning_curve"):
         assert Path(res["files"][name]).exists(), name
     # the grid of the paper: 3 RL experiments, the SIMC Tc asked for, relay slow and fast;
-    # each evaluated nominally and under both robustness conditions
-    assert list(res["tunings"]) == ["rl_kp4_s0", "rl_kp2_s0", "rl_kp4c_s0",
-                                    "simc_tc20", "simc_tc30", "relay_slow", "relay_fast"]  # fmt: skip
+    # then the peers: BO with its budget and the best-PID search; each evaluated nominally and
+    # under both robustness conditions
+    assert list(res["tunings"]) == ["rl_kp4_s0", "rl_kp2_s0", "rl_kp4c_s0", "simc_tc20",
+                                    "simc_tc30", "relay_slow", "relay_fast", "bo", "best"]  # fmt: skip
+    # each search ran its budget, SIMC Tc=20 of the fitted model first, and its best is its row
+    for key, budget in (("bo", 3), ("best", 4)):
+        s = res["searches"][key]
+        assert len(s["trials"]) == budget and s["trials"][0]["kd"] == pytest.approx(1e-3)
+        b = s["trials"][s["best_trial"] - 1]
+        assert (b["kp"], b["ki"]) == (res["tunings"][key]["kp"], res["tunings"][key]["ki"])
+        assert (Path(res["data"]) / "search" / key / "search.csv").exists()
     for name, ev in res["evaluations"].items():
         assert set(ev) == {"nominal", "valve50", "flowkp50"}, name
     # progress: which run, and the time left
@@ -89,6 +98,11 @@ def test_numbers_agree_between_json_csv_report_and_raw_data(
     simc = per["simc_tc20"]["nominal"]
     assert f"| SIMC Tc=20 | ours | {simc['iae']:.2f} | {simc['ise']:.2f} |" in md
     assert ("**Reproduced**" in md) == res["verdict"]["reproduced"]
+    # every row's IAE as a ratio to the best PID's
+    ratio = res["tables"]["iae_vs_best"]["nominal"]
+    assert ratio["best PID (oracle)"] == pytest.approx(1.0)
+    assert ratio["SIMC Tc=20"] == pytest.approx(simc["iae"] / per["best"]["nominal"]["iae"])
+    assert f"| {ratio['SIMC Tc=20']:.2f} |" in md
     for c in res["verdict"]["checks"]:
         assert f"- {'✓' if c['holds'] else '✗'} {c['check']}: {c['detail']}" in md
     # the fitted model and the paper's, side by side
@@ -116,7 +130,9 @@ def _fake(values: dict[str, tuple[str, dict[str, float]]]) -> dict[str, Any]:
     """Results with given nominal metrics (and the same under the two other conditions)."""
     tun, ev = {}, {}
     for name, (family, m) in values.items():
-        label = {"simc_tc20": "SIMC Tc=20", "relay_slow": "relay slow"}.get(name, name)
+        label = {"simc_tc20": "SIMC Tc=20", "relay_slow": "relay slow", "best": "best PID"}.get(
+            name, name
+        )
         tun[name] = {"label": label, "family": family, "ms": 1.3,
                      **({"mode": "slow"} if family == "relay" else {})}  # fmt: skip
         full = {"iae": 1.0, "ise": 1.0, "tv": 1.0, "tv_u": 1.0, "os_pct": 1.0, "st_s": 1.0, **m}
@@ -129,33 +145,47 @@ def test_ordering_holds_when_rl_is_better_and_the_relay_noisiest() -> None:
         "rl_a": ("rl", {"iae": 30.0, "ise": 20.0, "tv": 1.1, "os_pct": 8.0, "tv_u": 2.0}),
         "rl_b": ("rl", {"iae": 34.0, "ise": 22.0, "tv": 1.2, "os_pct": 6.0, "tv_u": 2.1}),
         "simc_tc20": ("simc", {"iae": 40.0, "ise": 25.0, "tv": 1.0, "os_pct": 7.0, "tv_u": 2.0}),
-        "relay_slow": ("relay", {"tv_u": 9.0}),
+        "relay_slow": ("relay", {"iae": 50.0, "ise": 30.0, "tv_u": 9.0}),
+        "best": ("best", {"iae": 25.0}),
     })  # fmt: skip
     tab = tables(res)
     assert tab["nominal"]["RL (2 runs)"]["iae"] == (32.0, pytest.approx(math.sqrt(8.0)))
+    assert tab["iae_vs_best"]["nominal"]["RL (2 runs)"] == pytest.approx(32.0 / 25.0)
+    assert tab["iae_vs_best"]["robustness"]["SIMC Tc=20"] == pytest.approx(40.0 / 25.0)
     v = ordering(tab, res)
     assert v["reproduced"] and all(c["holds"] for c in v["checks"])
+    assert len(v["checks"]) == 7
+
+
+SLOW = "RL beats relay slow (the paper's Accutune III)"
 
 
 @pytest.mark.parametrize(
-    ("rl", "failing"),
+    ("rl", "relay", "failing"),
     [
-        ({"iae": 45.0}, "RL beats SIMC Tc=20 on IAE"),
-        ({"os_pct": 12.5}, "RL's % OS comparable to SIMC's"),  # 7 + 5 points is the limit
-        ({"tv": 1.3}, "RL's TV comparable to SIMC's"),  # 1.25 x SIMC's 1.0 is the limit
-        ({"tv_u": 9.5}, "relay slow (the paper's Accutune III mode) has the worst TV_u"),
+        ({"iae": 45.0}, {}, "RL beats SIMC Tc=20 on IAE"),
+        ({"ise": 25.0}, {}, "RL beats SIMC Tc=20 on ISE"),  # equal is not better
+        ({"os_pct": 12.5}, {}, "RL's % OS comparable to SIMC's"),  # 7 + 5 points is the limit
+        ({"tv": 1.3}, {}, "RL's TV comparable to SIMC's"),  # 1.25 x SIMC's 1.0 is the limit
+        ({"tv_u": 9.5}, {}, "relay slow (the paper's Accutune III mode) has the worst TV_u"),
+        ({}, {"iae": 30.0}, f"{SLOW} on IAE"),  # equal is not better
+        ({}, {"ise": 19.0}, f"{SLOW} on ISE"),
     ],
 )
-def test_ordering_fails_plainly(rl: dict[str, float], failing: str) -> None:
+def test_ordering_fails_plainly(
+    rl: dict[str, float], relay: dict[str, float], failing: str
+) -> None:
     base = {"iae": 30.0, "ise": 20.0, "tv": 1.1, "os_pct": 8.0, "tv_u": 2.0, **rl}
     res = _fake({
         "rl_a": ("rl", base),
         "simc_tc20": ("simc", {"iae": 40.0, "ise": 25.0, "tv": 1.0, "os_pct": 7.0, "tv_u": 2.0}),
-        "relay_slow": ("relay", {"tv_u": 9.0}),
+        "relay_slow": ("relay", {"iae": 50.0, "ise": 30.0, "tv_u": 9.0, **relay}),
     })  # fmt: skip
     v = ordering(tables(res), res)
     assert not v["reproduced"]
     assert [c["check"] for c in v["checks"] if not c["holds"]] == [failing]
+    detail = next(c["detail"] for c in v["checks"] if not c["holds"])
+    assert " %" in detail or "x " in detail or " points" in detail  # by how much it fails
 
 
 def test_mean_std_is_the_sample_std_and_skips_missing() -> None:
