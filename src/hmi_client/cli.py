@@ -119,6 +119,9 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument("experiment", help="EXPERIMENT.toml, or a preset: " + ", ".join(PRESETS))
     run.add_argument("--out", type=Path, required=True, help="data directory")
     run.add_argument("--cycles", type=int, help="preset: passes over its setpoints")
+    run.add_argument(
+        "--episodes", type=int, help="train presets: exactly this many episodes (not --cycles)"
+    )
     run.add_argument("--hold-s", type=_positive, help="preset: plant seconds per episode")
     run.add_argument(
         "--wait-for-gains",
@@ -255,8 +258,12 @@ def experiment_from_args(args: argparse.Namespace) -> Experiment:
         exp = load_experiment(path)
     else:
         kw: dict[str, Any] = {}
+        if args.cycles is not None and args.episodes is not None:
+            raise ExperimentError("--cycles and --episodes: give one of them")
         if args.cycles is not None:
             kw["cycles"] = args.cycles
+        if args.episodes is not None:
+            kw["episodes"] = args.episodes
         if args.hold_s is not None:
             kw["hold_s"] = args.hold_s
         try:

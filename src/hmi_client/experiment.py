@@ -193,16 +193,34 @@ def preset(name: str, **kw: Any) -> Experiment:
         raise ExperimentError(f"no preset {name!r}; presets: {', '.join(PRESETS)}") from None
 
 
-def _train(cycles: int = 8, hold_s: float = 240.0, **kw: Any) -> Experiment:
-    return Experiment(
-        name="train",
-        phases=[Phase(name="60<->65", setpoints=[65.0, 60.0], cycles=cycles, hold_s=hold_s)],
-        **kw,
-    )
+def exactly(phase: Phase, episodes: int) -> list[Phase]:
+    """``phase`` as exactly ``episodes`` episodes: whole cycles over its setpoints, then the
+    first few setpoints once more."""
+    if episodes < 1:
+        raise ExperimentError(f"episodes must be at least 1, not {episodes}")
+    per_cycle = len(phase.setpoints)
+    phases = []
+    if episodes // per_cycle:
+        phases.append(phase.model_copy(update={"cycles": episodes // per_cycle}))
+    if episodes % per_cycle:
+        rest = phase.setpoints[: episodes % per_cycle]
+        phases.append(phase.model_copy(update={"cycles": 1, "setpoints": rest}))
+    return phases
+
+
+def _train(
+    cycles: int = 8, hold_s: float = 240.0, episodes: int | None = None, **kw: Any
+) -> Experiment:
+    ph = Phase(name="60<->65", setpoints=[65.0, 60.0], cycles=cycles, hold_s=hold_s)
+    return Experiment(name="train", phases=[ph] if episodes is None else exactly(ph, episodes), **kw)
 
 
 def _train_constrained(
-    cycles: int = 4, hold_s: float = 240.0, out_hi: float = 50.0, **kw: Any
+    cycles: int = 4,
+    hold_s: float = 240.0,
+    out_hi: float = 50.0,
+    episodes: int | None = None,
+    **kw: Any,
 ) -> Experiment:
     ph = Phase(
         name="60<->65, 60<->63 constrained",
@@ -211,7 +229,8 @@ def _train_constrained(
         hold_s=hold_s,
         perturb=Perturbation(level_out_hi=out_hi),
     )
-    return Experiment(name="train-constrained", phases=[ph], **kw)
+    phases = [ph] if episodes is None else exactly(ph, episodes)
+    return Experiment(name="train-constrained", phases=phases, **kw)
 
 
 PERTURBED_SETTLE_S = 900.0  # a few integral times of the slowest tunings studied

@@ -162,6 +162,7 @@ def transitions(
     if not us:
         empty, none = np.zeros((0, history, OBS_DIM)), np.zeros((0, 1))
         return Transitions(empty, none, none.copy(), empty.copy(), none.copy(), none.copy())
+
     def col(xs: list[F64]) -> F64:
         return np.concatenate(xs).astype(float).reshape(-1, 1)
 

@@ -23,18 +23,13 @@ def training_schedule(
     episodes: int, *, constrained: bool = False, hold_s: float = 240.0
 ) -> Experiment:
     """The paper's schedule, exactly ``episodes`` episodes long, waiting for gains after each
-    (whole cycles over the setpoints, then the first few setpoints once more)."""
-    base = preset("train-constrained" if constrained else "train", cycles=1, hold_s=hold_s)
-    phase = base.phases[0]
-    per_cycle = len(phase.setpoints)
-    phases = []
-    if episodes // per_cycle:
-        phases.append(phase.model_copy(update={"cycles": episodes // per_cycle}))
-    if episodes % per_cycle:
-        rest = phase.setpoints[: episodes % per_cycle]
-        phases.append(phase.model_copy(update={"cycles": 1, "setpoints": rest}))
-    return base.model_copy(
-        update={"phases": phases, "wait_for_gains": True, "gains_timeout_s": 600.0}
+    (the same as ``hmi-client run train --episodes N --wait-for-gains``)."""
+    return preset(
+        "train-constrained" if constrained else "train",
+        episodes=episodes,
+        hold_s=hold_s,
+        wait_for_gains=True,
+        gains_timeout_s=600.0,
     )
 
 
@@ -50,7 +45,14 @@ async def train_in_lab(
 ) -> TrainState:
     trainer = Trainer(cfg, TagClient(conn), data_dir, episodes=episodes, on_episode=on_episode)
     train = asyncio.create_task(trainer.run())
-    await asyncio.sleep(0.2)  # the agent writes its starting gains before the first episode
+    # the first episode runs with the agent's starting gains: wait until they are on the PLC
+    ready = asyncio.create_task(trainer.ready.wait())
+    await asyncio.wait({train, ready}, timeout=60, return_when=asyncio.FIRST_COMPLETED)
+    if not ready.done():
+        ready.cancel()
+        if train.done():
+            await train  # raises what stopped it
+        raise TimeoutError("the agent did not write its starting gains within 60 s")
     stop = asyncio.Event()
     exp = training_schedule(episodes, constrained=cfg.constrained, hold_s=hold_s)
     exp = exp.model_copy(update={"release": release})

@@ -123,6 +123,7 @@ class Trainer:
         self.tf = cfg.tf
         self.every, self.dt = 10, 1.0
         self.resume = resume
+        self.ready = asyncio.Event()  # set once the gains for the next episode are on the PLC
 
     # ----- checkpoints ------------------------------------------------------------------
     @property
@@ -323,6 +324,7 @@ class Trainer:
                 last = self.state.history[-1]
                 await self.write_gains(last)
                 await self.plc.write({"lab.agent_ack": self.state.last_episode})
+            self.ready.set()
             while self.state.episodes_done < self.episodes and not stop.is_set():
                 pending = self._pending_episodes()
                 if not pending:

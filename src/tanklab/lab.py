@@ -7,6 +7,7 @@ from __future__ import annotations
 import asyncio
 import csv
 import json
+import math
 import signal
 import sys
 import time
@@ -15,9 +16,10 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from hc900 import PidGains
+from hc900 import PidGains, to_hc900
 from hmi_client.config import PlcConnection
 from hmi_client.experiment import evaluate
+from hmi_client.tags import TagClient
 from labcore import logs
 from tanklab.paper import SIMC_TC20
 from tanklab.parts import Part, died, free_port, stop_all, wait_for_port
@@ -77,7 +79,6 @@ class Lab:
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._on_signal)
         port = str(self.port)
-        cycles = str((cfg.episodes + 1) // 2)
         plc = self._part(
             "plc",
             "plc_emulator.cli",
@@ -125,8 +126,8 @@ class Lab:
             "hmi_client.cli",
             "run",
             "train",
-            "--cycles",
-            cycles,
+            "--episodes",
+            str(cfg.episodes),
             "--hold-s",
             f"{cfg.hold_s:g}",
             "--wait-for-gains",
@@ -148,7 +149,10 @@ class Lab:
                 f"dashboard http://127.0.0.1:{self.http_port}/; data in {self.data}"
             )
             agent.start()
-            time.sleep(1.0)  # the agent writes its starting gains before the first episode
+            # the first episode runs with the agent's starting gains: wait until they are on the
+            # PLC (the agent takes seconds to start; a fixed sleep let episode 1 run on the
+            # PLC's own gains, so the lab and the benchmarks disagreed)
+            self._wait_for_start_gains(agent)
             hmi.start()
             seen = 0
             while not self._stop:
@@ -195,9 +199,37 @@ class Lab:
             )
         return len(rows)
 
+    def _wait_for_start_gains(self, agent: Part, timeout: float = 120.0) -> None:
+        s = self._start()
+        want = to_hc900(PidGains(kp=s["kp"], ki=s["ki"], kd=s["kd"]))
+
+        async def on_plc() -> bool:
+            async with TagClient(PlcConnection(port=self.port)) as plc:
+                v = await plc.read("loop1.gain", "loop1.reset", "loop1.rate")
+            got = (v["loop1.gain"], v["loop1.reset"], v["loop1.rate"])
+            return all(
+                math.isclose(a, b, rel_tol=1e-5, abs_tol=1e-7)
+                for a, b in zip(got, (want.gain, want.reset, want.rate), strict=True)
+            )
+
+        deadline = time.monotonic() + timeout
+        while not asyncio.run(on_plc()):
+            if agent.returncode is not None:
+                raise RuntimeError(
+                    f"agent exited with {agent.returncode} while starting:\n{agent.tail()}"
+                )
+            if time.monotonic() > deadline:
+                raise RuntimeError(
+                    f"the agent did not write its starting gains within {timeout:g} s"
+                )
+            time.sleep(0.2)
+
     def _history(self) -> list[dict[str, float]]:
+        """The agent's gains history (its numeric columns)."""
         with open(self.data / "agent" / "gains.csv", encoding="utf-8") as f:
-            return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+            return [
+                {k: float(v) for k, v in r.items() if k != "fallback"} for r in csv.DictReader(f)
+            ]
 
     def _finish(self, wall_s: float) -> dict[str, Any]:
         cfg = self.cfg

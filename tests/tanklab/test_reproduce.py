@@ -22,6 +22,8 @@ SHORT = ["--episodes", "2", "--hold-s", "60", "--eval-hold-s", "60", "--settle-s
          "--step-hold-s", "400", "--tc", "20", "--tc", "30", "--best-budget", "4",
          "--bo-budget", "3"]  # fmt: skip
 PNG = b"\x89PNG\r\n\x1a\n"
+# a shortened study takes one to two minutes on a 2-core machine; the fixture runs one
+pytestmark = pytest.mark.timeout(900)
 
 
 def run(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
