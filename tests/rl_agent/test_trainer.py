@@ -16,7 +16,7 @@ import pytest
 
 from hmi_client import data
 from hmi_client.config import PlcConnection
-from hmi_client.experiment import ExperimentRunner, preset
+from hmi_client.experiment import ExperimentRunner, Supervisor, preset
 from hmi_client.tags import TagClient
 from rl_agent.config import AgentConfig
 from rl_agent.trainer import Trainer
@@ -61,7 +61,7 @@ def test_agent_writes_gains_each_episode(plc_process: Any, tmp_path: Path) -> No
     assert [int(r["episode"]) for r in hist] == [1, 2, 3, 4]
     # episode 2 ran with the gains the agent wrote after episode 1
     rows2 = [r for r in data.read_rows(tmp_path) if r.episode == 2]
-    assert rows2[0].kp == pytest.approx(state.history[0].kp, rel=1e-5)
+    assert rows2[0].kp == pytest.approx(state.history[0].written_kp, rel=1e-5)
     assert (tmp_path / "agent" / "checkpoint.pt").exists()
 
 
@@ -75,11 +75,62 @@ def test_out_of_bounds_gains_are_never_written(plc_process: Any, tmp_path: Path)
             kp, ki, kd, ktau = trainer.actor.as_tuple()
             from rl_agent.trainer import EpisodeLog
 
-            return await trainer.write_gains(EpisodeLog(0, kp, ki, kd, ktau, 0, 0, False, 0))
+            entry = EpisodeLog(0, kp, ki, kd, ktau, 0, 0, False, 0, kp, ki, kd)
+            return await trainer.write_gains(entry)
 
     before = read_plc(plc.port, "loop1.gain")
     assert asyncio.run(go()) is False
     assert read_plc(plc.port, "loop1.gain") == before
+
+
+def test_exploration_is_bounded_and_a_fallback_episode_is_learned_from(
+    plc_process: Any, tmp_path: Path
+) -> None:
+    """Wide exploration on a schedule whose supervisor trips at the end of every episode: each
+    written tuning stays inside the bounds, the trust region and Ms <= max_ms; each episode is
+    recorded as explored and as a fallback, and its samples still reach replay."""
+    from rl_agent.safety import Gains, ms, within_trust
+
+    plc = plc_process("--speed", "max", "--start-held")
+    cfg = AgentConfig(updates_per_episode=10, batch_size=32, hidden=16, seed=2, explore_std=0.8)
+    sup = Supervisor(band_cm=0.01, settle_band_cm=2.0, settle_hold_s=1.0)
+    exp = preset("train", episodes=4, hold_s=40, settle_s=20).model_copy(
+        update={"wait_for_gains": True, "gains_timeout_s": 60, "supervisor": sup}
+    )
+    sizes: list[int] = []
+
+    async def go() -> Any:
+        trainer = Trainer(
+            cfg, TagClient(PlcConnection(port=plc.port)), tmp_path, episodes=4,
+            on_episode=lambda h: sizes.append(len(trainer.replay)),
+        )  # fmt: skip
+        t = asyncio.create_task(trainer.run())
+        await asyncio.wait_for(trainer.ready.wait(), 60)
+        summary = await ExperimentRunner(
+            TagClient(PlcConnection(port=plc.port)), exp, tmp_path
+        ).run()
+        return summary, await asyncio.wait_for(t, timeout=60)
+
+    summary, state = asyncio.run(asyncio.wait_for(go(), timeout=180))
+    assert summary.fallbacks == 4
+    hist = state.history
+    assert [bool(h.fallback) for h in hist] == [True] * 4
+    assert [h.explored for h in hist] == [True, True, True, False]  # the last is the actor's own
+    assert sizes == sorted(set(sizes)) and sizes[0] > 0  # every episode added transitions
+    prev = Gains(*cfg.initial_gains[:3])
+    for h in hist:
+        g = h.written_gains
+        assert within_trust(g, prev, cfg.trust_step, Gains(*cfg.trust_floor))
+        assert ms(g, cfg.model, dt=1.0, tf=0.1) <= cfg.max_ms
+        assert cfg.bounds.kp[0] <= g.kp <= cfg.bounds.kp[1]
+        prev = g
+    with open(tmp_path / "agent" / "gains.csv", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["explored"] for r in rows] == ["1", "1", "1", "0"]
+    assert all("end of the timer" in r["fallback"] for r in rows)
+    # what ran in episode 2 is what the agent wrote after episode 1
+    rows2 = [r for r in data.read_rows(tmp_path) if r.episode == 2]
+    assert rows2[0].kp == pytest.approx(hist[0].written_kp, rel=1e-5)
 
 
 def test_resume_after_kill_9_loses_no_episode(plc_process: Any, tmp_path: Path) -> None:
