@@ -41,7 +41,8 @@ from tanklab.paper import SIMC_TC20
 
 
 def plc_args(port: int, noise_cm: float | None, seed: int) -> list[str]:
-    extra = ["--seed", str(seed)]
+    """A soft-PLC held from its first scan (so its seeded noise is the same every run)."""
+    extra = ["--seed", str(seed), "--start-held"]
     if noise_cm is not None:
         extra += ["--noise-cm", str(noise_cm)]
     return soft_plc(port, "max", *extra)

@@ -12,6 +12,8 @@ import asyncio
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from hc900 import PidGains
 from hmi_client.config import PlcConnection
 from hmi_client.experiment import evaluate
@@ -20,20 +22,24 @@ from rl_agent.session import train_in_lab
 from tanklab.paper import SIMC_TC20
 
 
-def test_fifteen_episodes_from_kp4_beat_simc_on_iae_with_no_more_overshoot(
-    plc_process: Any, tmp_path: Path
+@pytest.mark.timeout(900)  # about a minute each on a 2-core machine
+@pytest.mark.parametrize("kp0", [4.0, 2.0])
+def test_fifteen_episodes_beat_simc_on_iae_and_ise_with_no_more_overshoot(
+    plc_process: Any, tmp_path: Path, kp0: float
 ) -> None:
-    plc = plc_process("--speed", "max", "--start-held")
+    # the PLC's default sensor noise, seeded: the run is the same every time
+    plc = plc_process("--speed", "max", "--start-held", "--seed", "0")
     conn = PlcConnection(port=plc.port)
 
     async def go() -> tuple[Any, ...]:
         state = await train_in_lab(
-            conn, AgentConfig(seed=0, init_kp=4.0), tmp_path / "train", episodes=15
+            conn, AgentConfig(seed=0, init_kp=kp0), tmp_path / "train", episodes=15
         )
         h = state.history[-1]
         tuned = await evaluate(conn, PidGains(kp=h.kp, ki=h.ki, kd=h.kd), tmp_path / "tuned")
         simc = await evaluate(conn, SIMC_TC20, tmp_path / "simc")
-        start = await evaluate(conn, PidGains(kp=4.0, ki=4 / 60, kd=0.04), tmp_path / "start")
+        start_g = PidGains(kp=kp0, ki=kp0 / 60, kd=0.01 * kp0)
+        start = await evaluate(conn, start_g, tmp_path / "start")
         return state, tuned["average"], simc["average"], start["average"]
 
     state, tuned, simc, start = asyncio.run(asyncio.wait_for(go(), timeout=900))
