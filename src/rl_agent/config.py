@@ -1,7 +1,8 @@
 """The agent's configuration: the ``[agent]`` section of lab.toml, env ``TANKLAB_AGENT_*``, flags.
 
-Defaults are the paper's table (actor and critic learning rate 0.002, gamma 0.99, polyak 0.995,
-policy delay 2, batch 256, replay 10,000, target noise 0.2); every field says what it does.
+The paper's table gives critic learning rate 0.002, polyak 0.995, batch 256, replay 10,000 and
+target noise 0.2; the defaults that depart from it (actor learning rate, gamma, policy delay,
+n-step returns, relative gains, exploration between episodes) say so where they are declared.
 """
 
 from __future__ import annotations
@@ -39,10 +40,21 @@ class AgentConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     # --- TD3 (Algorithm 1 and the paper's hyperparameter table) ---
-    actor_lr: float = Field(default=0.002, gt=0, description="Adam learning rate of the PID actor")
+    # Where a default departs from the paper's table, bench.agent measured it (variants, starts
+    # and seeds in docs/design-notes.md, "The agent from both starts").
+    actor_lr: float = Field(
+        default=0.01,
+        gt=0,
+        description="Adam learning rate of the PID actor (the paper: 0.002, on weights of the "
+        "gains themselves; ours are of the gains over their start, see relative_gains)",
+    )
     critic_lr: float = Field(default=0.002, gt=0, description="Adam learning rate of the critics")
     gamma: float = Field(
-        default=0.99, ge=0, lt=1, description="discount factor per level-loop sample"
+        default=0.995,
+        ge=0,
+        lt=1,
+        description="discount factor per level-loop sample (the paper: 0.99; 0.995 reaches "
+        "200 s, closer to the loop's 300 s lag)",
     )
     polyak: float = Field(
         default=0.995,
@@ -51,31 +63,33 @@ class AgentConfig(BaseModel):
         description="target update rate rho: target = rho*target + (1-rho)*online",
     )
     n_step: int = Field(
-        default=1,
+        default=120,
         ge=1,
         le=240,
         description="n-step returns: the critic's target sums the next n rewards before it "
-        "bootstraps (1 = Algorithm 1's one-step target)",
+        "bootstraps (1 = Algorithm 1's one-step target; 120 = half an episode)",
     )
-    policy_delay: int = Field(default=2, ge=1, description="critic updates per actor update")
+    policy_delay: int = Field(
+        default=4, ge=1, description="critic updates per actor update (the paper: 2)"
+    )
     batch_size: int = Field(default=256, ge=1, description="transitions per update")
     replay_size: int = Field(default=10_000, ge=1, description="replay memory, transitions")
     target_noise: float = Field(
         default=0.2, ge=0, description="std of target policy smoothing noise, % of output"
     )
     noise_clip: float = Field(default=0.5, ge=0, description="clip of that noise, % of output")
-    # The paper does not say. 100 per 4-minute episode keeps an episode's compute at 1.74 s
-    # (median, bench.agent) on a 2-core VM, under the 2 s target with room for a noisy machine
-    # (120 took 1.96-2.12 s and beat SIMC from kp = 4 two episodes sooner: 7 against 9).
+    # The paper does not say. 60 per 4-minute episode with 32 GRU units keeps an episode's
+    # compute at about 1.4 s (median, bench.agent) on this 2-core machine, under the 2 s target
+    # (64 units and 100 updates took 4.4 s here).
     updates_per_episode: int = Field(
-        default=100, ge=1, description="TD3 updates after each episode's data"
+        default=60, ge=1, description="TD3 updates after each episode's data"
     )
     # --- networks ---
     history: int = Field(
         default=10, ge=1, description="observations in a state, d + 1 (one per 1 s sample)"
     )
     hidden: int = Field(
-        default=64, ge=1, description="GRU hidden size and MLP width of each critic"
+        default=32, ge=1, description="GRU hidden size and MLP width of each critic"
     )
     # --- problem ---
     reward: RewardName = Field(
@@ -105,7 +119,7 @@ class AgentConfig(BaseModel):
     bounds: GainBounds = Field(default_factory=GainBounds, description="gains allowed on the PLC")
     # --- exploration and what may be written (rl_agent.safety) ---
     explore_std: float = Field(
-        default=0.0,
+        default=0.2,
         ge=0,
         le=1,
         description="per-episode exploration: each written gain is the actor's times "
@@ -130,7 +144,7 @@ class AgentConfig(BaseModel):
         default_factory=PlantModel, description="the loop's FOPDT model for the stability check"
     )
     relative_gains: bool = Field(
-        default=False,
+        default=True,
         description="actor weights are softplus^-1 of each gain over its starting value, so "
         "kp, ki and kd move at comparable relative rates (False: of the gains themselves)",
     )

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from hmi_client.data import Row
-from rl_agent.replay import FILTER_WARMUP, ReplayBuffer, Segment, segments, transitions
+from rl_agent.replay import FILTER_WARMUP, ReplayBuffer, Segment, n_step, segments, transitions
 from tests.rows import sample_row
 
 
@@ -97,3 +97,27 @@ def test_ring_buffer_keeps_the_newest() -> None:
     assert sorted(buf.u[:, 0].tolist()) == sorted(tr.u[-10:, 0].tolist())
     b = buf.sample(64, np.random.default_rng(0))
     assert b.s.shape == (64, 4, 5) and b.u.shape == (64, 1)
+
+
+def test_n_step_returns_by_hand() -> None:
+    r, disc, last = n_step(np.array([1.0, 2.0, 3.0, 4.0]), 2, 0.5)
+    assert r.tolist() == [2.0, 3.5, 5.0, 4.0]  # r_t + 0.5 r_(t+1), cut at the segment's end
+    assert disc.tolist() == [0.25, 0.25, 0.25, 0.5]
+    assert last.tolist() == [1, 2, 3, 3]
+
+
+def test_n_step_transitions_bootstrap_n_samples_on_and_never_past_the_episode() -> None:
+    h, n, gamma = 4, 3, 0.9
+    lead = [row(10 * k, 0, pv=60.0, sp=60.0, out=35.0) for k in range(FILTER_WARMUP + h)]
+    ep = [row(10 * (len(lead) + k), 1, pv=60.0 + 0.1 * k, sp=65.0, out=50.0 + k) for k in range(12)]
+    one = transitions(lead + ep, {1}, every=10, dt=1.0, tf=0.1, history=h, reward_name="abs_du2")
+    tr = transitions(lead + ep, {1}, every=10, dt=1.0, tf=0.1, history=h,
+                     reward_name="abs_du2", n=n, gamma=gamma)  # fmt: skip
+    assert len(tr) == len(one)
+    r1 = one.r[:, 0]
+    assert tr.r[0, 0] == pytest.approx(r1[0] + gamma * r1[1] + gamma**2 * r1[2])
+    assert tr.s2[0] == pytest.approx(one.s2[n - 1])  # the state n samples on
+    assert tr.discount[0, 0] == pytest.approx(gamma**n)
+    assert tr.r[-1, 0] == pytest.approx(r1[-1]) and tr.discount[-1, 0] == pytest.approx(gamma)
+    assert tr.r1[:, 0] == pytest.approx(r1)
+    assert one.discount[:, 0] == pytest.approx(0.99)  # one-step: gamma itself

@@ -92,7 +92,7 @@ def make(seed: int = 0, **kw: object) -> TD3:
 
 
 def test_policy_delay_and_targets() -> None:
-    td3 = make()
+    td3 = make(policy_delay=2)  # the paper's: the actor and the targets move every 2nd update
     theta0 = td3.actor.theta.detach().clone()
     target0 = copy.deepcopy(td3.critic_target.state_dict())
     td3.update(batch())
