@@ -67,16 +67,19 @@ def add_parsers(sub: Any, common: argparse.ArgumentParser) -> None:
     relay.add_argument("--out", type=Path, required=True, help="data directory")
     relay.add_argument("--json", action="store_true")
     for name, budget, what in (
-        ("best", 60, "the best PID this loop allows: a long Bayesian-optimisation search"),
+        (
+            "best",
+            60,
+            "the best PID this loop allows: Bayesian optimisation, then a compass "
+            "search from its best (the last third of the budget)",
+        ),
         ("bo", 15, "Bayesian optimisation with the agent's experiment budget (15 evaluations)"),
     ):
         se = tsub.add_parser(name, parents=[common], help=what + ", over the evaluation sequence")
         se.add_argument(
             "--budget", type=int, default=budget, help=f"evaluations (default {budget})"
         )
-        se.add_argument(
-            "--max-os", type=float, default=8.0, help="overshoot limit, %% (default 8)"
-        )
+        se.add_argument("--max-os", type=float, default=8.0, help="overshoot limit, %% (default 8)")
         se.add_argument("--seed", type=int, default=0, help="the search's seed (default 0)")
         se.add_argument(
             "--hold-s", type=float, default=240.0, help="plant seconds per step (default 240)"
@@ -145,7 +148,8 @@ async def step_test(args: argparse.Namespace, conn: PlcConnection) -> int:
         raise TagError(f"step test: {exc}") from exc
     path = args.model_out or args.out / "model.json"
     path.write_text(json.dumps(model.as_dict(), indent=2), encoding="utf-8")
-    figure = fit_figure(steps_from_rows(data.read_rows(args.out)), model, path.with_suffix(".png"))
+    this_run = data.data_files(args.out)[-1]  # the newest file: the step test just run
+    figure = fit_figure(steps_from_rows(data.read_rows(this_run)), model, path.with_suffix(".png"))
     text = (
         f"FOPDT: K {model.k:.3f}, tau {model.tau:.2f} s, theta {model.theta:.2f} s "
         f"(rms {model.rms:.3f}, R^2 {model.r2:.4f}); written to {path}, fit figure {figure}"
@@ -230,7 +234,7 @@ async def tune_search(args: argparse.Namespace, conn: PlcConnection) -> int:
     start = [_gains(g, "--start") for g in args.start]
     gs = await search_gains(
         conn, args.out, budget=args.budget, max_os=args.max_os, seed=args.seed,
-        hold_s=args.hold_s, start=start,
+        hold_s=args.hold_s, start=start, polish=args.budget // 3 if args.rule == "best" else 0,
     )  # fmt: skip
     best = gs.best
     result = {
@@ -242,7 +246,9 @@ async def tune_search(args: argparse.Namespace, conn: PlcConnection) -> int:
     if args.apply:
         async with TagClient(conn) as plc:
             hc = await plc.write_gains(best.gains)
-        applied = f"; written to the loop (Gain {hc.gain:.3f}, Reset {hc.reset:.4f}, Rate {hc.rate:.5f})"
+        applied = (
+            f"; written to the loop (Gain {hc.gain:.3f}, Reset {hc.reset:.4f}, Rate {hc.rate:.5f})"
+        )
     g = best.gains
     text = (
         f"{args.rule}: best of {len(gs.trials)} evaluations (trial {best.number}): kp {g.kp:.4f}, "

@@ -212,7 +212,9 @@ def _train(
     cycles: int = 8, hold_s: float = 240.0, episodes: int | None = None, **kw: Any
 ) -> Experiment:
     ph = Phase(name="60<->65", setpoints=[65.0, 60.0], cycles=cycles, hold_s=hold_s)
-    return Experiment(name="train", phases=[ph] if episodes is None else exactly(ph, episodes), **kw)
+    return Experiment(
+        name="train", phases=[ph] if episodes is None else exactly(ph, episodes), **kw
+    )
 
 
 def _train_constrained(
@@ -649,7 +651,8 @@ async def evaluate(
     if gains is not None:
         exp = exp.model_copy(update={"gains": gains})
     summary = await ExperimentRunner(TagClient(conn), exp, out_dir).run()
-    rows = data.read_rows(out_dir)
+    # this run's file only: an earlier evaluation into the same directory is not this one
+    rows = data.read_rows(summary.data_file)
     per_step = episode_metrics(rows)
     return {
         "condition": condition,
@@ -670,13 +673,15 @@ async def search_gains(
     hold_s: float = 240.0,
     settle_s: float = 300.0,
     start: list[PidGains] | None = None,
+    polish: int = 0,
     release: bool = True,
     on_trial: Callable[[Trial], None] | None = None,
 ) -> GainSearch:
     """Bayesian optimisation of the level loop's gains through the paper's evaluation sequence
     on the PLC (``hmi_client.analysis.gain_search``): ``budget`` evaluations, each recorded in
     ``out_dir/trial-NNN``, the history in ``out_dir/search.csv``; the objective is the
-    evaluation's normalised IAE with %OS <= ``max_os``."""
+    evaluation's normalised IAE with %OS <= ``max_os``; the last ``polish`` evaluations are a
+    compass search from the best found."""
     count = 0
 
     async def objective(g: PidGains) -> tuple[float, float]:
@@ -699,8 +704,9 @@ async def search_gains(
             on_trial(t)
 
     return await search(
-        objective, budget, max_os=max_os, seed=seed, start=start or [], on_trial=record
-    )
+        objective, budget, max_os=max_os, seed=seed, start=start or [], polish=polish,
+        on_trial=record,
+    )  # fmt: skip
 
 
 async def run_step_test(
@@ -714,8 +720,8 @@ async def run_step_test(
     """Open-loop steps of loop 1's output (+du, back, -du, back) from rest at 60 cm, recorded
     in ``out_dir``; returns the FOPDT model fitted to them (raises FitError if it cannot)."""
     exp = preset("step-test", du=du, hold_s=hold_s, release=release)
-    await ExperimentRunner(TagClient(conn), exp, out_dir).run()
-    return fit(steps_from_rows(data.read_rows(out_dir)))
+    summary = await ExperimentRunner(TagClient(conn), exp, out_dir).run()
+    return fit(steps_from_rows(data.read_rows(summary.data_file)))  # this run's file only
 
 
 async def relay_test(

@@ -65,7 +65,11 @@ def _parser() -> argparse.ArgumentParser:
         help="32-bit word order (default FP_B)",
     )
     s.add_argument("--map", type=Path, dest="map_file", help="custom register map (TOML or JSON)")
-    s.add_argument("--noise-cm", type=float, help="level measurement noise std, cm (default 0.0075; 0 = noise-free)")
+    s.add_argument(
+        "--noise-cm",
+        type=float,
+        help="level measurement noise std, cm (default 0.0075; 0 = noise-free)",
+    )
     s.add_argument(
         "--watchdog-s", type=float, help="heartbeat timeout in plant s, 0 = off (default 0)"
     )

@@ -15,6 +15,7 @@ from plc_emulator.plant import PlantParams
 # TV of 1.50 on the evaluation; see docs/design-notes.md ("Sensor noise") for the figures.
 NOISE_CM = 0.0075
 
+
 class LoopConfig(BaseModel):
     """Start-up tuning and settings of one loop (per-second gain units, as in the paper)."""
 

@@ -67,12 +67,19 @@ def parser() -> argparse.ArgumentParser:
     rep.add_argument("--step-hold-s", type=float, help="plant s per step-test step (default 1200)")
     rep.add_argument("--tc", type=float, action="append", dest="tcs",
                      help="SIMC Tc, s (repeatable; default 9.21 15 20 25 30)")  # fmt: skip
-    rep.add_argument("--noise-cm", type=float,
-                     help="level measurement noise std, cm (default 0.0075; 0 = noise-free)")
-    rep.add_argument("--best-budget", type=int,
-                     help="evaluations of the best-PID search (default 40; 0 = none)")
-    rep.add_argument("--bo-budget", type=int,
-                     help="evaluations of the Bayesian-optimisation peer (default 15; 0 = none)")
+    rep.add_argument(
+        "--noise-cm",
+        type=float,
+        help="level measurement noise std, cm (default 0.0075; 0 = noise-free)",
+    )
+    rep.add_argument(
+        "--best-budget", type=int, help="evaluations of the best-PID search (default 40; 0 = none)"
+    )
+    rep.add_argument(
+        "--bo-budget",
+        type=int,
+        help="evaluations of the Bayesian-optimisation peer (default 15; 0 = none)",
+    )
     rep.add_argument("--max-os", type=float,
                      help="overshoot limit of both searches, %% (default 8)")  # fmt: skip
     rep.add_argument(

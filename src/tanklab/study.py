@@ -315,7 +315,7 @@ class Study:
             gs = await search_gains(
                 conn, self.runs_dir / "search" / key, budget=budget, max_os=c.max_os,
                 seed=c.seed, hold_s=c.eval_hold_s, settle_s=c.settle_s, start=[simc20],
-                release=False, on_trial=on_trial,
+                polish=budget // 3 if key == "best" else 0, release=False, on_trial=on_trial,
             )  # fmt: skip
             b = gs.best
             searches[key] = {"budget": budget, "max_os": c.max_os, "best_trial": b.number,

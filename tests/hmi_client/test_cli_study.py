@@ -58,6 +58,44 @@ def test_evaluate_and_metrics(
     )
     assert "3 comma-separated" in capsys.readouterr().err
     assert main(["metrics", str(tmp_path / "nope")]) == 2
+    # evaluating again into the same directory judges the new run alone, not both
+    r2 = run_json(capsys, "evaluate", "--gains", "2.997,0.02566,0", "--out", str(tmp_path / "ev"),
+                  "--port", str(plc.port))  # fmt: skip
+    assert len(r2["steps"]) == 4
+    assert r2["average"]["iae"] == pytest.approx(r["average"]["iae"], rel=0.05)
+
+
+def test_tune_best_and_bo_search_through_the_evaluation(
+    plc_process: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    plc = plc_process("--speed", "max", "--start-held", "--seed", "0")
+    port = ["--port", str(plc.port), "--hold-s", "120"]
+    b = run_json(capsys, "tune", "bo", "--budget", "3", "--start", "2.997,0.02566,0",
+                 "--out", str(tmp_path / "bo"), *port)  # fmt: skip
+    assert b["budget"] == 3 and b["method"] == "bo"
+    with open(tmp_path / "bo" / "search.csv", encoding="utf-8") as f:
+        rows = f.read().splitlines()
+    assert len(rows) == 4 and rows[0].startswith("trial,kp,ki,kd,iae,os_pct")
+    assert rows[1].startswith("1,2.997,0.02566,0.001,")  # the start is tried first
+    assert (
+        json.loads((tmp_path / "bo" / "best.json").read_text(encoding="utf-8"))["best"] == b["best"]
+    )
+    best = run_json(capsys, "tune", "best", "--budget", "4", "--apply", "--out",
+                    str(tmp_path / "best"), *port)  # fmt: skip
+    g = best["best"]
+    import asyncio
+
+    from hmi_client.config import PlcConnection
+    from hmi_client.tags import TagClient
+
+    async def read() -> dict[str, float]:
+        async with TagClient(PlcConnection(port=plc.port)) as c:
+            return await c.read("loop1.gain", "loop1.reset")
+
+    v = asyncio.run(read())  # --apply wrote the best gains to the loop
+    assert v["loop1.gain"] == pytest.approx(g["kp"], rel=1e-5)
+    assert v["loop1.reset"] == pytest.approx(60 * g["ki"] / g["kp"], rel=1e-4)
+    assert main(["tune", "bo", "--budget", "0", "--out", str(tmp_path / "x"), *port]) == 2
 
 
 def test_relay_tune(plc_process: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

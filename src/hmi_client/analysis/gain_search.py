@@ -4,10 +4,11 @@ The objective is whatever the caller measures for a tuning (here: the paper's ev
 sequence run on the PLC, its normalised IAE averaged over the steps), subject to an overshoot
 limit. The search is Bayesian optimisation with a Gaussian-process surrogate (optuna's
 ``GPSampler``, the overshoot limit as a trial constraint) over log-scaled kp, ki and kd; the first
-trials are a seeded quasi-random design, or tunings the caller enqueues (e.g. SIMC).
+trials are seeded random draws, or tunings the caller enqueues (e.g. SIMC).
 
 - ``hmi-client tune best --budget 60``: the oracle, "the best PID this loop allows" for the
-  benchmark: as many evaluations as it takes.
+  benchmark: Bayesian optimisation for two thirds of the budget, then a compass search (a
+  direct search in log-gains) from its best for the rest.
 - ``hmi-client tune bo --budget 15``: the peer a control engineer would pick instead of RL,
   with the same experiment budget as the agent's 15 training episodes.
 
@@ -30,17 +31,37 @@ Objective = Callable[[PidGains], Awaitable[tuple[float, float]]]  # gains -> (ia
 
 @dataclass(frozen=True)
 class SearchSpace:
-    """Log-uniform ranges of the gains."""
+    """Log-uniform ranges of kp, of ki / kp (the HC900's Reset / 60, so that every tuning tried
+    is one the controller accepts: Reset 0.02 to 1.2 repeats/min) and of kd."""
 
     kp: tuple[float, float] = (0.5, 10.0)  # % per %
-    ki: tuple[float, float] = (1e-3, 0.1)  # 1/s
-    kd: tuple[float, float] = (1e-3, 3.0)  # s
+    ki_over_kp: tuple[float, float] = (0.021 / 60, 1.2 / 60)  # 1/s (0.021: float32 of 0.02 < 0.02)
+    kd: tuple[float, float] = (1e-3, 10.0)  # s
 
     def __post_init__(self) -> None:
-        for name in ("kp", "ki", "kd"):
+        for name in ("kp", "ki_over_kp", "kd"):
             lo, hi = getattr(self, name)
             if not 0 < lo < hi:
                 raise ValueError(f"search space {name}: need 0 < low < high, got {lo}, {hi}")
+
+    def distributions(self) -> dict[str, optuna.distributions.BaseDistribution]:
+        rng: dict[str, tuple[float, float]] = {
+            "kp": self.kp, "ki_over_kp": self.ki_over_kp, "kd": self.kd
+        }  # fmt: skip
+        return {
+            n: optuna.distributions.FloatDistribution(lo, hi, log=True)
+            for n, (lo, hi) in rng.items()
+        }
+
+    def params(self, g: PidGains) -> dict[str, float]:
+        """``g`` as the search's parameters, clipped into the space."""
+
+        def clip(name: str, x: float) -> float:
+            lo, hi = getattr(self, name)
+            return float(min(max(x, lo), hi))
+
+        kp = clip("kp", g.kp)
+        return {"kp": kp, "ki_over_kp": clip("ki_over_kp", g.ki / kp), "kd": clip("kd", g.kd)}
 
 
 @dataclass(frozen=True)
@@ -78,12 +99,12 @@ class GainSearch:
             sampler = optuna.samplers.GPSampler(
                 seed=self.seed,
                 n_startup_trials=max(1, min(self.startup_trials, self.budget)),
-                independent_sampler=optuna.samplers.QMCSampler(seed=self.seed, scramble=True),
+                independent_sampler=optuna.samplers.RandomSampler(seed=self.seed),
                 warn_independent_sampling=False,
             )
         self._study = optuna.create_study(direction="minimize", sampler=sampler)
         for g in self.start:
-            self._study.enqueue_trial({"kp": g.kp, "ki": g.ki, "kd": max(g.kd, self.space.kd[0])})
+            self._study.enqueue_trial(self.space.params(g))
         self._pending: optuna.Trial | None = None
 
     @property
@@ -93,13 +114,9 @@ class GainSearch:
     def ask(self) -> PidGains:
         if self._pending is not None:
             raise RuntimeError("tell() the last tuning before asking for another")
-        t = self._study.ask()
-        s = self.space
-        g = PidGains(
-            kp=t.suggest_float("kp", *s.kp, log=True),
-            ki=t.suggest_float("ki", *s.ki, log=True),
-            kd=t.suggest_float("kd", *s.kd, log=True),
-        )
+        t = self._study.ask(fixed_distributions=self.space.distributions())
+        p = t.params
+        g = PidGains(kp=p["kp"], ki=p["kp"] * p["ki_over_kp"], kd=p["kd"])
         self._pending = t
         return g
 
@@ -108,11 +125,16 @@ class GainSearch:
         if t is None:
             raise RuntimeError("ask() before tell()")
         self._pending = None
+        trial = self.record(gains, iae, os_pct)
+        t.set_user_attr("os_pct", trial.os_pct)
+        t.set_constraint("os_pct", trial.os_pct - self.max_os)  # feasible where <= 0
+        self._study.tell(t, trial.iae)
+        return trial
+
+    def record(self, gains: PidGains, iae: float, os_pct: float) -> Trial:
+        """A trial chosen elsewhere (the compass search)."""
         value = iae if math.isfinite(iae) else 1e9
         os_ = os_pct if math.isfinite(os_pct) else 1e9
-        t.set_user_attr("os_pct", os_)
-        t.set_constraint("os_pct", os_ - self.max_os)  # feasible where <= 0
-        self._study.tell(t, value)
         trial = Trial(len(self.trials) + 1, gains, value, os_, os_ <= self.max_os)
         self.trials.append(trial)
         return trial
@@ -127,6 +149,44 @@ class GainSearch:
         return min(self.trials, key=lambda t: t.os_pct)
 
 
+def _score(t: Trial) -> float:
+    """Feasible trials by IAE, then infeasible ones by overshoot."""
+    return t.iae if t.feasible else 1e6 + t.os_pct
+
+
+class PatternSearch:
+    """Compass search in log-gain space from a start: try a step up and down along kp, ki/kp
+    and kd in turn, move to the first that improves, halve the step when none does. A direct
+    search that polishes what the Bayesian optimisation found."""
+
+    def __init__(self, start: PidGains, space: SearchSpace, step: float = 0.2) -> None:
+        self.space = space
+        self.x = [math.log(v) for v in space.params(start).values()]
+        self.step = step
+        self._moves = self._all_moves()
+
+    def _all_moves(self) -> list[tuple[int, float]]:
+        return [(i, d) for i in range(3) for d in (1.0, -1.0)]
+
+    def _gains(self, x: Sequence[float]) -> PidGains:
+        p = self.space.params(PidGains(kp=math.exp(x[0]), ki=math.exp(x[0] + x[1]),
+                                       kd=math.exp(x[2])))  # fmt: skip
+        return PidGains(kp=p["kp"], ki=p["kp"] * p["ki_over_kp"], kd=p["kd"])
+
+    def ask(self) -> tuple[PidGains, list[float]]:
+        if not self._moves:
+            self.step /= 2.0
+            self._moves = self._all_moves()
+        i, d = self._moves.pop(0)
+        x = list(self.x)
+        x[i] += d * self.step
+        return self._gains(x), x
+
+    def moved(self, x: list[float]) -> None:
+        self.x = x
+        self._moves = self._all_moves()
+
+
 async def search(
     objective: Objective,
     budget: int,
@@ -135,14 +195,30 @@ async def search(
     seed: int = 0,
     space: SearchSpace | None = None,
     start: Sequence[PidGains] = (),
+    polish: int = 0,
     on_trial: Callable[[Trial], None] | None = None,
 ) -> GainSearch:
-    """Run ``budget`` evaluations of ``objective``; returns the search (``.best``, ``.trials``)."""
+    """Run ``budget`` evaluations of ``objective``: Bayesian optimisation, then (``polish`` of
+    them) a compass search from its best; returns the search (``.best``, ``.trials``)."""
+    if not 0 <= polish < budget:
+        raise ValueError("polish must leave the Bayesian optimisation at least 1 evaluation")
     gs = GainSearch(budget, max_os, seed, space or SearchSpace(), start)
-    while not gs.done:
+    while len(gs.trials) < budget - polish:
         g = gs.ask()
         iae, os_pct = await objective(g)
         trial = gs.tell(g, iae, os_pct)
         if on_trial is not None:
             on_trial(trial)
+    if polish:
+        best = gs.best
+        ps = PatternSearch(best.gains, gs.space)
+        while not gs.done:
+            g, x = ps.ask()
+            iae, os_pct = await objective(g)
+            trial = gs.record(g, iae, os_pct)
+            if _score(trial) < _score(best):
+                best = trial
+                ps.moved(x)
+            if on_trial is not None:
+                on_trial(trial)
     return gs

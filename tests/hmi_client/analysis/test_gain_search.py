@@ -51,6 +51,19 @@ def test_bad_settings_are_refused() -> None:
         GainSearch(0)
     with pytest.raises(ValueError, match="kp"):
         SearchSpace(kp=(2.0, 1.0))
+    # every tuning a search tries is one an HC900 accepts (Reset 0.02..50 repeats/min)
+    gs = asyncio.run(search(bowl, 12, seed=4))
+    assert all(0.02 <= 60 * t.gains.ki / t.gains.kp <= 50 for t in gs.trials)
     gs = GainSearch(2)
     with pytest.raises(RuntimeError, match="ask"):
         gs.tell(OPT, 1.0, 0.0)
+
+
+def test_the_compass_search_polishes_what_the_bayesian_optimisation_found() -> None:
+    bo = asyncio.run(search(bowl, 12, seed=5)).best
+    gs = asyncio.run(search(bowl, 30, seed=5, polish=18))
+    assert gs.best.iae <= bo.iae  # it starts from the same 12 trials and only moves downhill
+    assert gs.best.iae < 20.05
+    assert gs.best.gains.kp == pytest.approx(OPT.kp, rel=0.05)
+    with pytest.raises(ValueError, match="polish"):
+        asyncio.run(search(bowl, 5, polish=5))
