@@ -59,7 +59,8 @@ def within_trust(g: Gains, ref: Gains, step: float, floor: Gains, tol: float = 1
 
 def explore(mean: Gains, std: float, rng: np.random.Generator) -> Gains:
     """A log-normal draw around ``mean``: each gain times exp(std * N(0, 1))."""
-    return mean.scaled(tuple(math.exp(std * z) for z in rng.standard_normal(3)))  # type: ignore[arg-type]
+    f = [math.exp(std * float(z)) for z in rng.standard_normal(3)]
+    return mean.scaled((f[0], f[1], f[2]))
 
 
 _W_CACHE: dict[float, np.ndarray] = {}
