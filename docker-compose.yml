@@ -43,7 +43,7 @@ services:
 
   hmi:
     <<: *part
-    command: ["hmi-client", "run", "train", "--cycles", "${TANKLAB_CYCLES:-6}", "--hold-s", "${TANKLAB_HOLD_S:-240}",
+    command: ["hmi-client", "run", "train", "--episodes", "${TANKLAB_EPISODES:-12}", "--hold-s", "${TANKLAB_HOLD_S:-240}",
               "--wait-for-gains", "--out", "/data", "--json"]
     environment:
       TANKLAB_HMI_HOST: plc

@@ -85,7 +85,6 @@ def test_services_run_as_local_processes(tmp_path: Path) -> None:
         {
             "TANKLAB_SPEED": "max",
             "TANKLAB_EPISODES": "2",
-            "TANKLAB_CYCLES": "1",
             "TANKLAB_HOLD_S": "30",
         }
     )
