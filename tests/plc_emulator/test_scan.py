@@ -12,7 +12,27 @@ from tests.plc_emulator.helpers import write_tag
 
 
 def engine(**kw: object) -> ScanEngine:
+    """The exact, noise-free rig unless a test asks for noise."""
+    kw.setdefault("noise_cm", 0.0)
     return ScanEngine(EmulatorConfig(seed=3, **kw))  # type: ignore[arg-type]
+
+
+def test_default_noise_is_the_level_transmitters_seeded_and_repeatable() -> None:
+    from plc_emulator.config import NOISE_CM
+
+    def pvs(seed: int) -> list[float]:
+        e = ScanEngine(EmulatorConfig(seed=seed))  # the defaults: noise on
+        out = []
+        for _ in range(200):
+            e.advance(10)
+            out.append(e.image.values["sample.pv"])
+        return out
+
+    a, b, c = pvs(5), pvs(5), pvs(6)
+    assert a == b and a != c  # bit for bit for a seed, another seed another sequence
+    dev = [x - 60.0 for x in a]  # at rest at 60 cm: what moves is the noise
+    assert sum(d * d for d in dev) / len(dev) == pytest.approx(NOISE_CM**2, rel=0.25)
+    assert EmulatorConfig().noise_cm == NOISE_CM == 0.0075
 
 
 def test_starts_at_rest_at_the_initial_level() -> None:
