@@ -378,6 +378,10 @@ class ScanEngine:
                     break
                 except TimeoutError:
                     pass
+            else:
+                # behind schedule (a speed this machine cannot keep): still give the server its
+                # turn, or clients starve while the scan catches up
+                await asyncio.sleep(0)
             # asyncio wakes up to ~1 ms late (epoll rounds its timeout up to whole ms): sleep to
             # just short of the deadline, then wait out the rest on the clock.
             while (now := time.monotonic()) < deadline:

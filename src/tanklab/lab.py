@@ -5,6 +5,7 @@ SIMC Tc = 20, summarised in ``OUT/summary.json``."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import csv
 import json
 import math
@@ -18,6 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from hc900 import PidGains, to_hc900
 from hmi_client.config import PlcConnection
+from hmi_client.errors import PlcError
 from hmi_client.experiment import evaluate
 from hmi_client.tags import TagClient
 from labcore import logs
@@ -200,29 +202,35 @@ class Lab:
         return len(rows)
 
     def _wait_for_start_gains(self, agent: Part, timeout: float = 120.0) -> None:
+        """Until the PLC holds the agent's starting tuning (a PLC slow to answer, as on a
+        busy machine, is asked again until the deadline)."""
         s = self._start()
         want = to_hc900(PidGains(kp=s["kp"], ki=s["ki"], kd=s["kd"]))
+        target = (want.gain, want.reset, want.rate)
 
-        async def on_plc() -> bool:
+        async def poll() -> None:
+            deadline = time.monotonic() + timeout
             async with TagClient(PlcConnection(port=self.port)) as plc:
-                v = await plc.read("loop1.gain", "loop1.reset", "loop1.rate")
-            got = (v["loop1.gain"], v["loop1.reset"], v["loop1.rate"])
-            return all(
-                math.isclose(a, b, rel_tol=1e-5, abs_tol=1e-7)
-                for a, b in zip(got, (want.gain, want.reset, want.rate), strict=True)
-            )
+                while True:
+                    with contextlib.suppress(PlcError):
+                        v = await plc.read("loop1.gain", "loop1.reset", "loop1.rate")
+                        got = (v["loop1.gain"], v["loop1.reset"], v["loop1.rate"])
+                        if all(math.isclose(a, b, rel_tol=1e-5, abs_tol=1e-7)
+                               for a, b in zip(got, target, strict=True)):  # fmt: skip
+                            return
+                    bad = died(self.parts) or (agent if agent.returncode is not None else None)
+                    if bad is not None:
+                        raise RuntimeError(
+                            f"{bad.name} exited with {bad.returncode} while the agent was "
+                            f"starting:\n{bad.tail()}"
+                        )
+                    if time.monotonic() > deadline:
+                        raise RuntimeError(
+                            f"the agent did not write its starting gains within {timeout:g} s"
+                        )
+                    await asyncio.sleep(0.2)
 
-        deadline = time.monotonic() + timeout
-        while not asyncio.run(on_plc()):
-            if agent.returncode is not None:
-                raise RuntimeError(
-                    f"agent exited with {agent.returncode} while starting:\n{agent.tail()}"
-                )
-            if time.monotonic() > deadline:
-                raise RuntimeError(
-                    f"the agent did not write its starting gains within {timeout:g} s"
-                )
-            time.sleep(0.2)
+        asyncio.run(poll())
 
     def _history(self) -> list[dict[str, float]]:
         """The agent's gains history (its numeric columns)."""

@@ -106,3 +106,27 @@ def test_port_in_use_exits_1(capsys: pytest.CaptureFixture[str]) -> None:
         port = s.getsockname()[1]
         assert main(["serve", "--port", str(port), "--log-level", "error"]) == 1
     assert "cannot listen" in capsys.readouterr().err
+
+
+def test_a_speed_the_machine_cannot_keep_still_serves_clients(plc_process: Any) -> None:
+    """At 100,000x a 100 ms scan is due every microsecond: the PLC falls behind, counts
+    overruns, and must still answer (it once starved its server at 400x on a slow machine)."""
+    import asyncio
+    import time
+
+    from hmi_client.config import PlcConnection
+    from hmi_client.tags import TagClient
+
+    plc = plc_process("--speed", "100000")
+
+    async def two_reads() -> tuple[float, float]:
+        async with TagClient(PlcConnection(port=plc.port, timeout_s=2.0)) as c:
+            t1 = (await c.read("plant.time_s"))["plant.time_s"]
+            await asyncio.sleep(0.5)
+            t2 = (await c.read("plant.time_s"))["plant.time_s"]
+            return t1, t2
+
+    t0 = time.monotonic()
+    t1, t2 = asyncio.run(asyncio.wait_for(two_reads(), timeout=30))
+    assert t2 > t1  # the plant runs on between the answers
+    assert time.monotonic() - t0 < 20
