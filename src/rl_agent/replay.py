@@ -174,8 +174,9 @@ def transitions(
 class ReplayBuffer:
     """A ring of the last ``size`` transitions."""
 
-    def __init__(self, size: int, history: int) -> None:
+    def __init__(self, size: int, history: int, gamma: float = 0.99) -> None:
         self.size = size
+        self.gamma_1 = gamma  # the one-step discount, for checkpoints without one
         self.s = np.zeros((size, history, OBS_DIM))
         self.s2 = np.zeros((size, history, OBS_DIM))
         self.u = np.zeros((size, 1))
@@ -207,6 +208,8 @@ class ReplayBuffer:
                 "ptr": self.ptr, "n": self.n}  # fmt: skip
 
     def load_state_dict(self, d: dict[str, object]) -> None:
-        for k in ("s", "s2", "u", "r", "discount"):
+        for k in ("s", "s2", "u", "r"):
             setattr(self, k, np.asarray(d[k]))
+        # a checkpoint from before n-step returns holds one-step transitions: discount gamma
+        self.discount = np.asarray(d.get("discount", np.full_like(self.r, self.gamma_1)))
         self.ptr, self.n = int(d["ptr"]), int(d["n"])  # type: ignore[call-overload]

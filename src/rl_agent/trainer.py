@@ -117,7 +117,7 @@ class Trainer:
         self.actor = PidActor(kp0, ki0, kd0, ktau0, scale=scale)
         self.critic = TwinCritic(cfg.hidden)
         self.td3 = TD3(cfg, self.actor, self.critic)
-        self.replay = ReplayBuffer(cfg.replay_size, cfg.history)
+        self.replay = ReplayBuffer(cfg.replay_size, cfg.history, cfg.gamma)
         self.state = TrainState()
         self.u_lo, self.u_hi = cfg.u_lo, cfg.u_hi
         self.tf = cfg.tf
@@ -159,6 +159,9 @@ class Trainer:
         self.td3.updates = blob["updates"]
         self.replay.load_state_dict(blob["replay"])
         self.state = blob["state"]
+        for name in ("in_force", "mean"):  # a checkpoint from before the trust region
+            if not hasattr(self.state, name):
+                setattr(self.state, name, None)
         self.rng.bit_generator.state = blob["rng"]
         torch.set_rng_state(blob["torch_rng"])
         self.td3.generator.set_state(blob["gen"])

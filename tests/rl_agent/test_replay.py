@@ -121,3 +121,12 @@ def test_n_step_transitions_bootstrap_n_samples_on_and_never_past_the_episode() 
     assert tr.r[-1, 0] == pytest.approx(r1[-1]) and tr.discount[-1, 0] == pytest.approx(gamma)
     assert tr.r1[:, 0] == pytest.approx(r1)
     assert one.discount[:, 0] == pytest.approx(0.99)  # one-step: gamma itself
+
+
+def test_a_replay_saved_before_n_step_returns_loads_with_one_step_discounts() -> None:
+    old = ReplayBuffer(4, 2, gamma=0.99)
+    d = old.state_dict()
+    del d["discount"]  # what a checkpoint from before n-step returns holds
+    new = ReplayBuffer(4, 2, gamma=0.97)
+    new.load_state_dict(d)
+    assert new.discount.shape == (4, 1) and float(new.discount[0, 0]) == pytest.approx(0.97)
