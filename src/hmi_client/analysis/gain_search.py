@@ -63,6 +63,11 @@ class SearchSpace:
         kp = clip("kp", g.kp)
         return {"kp": kp, "ki_over_kp": clip("ki_over_kp", g.ki / kp), "kd": clip("kd", g.kd)}
 
+    @staticmethod
+    def gains(p: dict[str, float]) -> PidGains:
+        """The tuning of the search's parameters (the inverse of ``params`` inside the space)."""
+        return PidGains(kp=p["kp"], ki=p["kp"] * p["ki_over_kp"], kd=p["kd"])
+
 
 @dataclass(frozen=True)
 class Trial:
@@ -116,7 +121,7 @@ class GainSearch:
             raise RuntimeError("tell() the last tuning before asking for another")
         t = self._study.ask(fixed_distributions=self.space.distributions())
         p = t.params
-        g = PidGains(kp=p["kp"], ki=p["kp"] * p["ki_over_kp"], kd=p["kd"])
+        g = self.space.gains(p)
         self._pending = t
         return g
 
@@ -169,9 +174,8 @@ class PatternSearch:
         return [(i, d) for i in range(3) for d in (1.0, -1.0)]
 
     def _gains(self, x: Sequence[float]) -> PidGains:
-        p = self.space.params(PidGains(kp=math.exp(x[0]), ki=math.exp(x[0] + x[1]),
-                                       kd=math.exp(x[2])))  # fmt: skip
-        return PidGains(kp=p["kp"], ki=p["kp"] * p["ki_over_kp"], kd=p["kd"])
+        g = PidGains(kp=math.exp(x[0]), ki=math.exp(x[0] + x[1]), kd=math.exp(x[2]))
+        return self.space.gains(self.space.params(g))
 
     def ask(self) -> tuple[PidGains, list[float]]:
         if not self._moves:
