@@ -130,6 +130,9 @@ class PlcProcess:
                 "0",
                 "--log-json",
                 *args,
+                # Seeded unless the test seeds it: the level's measurement noise repeats from run
+                # to run, so a fitted model or a metric is the same number every time.
+                *([] if "--seed" in args else ["--seed", "0"]),
             ],
             stdout=subprocess.DEVNULL,
             stderr=self._log,
