@@ -11,7 +11,7 @@
 Prints the learning curves, a variant table row per start (IAE after episodes 5, 10 and 15,
 final %OS, compute per episode) and the medians over the seeds.
 
-Usage: python -m bench.agent [--seeds 5] [--episodes 15] [--init-kp 4 2] [--noise-cm CM]
+Usage: python -m bench.agent [--seeds 5] [--first-seed 0] [--episodes 15] [--init-kp 4 2] [--noise-cm CM]
        [--set explore_std=0.1 --set trust_step=0.25 ...] [--eval-at 5 10 15] [--jobs 2]
        [--best KP,KI,KD]
 """
@@ -55,7 +55,10 @@ def one_run(job: dict[str, Any]) -> dict[str, Any]:
     pin(cpu)  # the agent (and the HMI's schedule) on one core, its PLC on the other
     port = free_port()
     cfg = AgentConfig(seed=job["seed"], init_kp=job["init_kp"], **job["overrides"])
-    with process(plc_args(port, job["noise_cm"], job["seed"]), cpu=cpu + 1), tempfile.TemporaryDirectory() as d:
+    with (
+        process(plc_args(port, job["noise_cm"], job["seed"]), cpu=cpu + 1),
+        tempfile.TemporaryDirectory() as d,
+    ):
         wait_port(port)
         tmp = Path(d)
         conn = PlcConnection(port=port)
@@ -108,6 +111,7 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--first-seed", type=int, default=0, help="seeds first-seed .. +seeds-1")
     ap.add_argument("--episodes", type=int, default=15)
     ap.add_argument("--init-kp", type=float, nargs="+", default=[4.0, 2.0])
     ap.add_argument("--noise-cm", type=float, help="level noise std, cm (default: the PLC's)")
@@ -150,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     jobs = [
         {"seed": seed, "init_kp": kp, "overrides": overrides, "noise_cm": a.noise_cm,
          "episodes": a.episodes, "eval_at": a.eval_at, "cpu": i % 2}
-        for i, (kp, seed) in enumerate((kp, s) for kp in a.init_kp for s in range(a.seeds))
+        for i, (kp, seed) in enumerate((kp, s) for kp in a.init_kp for s in range(a.first_seed, a.first_seed + a.seeds))
     ]  # fmt: skip
     with ProcessPoolExecutor(max_workers=a.jobs) as pool:
         results = list(pool.map(one_run, jobs))

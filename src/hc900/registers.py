@@ -451,6 +451,7 @@ _VARIABLES: list[tuple[int, str, str, Access, str, float, float, DataType]] = [
     (43, "sample.fallbacks", "lab.fallback_count at that sample", Access.R, "", 0, U32, DataType.UINT32),
     (44, "sample.valve_pct", "outflow valve opening at that sample", Access.R, "%", -math.inf, math.inf, DataType.FLOAT32),
     (45, "sample.flow_gain", "flow loop Gain at that sample", Access.R, "", -math.inf, math.inf, DataType.FLOAT32),
+    (46, "lab.explore_pct", "emulator only: std of a seeded random step (clipped at 3 std) added to each level-loop output increment in automatic, an agent's action exploration (0 = none; on an HC900, a summer after the PID block with external reset feedback)", Access.RW, "%", 0, 5, DataType.FLOAT32),
 ]
 # fmt: on
 

@@ -366,6 +366,10 @@ class ExperimentRunner:
             raise ExperimentError("lockstep asked for, but the PLC's map has no lab.hold_at_scan")
         if self.lockstep:
             await self.plc.write({"lab.hold_at_scan": 1})  # hold wherever it is now
+        if "lab.explore_pct" in self.plc.map and not any(p.training for p in self.exp.phases):
+            # an agent's exploration steps are for its training episodes: whatever an agent
+            # left on, an evaluation, a step test or a relay test runs the plain law
+            await self.plc.write({"lab.explore_pct": 0.0})
         self._heartbeat = (
             "lab.watchdog_s" in self.plc.map
             and (await self.plc.read("lab.watchdog_s"))["lab.watchdog_s"] > 0

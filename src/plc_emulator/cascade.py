@@ -57,13 +57,13 @@ def _pct(value: float, lo: float, hi: float) -> float:
 
 
 def _loop_sample(
-    loop: LoopState, s: LoopSettings, pv: float, remote_sp: float, dt: float
+    loop: LoopState, s: LoopSettings, pv: float, remote_sp: float, dt: float, dither: float = 0.0
 ) -> LoopState:
     wsp = remote_sp if s.remote else s.sp
     y = _pct(pv, s.pv_lo, s.pv_hi)
     y_sp = _pct(wsp, s.pv_lo, s.pv_hi)
     if s.auto:
-        state, out = pid.step(loop.pid, y, y_sp, s.gains, dt, s.out_lo, s.out_hi)
+        state, out = pid.step(loop.pid, y, y_sp, s.gains, dt, s.out_lo, s.out_hi, dither)
     else:
         out = min(max(s.manual_out, s.out_lo), s.out_hi)
         state = pid.track(loop.pid, y, y_sp, out, dt, s.gains.tf)
@@ -99,17 +99,23 @@ def flow_sp_from_level_out(out_pct: float, flow: LoopSettings) -> float:
 
 
 def scan(
-    state: RigState, settings: RigSettings, dt: float, params: PlantParams, noise_cm: float = 0.0
+    state: RigState,
+    settings: RigSettings,
+    dt: float,
+    params: PlantParams,
+    noise_cm: float = 0.0,
+    dither: float = 0.0,
 ) -> RigState:
     """One scan of ``dt`` seconds: sample the loops that are due, then advance the plant.
 
-    ``noise_cm`` is added to the level measurement the level loop sees in this scan.
+    ``noise_cm`` is added to the level measurement the level loop sees in this scan, ``dither``
+    (%) to the level loop's output increment if it samples in this scan (in automatic).
     """
     lv, fl = settings.level, settings.flow
     level, flow, n = state.level, state.flow, state.scan
     x = state.plant
     if n % lv.every == 0:
-        level = _loop_sample(level, lv, x.meas_cm + noise_cm, lv.sp, lv.every * dt)
+        level = _loop_sample(level, lv, x.meas_cm + noise_cm, lv.sp, lv.every * dt, dither)
     if n % fl.every == 0:
         flow_rsp = flow_sp_from_level_out(level.out, fl)
         flow = _loop_sample(flow, fl, x.inflow_lpm, flow_rsp, fl.every * dt)

@@ -65,9 +65,19 @@ def features(
 
 
 def step(
-    state: PidState, y: float, y_sp: float, gains: LoopGains, dt: float, u_lo: float, u_hi: float
+    state: PidState,
+    y: float,
+    y_sp: float,
+    gains: LoopGains,
+    dt: float,
+    u_lo: float,
+    u_hi: float,
+    dither: float = 0.0,
 ) -> tuple[PidState, float]:
-    """One sample of the law: the new state and the saturated output ``u_t``."""
+    """One sample of the law: the new state and the saturated output ``u_t``.
+
+    ``dither`` (%) is added to this sample's increment and stays in the output the next
+    increment starts from (an exploration step an agent asked for; 0 for the plain law)."""
     f, dyf = features(state, y, y_sp, dt, gains.tf)
     u_hat = (
         gains.kp * f.de
@@ -75,6 +85,7 @@ def step(
         + gains.kd * f.neg_d2yf
         + gains.ktau * f.dt_eu
         + f.u_prev
+        + dither
     )
     u = u_lo if u_hat < u_lo else u_hi if u_hat > u_hi else u_hat
     return PidState(y, y_sp - y, dyf, u, u_hat), u

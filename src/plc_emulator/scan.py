@@ -50,6 +50,9 @@ class ScanEngine:
         self.dt = cfg.scan_ms / 1000.0
         self.seed = cfg.seed if cfg.seed is not None else secrets.randbits(32)
         self._rng = random.Random(self.seed)
+        # the agent's exploration steps: a stream of their own, so that turning them on leaves
+        # the measurement noise of a seeded run as it was
+        self._explore_rng = random.Random(f"{self.seed}:explore")
         self._noise = 0.0
         self._local_sp = {"loop1": cfg.level.sp, "loop2": cfg.flow.sp}
         self._init_image()
@@ -220,8 +223,16 @@ class ScanEngine:
         self._noise = self._rng.gauss(0.0, noise_sd) if noise_sd > 0 else 0.0
         scan = self.state.scan
         sampled = scan % self._settings.level.every == 0
+        explore_sd = self.image.values["lab.explore_pct"]
+        dither = 0.0
+        if sampled and explore_sd > 0:  # N(0, sd) clipped at 3 sd: bounded, as exploration must be
+            dither = min(
+                max(self._explore_rng.gauss(0.0, explore_sd), -3 * explore_sd), 3 * explore_sd
+            )
         pv_seen = self.state.plant.meas_cm + self._noise
-        self.state = cascade.scan(self.state, self._settings, self.dt, self.cfg.plant, self._noise)
+        self.state = cascade.scan(
+            self.state, self._settings, self.dt, self.cfg.plant, self._noise, dither
+        )
         if sampled:
             self._latch_sample(scan, pv_seen)
         wd = self.image.values["lab.watchdog_s"]

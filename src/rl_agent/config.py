@@ -43,10 +43,15 @@ class AgentConfig(BaseModel):
     # Where a default departs from the paper's table, bench.agent measured it (variants, starts
     # and seeds in docs/design-notes.md, "The agent from both starts").
     actor_lr: float = Field(
-        default=0.01,
+        default=0.02,
         gt=0,
-        description="Adam learning rate of the PID actor (the paper: 0.002, on weights of the "
-        "gains themselves; ours are of the gains over their start, see relative_gains)",
+        description="learning rate of the PID actor (the paper: 0.002 with Adam, on weights of "
+        "the gains themselves; ours are of the gains over their start, see relative_gains)",
+    )
+    actor_optimizer: Literal["adam", "normalised"] = Field(
+        default="adam",
+        description="the actor's optimiser: Adam (the paper), or SGD with momentum 0.9 on the "
+        "gradient scaled to unit length (the gains share one step size)",
     )
     critic_lr: float = Field(default=0.002, gt=0, description="Adam learning rate of the critics")
     gamma: float = Field(
@@ -81,6 +86,11 @@ class AgentConfig(BaseModel):
     # The paper does not say. 60 per 4-minute episode with 32 GRU units keeps an episode's
     # compute at about 1.4 s (median, bench.agent) on this 2-core machine, under the 2 s target
     # (64 units and 100 updates took 4.4 s here).
+    actor_states: Literal["batch", "replay"] = Field(
+        default="batch",
+        description="the states each actor step ascends Q on: the critic's minibatch (the "
+        "paper), or every state in replay (the kp gradient then holds every setpoint kick)",
+    )
     updates_per_episode: int = Field(
         default=60, ge=1, description="TD3 updates after each episode's data"
     )
@@ -124,6 +134,17 @@ class AgentConfig(BaseModel):
         le=1,
         description="per-episode exploration: each written gain is the actor's times "
         "exp(explore_std * N(0,1)) (0 = none, the paper's u = mu(s))",
+    )
+    # Without exploration on u the critic sees the output vary in a given state only through
+    # the gains' drift and the per-episode draws (15 setpoint kicks in a run); its dQ/du was
+    # then too weak to hold kp up. 0.3 % per 1 s sample, measured in bench.agent.
+    explore_u: float = Field(
+        default=0.3,
+        ge=0,
+        le=5,
+        description="action exploration: std (% of output, clipped at 3 std) of a seeded step "
+        "the PLC adds to each level-loop increment during training (lab.explore_pct, where the "
+        "PLC has it; 0 = none)",
     )
     trust_step: float = Field(
         default=0.25,

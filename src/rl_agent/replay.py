@@ -203,6 +203,10 @@ class ReplayBuffer:
             t(self.s[idx]), t(self.u[idx]), t(self.r[idx]), t(self.s2[idx]), t(self.discount[idx])
         )
 
+    def states(self) -> torch.Tensor:
+        """Every state held, (n, H, 5)."""
+        return torch.from_numpy(self.s[: self.n])
+
     def state_dict(self) -> dict[str, object]:
         return {"s": self.s, "s2": self.s2, "u": self.u, "r": self.r, "discount": self.discount,
                 "ptr": self.ptr, "n": self.n}  # fmt: skip

@@ -16,11 +16,15 @@ def hybrid(e: Array) -> Array:
     return np.where(a < 1.0, a, (e**2 + 1.0) / 2.0)
 
 
+DU2_WEIGHT = 0.1  # the move penalty's weight in the *_du2 costs
+
 COSTS: dict[str, Callable[[Array, Array], Array]] = {
-    "abs_du2": lambda e, du: np.abs(e) + 0.1 * du**2,  # eq. baselineReward2: the paper's best
-    "sq_du2": lambda e, du: e**2 + 0.1 * du**2,  # eq. baselineReward1
+    "abs_du2": lambda e, du: (
+        np.abs(e) + DU2_WEIGHT * du**2
+    ),  # eq. baselineReward2: the paper's best
+    "sq_du2": lambda e, du: e**2 + DU2_WEIGHT * du**2,  # eq. baselineReward1
     "hybrid": lambda e, du: hybrid(e),  # eq. hybridReward
-    "hybrid_du2": lambda e, du: hybrid(e) + 0.1 * du**2,  # eq. hybridPenalty
+    "hybrid_du2": lambda e, du: hybrid(e) + DU2_WEIGHT * du**2,  # eq. hybridPenalty
 }
 
 

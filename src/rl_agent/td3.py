@@ -82,7 +82,11 @@ class TD3:
         self.critic = critic
         self.actor_target = copy.deepcopy(actor).requires_grad_(False)
         self.critic_target = copy.deepcopy(critic).requires_grad_(False)
-        self.actor_opt = torch.optim.Adam(actor.parameters(), lr=cfg.actor_lr)
+        self.actor_opt: torch.optim.Optimizer
+        if cfg.actor_optimizer == "normalised":
+            self.actor_opt = torch.optim.SGD(actor.parameters(), lr=cfg.actor_lr, momentum=0.9)
+        else:
+            self.actor_opt = torch.optim.Adam(actor.parameters(), lr=cfg.actor_lr)
         self.critic_opt = torch.optim.Adam(critic.parameters(), lr=cfg.critic_lr)
         self.updates = 0
         self.generator = torch.Generator().manual_seed(cfg.seed)
@@ -91,8 +95,9 @@ class TD3:
             cfg.u_hi,
         )  # the PLC's output limits; the trainer keeps them current
 
-    def update(self, b: Batch) -> dict[str, float]:
-        """One critic step; every ``policy_delay`` steps one actor step and the polyak updates."""
+    def update(self, b: Batch, actor_s: torch.Tensor | None = None) -> dict[str, float]:
+        """One critic step; every ``policy_delay`` steps one actor step (on ``actor_s``, or on
+        the batch's states) and the polyak updates."""
         cfg = self.cfg
         with torch.no_grad():
             u2 = target_actions(
@@ -114,7 +119,7 @@ class TD3:
         self.updates += 1
         out = {"loss_q": float(loss_q.detach()), "q": float(q1.detach().mean())}
         if self.updates % cfg.policy_delay == 0:
-            out["loss_pi"] = self.actor_step(b.s)
+            out["loss_pi"] = self.actor_step(b.s if actor_s is None else actor_s)
             polyak_update(self.actor_target, self.actor, cfg.polyak)
             polyak_update(self.critic_target, self.critic, cfg.polyak)
         return out
@@ -131,6 +136,13 @@ class TD3:
                 dq = invert_gradients(dq, u_d.detach(), self.u_lo, self.u_hi)
             self.actor_opt.zero_grad()
             u.backward(-dq / u.shape[0])  # d(-mean Q)/d theta
+            if self.cfg.actor_optimizer == "normalised":
+                # one step of fixed length along the gradient: the gains share one scale, so a
+                # gain whose gradient is weak moves little (Adam would move each at full rate)
+                grads = [p.grad for p in self.actor.parameters() if p.grad is not None]
+                norm = torch.linalg.vector_norm(torch.cat([g.flatten() for g in grads]))
+                for g in grads:
+                    g.div_(norm + 1e-12)
             self.actor_opt.step()
             return float(-q.detach().mean())
         finally:

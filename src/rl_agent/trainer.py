@@ -220,8 +220,9 @@ class Trainer:
         self.td3.u_lo, self.td3.u_hi = self.u_lo, self.u_hi  # the limits in force this episode
         stats: dict[str, float] = {}
         if len(self.replay):
+            actor_s = self.replay.states() if self.cfg.actor_states == "replay" else None
             for _ in range(self.cfg.updates_per_episode):
-                stats = self.td3.update(self.replay.sample(self.cfg.batch_size, self.rng))
+                stats = self.td3.update(self.replay.sample(self.cfg.batch_size, self.rng), actor_s)
         self.state.cursor = cursor.offsets
         self.state.tail = rows[-(FILTER_WARMUP + self.cfg.history) :]
         kp, ki, kd, ktau = self.actor.as_tuple()
@@ -269,6 +270,11 @@ class Trainer:
         if entry.refused:
             log.warning("tuning_refused", episode=entry.episode, refused=entry.refused,
                         max_ms=cfg.max_ms, written_ms=out.ms)  # fmt: skip
+
+    async def set_exploration(self, on: bool) -> None:
+        """The PLC's exploration steps on u for the next episode (where the PLC has them)."""
+        if self.cfg.explore_u > 0 and "lab.explore_pct" in self.plc.map:
+            await self.plc.write({"lab.explore_pct": self.cfg.explore_u if on else 0.0})
 
     async def write_gains(self, entry: EpisodeLog) -> bool:
         g = entry.written_gains
@@ -321,11 +327,13 @@ class Trainer:
                 kp, ki, kd, ktau = self.actor.as_tuple()
                 start = EpisodeLog(0, kp, ki, kd, ktau, 0.0, 0.0, False, 0.0, kp, ki, kd)
                 await self.write_gains(start)
+                await self.set_exploration(True)
                 self.state.mean = start.written_gains
             elif self.state.last_episode:
                 # killed between the checkpoint and the acknowledgement: answer again (idempotent)
                 last = self.state.history[-1]
                 await self.write_gains(last)
+                await self.set_exploration(self.state.episodes_done < self.episodes)
                 await self.plc.write({"lab.agent_ack": self.state.last_episode})
             self.ready.set()
             while self.state.episodes_done < self.episodes and not stop.is_set():
@@ -343,6 +351,7 @@ class Trainer:
                 final = self.state.episodes_done + 1 >= self.episodes
                 self.propose(entry, in_force, last=final)
                 entry.written = await self.write_gains(entry)
+                await self.set_exploration(not final)
                 self.state.history.append(entry)
                 self.state.last_episode = ep
                 self.state.episodes_done += 1
@@ -355,6 +364,8 @@ class Trainer:
             self.save()
             raise
         finally:
+            with contextlib.suppress(PlcError):
+                await self.set_exploration(False)
             await self.plc.close()
         return self.state
 

@@ -73,3 +73,14 @@ def test_manual_to_auto_is_bumpless() -> None:
     s, u = pid.step(s, 50.0, 55.0, g, 1.0, 0.0, 100.0)
     # no proportional kick, no derivative kick: only one sample of integral action
     assert u == pytest.approx(30.0 + 0.1 * 1.0 * 5.0)
+
+
+def test_a_dither_steps_the_output_and_the_next_increment_starts_from_it() -> None:
+    g = LoopGains(kp=2.0, ki=0.5, kd=0.0, ktau=0.0, tf=0.0)
+    s0 = pid.initial_state(y=0.0, y_sp=0.0, u=5.0)
+    s1, u1 = pid.step(s0, 0.0, 0.0, g, 1.0, 0.0, 10.0, dither=0.75)
+    assert u1 == 5.75  # at rest the law adds nothing: the step is the dither alone
+    _, u2 = pid.step(s1, 0.0, 0.0, g, 1.0, 0.0, 10.0)
+    assert u2 == 5.75  # it stays: the increment after it starts from the dithered output
+    _, u_sat = pid.step(s0, 0.0, 0.0, g, 1.0, 0.0, 5.5, dither=0.75)
+    assert u_sat == 5.5  # and it saturates like any other increment

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import pytest
 
 from hc900 import DataType, Table, encode_value
@@ -236,3 +238,33 @@ def test_a_written_setpoint_reads_back_at_once() -> None:
     for _ in range(12):  # across a level-loop sample: never shows the old setpoint again
         e.advance(1)
         assert e.image.values["loop1.wsp"] == 63.0
+
+
+def test_exploration_steps_are_seeded_and_leave_the_measurement_noise_alone() -> None:
+    """``lab.explore_pct`` adds a seeded N(0, sd) step to each level-loop increment; its draws
+    come from their own stream, so the level's noise is the same with it on or off."""
+
+    def run(seed: int, sd: float) -> tuple[list[float], list[float]]:
+        e = ScanEngine(EmulatorConfig(seed=seed))  # noise on
+        write_tag(e.image, "lab.explore_pct", sd)
+        outs, noise = [], []
+        for _ in range(400):
+            e.advance(1)
+            noise.append(e._noise)
+            if e.state.scan % 10 == 1:
+                outs.append(e.image.values["sample.out"])
+        return outs, noise
+
+    quiet, noise0 = run(4, 0.0)
+    a, noise_a = run(4, 0.5)
+    b, _ = run(4, 0.5)
+    c, _ = run(5, 0.5)
+    assert a == b and a != c  # repeatable for a seed
+    assert noise_a == noise0  # the measurement noise did not move
+    steps = [y - x for x, y in itertools.pairwise(a)]
+    quiet_steps = [y - x for x, y in itertools.pairwise(quiet)]
+    assert max(abs(s) for s in quiet_steps) < 0.15  # at rest only kp times the noise moves u
+    assert 0.3 < (sum(s * s for s in steps) / len(steps)) ** 0.5 < 0.8  # sd 0.5 and feedback
+    e = engine()
+    with pytest.raises(RequestRejected):
+        write_tag(e.image, "lab.explore_pct", 6.0)  # beyond the tag's 0..5 %

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from hmi_client import data
@@ -19,6 +20,7 @@ from hmi_client.config import PlcConnection
 from hmi_client.experiment import ExperimentRunner, Supervisor, preset
 from hmi_client.tags import TagClient
 from rl_agent.config import AgentConfig
+from rl_agent.replay import FILTER_WARMUP, observations
 from rl_agent.trainer import Trainer
 
 
@@ -88,11 +90,14 @@ def test_exploration_is_bounded_and_a_fallback_episode_is_learned_from(
 ) -> None:
     """Wide exploration on a schedule whose supervisor trips at the end of every episode: each
     written tuning stays inside the bounds, the trust region and Ms <= max_ms; each episode is
-    recorded as explored and as a fallback, and its samples still reach replay."""
+    recorded as explored and as a fallback, and its samples still reach replay. The PLC's
+    exploration steps on u are on in the training episodes and off once training is over."""
     from rl_agent.safety import Gains, ms, within_trust
 
     plc = plc_process("--speed", "max", "--start-held")
-    cfg = AgentConfig(updates_per_episode=10, batch_size=32, hidden=16, seed=2, explore_std=0.8)
+    cfg = AgentConfig(
+        updates_per_episode=10, batch_size=32, hidden=16, seed=2, explore_std=0.8, explore_u=0.5
+    )
     sup = Supervisor(band_cm=0.01, settle_band_cm=2.0, settle_hold_s=1.0)
     exp = preset("train", episodes=4, hold_s=40, settle_s=20).model_copy(
         update={"wait_for_gains": True, "gains_timeout_s": 60, "supervisor": sup}
@@ -131,6 +136,16 @@ def test_exploration_is_bounded_and_a_fallback_episode_is_learned_from(
     # what ran in episode 2 is what the agent wrote after episode 1
     rows2 = [r for r in data.read_rows(tmp_path) if r.episode == 2]
     assert rows2[0].kp == pytest.approx(hist[0].written_kp, rel=1e-5)
+    # the recorded output departs from the law by the exploration steps, sd explore_u
+    obs, _, _ = observations(rows2, dt=1.0, tf=0.1)
+    law = [
+        r.kp * o[0] + r.ki * o[1] + r.kd * o[2] + r.ktau * o[3] + o[4]
+        for r, o in zip(rows2[1:], obs, strict=True)
+    ]
+    steps = np.array([r.u_hat for r in rows2[1:]]) - np.array(law)
+    assert 0.35 < float(steps[FILTER_WARMUP:].std()) < 0.65
+    assert float(np.abs(steps[FILTER_WARMUP:]).max()) <= 3 * cfg.explore_u + 1e-3  # clipped
+    assert read_plc(plc.port, "lab.explore_pct") == {"lab.explore_pct": 0.0}  # off after training
 
 
 def test_resume_after_kill_9_loses_no_episode(plc_process: Any, tmp_path: Path) -> None:
