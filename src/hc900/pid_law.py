@@ -11,12 +11,20 @@ the PV span, ``u`` in % of the output span. One call is one sample of the loop:
     u_t      = clip(u_hat_t, u_lo, u_hi)
 
 The observation the RL agent sees is ``[de, dt*e, -d2yf, dt*eu, u_{t-1}]``: exactly the
-features the gains multiply, so the PLC's PID and the agent's actor share them (``features``).
+features the gains multiply. This module is the law's one owner: the soft-PLC's scan runs
+``step``, the agent's replay rebuilds the observations of recorded samples with
+``features_of_samples`` and its actor computes ``output`` on them, so the three cannot disagree.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import NamedTuple, TypeVar
+
+import numpy as np
+import numpy.typing as npt
+
+T = TypeVar("T")  # a float, a numpy array or a torch tensor: ``output`` is only * and +
+F64 = npt.NDArray[np.float64]
 
 
 class LoopGains(NamedTuple):
@@ -64,6 +72,31 @@ def features(
     return Features(e - state.e, dt * e, -d2yf, dt * (state.u_hat - state.u), state.u), dyf
 
 
+def output(de: T, dt_e: T, neg_d2yf: T, dt_eu: T, u_prev: T, kp: T, ki: T, kd: T, ktau: T) -> T:
+    """u_hat_t, the law's output before saturation, from the features and the gains (any
+    numeric type that multiplies and adds: one sample, or columns of many)."""
+    return kp * de + ki * dt_e + kd * neg_d2yf + ktau * dt_eu + u_prev  # type: ignore[operator,no-any-return]
+
+
+def features_of_samples(y: F64, y_sp: F64, u: F64, u_hat: F64, dt: float, tf: float) -> F64:
+    """The observations of recorded consecutive samples (PV, setpoint, output and proposed
+    output, in % of range): row t-1 of the result is o_t for t = 1..n-1, sample 0 only seeding
+    the differences. The filtered slope starts at 0 at sample 0 (it forgets that within a few
+    samples: Tf^k)."""
+    n = len(y)
+    e = y_sp - y
+    dyf = np.zeros(n)
+    for t in range(1, n):
+        dyf[t] = tf * dyf[t - 1] + (1.0 - tf) * (y[t] - y[t - 1]) / dt
+    obs = np.empty((max(n - 1, 0), len(Features._fields)))
+    obs[:, 0] = e[1:] - e[:-1]
+    obs[:, 1] = dt * e[1:]
+    obs[:, 2] = -(dyf[1:] - dyf[:-1]) / dt
+    obs[:, 3] = dt * (u_hat[:-1] - u[:-1])
+    obs[:, 4] = u[:-1]
+    return obs
+
+
 def step(
     state: PidState,
     y: float,
@@ -79,14 +112,7 @@ def step(
     ``dither`` (%) is added to this sample's increment and stays in the output the next
     increment starts from (an exploration step an agent asked for; 0 for the plain law)."""
     f, dyf = features(state, y, y_sp, dt, gains.tf)
-    u_hat = (
-        gains.kp * f.de
-        + gains.ki * f.dt_e
-        + gains.kd * f.neg_d2yf
-        + gains.ktau * f.dt_eu
-        + f.u_prev
-        + dither
-    )
+    u_hat = output(*f, gains.kp, gains.ki, gains.kd, gains.ktau) + dither
     u = u_lo if u_hat < u_lo else u_hi if u_hat > u_hi else u_hat
     return PidState(y, y_sp - y, dyf, u, u_hat), u
 

@@ -12,8 +12,9 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from plc_emulator import pid, plant
-from plc_emulator.pid import LoopGains, PidState
+from hc900 import pid_law as pid
+from hc900.pid_law import LoopGains, PidState
+from plc_emulator import plant
 from plc_emulator.plant import PlantInputs, PlantParams, PlantState
 
 

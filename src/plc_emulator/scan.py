@@ -21,11 +21,11 @@ from collections import deque
 import structlog
 
 from hc900 import HC900Tuning, PidGains, RegisterMap, Tag, builtin_map, from_hc900, to_hc900
+from hc900.pid_law import LoopGains
 from plc_emulator import cascade
 from plc_emulator.cascade import LoopSettings, RigSettings, RigState
 from plc_emulator.config import EmulatorConfig
 from plc_emulator.image import RegisterImage, Write
-from plc_emulator.pid import LoopGains
 
 log = structlog.get_logger("plc_emulator")
 

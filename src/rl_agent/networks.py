@@ -1,7 +1,8 @@
 """The networks: the PID as the actor, a GRU critic, twin critics.
 
 Shapes: a state is a history of observations, ``(B, H, 5)`` with o = [de, dt*e, -d2yf, dt*eu,
-u_prev] (the features the PID's gains multiply); an action is the PID output ``(B, 1)`` in %.
+u_prev] (``hc900.pid_law.Features``, what the PID's gains multiply); an action is the PID
+output ``(B, 1)`` in %. The actor computes ``pid_law.output``: the PLC's own formula.
 """
 
 from __future__ import annotations
@@ -11,7 +12,9 @@ import math
 import torch
 from torch import nn
 
-OBS_DIM = 5
+from hc900 import pid_law
+
+OBS_DIM = len(pid_law.Features._fields)
 
 
 def inverse_softplus(x: float) -> float:
@@ -67,7 +70,10 @@ class PidActor(nn.Module):
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         """u_hat for the last observation of each state: (B, H, 5) -> (B, 1)."""
         o = state[:, -1, :]
-        return (o[:, :4] * self.gains()).sum(dim=1, keepdim=True) + o[:, 4:5]
+        kp, ki, kd, ktau = self.gains()
+        de, dt_e, neg_d2yf, dt_eu, u_prev = (o[:, i : i + 1] for i in range(OBS_DIM))
+        u_hat: torch.Tensor = pid_law.output(de, dt_e, neg_d2yf, dt_eu, u_prev, kp, ki, kd, ktau)
+        return u_hat
 
     def as_tuple(self) -> tuple[float, float, float, float]:
         kp, ki, kd, ktau = (float(x) for x in self.gains().detach())

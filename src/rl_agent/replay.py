@@ -20,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
+from hc900 import pid_law
 from hmi_client.data import FLAG_GAP, FLAG_RECONNECT, FLAG_RESTART, Row
 from rl_agent.networks import OBS_DIM
 from rl_agent.rewards import reward
@@ -78,21 +79,8 @@ def observations(seg: Sequence[Row], dt: float, tf: float) -> tuple[F64, F64, F6
     sp = np.array([r.sp for r in seg])
     u = np.array([r.out for r in seg])
     u_hat = np.array([r.u_hat for r in seg])
-    e = sp - y
-    n = len(seg)
-    obs = np.zeros((n - 1, OBS_DIM))
-    dyf_prev = 0.0
-    for t in range(1, n):
-        dyf = tf * dyf_prev + (1.0 - tf) * (y[t] - y[t - 1]) / dt
-        obs[t - 1] = (
-            e[t] - e[t - 1],
-            dt * e[t],
-            -(dyf - dyf_prev) / dt,
-            dt * (u_hat[t - 1] - u[t - 1]),
-            u[t - 1],
-        )
-        dyf_prev = dyf
-    return obs, e[1:], u[1:]
+    obs = pid_law.features_of_samples(y, sp, u, u_hat, dt, tf)
+    return obs, (sp - y)[1:], u[1:]
 
 
 @dataclass

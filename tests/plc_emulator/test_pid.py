@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from plc_emulator import pid
-from plc_emulator.pid import LoopGains
+from hc900 import pid_law as pid
+from hc900.pid_law import LoopGains
 
 
 def run(

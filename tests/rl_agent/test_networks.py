@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from hc900 import HC900Tuning, from_hc900
-from plc_emulator import pid
+from hc900 import pid_law as pid
 from plc_emulator.config import EmulatorConfig, LoopConfig
 from plc_emulator.scan import ScanEngine
 from rl_agent.networks import PidActor, TwinCritic, inverse_sigmoid, inverse_softplus
