@@ -78,6 +78,12 @@ def output(de: T, dt_e: T, neg_d2yf: T, dt_eu: T, u_prev: T, kp: T, ki: T, kd: T
     return kp * de + ki * dt_e + kd * neg_d2yf + ktau * dt_eu + u_prev  # type: ignore[operator,no-any-return]
 
 
+def percent(value: T, span: tuple[float, float]) -> T:
+    """Engineering units to % of ``span`` (lo, hi): what the law computes in."""
+    lo, hi = span
+    return (value - lo) * (100.0 / (hi - lo))  # type: ignore[operator,return-value]
+
+
 def features_of_samples(y: F64, y_sp: F64, u: F64, u_hat: F64, dt: float, tf: float) -> F64:
     """The observations of recorded consecutive samples (PV, setpoint, output and proposed
     output, in % of range): row t-1 of the result is o_t for t = 1..n-1, sample 0 only seeding

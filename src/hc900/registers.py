@@ -204,6 +204,13 @@ class RegisterMap:
                 return area
         return None
 
+    def pv_span(self, loop: str) -> tuple[float, float]:
+        """The PV range of ``loop`` (``loopN.pv``'s lo..hi): the PID computes in % of it."""
+        tag = self[f"{loop}.pv"]
+        if not (math.isfinite(tag.lo) and math.isfinite(tag.hi) and tag.hi > tag.lo):
+            raise MapError(f"{tag.name}: lo..hi must be the transmitter's finite range")
+        return tag.lo, tag.hi
+
     def as_json(self) -> list[dict[str, Any]]:
         return [t.as_json() for t in self.tags]
 
@@ -297,7 +304,15 @@ def variable_address(n: int) -> int:
     return VARIABLE_BASE + 2 * (n - 1)
 
 
-def _loop_tags(n: int, *, pv_unit: str, pv_hi: float, out_unit: str, what: str) -> list[Tag]:
+def _loop_tags(
+    n: int,
+    *,
+    pv_unit: str,
+    pv_hi: float,
+    out_unit: str,
+    what: str,
+    pv_range: tuple[float, float] = (-math.inf, math.inf),
+) -> list[Tag]:
     b = loop_base(n)
     p = f"loop{n}"
 
@@ -325,7 +340,15 @@ def _loop_tags(n: int, *, pv_unit: str, pv_hi: float, out_unit: str, what: str) 
 
     rw = Access.RW
     return [
-        t(0x00, "pv", f"process variable: {what}", unit=pv_unit),
+        t(
+            0x00,
+            "pv",
+            f"process variable: {what}"
+            + ("; lo..hi: the transmitter's range, which the PID's % are of" if n == 1 else ""),
+            unit=pv_unit,
+            lo=pv_range[0],
+            hi=pv_range[1],
+        ),
         t(0x02, "rsp", "remote setpoint (cascade input)", access=rw, unit=pv_unit, lo=0, hi=pv_hi),
         t(
             0x04,
@@ -458,7 +481,12 @@ _VARIABLES: list[tuple[int, str, str, Access, str, float, float, DataType]] = [
 
 def _builtin_tags() -> list[Tag]:
     tags = _loop_tags(
-        1, pv_unit="cm", pv_hi=100, out_unit="flow setpoint, % of flow span", what="measured level"
+        1,
+        pv_unit="cm",
+        pv_hi=100,
+        out_unit="flow setpoint, % of flow span",
+        what="measured level",
+        pv_range=(0.0, 100.0),
     )
     tags += _loop_tags(
         2, pv_unit="L/min", pv_hi=1000, out_unit="pump speed", what="inflow to the top tank"

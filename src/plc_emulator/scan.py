@@ -32,7 +32,6 @@ log = structlog.get_logger("plc_emulator")
 _BATCH_WALL_S = 0.002  # at max speed: wall time per batch of scans before serving clients
 _YIELDS_PER_BATCH = 6
 _SPIN_S = 0.0015  # paced scans: wait the last 1.5 ms before a deadline on the clock
-LEVEL_SPAN_CM = (0.0, 100.0)  # level transmitter range: 1 cm = 1 % of span
 
 
 def load_map(cfg: EmulatorConfig) -> RegisterMap:
@@ -46,6 +45,8 @@ class ScanEngine:
     def __init__(self, cfg: EmulatorConfig, regmap: RegisterMap | None = None) -> None:
         self.cfg = cfg
         self.image = RegisterImage(regmap or load_map(cfg), cfg.float_format)
+        # the level transmitter's range, from the map (the built-in: 0-100 cm, 1 cm = 1 %)
+        self.level_span = self.image.map.pv_span("loop1")
         self.image.policy = self._policy
         self.dt = cfg.scan_ms / 1000.0
         self.seed = cfg.seed if cfg.seed is not None else secrets.randbits(32)
@@ -94,8 +95,8 @@ class ScanEngine:
             )
         img.set_many(
             [
-                ("loop1.sp_lo", 0.0),
-                ("loop1.sp_hi", LEVEL_SPAN_CM[1]),
+                ("loop1.sp_lo", self.level_span[0]),
+                ("loop1.sp_hi", self.level_span[1]),
                 ("loop1.remote", 0.0),
                 ("loop2.sp_lo", 0.0),
                 ("loop2.sp_hi", cfg.flow_span_lpm),
@@ -142,7 +143,7 @@ class ScanEngine:
 
     def _read_settings(self) -> RigSettings:
         v = self.image.values
-        level = self._loop_settings("loop1", self._scans(v["loop1.dt_s"]), LEVEL_SPAN_CM)
+        level = self._loop_settings("loop1", self._scans(v["loop1.dt_s"]), self.level_span)
         flow = self._loop_settings(
             "loop2", self._scans(v["loop2.dt_s"]), (0.0, self.cfg.flow_span_lpm)
         )

@@ -73,10 +73,13 @@ def segments(rows: Sequence[Row], episodes: set[int], every: int, lead: int = 0)
     return out
 
 
-def observations(seg: Sequence[Row], dt: float, tf: float) -> tuple[F64, F64, F64]:
-    """o_t for t = 1..n-1 of a segment (row 0 only seeds the differences), with e_t and u_t."""
-    y = np.array([r.pv for r in seg])
-    sp = np.array([r.sp for r in seg])
+def observations(
+    seg: Sequence[Row], dt: float, tf: float, pv_span: tuple[float, float]
+) -> tuple[F64, F64, F64]:
+    """o_t for t = 1..n-1 of a segment (row 0 only seeds the differences), with e_t and u_t;
+    the recorded PV and setpoint (engineering units) in % of ``pv_span``, as the PID sees them."""
+    y = pid_law.percent(np.array([r.pv for r in seg]), pv_span)
+    sp = pid_law.percent(np.array([r.sp for r in seg]), pv_span)
     u = np.array([r.out for r in seg])
     u_hat = np.array([r.u_hat for r in seg])
     obs = pid_law.features_of_samples(y, sp, u, u_hat, dt, tf)
@@ -121,15 +124,17 @@ def transitions(
     tf: float,
     history: int,
     reward_name: str,
+    pv_span: tuple[float, float],
     reward_scale: float = 1.0,
     n: int = 1,
     gamma: float = 0.99,
 ) -> Transitions:
     """(s, u, r, s', discount) from process data; r_t = -cost(e_{t+1}, u_t - u_{t-1}), summed
-    over ``n`` steps (never past the segment, so never across an episode or a gap)."""
+    over ``n`` steps (never past the segment, so never across an episode or a gap). States and
+    errors are in % of ``pv_span``, the level transmitter's range from the register map."""
     ss, us, rs, s2s, ds, r1s = [], [], [], [], [], []
     for seg, start in segments(rows, episodes, every, lead=FILTER_WARMUP + history):
-        obs, e, u = observations(seg, dt, tf)
+        obs, e, u = observations(seg, dt, tf, pv_span)
         # u_t is row t+1's output: the first action of the episode is t = start - 1 (the step's
         # proportional kick), when enough lead came before it to fill the history
         first = max(FILTER_WARMUP + history - 1, start - 1)

@@ -31,6 +31,7 @@ from hmi_client.analysis.sensitivity import max_sensitivity
 from hmi_client.analysis.tuning_rules import simc_pi
 from hmi_client.config import PlcConnection
 from hmi_client.experiment import CONDITIONS, evaluate, relay_test, run_step_test, search_gains
+from hmi_client.recorder import level_loop_law
 from hmi_client.tags import TagClient
 from plc_emulator.config import NOISE_CM
 from rl_agent.config import AgentConfig, PlantModel
@@ -114,7 +115,6 @@ RL_EXPERIMENTS = (
     RlExperiment("rl_kp2", "RL kp=2", 2.0, False, "RL-3 (kp=2, |e|+0.1du^2)"),
     RlExperiment("rl_kp4c", "RL kp=4 constrained", 4.0, True, "RL-8 (kp=4, constrained)"),
 )
-TF, DT = 0.1, 1.0  # the level loop's derivative filter and sample time (as run by the PLC)
 DEFAULT_KTAU = 0.1  # the emulator's anti-windup gain, for tunings that do not set one
 # For the time-left estimate only (it corrects itself as runs finish): plant s per wall s of a
 # lockstep run at --speed max on a 2-core machine, the agent's wall s per episode, and the
@@ -349,12 +349,13 @@ class Study:
                 progress.start(f"evaluate {t['label']}, {cond}")
                 evaluations[name][cond] = await self._evaluate(name, t, cond)
                 progress.advance(self._work(self._eval_plant_s(cond)))
+        dt, tf = await self._level_loop_law()
         for t in tunings.values():
             hc = to_hc900(PidGains(kp=t["kp"], ki=t["ki"], kd=t["kd"]))
             t.update(hc.model_dump())
             t["ms"] = max_sensitivity(
                 kp=t["kp"], ki=t["ki"], kd=t["kd"], k=model.k, tau=model.tau, theta=model.theta,
-                dt=DT, tf=TF,
+                dt=dt, tf=tf,
             )  # fmt: skip
         order = ("rl", "simc", "relay", "bo", "best")  # the paper's order, then the peers
         tunings = dict(sorted(tunings.items(), key=lambda kv: order.index(kv[1]["family"])))
@@ -412,6 +413,15 @@ class Study:
             "curve": curve,
             "data_dir": str(d / "data"),
         }
+
+    async def _level_loop_law(self) -> tuple[float, float]:
+        """The level loop's sample time and Tf as the PLC runs them (for the Ms column)."""
+        plc = TagClient(self.conn)
+        await plc.connect()
+        try:
+            return await level_loop_law(plc)
+        finally:
+            await plc.close()
 
     async def _set_ktau(self, ktau: float) -> None:
         """The anti-windup gain of the tuning (the agent's own, else the PLC's default)."""

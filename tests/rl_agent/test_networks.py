@@ -79,7 +79,7 @@ def test_observations_rebuilt_from_process_data_drive_the_actor_to_the_plcs_outp
                 ktau=v["sample.ktau"],
             )
         )
-    obs, _, _ = observations(rows, dt=1.0, tf=0.1)
+    obs, _, _ = observations(rows, dt=1.0, tf=0.1, pv_span=(0.0, 100.0))
     actor = PidActor(4.0, 0.05, 0.3, 0.2)
     u_hat = actor(torch.tensor(obs)[:, None, :]).detach().numpy()[:, 0]
     w = FILTER_WARMUP  # the derivative filter's unknown start has faded by then
@@ -98,3 +98,43 @@ def test_critic_shapes_and_twins_differ() -> None:
     assert q1.shape == q2.shape == (8, 1)
     assert q1.dtype == torch.float64
     assert not torch.allclose(q1, q2)
+
+
+def test_replay_against_a_0_50_cm_level_range_gets_the_plcs_own_u_hat() -> None:
+    """The PV range comes from the register map: a map whose level transmitter spans 0-50 cm
+    makes the PLC's PID see 1 cm as 2 %, and the replay rebuilds the same (taking the range
+    from the same map); assuming the built-in 0-100 cm would not."""
+    from hc900 import builtin_map
+
+    pv = builtin_map()["loop1.pv"].model_dump(mode="json")
+    regmap = builtin_map().with_data({"tag": [{**pv, "lo": 0.0, "hi": 50.0}]})
+    assert regmap.pv_span("loop1") == (0.0, 50.0)
+    cfg = EmulatorConfig(
+        seed=4,
+        noise_cm=0.05,
+        initial_level_cm=30.0,
+        level=LoopConfig(kp=4, ki=0.05, kd=0.3, ktau=0.2, dt_s=1.0, sp=30),
+    )
+    e = ScanEngine(cfg, regmap)
+    rows = []
+    for k in range(300):
+        if k in (20, 150):
+            write_tag(e.image, "loop1.wsp", 36.0 if k == 20 else 31.0)
+        e.advance(10)
+        v = e.image.values
+        rows.append(
+            sample_row(
+                scan=int(v["sample.scan"]), sp=v["sample.sp"], pv=v["sample.pv"],
+                out=v["sample.out"], u_hat=v["sample.u_hat"],
+            )
+        )  # fmt: skip
+    actor = PidActor(4.0, 0.05, 0.3, 0.2)
+    want = np.array([r.u_hat for r in rows[1:]])[FILTER_WARMUP:]
+
+    def rebuilt(span: tuple[float, float]) -> np.ndarray:
+        obs, _, _ = observations(rows, dt=1.0, tf=0.1, pv_span=span)
+        return actor(torch.tensor(obs)[:, None, :]).detach().numpy()[FILTER_WARMUP:, 0]
+
+    assert rebuilt(regmap.pv_span("loop1")) == pytest.approx(want, abs=1e-6)
+    assert np.max(np.abs(rebuilt((0.0, 100.0)) - want)) > 1.0  # the wrong units: % off
+    assert e.image.values["loop1.sp_hi"] == 50.0  # the setpoint limit is the range's top

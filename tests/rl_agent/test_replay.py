@@ -9,6 +9,8 @@ from hmi_client.data import Row
 from rl_agent.replay import FILTER_WARMUP, ReplayBuffer, Segment, n_step, segments, transitions
 from tests.rows import sample_row
 
+SPAN = (0.0, 100.0)  # the built-in map's level range: 1 cm = 1 %
+
 
 def row(
     scan: int,
@@ -48,20 +50,26 @@ def test_an_episode_learns_from_its_first_action_when_a_lead_is_recorded() -> No
     lead = [row(10 * k, 0, pv=60.0, sp=60.0, out=35.0) for k in range(FILTER_WARMUP + h)]
     # the step: the first row of episode 1 has the new setpoint and the kicked output
     ep = [row(10 * (len(lead) + k), 1, pv=60.0, sp=65.0, out=55.0) for k in range(20)]
-    tr = transitions(lead + ep, {1}, every=10, dt=1.0, tf=0.1, history=h, reward_name="abs_du2")
+    tr = transitions(
+        lead + ep, {1}, every=10, dt=1.0, tf=0.1, history=h, reward_name="abs_du2", pv_span=SPAN
+    )
     assert len(tr) == len(ep) - 1  # every action of the episode but the last (no s')
     assert float(tr.u[0, 0]) == 55.0  # the kick ...
     assert float(tr.r[0, 0]) == pytest.approx(-(5.0 + 0.1 * 20.0**2))  # ... and its cost
     assert float(tr.s[0, -1, 0]) == pytest.approx(5.0)  # the setpoint jump: de = e_t - e_(t-1)
     # without the lead the same episode starts FILTER_WARMUP + h samples late
-    alone = transitions(ep, {1}, every=10, dt=1.0, tf=0.1, history=h, reward_name="abs_du2")
+    alone = transitions(
+        ep, {1}, every=10, dt=1.0, tf=0.1, history=h, reward_name="abs_du2", pv_span=SPAN
+    )
     assert len(alone) == len(ep) - 1 - (FILTER_WARMUP + h)
 
 
 def test_transitions_count_and_reward() -> None:
     n, h = 40, 10
     rows = [row(10 * k, 1, pv=60.0 + 0.01 * k, sp=62.0, out=35.0 + 0.1 * k) for k in range(n)]
-    tr = transitions(rows, {1}, every=10, dt=1.0, tf=0.1, history=h, reward_name="abs_du2")
+    tr = transitions(
+        rows, {1}, every=10, dt=1.0, tf=0.1, history=h, reward_name="abs_du2", pv_span=SPAN
+    )
     # n rows -> n-1 observations; the first FILTER_WARMUP + h - 1 seed the history, the last has no s'
     assert len(tr) == (n - 1) - (FILTER_WARMUP + h - 1) - 1
     assert tr.s.shape == (len(tr), h, 5) and tr.s2.shape == tr.s.shape
@@ -77,12 +85,25 @@ def test_transitions_count_and_reward() -> None:
 def test_other_episodes_and_short_runs_give_nothing() -> None:
     rows = [row(10 * k, 3) for k in range(40)]
     assert (
-        len(transitions(rows, {1}, every=10, dt=1.0, tf=0.1, history=10, reward_name="abs_du2"))
+        len(
+            transitions(
+                rows, {1}, every=10, dt=1.0, tf=0.1, history=10, reward_name="abs_du2", pv_span=SPAN
+            )
+        )
         == 0
     )
     assert (
         len(
-            transitions(rows[:12], {3}, every=10, dt=1.0, tf=0.1, history=10, reward_name="abs_du2")
+            transitions(
+                rows[:12],
+                {3},
+                every=10,
+                dt=1.0,
+                tf=0.1,
+                history=10,
+                reward_name="abs_du2",
+                pv_span=SPAN,
+            )
         )
         == 0
     )
@@ -90,7 +111,9 @@ def test_other_episodes_and_short_runs_give_nothing() -> None:
 
 def test_ring_buffer_keeps_the_newest() -> None:
     rows = [row(10 * k, 1, out=30.0 + k) for k in range(60)]
-    tr = transitions(rows, {1}, every=10, dt=1.0, tf=0.1, history=4, reward_name="abs_du2")
+    tr = transitions(
+        rows, {1}, every=10, dt=1.0, tf=0.1, history=4, reward_name="abs_du2", pv_span=SPAN
+    )
     buf = ReplayBuffer(size=10, history=4)
     buf.add(tr)
     assert len(buf) == 10
@@ -110,9 +133,11 @@ def test_n_step_transitions_bootstrap_n_samples_on_and_never_past_the_episode() 
     h, n, gamma = 4, 3, 0.9
     lead = [row(10 * k, 0, pv=60.0, sp=60.0, out=35.0) for k in range(FILTER_WARMUP + h)]
     ep = [row(10 * (len(lead) + k), 1, pv=60.0 + 0.1 * k, sp=65.0, out=50.0 + k) for k in range(12)]
-    one = transitions(lead + ep, {1}, every=10, dt=1.0, tf=0.1, history=h, reward_name="abs_du2")
+    one = transitions(
+        lead + ep, {1}, every=10, dt=1.0, tf=0.1, history=h, reward_name="abs_du2", pv_span=SPAN
+    )
     tr = transitions(lead + ep, {1}, every=10, dt=1.0, tf=0.1, history=h,
-                     reward_name="abs_du2", n=n, gamma=gamma)  # fmt: skip
+                     reward_name="abs_du2", pv_span=SPAN, n=n, gamma=gamma)  # fmt: skip
     assert len(tr) == len(one)
     r1 = one.r[:, 0]
     assert tr.r[0, 0] == pytest.approx(r1[0] + gamma * r1[1] + gamma**2 * r1[2])

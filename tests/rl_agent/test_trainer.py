@@ -137,7 +137,7 @@ def test_exploration_is_bounded_and_a_fallback_episode_is_learned_from(
     rows2 = [r for r in data.read_rows(tmp_path) if r.episode == 2]
     assert rows2[0].kp == pytest.approx(hist[0].written_kp, rel=1e-5)
     # the recorded output departs from the law by the exploration steps, sd explore_u
-    obs, _, _ = observations(rows2, dt=1.0, tf=0.1)
+    obs, _, _ = observations(rows2, dt=1.0, tf=0.1, pv_span=(0.0, 100.0))
     law = [
         r.kp * o[0] + r.ki * o[1] + r.kd * o[2] + r.ktau * o[3] + o[4]
         for r, o in zip(rows2[1:], obs, strict=True)
