@@ -86,20 +86,18 @@ def percent(value: T, span: tuple[float, float]) -> T:
 
 def features_of_samples(y: F64, y_sp: F64, u: F64, u_hat: F64, dt: float, tf: float) -> F64:
     """The observations of recorded consecutive samples (PV, setpoint, output and proposed
-    output, in % of range): row t-1 of the result is o_t for t = 1..n-1, sample 0 only seeding
-    the differences. The filtered slope starts at 0 at sample 0 (it forgets that within a few
-    samples: Tf^k)."""
+    output, in % of range), by ``features`` itself: row t-1 of the result is o_t for
+    t = 1..n-1, sample 0 only seeding the differences. The filtered slope starts at 0 at
+    sample 0 (it forgets that within a few samples: Tf^k)."""
     n = len(y)
-    e = y_sp - y
-    dyf = np.zeros(n)
-    for t in range(1, n):
-        dyf[t] = tf * dyf[t - 1] + (1.0 - tf) * (y[t] - y[t - 1]) / dt
     obs = np.empty((max(n - 1, 0), len(Features._fields)))
-    obs[:, 0] = e[1:] - e[:-1]
-    obs[:, 1] = dt * e[1:]
-    obs[:, 2] = -(dyf[1:] - dyf[:-1]) / dt
-    obs[:, 3] = dt * (u_hat[:-1] - u[:-1])
-    obs[:, 4] = u[:-1]
+    if n < 2:
+        return obs
+    state = PidState(float(y[0]), float(y_sp[0] - y[0]), 0.0, float(u[0]), float(u_hat[0]))
+    for t in range(1, n):
+        f, dyf = features(state, float(y[t]), float(y_sp[t]), dt, tf)
+        obs[t - 1] = f
+        state = PidState(float(y[t]), float(y_sp[t] - y[t]), dyf, float(u[t]), float(u_hat[t]))
     return obs
 
 

@@ -84,3 +84,20 @@ def test_a_dither_steps_the_output_and_the_next_increment_starts_from_it() -> No
     assert u2 == 5.75  # it stays: the increment after it starts from the dithered output
     _, u_sat = pid.step(s0, 0.0, 0.0, g, 1.0, 0.0, 5.5, dither=0.75)
     assert u_sat == 5.5  # and it saturates like any other increment
+
+
+def test_features_of_samples_are_the_scalar_features_in_a_row() -> None:
+    """Recorded samples -> observations: the same numbers as stepping ``features`` through them,
+    starting from a state whose slope is 0; fewer than two samples give none."""
+    import numpy as np
+
+    rng = np.random.default_rng(1)
+    y, sp = 50 + rng.normal(0, 1, 30), np.full(30, 52.0)
+    u, u_hat = 30 + rng.normal(0, 2, 30), 30 + rng.normal(0, 2, 30)
+    obs = pid.features_of_samples(y, sp, u, u_hat, 0.5, 0.3)
+    state = pid.PidState(y[0], sp[0] - y[0], 0.0, u[0], u_hat[0])
+    for t in range(1, 30):
+        f, dyf = pid.features(state, y[t], sp[t], 0.5, 0.3)
+        assert tuple(obs[t - 1]) == tuple(f)
+        state = pid.PidState(y[t], sp[t] - y[t], dyf, u[t], u_hat[t])
+    assert pid.features_of_samples(y[:1], sp[:1], u[:1], u_hat[:1], 0.5, 0.3).shape == (0, 5)
