@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import free_port, pin, process, soft_plc, wait_port
-from hc900 import PidGains
+from hc900 import PidGains, paper_start
 from hmi_client.config import PlcConnection
 from hmi_client.experiment import evaluate
 from labcore import logs
@@ -140,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
         kp, ki, kd = (float(x) for x in a.best.split(","))
         refs["best"] = PidGains(kp=kp, ki=ki, kd=kd)
     for kp in a.init_kp:
-        refs[f"start{kp:g}"] = PidGains(kp=kp, ki=kp / 60, kd=0.01 * kp)
+        refs[f"start{kp:g}"] = paper_start(kp)
     ref = reference(a.noise_cm, refs)
     simc = ref["simc"]
     print(

@@ -51,3 +51,9 @@ def from_hc900(tuning: HC900Tuning) -> PidGains:
     return PidGains(
         kp=tuning.gain, ki=tuning.gain * tuning.reset / 60.0, kd=tuning.gain * tuning.rate * 60.0
     )
+
+
+def paper_start(kp: float) -> PidGains:
+    """The paper's starting tuning for the level loop from ``kp``: ki = kp/60 (Reset 1 repeat
+    per minute), kd = 0.01 kp (its RL runs start from kp = 4 and kp = 2)."""
+    return PidGains(kp=kp, ki=kp / 60.0, kd=0.01 * kp)

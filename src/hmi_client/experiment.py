@@ -181,7 +181,6 @@ def load_experiment(path: Path) -> Experiment:
 
 
 # ----- presets (the paper's schedules) ----------------------------------------------------
-PAPER_START = PidGains(kp=4.0, ki=4.0 / 60, kd=0.04)
 EVALUATION = [60.0, 65.0, 60.0, 63.0]
 
 

@@ -7,7 +7,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from hc900 import FloatFormat
+from hc900 import FloatFormat, paper_start
 from plc_emulator.plant import PlantParams
 
 # The level transmitter's noise: white Gaussian on the measured level the loop samples, std
@@ -40,8 +40,8 @@ class LoopConfig(BaseModel):
 
 
 def _level_default() -> LoopConfig:
-    kp = 4.0  # the paper's starting tuning: ki = kp/60, kd = 0.01 kp
-    return LoopConfig(kp=kp, ki=kp / 60, kd=0.01 * kp, dt_s=1.0, sp=60.0)
+    g = paper_start(4.0)  # the paper's starting tuning
+    return LoopConfig(kp=g.kp, ki=g.ki, kd=g.kd, dt_s=1.0, sp=60.0)
 
 
 def _flow_default() -> LoopConfig:

@@ -11,6 +11,8 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from hc900 import paper_start
+
 RewardName = Literal["abs_du2", "sq_du2", "hybrid", "hybrid_du2"]
 
 
@@ -179,7 +181,7 @@ class AgentConfig(BaseModel):
 
     @property
     def initial_gains(self) -> tuple[float, float, float, float]:
-        kp = self.init_kp
-        ki = self.init_ki if self.init_ki is not None else kp / 60.0
-        kd = self.init_kd if self.init_kd is not None else 0.01 * kp
-        return kp, ki, kd, self.init_ktau
+        start = paper_start(self.init_kp)
+        ki = self.init_ki if self.init_ki is not None else start.ki
+        kd = self.init_kd if self.init_kd is not None else start.kd
+        return start.kp, ki, kd, self.init_ktau

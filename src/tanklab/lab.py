@@ -17,7 +17,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from hc900 import PidGains, to_hc900
+from hc900 import PidGains, paper_start, to_hc900
 from hmi_client.config import PlcConnection
 from hmi_client.errors import PlcError
 from hmi_client.experiment import evaluate
@@ -301,8 +301,8 @@ class Lab:
         return out
 
     def _start(self) -> dict[str, float]:
-        kp0 = self.cfg.init_kp
-        return {"kp": kp0, "ki": kp0 / 60, "kd": 0.01 * kp0, "ktau": 0.1}
+        g = paper_start(self.cfg.init_kp)
+        return {"kp": g.kp, "ki": g.ki, "kd": g.kd, "ktau": 0.1}
 
     @staticmethod
     def _table(r: dict[str, Any]) -> str:

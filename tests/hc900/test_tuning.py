@@ -4,13 +4,15 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from hc900 import HC900Tuning, PidGains, from_hc900, to_hc900
+from hc900 import HC900Tuning, PidGains, from_hc900, paper_start, to_hc900
 
 
-def test_paper_start_tuning_is_one_repeat_per_minute() -> None:
-    kp = 4.0
-    hc = to_hc900(PidGains(kp=kp, ki=kp / 60, kd=0.01 * kp))
-    assert hc.gain == 4.0
+@pytest.mark.parametrize("kp", [4.0, 2.0])
+def test_paper_start_tuning_is_one_repeat_per_minute(kp: float) -> None:
+    g = paper_start(kp)
+    assert (g.kp, g.ki, g.kd) == pytest.approx((kp, kp / 60, 0.01 * kp))
+    hc = to_hc900(g)
+    assert hc.gain == kp
     assert hc.reset == pytest.approx(1.0)  # ki = kp/60 1/s
     assert hc.rate == pytest.approx(0.01 / 60)  # kd = 0.01 kp s is a rate of 0.01 s
 

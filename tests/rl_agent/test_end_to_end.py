@@ -14,7 +14,7 @@ from typing import Any
 
 import pytest
 
-from hc900 import PidGains
+from hc900 import PidGains, paper_start
 from hmi_client.config import PlcConnection
 from hmi_client.experiment import evaluate
 from rl_agent.config import AgentConfig
@@ -38,7 +38,7 @@ def test_fifteen_episodes_beat_simc_on_iae_and_ise_with_no_more_overshoot(
         h = state.history[-1]
         tuned = await evaluate(conn, PidGains(kp=h.kp, ki=h.ki, kd=h.kd), tmp_path / "tuned")
         simc = await evaluate(conn, SIMC_TC20, tmp_path / "simc")
-        start_g = PidGains(kp=kp0, ki=kp0 / 60, kd=0.01 * kp0)
+        start_g = paper_start(kp0)
         start = await evaluate(conn, start_g, tmp_path / "start")
         return state, tuned["average"], simc["average"], start["average"]
 
