@@ -8,16 +8,20 @@ from __future__ import annotations
 
 from hc900.codec import FloatFormat, decode_value, encode_value
 from hc900.errors import HC900Error, MapError, TagNotFound, ValueOutOfRange
+from hc900.loop_tags import FLOW, LEVEL, LoopTags
 from hc900.registers import Access, Area, DataType, RegisterMap, Table, Tag, builtin_map
 from hc900.tuning import HC900Tuning, PidGains, from_hc900, paper_start, to_hc900
 
 __all__ = [
+    "FLOW",
+    "LEVEL",
     "Access",
     "Area",
     "DataType",
     "FloatFormat",
     "HC900Error",
     "HC900Tuning",
+    "LoopTags",
     "MapError",
     "PidGains",
     "RegisterMap",

@@ -27,7 +27,7 @@ from typing import Any
 
 import structlog
 
-from hc900 import FloatFormat, HC900Tuning, MapError, PidGains, from_hc900
+from hc900 import FloatFormat, LoopTags, MapError, PidGains, from_hc900
 from hmi_client import cli_study
 from hmi_client.config import PlcConnection
 from hmi_client.errors import HmiError, PlcError, TagError
@@ -221,15 +221,10 @@ async def resolve_gain_pseudo_tags(plc: TagClient, values: dict[str, float]) -> 
         for g, v in given.items():
             if v < 0 or (g == "kp" and v <= 0):
                 raise TagError(f"{loop}.{g}: {v:g} must be {'> 0' if g == 'kp' else '>= 0'}")
-        now = await plc.read(f"{loop}.gain", f"{loop}.reset", f"{loop}.rate")
-        cur = from_hc900(
-            HC900Tuning(
-                gain=now[f"{loop}.gain"], reset=now[f"{loop}.reset"], rate=now[f"{loop}.rate"]
-            )
-        )
+        tags = LoopTags.named(loop)
+        cur = from_hc900(tags.read_tuning(await plc.read(*tags.tuning)))
         gains = PidGains(**{**cur.model_dump(), **given})
-        hc = plc.tuning_for(gains)
-        out.update({f"{loop}.gain": hc.gain, f"{loop}.reset": hc.reset, f"{loop}.rate": hc.rate})
+        out.update(tags.tuning_values(plc.tuning_for(gains)))
     return out
 
 
@@ -242,7 +237,7 @@ async def _write(args: argparse.Namespace, conn: PlcConnection) -> int:
     for name in values:
         loop, _, field = name.rpartition(".")
         if field in GAIN_PSEUDO:
-            plc.tag(f"{loop}.gain")
+            plc.tag(LoopTags.named(loop).gain)
     async with plc:
         resolved = await resolve_gain_pseudo_tags(plc, values)
         plc.check_write(resolved)

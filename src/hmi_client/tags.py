@@ -33,6 +33,7 @@ from hc900 import (
     to_hc900,
 )
 from hc900.errors import TagNotFound, ValueOutOfRange
+from hc900.loop_tags import LoopTags
 from hc900.registers import DataType
 from hc900.tuning import HC900_MIN_RATE_MIN
 from hmi_client.config import PlcConnection
@@ -244,13 +245,7 @@ class TagClient:
     async def write_gains(self, gains: PidGains, *, loop: int = 1) -> HC900Tuning:
         """Write kp, ki [1/s], kd [s] as the loop's Gain, Reset and Rate."""
         hc = self.tuning_for(gains)
-        await self.write(
-            {
-                f"loop{loop}.gain": hc.gain,
-                f"loop{loop}.reset": hc.reset,
-                f"loop{loop}.rate": hc.rate,
-            }
-        )
+        await self.write(LoopTags(loop).tuning_values(hc))
         return hc
 
 

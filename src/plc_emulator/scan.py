@@ -20,7 +20,16 @@ from collections import deque
 
 import structlog
 
-from hc900 import HC900Tuning, PidGains, RegisterMap, Tag, builtin_map, from_hc900, to_hc900
+from hc900 import (
+    LEVEL,
+    LoopTags,
+    PidGains,
+    RegisterMap,
+    Tag,
+    builtin_map,
+    from_hc900,
+    to_hc900,
+)
 from hc900.pid_law import LoopGains
 from plc_emulator import cascade
 from plc_emulator.cascade import LoopSettings, RigSettings, RigState
@@ -77,11 +86,9 @@ class ScanEngine:
         img = self.image
         for n, loop in (("loop1", cfg.level), ("loop2", cfg.flow)):
             hc = to_hc900(PidGains(kp=loop.kp, ki=loop.ki, kd=loop.kd))
+            img.set_many(LoopTags.named(n).tuning_values(hc).items())
             img.set_many(
                 [
-                    (f"{n}.gain", hc.gain),
-                    (f"{n}.reset", hc.reset),
-                    (f"{n}.rate", hc.rate),
                     (f"{n}.ktau", loop.ktau),
                     (f"{n}.tf", loop.tf),
                     (f"{n}.dt_s", loop.dt_s),
@@ -124,7 +131,7 @@ class ScanEngine:
 
     def _loop_settings(self, n: str, every: int, pv_span: tuple[float, float]) -> LoopSettings:
         v = self.image.values
-        g = from_hc900(HC900Tuning(gain=v[f"{n}.gain"], reset=v[f"{n}.reset"], rate=v[f"{n}.rate"]))
+        g = from_hc900(LoopTags.named(n).read_tuning(v))
         return LoopSettings(
             gains=LoopGains(g.kp, g.ki, g.kd, v[f"{n}.ktau"], v[f"{n}.tf"]),
             every=every,
@@ -192,13 +199,7 @@ class ScanEngine:
     def fall_back(self, reason: str) -> None:
         """Put the level loop on its safe gains."""
         v = self.image.values
-        self.image.set_many(
-            [
-                ("loop1.gain", v["loop1.safe_gain"]),
-                ("loop1.reset", v["loop1.safe_reset"]),
-                ("loop1.rate", v["loop1.safe_rate"]),
-            ]
-        )
+        self.image.set_many((t, v[s]) for t, s in zip(LEVEL.tuning, LEVEL.safe_tuning, strict=True))
         self.fallbacks += 1
         log.warning(
             "safe_gains_applied",

@@ -17,7 +17,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from hc900 import PidGains, paper_start, to_hc900
+from hc900 import LEVEL, PidGains, paper_start, to_hc900
 from hmi_client.config import PlcConnection
 from hmi_client.errors import PlcError
 from hmi_client.experiment import evaluate
@@ -213,8 +213,8 @@ class Lab:
             async with TagClient(PlcConnection(port=self.port)) as plc:
                 while True:
                     with contextlib.suppress(PlcError):
-                        v = await plc.read("loop1.gain", "loop1.reset", "loop1.rate")
-                        got = (v["loop1.gain"], v["loop1.reset"], v["loop1.rate"])
+                        v = LEVEL.read_tuning(await plc.read(*LEVEL.tuning))
+                        got = (v.gain, v.reset, v.rate)
                         if all(math.isclose(a, b, rel_tol=1e-5, abs_tol=1e-7)
                                for a, b in zip(got, target, strict=True)):  # fmt: skip
                             return

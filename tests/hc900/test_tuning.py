@@ -41,3 +41,17 @@ pos = st.floats(min_value=1e-3, max_value=1e3)
 def test_round_trip(kp: float, ki: float, kd: float) -> None:
     g = from_hc900(to_hc900(PidGains(kp=kp, ki=ki, kd=kd)))
     assert (g.kp, g.ki, g.kd) == pytest.approx((kp, ki, kd), rel=1e-12, abs=1e-15)
+
+
+def test_loop_tags_name_a_loops_tuning_once() -> None:
+    from hc900 import LEVEL, LoopTags, builtin_map
+
+    assert LoopTags.named("loop2") == LoopTags(2)
+    assert LEVEL.n == 1
+    assert LEVEL.tuning == ("loop1.gain", "loop1.reset", "loop1.rate")
+    assert LEVEL["out_hi"] == "loop1.out_hi"
+    assert all(t in builtin_map() for t in (*LEVEL.tuning, *LEVEL.safe_tuning))
+    hc = HC900Tuning(gain=2.0, reset=0.5, rate=0.1)
+    assert LEVEL.read_tuning(LEVEL.tuning_values(hc)) == hc
+    with pytest.raises(ValueError, match="not a loop"):
+        LoopTags.named("plant")

@@ -31,7 +31,7 @@ from starlette.responses import FileResponse, JSONResponse, Response, StreamingR
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
-from hc900 import PidGains
+from hc900 import LEVEL, PidGains
 from hmi_client.errors import PlcError, RequestRefused, TagError
 from hmi_client.tags import TagClient
 
@@ -154,8 +154,7 @@ def build_app(plc: TagClient, state: LiveState) -> Starlette:
                     gains = PidGains(kp=float(g["kp"]), ki=float(g["ki"]), kd=float(g["kd"]))
                 except (KeyError, TypeError, ValueError) as exc:
                     raise TagError(f"gains: {exc}") from None
-                hc = plc.tuning_for(gains)
-                values = {"loop1.gain": hc.gain, "loop1.reset": hc.reset, "loop1.rate": hc.rate}
+                values = LEVEL.tuning_values(plc.tuning_for(gains))
             else:
                 raw = body.get("values")
                 if not isinstance(raw, dict) or not raw:
