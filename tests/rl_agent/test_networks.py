@@ -8,12 +8,36 @@ import torch
 
 from hc900 import HC900Tuning, from_hc900
 from hc900 import pid_law as pid
+from hmi_client.data import Row
 from plc_emulator.config import EmulatorConfig, LoopConfig
 from plc_emulator.scan import ScanEngine
 from rl_agent.networks import PidActor, TwinCritic, inverse_sigmoid, inverse_softplus
 from rl_agent.replay import FILTER_WARMUP, observations
 from tests.plc_emulator.helpers import write_tag
 from tests.rows import sample_row
+
+
+def record(e: ScanEngine, samples: int, setpoints: dict[int, float]) -> list[Row]:
+    """``samples`` level-loop samples of ``e`` as the recorder writes them, with the setpoint
+    written at the sample numbers in ``setpoints``."""
+    rows = []
+    for k in range(samples):
+        if k in setpoints:
+            write_tag(e.image, "loop1.wsp", setpoints[k])
+        e.advance(10)
+        v = e.image.values
+        g = from_hc900(
+            HC900Tuning(gain=v["sample.gain"], reset=v["sample.reset"], rate=v["sample.rate"])
+        )
+        rows.append(
+            sample_row(
+                scan=int(v["sample.scan"]), sp=v["sample.sp"], pv=v["sample.pv"],
+                out=v["sample.out"], u_hat=v["sample.u_hat"], gain=v["sample.gain"],
+                reset=v["sample.reset"], rate=v["sample.rate"], kp=g.kp, ki=g.ki, kd=g.kd,
+                ktau=v["sample.ktau"],
+            )
+        )  # fmt: skip
+    return rows
 
 
 def test_weights_are_the_inverse_transforms_of_the_gains() -> None:
@@ -53,32 +77,7 @@ def test_observations_rebuilt_from_process_data_drive_the_actor_to_the_plcs_outp
         noise_cm=0.2,
         level=LoopConfig(kp=4, ki=0.05, kd=0.3, ktau=0.2, dt_s=1.0, sp=60, out_hi=42),
     )
-    e = ScanEngine(cfg)
-    rows = []
-    for k in range(400):
-        if k in (20, 200):
-            write_tag(e.image, "loop1.wsp", 66.0 if k == 20 else 61.0)
-        e.advance(10)
-        v = e.image.values
-        g = from_hc900(
-            HC900Tuning(gain=v["sample.gain"], reset=v["sample.reset"], rate=v["sample.rate"])
-        )
-        rows.append(
-            sample_row(
-                scan=int(v["sample.scan"]),
-                sp=v["sample.sp"],
-                pv=v["sample.pv"],
-                out=v["sample.out"],
-                u_hat=v["sample.u_hat"],
-                gain=v["sample.gain"],
-                reset=v["sample.reset"],
-                rate=v["sample.rate"],
-                kp=g.kp,
-                ki=g.ki,
-                kd=g.kd,
-                ktau=v["sample.ktau"],
-            )
-        )
+    rows = record(ScanEngine(cfg), 400, {20: 66.0, 200: 61.0})
     obs, _, _ = observations(rows, dt=1.0, tf=0.1, pv_span=(0.0, 100.0))
     actor = PidActor(4.0, 0.05, 0.3, 0.2)
     u_hat = actor(torch.tensor(obs)[:, None, :]).detach().numpy()[:, 0]
@@ -116,18 +115,7 @@ def test_replay_against_a_0_50_cm_level_range_gets_the_plcs_own_u_hat() -> None:
         level=LoopConfig(kp=4, ki=0.05, kd=0.3, ktau=0.2, dt_s=1.0, sp=30),
     )
     e = ScanEngine(cfg, regmap)
-    rows = []
-    for k in range(300):
-        if k in (20, 150):
-            write_tag(e.image, "loop1.wsp", 36.0 if k == 20 else 31.0)
-        e.advance(10)
-        v = e.image.values
-        rows.append(
-            sample_row(
-                scan=int(v["sample.scan"]), sp=v["sample.sp"], pv=v["sample.pv"],
-                out=v["sample.out"], u_hat=v["sample.u_hat"],
-            )
-        )  # fmt: skip
+    rows = record(e, 300, {20: 36.0, 150: 31.0})
     actor = PidActor(4.0, 0.05, 0.3, 0.2)
     want = np.array([r.u_hat for r in rows[1:]])[FILTER_WARMUP:]
 
