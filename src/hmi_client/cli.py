@@ -10,8 +10,9 @@
     hmi-client evaluate [--gains kp,ki,kd] [--condition nominal|valve50|flowkp50] | metrics FILE
 
 Common flags (before or after the command): --host --port --unit --float-format --map FILE
---config lab.toml --timeout --read-only --real-hc900. Exit codes: 0 done, 1 PLC error,
-2 bad flag, tag or value (nothing was sent).
+--config lab.toml --timeout --read-only --real-hc900. Exit codes: 0 done, 1 PLC error or a
+procedure (step or relay test) that ran but gave no result, 2 bad flag, tag or value (nothing
+was sent).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import structlog
 from hc900 import FloatFormat, LoopTags, MapError, PidGains, from_hc900
 from hmi_client import cli_study
 from hmi_client.config import PlcConnection
-from hmi_client.errors import HmiError, PlcError, TagError
+from hmi_client.errors import HmiError, PlcError, ProcedureError, TagError
 from hmi_client.experiment import (
     PRESETS,
     Experiment,
@@ -353,6 +354,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     except PlcError as exc:
         print(f"hmi-client: PLC error: {exc}", file=sys.stderr)
+        return 1
+    except ProcedureError as exc:  # it ran on the plant: something was sent
+        print(f"hmi-client: error: {exc}", file=sys.stderr)
         return 1
     except HmiError as exc:
         print(f"hmi-client: error: {exc}", file=sys.stderr)

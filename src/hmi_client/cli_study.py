@@ -20,7 +20,7 @@ from hmi_client.analysis.metrics import average
 from hmi_client.analysis.relay import RelayError, relay_tuning
 from hmi_client.analysis.tuning_rules import simc_pi
 from hmi_client.config import PlcConnection
-from hmi_client.errors import TagError
+from hmi_client.errors import ProcedureError, TagError
 from hmi_client.experiment import CONDITIONS, evaluate, relay_test, run_step_test, search_gains
 from hmi_client.tags import TagClient
 
@@ -145,7 +145,7 @@ async def step_test(args: argparse.Namespace, conn: PlcConnection) -> int:
     try:
         model = await run_step_test(conn, args.out, du=args.du, hold_s=args.hold_s)
     except FitError as exc:
-        raise TagError(f"step test: {exc}") from exc
+        raise ProcedureError(f"step test: {exc}") from exc
     path = args.model_out or args.out / "model.json"
     path.write_text(json.dumps(model.as_dict(), indent=2), encoding="utf-8")
     this_run = data.data_files(args.out)[-1]  # the newest file: the step test just run
@@ -202,7 +202,7 @@ async def tune(args: argparse.Namespace, conn: PlcConnection) -> int:
     try:
         cycle = await relay_test(conn, args.out, d=args.d, hysteresis=args.hysteresis)
     except RelayError as exc:
-        raise TagError(f"relay test aborted: {exc}") from exc
+        raise ProcedureError(f"relay test aborted: {exc}") from exc
     g = relay_tuning(cycle, args.mode)
     hc = TagClient(conn).tuning_for(g)
     result = {

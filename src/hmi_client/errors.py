@@ -29,6 +29,11 @@ class TagError(HmiError, ValueError):
     """A request refused by the client itself: nothing was sent to the PLC."""
 
 
+class ProcedureError(HmiError):
+    """A procedure on the plant (a step test, a relay test) ran but could not give its result
+    (no fit, no limit cycle): the PLC was written to, and left as the procedure restores it."""
+
+
 class PlcError(HmiError):
     """The PLC (or the way to it) failed a request."""
 

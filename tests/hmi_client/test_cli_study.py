@@ -107,3 +107,16 @@ def test_relay_tune(plc_process: Any, tmp_path: Path, capsys: pytest.CaptureFixt
         capsys, "tune", "relay", "--mode", "slow", "--out", str(tmp_path), "--port", str(plc.port)
     )
     assert r["ku"] > 0 and 10 < r["pu_s"] < 200 and r["kd"] == 0.0
+
+
+def test_a_step_test_that_cannot_fit_says_so_without_claiming_nothing_was_sent(
+    plc_process: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """20 s per step is far shorter than the loop's 300 s lag: the test ran on the plant (its
+    output steps were written) and the fit refuses; exit 1 and an honest message."""
+    plc = plc_process("--speed", "max", "--start-held")
+    argv = ["step-test", "--out", str(tmp_path), "--hold-s", "20", "--port", str(plc.port)]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert "step test:" in err and "too short or too noisy" in err
+    assert "nothing was sent" not in err

@@ -57,8 +57,13 @@ def fit(
     min_duration_tau: float = 1.0,
     saturation: tuple[float, float] | None = None,
     u_start: Sequence[float] | None = None,
+    max_error: float = 0.5,
 ) -> Fopdt:
     """Fit one FOPDT model to ``steps``.
+
+    A fit whose rms error exceeds ``max_error`` times the largest response it models (|K du|)
+    is refused: the record is too short or too noisy for a model (a 20 s step of a 300 s lag
+    fits as noise).
 
     ``saturation`` (lo, hi) with ``u_start`` (the input before each step) rejects steps that
     push the input past its limits.
@@ -99,6 +104,12 @@ def fit(
     rms = float(np.sqrt(np.mean(res**2)))
     ss = float(np.sum((y_all - y_all.mean()) ** 2))
     r2 = 1.0 - float(np.sum(res**2)) / ss if ss > 0 else float("nan")
+    size = abs(k) * max(abs(s.du) for s in steps)
+    if not rms <= max_error * size:
+        raise FitError(
+            f"the fitted model's rms error ({rms:.3g}) is over {max_error:g} times the response "
+            f"it models ({size:.3g}): the record ({span:g} s) is too short or too noisy"
+        )
     return Fopdt(k, tau, theta, rms, r2)
 
 

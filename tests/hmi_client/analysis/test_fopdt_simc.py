@@ -51,6 +51,16 @@ def test_refuses_a_record_shorter_than_the_time_constant() -> None:
         fit([synthetic(3.44, 301.19, 9.21, 2.0, seconds=100)])
 
 
+def test_refuses_a_fit_whose_error_outweighs_the_response() -> None:
+    """A response buried in noise 25 times its size: the fit is noise, not a model; the same
+    noise on a response 100 times larger fits."""
+    with pytest.raises(FitError, match="too short or too noisy"):
+        fit([synthetic(0.01, 5.0, 0.0, 2.0, seconds=300, noise=0.5)])
+    assert fit([synthetic(1.0, 5.0, 0.0, 2.0, seconds=300, noise=0.5)]).k == pytest.approx(
+        1.0, rel=0.05
+    )
+
+
 def test_refuses_saturated_steps() -> None:
     with pytest.raises(FitError, match="saturated"):
         fit([synthetic(1.0, 50, 2, 30.0)], saturation=(0, 100), u_start=[80.0])
