@@ -19,6 +19,7 @@ import time
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import NamedTuple
 
 import structlog
 
@@ -137,12 +138,20 @@ async def plc_pace(plc: TagClient) -> tuple[float, int, float]:
     return scan_s, max(1, round(v["loop1.dt_s"] / scan_s)), v["lab.speed"]
 
 
-async def level_loop_law(plc: TagClient, default_tf: float = 0.1) -> tuple[float, float]:
+class LoopTiming(NamedTuple):
+    """The level loop's timing as the PLC runs it."""
+
+    dt: float  # sample time, s
+    every: int  # scans per sample
+    tf: float  # derivative filter coefficient
+
+
+async def level_loop_law(plc: TagClient, default_tf: float = 0.1) -> LoopTiming:
     """The level loop's sample time (s, whole scans) and derivative filter Tf as the PLC runs
     them (Tf ``default_tf`` where the map has no ``loop1.tf``, as on a stock HC900)."""
     scan_s, every, _ = await plc_pace(plc)
     tf = (await plc.read("loop1.tf"))["loop1.tf"] if "loop1.tf" in plc.map else default_tf
-    return scan_s * every, tf
+    return LoopTiming(scan_s * every, every, tf)
 
 
 class Recorder:

@@ -28,7 +28,7 @@ import torch
 from hc900 import PidGains
 from hmi_client import data
 from hmi_client.errors import PlcError
-from hmi_client.recorder import level_loop_law, plc_pace
+from hmi_client.recorder import level_loop_law
 from hmi_client.tags import TagClient
 from rl_agent.config import AgentConfig
 from rl_agent.networks import OBS_DIM, PidActor, TwinCritic
@@ -320,8 +320,7 @@ class Trainer:
             self.load()
         await self.plc.connect()
         try:
-            _, self.every, _ = await plc_pace(self.plc)
-            self.dt, self.tf = await level_loop_law(self.plc, self.cfg.tf)
+            self.dt, self.every, self.tf = await level_loop_law(self.plc, self.cfg.tf)
             if self.state.episodes_done == 0:  # a fresh start (or a --resume with nothing saved)
                 kp, ki, kd, ktau = self.actor.as_tuple()
                 start = EpisodeLog(0, kp, ki, kd, ktau, 0.0, 0.0, False, 0.0, kp, ki, kd)

@@ -31,7 +31,7 @@ from hmi_client.analysis.sensitivity import max_sensitivity
 from hmi_client.analysis.tuning_rules import simc_pi
 from hmi_client.config import PlcConnection
 from hmi_client.experiment import CONDITIONS, evaluate, relay_test, run_step_test, search_gains
-from hmi_client.recorder import level_loop_law
+from hmi_client.recorder import LoopTiming, level_loop_law
 from hmi_client.tags import TagClient
 from plc_emulator.config import NOISE_CM
 from rl_agent.config import AgentConfig, PlantModel
@@ -349,7 +349,7 @@ class Study:
                 progress.start(f"evaluate {t['label']}, {cond}")
                 evaluations[name][cond] = await self._evaluate(name, t, cond)
                 progress.advance(self._work(self._eval_plant_s(cond)))
-        dt, tf = await self._level_loop_law()
+        dt, _, tf = await self._level_loop_law()
         for t in tunings.values():
             hc = to_hc900(PidGains(kp=t["kp"], ki=t["ki"], kd=t["kd"]))
             t.update(hc.model_dump())
@@ -414,7 +414,7 @@ class Study:
             "data_dir": str(d / "data"),
         }
 
-    async def _level_loop_law(self) -> tuple[float, float]:
+    async def _level_loop_law(self) -> LoopTiming:
         """The level loop's sample time and Tf as the PLC runs them (for the Ms column)."""
         plc = TagClient(self.conn)
         await plc.connect()
