@@ -15,4 +15,4 @@ AT_REST = Row(
 
 
 def sample_row(**fields: Any) -> Row:
-    return AT_REST._replace(**fields)
+    return AT_REST.replace(**fields)

@@ -22,6 +22,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from hc900 import sample
 from hc900.errors import MapError, TagNotFound, ValueOutOfRange
 
 
@@ -456,24 +457,11 @@ _VARIABLES: list[tuple[int, str, str, Access, str, float, float, DataType]] = [
     (26, "lab.overruns", "scans that started later than one period after their deadline", Access.R, "", 0, U32, DataType.UINT32),
     (27, "lab.agent_ack", "last episode the agent has trained on and answered with gains", Access.RW, "", 0, U32, DataType.UINT32),
     (28, "lab.hold_at_scan", "emulator only: scan until scan_count reaches this, then hold (0 = run freely); lets an HMI step the plant in lockstep at any speed", Access.RW, "", 0, U32, DataType.UINT32),
-    # The level loop's last sample, latched as one block so that one read is one consistent
-    # sample: what a recorder keys its rows on.
-    (30, "sample.scan", "scan count at the level loop's last sample", Access.R, "", 0, U32, DataType.UINT32),
-    (31, "sample.pv", "level the loop saw (measured, noise included)", Access.R, "cm", -math.inf, math.inf, DataType.FLOAT32),
-    (32, "sample.sp", "working setpoint of that sample", Access.R, "cm", -math.inf, math.inf, DataType.FLOAT32),
-    (33, "sample.out", "output u after saturation", Access.R, "%", -math.inf, math.inf, DataType.FLOAT32),
-    (34, "sample.u_hat", "output proposed before saturation", Access.R, "%", -math.inf, math.inf, DataType.FLOAT32),
-    (35, "sample.gain", "Gain in force", Access.R, "", -math.inf, math.inf, DataType.FLOAT32),
-    (36, "sample.reset", "Reset in force", Access.R, "1/min", -math.inf, math.inf, DataType.FLOAT32),
-    (37, "sample.rate", "Rate in force", Access.R, "min", -math.inf, math.inf, DataType.FLOAT32),
-    (38, "sample.ktau", "ktau in force", Access.R, "", -math.inf, math.inf, DataType.FLOAT32),
-    (39, "sample.auto", "1 automatic, 0 manual", Access.R, "", -math.inf, math.inf, DataType.FLOAT32),
-    (40, "sample.episode", "lab.episode at that sample", Access.R, "", 0, U32, DataType.UINT32),
-    (41, "sample.flow_pv", "inflow at that sample", Access.R, "L/min", -math.inf, math.inf, DataType.FLOAT32),
-    (42, "sample.pump_pct", "pump speed at that sample", Access.R, "%", -math.inf, math.inf, DataType.FLOAT32),
-    (43, "sample.fallbacks", "lab.fallback_count at that sample", Access.R, "", 0, U32, DataType.UINT32),
-    (44, "sample.valve_pct", "outflow valve opening at that sample", Access.R, "%", -math.inf, math.inf, DataType.FLOAT32),
-    (45, "sample.flow_gain", "flow loop Gain at that sample", Access.R, "", -math.inf, math.inf, DataType.FLOAT32),
+    *[  # the level loop's last sample, latched as one block: declared in hc900.sample
+        (f.variable, f.tag, f.description, Access.R, f.unit,
+         *((0, U32) if f.wire == "uint32" else (-math.inf, math.inf)), DataType(f.wire))
+        for f in sample.FIELDS
+    ],
     (46, "lab.explore_pct", "emulator only: std of a seeded random step (clipped at 3 std) added to each level-loop output increment in automatic, an agent's action exploration (0 = none; on an HC900, a summer after the PID block with external reset feedback)", Access.RW, "%", 0, 5, DataType.FLOAT32),
 ]
 # fmt: on

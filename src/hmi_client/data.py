@@ -4,7 +4,10 @@ A directory holds one ``process-<UTC start>.csv`` per recorder session, plus ``e
 (episode starts and ends, setpoint changes, supervisor fallbacks). Each row is written with a
 single ``write`` to a file opened for appending, then flushed; a reader takes only lines that
 end in a newline, so a row torn by a crash is never read as data. Rows are keyed by the PLC's
-own clock: ``plc_run`` (bumped when the PLC restarts) and ``scan`` (its scan counter).
+own clock: ``plc_run`` (bumped when the PLC restarts) and ``scan`` (its scan counter). The
+columns are :class:`Row`'s fields: the PLC's latched sample (``hc900.sample``, ``scan`` first),
+then what the recorder adds (``wall_time`` ... ``flags``). Files are read by their header, so
+files written with another column order read the same.
 
 Load with pandas::
 
@@ -17,6 +20,7 @@ or, without pandas, ``hmi_client.data.read_rows(directory)``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
@@ -24,59 +28,50 @@ import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
-COLUMNS: tuple[str, ...] = (
-    "wall_time", "plc_run", "scan", "plant_time_s", "episode", "sp", "pv", "out", "u_hat",
-    "gain", "reset", "rate", "kp", "ki", "kd", "ktau", "auto", "flow_pv", "pump_pct",
-    "valve_pct", "flow_gain", "fallbacks", "missed", "flags",
-)  # fmt: skip
+from hc900.sample import LevelSample
+
 FLAG_GAP = "gap"  # level-loop samples were missed before this row (count in ``missed``)
 FLAG_RESTART = "restart"  # the PLC restarted (scan counter went back) before this row
 FLAG_RECONNECT = "reconnect"  # the connection was lost and regained before this row
 FLAG_FALLBACK = "fallback"  # the safe gains were applied since the previous row
 
 
-class Row(NamedTuple):
-    """One recorded level-loop sample."""
+@dataclass(frozen=True, slots=True)
+class Row(LevelSample):
+    """One recorded level-loop sample: the PLC's latched sample (``hc900.sample``), then what
+    the recorder adds. Its fields, in order, are the CSV's columns."""
 
     wall_time: float  # s since the epoch, when the HMI read it
-    plc_run: int
-    scan: int
-    plant_time_s: float
-    episode: int
-    sp: float  # cm
-    pv: float  # cm
-    out: float  # %
-    u_hat: float  # %
-    gain: float
-    reset: float  # repeats/min
-    rate: float  # min
-    kp: float
+    plc_run: int  # bumped when the PLC restarts
+    plant_time_s: float  # scan * scan period
+    kp: float  # the sample's Gain/Reset/Rate in the paper's parallel form
     ki: float  # 1/s
     kd: float  # s
-    ktau: float
-    auto: int
-    flow_pv: float  # L/min
-    pump_pct: float
-    valve_pct: float
-    flow_gain: float
-    fallbacks: int
-    missed: int
-    flags: str
+    missed: int  # samples missed just before this one
+    flags: str  # ";"-joined FLAG_* values
 
     @classmethod
-    def parse(cls, fields: list[str]) -> Row:
-        vals: list[Any] = []
-        for value, column in zip(fields, COLUMNS, strict=True):
-            kind = _KINDS[column]
-            vals.append(value if kind is str else kind(value))
-        return cls(*vals)
+    def parse(cls, fields: list[str], columns: tuple[str, ...] | None = None) -> Row:
+        """A row from its CSV fields, in ``columns`` order (a file's header; default ours)."""
+        if columns is None or columns == COLUMNS:
+            return cls(*(_KINDS[c](v) for c, v in zip(COLUMNS, fields, strict=True)))
+        values = dict(zip(columns, fields, strict=True))
+        return cls(**{c: _KINDS[c](values[c]) for c in COLUMNS})
+
+    def values(self) -> tuple[Any, ...]:
+        """The row's fields in column order."""
+        return tuple(getattr(self, c) for c in COLUMNS)
+
+    def replace(self, **fields: Any) -> Row:
+        return dataclasses.replace(self, **fields)
 
     def has(self, flag: str) -> bool:
         return flag in self.flags.split(";")
 
 
+COLUMNS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Row))
 _KINDS: dict[str, type] = typing.get_type_hints(Row)  # float | int | str per column
 
 
@@ -106,7 +101,9 @@ class AppendOnlyCsv:
         if n != len(data):  # a regular file takes the whole line; anything else is a disk problem
             raise OSError(f"short write to {self.path}: {n} of {len(data)} bytes")
 
-    def append(self, values: Mapping[str, Any] | tuple[Any, ...]) -> None:
+    def append(self, values: Row | Mapping[str, Any] | tuple[Any, ...]) -> None:
+        if isinstance(values, Row):
+            values = values.values()
         vals = [values[c] for c in self.columns] if isinstance(values, Mapping) else list(values)
         if len(vals) != len(self.columns):
             raise ValueError(f"{len(vals)} values for {len(self.columns)} columns")
@@ -137,9 +134,10 @@ def complete_lines(path: Path, offset: int = 0) -> tuple[list[str], int]:
 
 @dataclass
 class Cursor:
-    """Where a reader of a data directory has got to (per file, in bytes)."""
+    """Where a reader of a data directory has got to (per file: bytes read, its header)."""
 
     offsets: dict[str, int] = field(default_factory=dict)
+    columns: dict[str, tuple[str, ...]] = field(default_factory=dict)
 
 
 def data_files(directory: Path) -> list[Path]:
@@ -153,21 +151,33 @@ def read_new_rows(directory: Path, cursor: Cursor | None = None) -> tuple[list[R
     for path in data_files(directory):
         offset = cursor.offsets.get(path.name, 0)
         lines, new_offset = complete_lines(path, offset)
-        rows += _parse(lines)
+        if offset == 0 and lines:
+            cursor.columns[path.name] = _header(path, lines.pop(0))
+        rows += _parse(lines, cursor.columns.get(path.name, COLUMNS))
         cursor.offsets[path.name] = new_offset
     return rows, cursor
 
 
-def _parse(lines: list[str]) -> list[Row]:
-    return [
-        Row.parse(line.split(",")) for line in lines if line and not line.startswith("wall_time")
-    ]
+def _header(path: Path, line: str) -> tuple[str, ...]:
+    """A file's columns, by name: files written before a column moved still read."""
+    columns = tuple(line.split(","))
+    missing = set(COLUMNS) - set(columns)
+    if missing:
+        raise ValueError(
+            f"{path}: not a process-data file (no column {', '.join(sorted(missing))})"
+        )
+    return columns
+
+
+def _parse(lines: list[str], columns: tuple[str, ...]) -> list[Row]:
+    return [Row.parse(line.split(","), columns) for line in lines if line]
 
 
 def read_rows(path: Path) -> list[Row]:
     """Every complete row of a data directory (its files oldest first) or of one process CSV."""
     if path.is_file():
-        return _parse(complete_lines(path)[0])
+        lines = complete_lines(path)[0]
+        return _parse(lines[1:], _header(path, lines[0])) if lines else []
     return read_new_rows(path)[0]
 
 

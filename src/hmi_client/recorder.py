@@ -23,18 +23,15 @@ from typing import NamedTuple
 
 import structlog
 
-from hc900 import HC900Tuning, from_hc900
+from hc900 import HC900Tuning, from_hc900, sample
+from hc900.sample import LevelSample
 from hmi_client import data
 from hmi_client.errors import PlcError
 from hmi_client.tags import TagClient
 
 log = structlog.get_logger("hmi_client")
 
-SAMPLE_TAGS = (
-    "sample.scan", "sample.pv", "sample.sp", "sample.out", "sample.u_hat", "sample.gain",
-    "sample.reset", "sample.rate", "sample.ktau", "sample.auto", "sample.episode",
-    "sample.flow_pv", "sample.pump_pct", "sample.fallbacks", "sample.valve_pct", "sample.flow_gain",
-)  # fmt: skip
+SAMPLE_TAGS = sample.TAGS  # the sample block, one contiguous read
 LIVE_TAGS = (
     "loop1.pv",
     "loop1.wsp",
@@ -96,16 +93,14 @@ class SampleLog:
         fallbacks = int(v["sample.fallbacks"])
         if self._last_fallbacks is not None and fallbacks > self._last_fallbacks:
             flags.add(data.FLAG_FALLBACK)
-        g = from_hc900(
-            HC900Tuning(gain=v["sample.gain"], reset=v["sample.reset"], rate=v["sample.rate"])
-        )
-        self._csv.append((
-            time.time(), self.plc_run, scan, round(scan * self.scan_s, 6), int(v["sample.episode"]),
-            v["sample.sp"], v["sample.pv"], v["sample.out"], v["sample.u_hat"], v["sample.gain"],
-            v["sample.reset"], v["sample.rate"], g.kp, g.ki, g.kd, v["sample.ktau"], int(v["sample.auto"]),
-            v["sample.flow_pv"], v["sample.pump_pct"], v["sample.valve_pct"], v["sample.flow_gain"],
-            fallbacks, missed, ";".join(sorted(flags)),
-        ))  # fmt: skip
+        latched = LevelSample.from_values(v)
+        g = from_hc900(HC900Tuning(gain=latched.gain, reset=latched.reset, rate=latched.rate))
+        row = data.Row(
+            **{f.name: getattr(latched, f.name) for f in sample.FIELDS},
+            wall_time=time.time(), plc_run=self.plc_run, plant_time_s=round(scan * self.scan_s, 6),
+            kp=g.kp, ki=g.ki, kd=g.kd, missed=missed, flags=";".join(sorted(flags)),
+        )  # fmt: skip
+        self._csv.append(row)
         self.stats.rows += 1
         self.pending_flags.clear()
         self.last_scan = scan
@@ -118,12 +113,15 @@ class SampleLog:
         g = from_hc900(
             HC900Tuning(gain=v["loop1.gain"], reset=v["loop1.reset"], rate=v["loop1.rate"])
         )
-        self._csv.append((
-            now, self.plc_run, self.stats.rows, round(now - t0, 3), 0, v["loop1.wsp"], v["loop1.pv"],
-            v["loop1.out"], v["loop1.out"], v["loop1.gain"], v["loop1.reset"], v["loop1.rate"], g.kp,
-            g.ki, g.kd, 0.0, int(v["loop1.auto"]), 0.0, 0.0, 100.0, 0.0, 0, 0,
-            ";".join(sorted(self.pending_flags)),
-        ))  # fmt: skip
+        row = data.Row(
+            scan=self.stats.rows, pv=v["loop1.pv"], sp=v["loop1.wsp"], out=v["loop1.out"],
+            u_hat=v["loop1.out"], gain=v["loop1.gain"], reset=v["loop1.reset"],
+            rate=v["loop1.rate"], ktau=0.0, auto=int(v["loop1.auto"]), episode=0, flow_pv=0.0,
+            pump_pct=0.0, fallbacks=0, valve_pct=100.0, flow_gain=0.0,
+            wall_time=now, plc_run=self.plc_run, plant_time_s=round(now - t0, 3),
+            kp=g.kp, ki=g.ki, kd=g.kd, missed=0, flags=";".join(sorted(self.pending_flags)),
+        )  # fmt: skip
+        self._csv.append(row)
         self.pending_flags.clear()
         self.stats.rows += 1
 

@@ -12,6 +12,7 @@ because the image is published at the end of every batch.
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import random
 import secrets
@@ -28,6 +29,7 @@ from hc900 import (
     Tag,
     builtin_map,
     from_hc900,
+    sample,
     to_hc900,
 )
 from hc900.pid_law import LoopGains
@@ -247,20 +249,21 @@ class ScanEngine:
             self._settings = self._read_settings()
 
     def _latch_sample(self, scan: int, pv: float) -> None:
-        """Keep the level loop's sample just taken (published as the ``sample.*`` block)."""
-        v = self.image.values
+        """Keep the level loop's sample just taken (published as the ``sample.*`` block).
+
+        Each field latches its ``source`` (``hc900.sample``): the values this scan computed,
+        else the register image as this scan left it.
+        """
         lv = self.state.level
         x = self.state.plant
-        self._sample = [
-            ("sample.scan", scan), ("sample.pv", pv), ("sample.sp", lv.wsp),
-            ("sample.out", lv.out), ("sample.u_hat", lv.pid.u_hat),
-            ("sample.gain", v["loop1.gain"]), ("sample.reset", v["loop1.reset"]),
-            ("sample.rate", v["loop1.rate"]), ("sample.ktau", v["loop1.ktau"]),
-            ("sample.auto", 1.0 if self._settings.level.auto else 0.0),
-            ("sample.episode", v["lab.episode"]), ("sample.flow_pv", x.inflow_lpm),
-            ("sample.pump_pct", x.pump_pct), ("sample.fallbacks", self.fallbacks),
-            ("sample.valve_pct", self._settings.valve_pct), ("sample.flow_gain", v["loop2.gain"]),
-        ]  # fmt: skip
+        now: dict[str, float] = {
+            "plant.scan_count": scan, "loop1.pv": pv, "loop1.wsp": lv.wsp, "loop1.out": lv.out,
+            "loop1.u_hat": lv.pid.u_hat, "loop1.auto": 1.0 if self._settings.level.auto else 0.0,
+            "plant.inflow_lpm": x.inflow_lpm, "plant.pump_pct": x.pump_pct,
+            "lab.fallback_count": self.fallbacks, "plant.outflow_valve_pct": self._settings.valve_pct,
+        }  # fmt: skip
+        latched = collections.ChainMap(now, self.image.values)
+        self._sample = [(f.tag, latched[f.source]) for f in sample.FIELDS]
 
     def advance(self, scans: int) -> None:
         """Run ``scans`` scans as fast as possible, then publish (tests, benchmarks)."""

@@ -93,16 +93,39 @@ def test_a_torn_last_line_is_never_read(tmp_path: Path) -> None:
     f = data.AppendOnlyCsv(tmp_path / "process-x.csv")
     row = sample_row(wall_time=1.0, scan=10, plant_time_s=1.0, pv=59.0, out=30.0, u_hat=30.0)
     f.append(row)
-    f.append(row._replace(scan=20))
+    f.append(row.replace(scan=20))
     f.close()
+    line = ",".join(
+        repr(v) if isinstance(v, float) else str(v) for v in row.replace(scan=30).values()
+    )
+    cut = len(line) // 3
     with open(tmp_path / "process-x.csv", "a", encoding="utf-8") as torn:
-        torn.write("1.5,0,30,3.0,1,60.0,5")  # a crash mid-row
+        torn.write(line[:cut])  # a crash mid-row
     rows, cursor = data.read_new_rows(tmp_path)
     assert [r.scan for r in rows] == [10, 20]
     assert data.read_rows(tmp_path / "process-x.csv") == rows  # one file reads as its directory
     more, cursor = data.read_new_rows(tmp_path, cursor)
     assert more == []
     with open(tmp_path / "process-x.csv", "a", encoding="utf-8") as rest:
-        rest.write("9.0,30.0,30.0,4.0,1.0,0.0,4.0,0.0667,0.0,0.1,1,10.0,17.0,100.0,0.2,0,0,\n")
+        rest.write(line[cut:] + "\n")
     more, _ = data.read_new_rows(tmp_path, cursor)
     assert [r.scan for r in more] == [30]  # the line, once complete, is read exactly once
+
+
+OLD_HEADER = (  # the column order of files recorded before the sample block was declared once
+    "wall_time,plc_run,scan,plant_time_s,episode,sp,pv,out,u_hat,gain,reset,rate,kp,ki,kd,ktau,"
+    "auto,flow_pv,pump_pct,valve_pct,flow_gain,fallbacks,missed,flags"
+)
+
+
+def test_files_are_read_by_their_header(tmp_path: Path) -> None:
+    row = sample_row(wall_time=1.0, scan=10, pv=59.0, flags="gap")
+    by_name = dict(zip(data.COLUMNS, row.values(), strict=True))
+    old = OLD_HEADER.split(",")
+    (tmp_path / "process-old.csv").write_text(
+        OLD_HEADER + "\n" + ",".join(str(by_name[c]) for c in old) + "\n"
+    )
+    assert data.read_rows(tmp_path / "process-old.csv") == [row]
+    (tmp_path / "process-bad.csv").write_text("wall_time,scan\n1.0,10\n")
+    with pytest.raises(ValueError, match=r"no column .*pv"):
+        data.read_rows(tmp_path / "process-bad.csv")

@@ -21,7 +21,7 @@ def episode_metrics(
             continue
         before = rows[idx[0] - 1] if idx[0] > 0 else rows[idx[0]]
         first = rows[idx[0]]
-        rs = [before._replace(sp=first.sp), *(rows[i] for i in idx)]
+        rs = [before.replace(sp=first.sp), *(rows[i] for i in idx)]
         if abs(rs[0].sp - rs[0].pv) < min_step:
             continue
         try:
