@@ -44,7 +44,7 @@ services:
   hmi:
     <<: *part
     command: ["hmi-client", "run", "train", "--episodes", "${TANKLAB_EPISODES:-12}", "--hold-s", "${TANKLAB_HOLD_S:-240}",
-              "--wait-for-gains", "--out", "/data", "--json"]
+              "--wait-for-gains", "--resume", "--out", "/data", "--json"]
     environment:
       TANKLAB_HMI_HOST: plc
       TANKLAB_HMI_PORT: "502"

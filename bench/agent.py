@@ -35,8 +35,8 @@ from hmi_client.config import PlcConnection
 from hmi_client.experiment import evaluate
 from labcore import logs
 from rl_agent.config import AgentConfig
+from rl_agent.history import EpisodeLog
 from rl_agent.session import train_in_lab
-from rl_agent.trainer import EpisodeLog
 from tanklab.paper import SIMC_TC20
 
 

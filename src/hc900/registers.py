@@ -455,14 +455,16 @@ _VARIABLES: list[tuple[int, str, str, Access, str, float, float, DataType]] = [
     (24, "lab.scan_last_ms", "wall time the last scan took", Access.R, "ms", -math.inf, math.inf, DataType.FLOAT32),
     (25, "lab.scan_max_ms", "longest scan since start", Access.R, "ms", -math.inf, math.inf, DataType.FLOAT32),
     (26, "lab.overruns", "scans that started later than one period after their deadline", Access.R, "", 0, U32, DataType.UINT32),
-    (27, "lab.agent_ack", "last episode the agent has trained on and answered with gains", Access.RW, "", 0, U32, DataType.UINT32),
+    (27, "lab.agent_ack", "last episode the agent has trained on and answered with gains (hmi_client.episodes)", Access.RW, "", 0, U32, DataType.UINT32),
     (28, "lab.hold_at_scan", "emulator only: scan until scan_count reaches this, then hold (0 = run freely); lets an HMI step the plant in lockstep at any speed", Access.RW, "", 0, U32, DataType.UINT32),
+    (29, "lab.agent_hello", "a fresh number the HMI writes when it waits for an agent (hmi_client.episodes)", Access.RW, "", 0, U32, DataType.UINT32),
     *[  # the level loop's last sample, latched as one block: declared in hc900.sample
         (f.variable, f.tag, f.description, Access.R, f.unit,
          *((0, U32) if f.wire == "uint32" else (-math.inf, math.inf)), DataType(f.wire))
         for f in sample.FIELDS
     ],
     (46, "lab.explore_pct", "emulator only: std of a seeded random step (clipped at 3 std) added to each level-loop output increment in automatic, an agent's action exploration (0 = none; on an HC900, a summer after the PID block with external reset feedback)", Access.RW, "%", 0, 5, DataType.FLOAT32),
+    (47, "lab.agent_ready", "the hello the agent last answered, written once its gains are in force (hmi_client.episodes)", Access.RW, "", 0, U32, DataType.UINT32),
 ]
 # fmt: on
 

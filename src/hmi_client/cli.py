@@ -132,6 +132,11 @@ def parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--no-lockstep", action="store_true", help="follow the plant instead of stepping it"
     )
+    run.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the schedule from OUT/events.jsonl (a restarted HMI; a fresh OUT starts)",
+    )
     run.add_argument("--json", action="store_true", help="print the summary as JSON")
     cli_study.add_parsers(sub, common)
     dash = sub.add_parser("dashboard", parents=[common], help="serve the live web HMI")
@@ -282,7 +287,9 @@ async def _run(args: argparse.Namespace, conn: PlcConnection) -> int:
     stop = asyncio.Event()
     stop_on_signals(stop)
     with ProgressDisplay(exp.name, enabled=not args.json) as show:
-        runner = ExperimentRunner(TagClient(conn), exp, args.out, on_progress=show.update)
+        runner = ExperimentRunner(
+            TagClient(conn), exp, args.out, on_progress=show.update, resume=args.resume
+        )
         summary = await runner.run(stop)
     result = {
         "experiment": summary.experiment, "data_file": str(summary.data_file), "lockstep": summary.lockstep,
@@ -297,7 +304,7 @@ async def _run(args: argparse.Namespace, conn: PlcConnection) -> int:
             f"{exp.name}: {len(summary.episodes)} episodes, {summary.fallbacks} fallbacks, "
             f"{summary.wall_s:.1f} s; data in {summary.data_file}"
         )
-    return 0 if len(summary.episodes) == runner.total else 1
+    return 0 if runner.resumed_done + len(summary.episodes) == runner.total else 1
 
 
 _COMMANDS.update(

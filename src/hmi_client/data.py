@@ -153,6 +153,9 @@ def read_new_rows(directory: Path, cursor: Cursor | None = None) -> tuple[list[R
         lines, new_offset = complete_lines(path, offset)
         if offset == 0 and lines:
             cursor.columns[path.name] = _header(path, lines.pop(0))
+        elif path.name not in cursor.columns:  # a cursor saved with offsets only
+            with open(path, encoding="utf-8") as f:
+                cursor.columns[path.name] = _header(path, f.readline().rstrip("\n"))
         rows += _parse(lines, cursor.columns.get(path.name, COLUMNS))
         cursor.offsets[path.name] = new_offset
     return rows, cursor

@@ -32,7 +32,7 @@ import structlog
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from hc900 import PidGains
-from hmi_client import data
+from hmi_client import data, episodes
 from hmi_client.analysis.fopdt import Fopdt, fit, steps_from_rows
 from hmi_client.analysis.gain_search import GainSearch, Trial, search
 from hmi_client.config import PlcConnection
@@ -332,6 +332,7 @@ class ExperimentRunner:
         *,
         on_progress: Callable[[Progress], None] | None = None,
         first_episode: int = 1,
+        resume: bool = False,
     ) -> None:
         self.plc = plc
         self.exp = exp
@@ -340,6 +341,11 @@ class ExperimentRunner:
         self.events = data.EventLog(out_dir)
         self.on_progress = on_progress
         self.episode = first_episode - 1
+        self.resume = resume  # continue the schedule from the events in out_dir
+        self.link = episodes.HmiLink(plc)
+        self._skip = 0
+        self.resumed_done = 0  # episodes of the schedule a resumed run found done
+        self._resumed_after = 0
         self.total = sum(len(p.setpoints or p.output_steps) * p.cycles for p in exp.phases)
         self.lockstep = False
         self._dt = 1.0
@@ -420,13 +426,24 @@ class ExperimentRunner:
         try:
             await self.start_clock()
             summary.lockstep = self.lockstep
+            if exp.wait_for_gains and (missing := self.link.missing()):
+                raise ExperimentError(
+                    f"the schedule waits for an agent, but the PLC's map has no {', '.join(missing)}"
+                )
+            start = episodes.resume_point(self.out_dir, exp.name) if self.resume else None
+            if start is not None:
+                self.episode = start.next_episode - 1
+                self._skip = self.resumed_done = start.done
             self.events.emit(
-                "experiment_start",
+                episodes.EXPERIMENT_START,
                 name=exp.name,
                 lockstep=self.lockstep,
                 episodes=self.total,
                 data_file=self.samples.path.name,
+                resumed=start is not None,
+                done=0 if start is None else start.done,
             )
+            self._resumed_after = 0 if start is None else start.last_training
             if exp.safe_gains is not None:
                 hc = self.plc.tuning_for(exp.safe_gains)
                 await self.plc.write(
@@ -439,9 +456,7 @@ class ExperimentRunner:
             if exp.gains is not None:
                 await self.plc.write_gains(exp.gains)
             if exp.wait_for_gains:
-                # this schedule numbers its episodes from 1: an acknowledgement left in the PLC
-                # by an earlier session must not pass for the agent's answer to this one's
-                await self.plc.write({"lab.agent_ack": 0})
+                await self._meet_agent()
             await self.plc.write({"lab.episode": 0, "loop1.auto": 1, "loop1.wsp": exp.initial_sp})
             if exp.settle_s > 0:
                 await self.run_for(exp.settle_s)
@@ -488,6 +503,10 @@ class ExperimentRunner:
         return before
 
     async def _run_phase(self, phase: Phase, summary: RunSummary) -> None:
+        n = len(phase.setpoints or phase.output_steps) * phase.cycles
+        if self._skip >= n:  # resumed past this phase
+            self._skip -= n
+            return
         restore = await self._apply(phase.perturb)
         self.events.emit("phase_start", phase=phase.name)
         try:
@@ -498,6 +517,8 @@ class ExperimentRunner:
             else:
                 for _ in range(phase.cycles):
                     for sp in phase.setpoints:
+                        if self._skip_episode():
+                            continue
                         summary.episodes.append(await self._episode(phase, sp, summary))
                         if phase.training and self.exp.wait_for_gains:
                             await self._wait_for_gains()
@@ -547,7 +568,7 @@ class ExperimentRunner:
         # this event with new gains, which must not override the safe ones mid-settle (and the
         # samples it learns from must not depend on how fast it answers).
         self.events.emit(
-            "episode_end",
+            episodes.EPISODE_END,
             episode=ep,
             scan=end_scan,
             iae=iae,
@@ -582,6 +603,8 @@ class ExperimentRunner:
         try:
             for _ in range(phase.cycles):
                 for du in phase.output_steps:
+                    if self._skip_episode():
+                        continue
                     self.episode += 1
                     ep = self.episode
                     out = min(100.0, max(0.0, u0 + du))
@@ -599,7 +622,12 @@ class ExperimentRunner:
                     self._progress(phase.name, None, 0.0, 0.0)
                     end = int(self._last["sample.scan"])
                     self.events.emit(
-                        "episode_end", episode=ep, scan=end, iae=0.0, fallback=None, training=False
+                        episodes.EPISODE_END,
+                        episode=ep,
+                        scan=end,
+                        iae=0.0,
+                        fallback=None,
+                        training=False,
                     )
                     summary.episodes.append(
                         EpisodeResult(ep, phase.name, None, out, start, end, 0.0, None, False)
@@ -609,20 +637,36 @@ class ExperimentRunner:
                 await self.plc.write({"loop1.out": u0})
                 await self.plc.write({"loop1.auto": 1})
 
-    async def _wait_for_gains(self) -> None:
-        """Hold (in lockstep the plant waits too) until the agent acknowledges this episode."""
-        ep = self.episode
-        await self.plc.write({"lab.episode": 0})
-        self.events.emit("waiting_for_gains", episode=ep)
-        deadline = time.monotonic() + self.exp.gains_timeout_s
-        while time.monotonic() < deadline:
+    async def _meet_agent(self) -> None:
+        """The protocol's handshake (``hmi_client.episodes``): an agent's gains are in force
+        before the first sample of this schedule, whatever order the two started in."""
+        self.events.emit("waiting_for_agent")
+        if not await self.link.hello(self.exp.gains_timeout_s, self._stop):
             self._check_stop()
-            if (await self.plc.read("lab.agent_ack"))["lab.agent_ack"] >= ep:
-                self.events.emit("gains_received", episode=ep)
-                return
-            await asyncio.sleep(0.05)
-        self.events.emit("gains_timeout", episode=ep)
+            raise ExperimentError(f"no agent answered within {self.exp.gains_timeout_s:g} s")
+        self.events.emit("agent_ready")
+        if self._resumed_after and self._skip < self.total:
+            # the last episode before the restart may still be unanswered
+            await self._wait_for_gains(self._resumed_after)
+
+    async def _wait_for_gains(self, ep: int | None = None) -> None:
+        """Hold (in lockstep the plant waits too) until the agent acknowledges this episode."""
+        ep = self.episode if ep is None else ep
+        await self.plc.write({"lab.episode": 0})
+        self.events.emit(episodes.WAITING_FOR_GAINS, episode=ep)
+        if await self.link.await_ack(ep, self.exp.gains_timeout_s, self._stop):
+            self.events.emit(episodes.GAINS_RECEIVED, episode=ep)
+            return
+        self._check_stop()
+        self.events.emit(episodes.GAINS_TIMEOUT, episode=ep)
         log.warning("agent_did_not_answer", episode=ep, waited_s=self.exp.gains_timeout_s)
+
+    def _skip_episode(self) -> bool:
+        """On a resumed schedule: whether the next episode of the schedule was done already."""
+        if self._skip > 0:
+            self._skip -= 1
+            return True
+        return False
 
 
 CONDITIONS = {"nominal": "evaluate", "valve50": "robust-valve50", "flowkp50": "robust-flowkp50"}

@@ -28,8 +28,9 @@ from hmi_client.tags import TagClient
 from labcore import config as labconfig
 from labcore import logs
 from rl_agent.config import AgentConfig
+from rl_agent.history import EpisodeLog
 from rl_agent.rewards import COSTS
-from rl_agent.trainer import EpisodeLog, Trainer, summary
+from rl_agent.trainer import Trainer, summary
 
 
 def parser() -> argparse.ArgumentParser:

@@ -16,7 +16,8 @@ from hmi_client.config import PlcConnection
 from hmi_client.experiment import Experiment, ExperimentRunner, preset
 from hmi_client.tags import TagClient
 from rl_agent.config import AgentConfig
-from rl_agent.trainer import EpisodeLog, Trainer, TrainState
+from rl_agent.history import EpisodeLog
+from rl_agent.trainer import Trainer, TrainState
 
 
 def training_schedule(
@@ -44,23 +45,23 @@ async def train_in_lab(
     release: bool = True,
 ) -> TrainState:
     trainer = Trainer(cfg, TagClient(conn), data_dir, episodes=episodes, on_episode=on_episode)
-    train = asyncio.create_task(trainer.run())
-    # the first episode runs with the agent's starting gains: wait until they are on the PLC
-    ready = asyncio.create_task(trainer.ready.wait())
-    await asyncio.wait({train, ready}, timeout=60, return_when=asyncio.FIRST_COMPLETED)
-    if not ready.done():
-        ready.cancel()
-        if train.done():
-            await train  # raises what stopped it
-        raise TimeoutError("the agent did not write its starting gains within 60 s")
-    stop = asyncio.Event()
     exp = training_schedule(episodes, constrained=cfg.constrained, hold_s=hold_s)
     exp = exp.model_copy(update={"release": release})
+    stop = asyncio.Event()
+    # no start-up order: the schedule's handshake (hmi_client.episodes) waits for the agent
+    train = asyncio.create_task(trainer.run())
     hmi = asyncio.create_task(ExperimentRunner(TagClient(conn), exp, data_dir).run(stop))
     try:
-        state = await train
+        await asyncio.wait({train, hmi}, return_when=asyncio.FIRST_COMPLETED)
+        if hmi.done() and not train.done():
+            hmi.result()  # the schedule failed (no agent, a PLC error): raise why
+            raise RuntimeError(f"the schedule ended before the agent's {episodes} episodes")
+        return await train
     finally:
         stop.set()  # the schedule may have an episode left over: stop it cleanly
-        with contextlib.suppress(Exception):
+        if not train.done():
+            train.cancel()
+        with contextlib.suppress(Exception, asyncio.CancelledError):
             await asyncio.wait_for(hmi, timeout=30)
-    return state
+        with contextlib.suppress(Exception, asyncio.CancelledError):
+            await train

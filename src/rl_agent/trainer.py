@@ -4,7 +4,8 @@ For each training episode the HMI finishes (``episode_end`` in ``events.jsonl``)
 reads the new rows of process data, adds their transitions to replay, runs the TD3 updates,
 writes the actor's gains to the level loop (Gain/Reset/Rate, ktau) through the HMI's tag client
 and acknowledges the episode (``lab.agent_ack``), so that an HMI waiting for gains starts the
-next one. After each episode a checkpoint (networks, optimisers, replay, data cursor, gains
+next one; it answers an HMI's hello with the gains it wants in force. The protocol, both halves,
+is ``hmi_client.episodes``. After each episode a checkpoint (networks, optimisers, replay, data cursor, gains
 history) is written atomically: ``--resume`` after a kill -9 loses no episode's data.
 """
 
@@ -12,7 +13,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import csv
 import os
 import random
 import time
@@ -27,49 +27,18 @@ import torch
 
 from hc900 import PidGains
 from hmi_client import data
+from hmi_client.episodes import AgentLink
 from hmi_client.errors import PlcError
 from hmi_client.recorder import level_loop_law
 from hmi_client.tags import TagClient
 from rl_agent.config import AgentConfig
+from rl_agent.history import HISTORY_FILE, EpisodeLog, write_history
 from rl_agent.networks import OBS_DIM, PidActor, TwinCritic
 from rl_agent.replay import FILTER_WARMUP, ReplayBuffer, transitions
 from rl_agent.safety import Gains, explore, in_bounds, safe_tuning
 from rl_agent.td3 import TD3
 
 log = structlog.get_logger("rl_agent")
-GAINS_COLUMNS = (
-    "episode", "kp", "ki", "kd", "ktau", "return", "iae", "written", "compute_s",
-    "written_kp", "written_ki", "written_kd", "ms", "explored", "refused", "clipped", "fallback",
-)  # fmt: skip
-
-
-@dataclass
-class EpisodeLog:
-    """One episode's outcome: the actor's gains after learning from it (``kp, ki, kd, ktau``)
-    and the tuning written for the next episode (``written_*``: the actor's, or an exploratory
-    draw around them, after the bounds, the trust region and the stability check)."""
-
-    episode: int
-    kp: float
-    ki: float
-    kd: float
-    ktau: float
-    ret: float  # sum of rewards over the episode's transitions (unscaled)
-    iae: float  # cm*s over the episode's samples
-    written: bool
-    compute_s: float
-    written_kp: float = 0.0
-    written_ki: float = 0.0
-    written_kd: float = 0.0
-    ms: float = 0.0  # Ms of the written tuning against the configured model
-    explored: bool = False  # the written tuning is an exploratory draw
-    refused: int = 0  # candidates the stability check refused before this one
-    clipped: bool = False  # the proposal was clipped to the bounds or the trust region
-    fallback: str = ""  # why the HMI fell back to safe gains in this episode, if it did
-
-    @property
-    def written_gains(self) -> Gains:
-        return Gains(self.written_kp, self.written_ki, self.written_kd)
 
 
 @dataclass
@@ -123,7 +92,7 @@ class Trainer:
         self.tf = cfg.tf
         self.every, self.dt = 10, 1.0
         self.resume = resume
-        self.ready = asyncio.Event()  # set once the gains for the next episode are on the PLC
+        self.link = AgentLink(plc, data_dir)
 
     # ----- checkpoints ------------------------------------------------------------------
     @property
@@ -171,16 +140,7 @@ class Trainer:
         return True
 
     def _write_history(self) -> None:
-        path = self.ckpt_dir / "gains.csv"
-        tmp = path.with_suffix(".tmp")
-        with open(tmp, "w", newline="", encoding="utf-8") as f:
-            w = csv.writer(f)
-            w.writerow(GAINS_COLUMNS)
-            for h in self.state.history:
-                row = {**h.__dict__, "return": h.ret, "compute_s": round(h.compute_s, 4)}
-                row.update(written=int(h.written), explored=int(h.explored), clipped=int(h.clipped))
-                w.writerow([row[c] for c in GAINS_COLUMNS])
-        os.replace(tmp, path)
+        write_history(self.ckpt_dir / HISTORY_FILE, self.state.history)
 
     # ----- one episode ------------------------------------------------------------------
     def _normalise(self, s: np.ndarray, u: np.ndarray) -> None:
@@ -302,17 +262,24 @@ class Trainer:
         return True
 
     # ----- the loop ---------------------------------------------------------------------
-    def _pending_episodes(self) -> list[tuple[int, str]]:
-        """Training episodes the HMI has finished and the agent has not answered, with why the
-        HMI fell back in each ('' where it did not)."""
-        done = self.state.last_episode
-        return sorted(
-            {
-                (e["episode"], e.get("fallback") or "")
-                for e in data.read_events(self.data_dir)
-                if e["event"] == "episode_end" and e.get("training") and e["episode"] > done
-            }
-        )
+    async def _answer_hello(self) -> None:
+        """Answer an HMI's hello (``hmi_client.episodes``): the gains this agent wants in force
+        (again: idempotent), exploration as the next episode needs it, then ready."""
+        hello = await self.link.hello_to_answer()
+        if hello is None:
+            return
+        if self.state.history:
+            await self.write_gains(self.state.history[-1])
+        else:
+            await self.write_gains(self._start_entry())
+        await self.set_exploration(self.state.episodes_done < self.episodes)
+        await self.link.answer_hello(hello, self.state.last_episode)
+        log.info("agent_ready", hello=hello, last_episode=self.state.last_episode)
+
+    def _start_entry(self) -> EpisodeLog:
+        """The actor's starting gains, as the tuning for episode 1."""
+        kp, ki, kd, ktau = self.actor.as_tuple()
+        return EpisodeLog(0, kp, ki, kd, ktau, 0.0, 0.0, False, 0.0, kp, ki, kd)
 
     async def run(self, stop: asyncio.Event | None = None) -> TrainState:
         stop = stop or asyncio.Event()
@@ -322,8 +289,7 @@ class Trainer:
         try:
             self.dt, self.every, self.tf = await level_loop_law(self.plc, self.cfg.tf)
             if self.state.episodes_done == 0:  # a fresh start (or a --resume with nothing saved)
-                kp, ki, kd, ktau = self.actor.as_tuple()
-                start = EpisodeLog(0, kp, ki, kd, ktau, 0.0, 0.0, False, 0.0, kp, ki, kd)
+                start = self._start_entry()
                 await self.write_gains(start)
                 await self.set_exploration(True)
                 self.state.mean = start.written_gains
@@ -332,15 +298,15 @@ class Trainer:
                 last = self.state.history[-1]
                 await self.write_gains(last)
                 await self.set_exploration(self.state.episodes_done < self.episodes)
-                await self.plc.write({"lab.agent_ack": self.state.last_episode})
-            self.ready.set()
+                await self.link.ack(self.state.last_episode)
             while self.state.episodes_done < self.episodes and not stop.is_set():
-                pending = self._pending_episodes()
+                await self._answer_hello()
+                pending = self.link.finished_after(self.state.last_episode)
                 if not pending:
                     with contextlib.suppress(TimeoutError):
                         await asyncio.wait_for(stop.wait(), timeout=0.05)
                     continue
-                ep, why = pending[0]
+                ep, why = pending[0].episode, pending[0].fallback
                 lim = await self.plc.read("loop1.out_lo", "loop1.out_hi")
                 self.u_lo, self.u_hi = lim["loop1.out_lo"], lim["loop1.out_hi"]
                 entry = self.learn_episode(ep)
@@ -355,7 +321,7 @@ class Trainer:
                 self.state.episodes_done += 1
                 self.save()
                 self._write_history()
-                await self.plc.write({"lab.agent_ack": ep})
+                await self.link.ack(ep)
                 if self.on_episode is not None:
                     self.on_episode(entry)
         except PlcError:

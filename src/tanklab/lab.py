@@ -5,10 +5,8 @@ SIMC Tc = 20, summarised in ``OUT/summary.json``."""
 from __future__ import annotations
 
 import asyncio
-import contextlib
-import csv
+import dataclasses
 import json
-import math
 import signal
 import sys
 import time
@@ -17,12 +15,11 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from hc900 import LEVEL, PidGains, paper_start, to_hc900
+from hc900 import PidGains, paper_start
 from hmi_client.config import PlcConnection
-from hmi_client.errors import PlcError
 from hmi_client.experiment import evaluate
-from hmi_client.tags import TagClient
 from labcore import logs
+from rl_agent.history import HISTORY_FILE, EpisodeLog, read_history
 from tanklab.paper import SIMC_TC20
 from tanklab.parts import Part, died, free_port, stop_all, wait_for_port
 
@@ -150,11 +147,9 @@ class Lab:
                 f"tanklab: PLC on 127.0.0.1:{self.port} (speed {cfg.speed:g}x); "
                 f"dashboard http://127.0.0.1:{self.http_port}/; data in {self.data}"
             )
+            # no start-up order to keep: the HMI's schedule waits for the agent's hello answer
+            # (hmi_client.episodes), so episode 1 runs on the agent's starting gains
             agent.start()
-            # the first episode runs with the agent's starting gains: wait until they are on the
-            # PLC (the agent takes seconds to start; a fixed sleep let episode 1 run on the
-            # PLC's own gains, so the lab and the benchmarks disagreed)
-            self._wait_for_start_gains(agent)
             hmi.start()
             seen = 0
             while not self._stop:
@@ -189,65 +184,27 @@ class Lab:
         return 1
 
     def _progress(self, seen: int) -> int:
-        path = self.data / "agent" / "gains.csv"
-        if not path.exists():
-            return seen
-        with open(path, encoding="utf-8") as f:
-            rows = list(csv.DictReader(f))
+        rows = read_history(self.history_path)
         for r in rows[seen:]:
             self._say(
-                f"  episode {int(r['episode']):3d}/{self.cfg.episodes}: kp {float(r['kp']):.3f} "
-                f"ki {float(r['ki']):.5f} kd {float(r['kd']):.4f}  IAE {float(r['iae']):7.1f}"
+                f"  episode {r.episode:3d}/{self.cfg.episodes}: kp {r.kp:.3f} "
+                f"ki {r.ki:.5f} kd {r.kd:.4f}  IAE {r.iae:7.1f}"
             )
         return len(rows)
 
-    def _wait_for_start_gains(self, agent: Part, timeout: float = 120.0) -> None:
-        """Until the PLC holds the agent's starting tuning (a PLC slow to answer, as on a
-        busy machine, is asked again until the deadline)."""
-        s = self._start()
-        want = to_hc900(PidGains(kp=s["kp"], ki=s["ki"], kd=s["kd"]))
-        target = (want.gain, want.reset, want.rate)
-
-        async def poll() -> None:
-            deadline = time.monotonic() + timeout
-            async with TagClient(PlcConnection(port=self.port)) as plc:
-                while True:
-                    with contextlib.suppress(PlcError):
-                        v = LEVEL.read_tuning(await plc.read(*LEVEL.tuning))
-                        got = (v.gain, v.reset, v.rate)
-                        if all(math.isclose(a, b, rel_tol=1e-5, abs_tol=1e-7)
-                               for a, b in zip(got, target, strict=True)):  # fmt: skip
-                            return
-                    bad = died(self.parts) or (agent if agent.returncode is not None else None)
-                    if bad is not None:
-                        raise RuntimeError(
-                            f"{bad.name} exited with {bad.returncode} while the agent was "
-                            f"starting:\n{bad.tail()}"
-                        )
-                    if time.monotonic() > deadline:
-                        raise RuntimeError(
-                            f"the agent did not write its starting gains within {timeout:g} s"
-                        )
-                    await asyncio.sleep(0.2)
-
-        asyncio.run(poll())
-
-    def _history(self) -> list[dict[str, float]]:
-        """The agent's gains history (its numeric columns)."""
-        with open(self.data / "agent" / "gains.csv", encoding="utf-8") as f:
-            return [
-                {k: float(v) for k, v in r.items() if k != "fallback"} for r in csv.DictReader(f)
-            ]
+    @property
+    def history_path(self) -> Path:
+        return self.data / "agent" / HISTORY_FILE
 
     def _finish(self, wall_s: float) -> dict[str, Any]:
         cfg = self.cfg
-        hist = self._history()
+        hist = read_history(self.history_path)
         last = hist[-1]
         start = self._start()
-        tuned = {k: last[k] for k in ("kp", "ki", "kd", "ktau")}
+        tuned = {"kp": last.kp, "ki": last.ki, "kd": last.kd, "ktau": last.ktau}
         result: dict[str, Any] = {
             "initial": start, "tuned": tuned, "episodes": len(hist), "wall_s": round(wall_s, 1),
-            "paths": {"data": str(self.data), "logs": str(self.logs), "gains_history": str(self.data / "agent" / "gains.csv"),
+            "paths": {"data": str(self.data), "logs": str(self.logs), "gains_history": str(self.history_path),
                       "checkpoint": str(self.data / "agent" / "checkpoint.pt"), "summary": str(self.out / "summary.json")},
             "dashboard": f"http://127.0.0.1:{self.http_port}/",
         }  # fmt: skip
@@ -273,14 +230,12 @@ class Lab:
         (self.out / "summary.json").write_text(json.dumps(result, indent=2), encoding="utf-8")
         return result
 
-    def _figures(
-        self, hist: list[dict[str, float]], evals: dict[str, Any] | None
-    ) -> dict[str, str]:
+    def _figures(self, hist: list[EpisodeLog], evals: dict[str, Any] | None) -> dict[str, str]:
         """The study's figures for this run: training heatmap, gains, learning curve (training
         IAE) and, after an evaluation, the three evaluations on one page."""
         from tanklab import figures
 
-        history = [{"episode": 0, **self._start()}, *hist]
+        history = [{"episode": 0, **self._start()}, *(dataclasses.asdict(h) for h in hist)]
         results: dict[str, Any] = {
             "training": {"lab": {"label": f"RL kp={self.cfg.init_kp:g}", "history": history,
                                  "curve": [], "data_dir": str(self.data)}},

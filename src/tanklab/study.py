@@ -35,8 +35,8 @@ from hmi_client.recorder import LoopTiming, level_loop_law
 from hmi_client.tags import TagClient
 from plc_emulator.config import NOISE_CM
 from rl_agent.config import AgentConfig, PlantModel
+from rl_agent.history import EpisodeLog
 from rl_agent.session import train_in_lab
-from rl_agent.trainer import EpisodeLog
 from tanklab.parts import Part, free_port, wait_for_port
 
 

@@ -9,13 +9,14 @@ from typing import Any
 import pytest
 
 from hc900 import PidGains
-from hmi_client import data
+from hmi_client import data, episodes
 from hmi_client.config import PlcConnection
 from hmi_client.experiment import (
     Experiment,
     ExperimentError,
     ExperimentRunner,
     Phase,
+    Progress,
     RunSummary,
     Supervisor,
     load_experiment,
@@ -105,22 +106,27 @@ def test_waits_for_the_agents_gains(plc_process: Any, tmp_path: Path) -> None:
     plc = plc_process("--speed", "max")
     acked: list[int] = []
 
-    async def stale_ack() -> None:  # an earlier session's agent acknowledged episode 99
+    async def stale() -> None:  # an earlier session's agent answered episode 99 and a hello
         async with TagClient(PlcConnection(port=plc.port)) as c:
-            await c.write({"lab.agent_ack": 99})
+            await c.write({"lab.agent_ack": 99, "lab.agent_ready": 12345})
 
-    asyncio.run(stale_ack())
+    asyncio.run(stale())
 
     async def agent(port: int) -> None:  # a slow agent: each answer has different gains
         async with TagClient(PlcConnection(port=port)) as c:
+            link = episodes.AgentLink(c, tmp_path)
+            await asyncio.sleep(0.5)  # starts after the HMI
             while True:
                 await asyncio.sleep(0.02)
-                for e in data.read_events(tmp_path):
-                    if e["event"] == "waiting_for_gains" and e["episode"] not in acked:
-                        await asyncio.sleep(0.3)
-                        await c.write_gains(PidGains(kp=3.0 - 0.5 * len(acked), ki=0.05, kd=0.0))
-                        await c.write({"lab.agent_ack": e["episode"]})
-                        acked.append(e["episode"])
+                hello = await link.hello_to_answer()
+                if hello is not None:
+                    await c.write_gains(PidGains(kp=3.5, ki=0.05, kd=0.0))
+                    await link.answer_hello(hello, acked[-1] if acked else 0)
+                for f in link.finished_after(acked[-1] if acked else 0):
+                    await asyncio.sleep(0.3)
+                    await c.write_gains(PidGains(kp=3.0 - 0.5 * len(acked), ki=0.05, kd=0.0))
+                    await link.ack(f.episode)
+                    acked.append(f.episode)
 
     exp = preset("train", cycles=1, hold_s=60, settle_s=10).model_copy(
         update={"wait_for_gains": True}
@@ -129,11 +135,61 @@ def test_waits_for_the_agents_gains(plc_process: Any, tmp_path: Path) -> None:
     assert [e.episode for e in summary.episodes] == [1, 2]
     assert acked[:1] == [1]
     kinds = [e["event"] for e in data.read_events(tmp_path)]
+    assert kinds.index("agent_ready") < kinds.index("episode_start")
     assert kinds.count("gains_received") >= 1
-    ep2 = [r for r in data.read_rows(tmp_path) if r.episode == 2]
-    # the agent's first answer is in force from episode 2's first sample (not the stale ack)
+    rows = data.read_rows(tmp_path)
+    # the agent's hello answer is in force from the schedule's first sample (the HMI did not
+    # take the stale ready for it), and its first episode answer from episode 2's first sample
+    # (not the stale ack)
+    assert rows[0].kp == pytest.approx(3.5)
+    ep2 = [r for r in rows if r.episode == 2]
     assert ep2[0].kp == pytest.approx(3.0) and ep2[0].ki == pytest.approx(0.05)
     assert all(r.kp == pytest.approx(3.0) for r in ep2)
+
+
+def test_a_schedule_that_waits_for_an_agent_stops_when_none_answers(
+    plc_process: Any, tmp_path: Path
+) -> None:
+    plc = plc_process("--speed", "max")
+    exp = preset("train", cycles=1, hold_s=60, settle_s=10).model_copy(
+        update={"wait_for_gains": True, "gains_timeout_s": 1.0}
+    )
+    with pytest.raises(ExperimentError, match="no agent answered within 1 s"):
+        run_exp(plc.port, exp, tmp_path)
+    assert not [r for r in data.read_rows(tmp_path) if r.episode > 0]  # no episode ran
+
+
+def test_a_restarted_hmi_continues_its_schedule(plc_process: Any, tmp_path: Path) -> None:
+    plc = plc_process("--speed", "max")
+    exp = preset("train", cycles=2, hold_s=30, settle_s=5)  # 4 episodes: 65, 60, 65, 60
+    stop = asyncio.Event()
+
+    def after_two(p: Progress) -> None:
+        if p.episode == 3 and p.plant_s_left < 20:  # episode 3 is cut off mid-way
+            stop.set()
+
+    async def first() -> RunSummary:
+        runner = ExperimentRunner(
+            TagClient(PlcConnection(port=plc.port)), exp, tmp_path, on_progress=after_two
+        )
+        return await runner.run(stop)
+
+    cut = asyncio.run(asyncio.wait_for(first(), timeout=120))
+    assert [e.episode for e in cut.episodes] == [1, 2]
+
+    async def second() -> tuple[RunSummary, int]:
+        runner = ExperimentRunner(
+            TagClient(PlcConnection(port=plc.port)), exp, tmp_path, resume=True
+        )
+        return await runner.run(), runner.resumed_done
+
+    summary, done = asyncio.run(asyncio.wait_for(second(), timeout=120))
+    assert done == 2
+    # the schedule goes on where it stopped; the cut-off episode 3 keeps its id, its re-run is 4
+    assert [(e.episode, e.setpoint) for e in summary.episodes] == [(4, 65.0), (5, 60.0)]
+    ends = [e["episode"] for e in data.read_events(tmp_path) if e["event"] == "episode_end"]
+    assert ends == [1, 2, 4, 5]
+    assert episodes.resume_point(tmp_path, exp.name) == episodes.ResumePoint(4, 6, 5)
 
 
 def test_open_loop_step_test_and_perturbations_are_undone(plc_process: Any, tmp_path: Path) -> None:

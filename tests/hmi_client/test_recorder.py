@@ -126,6 +126,10 @@ def test_files_are_read_by_their_header(tmp_path: Path) -> None:
         OLD_HEADER + "\n" + ",".join(str(by_name[c]) for c in old) + "\n"
     )
     assert data.read_rows(tmp_path / "process-old.csv") == [row]
+    with open(tmp_path / "process-old.csv", "a", encoding="utf-8") as f:
+        f.write(",".join(str(by_name[c]) for c in old) + "\n")
+    offsets = {"process-old.csv": len(OLD_HEADER) + 1}  # a cursor checkpointed without headers
+    assert data.read_new_rows(tmp_path, data.Cursor(offsets))[0] == [row, row]
     (tmp_path / "process-bad.csv").write_text("wall_time,scan\n1.0,10\n")
     with pytest.raises(ValueError, match=r"no column .*pv"):
         data.read_rows(tmp_path / "process-bad.csv")

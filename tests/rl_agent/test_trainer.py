@@ -17,7 +17,7 @@ import pytest
 
 from hmi_client import data
 from hmi_client.config import PlcConnection
-from hmi_client.experiment import ExperimentRunner, Supervisor, preset
+from hmi_client.experiment import ExperimentRunner, Progress, Supervisor, preset
 from hmi_client.tags import TagClient
 from rl_agent.config import AgentConfig
 from rl_agent.replay import FILTER_WARMUP, observations
@@ -40,12 +40,13 @@ def test_agent_writes_gains_each_episode(plc_process: Any, tmp_path: Path) -> No
     )
 
     async def go() -> Any:
+        hmi = asyncio.create_task(
+            ExperimentRunner(TagClient(PlcConnection(port=plc.port)), exp, tmp_path).run()
+        )
+        await asyncio.sleep(0.5)  # the HMI first: its hello waits for the agent
         trainer = Trainer(cfg, TagClient(PlcConnection(port=plc.port)), tmp_path, episodes=4)
         t = asyncio.create_task(trainer.run())
-        await asyncio.sleep(0.2)
-        summary = await ExperimentRunner(
-            TagClient(PlcConnection(port=plc.port)), exp, tmp_path
-        ).run()
+        summary = await hmi
         return summary, await asyncio.wait_for(t, timeout=60)
 
     summary, state = asyncio.run(asyncio.wait_for(go(), timeout=180))
@@ -67,6 +68,40 @@ def test_agent_writes_gains_each_episode(plc_process: Any, tmp_path: Path) -> No
     assert (tmp_path / "agent" / "checkpoint.pt").exists()
 
 
+def test_a_restarted_hmi_pairs_up_with_the_running_agent(plc_process: Any, tmp_path: Path) -> None:
+    plc = plc_process("--speed", "max", "--start-held")
+    cfg = AgentConfig(updates_per_episode=10, batch_size=32, hidden=16, seed=1)
+    exp = preset("train", cycles=2, hold_s=40, settle_s=10).model_copy(
+        update={"wait_for_gains": True, "gains_timeout_s": 60}
+    )
+    conn = PlcConnection(port=plc.port)
+
+    async def go() -> Any:
+        trainer = Trainer(cfg, TagClient(conn), tmp_path, episodes=4)
+        agent = asyncio.create_task(trainer.run())
+        stop = asyncio.Event()
+
+        def cut(p: Progress) -> None:  # the HMI dies in episode 3, after the agent answered 2
+            if p.episode == 3:
+                stop.set()
+
+        first = await ExperimentRunner(TagClient(conn), exp, tmp_path, on_progress=cut).run(stop)
+        t0 = time.monotonic()
+        second = await ExperimentRunner(TagClient(conn), exp, tmp_path, resume=True).run()
+        return first, second, time.monotonic() - t0, await asyncio.wait_for(agent, timeout=60)
+
+    first, second, waited, state = asyncio.run(asyncio.wait_for(go(), timeout=240))
+    assert [e.episode for e in first.episodes] == [1, 2]
+    assert [(e.episode, e.setpoint) for e in second.episodes] == [(4, 65.0), (5, 60.0)]
+    # the agent answered every finished training episode, the cut-off one (3) never
+    assert [h.episode for h in state.history] == [1, 2, 4, 5]
+    events = data.read_events(tmp_path)
+    assert not [e for e in events if e["event"] == "gains_timeout"]
+    assert waited < 50  # well inside one gains timeout (60 s): no wait ran out
+    rows4 = [r for r in data.read_rows(tmp_path) if r.episode == 4]
+    assert rows4[0].kp == pytest.approx(state.history[1].written_kp, rel=1e-5)
+
+
 def test_out_of_bounds_gains_are_never_written(plc_process: Any, tmp_path: Path) -> None:
     plc = plc_process("--speed", "max")
     cfg = AgentConfig(bounds={"kp": (0.1, 3.0)})  # type: ignore[arg-type]  # the start, kp = 4, is outside
@@ -75,7 +110,7 @@ def test_out_of_bounds_gains_are_never_written(plc_process: Any, tmp_path: Path)
     async def go() -> bool:
         async with trainer.plc:
             kp, ki, kd, ktau = trainer.actor.as_tuple()
-            from rl_agent.trainer import EpisodeLog
+            from rl_agent.history import EpisodeLog
 
             entry = EpisodeLog(0, kp, ki, kd, ktau, 0, 0, False, 0, kp, ki, kd)
             return await trainer.write_gains(entry)
@@ -110,7 +145,6 @@ def test_exploration_is_bounded_and_a_fallback_episode_is_learned_from(
             on_episode=lambda h: sizes.append(len(trainer.replay)),
         )  # fmt: skip
         t = asyncio.create_task(trainer.run())
-        await asyncio.wait_for(trainer.ready.wait(), 60)
         summary = await ExperimentRunner(
             TagClient(PlcConnection(port=plc.port)), exp, tmp_path
         ).run()

@@ -66,10 +66,13 @@ def test_sigterm_stops_every_part(tmp_path: Path) -> None:
         text=True,
         stdin=subprocess.DEVNULL,
     )
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and not list((out / "data").glob("process-*.csv")):
+    from hmi_client import data
+
+    deadline = time.monotonic() + 90  # the HMI records once the agent has answered its hello
+    while time.monotonic() < deadline and (
+        not (out / "data").exists() or len(data.read_rows(out / "data")) <= 5
+    ):
         time.sleep(0.2)
-    time.sleep(2.0)
     p.send_signal(signal.SIGTERM)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
@@ -81,8 +84,6 @@ def test_sigterm_stops_every_part(tmp_path: Path) -> None:
         ["pgrep", "-f", str(out)], capture_output=True, text=True, check=False
     )
     assert leftover.stdout.strip() == "", leftover.stdout
-    from hmi_client import data
-
     assert len(data.read_rows(out / "data")) > 5  # what was recorded is readable
 
 
