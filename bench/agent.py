@@ -32,7 +32,7 @@ from typing import Any
 from bench.common import free_port, pin, process, soft_plc, wait_port
 from hc900 import PidGains, paper_start
 from hmi_client.config import PlcConnection
-from hmi_client.experiment import evaluate
+from hmi_client.experiments import evaluate
 from labcore import logs
 from rl_agent.config import AgentConfig
 from rl_agent.history import EpisodeLog

@@ -32,7 +32,7 @@ from hc900 import FloatFormat, LoopTags, MapError, PidGains, from_hc900
 from hmi_client import cli_study
 from hmi_client.config import PlcConnection
 from hmi_client.errors import HmiError, PlcError, ProcedureError, TagError
-from hmi_client.experiment import (
+from hmi_client.experiments import (
     PRESETS,
     Experiment,
     ExperimentError,

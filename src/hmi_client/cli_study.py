@@ -21,7 +21,7 @@ from hmi_client.analysis.relay import RelayError, relay_tuning
 from hmi_client.analysis.tuning_rules import simc_pi
 from hmi_client.config import PlcConnection
 from hmi_client.errors import ProcedureError, TagError
-from hmi_client.experiment import CONDITIONS, evaluate, relay_test, run_step_test, search_gains
+from hmi_client.experiments import CONDITIONS, evaluate, relay_test, run_step_test, search_gains
 from hmi_client.tags import TagClient
 
 METRIC_KEYS = ("iae", "ise", "tv", "tv_u", "os_pct", "st_s")

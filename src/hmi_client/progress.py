@@ -8,7 +8,7 @@ from types import TracebackType
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from hmi_client.experiment import Progress as RunProgress
+from hmi_client.experiments import Progress as RunProgress
 
 
 class ProgressDisplay:

@@ -19,13 +19,13 @@ import time
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import NamedTuple
 
 import structlog
 
 from hc900 import HC900Tuning, from_hc900, sample
 from hc900.sample import LevelSample
 from hmi_client import data
+from hmi_client.clock import SampleClock
 from hmi_client.errors import PlcError
 from hmi_client.tags import TagClient
 
@@ -129,29 +129,6 @@ class SampleLog:
         self._csv.close()
 
 
-async def plc_pace(plc: TagClient) -> tuple[float, int, float]:
-    """The PLC's scan period (s), scans per level-loop sample, and speed (0 = max)."""
-    v = await plc.read("lab.scan_ms", "loop1.dt_s", "lab.speed")
-    scan_s = v["lab.scan_ms"] / 1000.0
-    return scan_s, max(1, round(v["loop1.dt_s"] / scan_s)), v["lab.speed"]
-
-
-class LoopTiming(NamedTuple):
-    """The level loop's timing as the PLC runs it."""
-
-    dt: float  # sample time, s
-    every: int  # scans per sample
-    tf: float  # derivative filter coefficient
-
-
-async def level_loop_law(plc: TagClient, default_tf: float = 0.1) -> LoopTiming:
-    """The level loop's sample time (s, whole scans) and derivative filter Tf as the PLC runs
-    them (Tf ``default_tf`` where the map has no ``loop1.tf``, as on a stock HC900)."""
-    scan_s, every, _ = await plc_pace(plc)
-    tf = (await plc.read("loop1.tf"))["loop1.tf"] if "loop1.tf" in plc.map else default_tf
-    return LoopTiming(scan_s * every, every, tf)
-
-
 class Recorder:
     def __init__(
         self,
@@ -170,14 +147,15 @@ class Recorder:
         self._events = data.EventLog(out_dir)
         self._sampled = "sample.scan" in plc.map
         self._poll_s = 0.05
+        self.clock = SampleClock(plc, self.log)  # follows the PLC: never holds it
 
     async def _configure(self) -> None:
         """Learn the PLC's pace (on every (re)connection: it may have restarted differently)."""
         if not self._sampled:
             self._poll_s = 1.0 / (self.rate_hz or 2.0)
             return
-        self.log.scan_s, self.log.every, speed = await plc_pace(self.plc)
-        level_dt = self.log.scan_s * self.log.every
+        level_dt = await self.clock.pace()
+        speed = self.clock.speed
         if self.rate_hz:
             rate = self.rate_hz
         elif speed <= 0:  # as fast as possible: poll as fast as we may, record the gaps
@@ -211,7 +189,7 @@ class Recorder:
                         connected = True
                         delay = self.plc.conn.backoff_s
                     if self._sampled:
-                        self.log.add(await self.plc.read(*SAMPLE_TAGS))
+                        await self.clock.read()
                     else:
                         self.log.add_live(await self.plc.read(*LIVE_TAGS), t0)
                 except PlcError as exc:

@@ -13,7 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from hmi_client.config import PlcConnection
-from hmi_client.experiment import Experiment, ExperimentRunner, preset
+from hmi_client.experiments import Experiment, ExperimentRunner, preset
 from hmi_client.tags import TagClient
 from rl_agent.config import AgentConfig
 from rl_agent.history import EpisodeLog

@@ -27,9 +27,9 @@ import torch
 
 from hc900 import PidGains
 from hmi_client import data
+from hmi_client.clock import level_loop_law
 from hmi_client.episodes import AgentLink
 from hmi_client.errors import PlcError
-from hmi_client.recorder import level_loop_law
 from hmi_client.tags import TagClient
 from rl_agent.config import AgentConfig
 from rl_agent.history import HISTORY_FILE, EpisodeLog, write_history

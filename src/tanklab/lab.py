@@ -17,7 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from hc900 import PidGains, paper_start
 from hmi_client.config import PlcConnection
-from hmi_client.experiment import evaluate
+from hmi_client.experiments import evaluate
 from labcore import logs
 from rl_agent.history import HISTORY_FILE, EpisodeLog, read_history
 from tanklab.paper import SIMC_TC20

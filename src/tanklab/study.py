@@ -29,9 +29,9 @@ from hmi_client.analysis.gain_search import Trial
 from hmi_client.analysis.relay import RelayError, relay_tuning
 from hmi_client.analysis.sensitivity import max_sensitivity
 from hmi_client.analysis.tuning_rules import simc_pi
+from hmi_client.clock import LoopTiming, level_loop_law
 from hmi_client.config import PlcConnection
-from hmi_client.experiment import CONDITIONS, evaluate, relay_test, run_step_test, search_gains
-from hmi_client.recorder import LoopTiming, level_loop_law
+from hmi_client.experiments import CONDITIONS, evaluate, relay_test, run_step_test, search_gains
 from hmi_client.tags import TagClient
 from plc_emulator.config import NOISE_CM
 from rl_agent.config import AgentConfig, PlantModel

@@ -11,7 +11,7 @@ import pytest
 from hc900 import PidGains
 from hmi_client import data, episodes
 from hmi_client.config import PlcConnection
-from hmi_client.experiment import (
+from hmi_client.experiments import (
     Experiment,
     ExperimentError,
     ExperimentRunner,
@@ -272,7 +272,7 @@ def test_relay_test_finds_a_limit_cycle_and_the_rules_tune_from_it(
     plc_process: Any, tmp_path: Path
 ) -> None:
     from hmi_client.analysis.relay import relay_tuning
-    from hmi_client.experiment import relay_test
+    from hmi_client.experiments import relay_test
 
     plc = plc_process("--speed", "max")
     cycle = asyncio.run(
@@ -295,7 +295,7 @@ def test_relay_test_finds_a_limit_cycle_and_the_rules_tune_from_it(
 
     # as the rules are meant: slow is damped (Accutune III's slow mode: <= 5 % overshoot on the
     # paper's evaluation), fast is aggressive (much more overshoot, a shorter rise)
-    from hmi_client.experiment import evaluate
+    from hmi_client.experiments import evaluate
 
     def ev(g: Any, name: str) -> dict[str, float]:
         r = asyncio.run(

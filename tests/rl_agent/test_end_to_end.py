@@ -16,7 +16,7 @@ import pytest
 
 from hc900 import PidGains, paper_start
 from hmi_client.config import PlcConnection
-from hmi_client.experiment import evaluate
+from hmi_client.experiments import evaluate
 from rl_agent.config import AgentConfig
 from rl_agent.session import train_in_lab
 from tanklab.paper import SIMC_TC20

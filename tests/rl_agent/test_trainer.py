@@ -17,7 +17,7 @@ import pytest
 
 from hmi_client import data
 from hmi_client.config import PlcConnection
-from hmi_client.experiment import ExperimentRunner, Progress, Supervisor, preset
+from hmi_client.experiments import ExperimentRunner, Progress, Supervisor, preset
 from hmi_client.tags import TagClient
 from rl_agent.config import AgentConfig
 from rl_agent.replay import FILTER_WARMUP, observations

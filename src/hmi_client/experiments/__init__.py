@@ -1,0 +1,63 @@
+"""Experiments: what one is (``schema``), the paper's schedules (``presets``), the safe-gain
+supervisor (``supervisor``, pure), the runner that runs one in a session on the PLC
+(``runner``) and the study's procedures built on it (``procedures``). The sample clock both
+the runner and the recorder take their time from is ``hmi_client.clock``; the episode protocol
+with an agent is ``hmi_client.episodes``.
+
+Against the emulator the runner steps the plant in lockstep (``lab.hold_at_scan``): the PLC
+advances one level-loop sample at a time and waits, so runs are identical at any speed and no
+sample is lost. Against a PLC without that register it follows the plant as it runs.
+"""
+
+from __future__ import annotations
+
+from hmi_client.experiments.presets import (
+    CONDITIONS,
+    EVALUATION,
+    PERTURBED_SETTLE_S,
+    PRESETS,
+    exactly,
+    preset,
+)
+from hmi_client.experiments.procedures import (
+    evaluate,
+    relay_test,
+    run_schedule,
+    run_step_test,
+    search_gains,
+)
+from hmi_client.experiments.runner import EpisodeResult, ExperimentRunner, Progress, RunSummary
+from hmi_client.experiments.schema import (
+    Experiment,
+    ExperimentError,
+    Perturbation,
+    Phase,
+    Relay,
+    Supervisor,
+    load_experiment,
+)
+
+__all__ = [
+    "CONDITIONS",
+    "EVALUATION",
+    "PERTURBED_SETTLE_S",
+    "PRESETS",
+    "EpisodeResult",
+    "Experiment",
+    "ExperimentError",
+    "ExperimentRunner",
+    "Perturbation",
+    "Phase",
+    "Progress",
+    "Relay",
+    "RunSummary",
+    "Supervisor",
+    "evaluate",
+    "exactly",
+    "load_experiment",
+    "preset",
+    "relay_test",
+    "run_schedule",
+    "run_step_test",
+    "search_gains",
+]

@@ -1,0 +1,151 @@
+"""The study's procedures on the PLC, each one schedule in one runner session: the paper's
+evaluation (nominal or under a robustness condition), a search for the best gains, the
+open-loop step test with its FOPDT fit, and the relay test."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from hc900 import PidGains
+from hmi_client import data
+from hmi_client.analysis.fopdt import Fopdt, fit, steps_from_rows
+from hmi_client.analysis.gain_search import GainSearch, Trial, search
+from hmi_client.analysis.relay import LimitCycle
+from hmi_client.config import PlcConnection
+from hmi_client.experiments.presets import CONDITIONS, PERTURBED_SETTLE_S, preset
+from hmi_client.experiments.runner import ExperimentRunner, RunSummary
+from hmi_client.experiments.schema import Experiment, ExperimentError
+from hmi_client.tags import TagClient
+
+
+async def run_schedule(conn: PlcConnection, exp: Experiment, out_dir: Path) -> RunSummary:
+    """``exp`` in one session on the PLC at ``conn``, recorded in ``out_dir``."""
+    return await ExperimentRunner(TagClient(conn), exp, out_dir).run()
+
+
+async def evaluate(
+    conn: PlcConnection,
+    gains: PidGains | None,
+    out_dir: Path,
+    *,
+    condition: str = "nominal",
+    hold_s: float = 240.0,
+    settle_s: float = 300.0,
+    perturbed_settle_s: float = PERTURBED_SETTLE_S,
+    release: bool = True,
+) -> dict[str, Any]:
+    """Run the paper's evaluation sequence (60, 65, 60, 63 cm) with ``gains`` under a condition
+    (nominal, valve50, flowkp50: applied, then settled under for ``perturbed_settle_s``) and
+    return per-step and averaged metrics."""
+    from hmi_client.analysis.evaluation import episode_metrics
+    from hmi_client.analysis.metrics import average
+
+    if condition not in CONDITIONS:
+        raise ExperimentError(
+            f"unknown condition {condition!r}; choose from {', '.join(CONDITIONS)}"
+        )
+    kw = {"perturbed_settle_s": perturbed_settle_s} if condition != "nominal" else {}
+    exp = preset(CONDITIONS[condition], hold_s=hold_s, settle_s=settle_s, release=release, **kw)
+    if gains is not None:
+        exp = exp.model_copy(update={"gains": gains})
+    summary = await run_schedule(conn, exp, out_dir)
+    # this run's file only: an earlier evaluation into the same directory is not this one
+    rows = data.read_rows(summary.data_file)
+    per_step = episode_metrics(rows)
+    return {
+        "condition": condition,
+        "gains": None if gains is None else gains.model_dump(),
+        "steps": {ep: m.as_dict() for ep, m in per_step.items()},
+        "average": average(list(per_step.values())),
+        "data_file": str(summary.data_file),
+    }
+
+
+async def search_gains(
+    conn: PlcConnection,
+    out_dir: Path,
+    *,
+    budget: int,
+    max_os: float = 8.0,
+    seed: int = 0,
+    hold_s: float = 240.0,
+    settle_s: float = 300.0,
+    start: list[PidGains] | None = None,
+    polish: int = 0,
+    release: bool = True,
+    on_trial: Callable[[Trial], None] | None = None,
+) -> GainSearch:
+    """Bayesian optimisation of the level loop's gains through the paper's evaluation sequence
+    on the PLC (``hmi_client.analysis.gain_search``): ``budget`` evaluations, each recorded in
+    ``out_dir/trial-NNN``, the history in ``out_dir/search.csv``; the objective is the
+    evaluation's normalised IAE with %OS <= ``max_os``; the last ``polish`` evaluations are a
+    compass search from the best found."""
+    count = 0
+
+    async def objective(g: PidGains) -> tuple[float, float]:
+        nonlocal count
+        count += 1
+        r = await evaluate(
+            conn, g, out_dir / f"trial-{count:03d}", hold_s=hold_s, settle_s=settle_s,
+            release=release,
+        )  # fmt: skip
+        return float(r["average"]["iae"]), float(r["average"]["os_pct"])
+
+    def record(t: Trial) -> None:
+        row = t.as_dict()
+        out_dir.mkdir(parents=True, exist_ok=True)
+        with open(out_dir / "search.csv", "a" if t.number > 1 else "w", encoding="utf-8") as f:
+            if t.number == 1:
+                f.write(",".join(row) + "\n")
+            f.write(",".join(str(v) for v in row.values()) + "\n")
+        if on_trial is not None:
+            on_trial(t)
+
+    return await search(
+        objective, budget, max_os=max_os, seed=seed, start=start or [], polish=polish,
+        on_trial=record,
+    )  # fmt: skip
+
+
+async def run_step_test(
+    conn: PlcConnection,
+    out_dir: Path,
+    *,
+    du: float = 2.0,
+    hold_s: float = 1200.0,
+    release: bool = True,
+) -> Fopdt:
+    """Open-loop steps of loop 1's output (+du, back, -du, back) from rest at 60 cm, recorded
+    in ``out_dir``; returns the FOPDT model fitted to them (raises FitError if it cannot)."""
+    exp = preset("step-test", du=du, hold_s=hold_s, release=release)
+    summary = await run_schedule(conn, exp, out_dir)
+    return fit(steps_from_rows(data.read_rows(summary.data_file)))  # this run's file only
+
+
+async def relay_test(
+    conn: PlcConnection,
+    out_dir: Path,
+    *,
+    sp: float = 60.0,
+    d: float = 5.0,
+    hysteresis: float = 0.1,
+    settle_s: float = 300.0,
+    max_s: float = 3600.0,
+    min_cycles: int = 4,
+    release: bool = True,
+) -> LimitCycle:
+    """Accutune-style relay test on the level loop (the ``relay`` preset): settled at ``sp``,
+    loop 1 in manual, its output switched between u0 + d and u0 - d as the level crosses ``sp``
+    (with ``hysteresis`` cm), until a steady limit cycle of ``min_cycles`` cycles forms
+    (returns it) or ``max_s`` plant seconds pass (raises RelayError). The loop goes back to
+    automatic at its old output either way."""
+    exp = preset(
+        "relay", sp=sp, d=d, hysteresis=hysteresis, max_s=max_s, min_cycles=min_cycles,
+        settle_s=settle_s, release=release,
+    )  # fmt: skip
+    summary = await run_schedule(conn, exp, out_dir)
+    if summary.relay is None:  # stopped before it found one
+        raise ExperimentError("the relay test was stopped before a limit cycle formed")
+    return summary.relay

@@ -1,0 +1,170 @@
+"""What an experiment is: the schema of ``EXPERIMENT.toml`` and its loader.
+
+An experiment is a list of phases; each phase steps the level setpoint through ``setpoints``
+(one episode per step, ``cycles`` times), or, open loop, steps loop 1's output by
+``output_steps`` from where it was, or runs a relay test (``relay``). Perturbations (outflow
+valve, flow-loop gain factor, noise, an output constraint) apply for a phase and are undone
+after it.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from hc900 import PidGains
+from hmi_client.errors import HmiError
+
+
+class Perturbation(BaseModel):
+    """Changes to the rig for one phase (undone after it); None leaves a setting alone."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    valve_pct: float | None = Field(
+        default=None, ge=0, le=100, description="outflow valve opening, %"
+    )
+    flow_gain_factor: float | None = Field(
+        default=None, gt=0, le=10, description="multiplies the flow loop's Gain"
+    )
+    noise_cm: float | None = Field(
+        default=None, ge=0, le=5, description="level measurement noise std, cm"
+    )
+    level_out_hi: float | None = Field(
+        default=None, ge=0, le=100, description="level loop output high limit, %"
+    )
+
+
+class Supervisor(BaseModel):
+    """When to fall back to the safe gains, and what 'settled' means afterwards."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    enabled: bool = Field(default=True, description="supervise episodes at all")
+    band_cm: float = Field(
+        default=1.0, gt=0, description="|e| allowed at the end of an episode, cm"
+    )
+    level_lo_cm: float = Field(
+        default=5.0, ge=0, description="fall back at once below this level, cm"
+    )
+    level_hi_cm: float = Field(
+        default=95.0, gt=0, description="fall back at once above this level, cm"
+    )
+    settle_band_cm: float = Field(default=0.25, gt=0, description="|e| that counts as settled, cm")
+    settle_hold_s: float = Field(
+        default=30.0, ge=0, description="plant s within the band to be settled"
+    )
+    settle_timeout_s: float = Field(
+        default=900.0, gt=0, description="longest settling wait, plant s"
+    )
+
+
+class Relay(BaseModel):
+    """An Accutune-style relay test (a phase kind): loop 1 in manual at the output it had, then
+    switched between u0 + d and u0 - d as the level crosses the phase's setpoint (with
+    ``hysteresis``), until a steady limit cycle of ``min_cycles`` cycles forms or ``max_s``
+    plant seconds pass. The output and automatic are restored after it either way."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    d: float = Field(default=5.0, gt=0, le=50, description="relay amplitude, % of output")
+    hysteresis: float = Field(default=0.1, ge=0, description="dead band around the setpoint, cm")
+    max_s: float = Field(default=3600.0, gt=0, description="longest test, plant s")
+    min_cycles: int = Field(default=4, ge=2, le=100, description="cycles to call it steady")
+
+
+class Phase(BaseModel):
+    """A block of episodes under one set of conditions."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    name: str = Field(default="phase", description="label in the events and the progress display")
+    setpoints: list[float] = Field(
+        default_factory=list, description="level setpoints, one episode each, cm"
+    )
+    output_steps: list[float] = Field(
+        default_factory=list,
+        description="open loop: loop 1 output offsets from its start, % (loop 1 in manual)",
+    )
+    hold_s: float = Field(default=240.0, gt=0, description="timer per episode, plant s")
+    cycles: int = Field(default=1, ge=1, le=10_000, description="passes over the setpoints")
+    training: bool = Field(default=True, description="episodes are training data for the agent")
+    perturb: Perturbation = Field(
+        default_factory=Perturbation, description="conditions for this phase"
+    )
+    settle_s: float = Field(
+        default=0.0,
+        ge=0,
+        description="plant s under this phase's conditions, at the setpoint in force, before "
+        "its first episode (a changed plant reaches its new steady state first)",
+    )
+    relay: Relay | None = Field(
+        default=None, description="a relay test about the phase's one setpoint (episodes: 1)"
+    )
+
+    @model_validator(mode="after")
+    def _one_kind(self) -> Phase:
+        if bool(self.setpoints) == bool(self.output_steps):
+            raise ValueError("a phase has either setpoints or output_steps")
+        if self.relay is not None and (len(self.setpoints) != 1 or self.cycles != 1):
+            raise ValueError("a relay phase has one setpoint and one cycle")
+        if any(not 0 <= sp <= 100 for sp in self.setpoints):
+            raise ValueError("setpoints must lie in 0..100 cm")
+        return self
+
+
+class Experiment(BaseModel):
+    """What ``hmi-client run`` runs."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    name: str = Field(default="experiment", description="label")
+    initial_sp: float = Field(
+        default=60.0, ge=0, le=100, description="setpoint to settle at first, cm"
+    )
+    settle_s: float = Field(
+        default=120.0, ge=0, description="plant s at the initial setpoint first"
+    )
+    phases: list[Phase] = Field(min_length=1, description="what to run, in order")
+    supervisor: Supervisor = Field(default_factory=Supervisor, description="the safe-gain fallback")
+    gains: PidGains | None = Field(
+        default=None, description="level loop gains to start with (kp, ki, kd)"
+    )
+    safe_gains: PidGains | None = Field(
+        default=None, description="safe gains to give the PLC (kp, ki, kd)"
+    )
+    wait_for_gains: bool = Field(
+        default=False, description="after each training episode, wait for the agent's gains"
+    )
+    gains_timeout_s: float = Field(
+        default=600.0, gt=0, description="longest wait for the agent, wall s"
+    )
+    lockstep: bool | None = Field(
+        default=None, description="step the PLC sample by sample (None: when it can)"
+    )
+    release: bool = Field(
+        default=True,
+        description="in lockstep, let the plant run on freely after the run (False: it stays "
+        "held where the run ended, so that a following run starts from exactly that state)",
+    )
+
+
+class ExperimentError(HmiError):
+    """An experiment file that does not validate, or a run that cannot go on."""
+
+
+def load_experiment(path: Path) -> Experiment:
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ExperimentError(f"cannot read {path}: {exc.strerror}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise ExperimentError(f"{path} is not valid TOML: {exc}") from exc
+    try:
+        return Experiment.model_validate(raw)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        where = ".".join(str(p) for p in err["loc"]) or "experiment"
+        raise ExperimentError(f"{path.name}: {where}: {err['msg']}") from exc
