@@ -74,7 +74,7 @@ def one_run(job: dict[str, Any]) -> dict[str, Any]:
             if h.episode not in at:
                 continue
             g = PidGains(kp=h.kp, ki=h.ki, kd=h.kd)
-            m = asyncio.run(evaluate(conn, g, tmp / f"eval-{h.episode}"))["average"]
+            m = asyncio.run(evaluate(conn, g, tmp / f"eval-{h.episode}")).average.as_dict()
             curve.append({"episode": h.episode, "kp": h.kp, "ki": h.ki, "kd": h.kd, **m})
     return {
         **job,
@@ -95,7 +95,7 @@ def reference(noise_cm: float | None, gains: dict[str, PidGains]) -> dict[str, d
         wait_port(port)
         conn = PlcConnection(port=port)
         for name, g in gains.items():
-            out[name] = asyncio.run(evaluate(conn, g, Path(d) / name))["average"]
+            out[name] = asyncio.run(evaluate(conn, g, Path(d) / name)).average.as_dict()
     return out
 
 

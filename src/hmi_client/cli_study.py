@@ -262,8 +262,10 @@ async def tune_search(args: argparse.Namespace, conn: PlcConnection) -> int:
 async def run_evaluate(args: argparse.Namespace, conn: PlcConnection) -> int:
     gains = _gains(args.gains, "--gains") if args.gains else None
     r = await evaluate(conn, gains, args.out, condition=args.condition, hold_s=args.hold_s)
-    rows = {f"step {ep}": m for ep, m in r["steps"].items()} | {"average": r["average"]}
-    return _emit(args, r, f"evaluation ({args.condition})\n" + _table(rows))
+    rows = {f"step {ep}": m.model_dump() for ep, m in r.steps.items()}
+    rows["average"] = r.average.as_dict()
+    result = r.model_dump(mode="json")
+    return _emit(args, result, f"evaluation ({args.condition})\n" + _table(rows))
 
 
 def _rows_of(path: Path) -> list[data.Row]:

@@ -5,7 +5,6 @@ SIMC Tc = 20, summarised in ``OUT/summary.json``."""
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import json
 import signal
 import sys
@@ -16,12 +15,14 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field
 
 from hc900 import PidGains, paper_start
+from hmi_client.analysis.evaluation import Evaluation
 from hmi_client.config import PlcConnection
 from hmi_client.experiments import evaluate
 from labcore import logs
 from rl_agent.history import HISTORY_FILE, EpisodeLog, read_history
 from tanklab.paper import SIMC_TC20
 from tanklab.parts import Part, died, free_port, stop_all, wait_for_port
+from tanklab.results import HistoryPoint, TrainingRun
 
 
 class LabConfig(BaseModel):
@@ -208,11 +209,11 @@ class Lab:
                       "checkpoint": str(self.data / "agent" / "checkpoint.pt"), "summary": str(self.out / "summary.json")},
             "dashboard": f"http://127.0.0.1:{self.http_port}/",
         }  # fmt: skip
-        evals: dict[str, Any] | None = None
+        evals: dict[str, Evaluation] = {}
         if cfg.evaluate:
             conn = PlcConnection(port=self.port, timeout_s=5)
 
-            async def evaluations() -> dict[str, Any]:
+            async def evaluations() -> dict[str, Evaluation]:
                 return {
                     name: await evaluate(conn, g, self.out / "evaluation" / name, hold_s=cfg.eval_hold_s)
                     for name, g in (("initial", PidGains(kp=start["kp"], ki=start["ki"], kd=start["kd"])),
@@ -224,35 +225,36 @@ class Lab:
                 "tanklab: evaluating the start, the tuned gains and SIMC Tc=20 on 60, 65, 60, 63 cm ..."
             )
             evals = asyncio.run(evaluations())
-            result["metrics"] = {name: r["average"] for name, r in evals.items()}
+            result["metrics"] = {name: r.average.as_dict() for name, r in evals.items()}
             result["paths"]["evaluation"] = str(self.out / "evaluation")
         result["paths"]["figures"] = self._figures(hist, evals)
         (self.out / "summary.json").write_text(json.dumps(result, indent=2), encoding="utf-8")
         return result
 
-    def _figures(self, hist: list[EpisodeLog], evals: dict[str, Any] | None) -> dict[str, str]:
+    def _figures(self, hist: list[EpisodeLog], evals: dict[str, Evaluation]) -> dict[str, str]:
         """The study's figures for this run: training heatmap, gains, learning curve (training
         IAE) and, after an evaluation, the three evaluations on one page."""
         from tanklab import figures
 
-        history = [{"episode": 0, **self._start()}, *(dataclasses.asdict(h) for h in hist)]
-        results: dict[str, Any] = {
-            "training": {"lab": {"label": f"RL kp={self.cfg.init_kp:g}", "history": history,
-                                 "curve": [], "data_dir": str(self.data)}},
-            "tunings": {}, "evaluations": {},
-        }  # fmt: skip
-        labels = {"initial": "initial gains", "tuned": "tuned gains", "simc_tc20": "SIMC Tc=20"}
-        for name, r in (evals or {}).items():
-            results["tunings"][name] = {"label": labels[name]}
-            results["evaluations"][name] = {"nominal": r}
+        s = self._start()
+        start = HistoryPoint(episode=0, kp=s["kp"], ki=s["ki"], kd=s["kd"], ktau=s["ktau"])
+        run = TrainingRun(
+            experiment="lab", label=f"RL kp={self.cfg.init_kp:g}", seed=self.cfg.seed,
+            history=[start, *(HistoryPoint(episode=h.episode, kp=h.kp, ki=h.ki, kd=h.kd,
+                                           ktau=h.ktau, ret=h.ret, iae=h.iae) for h in hist)],
+            curve=[], data_dir=str(self.data),
+        )  # fmt: skip
+        training = {"lab": run}
         d = self.out / "figures"
         out = {
-            "training_heatmap": figures.training_heatmap(results, d / "training_heatmap.png"),
-            "gains": figures.gains(results, d / "gains.png"),
-            "learning_curve": figures.learning_curve(results, d / "learning_curve.png"),
+            "training_heatmap": figures.training_heatmap(training, d / "training_heatmap.png"),
+            "gains": figures.gains(training, d / "gains.png"),
+            "learning_curve": figures.learning_curve(training, None, d / "learning_curve.png"),
         }
         if evals:
-            out["evaluation"] = figures.evaluation(results, d / "evaluation.png")
+            labels = {"initial": "initial gains", "tuned": "tuned gains", "simc_tc20": "SIMC Tc=20"}
+            panels = {labels[name]: r for name, r in evals.items()}
+            out["evaluation"] = figures.evaluation(panels, d / "evaluation.png")
         return out
 
     def _start(self) -> dict[str, float]:

@@ -11,13 +11,15 @@ import csv
 import json
 import math
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from hmi_client.analysis.evaluation import Evaluation
 from tanklab import paper
+from tanklab.results import StudyResults, Tuning
 
 METRICS = paper.METRICS  # iae, ise, tv, tv_u, os_pct, st_s, ms
 EVAL_METRICS = METRICS[:6]
@@ -37,45 +39,48 @@ def mean_std(values: Sequence[float]) -> tuple[float, float]:
     return m, float(np.std(v, ddof=1)) if len(v) > 1 else 0.0
 
 
-def _metrics(results: dict[str, Any], name: str, cond: str) -> dict[str, float]:
-    avg = results["evaluations"][name][cond]["average"]
-    return {**{k: float(avg[k]) for k in EVAL_METRICS}, "ms": float(results["tunings"][name]["ms"])}
+Tunings = Mapping[str, Tuning]
+Evaluations = Mapping[str, Mapping[str, Evaluation]]
 
 
-def tables(results: dict[str, Any]) -> dict[str, Any]:
+def _metrics(tun: Tunings, evaluations: Evaluations, name: str, cond: str) -> dict[str, float]:
+    avg = evaluations[name][cond].average.as_dict()
+    return {**{k: float(avg[k]) for k in EVAL_METRICS}, "ms": float(tun[name].ms)}
+
+
+def tables(tun: Tunings, evaluations: Evaluations) -> dict[str, Any]:
     """The nominal table (RL mean +- std over its runs, the baselines) and the robustness table
     (each tuning, mean +- std over nominal and the two robustness conditions)."""
-    tun = results["tunings"]
-    conds = list(next(iter(results["evaluations"].values())))
-    per = {n: {c: _metrics(results, n, c) for c in conds} for n in tun}
-    rl = [n for n, t in tun.items() if t["family"] == "rl"]
+    conds = list(next(iter(evaluations.values())))
+    per = {n: {c: _metrics(tun, evaluations, n, c) for c in conds} for n in tun}
+    rl = [n for n, t in tun.items() if t.family == "rl"]
     nominal: dict[str, dict[str, tuple[float, float]]] = {}
     if rl:
         nominal[f"RL ({len(rl)} runs)"] = {
             k: mean_std([per[n]["nominal"][k] for n in rl]) for k in METRICS
         }
     for n, t in tun.items():
-        if t["family"] != "rl":
-            nominal[t["label"]] = {k: (per[n]["nominal"][k], 0.0) for k in METRICS}
+        if t.family != "rl":
+            nominal[t.label] = {k: (per[n]["nominal"][k], 0.0) for k in METRICS}
     robustness = {
-        t["label"]: {
+        t.label: {
             **{k: mean_std([per[n][c][k] for c in conds]) for k in EVAL_METRICS},
             "ms": (per[n]["nominal"]["ms"], 0.0),
         }
         for n, t in tun.items()
     }
-    best = next((n for n, t in tun.items() if t["family"] == "best"), None)
+    best = next((n for n, t in tun.items() if t.family == "best"), None)
     vs_best: dict[str, dict[str, float]] = {"nominal": {}, "robustness": {}}
     if best is not None:
         b_nom = per[best]["nominal"]["iae"]
-        b_rob = robustness[tun[best]["label"]]["iae"][0]
+        b_rob = robustness[tun[best].label]["iae"][0]
         vs_best["nominal"] = {name: row["iae"][0] / b_nom for name, row in nominal.items()}
         vs_best["robustness"] = {name: row["iae"][0] / b_rob for name, row in robustness.items()}
     return {"conditions": conds, "per_tuning": per, "nominal": nominal, "robustness": robustness,
             "iae_vs_best": vs_best}  # fmt: skip
 
 
-def ordering(tab: dict[str, Any], results: dict[str, Any]) -> dict[str, Any]:
+def ordering(tab: dict[str, Any], tun: Tunings) -> dict[str, Any]:
     """The paper's ordering on our rig: RL beats SIMC Tc=20 and the relay's slow rule (the
     paper's Accutune III) on IAE and ISE at comparable TV and % OS to SIMC's, and the relay
     tuner has the worst TV_u. Each check says what it compared and by how much."""
@@ -96,7 +101,7 @@ def ordering(tab: dict[str, Any], results: dict[str, Any]) -> dict[str, Any]:
     for k in ("iae", "ise"):
         check(f"RL beats SIMC Tc=20 on {HEADERS[k]}", rl[k][0] < simc[k][0],
               f"RL vs SIMC: {vs(rl[k][0], simc[k][0])}")  # fmt: skip
-    slow = next((t["label"] for t in results["tunings"].values() if t.get("mode") == "slow"), None)
+    slow = next((t.label for t in tun.values() if t.mode == "slow"), None)
     if slow is not None and slow in nom:
         for k in ("iae", "ise"):
             check(f"RL beats {slow} (the paper's Accutune III) on {HEADERS[k]}",
@@ -108,18 +113,15 @@ def ordering(tab: dict[str, Any], results: dict[str, Any]) -> dict[str, Any]:
     check("RL's % OS comparable to SIMC's", rl["os_pct"][0] <= simc["os_pct"][0] + OS_POINTS,
           f"RL {rl['os_pct'][0]:.2f} vs SIMC {simc['os_pct'][0]:.2f}, "
           f"{rl['os_pct'][0] - simc['os_pct'][0]:+.2f} points (comparable: at most {OS_POINTS:g} above)")  # fmt: skip
-    tun = results["tunings"]
     per = tab["per_tuning"]
-    others = {
-        t["label"]: per[n]["nominal"]["tv_u"] for n, t in tun.items() if t["family"] != "relay"
-    }
+    others = {t.label: per[n]["nominal"]["tv_u"] for n, t in tun.items() if t.family != "relay"}
     worst_other = max(others.values()) if others else float("nan")
     for n, t in tun.items():
-        if t["family"] == "relay":
+        if t.family == "relay":
             tvu = per[n]["nominal"]["tv_u"]
-            role = " (the paper's Accutune III mode)" if t.get("mode") == "slow" else ""
-            check(f"{t['label']}{role} has the worst TV_u", tvu > worst_other,
-                  f"{t['label']} vs the highest of the others: {vs(tvu, worst_other)}")  # fmt: skip
+            role = " (the paper's Accutune III mode)" if t.mode == "slow" else ""
+            check(f"{t.label}{role} has the worst TV_u", tvu > worst_other,
+                  f"{t.label} vs the highest of the others: {vs(tvu, worst_other)}")  # fmt: skip
     relay_checks = [c for c in checks if "worst TV_u" in c["check"]]
     core = [c for c in checks if c not in relay_checks]
     reproduced = all(c["holds"] for c in core) and any(c["holds"] for c in relay_checks)
@@ -152,17 +154,21 @@ def _write_csv(path: Path, head: Sequence[str], rows: Iterable[Sequence[Any]]) -
         w.writerows(rows)
 
 
-def write_csvs(results: dict[str, Any], tab: dict[str, Any], out: Path) -> dict[str, str]:
+def _blank(v: object) -> object:
+    return "" if v is None else v
+
+
+def write_csvs(results: StudyResults, tab: dict[str, Any], out: Path) -> dict[str, str]:
     files = {}
-    tun = results["tunings"]
+    tun = results.tunings
     p = out / "tunings.csv"
     cols = ("kp", "ki", "kd", "ktau", "gain", "reset", "rate", "ms")
     _write_csv(p, ("tuning", "label", "family", *cols),
-               [(n, t["label"], t["family"], *(t.get(c, "") for c in cols)) for n, t in tun.items()])  # fmt: skip
+               [(n, t.label, t.family, *(_blank(getattr(t, c)) for c in cols)) for n, t in tun.items()])  # fmt: skip
     files["tunings"] = str(p)
     p = out / "metrics.csv"
     _write_csv(p, ("tuning", "label", "family", "condition", *METRICS),
-               [(n, tun[n]["label"], tun[n]["family"], c, *(m[k] for k in METRICS))
+               [(n, tun[n].label, tun[n].family, c, *(m[k] for k in METRICS))
                 for n, cs in tab["per_tuning"].items() for c, m in cs.items()])  # fmt: skip
     files["metrics"] = str(p)
     for key in ("nominal", "robustness"):
@@ -174,25 +180,25 @@ def write_csvs(results: dict[str, Any], tab: dict[str, Any], out: Path) -> dict[
         files[key] = str(p)
     p = out / "learning_curve.csv"
     rows = []
-    for run, tr in results["training"].items():
-        curve = {c["episode"]: c for c in tr["curve"]}
-        for h in tr["history"]:
-            c = curve.get(h["episode"], {})
-            rows.append((run, h["episode"], h["kp"], h["ki"], h["kd"], h["ktau"], h["iae"],
-                         h["return"], *(c.get(k, "") for k in EVAL_METRICS)))  # fmt: skip
+    for run, tr in results.training.items():
+        curve = {c.episode: c.as_dict() for c in tr.curve}
+        for h in tr.history:
+            c = curve.get(h.episode, {})
+            rows.append((run, h.episode, h.kp, h.ki, h.kd, h.ktau, _blank(h.iae), _blank(h.ret),
+                         *(c.get(k, "") for k in EVAL_METRICS)))  # fmt: skip
     _write_csv(p, ("run", "episode", "kp", "ki", "kd", "ktau", "train_iae", "train_return",
                    *(f"eval_{k}" for k in EVAL_METRICS)), rows)  # fmt: skip
     files["learning_curve"] = str(p)
     return files
 
 
-def report_md(results: dict[str, Any], tab: dict[str, Any], verdict: dict[str, Any],
+def report_md(results: StudyResults, out: Path, tab: dict[str, Any], verdict: dict[str, Any],
               figures: dict[str, str]) -> str:  # fmt: skip
-    cfg, model, tun = results["config"], results["model"], results["tunings"]
+    cfg, model, tun = results.config, results.model, results.tunings
     lines = [
         "# tanklab reproduce: the paper's study on the virtual rig",
         "",
-        f"Started {results['started']}; the whole study took **{results['wall_s'] / 60:.1f} min** "
+        f"Started {results.started}; the whole study took **{results.wall_s / 60:.1f} min** "
         f"of wall time on this machine ({os.cpu_count()} CPUs), the emulator at speed "
         f"`{cfg['speed']}` in lockstep with the HMI. {cfg['episodes']} training episodes of "
         f"{cfg['hold_s']:g} s per RL run, {cfg['seeds']} seed(s) per RL experiment, evaluation "
@@ -216,23 +222,23 @@ def report_md(results: dict[str, Any], tab: dict[str, Any], verdict: dict[str, A
     lines += ["", "## The FOPDT model (step test, flow setpoint -> level)", ""]
     lines += _md_table(
         ("", "K (cm/%)", "tau (s)", "theta (s)", "rms (cm)", "R^2"),
-        [("ours (fitted)", f"{model['K']:.3f}", f"{model['tau']:.2f}", f"{model['theta']:.2f}",
-          f"{model['rms']:.4f}", f"{model['r2']:.5f}"),
+        [("ours (fitted)", f"{model.k:.3f}", f"{model.tau:.2f}", f"{model.theta:.2f}",
+          f"{model.rms:.4f}", f"{model.r2:.5f}"),
          ("paper", f"{paper.MODEL['K']:.2f}", f"{paper.MODEL['tau']:.2f}",
           f"{paper.MODEL['theta']:.2f}", "", "")],
     )  # fmt: skip
-    relay = results["relay"]
-    if "error" in relay:
-        lines += ["", f"Relay test: **aborted** ({relay['error']})."]
+    relay = results.relay
+    if relay.error is not None or relay.ku is None:
+        lines += ["", f"Relay test: **aborted** ({relay.error})."]
     else:
-        lines += ["", f"Relay test: Ku {relay['ku']:.3f}, Pu {relay['pu_s']:.1f} s "
-                      f"(relay ±{relay['d']:g} %, limit cycle amplitude {relay['amplitude']:.3f} cm)."]  # fmt: skip
+        lines += ["", f"Relay test: Ku {relay.ku:.3f}, Pu {relay.pu_s:.1f} s "
+                      f"(relay ±{relay.d:g} %, limit cycle amplitude {relay.amplitude:.3f} cm)."]  # fmt: skip
     lines += ["", "## Tunings", "", "SIMC from the fitted model; Ms against the fitted model, "
               "for the incremental PID with its filter as the PLC runs it.", ""]  # fmt: skip
     lines += _md_table(
         ("tuning", "kp", "ki (1/s)", "kd (s)", "Gain", "Reset (1/min)", "Rate (min)", "Ms"),
-        [(t["label"], f"{t['kp']:.4f}", f"{t['ki']:.5f}", f"{t['kd']:.4f}", f"{t['gain']:.4f}",
-          f"{t['reset']:.4f}", f"{t['rate']:.5f}", f"{t['ms']:.3f}") for t in tun.values()],
+        [(t.label, f"{t.kp:.4f}", f"{t.ki:.5f}", f"{t.kd:.4f}", f"{t.gain:.4f}",
+          f"{t.reset:.4f}", f"{t.rate:.5f}", f"{t.ms:.3f}") for t in tun.values()],
     )  # fmt: skip
     lines += ["", "## Nominal performance (the paper's nominal table beside ours)", "",
               "Normalised metrics averaged over the evaluation's step changes; RL is the mean ± "
@@ -254,7 +260,7 @@ def report_md(results: dict[str, Any], tab: dict[str, Any], verdict: dict[str, A
               "why a PI on this loop cannot show both the paper's TV (about 1.5) and its TV_u "
               "(about 9) under the paper's normalisation.", ""]  # fmt: skip
     lines += ["", "## Robustness (mean ± std over nominal, top valve at 50 %, flow kp halved)", ""]
-    by_row = {t["label"]: t.get("paper_row") for t in tun.values()}
+    by_row = {t.label: t.paper_row for t in tun.values()}
     rows = []
     for name, row in tab["robustness"].items():
         rows.append((name, "ours", *(_cell(row[k], k) for k in METRICS),
@@ -264,28 +270,29 @@ def report_md(results: dict[str, Any], tab: dict[str, Any], verdict: dict[str, A
             rows.append((pr, "paper", *(_cell(paper.ROBUSTNESS[pr][k], k) for k in METRICS), ""))
     lines += _md_table(("method", "source", *(HEADERS[k] for k in METRICS), "IAE / best"), rows)
     lines += ["", "## Figures", ""]
-    lines += [f"![{k}]({Path(v).relative_to(Path(results['out']))})" for k, v in figures.items()]
+    lines += [f"![{k}]({Path(v).relative_to(out)})" for k, v in figures.items()]
     lines += ["", "## Files", "",
               "- `results.json`: every number above, the tables and the verdict",
               "- `tunings.csv`, `metrics.csv` (every tuning × condition), `nominal.csv`, "
               "`robustness.csv`, `learning_curve.csv`",
-              f"- raw process data of every run (HMI recorder CSV + events): `{results['data']}`",
+              f"- raw process data of every run (HMI recorder CSV + events): `{results.data}`",
               "- logs of the emulator: `logs/plc.log`", ""]  # fmt: skip
     return "\n".join(lines)
 
 
-def write(results: dict[str, Any], out: Path) -> dict[str, Any]:
-    """Every file of the report; returns results with tables, verdict and paths added."""
+def write(results: StudyResults, out: Path) -> dict[str, Any]:
+    """Every file of the report; returns results.json's content: the results with the tables,
+    verdict and paths added."""
     from tanklab import figures as figs
 
     out.mkdir(parents=True, exist_ok=True)
-    results = {**results, "out": str(out)}
-    tab = tables(results)
-    verdict = ordering(tab, results)
+    tab = tables(results.tunings, results.evaluations)
+    verdict = ordering(tab, results.tunings)
     files = write_csvs(results, tab, out)
     fig_paths = figs.all_figures(results, out / "figures")
     full = {
-        **results,
+        **results.as_json(),
+        "out": str(out),
         "tables": {
             k: tab[k] for k in ("conditions", "per_tuning", "nominal", "robustness", "iae_vs_best")
         },
@@ -293,7 +300,9 @@ def write(results: dict[str, Any], out: Path) -> dict[str, Any]:
         "paper": {"model": paper.MODEL, "nominal": paper.NOMINAL, "robustness": paper.ROBUSTNESS},
         "files": {**files, "figures": fig_paths, "report": str(out / "report.md")},
     }
-    (out / "report.md").write_text(report_md(results, tab, verdict, fig_paths), encoding="utf-8")
+    (out / "report.md").write_text(
+        report_md(results, out, tab, verdict, fig_paths), encoding="utf-8"
+    )
     tmp = out / "results.json.tmp"
     tmp.write_text(json.dumps(_json_safe(full), indent=2, allow_nan=False), encoding="utf-8")
     os.replace(tmp, out / "results.json")

@@ -24,6 +24,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from hc900 import PidGains, to_hc900
+from hmi_client.analysis.evaluation import Evaluation
 from hmi_client.analysis.fopdt import Fopdt
 from hmi_client.analysis.gain_search import Trial
 from hmi_client.analysis.relay import RelayError, relay_tuning
@@ -38,6 +39,17 @@ from rl_agent.config import AgentConfig, PlantModel
 from rl_agent.history import EpisodeLog
 from rl_agent.session import train_in_lab
 from tanklab.parts import Part, free_port, wait_for_port
+from tanklab.results import (
+    FAMILIES,
+    CurvePoint,
+    FopdtModel,
+    HistoryPoint,
+    RelayResult,
+    SearchResult,
+    StudyResults,
+    TrainingRun,
+    Tuning,
+)
 
 
 class StudyConfig(BaseModel):
@@ -187,6 +199,7 @@ class Study:
         self.port = cfg.plc_port or free_port()
         self.conn = PlcConnection(port=self.port, timeout_s=10)
         self.model: Fopdt | None = None  # the step test's, once it has run
+        self.timing = LoopTiming(1.0, 10, 0.1)  # the level loop's, read after the step test
         self.plc = Part(
             "plc",
             [
@@ -236,7 +249,7 @@ class Study:
         return 2 + n_search + n_rl + len(self.tuning_names()) * len(CONDITIONS), work
 
     # ----- running -------------------------------------------------------------------------
-    def run(self, on_progress: Callable[[StudyProgress], None] | None = None) -> dict[str, Any]:
+    def run(self, on_progress: Callable[[StudyProgress], None] | None = None) -> StudyResults:
         self.out.mkdir(parents=True, exist_ok=True)
         t0 = time.monotonic()
         started = datetime.now(UTC).isoformat(timespec="seconds")
@@ -252,9 +265,9 @@ class Study:
             rc = self.plc.stop()
         if rc not in (0, None, -15):
             raise RuntimeError(f"the emulator exited with code {rc}:\n{self.plc.tail()}")
-        results["started"] = started
-        results["wall_s"] = round(time.monotonic() - t0, 1)
-        return results
+        return results.model_copy(
+            update={"started": started, "wall_s": round(time.monotonic() - t0, 1)}
+        )
 
     def _check_plc(self) -> None:
         if self.plc.returncode is not None:
@@ -262,10 +275,10 @@ class Study:
                 f"the emulator exited with code {self.plc.returncode}:\n{self.plc.tail()}"
             )
 
-    async def _run(self, progress: StudyProgress) -> dict[str, Any]:
+    async def _run(self, progress: StudyProgress) -> StudyResults:
         c = self.cfg
         conn = self.conn
-        tunings: dict[str, dict[str, Any]] = {}
+        tunings: dict[str, Tuning] = {}
 
         progress.start("step test (FOPDT model of flow setpoint -> level)")
         model = await run_step_test(
@@ -273,33 +286,32 @@ class Study:
         )
         progress.advance(self._work(c.settle_s + 4 * c.step_hold_s))
         self.model = model
+        self.timing = await self._level_loop_law()  # for each tuning's Ms
         for tc in c.tcs:
             r = simc_pi(model.k, model.tau, model.theta, tc)
-            tunings[_tc_name(tc)] = {
-                "label": f"SIMC Tc={tc:g}", "family": "simc", "tc": tc, "kc": r.kc,
-                "tau_i": r.tau_i, "paper_row": f"SIMC Tc={tc:g}", **r.gains.model_dump(),
-            }  # fmt: skip
+            tunings[_tc_name(tc)] = self._tuning(
+                r.gains, label=f"SIMC Tc={tc:g}", family="simc", tc=tc, kc=r.kc, tau_i=r.tau_i,
+                paper_row=f"SIMC Tc={tc:g}",
+            )  # fmt: skip
 
         self._check_plc()
         progress.start("relay test (Accutune-style limit cycle)")
-        relay: dict[str, Any]
         try:
             cycle = await relay_test(
                 conn, self.runs_dir / "relay", d=c.relay_d, settle_s=c.settle_s, release=False
             )
-            relay = {"ku": cycle.ku, "pu_s": cycle.period_s, "amplitude": cycle.amplitude,
-                     "d": c.relay_d, "cycles": cycle.cycles}  # fmt: skip
+            relay = RelayResult(ku=cycle.ku, pu_s=cycle.period_s, amplitude=cycle.amplitude,
+                                d=c.relay_d, cycles=cycle.cycles)  # fmt: skip
             for mode in ("slow", "fast"):
-                g = relay_tuning(cycle, mode)
-                tunings[f"relay_{mode}"] = {
-                    "label": f"relay {mode}", "family": "relay", "mode": mode,
-                    "paper_row": "Accutune III slow" if mode == "slow" else None, **g.model_dump(),
-                }  # fmt: skip
+                tunings[f"relay_{mode}"] = self._tuning(
+                    relay_tuning(cycle, mode), label=f"relay {mode}", family="relay", mode=mode,
+                    paper_row="Accutune III slow" if mode == "slow" else None,
+                )  # fmt: skip
         except RelayError as exc:
-            relay = {"error": str(exc)}
+            relay = RelayResult(error=str(exc))
         progress.advance(self._work(c.settle_s + RELAY_PLANT_S))
 
-        searches: dict[str, dict[str, Any]] = {}
+        searches: dict[str, SearchResult] = {}
         simc20 = simc_pi(model.k, model.tau, model.theta, 20.0).gains
         for key, budget in (("best", c.best_budget), ("bo", c.bo_budget)):
             if not budget:
@@ -318,60 +330,57 @@ class Study:
                 polish=budget // 3 if key == "best" else 0, release=False, on_trial=on_trial,
             )  # fmt: skip
             b = gs.best
-            searches[key] = {"budget": budget, "max_os": c.max_os, "best_trial": b.number,
-                             "feasible": b.feasible, "trials": [t.as_dict() for t in gs.trials]}  # fmt: skip
-            tunings[key] = {
-                "label": label,
-                "family": key,
-                "paper_row": None,
-                **b.gains.model_dump(),
-            }
+            searches[key] = SearchResult(budget=budget, max_os=c.max_os, best_trial=b.number,
+                                         feasible=b.feasible, trials=[t.as_dict() for t in gs.trials])  # fmt: skip
+            tunings[key] = self._tuning(
+                b.gains, label=label, family="best" if key == "best" else "bo"
+            )
 
-        training: dict[str, dict[str, Any]] = {}
+        training: dict[str, TrainingRun] = {}
         for exp in RL_EXPERIMENTS:
             for seed in self._seeds():
                 self._check_plc()
                 name = f"{exp.key}_s{seed}"
                 progress.start(f"{exp.label}, seed {seed}: {c.episodes} episodes")
                 training[name] = await self._train(exp, seed, progress)
-                last = training[name]["history"][-1]
-                tunings[name] = {
-                    "label": f"{exp.label} (seed {seed})", "family": "rl", "experiment": exp.key,
-                    "seed": seed, "paper_row": exp.paper_row,
-                    "kp": last["kp"], "ki": last["ki"], "kd": last["kd"], "ktau": last["ktau"],
-                }  # fmt: skip
+                last = training[name].history[-1]
+                tunings[name] = self._tuning(
+                    PidGains(kp=last.kp, ki=last.ki, kd=last.kd), ktau=last.ktau,
+                    label=f"{exp.label} (seed {seed})", family="rl", experiment=exp.key,
+                    seed=seed, paper_row=exp.paper_row,
+                )  # fmt: skip
 
-        evaluations: dict[str, dict[str, Any]] = {}
+        evaluations: dict[str, dict[str, Evaluation]] = {}
         for name, t in tunings.items():
             evaluations[name] = {}
             for cond in CONDITIONS:
                 self._check_plc()
-                progress.start(f"evaluate {t['label']}, {cond}")
+                progress.start(f"evaluate {t.label}, {cond}")
                 evaluations[name][cond] = await self._evaluate(name, t, cond)
                 progress.advance(self._work(self._eval_plant_s(cond)))
-        dt, _, tf = await self._level_loop_law()
-        for t in tunings.values():
-            hc = to_hc900(PidGains(kp=t["kp"], ki=t["ki"], kd=t["kd"]))
-            t.update(hc.model_dump())
-            t["ms"] = max_sensitivity(
-                kp=t["kp"], ki=t["ki"], kd=t["kd"], k=model.k, tau=model.tau, theta=model.theta,
-                dt=dt, tf=tf,
-            )  # fmt: skip
-        order = ("rl", "simc", "relay", "bo", "best")  # the paper's order, then the peers
-        tunings = dict(sorted(tunings.items(), key=lambda kv: order.index(kv[1]["family"])))
-        evaluations = {n: evaluations[n] for n in tunings}
-        return {
-            "config": c.model_dump(mode="json"),
-            "model": model.as_dict(),
-            "relay": relay,
-            "searches": searches,
-            "tunings": tunings,
-            "evaluations": evaluations,
-            "training": training,
-            "data": str(self.runs_dir),
-        }
+        # the paper's order, then the peers
+        tunings = dict(sorted(tunings.items(), key=lambda kv: FAMILIES.index(kv[1].family)))
+        return StudyResults(
+            config=c.model_dump(mode="json"),
+            model=FopdtModel.model_validate(model.as_dict()),
+            relay=relay,
+            searches=searches,
+            tunings=tunings,
+            evaluations={n: evaluations[n] for n in tunings},
+            training=training,
+            data=str(self.runs_dir),
+        )
 
-    async def _train(self, exp: RlExperiment, seed: int, progress: StudyProgress) -> dict[str, Any]:
+    def _tuning(self, g: PidGains, *, ktau: float | None = None, **about: Any) -> Tuning:
+        """A tuning with both forms of its gains and its Ms against the fitted model."""
+        m, (dt, _, tf) = self.model, self.timing
+        assert m is not None, "the step test runs first"
+        ms = max_sensitivity(
+            kp=g.kp, ki=g.ki, kd=g.kd, k=m.k, tau=m.tau, theta=m.theta, dt=dt, tf=tf
+        )
+        return Tuning(**g.model_dump(), ktau=ktau, **to_hc900(g).model_dump(), ms=ms, **about)
+
+    async def _train(self, exp: RlExperiment, seed: int, progress: StudyProgress) -> TrainingRun:
         c = self.cfg
         d = self.runs_dir / "training" / f"{exp.key}_s{seed}"
         # the agent checks each tuning's stability against the model the step test fitted
@@ -388,31 +397,24 @@ class Study:
         await train_in_lab(conn=self.conn, cfg=cfg, data_dir=d / "data", episodes=c.episodes,
                            hold_s=c.hold_s, on_episode=on_episode, release=False)  # fmt: skip
         kp0, ki0, kd0, ktau0 = cfg.initial_gains
-        history: list[dict[str, Any]] = [{"episode": 0, "kp": kp0, "ki": ki0, "kd": kd0, "ktau": ktau0,
-                    "return": None, "iae": None}]  # fmt: skip
+        history = [HistoryPoint(episode=0, kp=kp0, ki=ki0, kd=kd0, ktau=ktau0)]
         history += [
-            {"episode": h.episode, "kp": h.kp, "ki": h.ki, "kd": h.kd, "ktau": h.ktau,
-             "return": h.ret, "iae": h.iae, "compute_s": h.compute_s}
+            HistoryPoint(episode=h.episode, kp=h.kp, ki=h.ki, kd=h.kd, ktau=h.ktau, ret=h.ret,
+                         iae=h.iae, compute_s=h.compute_s)
             for h in logs
         ]  # fmt: skip
-        curve: list[dict[str, Any]] = []
+        curve: list[CurvePoint] = []
         if c.curve:
             for h in history:
-                g = PidGains(kp=h["kp"], ki=h["ki"], kd=h["kd"])
-                await self._set_ktau(h["ktau"])
-                r = await evaluate(self.conn, g, d / "curve" / f"episode-{h['episode']:03d}",
+                await self._set_ktau(h.ktau)
+                r = await evaluate(self.conn, PidGains(kp=h.kp, ki=h.ki, kd=h.kd),
+                                   d / "curve" / f"episode-{h.episode:03d}",
                                    hold_s=c.eval_hold_s, settle_s=c.settle_s, release=False)  # fmt: skip
-                curve.append({"episode": h["episode"], **r["average"]})
-                if h["episode"] > 0:
+                curve.append(CurvePoint(episode=h.episode, **r.average.as_dict()))
+                if h.episode > 0:
                     progress.advance(self._work(self._eval_plant_s()))
-        return {
-            "experiment": exp.key,
-            "label": exp.label,
-            "seed": seed,
-            "history": history,
-            "curve": curve,
-            "data_dir": str(d / "data"),
-        }
+        return TrainingRun(experiment=exp.key, label=exp.label, seed=seed, history=history,
+                           curve=curve, data_dir=str(d / "data"))  # fmt: skip
 
     async def _level_loop_law(self) -> LoopTiming:
         """The level loop's sample time and Tf as the PLC runs them (for the Ms column)."""
@@ -432,10 +434,9 @@ class Study:
         finally:
             await plc.close()
 
-    async def _evaluate(self, name: str, t: dict[str, Any], cond: str) -> dict[str, Any]:
-        g = PidGains(kp=t["kp"], ki=t["ki"], kd=t["kd"])
-        await self._set_ktau(float(t.get("ktau", DEFAULT_KTAU)))
-        r = await evaluate(self.conn, g, self.runs_dir / "evaluation" / name / cond,
-                           condition=cond, hold_s=self.cfg.eval_hold_s, settle_s=self.cfg.settle_s,
-                           perturbed_settle_s=self.cfg.perturbed_settle_s, release=False)  # fmt: skip
-        return {"average": r["average"], "steps": r["steps"], "data_file": r["data_file"]}
+    async def _evaluate(self, name: str, t: Tuning, cond: str) -> Evaluation:
+        await self._set_ktau(DEFAULT_KTAU if t.ktau is None else t.ktau)
+        return await evaluate(self.conn, PidGains(kp=t.kp, ki=t.ki, kd=t.kd),
+                              self.runs_dir / "evaluation" / name / cond, condition=cond,
+                              hold_s=self.cfg.eval_hold_s, settle_s=self.cfg.settle_s,
+                              perturbed_settle_s=self.cfg.perturbed_settle_s, release=False)  # fmt: skip

@@ -301,7 +301,7 @@ def test_relay_test_finds_a_limit_cycle_and_the_rules_tune_from_it(
         r = asyncio.run(
             asyncio.wait_for(evaluate(PlcConnection(port=plc.port), g, tmp_path / name), 120)
         )
-        return dict(r["average"])
+        return r.average.as_dict()
 
     m_slow, m_fast = ev(slow, "slow"), ev(fast, "fast")
     assert m_slow["os_pct"] <= 5.0

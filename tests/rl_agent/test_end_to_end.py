@@ -40,7 +40,7 @@ def test_fifteen_episodes_beat_simc_on_iae_and_ise_with_no_more_overshoot(
         simc = await evaluate(conn, SIMC_TC20, tmp_path / "simc")
         start_g = paper_start(kp0)
         start = await evaluate(conn, start_g, tmp_path / "start")
-        return state, tuned["average"], simc["average"], start["average"]
+        return state, tuned.average.as_dict(), simc.average.as_dict(), start.average.as_dict()
 
     state, tuned, simc, start = asyncio.run(asyncio.wait_for(go(), timeout=900))
     assert [h.episode for h in state.history] == list(range(1, 16))

@@ -12,10 +12,11 @@ from typing import Any
 
 import pytest
 
-from hmi_client.analysis.evaluation import summarise
+from hmi_client.analysis.evaluation import Evaluation, Metrics, summarise
 from hmi_client.data import read_rows
 from tanklab import report
 from tanklab.report import mean_std, ordering, tables
+from tanklab.results import Tuning
 from tests.tanklab.helpers import run_tanklab
 
 SHORT = ["--episodes", "2", "--hold-s", "60", "--eval-hold-s", "60", "--settle-s", "30",
@@ -128,18 +129,24 @@ def test_a_study_is_repeatable_bit_for_bit(
     assert again["verdict"] == first["verdict"]
 
 
-def _fake(values: dict[str, tuple[str, dict[str, float]]]) -> dict[str, Any]:
-    """Results with given nominal metrics (and the same under the two other conditions)."""
+Fake = tuple[dict[str, Tuning], dict[str, dict[str, Evaluation]]]
+
+
+def _fake(values: dict[str, tuple[str, dict[str, float]]]) -> Fake:
+    """Tunings with given nominal metrics (and the same under the two other conditions)."""
     tun, ev = {}, {}
     for name, (family, m) in values.items():
         label = {"simc_tc20": "SIMC Tc=20", "relay_slow": "relay slow", "best": "best PID"}.get(
             name, name
         )
-        tun[name] = {"label": label, "family": family, "ms": 1.3,
-                     **({"mode": "slow"} if family == "relay" else {})}  # fmt: skip
+        tun[name] = Tuning(label=label, family=family, ms=1.3, kp=1.0, ki=0.01, kd=0.0,
+                           gain=1.0, reset=0.6, rate=0.0, mode="slow" if family == "relay" else None)  # fmt: skip
         full = {"iae": 1.0, "ise": 1.0, "tv": 1.0, "tv_u": 1.0, "os_pct": 1.0, "st_s": 1.0, **m}
-        ev[name] = {c: {"average": full} for c in ("nominal", "valve50", "flowkp50")}
-    return {"tunings": tun, "evaluations": ev}
+        ev[name] = {
+            c: Evaluation(condition=c, gains=None, steps={}, average=Metrics.of(full), data_file="")
+            for c in ("nominal", "valve50", "flowkp50")
+        }
+    return tun, ev
 
 
 def test_ordering_holds_when_rl_is_better_and_the_relay_noisiest() -> None:
@@ -150,11 +157,11 @@ def test_ordering_holds_when_rl_is_better_and_the_relay_noisiest() -> None:
         "relay_slow": ("relay", {"iae": 50.0, "ise": 30.0, "tv_u": 9.0}),
         "best": ("best", {"iae": 25.0}),
     })  # fmt: skip
-    tab = tables(res)
+    tab = tables(*res)
     assert tab["nominal"]["RL (2 runs)"]["iae"] == (32.0, pytest.approx(math.sqrt(8.0)))
     assert tab["iae_vs_best"]["nominal"]["RL (2 runs)"] == pytest.approx(32.0 / 25.0)
     assert tab["iae_vs_best"]["robustness"]["SIMC Tc=20"] == pytest.approx(40.0 / 25.0)
-    v = ordering(tab, res)
+    v = ordering(tab, res[0])
     assert v["reproduced"] and all(c["holds"] for c in v["checks"])
     assert len(v["checks"]) == 7
 
@@ -183,7 +190,7 @@ def test_ordering_fails_plainly(
         "simc_tc20": ("simc", {"iae": 40.0, "ise": 25.0, "tv": 1.0, "os_pct": 7.0, "tv_u": 2.0}),
         "relay_slow": ("relay", {"iae": 50.0, "ise": 30.0, "tv_u": 9.0, **relay}),
     })  # fmt: skip
-    v = ordering(tables(res), res)
+    v = ordering(tables(*res), res[0])
     assert not v["reproduced"]
     assert [c["check"] for c in v["checks"] if not c["holds"]] == [failing]
     detail = next(c["detail"] for c in v["checks"] if not c["holds"])

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
+from pydantic import BaseModel, ConfigDict
+
+from hc900 import PidGains
 from hmi_client.analysis.metrics import MetricsError, StepMetrics, average, step_metrics
 from hmi_client.data import Row
 
@@ -36,3 +39,41 @@ def episode_metrics(
 def summarise(rows: Sequence[Row], **kw: float) -> dict[str, float]:
     """The average of each metric over the step changes of a run."""
     return average(list(episode_metrics(rows, **kw).values()))
+
+
+class Metrics(BaseModel):
+    """The paper's metrics of a response (NaN where one does not exist, e.g. never settled)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    iae: float  # cm*s
+    ise: float  # cm^2*s
+    tv: float  # total variation of the level, normalised by the step
+    tv_u: float  # total variation of the output, normalised by the step
+    os_pct: float  # overshoot, % of the step
+    st_s: float  # settling time, s
+
+    @classmethod
+    def of(cls, values: Mapping[str, float]) -> Metrics:
+        return cls(**{k: float(values[k]) for k in cls.model_fields})
+
+    def as_dict(self) -> dict[str, float]:
+        return self.model_dump()
+
+
+class StepResult(Metrics):
+    """One step change's metrics, and the step (cm)."""
+
+    step: float
+
+
+class Evaluation(BaseModel):
+    """A tuning run through the paper's evaluation sequence under one condition."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    condition: str
+    gains: PidGains | None  # None: the gains the PLC had
+    steps: dict[int, StepResult]  # per episode that was a step change
+    average: Metrics  # over the step changes
+    data_file: str  # the run's process data

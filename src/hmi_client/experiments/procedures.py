@@ -6,12 +6,18 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 from hc900 import PidGains
 from hmi_client import data
+from hmi_client.analysis.evaluation import (
+    Evaluation,
+    Metrics,
+    StepResult,
+    episode_metrics,
+)
 from hmi_client.analysis.fopdt import Fopdt, fit, steps_from_rows
 from hmi_client.analysis.gain_search import GainSearch, Trial, search
+from hmi_client.analysis.metrics import average
 from hmi_client.analysis.relay import LimitCycle
 from hmi_client.config import PlcConnection
 from hmi_client.experiments.presets import CONDITIONS, PERTURBED_SETTLE_S, preset
@@ -35,13 +41,10 @@ async def evaluate(
     settle_s: float = 300.0,
     perturbed_settle_s: float = PERTURBED_SETTLE_S,
     release: bool = True,
-) -> dict[str, Any]:
+) -> Evaluation:
     """Run the paper's evaluation sequence (60, 65, 60, 63 cm) with ``gains`` under a condition
     (nominal, valve50, flowkp50: applied, then settled under for ``perturbed_settle_s``) and
     return per-step and averaged metrics."""
-    from hmi_client.analysis.evaluation import episode_metrics
-    from hmi_client.analysis.metrics import average
-
     if condition not in CONDITIONS:
         raise ExperimentError(
             f"unknown condition {condition!r}; choose from {', '.join(CONDITIONS)}"
@@ -54,13 +57,13 @@ async def evaluate(
     # this run's file only: an earlier evaluation into the same directory is not this one
     rows = data.read_rows(summary.data_file)
     per_step = episode_metrics(rows)
-    return {
-        "condition": condition,
-        "gains": None if gains is None else gains.model_dump(),
-        "steps": {ep: m.as_dict() for ep, m in per_step.items()},
-        "average": average(list(per_step.values())),
-        "data_file": str(summary.data_file),
-    }
+    return Evaluation(
+        condition=condition,
+        gains=gains,
+        steps={ep: StepResult(**m.as_dict()) for ep, m in per_step.items()},
+        average=Metrics.of(average(list(per_step.values()))),
+        data_file=str(summary.data_file),
+    )
 
 
 async def search_gains(
@@ -91,7 +94,7 @@ async def search_gains(
             conn, g, out_dir / f"trial-{count:03d}", hold_s=hold_s, settle_s=settle_s,
             release=release,
         )  # fmt: skip
-        return float(r["average"]["iae"]), float(r["average"]["os_pct"])
+        return r.average.iae, r.average.os_pct
 
     def record(t: Trial) -> None:
         row = t.as_dict()

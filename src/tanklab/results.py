@@ -1,0 +1,119 @@
+"""The study's results, typed: what ``tanklab.study`` returns and ``tanklab.report`` reads.
+
+Frozen models, so a result cannot change after the run that produced it; their JSON dump
+(``StudyResults.model_dump(mode="json", by_alias=True)``) is the results part of
+``results.json``, beside the report's tables and verdict. The per-evaluation models
+(``Evaluation``, ``Metrics``) are the HMI's, which runs the evaluations.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from hmi_client.analysis.evaluation import Evaluation, Metrics
+
+Family = Literal["rl", "simc", "relay", "bo", "best"]
+FAMILIES: tuple[Family, ...] = ("rl", "simc", "relay", "bo", "best")  # the report's order
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
+
+
+class Tuning(_Frozen):
+    """One tuning the study compares: its gains (both forms), where it came from, its Ms."""
+
+    label: str
+    family: Family
+    paper_row: str | None = None  # the paper's row it stands beside
+    kp: float
+    ki: float  # 1/s
+    kd: float  # s
+    ktau: float | None = None  # the agent's anti-windup gain (else the PLC's default)
+    gain: float  # the HC900's Gain, Reset (repeats/min), Rate (min)
+    reset: float
+    rate: float
+    ms: float  # max sensitivity against the fitted model, for the loop as the PLC runs it
+    # where it came from, by family
+    tc: float | None = None  # simc: the closed-loop time constant, s
+    kc: float | None = None  # simc: the PI's gain
+    tau_i: float | None = None  # simc: integral time, s
+    mode: Literal["slow", "fast"] | None = None  # relay: the rule
+    experiment: str | None = None  # rl: which of the paper's experiments
+    seed: int | None = None  # rl
+
+
+class HistoryPoint(_Frozen):
+    """The actor's gains after an episode (episode 0: the start), and what it learnt from."""
+
+    episode: int
+    kp: float
+    ki: float
+    kd: float
+    ktau: float
+    ret: float | None = Field(default=None, alias="return")  # sum of rewards (None at start)
+    iae: float | None = None  # the training episode's IAE, cm*s
+    compute_s: float | None = None
+
+
+class CurvePoint(Metrics):
+    """The evaluation of one episode's gains (the learning curve)."""
+
+    episode: int
+
+
+class TrainingRun(_Frozen):
+    experiment: str
+    label: str
+    seed: int
+    history: list[HistoryPoint]  # from episode 0, the starting gains
+    curve: list[CurvePoint]  # empty unless the study evaluates every episode
+    data_dir: str
+
+
+class RelayResult(_Frozen):
+    """The relay test's limit cycle, or why there was none."""
+
+    ku: float | None = None
+    pu_s: float | None = None
+    amplitude: float | None = None  # cm
+    d: float | None = None  # relay amplitude, %
+    cycles: int | None = None
+    error: str | None = None
+
+
+class SearchResult(_Frozen):
+    budget: int
+    max_os: float
+    best_trial: int
+    feasible: bool
+    trials: list[dict[str, float | int | bool]]  # every trial: gains, IAE, %OS, feasible
+
+
+class FopdtModel(_Frozen):
+    """The step test's model, flow setpoint (%) -> level (cm)."""
+
+    k: float = Field(alias="K")
+    tau: float
+    theta: float
+    rms: float
+    r2: float
+
+
+class StudyResults(_Frozen):
+    config: dict[str, Any]  # the StudyConfig the study ran with, as JSON
+    model: FopdtModel
+    relay: RelayResult
+    searches: dict[str, SearchResult]
+    tunings: dict[str, Tuning]  # in the report's order
+    evaluations: dict[str, dict[str, Evaluation]]  # tuning -> condition -> evaluation
+    training: dict[str, TrainingRun]
+    data: str  # the runs' process data
+    started: str = ""
+    wall_s: float = 0.0
+
+    def as_json(self) -> dict[str, Any]:
+        """The results as results.json holds them."""
+        return self.model_dump(mode="json", by_alias=True)
