@@ -345,7 +345,7 @@ def _loop_tags(
             0x00,
             "pv",
             f"process variable: {what}"
-            + ("; lo..hi: the transmitter's range, which the PID's % are of" if n == 1 else ""),
+            + "; lo..hi: the transmitter's range, which the PID's % are of",
             unit=pv_unit,
             lo=pv_range[0],
             hi=pv_range[1],
@@ -479,7 +479,12 @@ def _builtin_tags() -> list[Tag]:
         pv_range=(0.0, 100.0),
     )
     tags += _loop_tags(
-        2, pv_unit="L/min", pv_hi=1000, out_unit="pump speed", what="inflow to the top tank"
+        2,
+        pv_unit="L/min",
+        pv_hi=1000,
+        out_unit="pump speed",
+        what="inflow to the top tank",
+        pv_range=(0.0, 30.0),
     )
     for n, name, desc, access, unit, lo, hi, dtype in _VARIABLES:
         tags.append(

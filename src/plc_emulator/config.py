@@ -78,7 +78,6 @@ class EmulatorConfig(BaseModel):
     )
     seed: int | None = Field(default=None, ge=0, description="noise seed; none = fresh, logged")
     initial_level_cm: float = Field(default=60.0, ge=0, description="level at start, cm (at rest)")
-    flow_span_lpm: float = Field(default=30.0, gt=0, description="flow transmitter span, L/min")
     valve_pct: float = Field(default=100.0, ge=0, le=100, description="outflow valve opening, %")
     noise_cm: float = Field(
         default=NOISE_CM,

@@ -58,6 +58,7 @@ class ScanEngine:
         self.image = RegisterImage(regmap or load_map(cfg), cfg.float_format)
         # the level transmitter's range, from the map (the built-in: 0-100 cm, 1 cm = 1 %)
         self.level_span = self.image.map.pv_span("loop1")
+        self.flow_span = self.image.map.pv_span("loop2")  # the built-in: 0-30 L/min
         self.image.policy = self._policy
         self.dt = cfg.scan_ms / 1000.0
         self.seed = cfg.seed if cfg.seed is not None else secrets.randbits(32)
@@ -107,8 +108,8 @@ class ScanEngine:
                 ("loop1.sp_lo", self.level_span[0]),
                 ("loop1.sp_hi", self.level_span[1]),
                 ("loop1.remote", 0.0),
-                ("loop2.sp_lo", 0.0),
-                ("loop2.sp_hi", cfg.flow_span_lpm),
+                ("loop2.sp_lo", self.flow_span[0]),
+                ("loop2.sp_hi", self.flow_span[1]),
                 ("loop2.remote", 1.0),
             ]
         )
@@ -153,9 +154,7 @@ class ScanEngine:
     def _read_settings(self) -> RigSettings:
         v = self.image.values
         level = self._loop_settings("loop1", self._scans(v["loop1.dt_s"]), self.level_span)
-        flow = self._loop_settings(
-            "loop2", self._scans(v["loop2.dt_s"]), (0.0, self.cfg.flow_span_lpm)
-        )
+        flow = self._loop_settings("loop2", self._scans(v["loop2.dt_s"]), self.flow_span)
         if level.remote:
             level = level._replace(sp=v["loop1.rsp"])
         return RigSettings(level, flow, v["plant.outflow_valve_pct"], v["plant.pump_run"] >= 0.5)

@@ -268,3 +268,28 @@ def test_exploration_steps_are_seeded_and_leave_the_measurement_noise_alone() ->
     e = engine()
     with pytest.raises(RequestRejected):
         write_tag(e.image, "lab.explore_pct", 6.0)  # beyond the tag's 0..5 %
+
+
+def test_the_flow_loops_span_is_its_pv_range_in_the_map() -> None:
+    """The flow PID computes in % of loop2.pv's lo..hi: a 0-60 L/min transmitter halves the
+    flow loop's error in %, so its output's kick is half as large for the same step."""
+    from hc900 import builtin_map
+
+    def pump_after_step(regmap: object) -> float:
+        e = ScanEngine(EmulatorConfig(seed=3, noise_cm=0.0), regmap)  # type: ignore[arg-type]
+        e.advance(600)
+        write_tag(e.image, "loop2.remote", 0.0)
+        e.advance(1)
+        start = e.image.values["loop2.out"]
+        write_tag(e.image, "loop2.wsp", e.image.values["loop2.pv"] + 2.0)
+        e.advance(1)  # the write lands and the flow loop takes one sample: its proportional kick
+        return e.image.values["loop2.out"] - start
+
+    built_in = builtin_map()
+    assert built_in.pv_span("loop2") == (0.0, 30.0)
+    pv = built_in["loop2.pv"].model_dump(mode="json")
+    wide = built_in.with_data({"tag": [{**pv, "lo": 0.0, "hi": 60.0}]})
+    e = ScanEngine(EmulatorConfig(seed=3, noise_cm=0.0), wide)
+    assert e.image.values["loop2.sp_hi"] == 60.0
+    narrow_move, wide_move = pump_after_step(built_in), pump_after_step(wide)
+    assert narrow_move > 0 and wide_move == pytest.approx(narrow_move / 2, rel=0.05)
