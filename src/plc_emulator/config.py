@@ -39,9 +39,11 @@ class LoopConfig(BaseModel):
         return self
 
 
+_START = paper_start(4.0)  # the paper's starting tuning: the level loop's, and its safe gains
+
+
 def _level_default() -> LoopConfig:
-    g = paper_start(4.0)  # the paper's starting tuning
-    return LoopConfig(kp=g.kp, ki=g.ki, kd=g.kd, dt_s=1.0, sp=60.0)
+    return LoopConfig(kp=_START.kp, ki=_START.ki, kd=_START.kd, dt_s=1.0, sp=60.0)
 
 
 def _flow_default() -> LoopConfig:
@@ -54,9 +56,9 @@ class SafeGains(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    kp: float = Field(default=4.0, gt=0, description="proportional gain")
-    ki: float = Field(default=4.0 / 60, ge=0, description="integral gain, 1/s")
-    kd: float = Field(default=0.04, ge=0, description="derivative gain, s")
+    kp: float = Field(default=_START.kp, gt=0, description="proportional gain")
+    ki: float = Field(default=_START.ki, ge=0, description="integral gain, 1/s")
+    kd: float = Field(default=_START.kd, ge=0, description="derivative gain, s")
 
 
 class EmulatorConfig(BaseModel):
