@@ -14,8 +14,9 @@ block of Variables (30-45), so that one Modbus read is one consistent sample. Ea
 - the recorder's CSV row (``hmi_client.data.Row``) extends :class:`LevelSample`, so every field
   is a column of the same name and type.
 
-A new field is one line here when it copies a value the PLC already has under a name; the
-Variable number must be the next free one (a published number never moves).
+A new field is one line here when it copies a value the PLC already has under a name. Its
+Variable is the next free number (a published number never moves: 46 and 47 are taken, so the
+next field is 48); the HMI still reads the block in one request, across such small gaps.
 """
 
 from __future__ import annotations

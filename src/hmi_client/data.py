@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import time
 import typing
@@ -30,6 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hc900 import HC900Tuning, from_hc900, sample
 from hc900.sample import LevelSample
 
 FLAG_GAP = "gap"  # level-loop samples were missed before this row (count in ``missed``)
@@ -53,12 +55,25 @@ class Row(LevelSample):
     flags: str  # ";"-joined FLAG_* values
 
     @classmethod
+    def recorded(
+        cls, latched: LevelSample, *, wall_time: float, plc_run: int, scan_s: float,
+        missed: int = 0, flags: str = "",
+    ) -> Row:  # fmt: skip
+        """The row the recorder writes for a latched sample (its gains also in kp, ki, kd)."""
+        g = from_hc900(HC900Tuning(gain=latched.gain, reset=latched.reset, rate=latched.rate))
+        return cls(
+            **{f.name: getattr(latched, f.name) for f in sample.FIELDS},
+            wall_time=wall_time, plc_run=plc_run, plant_time_s=round(latched.scan * scan_s, 6),
+            kp=g.kp, ki=g.ki, kd=g.kd, missed=missed, flags=flags,
+        )  # fmt: skip
+
+    @classmethod
     def parse(cls, fields: list[str], columns: tuple[str, ...] | None = None) -> Row:
         """A row from its CSV fields, in ``columns`` order (a file's header; default ours)."""
         if columns is None or columns == COLUMNS:
             return cls(*(_KINDS[c](v) for c, v in zip(COLUMNS, fields, strict=True)))
         values = dict(zip(columns, fields, strict=True))
-        return cls(**{c: _KINDS[c](values[c]) for c in COLUMNS})
+        return cls(**{c: _KINDS[c](values[c]) if c in values else _ABSENT[c] for c in COLUMNS})
 
     def values(self) -> tuple[Any, ...]:
         """The row's fields in column order."""
@@ -73,6 +88,8 @@ class Row(LevelSample):
 
 COLUMNS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Row))
 _KINDS: dict[str, type] = typing.get_type_hints(Row)  # float | int | str per column
+KEY_COLUMNS = ("scan", "pv", "sp", "out", "u_hat", "gain", "reset", "rate", "episode", "plc_run")
+_ABSENT: dict[str, Any] = {c: {float: math.nan, int: 0, str: ""}[k] for c, k in _KINDS.items()}
 
 
 def _fmt(v: object) -> str:
@@ -162,9 +179,11 @@ def read_new_rows(directory: Path, cursor: Cursor | None = None) -> tuple[list[R
 
 
 def _header(path: Path, line: str) -> tuple[str, ...]:
-    """A file's columns, by name: files written before a column moved still read."""
+    """A file's columns, by name: files written before a column moved still read, and so do
+    files written before a column was added (it reads as NaN, 0 or ''); a file without the
+    sample's key columns is not process data."""
     columns = tuple(line.split(","))
-    missing = set(COLUMNS) - set(columns)
+    missing = set(KEY_COLUMNS) - set(columns)
     if missing:
         raise ValueError(
             f"{path}: not a process-data file (no column {', '.join(sorted(missing))})"

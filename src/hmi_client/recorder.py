@@ -93,12 +93,9 @@ class SampleLog:
         fallbacks = int(v["sample.fallbacks"])
         if self._last_fallbacks is not None and fallbacks > self._last_fallbacks:
             flags.add(data.FLAG_FALLBACK)
-        latched = LevelSample.from_values(v)
-        g = from_hc900(HC900Tuning(gain=latched.gain, reset=latched.reset, rate=latched.rate))
-        row = data.Row(
-            **{f.name: getattr(latched, f.name) for f in sample.FIELDS},
-            wall_time=time.time(), plc_run=self.plc_run, plant_time_s=round(scan * self.scan_s, 6),
-            kp=g.kp, ki=g.ki, kd=g.kd, missed=missed, flags=";".join(sorted(flags)),
+        row = data.Row.recorded(
+            LevelSample.from_values(v), wall_time=time.time(), plc_run=self.plc_run,
+            scan_s=self.scan_s, missed=missed, flags=";".join(sorted(flags)),
         )  # fmt: skip
         self._csv.append(row)
         self.stats.rows += 1

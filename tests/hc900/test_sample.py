@@ -7,12 +7,15 @@ import dataclasses
 from hc900 import Access, DataType, builtin_map, sample
 from hc900.sample import LevelSample
 from hmi_client.data import COLUMNS, Row
+from hmi_client.tags import plan_reads
 
 
 def test_the_map_publishes_every_field_as_one_read_only_block() -> None:
     regmap = builtin_map()
     numbers = [f.variable for f in sample.FIELDS]
-    assert numbers == list(range(numbers[0], numbers[0] + len(numbers)))  # contiguous, in order
+    assert numbers == sorted(set(numbers))  # each its own Variable, in order
+    spans = plan_reads(regmap, [regmap[t] for t in sample.TAGS])
+    assert len(spans) == 1  # one request: one consistent sample
     for f in sample.FIELDS:
         tag = regmap[f.tag]
         assert tag.access is Access.R

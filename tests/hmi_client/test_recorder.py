@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import math
 from pathlib import Path
 from typing import Any
 
@@ -125,11 +126,28 @@ def test_files_are_read_by_their_header(tmp_path: Path) -> None:
     (tmp_path / "process-old.csv").write_text(
         OLD_HEADER + "\n" + ",".join(str(by_name[c]) for c in old) + "\n"
     )
-    assert data.read_rows(tmp_path / "process-old.csv") == [row]
+    newer = {c: by_name[c] for c in data.COLUMNS if c not in old}  # columns added since
+
+    def as_read(rows: list[data.Row]) -> list[data.Row]:
+        return [r.replace(**newer) for r in rows]
+
+    assert as_read(data.read_rows(tmp_path / "process-old.csv")) == [row]
     with open(tmp_path / "process-old.csv", "a", encoding="utf-8") as f:
         f.write(",".join(str(by_name[c]) for c in old) + "\n")
     offsets = {"process-old.csv": len(OLD_HEADER) + 1}  # a cursor checkpointed without headers
-    assert data.read_new_rows(tmp_path, data.Cursor(offsets))[0] == [row, row]
+    assert as_read(data.read_new_rows(tmp_path, data.Cursor(offsets))[0]) == [row, row]
     (tmp_path / "process-bad.csv").write_text("wall_time,scan\n1.0,10\n")
     with pytest.raises(ValueError, match=r"no column .*pv"):
         data.read_rows(tmp_path / "process-bad.csv")
+
+
+def test_a_column_added_after_a_file_was_written_reads_as_absent(tmp_path: Path) -> None:
+    row = sample_row(scan=10, pv=59.0)
+    keep = [c for c in data.COLUMNS if c not in ("flow_gain", "missed", "flags")]
+    by_name = dict(zip(data.COLUMNS, row.values(), strict=True))
+    (tmp_path / "process-old.csv").write_text(
+        ",".join(keep) + "\n" + ",".join(str(by_name[c]) for c in keep) + "\n"
+    )
+    (got,) = data.read_rows(tmp_path / "process-old.csv")
+    assert math.isnan(got.flow_gain) and got.missed == 0 and got.flags == ""
+    assert got.replace(flow_gain=row.flow_gain) == row

@@ -6,15 +6,14 @@ import numpy as np
 import pytest
 import torch
 
-from hc900 import HC900Tuning, from_hc900
 from hc900 import pid_law as pid
+from hc900.sample import LevelSample
 from hmi_client.data import Row
 from plc_emulator.config import EmulatorConfig, LoopConfig
 from plc_emulator.scan import ScanEngine
 from rl_agent.networks import PidActor, TwinCritic, inverse_sigmoid, inverse_softplus
 from rl_agent.replay import FILTER_WARMUP, observations
 from tests.plc_emulator.helpers import write_tag
-from tests.rows import sample_row
 
 
 def record(e: ScanEngine, samples: int, setpoints: dict[int, float]) -> list[Row]:
@@ -25,18 +24,8 @@ def record(e: ScanEngine, samples: int, setpoints: dict[int, float]) -> list[Row
         if k in setpoints:
             write_tag(e.image, "loop1.wsp", setpoints[k])
         e.advance(10)
-        v = e.image.values
-        g = from_hc900(
-            HC900Tuning(gain=v["sample.gain"], reset=v["sample.reset"], rate=v["sample.rate"])
-        )
-        rows.append(
-            sample_row(
-                scan=int(v["sample.scan"]), sp=v["sample.sp"], pv=v["sample.pv"],
-                out=v["sample.out"], u_hat=v["sample.u_hat"], gain=v["sample.gain"],
-                reset=v["sample.reset"], rate=v["sample.rate"], kp=g.kp, ki=g.ki, kd=g.kd,
-                ktau=v["sample.ktau"],
-            )
-        )  # fmt: skip
+        latched = LevelSample.from_values(e.image.values)
+        rows.append(Row.recorded(latched, wall_time=0.0, plc_run=0, scan_s=0.1))
     return rows
 
 
