@@ -65,8 +65,9 @@ def one_run(job: dict[str, Any]) -> dict[str, Any]:
         hist: list[EpisodeLog] = []
         t0 = time.perf_counter()
         asyncio.run(
-            train_in_lab(conn, cfg, tmp / "train", episodes=job["episodes"], on_episode=hist.append)
-        )
+            train_in_lab(conn, cfg, tmp / "train", episodes=job["episodes"],
+                         on_episode=hist.append, release=False)
+        )  # fmt: skip
         train_s = time.perf_counter() - t0
         curve = []
         at = set(job["eval_at"] or range(1, job["episodes"] + 1)) | {job["episodes"]}
@@ -74,7 +75,10 @@ def one_run(job: dict[str, Any]) -> dict[str, Any]:
             if h.episode not in at:
                 continue
             g = PidGains(kp=h.kp, ki=h.ki, kd=h.kd)
-            m = asyncio.run(evaluate(conn, g, tmp / f"eval-{h.episode}")).average.as_dict()
+            # the plant stays held between runs: each evaluation starts where the last ended,
+            # the same every time (released, it ran on freely for as long as the wall clock let)
+            ev = evaluate(conn, g, tmp / f"eval-{h.episode}", release=False)
+            m = asyncio.run(ev).average.as_dict()
             curve.append({"episode": h.episode, "kp": h.kp, "ki": h.ki, "kd": h.kd, **m})
     return {
         **job,
@@ -95,7 +99,8 @@ def reference(noise_cm: float | None, gains: dict[str, PidGains]) -> dict[str, d
         wait_port(port)
         conn = PlcConnection(port=port)
         for name, g in gains.items():
-            out[name] = asyncio.run(evaluate(conn, g, Path(d) / name)).average.as_dict()
+            ev = evaluate(conn, g, Path(d) / name, release=False)
+            out[name] = asyncio.run(ev).average.as_dict()
     return out
 
 
