@@ -30,7 +30,7 @@ import asyncio
 import json
 import secrets
 import time
-from collections.abc import Iterable
+from collections.abc import Awaitable, Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -118,8 +118,12 @@ def resume_point(directory: Path, name: str) -> ResumePoint:
 
 
 async def _until(
-    check: Any, timeout_s: float, stop: asyncio.Event | None, poll_s: float = _POLL_S
+    check: Callable[[], Awaitable[bool]],
+    timeout_s: float,
+    stop: asyncio.Event | None,
+    poll_s: float = _POLL_S,
 ) -> bool:
+    """True once ``check`` holds; False at the timeout or when ``stop`` is set."""
     deadline = time.monotonic() + timeout_s
     while True:
         if await check():
