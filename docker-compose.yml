@@ -15,7 +15,7 @@ services:
       TANKLAB_PLC_SEED: "${TANKLAB_SEED:-0}"
       TANKLAB_PLC_UNIT: "1"
     ports:
-      - "5020:502"
+      - "${TANKLAB_PUBLISH_HOST:-127.0.0.1}:5020:502"   # loopback only unless widened
     sysctls:
       net.ipv4.ip_unprivileged_port_start: 0   # port 502 as the non-root user
     healthcheck:
@@ -64,7 +64,7 @@ services:
       TANKLAB_HMI_HOST: plc
       TANKLAB_HMI_PORT: "502"
     ports:
-      - "8080:8080"
+      - "${TANKLAB_PUBLISH_HOST:-127.0.0.1}:8080:8080"
     depends_on:
       plc:
         condition: service_healthy

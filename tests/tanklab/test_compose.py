@@ -43,6 +43,15 @@ def compose_config(env: dict[str, str]) -> dict[str, Any]:
     return yaml.safe_load(out.stdout)  # type: ignore[no-any-return]
 
 
+def port(p: Any) -> tuple[str, int, int]:
+    """(host address, published, target) of a port as ``config`` prints it: the long form
+    (compose v2) or ``HOST:PUBLISHED:TARGET/tcp`` (the Debian docker-compose)."""
+    if isinstance(p, dict):
+        return p.get("host_ip", "0.0.0.0"), int(p["published"]), int(p["target"])
+    host, published, target = str(p).split("/")[0].rsplit(":", 2)
+    return host, int(published), int(target)
+
+
 @needs_compose
 def test_compose_file_is_valid() -> None:
     assert COMPOSE is not None
@@ -58,11 +67,7 @@ def test_compose_file_is_valid() -> None:
     cfg = compose_config({})
     assert set(cfg["services"]) == {"plc", "hmi", "dashboard", "agent"}
     plc = cfg["services"]["plc"]
-    assert (
-        "healthcheck" in plc
-        and plc["ports"][0]["target"] == 502
-        and plc["ports"][0]["published"] == 5020
-    )
+    assert "healthcheck" in plc and port(plc["ports"][0]) == ("127.0.0.1", 5020, 502)
     for name in ("hmi", "agent", "dashboard"):
         assert cfg["services"][name]["depends_on"]["plc"]["condition"] == "service_healthy"
     volumes = [
@@ -73,6 +78,13 @@ def test_compose_file_is_valid() -> None:
     assert {v.split(":")[0] for v in volumes} == {"data"}
     assert "data" in cfg["volumes"]
     assert all("restart" in s for s in cfg["services"].values())
+    # published ports listen on loopback only, unless TANKLAB_PUBLISH_HOST widens them
+    published = [port(p) for s in cfg["services"].values() for p in s.get("ports", [])]
+    assert sorted(published) == [("127.0.0.1", 5020, 502), ("127.0.0.1", 8080, 8080)]
+    wide = compose_config({"TANKLAB_PUBLISH_HOST": "0.0.0.0"})
+    assert {port(p)[0] for s in wide["services"].values() for p in s.get("ports", [])} == {
+        "0.0.0.0"
+    }
 
 
 def localise(words: list[str], mapping: dict[str, str]) -> list[str]:
