@@ -199,7 +199,7 @@ class Study:
         self.port = cfg.plc_port or free_port()
         self.conn = PlcConnection(port=self.port, timeout_s=10)
         self.model: Fopdt | None = None  # the step test's, once it has run
-        self.timing = LoopTiming(1.0, 10, 0.1)  # the level loop's, read after the step test
+        self.timing: LoopTiming | None = None  # the level loop's, read after the step test
         self.plc = Part(
             "plc",
             [
@@ -373,8 +373,10 @@ class Study:
 
     def _tuning(self, g: PidGains, *, ktau: float | None = None, **about: Any) -> Tuning:
         """A tuning with both forms of its gains and its Ms against the fitted model."""
-        m, (dt, _, tf) = self.model, self.timing
+        m, timing = self.model, self.timing
         assert m is not None, "the step test runs first"
+        assert timing is not None, "the loop's timing is read after the step test"
+        dt, _, tf = timing
         ms = max_sensitivity(
             kp=g.kp, ki=g.ki, kd=g.kd, k=m.k, tau=m.tau, theta=m.theta, dt=dt, tf=tf
         )

@@ -289,9 +289,13 @@ class ExperimentRunner:
         if self.on_progress is not None:
             self.on_progress(Progress(self.episode, self.total, phase, sp, left_s, iae))
 
-    def _start_episode(self, phase: Phase, **what: float) -> tuple[int, int]:
-        """A new episode's id and first scan, marked in the events."""
+    async def _start_episode(
+        self, phase: Phase, writes: dict[str, float], **what: float
+    ) -> tuple[int, int]:
+        """A new episode: its id written to the PLC with ``writes``, marked in the events; its id
+        and first scan."""
         self.episode += 1
+        await self.plc.write({"lab.episode": self.episode, **writes})
         start = self.clock.scan + self.clock.every
         self.events.emit(
             "episode_start",
@@ -304,8 +308,7 @@ class ExperimentRunner:
         return self.episode, start
 
     async def _episode(self, phase: Phase, sp: float) -> EpisodeResult:
-        await self.plc.write({"lab.episode": self.episode + 1, "loop1.wsp": sp})
-        ep, start_scan = self._start_episode(phase, setpoint=sp)
+        ep, start_scan = await self._start_episode(phase, {"loop1.wsp": sp}, setpoint=sp)
         watch = EpisodeWatch(self.exp.supervisor, sp)
         n = max(1, round(phase.hold_s / self.dt))
         iae = 0.0
@@ -367,8 +370,7 @@ class ExperimentRunner:
                 if self._skip_episode():
                     continue
                 out = min(100.0, max(0.0, u0 + du))
-                await self.plc.write({"lab.episode": self.episode + 1, "loop1.out": out})
-                ep, start = self._start_episode(phase, output=out)
+                ep, start = await self._start_episode(phase, {"loop1.out": out}, output=out)
                 await self.run_for(phase.hold_s)
                 self._progress(phase.name, None, 0.0, 0.0)
                 end = self.clock.scan
@@ -386,8 +388,7 @@ class ExperimentRunner:
         r = phase.relay
         assert r is not None
         sp = phase.setpoints[0]
-        await self.plc.write({"lab.episode": self.episode + 1})
-        ep, start = self._start_episode(phase, setpoint=sp)
+        ep, start = await self._start_episode(phase, {}, setpoint=sp)
         self.events.emit("relay_start", setpoint=sp, d=r.d, hysteresis=r.hysteresis, u0=u0)
         ts: list[float] = []
         es: list[float] = []
