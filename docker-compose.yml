@@ -59,10 +59,16 @@ services:
 
   dashboard:
     <<: *part
-    command: ["hmi-client", "dashboard", "--http-host", "0.0.0.0", "--http-port", "8080"]
+    # prints the URL to open, with its token (`docker compose logs dashboard`); bound off the
+    # container's loopback, so reads need the token too
+    command: ["hmi-client", "dashboard", "--http-host", "0.0.0.0", "--http-port", "8080",
+              "--audit-log", "/data/dashboard-audit.jsonl"]
     environment:
       TANKLAB_HMI_HOST: plc
       TANKLAB_HMI_PORT: "502"
+      TANKLAB_DASHBOARD_TOKEN: "${TANKLAB_DASHBOARD_TOKEN:-}"   # empty: a random one per start
+    volumes:
+      - data:/data
     ports:
       - "${TANKLAB_PUBLISH_HOST:-127.0.0.1}:8080:8080"
     depends_on:

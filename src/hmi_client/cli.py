@@ -139,14 +139,32 @@ def parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--json", action="store_true", help="print the summary as JSON")
     cli_study.add_parsers(sub, common)
-    dash = sub.add_parser("dashboard", parents=[common], help="serve the live web HMI")
+    dash = sub.add_parser(
+        "dashboard",
+        parents=[common],
+        help="serve the live web HMI",
+        description="Serve the live web HMI. It prints the URL to open, with a token that "
+        "writes need (a random one per run unless [dashboard] token or "
+        "TANKLAB_DASHBOARD_TOKEN sets it). --read-only refuses every write.",
+    )
+    dash.add_argument("--http-host", help="address for the web page (default 127.0.0.1)")
+    dash.add_argument("--http-port", type=int, help="port for the web page (default 8080; 0 = any)")
+    dash.add_argument("--poll-hz", type=_positive, help="PLC poll rate (default 5)")
     dash.add_argument(
-        "--http-host", default="127.0.0.1", help="address for the web page (default 127.0.0.1)"
+        "--audit-log",
+        type=Path,
+        help="JSON lines of every write request (default ./dashboard-audit.jsonl)",
     )
     dash.add_argument(
-        "--http-port", type=int, default=8080, help="port for the web page (default 8080; 0 = any)"
+        "--private-reads",
+        action="store_true",
+        default=None,
+        help="reads need the token on loopback too (a machine other users log in to)",
     )
-    dash.add_argument("--poll-hz", type=_positive, default=5.0, help="PLC poll rate (default 5)")
+    dash.add_argument(
+        "--allow-origin", action="append", dest="allowed_origins", metavar="ORIGIN",
+        help="another origin that may write, e.g. a proxy's https://hmi.plant (repeatable)",
+    )  # fmt: skip
     return p
 
 
@@ -319,15 +337,31 @@ _COMMANDS.update(
 
 @command("dashboard")
 async def _dashboard(args: argparse.Namespace, conn: PlcConnection) -> int:
+    from hmi_client.config import DashboardConfig
     from hmi_client.dashboard.server import Dashboard
 
+    cfg = labconfig.load(
+        DashboardConfig,
+        section="dashboard",
+        path=args.config,
+        overrides=labconfig.flags(DashboardConfig, args),
+    )
     stop = asyncio.Event()
     stop_on_signals(stop)
     async with Dashboard(
-        TagClient(conn), host=args.http_host, port=args.http_port, poll_hz=args.poll_hz
+        TagClient(conn),
+        host=cfg.http_host,
+        port=cfg.http_port,
+        poll_hz=cfg.poll_hz,
+        token=cfg.token,
+        audit_log=cfg.audit_log,
+        allowed_origins=cfg.allowed_origins,
+        private_reads=cfg.private_reads,
     ) as d:
+        mode = "read-only" if d.access.read_only else "writes need the token"
         print(
-            f"dashboard on {d.url} (PLC {conn.host}:{conn.port}; Ctrl-C stops)",
+            f"dashboard: open {d.url}\n  (PLC {conn.host}:{conn.port}; {mode}; "
+            f"audit log {cfg.audit_log}; Ctrl-C stops)",
             file=sys.stderr,
             flush=True,
         )
@@ -353,7 +387,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return asyncio.run(_COMMANDS[args.command](args, conn))
-    except ExperimentError as exc:
+    except (ExperimentError, labconfig.ConfigInvalid) as exc:
         print(f"hmi-client: error: {exc}", file=sys.stderr)
         return 2
     except TagError as exc:

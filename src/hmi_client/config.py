@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from hc900 import FloatFormat
 
@@ -38,3 +38,34 @@ class PlcConnection(BaseModel):
         description="target is a real HC900: rates below 0.1 min are rounded to 0 (with a warning)",
     )
     read_only: bool = Field(default=False, description="refuse every write (dry run)")
+
+
+class DashboardConfig(BaseModel):
+    """The ``[dashboard]`` section of lab.toml (env ``TANKLAB_DASHBOARD_*``), then flags."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    http_host: str = Field(default="127.0.0.1", description="address the web page listens on")
+    http_port: int = Field(default=8080, ge=0, le=65535, description="its port (0 = any free)")
+    poll_hz: float = Field(default=5.0, gt=0, le=100, description="PLC poll rate, Hz")
+    token: str | None = Field(
+        default=None,
+        min_length=16,
+        description="the token writes need (and reads, off loopback); unset: a random one per run",
+    )
+    private_reads: bool = Field(
+        default=False,
+        description="reads need the token on loopback too (a machine other users log in to)",
+    )
+    audit_log: Path = Field(
+        default=Path("dashboard-audit.jsonl"), description="JSON lines, one per write request"
+    )
+    allowed_origins: tuple[str, ...] = Field(
+        default=(),
+        description="origins besides the dashboard's own that may write (a proxy's https://...)",
+    )
+
+    @field_validator("token", mode="before")
+    @classmethod
+    def _empty_is_unset(cls, v: object) -> object:
+        return None if v == "" else v  # TANKLAB_DASHBOARD_TOKEN= (compose's empty default)

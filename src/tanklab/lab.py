@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import signal
 import sys
 import time
@@ -17,6 +18,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from hc900 import PidGains, paper_start
 from hmi_client.analysis.evaluation import Evaluation
 from hmi_client.config import PlcConnection
+from hmi_client.dashboard.access import new_token
 from hmi_client.experiments import evaluate
 from labcore import logs
 from rl_agent.history import HISTORY_FILE, EpisodeLog, read_history
@@ -60,13 +62,19 @@ class Lab:
         self.logs = self.out / "logs"
         self.port = cfg.plc_port or free_port()
         self.http_port = cfg.http_port if cfg.http_port else free_port()
+        self.token = os.environ.get("TANKLAB_DASHBOARD_TOKEN") or new_token()
         self.config_file = config_file
         self.parts: list[Part] = []
         self._stop = False
 
-    def _part(self, name: str, *args: str, expected_exit: bool = False) -> Part:
+    def _part(
+        self, name: str, *args: str, expected_exit: bool = False, env: dict[str, str] | None = None
+    ) -> Part:
         conf = ["--config", str(self.config_file)] if self.config_file else []
-        part = Part(name, [*args, *conf], self.logs / f"{name}.log", expected_exit=expected_exit)
+        part = Part(
+            name, [*args, *conf], self.logs / f"{name}.log", expected_exit=expected_exit,
+            env=env or {},
+        )  # fmt: skip
         self.parts.append(part)
         return part
 
@@ -101,8 +109,11 @@ class Lab:
             port,
             "--http-port",
             str(self.http_port),
+            "--audit-log",
+            str(self.logs / "dashboard-audit.jsonl"),
             "--log-level",
             "warning",
+            env={"TANKLAB_DASHBOARD_TOKEN": self.token},  # not in argv, where ps shows it
         )
         agent = self._part(
             "agent",
@@ -146,7 +157,7 @@ class Lab:
             wait_for_port(self.http_port, dash)
             self._say(
                 f"tanklab: PLC on 127.0.0.1:{self.port} (speed {cfg.speed:g}x); "
-                f"dashboard http://127.0.0.1:{self.http_port}/; data in {self.data}"
+                f"dashboard {self.dashboard_url}; data in {self.data}"
             )
             # no start-up order to keep: the HMI's schedule waits for the agent's hello answer
             # (hmi_client.episodes), so episode 1 runs on the agent's starting gains
@@ -194,6 +205,10 @@ class Lab:
         return len(rows)
 
     @property
+    def dashboard_url(self) -> str:
+        return f"http://127.0.0.1:{self.http_port}/?token={self.token}"
+
+    @property
     def history_path(self) -> Path:
         return self.data / "agent" / HISTORY_FILE
 
@@ -207,7 +222,7 @@ class Lab:
             "initial": start, "tuned": tuned, "episodes": len(hist), "wall_s": round(wall_s, 1),
             "paths": {"data": str(self.data), "logs": str(self.logs), "gains_history": str(self.history_path),
                       "checkpoint": str(self.data / "agent" / "checkpoint.pt"), "summary": str(self.out / "summary.json")},
-            "dashboard": f"http://127.0.0.1:{self.http_port}/",
+            "dashboard": f"http://127.0.0.1:{self.http_port}/",  # no token: a file may be shared
         }  # fmt: skip
         evals: dict[str, Evaluation] = {}
         if cfg.evaluate:

@@ -20,13 +20,14 @@ class Part:
     log_path: Path
     proc: subprocess.Popen[bytes] | None = None
     expected_exit: bool = False  # a part that finishes its job (the agent) may exit 0
+    env: dict[str, str] = field(default_factory=dict)  # added to the lab's environment
     _log: object = field(default=None, repr=False)
 
     def start(self) -> None:
         self.log_path.parent.mkdir(parents=True, exist_ok=True)
         log = open(self.log_path, "ab")  # noqa: SIM115 - closed in stop()
         self._log = log
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        env = {**os.environ, **self.env, "PYTHONUNBUFFERED": "1"}
         self.proc = subprocess.Popen(
             [sys.executable, "-m", *self.args],
             stdin=subprocess.DEVNULL,

@@ -7,7 +7,9 @@ as a process on loopback, host names mapped to 127.0.0.1, the named volume to a 
 from __future__ import annotations
 
 import asyncio
+import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -88,7 +90,12 @@ def test_compose_file_is_valid() -> None:
 
 
 def localise(words: list[str], mapping: dict[str, str]) -> list[str]:
-    return [mapping.get(w, w) for w in words]
+    """The container's names as this machine's: a word, or a path under a mapped volume."""
+    out = []
+    for w in words:
+        head, sep, rest = w.partition("/data/")
+        out.append(mapping["/data"] + "/" + rest if not head and sep else mapping.get(w, w))
+    return out
 
 
 @needs_compose
@@ -149,10 +156,22 @@ def test_services_run_as_local_processes(tmp_path: Path) -> None:
         v = asyncio.run(read())
         assert v["lab.agent_ack"] == 2  # the agent answered both episodes with gains
         assert v["loop1.gain"] != 4.0
+        import urllib.error
         import urllib.request
 
         with urllib.request.urlopen(f"http://127.0.0.1:{http}/api/state", timeout=10) as r:
             assert r.status == 200
+        log = (tmp_path / "dashboard.log").read_text()
+        assert re.search(rf"open http://127\.0\.0\.1:{http}/\?token=[\w-]{{16,}}", log), log
+        req = urllib.request.Request(
+            f"http://127.0.0.1:{http}/api/write", data=b'{"values": {"loop1.wsp": 70}}',
+            headers={"Content-Type": "application/json"}, method="POST",
+        )  # fmt: skip
+        with pytest.raises(urllib.error.HTTPError) as refused:
+            urllib.request.urlopen(req, timeout=10)
+        assert refused.value.code == 401  # the compose dashboard writes only with its token
+        audit = (tmp_path / "data" / "dashboard-audit.jsonl").read_text().splitlines()
+        assert [json.loads(line)["status"] for line in audit] == [401]
     finally:
         for p in procs.values():
             if p.poll() is None:

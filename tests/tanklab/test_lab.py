@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -37,7 +38,7 @@ def test_lab_trains_and_summarises(tmp_path: Path) -> None:
         "0",
     )
     assert r.returncode == 0, r.stderr
-    assert "dashboard http://127.0.0.1:" in r.stderr
+    assert re.search(r"dashboard http://127\.0\.0\.1:\d+/\?token=[\w-]{16,};", r.stderr)
     s = json.loads((out / "summary.json").read_text())
     assert s["episodes"] == 2
     assert set(s["initial"]) == set(s["tuned"]) == {"kp", "ki", "kd", "ktau"}

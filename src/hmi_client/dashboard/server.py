@@ -9,6 +9,11 @@
                         (nothing sent), 409 when the PLC refuses (with its exception code),
                         503 when the PLC is unreachable
 
+Who may do what is ``access.Access``: a write needs the run's token as a Bearer header, the
+dashboard's own Origin and a JSON body (401, 403, 415 otherwise; 403 on a read-only
+dashboard); reads need the token too when the dashboard is bound off loopback. Every write
+request, answered or refused, is a line of the audit log (``audit.AuditLog``).
+
 Everything goes through ``TagClient``: the same checks as the CLI, and no pymodbus here.
 """
 
@@ -32,6 +37,8 @@ from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
 from hc900 import LEVEL, PidGains
+from hmi_client.dashboard.access import Access, Refusal, new_token
+from hmi_client.dashboard.audit import AuditEntry, AuditLog
 from hmi_client.errors import PlcError, RequestRefused, TagError
 from hmi_client.tags import TagClient
 
@@ -97,11 +104,57 @@ class LiveState:
                 await asyncio.wait_for(stop.wait(), timeout=wait)
 
 
-def build_app(plc: TagClient, state: LiveState) -> Starlette:
-    async def index(_: Request) -> Response:
-        return FileResponse(STATIC / "index.html")
+def parse_write(body: object, plc: TagClient) -> dict[str, float]:
+    """The register values a write request asks for; ``TagError`` for a body that is not one."""
+    if not isinstance(body, dict):
+        raise TagError("the body must be a JSON object")
+    if "gains" in body:
+        g = body["gains"]
+        if not isinstance(g, dict):
+            raise TagError("gains must be an object with kp, ki, kd")
+        try:
+            gains = PidGains(kp=float(g["kp"]), ki=float(g["ki"]), kd=float(g["kd"]))
+            return LEVEL.tuning_values(plc.tuning_for(gains))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise TagError(f"gains: {exc}") from None
+    raw = body.get("values")
+    if not isinstance(raw, dict) or not raw:
+        raise TagError("values must be an object of tag: number")
+    try:
+        return {str(k): float(v) for k, v in raw.items()}
+    except (TypeError, ValueError) as exc:
+        raise TagError(f"values: {exc}") from None
 
-    async def tags(_: Request) -> Response:
+
+MAX_BODY = 64 * 1024
+
+
+async def _body(request: Request) -> bytes | None:
+    """The request's body, or None when it is longer than ``MAX_BODY``."""
+    out = bytearray()
+    async for chunk in request.stream():
+        out += chunk
+        if len(out) > MAX_BODY:
+            return None
+    return bytes(out)
+
+
+def build_app(
+    plc: TagClient, state: LiveState, access: Access, audit: AuditLog | None = None
+) -> Starlette:
+    def refused(r: Refusal) -> Response:
+        return JSONResponse({"ok": False, "error": r.reason}, status_code=r.status)
+
+    def guard_read(request: Request) -> Response | None:
+        r = access.check_read(request.headers, request.query_params)
+        return None if r is None else refused(r)
+
+    async def index(_: Request) -> Response:
+        return FileResponse(STATIC / "index.html", headers={"Referrer-Policy": "no-referrer"})
+
+    async def tags(request: Request) -> Response:
+        if (no := guard_read(request)) is not None:
+            return no
         out = []
         for name in state.tags:
             t = plc.map[name]
@@ -114,12 +167,19 @@ def build_app(plc: TagClient, state: LiveState) -> Starlette:
                     "range": [t.lo if t.lo > -1e300 else None, t.hi if t.hi < 1e300 else None],
                 }
             )
-        return JSONResponse({"tags": out, "trend": list(TREND)})
+        return JSONResponse({"tags": out, "trend": list(TREND), "read_only": access.read_only})
 
-    async def api_state(_: Request) -> Response:
-        return JSONResponse({**state.snapshot(), "history": list(state.history)})
+    async def api_state(request: Request) -> Response:
+        if (no := guard_read(request)) is not None:
+            return no
+        return JSONResponse(
+            {**state.snapshot(), "history": list(state.history), "read_only": access.read_only}
+        )
 
     async def stream(request: Request) -> Response:
+        if (no := guard_read(request)) is not None:
+            return no
+
         async def events() -> AsyncIterator[str]:
             seen = -1
             while not await request.is_disconnected():
@@ -139,43 +199,53 @@ def build_app(plc: TagClient, state: LiveState) -> Starlette:
         )
 
     async def write(request: Request) -> Response:
+        client = f"{request.client.host}:{request.client.port}" if request.client else "?"
+        raw = await _body(request)
         try:
-            body = await request.json()
-        except json.JSONDecodeError:
-            return JSONResponse({"ok": False, "error": "the body is not JSON"}, status_code=400)
+            asked = parse_write(json.loads(raw or b""), plc)
+        except (ValueError, TagError):
+            asked = {}
+
+        def answer(status: int, body: dict[str, Any], old: dict[str, float | None]) -> Response:
+            if audit is not None:
+                audit.record(
+                    AuditEntry(
+                        client=client,
+                        new=asked,
+                        old=old,
+                        outcome="written" if status == 200 else "refused",
+                        status=status,
+                        reason=str(body.get("error", "")),
+                        origin=request.headers.get("origin"),
+                    )
+                )
+            return JSONResponse(body, status_code=status)
+
+        polled: dict[str, float | None] = {k: state.values.get(k) for k in asked}
+        if (r := access.check_write(request.headers, request.url.scheme)) is not None:
+            log.warning("dashboard_write_refused", client=client, status=r.status, reason=r.reason)
+            return answer(r.status, {"ok": False, "error": r.reason}, polled)
+        if raw is None:
+            return answer(413, {"ok": False, "error": f"the body is over {MAX_BODY} bytes"}, polled)
         try:
-            if not isinstance(body, dict):
-                raise TagError("the body must be a JSON object")
-            if "gains" in body:
-                g = body["gains"]
-                if not isinstance(g, dict):
-                    raise TagError("gains must be an object with kp, ki, kd")
-                try:
-                    gains = PidGains(kp=float(g["kp"]), ki=float(g["ki"]), kd=float(g["kd"]))
-                except (KeyError, TypeError, ValueError) as exc:
-                    raise TagError(f"gains: {exc}") from None
-                values = LEVEL.tuning_values(plc.tuning_for(gains))
-            else:
-                raw = body.get("values")
-                if not isinstance(raw, dict) or not raw:
-                    raise TagError("values must be an object of tag: number")
-                values = {str(k): float(v) for k, v in raw.items()}
+            body = json.loads(raw)
+        except ValueError:
+            return answer(400, {"ok": False, "error": "the body is not JSON"}, polled)
+        try:
+            values = parse_write(body, plc)
             plc.check_write(values)
+            old: dict[str, float | None] = dict(await plc.read(*values))
             await plc.write(values)
         except TagError as exc:
-            return JSONResponse(
-                {"ok": False, "error": f"{exc} (nothing was sent)"}, status_code=400
-            )
-        except (TypeError, ValueError) as exc:
-            return JSONResponse(
-                {"ok": False, "error": f"{exc} (nothing was sent)"}, status_code=400
-            )
+            return answer(400, {"ok": False, "error": f"{exc} (nothing was sent)"}, polled)
         except RequestRefused as exc:
-            return JSONResponse({"ok": False, "error": str(exc), "code": exc.code}, status_code=409)
+            return answer(409, {"ok": False, "error": str(exc), "code": exc.code}, polled)
         except PlcError as exc:
-            return JSONResponse({"ok": False, "error": str(exc)}, status_code=503)
-        log.info("dashboard_write", **{k.replace(".", "_"): v for k, v in values.items()})
-        return JSONResponse({"ok": True, "written": values})
+            return answer(503, {"ok": False, "error": str(exc)}, polled)
+        log.info(
+            "dashboard_write", client=client, **{k.replace(".", "_"): v for k, v in values.items()}
+        )
+        return answer(200, {"ok": True, "written": values}, old)
 
     return Starlette(routes=[
         Route("/", index), Route("/api/tags", tags), Route("/api/state", api_state),
@@ -192,14 +262,36 @@ class _Server(uvicorn.Server):
 
 
 class Dashboard:
-    """The dashboard as one object: ``async with Dashboard(plc, port=0) as d: print(d.url)``."""
+    """The dashboard as one object: ``async with Dashboard(plc, port=0) as d: print(d.url)``.
+
+    ``token`` is the one writes need (a random one when None); ``url`` carries it, as the
+    address to open. ``audit_log`` is where every write request is recorded (None: nowhere, for
+    tests that do not look). ``plc.conn.read_only`` makes the whole dashboard read-only."""
 
     def __init__(
-        self, plc: TagClient, *, host: str = "127.0.0.1", port: int = 8080, poll_hz: float = 5.0
+        self,
+        plc: TagClient,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 8080,
+        poll_hz: float = 5.0,
+        token: str | None = None,
+        audit_log: Path | None = None,
+        allowed_origins: tuple[str, ...] = (),
+        private_reads: bool = False,
     ) -> None:
         self.plc = plc
+        self.token = token or new_token()
+        self.access = Access.for_bind(
+            self.token,
+            host,
+            read_only=plc.conn.read_only,
+            private_reads=private_reads,
+            origins=allowed_origins,
+        )
+        self.audit = AuditLog(audit_log) if audit_log is not None else None
         self.state = LiveState(plc, poll_hz=poll_hz)
-        self.app = build_app(plc, self.state)
+        self.app = build_app(plc, self.state, self.access, self.audit)
         self._server = uvicorn.Server(
             uvicorn.Config(
                 self.app,
@@ -216,8 +308,16 @@ class Dashboard:
         self.port = port
 
     @property
+    def base_url(self) -> str:
+        """The page's address; for a wildcard bind, the loopback one (it reaches it too)."""
+        host = {"0.0.0.0": "127.0.0.1", "::": "::1", "": "127.0.0.1"}.get(self.host, self.host)
+        host = f"[{host}]" if ":" in host else host
+        return f"http://{host}:{self.port}/"
+
+    @property
     def url(self) -> str:
-        return f"http://{self.host}:{self.port}/"
+        """The address to open: the page with its token, as Jupyter prints it."""
+        return f"{self.base_url}?token={self.token}"
 
     async def start(self) -> None:
         self._tasks.append(asyncio.create_task(self.state.run(self._stop), name="dashboard-poll"))
@@ -231,7 +331,7 @@ class Dashboard:
             await asyncio.sleep(0.025)
         sock = self._server.servers[0].sockets[0]
         self.port = int(sock.getsockname()[1])
-        log.info("dashboard_started", url=self.url)
+        log.info("dashboard_started", url=self.base_url, read_only=self.access.read_only)
 
     async def wait(self) -> None:
         await asyncio.gather(*self._tasks)
@@ -244,6 +344,8 @@ class Dashboard:
                 await asyncio.wait_for(t, timeout=5)
         self._tasks.clear()
         await self.plc.close()
+        if self.audit is not None:
+            self.audit.close()
 
     async def __aenter__(self) -> Dashboard:
         await self.start()

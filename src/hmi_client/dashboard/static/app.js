@@ -4,6 +4,20 @@ const STALE_S = 3;
 const $ = (id) => document.getElementById(id);
 const fmt = (x, d = 2) => (x === undefined || x === null || Number.isNaN(x)) ? "–" : Number(x).toFixed(d);
 let last = null;
+// The token comes in the URL the dashboard printed (?token=...); it is kept for this tab only
+// and taken out of the address bar, so that it is not left in the history or a screenshot.
+const TOKEN = (() => {
+  const url = new URL(window.location.href);
+  const t = url.searchParams.get("token");
+  if (t) {
+    sessionStorage.setItem("tanklab-token", t);
+    url.searchParams.delete("token");
+    window.history.replaceState(null, "", url.pathname + url.search + url.hash);
+  }
+  return sessionStorage.getItem("tanklab-token") || "";
+})();
+const AUTH = TOKEN ? { Authorization: "Bearer " + TOKEN } : {};
+const withToken = (path) => TOKEN ? `${path}?token=${encodeURIComponent(TOKEN)}` : path;
 let trendKeys = [];
 const series = { t: [], pv: [], sp: [], out1: [], out2: [], kp: [], ki: [], kd: [], ep: [] };
 const MAX_POINTS = 3000;
@@ -106,8 +120,9 @@ function message(text, ok) { const m = $("msg"); m.textContent = text; m.classNa
 async function write(body, what) {
   if (!window.confirm(`Write ${what} to the PLC?`)) { message("write cancelled", true); return; }
   try {
-    const r = await fetch("/api/write", { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body) });
+    const r = await fetch("/api/write", { method: "POST", headers: { "Content-Type": "application/json", ...AUTH }, body: JSON.stringify(body) });
     const j = await r.json();
+    if (r.status === 401) { message("refused: " + j.error + " (open the dashboard with the URL it printed)", false); return; }
     if (j.ok) message("written: " + Object.entries(j.written).map(([k, x]) => `${k} = ${(+x).toPrecision(5)}`).join(", "), true);
     else message("refused: " + j.error, false);
   } catch (e) { message("write failed: " + e, false); }
@@ -127,14 +142,21 @@ function wire() {
 
 async function start() {
   initCharts(); wire();
-  const s = await (await fetch("/api/state")).json();
+  const r = await fetch("/api/state", { headers: AUTH });
+  const s = await r.json();
+  if (!r.ok) { const c = $("conn"); c.className = "conn offline"; c.textContent = "not allowed: " + s.error; return; }
+  if (s.read_only) {
+    document.body.classList.add("read-only");
+    for (const el of document.querySelectorAll(".control input, .control button")) el.disabled = true;
+    message("read-only dashboard: writes are refused", true);
+  }
   for (const row of s.history) {
     const v = { "plant.time_s": row[0], "loop1.pv": row[1], "loop1.wsp": row[2], "loop1.out": row[3], "loop2.out": row[4],
                 "loop1.gain": row[5], "loop1.reset": row[6], "loop1.rate": row[7], "lab.episode": row[8] };
     push(v);
   }
   render(s);
-  const es = new EventSource("/api/stream");
+  const es = new EventSource(withToken("/api/stream"));
   es.onmessage = (ev) => render(JSON.parse(ev.data));
   es.onerror = () => { const c = $("conn"); c.className = "conn offline"; c.textContent = "dashboard server unreachable"; };
   setInterval(() => { if (last && last.age_s !== null) { last.age_s += 1; } }, 1000);
