@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from bench import modbus_throughput, recorder, scan_fidelity, sim_speed
+from bench import modbus_fuzz, modbus_throughput, recorder, scan_fidelity, sim_speed
 
 
 def main() -> int:
@@ -13,6 +13,7 @@ def main() -> int:
         modbus_throughput.main([]),
         scan_fidelity.main([]),
         recorder.main([]),
+        modbus_fuzz.main([]),
     ]
     return 0 if all(r == 0 for r in results) else 1
 

@@ -11,6 +11,9 @@ over, registered through ``custom_pdu``:
 - FC08 answers sub-function 00 (loopback) only; FC17 answers the HC900's ID layout.
 - Every other function code (15 and 43 included) is answered with exception 01.
 - A request for another unit id than the configured one (or 0) gets exception 0B.
+- A PDU too short for its function's fields gets exception 03 with its function code; the
+  framing of a connection (``_Hc900Connection``) is ours: every frame of a segment is
+  answered, in order, and a bad MBAP header closes that connection only.
 
 The request handler is the error boundary: a refused request is answered with its exception
 code and nothing of it is applied; anything unexpected becomes exception 04 and the server keeps
@@ -21,6 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import struct
+from collections import deque
 from collections.abc import Callable
 from typing import Any, ClassVar
 
@@ -39,6 +43,7 @@ from pymodbus.pdu.register_message import (
     WriteSingleRegisterResponse,
 )
 from pymodbus.server import ModbusTcpServer
+from pymodbus.server.requesthandler import ServerRequestHandler
 from pymodbus.simulator import DataType as SimType
 from pymodbus.simulator import SimData, SimDevice
 
@@ -67,7 +72,25 @@ def _exc(fc: int, code: int) -> ExceptionResponse:
 
 
 # ----- request classes ---------------------------------------------------------------------
-class _ReadRegisters(ModbusPDU):
+class _Fields(ModbusPDU):
+    """A request whose data is fixed fields: ``decode`` never raises; a PDU too short (or,
+    for a fixed-size request, too long) for them is answered 03 with its function code."""
+
+    _layout: ClassVar[str] = ">HH"
+    _fixed: ClassVar[bool] = True
+
+    def _fields(self, data: bytes) -> tuple[int, ...]:
+        need = struct.calcsize(self._layout)
+        self.malformed = len(data) < need or (self._fixed and len(data) != need)
+        if len(data) < need:
+            return (0,) * (len(self._layout) - 1)
+        return struct.unpack(self._layout, data[:need])
+
+    def _refuse_malformed(self) -> ModbusPDU | None:
+        return _exc(self.function_code, ExcCodes.ILLEGAL_VALUE) if self.malformed else None
+
+
+class _ReadRegisters(_Fields):
     """FC03 with the HC900's 127-register limit (FC04 subclasses it)."""
 
     function_code = 3
@@ -75,9 +98,11 @@ class _ReadRegisters(ModbusPDU):
     response: type[ModbusPDU] = ReadHoldingRegistersResponse
 
     def decode(self, data: bytes) -> None:
-        self.address, self.count = struct.unpack(">HH", data[:4])
+        self.address, self.count = self._fields(data)
 
     async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
+        if (no := self._refuse_malformed()) is not None:
+            return no
         if not 1 <= self.count <= HC900_MAX_REGISTERS:
             return _exc(self.function_code, ExcCodes.ILLEGAL_VALUE)
         values = await context.async_getValues(
@@ -93,15 +118,17 @@ class _ReadInputRegisters(_ReadRegisters):
     response = ReadInputRegistersResponse
 
 
-class _ReadBits(ModbusPDU):
+class _ReadBits(_Fields):
     function_code = 1
     rtu_frame_size = 8
     response: type[ModbusPDU] = ReadCoilsResponse
 
     def decode(self, data: bytes) -> None:
-        self.address, self.count = struct.unpack(">HH", data[:4])
+        self.address, self.count = self._fields(data)
 
     async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
+        if (no := self._refuse_malformed()) is not None:
+            return no
         if not 1 <= self.count <= HC900_MAX_BITS:
             return _exc(self.function_code, ExcCodes.ILLEGAL_VALUE)
         values = await context.async_getValues(
@@ -117,16 +144,18 @@ class _ReadDiscreteInputs(_ReadBits):
     response = ReadDiscreteInputsResponse
 
 
-class _WriteCoil(ModbusPDU):
+class _WriteCoil(_Fields):
     function_code = 5
     rtu_frame_size = 8
     # FF00 on, 0000 off, FFFF releases a forced output (here: back to off)
     _VALUES: ClassVar[dict[int, bool]] = {0xFF00: True, 0x0000: False, 0xFFFF: False}
 
     def decode(self, data: bytes) -> None:
-        self.address, self.raw = struct.unpack(">HH", data[:4])
+        self.address, self.raw = self._fields(data)
 
     async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
+        if (no := self._refuse_malformed()) is not None:
+            return no
         if self.raw not in self._VALUES:
             return _exc(self.function_code, ExcCodes.ILLEGAL_VALUE)
         bit = self._VALUES[self.raw]
@@ -137,15 +166,17 @@ class _WriteCoil(ModbusPDU):
         )
 
 
-class _WriteRegister(ModbusPDU):
+class _WriteRegister(_Fields):
     function_code = 6
     rtu_frame_size = 8
 
     def decode(self, data: bytes) -> None:
-        self.address, value = struct.unpack(">HH", data[:4])
+        self.address, value = self._fields(data)
         self.registers = [value]
 
     async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
+        if (no := self._refuse_malformed()) is not None:
+            return no
         if rc := await context.async_setValues(
             device_id, self.function_code, self.address, list(self.registers)
         ):
@@ -158,14 +189,16 @@ class _WriteRegister(ModbusPDU):
         )
 
 
-class _WriteRegisters(ModbusPDU):
+class _WriteRegisters(_Fields):
     function_code = 16
     rtu_byte_count_pos = 6
+    _layout = ">HHB"
+    _fixed = False
 
     def decode(self, data: bytes) -> None:
-        self.address, self.count, self.byte_count = struct.unpack(">HHB", data[:5])
+        self.address, self.count, self.byte_count = self._fields(data)
         payload = data[5:]
-        self.payload_ok = len(payload) == self.byte_count == 2 * self.count
+        self.payload_ok = not self.malformed and len(payload) == self.byte_count == 2 * self.count
         self.registers = [
             int.from_bytes(payload[i : i + 2], "big") for i in range(0, len(payload) - 1, 2)
         ]
@@ -197,7 +230,9 @@ class _Diagnostics(ModbusPDU):
         return self.data
 
     async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
-        if len(self.data) < 2 or self.data[:2] != b"\x00\x00":
+        if len(self.data) < 2:  # no sub-function: a truncated request
+            return _exc(self.function_code, ExcCodes.ILLEGAL_VALUE)
+        if self.data[:2] != b"\x00\x00":
             return _exc(self.function_code, ExcCodes.ILLEGAL_FUNCTION)
         echo = _Diagnostics(dev_id=device_id, transaction_id=self.transaction_id)
         echo.data = self.data
@@ -279,6 +314,109 @@ class _WrongUnit(ModbusPDU):
 
     async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
         return _exc(self.function_code, ExcCodes.GATEWAY_NO_RESPONSE)
+
+
+# ----- connections ---------------------------------------------------------------------------
+MBAP = struct.Struct(">HHHB")  # transaction id, protocol id (0), length, unit
+MAX_PENDING = 32  # requests a client may pipeline before the server stops reading from it
+
+
+class _Hc900Connection(ServerRequestHandler):
+    """One client connection, framed as an HC900 frames it.
+
+    pymodbus's handler takes one frame per TCP segment (a second pipelined frame waits for
+    more data), keeps a frame it cannot decode in its buffer for good when the protocol id is
+    not 0, answers an undecodable PDU with function code 0x80, and clears its buffer
+    silently past 264 bytes. This one takes every complete frame of a segment in order and
+    answers each, one at a time, with its own function code:
+
+    - a PDU too short for its function's fields: exception 03 (``_Fields``);
+    - function code 0 or 0x80 and above: exception 01;
+    - a bad MBAP header (protocol id not 0, a length outside 2..254): the connection is
+      closed, as the stream can no longer be framed; the server goes on serving others.
+
+    Requests queue per connection (at most ``MAX_PENDING``; past that the server stops
+    reading, and TCP holds the client back) and are answered in the order they came.
+    """
+
+    def __init__(self, owner: Any, *args: Any) -> None:
+        super().__init__(owner, *args)  # type: ignore[no-untyped-call]
+        self.max_buffer_size = 1 << 20  # one read's worth: callback_data takes all of it
+        self._partial = b""
+        self._pending: deque[ModbusPDU] = deque()
+        self._worker: asyncio.Task[None] | None = None
+        self._paused = False
+
+    def _decode(self, pdu: bytes) -> ModbusPDU:
+        fc = pdu[0]
+        if fc == 0 or fc >= 0x80:
+            return _illegal_function_class(fc)()
+        decoded: ModbusPDU | None = self.server.decoder.decode(pdu)
+        if decoded is None:  # a class of ours raised: answer, never drop
+            return _malformed_class(fc)()
+        return decoded
+
+    def callback_data(self, data: bytes, addr: tuple[Any, ...] | None = None) -> int:
+        # Everything is taken, and the start of a frame kept here: pymodbus empties its own
+        # receive buffer whenever it sends, which would drop a frame's first half.
+        buf, used = self._partial + data, 0
+        while len(buf) - used >= MBAP.size + 1:
+            tid, proto, length, unit = MBAP.unpack_from(buf, used)
+            if proto != 0 or not 2 <= length <= 254:
+                log.warning(
+                    "modbus_bad_header", protocol_id=proto, length=length, action="disconnect"
+                )
+                self._partial = b""
+                self.close()
+                return len(data)
+            end = used + 6 + length
+            if len(buf) < end:
+                break
+            pdu = self._decode(buf[used + MBAP.size : end])
+            pdu.dev_id, pdu.transaction_id = unit, tid
+            self._pending.append(self.trace_pdu(False, pdu))
+            used = end
+        self._partial = buf[used:]  # under one frame (260 bytes)
+        if self._pending and self._worker is None:
+            self._worker = asyncio.get_running_loop().create_task(self._answer())
+        if len(self._pending) >= MAX_PENDING and not self._paused:
+            self._pause(True)
+        return len(data)
+
+    def _pause(self, on: bool) -> None:
+        transport = self.transport
+        if isinstance(transport, asyncio.ReadTransport) and not transport.is_closing():
+            (transport.pause_reading if on else transport.resume_reading)()
+            self._paused = on
+
+    async def _answer(self) -> None:
+        try:
+            while self._pending:
+                self.last_pdu, self.last_addr = self._pending.popleft(), None
+                await self.handle_request()  # type: ignore[no-untyped-call]  # pymodbus's boundary: exception 04 on a crash
+                if self._paused and len(self._pending) < MAX_PENDING // 2:
+                    self._pause(False)
+        finally:
+            self._worker = None
+
+    def callback_disconnected(self, exc: Exception | None) -> None:
+        self._pending.clear()
+        if self._worker is not None:
+            self._worker.cancel()
+        super().callback_disconnected(exc)
+
+
+class _Hc900TcpServer(ModbusTcpServer):
+    def callback_new_connection(self) -> _Hc900Connection:
+        return _Hc900Connection(self, self.trace_packet, self.trace_pdu, self.trace_connect)
+
+
+def _malformed_class(fc: int) -> type[ModbusPDU]:
+    async def datastore_update(self: ModbusPDU, context: Any, device_id: int) -> ModbusPDU:
+        return _exc(fc, ExcCodes.ILLEGAL_VALUE)
+
+    return type(f"_Malformed{fc:02X}", (ModbusPDU,), {"function_code": fc,
+                "datastore_update": datastore_update})  # fmt: skip
 
 
 # ----- the data path -----------------------------------------------------------------------
@@ -379,7 +517,7 @@ class ModbusFrontEnd:
             _report_id_class(hc900_id_payload(self.image.map)),
         ]
         custom += [_illegal_function_class(fc) for fc in range(1, 128) if fc not in SUPPORTED]
-        server = ModbusTcpServer(
+        server = _Hc900TcpServer(
             device,
             address=(self.host, self.requested_port),
             custom_pdu=custom,

@@ -113,7 +113,16 @@ EXCEPTIONS = [
     (bytes([0x07]), bytes([0x87, 0x01]), "FC07"),
     (bytes([0x41, 0x00]), bytes([0xC1, 0x01]), "user code 0x41"),
     (struct.pack(">BHH", 8, 0x0001, 0), bytes([0x88, 0x01]), "FC08 restart sub-function"),
-]
+    # truncated PDUs: 03 with the request's own function code (pymodbus alone: 0x80/01)
+    *((bytes([fc]) + b"\x00" * n, bytes([0x80 | fc, 0x03]), f"FC{fc:02d} with {n} data bytes")
+      for fc in (1, 2, 3, 4, 5, 6) for n in (0, 3)),
+    (struct.pack(">BHH", 16, 0x004C, 2), bytes([0x90, 0x03]), "FC16 without its byte count"),
+    (bytes([16]), bytes([0x90, 0x03]), "FC16 alone"),
+    (bytes([8, 0]), bytes([0x88, 0x03]), "FC08 half a sub-function"),
+    (struct.pack(">BHHH", 3, 0x0040, 2, 0), bytes([0x83, 0x03]), "FC03 with 2 bytes too many"),
+    (bytes([0x00, 0x01]), bytes([0x80, 0x01]), "function code 0"),
+    (bytes([0x83, 0x00, 0x40, 0x00, 0x02]), bytes([0x83, 0x01]), "an exception code as a request"),
+]  # fmt: skip
 
 
 @pytest.mark.parametrize(("pdu", "expected", "what"), EXCEPTIONS, ids=[e[2] for e in EXCEPTIONS])
@@ -184,9 +193,38 @@ def test_garbage_does_not_kill_the_server(start_plc: Any) -> None:
     plc = start_plc()
     with RawModbus(plc.port) as m:
         m.sock.sendall(struct.pack(">HHHB", 99, 0, 2, 1) + b"\x03")  # FC03 without its fields
-        time.sleep(0.2)
+        assert m._recv(9) == struct.pack(">HHHB", 99, 0, 3, 1) + bytes([0x83, 0x03])
     with RawModbus(plc.port) as m:
         assert m.read(3, 0x0040, 2)[0] == 3
+
+
+def test_pipelined_frames_are_answered_in_order(start_plc: Any) -> None:
+    """Several requests in one segment, and one torn across two: every one answered."""
+    plc = start_plc()
+    frames = [struct.pack(">HHHB", tid, 0, 6, 1) + struct.pack(">BHH", 3, 0x0040, tid)
+              for tid in range(1, 6)]  # fmt: skip
+    with RawModbus(plc.port) as m:
+        blob = b"".join(frames)
+        m.sock.sendall(blob[:30])
+        time.sleep(0.05)
+        m.sock.sendall(blob[30:])
+        for tid in range(1, 6):
+            head = m._recv(7)
+            assert struct.unpack(">HHHB", head)[0] == tid
+            body = m._recv(struct.unpack(">HHHB", head)[2] - 1)
+            assert body[:2] == bytes([3, 2 * tid])
+
+
+@pytest.mark.parametrize(
+    "header", [struct.pack(">HHHB", 1, 7, 6, 1), struct.pack(">HHHB", 1, 0, 1, 1),
+               struct.pack(">HHHB", 1, 0, 300, 1)], ids=["protocol 7", "length 1", "length 300"],
+)  # fmt: skip
+def test_a_bad_mbap_header_closes_that_connection_only(start_plc: Any, header: bytes) -> None:
+    plc = start_plc()
+    with RawModbus(plc.port) as other, RawModbus(plc.port) as m:
+        m.sock.sendall(header + struct.pack(">BHH", 3, 0x0040, 2))
+        assert m.sock.recv(100) == b""  # closed, without an answer
+        assert other.read(3, 0x0040, 2)[0] == 3  # the other client goes on
 
 
 def test_many_clients_at_once(start_plc: Any) -> None:
