@@ -10,7 +10,7 @@
     hmi-client evaluate [--gains kp,ki,kd] [--condition nominal|valve50|flowkp50] | metrics FILE
 
 Common flags (before or after the command): --host --port --unit --float-format --map FILE
---config lab.toml --timeout --read-only --real-hc900. Exit codes: 0 done, 1 PLC error or a
+--config lab.toml --timeout --read-only --real-hc900 --tls-cert --tls-key --tls-ca. Exit codes: 0 done, 1 PLC error or a
 procedure (step or relay test) that ran but gave no result, 2 bad flag, tag or value (nothing
 was sent).
 """
@@ -90,6 +90,13 @@ def common_flags(*, suppress: bool = False) -> argparse.ArgumentParser:
         action="store_true",
         default=flag_default,
         help="target is a real HC900: round Rate below 0.1 min to 0, with a warning",
+    )
+    g.add_argument(
+        "--tls-cert", type=Path, help="Modbus/TCP Security: this client's certificate (PEM)"
+    )
+    g.add_argument("--tls-key", type=Path, help="its private key (PEM)")
+    g.add_argument(
+        "--tls-ca", type=Path, help="CA of the PLC's certificate (PEM); TLS port default 802"
     )
     g.add_argument(
         "--log-level",

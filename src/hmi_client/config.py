@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from hc900 import FloatFormat
+from labcore.tls import tls_files, with_tls_port
 
 
 class PlcConnection(BaseModel):
@@ -15,7 +17,12 @@ class PlcConnection(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     host: str = Field(default="127.0.0.1", description="PLC host name or IP address")
-    port: int = Field(default=5020, ge=1, le=65535, description="Modbus/TCP port (an HC900: 502)")
+    port: int = Field(
+        default=5020,
+        ge=1,
+        le=65535,
+        description="Modbus/TCP port (an HC900: 502; with TLS the default is 802)",
+    )
     unit: int = Field(default=1, ge=0, le=255, description="Modbus unit id")
     float_format: FloatFormat = Field(default=FloatFormat.FP_B, description="32-bit word order")
     map_file: Path | None = Field(default=None, description="custom register map (TOML/JSON)")
@@ -38,6 +45,28 @@ class PlcConnection(BaseModel):
         description="target is a real HC900: rates below 0.1 min are rounded to 0 (with a warning)",
     )
     read_only: bool = Field(default=False, description="refuse every write (dry run)")
+    tls_cert: Path | None = Field(
+        default=None, description="Modbus/TCP Security: this client's certificate (PEM); port 802"
+    )
+    tls_key: Path | None = Field(default=None, description="its private key (PEM)")
+    tls_ca: Path | None = Field(
+        default=None, description="CA that signs the PLC's certificate (PEM)"
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _tls_port(cls, data: Any) -> Any:
+        return with_tls_port(data, 5020)
+
+    @model_validator(mode="after")
+    def _tls_complete(self) -> PlcConnection:
+        tls_files(self.__dict__)
+        return self
+
+    @property
+    def tls(self) -> tuple[Path, Path, Path] | None:
+        """(cert, key, ca) when the PLC is reached over Modbus/TCP Security."""
+        return tls_files(self.__dict__)
 
 
 class DashboardConfig(BaseModel):

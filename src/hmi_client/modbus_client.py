@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import ssl
 from typing import Any, Protocol
 
-from pymodbus.client import AsyncModbusTcpClient
+from pymodbus.client import AsyncModbusTcpClient, AsyncModbusTlsClient
 from pymodbus.exceptions import ConnectionException, ModbusIOException
 from pymodbus.pdu import ModbusPDU
 from pymodbus.pdu.register_message import ReadHoldingRegistersRequest, ReadInputRegistersRequest
@@ -45,21 +46,41 @@ class _ReadInput127(ReadInputRegistersRequest):
 class ModbusTransport:
     """An asyncio Modbus/TCP master for one PLC."""
 
-    def __init__(self, host: str, port: int, *, unit: int, timeout_s: float) -> None:
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        *,
+        unit: int,
+        timeout_s: float,
+        sslctx: ssl.SSLContext | None = None,
+    ) -> None:
         self.host, self.port, self.unit, self.timeout_s = host, port, unit, timeout_s
+        self.sslctx = sslctx  # Modbus/TCP Security when set (labcore.tls.client_context)
         self._client: AsyncModbusTcpClient | None = None
         self._lock = asyncio.Lock()  # one request at a time on one connection
 
     @property
     def where(self) -> str:
-        return f"{self.host}:{self.port} unit {self.unit}"
+        return f"{self.host}:{self.port}{' (TLS)' if self.sslctx else ''} unit {self.unit}"
 
     async def connect(self) -> None:
         await self.close()
         # pymodbus's own reconnect is off: the tag client owns retries and backoff.
-        client = AsyncModbusTcpClient(
-            self.host, port=self.port, timeout=self.timeout_s, retries=0, reconnect_delay=0
-        )
+        client: AsyncModbusTcpClient
+        if self.sslctx is None:
+            client = AsyncModbusTcpClient(
+                self.host, port=self.port, timeout=self.timeout_s, retries=0, reconnect_delay=0
+            )
+        else:
+            client = AsyncModbusTlsClient(
+                self.host,
+                port=self.port,
+                sslctx=self.sslctx,
+                timeout=self.timeout_s,
+                retries=0,
+                reconnect_delay=0,
+            )
         try:
             ok = await asyncio.wait_for(client.connect(), timeout=self.timeout_s + 1)
         except (TimeoutError, OSError) as exc:

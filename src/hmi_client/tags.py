@@ -39,6 +39,7 @@ from hc900.tuning import HC900_MIN_RATE_MIN
 from hmi_client.config import PlcConnection
 from hmi_client.errors import PlcError, PlcTimeout, PlcUnavailable, RequestRefused, TagError
 from hmi_client.modbus_client import ModbusTransport, Transport
+from labcore.tls import client_context
 
 log = structlog.get_logger("hmi_client")
 
@@ -102,8 +103,13 @@ class TagClient:
             builtin_map().with_file(conn.map_file) if conn.map_file else builtin_map()
         )
         self.format: FloatFormat = conn.float_format
+        tls = conn.tls
         self.transport: Transport = transport or ModbusTransport(
-            conn.host, conn.port, unit=conn.unit, timeout_s=conn.timeout_s
+            conn.host,
+            conn.port,
+            unit=conn.unit,
+            timeout_s=conn.timeout_s,
+            sslctx=client_context(*tls) if tls else None,
         )
         self._connected = False
         self._plans: dict[tuple[str, ...], list[ReadSpan]] = {}

@@ -52,7 +52,9 @@ def _parser() -> argparse.ArgumentParser:
         "--config", type=Path, help="lab.toml; its [plc] section (env TANKLAB_PLC_* overrides it)"
     )
     s.add_argument("--host", help="address to listen on (default 127.0.0.1)")
-    s.add_argument("--port", type=int, help="TCP port (default 5020; 0 = any free port)")
+    s.add_argument(
+        "--port", type=int, help="TCP port (default 5020, 802 with TLS; 0 = any free port)"
+    )
     s.add_argument("--unit", type=int, help="Modbus unit id answered, besides 0 (default 1)")
     s.add_argument("--scan-ms", type=float, help="scan period in ms of plant time (default 100)")
     s.add_argument(
@@ -79,6 +81,15 @@ def _parser() -> argparse.ArgumentParser:
         default=None,
         help="hold after the first scan until a client writes lab.hold_at_scan",
     )
+    tls = s.add_argument_group(
+        "Modbus/TCP Security",
+        "TLS 1.2+ with a client certificate signed by --tls-ca required; the client's role "
+        "(viewer, operator, engineer) comes from its certificate's extension "
+        "1.3.6.1.4.1.50316.802.1",
+    )
+    tls.add_argument("--tls-cert", type=Path, help="the PLC's certificate (PEM)")
+    tls.add_argument("--tls-key", type=Path, help="its private key (PEM)")
+    tls.add_argument("--tls-ca", type=Path, help="the CA of the clients' certificates (PEM)")
     s.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
     s.add_argument(
         "--log-json", action="store_true", default=None, help="JSON logs even on a terminal"
@@ -99,7 +110,11 @@ def _config(args: argparse.Namespace) -> EmulatorConfig:
 
 async def _serve(cfg: EmulatorConfig) -> int:
     loop = asyncio.get_running_loop()
-    plc = SoftPlc(cfg)
+    try:
+        plc = SoftPlc(cfg)
+    except labconfig.ConfigInvalid as exc:  # a TLS file that is not what it should be
+        print(f"plc-emulator: error: plc.{exc}", file=sys.stderr)
+        return 2
     try:
         await plc.start()
     except (OSError, RuntimeError) as exc:

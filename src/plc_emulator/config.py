@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from hc900 import FloatFormat, paper_start
+from labcore.tls import tls_files, with_tls_port
 from plc_emulator.plant import PlantParams
 
 # The level transmitter's noise: white Gaussian on the measured level the loop samples, std
@@ -68,7 +69,10 @@ class EmulatorConfig(BaseModel):
 
     host: str = Field(default="127.0.0.1", description="address to listen on")
     port: int = Field(
-        default=5020, ge=0, le=65535, description="Modbus/TCP port (0 = any free port)"
+        default=5020,
+        ge=0,
+        le=65535,
+        description="Modbus/TCP port (0 = any free port; with TLS the default is 802)",
     )
     unit: int = Field(default=1, ge=1, le=247, description="Modbus unit id answered (and 0)")
     float_format: FloatFormat = Field(default=FloatFormat.FP_B, description="32-bit word order")
@@ -97,9 +101,22 @@ class EmulatorConfig(BaseModel):
     safe: SafeGains = Field(default_factory=SafeGains, description="level loop safe gains")
     plant: PlantParams = Field(default_factory=PlantParams, description="plant constants")
     map_file: Path | None = Field(default=None, description="custom register map (TOML/JSON)")
+    tls_cert: Path | None = Field(
+        default=None, description="Modbus/TCP Security: the PLC's certificate (PEM); port 802"
+    )
+    tls_key: Path | None = Field(default=None, description="its private key (PEM)")
+    tls_ca: Path | None = Field(
+        default=None, description="CA that signs the clients' certificates (PEM); one is required"
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _tls_port(cls, data: Any) -> Any:
+        return with_tls_port(data, 5020)
 
     @model_validator(mode="after")
     def _checks(self) -> EmulatorConfig:
+        tls_files(self.__dict__)
         if isinstance(self.speed, float | int) and self.speed <= 0:
             raise ValueError("speed must be > 0 or 'max'")
         for name, loop in (("level", self.level), ("flow", self.flow)):
@@ -109,6 +126,11 @@ class EmulatorConfig(BaseModel):
                     f"{name}.dt_s must be a whole number of scans of {self.scan_ms:g} ms"
                 )
         return self
+
+    @property
+    def tls(self) -> tuple[Path, Path, Path] | None:
+        """(cert, key, ca) when the PLC speaks Modbus/TCP Security."""
+        return tls_files(self.__dict__)
 
     @property
     def max_speed(self) -> bool:

@@ -11,6 +11,9 @@ over, registered through ``custom_pdu``:
 - FC08 answers sub-function 00 (loopback) only; FC17 answers the HC900's ID layout.
 - Every other function code (15 and 43 included) is answered with exception 01.
 - A request for another unit id than the configured one (or 0) gets exception 0B.
+- With TLS (Modbus/TCP Security) a client's role comes from its certificate, and a write
+  outside it gets exception 01 (``roles``); a client without a certificate from the CA gets
+  no TLS session, so no Modbus answer.
 - A PDU too short for its function's fields gets exception 03 with its function code; the
   framing of a connection (``_Hc900Connection``) is ours: every frame of a segment is
   answered, in order, and a bad MBAP header closes that connection only.
@@ -23,6 +26,7 @@ serving.
 from __future__ import annotations
 
 import asyncio
+import ssl
 import struct
 from collections import deque
 from collections.abc import Callable
@@ -42,7 +46,7 @@ from pymodbus.pdu.register_message import (
     WriteMultipleRegistersResponse,
     WriteSingleRegisterResponse,
 )
-from pymodbus.server import ModbusTcpServer
+from pymodbus.server import ModbusTcpServer, ModbusTlsServer
 from pymodbus.server.requesthandler import ServerRequestHandler
 from pymodbus.simulator import DataType as SimType
 from pymodbus.simulator import SimData, SimDevice
@@ -50,6 +54,7 @@ from pymodbus.simulator import SimData, SimDevice
 from hc900 import RegisterMap, Table
 from plc_emulator.errors import RequestRejected
 from plc_emulator.image import RegisterImage
+from plc_emulator.roles import Role, refusal, role_of, tags_written
 
 log = structlog.get_logger("plc_emulator")
 
@@ -341,6 +346,9 @@ class _Hc900Connection(ServerRequestHandler):
 
     def __init__(self, owner: Any, *args: Any) -> None:
         super().__init__(owner, *args)  # type: ignore[no-untyped-call]
+        self.regmap: RegisterMap = owner.regmap
+        self.role: Role = Role.engineer  # plain Modbus/TCP: no roles, as an HC900
+        self.subject = ""
         self.max_buffer_size = 1 << 20  # one read's worth: callback_data takes all of it
         self._partial = b""
         self._pending: deque[ModbusPDU] = deque()
@@ -389,11 +397,53 @@ class _Hc900Connection(ServerRequestHandler):
             (transport.pause_reading if on else transport.resume_reading)()
             self._paused = on
 
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        super().connection_made(transport)
+        ssl_object = transport.get_extra_info("ssl_object")
+        if ssl_object is None:
+            return
+        der = ssl_object.getpeercert(binary_form=True)  # the handshake required one
+        role, self.subject, text = role_of(der)
+        if role is None:
+            log.warning("tls_client_without_role", subject=self.subject, role=text, given="viewer")
+        self.role = role or Role.viewer
+        log.info("tls_client", subject=self.subject, role=self.role.name)
+
+    def _refusal(self, pdu: ModbusPDU) -> ModbusPDU | None:
+        """Exception 01 for a write outside this client's role (nothing is applied)."""
+        if self.role is Role.engineer or pdu.function_code not in (5, 6, 16):
+            return None
+        if isinstance(pdu, _WrongUnit):
+            return None  # answered 0B: it is not for this PLC
+        if isinstance(pdu, _Fields) and pdu.malformed:
+            return None  # answered 03 as to anyone
+        table = Table.COIL if pdu.function_code == 5 else Table.HOLDING
+        count = int(getattr(pdu, "count", 1)) if pdu.function_code == 16 else 1
+        address = int(getattr(pdu, "address", 0))
+        tags = tags_written(self.regmap, table, address, count)
+        if (why := refusal(self.role, tags)) is None:
+            return None
+        log.warning(
+            "write_refused_by_role",
+            subject=self.subject,
+            role=self.role.name,
+            function_code=pdu.function_code,
+            address=f"0x{address:04X}",
+            tags=tags,
+            reason=why,
+        )
+        return _exc(pdu.function_code, ExcCodes.ILLEGAL_FUNCTION)
+
     async def _answer(self) -> None:
         try:
             while self._pending:
-                self.last_pdu, self.last_addr = self._pending.popleft(), None
-                await self.handle_request()  # type: ignore[no-untyped-call]  # pymodbus's boundary: exception 04 on a crash
+                pdu = self.last_pdu = self._pending.popleft()
+                self.last_addr = None
+                if (no := self._refusal(pdu)) is not None:
+                    no.dev_id, no.transaction_id = pdu.dev_id, pdu.transaction_id
+                    self.server_send(no, None)  # type: ignore[no-untyped-call]
+                else:  # pymodbus's error boundary: exception 04 if anything breaks
+                    await self.handle_request()  # type: ignore[no-untyped-call]
                 if self._paused and len(self._pending) < MAX_PENDING // 2:
                     self._pause(False)
         finally:
@@ -407,6 +457,17 @@ class _Hc900Connection(ServerRequestHandler):
 
 
 class _Hc900TcpServer(ModbusTcpServer):
+    regmap: RegisterMap
+
+    def callback_new_connection(self) -> _Hc900Connection:
+        return _Hc900Connection(self, self.trace_packet, self.trace_pdu, self.trace_connect)
+
+
+class _Hc900TlsServer(ModbusTlsServer):
+    """Modbus/TCP Security: the same framing and answers inside TLS, with roles."""
+
+    regmap: RegisterMap
+
     def callback_new_connection(self) -> _Hc900Connection:
         return _Hc900Connection(self, self.trace_packet, self.trace_pdu, self.trace_connect)
 
@@ -490,8 +551,17 @@ def make_action(image: RegisterImage) -> Callable[..., Any]:
 class ModbusFrontEnd:
     """A pymodbus TCP server answering like an HC900 from a register image."""
 
-    def __init__(self, image: RegisterImage, *, host: str, port: int, unit: int) -> None:
+    def __init__(
+        self,
+        image: RegisterImage,
+        *,
+        host: str,
+        port: int,
+        unit: int,
+        sslctx: ssl.SSLContext | None = None,
+    ) -> None:
         self.image = image
+        self.sslctx = sslctx
         self.host = host
         self.requested_port = port
         self.unit = unit
@@ -517,12 +587,23 @@ class ModbusFrontEnd:
             _report_id_class(hc900_id_payload(self.image.map)),
         ]
         custom += [_illegal_function_class(fc) for fc in range(1, 128) if fc not in SUPPORTED]
-        server = _Hc900TcpServer(
-            device,
-            address=(self.host, self.requested_port),
-            custom_pdu=custom,
-            trace_pdu=self._trace_pdu,
-        )
+        server: _Hc900TcpServer | _Hc900TlsServer
+        if self.sslctx is None:
+            server = _Hc900TcpServer(
+                device,
+                address=(self.host, self.requested_port),
+                custom_pdu=custom,
+                trace_pdu=self._trace_pdu,
+            )
+        else:
+            server = _Hc900TlsServer(
+                device,
+                address=(self.host, self.requested_port),
+                sslctx=self.sslctx,
+                custom_pdu=custom,
+                trace_pdu=self._trace_pdu,
+            )
+        server.regmap = self.image.map
         await server.serve_forever(background=True)
         self._server = server
         return self.port

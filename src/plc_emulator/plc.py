@@ -16,6 +16,7 @@ from types import TracebackType
 
 import structlog
 
+from labcore.tls import server_context
 from plc_emulator.config import EmulatorConfig
 from plc_emulator.modbus_server import ModbusFrontEnd
 from plc_emulator.scan import ScanEngine
@@ -27,7 +28,14 @@ class SoftPlc:
     def __init__(self, cfg: EmulatorConfig, *, engine: ScanEngine | None = None) -> None:
         self.cfg = cfg
         self.engine = engine or ScanEngine(cfg)
-        self.front = ModbusFrontEnd(self.engine.image, host=cfg.host, port=cfg.port, unit=cfg.unit)
+        tls = cfg.tls
+        self.front = ModbusFrontEnd(
+            self.engine.image,
+            host=cfg.host,
+            port=cfg.port,
+            unit=cfg.unit,
+            sslctx=server_context(*tls) if tls else None,
+        )
         self._stop = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
         self.port = 0
@@ -47,6 +55,7 @@ class SoftPlc:
             "plc_started",
             host=self.cfg.host,
             port=self.port,
+            tls=self.front.sslctx is not None,
             unit=self.cfg.unit,
             float_format=str(self.cfg.float_format),
             scan_ms=self.cfg.scan_ms,

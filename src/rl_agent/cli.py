@@ -88,7 +88,11 @@ def main(argv: list[str] | None = None) -> int:
     except labconfig.ConfigInvalid as exc:
         print(f"rl-agent: error: {exc}", file=sys.stderr)
         return 2
-    return asyncio.run(_train(args, conn, cfg))
+    try:
+        return asyncio.run(_train(args, conn, cfg))
+    except labconfig.ConfigInvalid as exc:  # a TLS file that does not load
+        print(f"rl-agent: error: hmi.{exc}", file=sys.stderr)
+        return 2
 
 
 async def _train(args: argparse.Namespace, conn: PlcConnection, cfg: AgentConfig) -> int:
