@@ -39,7 +39,7 @@ services:
     depends_on:
       plc:
         condition: service_healthy
-    restart: on-failure
+    restart: on-failure:3   # as `tanklab lab`: at most 3 restarts, each from the checkpoint
 
   hmi:
     <<: *part
@@ -55,7 +55,7 @@ services:
         condition: service_healthy
       agent:
         condition: service_started
-    restart: on-failure
+    restart: on-failure:3   # --resume: the schedule goes on from events.jsonl
 
   dashboard:
     <<: *part

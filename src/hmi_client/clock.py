@@ -18,7 +18,7 @@ from typing import NamedTuple, Protocol
 
 from hc900 import sample
 from hc900.sample import LevelSample
-from hmi_client.errors import HmiError
+from hmi_client.errors import HmiError, PlcRestarted
 from hmi_client.tags import TagClient
 
 HOLD = "lab.hold_at_scan"
@@ -125,6 +125,12 @@ class SampleClock:
         deadline = time.monotonic() + _NO_SAMPLE_S + (0 if self.lockstep else 10 * self.dt)
         while True:
             v = await self.plc.read(*sample.TAGS)
+            if int(v["sample.scan"]) < last_scan:
+                self.sink.add(v)  # recorded, flagged as a restart, in a new plc_run
+                raise PlcRestarted(
+                    f"the PLC restarted: its sample scan went from {last_scan} back to "
+                    f"{int(v['sample.scan'])}"
+                )
             if int(v["sample.scan"]) != last_scan:
                 break
             if time.monotonic() > deadline:
@@ -137,6 +143,17 @@ class SampleClock:
             await self.plc.write({"lab.heartbeat": float(self._beats % 1_000_000)})
             self._last_beat = time.monotonic()
         return self.last
+
+    async def same_plc(self) -> None:
+        """PlcRestarted if the PLC restarted since the last sample (its scan counter went
+        back); for the waits between samples. A PLC without ``plant.scan_count`` passes."""
+        if self.last is None or "plant.scan_count" not in self.plc.map:
+            return
+        scan = int((await self.plc.read("plant.scan_count"))["plant.scan_count"])
+        if scan < self.last.scan:
+            raise PlcRestarted(
+                f"the PLC restarted: its scan counter went from {self.last.scan} back to {scan}"
+            )
 
     async def release(self) -> None:
         """Let a held plant run freely again."""

@@ -195,6 +195,24 @@ def _parse(lines: list[str], columns: tuple[str, ...]) -> list[Row]:
     return [Row.parse(line.split(","), columns) for line in lines if line]
 
 
+def last_row(directory: Path) -> Row | None:
+    """The last complete row recorded in ``directory`` (its newest file that has one)."""
+    for path in reversed(data_files(directory)):
+        with open(path, "rb") as f:
+            header = f.readline().decode("utf-8").rstrip("\n")
+            start = f.tell()
+            size = f.seek(0, os.SEEK_END)
+            f.seek(max(start, size - 16384))
+            partial_first = f.tell() > start
+            lines = f.read().decode("utf-8", errors="replace").split("\n")[:-1]  # whole lines
+        if partial_first:
+            lines = lines[1:]
+        lines = [line for line in lines if line]
+        if lines:
+            return Row.parse(lines[-1].split(","), _header(path, header))
+    return None
+
+
 def read_rows(path: Path) -> list[Row]:
     """Every complete row of a data directory (its files oldest first) or of one process CSV."""
     if path.is_file():

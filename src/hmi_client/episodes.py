@@ -17,8 +17,14 @@ Both sides own only their half; this module owns the whole, so that the two halv
 3. **Restarts pair up.** A restarted agent resumes from its checkpoint and answers the HMI's
    hello again. A restarted HMI (``resume``) reads ``events.jsonl`` (:func:`resume_point`): it
    skips the episodes its schedule already finished, numbers new episodes after every id the
-   log has seen (an episode cut off mid-way is never confused with its re-run), says hello, and
-   waits for the agent's answer to the last finished training episode before the next one.
+   log has seen (an episode cut off mid-way is never confused with its re-run), marks each cut
+   episode ``episode_discarded``, says hello, and waits for the agent's answer to the last
+   finished training episode before the next one. A cut episode has no ``episode_end``, so
+   no agent learns from it and no count includes it; the schedule runs it again under a new id.
+4. **A PLC restart cuts what is running.** The HMI's sample clock sees the scan counter go back
+   (``PlcRestarted``), also while it waits for the agent; the run stops there, and the resumed
+   run starts over on the new PLC: hello (the agent writes its gains into the fresh PLC), then
+   the cut episode again.
 
 Episode ids are unique within a data directory; the agent's checkpoint and the HMI's log both
 key on them.
@@ -40,7 +46,11 @@ from hmi_client.tags import TagClient
 
 EVENTS = "events.jsonl"
 EXPERIMENT_START = "experiment_start"
+EPISODE_START = "episode_start"
 EPISODE_END = "episode_end"
+EPISODE_DISCARDED = (
+    "episode_discarded"  # cut by a crash: not counted, learned from or rerun as itself
+)
 WAITING_FOR_GAINS = "waiting_for_gains"
 GAINS_RECEIVED = "gains_received"
 GAINS_TIMEOUT = "gains_timeout"
@@ -91,6 +101,9 @@ class ResumePoint:
     done: int  # episodes of the schedule already finished
     next_episode: int  # id of the next episode (after every id in the log)
     last_training: int  # id of the last finished training episode (0 if none)
+    cut: tuple[
+        int, ...
+    ] = ()  # episodes started and never finished (cut by a crash), not yet discarded
 
 
 def resume_point(directory: Path, name: str) -> ResumePoint:
@@ -102,6 +115,7 @@ def resume_point(directory: Path, name: str) -> ResumePoint:
     last_training = 0
     highest = 0
     mine = False
+    open_: dict[int, None] = {}  # started, not ended, not discarded (in order)
     for e in events:
         kind = e["event"]
         if "episode" in e and isinstance(e["episode"], int):
@@ -110,11 +124,20 @@ def resume_point(directory: Path, name: str) -> ResumePoint:
             mine = e.get("name") == name
             if mine and not e.get("resumed"):
                 done, last_training = 0, 0
+                open_.clear()
+        elif kind == EPISODE_START and mine:
+            open_[int(e["episode"])] = None
+        elif kind == EPISODE_DISCARDED:
+            open_.pop(int(e["episode"]), None)
         elif kind == EPISODE_END and mine:
+            open_.pop(int(e["episode"]), None)
             done += 1
             if e.get("training"):
                 last_training = int(e["episode"])
-    return ResumePoint(done, highest + 1, last_training)
+    return ResumePoint(done, highest + 1, last_training, tuple(open_))
+
+
+Guard = Callable[[], Awaitable[None]]
 
 
 async def _until(
@@ -122,10 +145,14 @@ async def _until(
     timeout_s: float,
     stop: asyncio.Event | None,
     poll_s: float = _POLL_S,
+    guard: Guard | None = None,
 ) -> bool:
-    """True once ``check`` holds; False at the timeout or when ``stop`` is set."""
+    """True once ``check`` holds; False at the timeout or when ``stop`` is set. ``guard``
+    runs before each check and may raise (``SampleClock.same_plc``: the PLC restarted)."""
     deadline = time.monotonic() + timeout_s
     while True:
+        if guard is not None:
+            await guard()
         if await check():
             return True
         if (stop is not None and stop.is_set()) or time.monotonic() > deadline:
@@ -136,8 +163,9 @@ async def _until(
 class HmiLink:
     """The HMI's half: say hello, wait for an episode's acknowledgement."""
 
-    def __init__(self, plc: TagClient) -> None:
+    def __init__(self, plc: TagClient, guard: Guard | None = None) -> None:
         self.plc = plc
+        self.guard = guard  # raises while waiting if the PLC restarted under the wait
 
     def missing(self) -> list[str]:
         """The protocol's tags the PLC's map lacks (a real HC900 must be configured with them)."""
@@ -151,7 +179,7 @@ class HmiLink:
         async def answered() -> bool:
             return int((await self.plc.read(READY))[READY]) == nonce
 
-        return await _until(answered, timeout_s, stop)
+        return await _until(answered, timeout_s, stop, guard=self.guard)
 
     async def await_ack(
         self, episode: int, timeout_s: float, stop: asyncio.Event | None = None
@@ -161,7 +189,7 @@ class HmiLink:
         async def acked() -> bool:
             return int((await self.plc.read(ACK))[ACK]) >= episode
 
-        return await _until(acked, timeout_s, stop)
+        return await _until(acked, timeout_s, stop, guard=self.guard)
 
 
 class AgentLink:

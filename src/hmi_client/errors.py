@@ -46,6 +46,11 @@ class PlcUnavailable(PlcError, ConnectionError):
     """No connection to the PLC."""
 
 
+class PlcRestarted(PlcError):
+    """The PLC restarted under a running schedule (its scan counter went back): what was in
+    progress is cut, and a resumed run (``--resume``) discards it and runs it again."""
+
+
 class PlcTimeout(PlcError, TimeoutError):
     """The PLC did not answer in time."""
 

@@ -59,12 +59,16 @@ class SampleLog:
 
     def __init__(self, out_dir: Path, *, fsync_every_s: float = 1.0) -> None:
         out_dir.mkdir(parents=True, exist_ok=True)
+        # Carry on from what this directory holds: a restarted HMI numbers runs on (a PLC
+        # restarted meanwhile is a new plc_run) and does not record a sample twice.
+        previous = data.last_row(out_dir)
         stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%S.%fZ")
         self.path = out_dir / f"process-{stamp}.csv"
         self.stats = RecorderStats()
         self._csv = data.AppendOnlyCsv(self.path, fsync_every_s=fsync_every_s)
-        self.plc_run = 0
-        self.last_scan: int | None = None
+        self.plc_run = previous.plc_run if previous is not None else 0
+        self.last_scan: int | None = previous.scan if previous is not None else None
+        self._resumed = previous is not None  # the first sample follows another session's
         self._last_fallbacks: int | None = None
         self.pending_flags: set[str] = set()
         self.every = 10  # scans per level-loop sample
@@ -84,8 +88,11 @@ class SampleLog:
                 self.stats.restarts += 1
                 flags.add(data.FLAG_RESTART)
                 self._last_fallbacks = None
+            elif self._resumed and scan - self.last_scan != self.every:
+                flags.add(data.FLAG_RECONNECT)  # another session's data before: not a gap of ours
             else:
                 missed = max(0, (scan - self.last_scan) // self.every - 1)
+        self._resumed = False
         if missed:
             flags.add(data.FLAG_GAP)
             self.stats.gaps += 1

@@ -283,8 +283,10 @@ class Trainer:
 
     async def run(self, stop: asyncio.Event | None = None) -> TrainState:
         stop = stop or asyncio.Event()
-        if self.resume:
-            self.load()
+        if self.resume and self.load():
+            # gains.csv as the checkpoint has it: a kill between the checkpoint and the
+            # history's rewrite must neither lose an episode's gains nor list one twice
+            self._write_history()
         await self.plc.connect()
         try:
             self.dt, self.every, self.tf = await level_loop_law(self.plc, self.cfg.tf)

@@ -23,7 +23,7 @@ from hmi_client.experiments import evaluate
 from labcore import logs
 from rl_agent.history import HISTORY_FILE, EpisodeLog, read_history
 from tanklab.paper import SIMC_TC20
-from tanklab.parts import Part, died, free_port, stop_all, wait_for_port
+from tanklab.parts import MAX_RESTARTS, Part, died, free_port, stop_all, wait_for_port
 from tanklab.results import HistoryPoint, TrainingRun
 
 
@@ -68,12 +68,17 @@ class Lab:
         self._stop = False
 
     def _part(
-        self, name: str, *args: str, expected_exit: bool = False, env: dict[str, str] | None = None
+        self,
+        name: str,
+        *args: str,
+        expected_exit: bool = False,
+        env: dict[str, str] | None = None,
+        restart_args: tuple[str, ...] = (),
     ) -> Part:
         conf = ["--config", str(self.config_file)] if self.config_file else []
         part = Part(
             name, [*args, *conf], self.logs / f"{name}.log", expected_exit=expected_exit,
-            env=env or {},
+            env=env or {}, restart_args=list(restart_args),
         )  # fmt: skip
         self.parts.append(part)
         return part
@@ -131,6 +136,7 @@ class Lab:
             str(cfg.seed),
             "--json",
             expected_exit=True,
+            restart_args=("--resume",),  # from its checkpoint
         )
         hmi = self._part(
             "hmi",
@@ -148,6 +154,7 @@ class Lab:
             port,
             "--json",
             expected_exit=True,
+            restart_args=("--resume",),  # the schedule from events.jsonl
         )
         t0 = time.monotonic()
         try:
@@ -163,11 +170,15 @@ class Lab:
             # (hmi_client.episodes), so episode 1 runs on the agent's starting gains
             agent.start()
             hmi.start()
+            self._write_parts()
             seen = 0
             while not self._stop:
                 bad = died(self.parts)
                 if bad is not None:
-                    return self._fail(bad)
+                    if bad.restarts >= MAX_RESTARTS:
+                        return self._fail(bad)
+                    self._restart(bad, plc)
+                    continue
                 seen = self._progress(seen)
                 if agent.returncode == 0:
                     break
@@ -188,18 +199,44 @@ class Lab:
     def _on_signal(self, signum: int, frame: Any) -> None:
         self._stop = True
 
+    def _restart(self, part: Part, plc: Part) -> None:
+        """Start a part that died again, as compose's ``restart: on-failure`` would: the PLC
+        first (a new plc_run), the others once the PLC listens (the HMI and the agent with
+        ``--resume``)."""
+        last = part.tail(1)
+        self._say(
+            f"tanklab: {part.name} {part.why()}; restarting it "
+            f"({part.restarts + 1} of {MAX_RESTARTS})"
+            + (f"\n  its last line: {last}" if last else "")
+        )
+        if part is not plc and plc.returncode is None:
+            wait_for_port(self.port, plc)  # it may itself have just come back
+        part.restart()
+        if part is plc:
+            wait_for_port(self.port, plc)
+        self._write_parts()
+
+    def _write_parts(self) -> None:
+        """OUT/parts.json: each part's pid, restarts and log (for an operator, and tests)."""
+        parts = {p.name: {"pid": p.pid, "restarts": p.restarts, "log": str(p.log_path)}
+                 for p in self.parts}  # fmt: skip
+        tmp = self.out / "parts.json.tmp"
+        tmp.write_text(json.dumps(parts, indent=2), encoding="utf-8")
+        tmp.replace(self.out / "parts.json")
+
     def _fail(self, part: Part) -> int:
         self._say(
-            f"tanklab: {part.name} exited with code {part.returncode}; stopping the others.\n"
+            f"tanklab: {part.name} {part.why()} after {part.restarts} restarts; stopping the others.\n"
             f"--- last lines of {part.log_path} ---\n{part.tail()}"
         )
         return 1
 
     def _progress(self, seen: int) -> int:
         rows = read_history(self.history_path)
-        for r in rows[seen:]:
+        for i, r in enumerate(rows[seen:], start=seen + 1):
+            ident = "" if r.episode == i else f" (episode id {r.episode})"
             self._say(
-                f"  episode {r.episode:3d}/{self.cfg.episodes}: kp {r.kp:.3f} "
+                f"  episode {i:3d}/{self.cfg.episodes}{ident}: kp {r.kp:.3f} "
                 f"ki {r.ki:.5f} kd {r.kd:.4f}  IAE {r.iae:7.1f}"
             )
         return len(rows)
@@ -223,6 +260,7 @@ class Lab:
             "paths": {"data": str(self.data), "logs": str(self.logs), "gains_history": str(self.history_path),
                       "checkpoint": str(self.data / "agent" / "checkpoint.pt"), "summary": str(self.out / "summary.json")},
             "dashboard": f"http://127.0.0.1:{self.http_port}/",  # no token: a file may be shared
+            "restarts": {p.name: p.restarts for p in self.parts},
         }  # fmt: skip
         evals: dict[str, Evaluation] = {}
         if cfg.evaluate:
@@ -293,6 +331,10 @@ class Lab:
                     f"  {name:<12} {m['iae']:7.2f} {m['ise']:7.2f} {m['tv']:6.2f} {m['tv_u']:6.2f} "
                     f"{m['os_pct']:6.2f} {m['st_s']:7.1f}"
                 )
+        if any(r.get("restarts", {}).values()):
+            lines.append(
+                "  restarts " + ", ".join(f"{k} {n}" for k, n in r["restarts"].items() if n)
+            )
         lines.append(f"  data {r['paths']['data']}; summary {r['paths']['summary']}")
         figs = r["paths"].get("figures", {})
         if figs:

@@ -1,4 +1,6 @@
-"""Child processes of the lab: started with their logs in files, watched, stopped in order."""
+"""Child processes of the lab: started with their logs in files, watched, restarted when they
+die (at most ``MAX_RESTARTS`` times each, as compose's ``restart: on-failure:3``), stopped in
+order."""
 
 from __future__ import annotations
 
@@ -21,6 +23,8 @@ class Part:
     proc: subprocess.Popen[bytes] | None = None
     expected_exit: bool = False  # a part that finishes its job (the agent) may exit 0
     env: dict[str, str] = field(default_factory=dict)  # added to the lab's environment
+    restart_args: list[str] = field(default_factory=list)  # added on a restart (--resume)
+    restarts: int = 0
     _log: object = field(default=None, repr=False)
 
     def start(self) -> None:
@@ -28,8 +32,9 @@ class Part:
         log = open(self.log_path, "ab")  # noqa: SIM115 - closed in stop()
         self._log = log
         env = {**os.environ, **self.env, "PYTHONUNBUFFERED": "1"}
+        args = [*self.args, *(self.restart_args if self.restarts else [])]
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", *self.args],
+            [sys.executable, "-m", *args],
             stdin=subprocess.DEVNULL,
             stdout=log,
             stderr=subprocess.STDOUT,
@@ -40,6 +45,28 @@ class Part:
     @property
     def returncode(self) -> int | None:
         return None if self.proc is None else self.proc.poll()
+
+    @property
+    def pid(self) -> int | None:
+        return None if self.proc is None else self.proc.pid
+
+    def why(self) -> str:
+        """How it ended: 'killed by SIGKILL', 'exited with code 1'."""
+        rc = self.returncode
+        if rc is None:
+            return "is running"
+        if rc < 0:
+            try:
+                return f"was killed by {signal.Signals(-rc).name}"
+            except ValueError:
+                return f"was killed by signal {-rc}"
+        return f"exited with code {rc}"
+
+    def restart(self) -> None:
+        """Start it again (its log goes on), with ``restart_args``."""
+        self.stop()
+        self.restarts += 1
+        self.start()
 
     def tail(self, lines: int = 8) -> str:
         try:
@@ -60,6 +87,9 @@ class Part:
             self._log.close()  # type: ignore[attr-defined]
             self._log = None
         return self.returncode
+
+
+MAX_RESTARTS = 3
 
 
 def died(parts: Sequence[Part]) -> Part | None:

@@ -42,5 +42,8 @@ def test_a_resume_counts_the_schedules_episodes_since_its_last_fresh_start(tmp_p
         start("evaluate"), end(5, training=False),  # another schedule in between
         start("train", resumed=True), end(6),
     )  # fmt: skip
-    assert episodes.resume_point(tmp_path, "train") == episodes.ResumePoint(2, 7, 6)
+    # episode 4 was cut, and nothing has discarded it yet
+    assert episodes.resume_point(tmp_path, "train") == episodes.ResumePoint(2, 7, 6, cut=(4,))
     assert episodes.resume_point(tmp_path, "evaluate") == episodes.ResumePoint(1, 7, 0)
+    _append(tmp_path, {"event": "episode_discarded", "episode": 4})
+    assert episodes.resume_point(tmp_path, "train") == episodes.ResumePoint(2, 7, 6)

@@ -21,7 +21,9 @@ import pytest
 import yaml
 
 from hmi_client.config import PlcConnection
+from hmi_client.data import read_events
 from hmi_client.tags import TagClient
+from rl_agent.history import read_history
 from tests.conftest import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -146,15 +148,30 @@ def test_services_run_as_local_processes(tmp_path: Path) -> None:
         start("dashboard")
         time.sleep(1.0)
         start("hmi")
+        # kill -9 the HMI once the agent has answered the first episode, and bring it back as
+        # compose's `restart: on-failure` does: the same command (with --resume)
+        history = tmp_path / "data" / "agent" / "gains.csv"
+        deadline = time.monotonic() + 120
+        while not (history.exists() and read_history(history)):
+            assert time.monotonic() < deadline and procs["hmi"].poll() is None
+            time.sleep(0.05)
+        procs["hmi"].kill()
+        procs["hmi"].wait(timeout=10)
+        start("hmi")
         assert procs["agent"].wait(timeout=180) == 0, (tmp_path / "agent.log").read_text()
         assert procs["hmi"].wait(timeout=60) == 0, (tmp_path / "hmi.log").read_text()
+        rows = read_history(history)
+        assert len(rows) == 2 and len({r.episode for r in rows}) == 2
+        ended = [e["episode"] for e in read_events(tmp_path / "data")
+                 if e["event"] == "episode_end" and e.get("training")]  # fmt: skip
+        assert ended == [r.episode for r in rows]  # each counted and learned from once
 
         async def read() -> dict[str, float]:
             async with TagClient(PlcConnection(port=modbus)) as c:
                 return await c.read("lab.agent_ack", "loop1.gain")
 
         v = asyncio.run(read())
-        assert v["lab.agent_ack"] == 2  # the agent answered both episodes with gains
+        assert v["lab.agent_ack"] == rows[-1].episode  # the agent answered the last episode
         assert v["loop1.gain"] != 4.0
         import urllib.error
         import urllib.request

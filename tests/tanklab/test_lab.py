@@ -9,6 +9,7 @@ import signal
 import socket
 import subprocess
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from hmi_client.data import read_rows
@@ -104,3 +105,83 @@ def test_bad_flag(tmp_path: Path) -> None:
     r = run_lab("--episodes", "0", "--out", str(tmp_path))
     assert r.returncode == 2 and "lab.episodes" in r.stderr
     assert os.listdir(tmp_path) == []
+
+
+def _wait(what: str, check: Callable[[], bool], p: subprocess.Popen[str], timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while not check():
+        if p.poll() is not None:
+            raise AssertionError(f"the lab ended ({p.returncode}) waiting for {what}")
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.05)
+
+
+def test_the_lab_survives_kill_9_of_each_part(tmp_path: Path) -> None:
+    """kill -9 of the agent, then the HMI (mid-episode), then the PLC (mid-episode), in one run:
+    each comes back, and the run ends with exactly the episodes asked for, each learned from,
+    counted and listed once."""
+    from hmi_client import data
+    from rl_agent.history import read_history
+
+    out, n = tmp_path / "lab", 6
+    p = subprocess.Popen(
+        [*LAB, "--speed", "50", "--episodes", str(n), "--hold-s", "100", "--no-evaluate",
+         "--out", str(out), "--http-port", "0"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    history = out / "data" / "agent" / "gains.csv"
+
+    def learned() -> int:
+        return len(read_history(history)) if history.exists() else 0
+
+    def pid(name: str) -> int:
+        return int(json.loads((out / "parts.json").read_text())[name]["pid"])
+
+    def restarted(name: str) -> bool:
+        return bool(json.loads((out / "parts.json").read_text())[name]["restarts"])
+
+    def mid_episode() -> bool:
+        events = data.read_events(out / "data") if (out / "data" / "events.jsonl").exists() else []
+        kinds = [e["event"] for e in events if e["event"] in ("episode_start", "episode_end")]
+        return bool(kinds) and kinds[-1] == "episode_start"
+
+    try:
+        _wait("the first episode learned", lambda: learned() >= 1, p, 120)
+        os.kill(pid("agent"), signal.SIGKILL)
+        _wait("the agent back", lambda: restarted("agent"), p, 30)
+        _wait("episode 2 learned, and the next running",
+              lambda: learned() >= 2 and mid_episode(), p, 120)  # fmt: skip
+        os.kill(pid("hmi"), signal.SIGKILL)
+        _wait("the HMI back", lambda: restarted("hmi"), p, 30)
+        _wait("episode 4 learned, and the next running",
+              lambda: learned() >= 4 and mid_episode(), p, 120)  # fmt: skip
+        os.kill(pid("plc"), signal.SIGKILL)
+        _, err = p.communicate(timeout=240)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate(timeout=30)
+    assert p.returncode == 0, err
+    for name in ("agent", "hmi", "plc"):  # which part, and why
+        assert f"tanklab: {name} was killed by SIGKILL; restarting it (1 of 3)" in err, err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["episodes"] == n and s["restarts"]["plc"] == 1
+    assert 1 <= s["restarts"]["agent"] <= 3 and 1 <= s["restarts"]["hmi"] <= 3
+    rows = read_history(history)
+    assert len(rows) == n and len({r.episode for r in rows}) == n  # each episode's gains once
+    events = data.read_events(out / "data")
+    ended = [e["episode"] for e in events if e["event"] == "episode_end" and e.get("training")]
+    assert len(ended) == len(set(ended)) == n  # counted once, exactly the episodes asked for
+    assert [r.episode for r in rows] == ended  # each learned from once, in order
+    discarded = {e["episode"] for e in events if e["event"] == "episode_discarded"}
+    assert len(discarded) >= 2 and not discarded & set(ended)  # the cut ones: never counted
+    started = [e["episode"] for e in events if e["event"] == "episode_start"]
+    assert set(started) == set(ended) | discarded  # and nothing else went missing
+    recorded = data.read_rows(out / "data")
+    assert max(r.plc_run for r in recorded) == 1  # the PLC's restart is a new plc_run
+    assert any(r.has(data.FLAG_RESTART) for r in recorded)
+    leftover = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True,
+                              check=False)  # fmt: skip
+    assert leftover.stdout.strip() == ""
+    # the progress counts episodes, whatever their ids after a cut
+    assert f"episode   {n}/{n}" in err and f"episode   {n + 1}/{n}" not in err

@@ -104,7 +104,7 @@ class ExperimentRunner:
         self.on_progress = on_progress
         self.episode = first_episode - 1
         self.resume = resume  # continue the schedule from the events in out_dir
-        self.link = episodes.HmiLink(plc)
+        self.link = episodes.HmiLink(plc, guard=self.clock.same_plc)
         self._skip = 0
         self.resumed_done = 0  # episodes of the schedule a resumed run found done
         self._resumed_after = 0
@@ -189,6 +189,9 @@ class ExperimentRunner:
             resumed=start is not None,
             done=0 if start is None else start.done,
         )
+        for ep in start.cut if start is not None else ():
+            self.events.emit(episodes.EPISODE_DISCARDED, episode=ep, reason="cut by a restart")
+            log.warning("episode_discarded", episode=ep, reason="cut by a restart")
 
     async def _end(self) -> None:
         with contextlib.suppress(PlcError):
@@ -217,6 +220,9 @@ class ExperimentRunner:
             except _Stopped:
                 self.events.emit("experiment_stopped", episode=self.episode)
                 log.warning("experiment_stopped", episode=self.episode)
+            except PlcError as exc:  # a resumed run discards the episode this cut
+                self.events.emit("experiment_failed", episode=self.episode, error=str(exc))
+                raise
         return self.summary
 
     async def _schedule(self) -> None:
@@ -298,7 +304,7 @@ class ExperimentRunner:
         await self.plc.write({"lab.episode": self.episode, **writes})
         start = self.clock.scan + self.clock.every
         self.events.emit(
-            "episode_start",
+            episodes.EPISODE_START,
             episode=self.episode,
             phase=phase.name,
             scan=start,
