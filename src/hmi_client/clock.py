@@ -135,7 +135,7 @@ class SampleClock:
                 break
             if time.monotonic() > deadline:
                 raise ClockError(f"the PLC produced no new level-loop sample in {_NO_SAMPLE_S:g} s")
-            await asyncio.sleep(0 if self.lockstep else min(0.02, self.dt / 4))
+            await asyncio.sleep(self._poll_s())
         self.sink.add(v)
         self.last = LevelSample.from_values(v)
         if self._heartbeat and time.monotonic() - self._last_beat > 0.5:
@@ -143,6 +143,15 @@ class SampleClock:
             await self.plc.write({"lab.heartbeat": float(self._beats % 1_000_000)})
             self._last_beat = time.monotonic()
         return self.last
+
+    def _poll_s(self) -> float:
+        """The pause between reads while a sample is due. Free-running: a quarter of a sample.
+        In lockstep the sample comes ``dt / speed`` wall seconds after its hold is released:
+        an eighth of that, at most 20 ms (at speed max, none), so that the HMI neither waits
+        long nor floods the PLC with reads while it scans."""
+        if not self.lockstep:
+            return min(0.02, self.dt / 4)
+        return 0.0 if self.speed <= 0 else min(0.02, self.dt / self.speed / 8)
 
     async def same_plc(self) -> None:
         """PlcRestarted if the PLC restarted since the last sample (its scan counter went

@@ -347,6 +347,7 @@ class _Hc900Connection(ServerRequestHandler):
     def __init__(self, owner: Any, *args: Any) -> None:
         super().__init__(owner, *args)  # type: ignore[no-untyped-call]
         self.regmap: RegisterMap = owner.regmap
+        self._before: Callable[[], object] = owner.before_request
         self.role: Role = Role.engineer  # plain Modbus/TCP: no roles, as an HC900
         self.subject = ""
         self.max_buffer_size = 1 << 20  # one read's worth: callback_data takes all of it
@@ -437,6 +438,7 @@ class _Hc900Connection(ServerRequestHandler):
     async def _answer(self) -> None:
         try:
             while self._pending:
+                self._before()  # a scan that is due runs first (ScanEngine.scan_due)
                 pdu = self.last_pdu = self._pending.popleft()
                 self.last_addr = None
                 if (no := self._refusal(pdu)) is not None:
@@ -458,6 +460,7 @@ class _Hc900Connection(ServerRequestHandler):
 
 class _Hc900TcpServer(ModbusTcpServer):
     regmap: RegisterMap
+    before_request: Callable[[], object]
 
     def callback_new_connection(self) -> _Hc900Connection:
         return _Hc900Connection(self, self.trace_packet, self.trace_pdu, self.trace_connect)
@@ -467,6 +470,7 @@ class _Hc900TlsServer(ModbusTlsServer):
     """Modbus/TCP Security: the same framing and answers inside TLS, with roles."""
 
     regmap: RegisterMap
+    before_request: Callable[[], object]
 
     def callback_new_connection(self) -> _Hc900Connection:
         return _Hc900Connection(self, self.trace_packet, self.trace_pdu, self.trace_connect)
@@ -559,9 +563,11 @@ class ModbusFrontEnd:
         port: int,
         unit: int,
         sslctx: ssl.SSLContext | None = None,
+        before_request: Callable[[], object] = lambda: None,
     ) -> None:
         self.image = image
         self.sslctx = sslctx
+        self.before_request = before_request  # the scan's priority over requests
         self.host = host
         self.requested_port = port
         self.unit = unit
@@ -604,6 +610,7 @@ class ModbusFrontEnd:
                 trace_pdu=self._trace_pdu,
             )
         server.regmap = self.image.map
+        server.before_request = self.before_request
         await server.serve_forever(background=True)
         self._server = server
         return self.port

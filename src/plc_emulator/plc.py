@@ -35,6 +35,7 @@ class SoftPlc:
             port=cfg.port,
             unit=cfg.unit,
             sslctx=server_context(*tls) if tls else None,
+            before_request=self.engine.scan_due,
         )
         self._stop = asyncio.Event()
         self._task: asyncio.Task[None] | None = None

@@ -80,6 +80,11 @@ class ScanEngine:
         self.scan_last_ms = 0.0
         self.scan_max_ms = 0.0
         self.start_log: deque[float] | None = None  # wall start times, when a caller wants them
+        # the paced schedule: scan k is due at start + k * period (None while held or unpaced)
+        self._sched_start: float | None = None
+        self._sched_k = 0
+        self._period = 0.0
+        self._scans_left: int | None = None
         self._sample: list[tuple[str, float]] = []
         self.publish()
 
@@ -377,40 +382,70 @@ class ScanEngine:
                     await asyncio.sleep(0)
             return
         assert not isinstance(self.cfg.speed, str)
-        period = self.dt / self.cfg.speed
+        period = self._period = self.dt / self.cfg.speed
         spin = _SPIN_S if period >= 10 * _SPIN_S else 0.0
+        self._scans_left = max_scans
         await asyncio.sleep(0)  # let the caller finish starting up before the clock starts
-        start = time.monotonic()
-        k = 0
-        while not stop.is_set() and (max_scans is None or done < max_scans):
-            if await self._wait_while_held(stop):
-                start, k = time.monotonic(), 0  # a hold is no overrun: restart the schedule
-            deadline = start + k * period
-            now = time.monotonic()
-            if now < deadline - spin:
-                try:
-                    await asyncio.wait_for(stop.wait(), timeout=deadline - spin - now)
-                    break
-                except TimeoutError:
+        self._sched_start, self._sched_k = time.monotonic(), 0
+        try:
+            while not stop.is_set() and self._scans_left != 0:
+                if self.held:
+                    self._sched_start = None  # no scan falls due while held
+                    await self._wait_while_held(stop)
+                    self._sched_start, self._sched_k = time.monotonic(), 0  # a hold is no overrun
+                    continue
+                assert self._sched_start is not None
+                deadline = self._sched_start + self._sched_k * period
+                now = time.monotonic()
+                if now < deadline - spin:
+                    try:
+                        await asyncio.wait_for(stop.wait(), timeout=deadline - spin - now)
+                        break
+                    except TimeoutError:
+                        pass
+                else:
+                    # behind schedule (a speed this machine cannot keep): still give the server
+                    # its turn, or clients starve while the scan catches up
+                    await asyncio.sleep(0)
+                if self._sched_start is None or self.held:
+                    continue  # a client's request held the plant meanwhile
+                # asyncio wakes up to ~1 ms late (epoll rounds its timeout up to whole ms):
+                # sleep to just short of the deadline, then wait out the rest on the clock.
+                deadline = self._sched_start + self._sched_k * period
+                while time.monotonic() < deadline:
                     pass
-            else:
-                # behind schedule (a speed this machine cannot keep): still give the server its
-                # turn, or clients starve while the scan catches up
-                await asyncio.sleep(0)
-            # asyncio wakes up to ~1 ms late (epoll rounds its timeout up to whole ms): sleep to
-            # just short of the deadline, then wait out the rest on the clock.
-            while (now := time.monotonic()) < deadline:
-                pass
+                self.scan_due()
+        finally:
+            self._sched_start = None
+
+    def scan_due(self) -> int:
+        """Run every paced scan whose deadline has passed, now; how many ran.
+
+        The scan task calls it at each deadline, and the Modbus server before each request it
+        answers: as on a PLC, the scan comes before communications, so a burst of requests
+        (64 clients polling in step) delays a scan by one request, not by the whole burst."""
+        if self._sched_start is None:
+            return 0
+        ran = 0
+        period = self._period
+        now = time.monotonic()  # only scans due by now: at a speed it cannot keep, one a call
+        while self._scans_left != 0 and not self.held:
+            deadline = self._sched_start + self._sched_k * period
+            if now < deadline:
+                break
             if now - deadline > period:
                 self.overruns += 1
                 if self.overruns & (self.overruns - 1) == 0:  # 1, 2, 4, 8, ...: no log floods
                     log.warning(
                         "scan_overrun", late_ms=(now - deadline) * 1000.0, overruns=self.overruns
                     )
-                start, k = now, 0
+                self._sched_start, self._sched_k = now, 0
             if self.start_log is not None:
-                self.start_log.append(now)
+                self.start_log.append(time.monotonic())
             self._timed_scan()
             self.publish()
-            k += 1
-            done += 1
+            self._sched_k += 1
+            ran += 1
+            if self._scans_left is not None:
+                self._scans_left -= 1
+        return ran

@@ -185,3 +185,32 @@ def test_the_lab_survives_kill_9_of_each_part(tmp_path: Path) -> None:
     assert leftover.stdout.strip() == ""
     # the progress counts episodes, whatever their ids after a cut
     assert f"episode   {n}/{n}" in err and f"episode   {n + 1}/{n}" not in err
+
+
+def test_a_part_that_keeps_dying_stops_the_lab_after_3_restarts(tmp_path: Path) -> None:
+    out = tmp_path / "lab"
+    p = subprocess.Popen(
+        [*LAB, "--speed", "20", "--episodes", "50", "--no-evaluate", "--out", str(out),
+         "--http-port", "0"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+
+    def part(name: str) -> dict[str, int]:
+        parts = out / "parts.json"
+        return json.loads(parts.read_text())[name] if parts.exists() else {"restarts": -1}
+
+    try:
+        for k in range(4):
+            _wait(f"agent start {k}", lambda k=k: part("agent")["restarts"] == k, p, 60)
+            os.kill(part("agent")["pid"], signal.SIGKILL)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate(timeout=30)
+    assert p.returncode == 1, err
+    assert "restarting it (3 of 3)" in err
+    assert "tanklab: agent was killed by SIGKILL after 3 restarts; stopping the others." in err
+    leftover = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True,
+                              check=False)  # fmt: skip
+    assert leftover.stdout.strip() == ""
