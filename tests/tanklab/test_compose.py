@@ -14,6 +14,7 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,7 @@ import pytest
 import yaml
 
 from hmi_client.config import PlcConnection
-from hmi_client.data import read_events
+from hmi_client.data import read_events, read_rows
 from hmi_client.tags import TagClient
 from rl_agent.history import read_history
 from tests.conftest import free_port
@@ -98,6 +99,128 @@ def localise(words: list[str], mapping: dict[str, str]) -> list[str]:
         head, sep, rest = w.partition("/data/")
         out.append(mapping["/data"] + "/" + rest if not head and sep else mapping.get(w, w))
     return out
+
+
+class ComposeAsProcesses:
+    """The services of ``cfg`` as local processes: their commands, environments and restart
+    policies as docker compose applies them (``on-failure[:N]``: again after a non-zero exit,
+    at most N times; ``unless-stopped``/``always``: again after any exit)."""
+
+    def __init__(self, cfg: dict[str, Any], tmp_path: Path) -> None:
+        self.cfg, self.dir = cfg, tmp_path
+        self.modbus, self.http = free_port(), free_port()
+        self.mapping = {
+            "502": str(self.modbus), "8080": str(self.http), "0.0.0.0": "127.0.0.1",
+            "plc": "127.0.0.1", "/data": str(tmp_path / "data"),
+        }  # fmt: skip
+        self.bindir = Path(sys.executable).parent
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.restarts: dict[str, int] = {}
+
+    def start(self, name: str) -> None:
+        svc = self.cfg["services"][name]
+        cmd = localise(svc["command"], self.mapping)
+        cmd[0] = str(self.bindir / cmd[0])  # the console script installed with the package
+        env = {
+            **os.environ,
+            **{k: self.mapping.get(str(v), str(v)) for k, v in svc.get("environment", {}).items()},
+        }
+        log = open(self.dir / f"{name}.log", "ab")  # noqa: SIM115 - the process owns it
+        self.procs[name] = subprocess.Popen(
+            cmd, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+        )
+
+    def healthy(self, name: str) -> bool:
+        test = localise(self.cfg["services"][name]["healthcheck"]["test"][1:], self.mapping)
+        test[0] = str(self.bindir / test[0])
+        return subprocess.run(test, capture_output=True, timeout=30, check=False).returncode == 0
+
+    def wait_healthy(self, name: str, timeout: float = 30) -> None:
+        deadline = time.monotonic() + timeout
+        while not self.healthy(name):
+            assert time.monotonic() < deadline, self.log(name)
+            time.sleep(0.3)
+
+    def log(self, name: str) -> str:
+        return (self.dir / f"{name}.log").read_text(errors="replace")
+
+    def supervise(self) -> None:
+        """Restart what died, as the service's restart policy says."""
+        for name, p in list(self.procs.items()):
+            rc = p.poll()
+            if rc is None:
+                continue
+            policy, _, most = str(self.cfg["services"][name].get("restart", "no")).partition(":")
+            again = policy in ("always", "unless-stopped") or (policy == "on-failure" and rc != 0)
+            if again and (not most or self.restarts.get(name, 0) < int(most)):
+                self.restarts[name] = self.restarts.get(name, 0) + 1
+                if name != "plc":
+                    self.wait_healthy("plc")  # depends_on: plc healthy
+                self.start(name)
+
+    def stop(self) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                p.terminate()
+                p.wait(timeout=10)
+
+
+@needs_compose
+def test_the_compose_lab_survives_kill_9_of_each_part(tmp_path: Path) -> None:
+    """As `tanklab lab`'s test: the agent, the HMI (mid-episode) and the PLC (mid-episode)
+    killed in turn, each brought back by its compose restart policy."""
+    n = 5
+    lab = ComposeAsProcesses(
+        compose_config(
+            {"TANKLAB_SPEED": "50", "TANKLAB_EPISODES": str(n), "TANKLAB_HOLD_S": "100"}
+        ),
+        tmp_path,
+    )
+    data_dir = tmp_path / "data"
+    history = data_dir / "agent" / "gains.csv"
+
+    def learned() -> int:
+        return len(read_history(history)) if history.exists() else 0
+
+    def mid_episode() -> bool:
+        if not (data_dir / "events.jsonl").exists():
+            return False
+        kinds = [e["event"] for e in read_events(data_dir)
+                 if e["event"] in ("episode_start", "episode_end")]  # fmt: skip
+        return bool(kinds) and kinds[-1] == "episode_start"
+
+    def until(what: str, check: Callable[[], bool], timeout: float = 120) -> None:
+        deadline = time.monotonic() + timeout
+        while not check():
+            lab.supervise()
+            assert time.monotonic() < deadline, f"timed out waiting for {what}"
+            time.sleep(0.05)
+
+    try:
+        lab.start("plc")
+        lab.wait_healthy("plc")
+        for name in ("agent", "dashboard", "hmi"):
+            lab.start(name)
+        until("episode 1 learned", lambda: learned() >= 1)
+        lab.procs["agent"].kill()
+        until("episode 2 learned, the next running", lambda: learned() >= 2 and mid_episode())
+        lab.procs["hmi"].kill()
+        until("episode 3 learned, the next running", lambda: learned() >= 3 and mid_episode())
+        lab.procs["plc"].kill()
+        until("the agent done", lambda: lab.procs["agent"].poll() == 0, timeout=240)
+        until("the HMI done", lambda: lab.procs["hmi"].poll() == 0, timeout=60)
+    finally:
+        lab.stop()
+    assert lab.restarts["agent"] >= 1 and lab.restarts["hmi"] >= 1 and lab.restarts["plc"] == 1
+    assert max(lab.restarts.values()) <= 3
+    rows = read_history(history)
+    assert len(rows) == n and len({r.episode for r in rows}) == n
+    events = read_events(data_dir)
+    ended = [e["episode"] for e in events if e["event"] == "episode_end" and e.get("training")]
+    assert ended == [r.episode for r in rows]  # exactly n, each counted and learned once
+    discarded = {e["episode"] for e in events if e["event"] == "episode_discarded"}
+    assert len(discarded) >= 2 and not discarded & set(ended)
+    assert max(r.plc_run for r in read_rows(data_dir)) == 1
 
 
 @needs_compose
