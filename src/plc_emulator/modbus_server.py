@@ -368,6 +368,7 @@ class _Hc900Connection(ServerRequestHandler):
     def callback_data(self, data: bytes, addr: tuple[Any, ...] | None = None) -> int:
         # Everything is taken, and the start of a frame kept here: pymodbus empties its own
         # receive buffer whenever it sends, which would drop a frame's first half.
+        self._before()  # a scan that is due runs before this burst is even decoded
         buf, used = self._partial + data, 0
         while len(buf) - used >= MBAP.size + 1:
             tid, proto, length, unit = MBAP.unpack_from(buf, used)
