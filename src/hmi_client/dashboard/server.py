@@ -201,10 +201,14 @@ def build_app(
     async def write(request: Request) -> Response:
         client = f"{request.client.host}:{request.client.port}" if request.client else "?"
         raw = await _body(request)
+        try:  # parsed once: what the request asks is audited whether or not it is refused
+            body, is_json = (json.loads(raw), True) if raw is not None else (None, False)
+        except ValueError:
+            body, is_json = None, False
         try:
-            asked = parse_write(json.loads(raw or b""), plc)
-        except (ValueError, TagError):
-            asked = {}
+            asked, bad = parse_write(body, plc), None
+        except TagError as exc:
+            asked, bad = {}, exc
 
         def answer(status: int, body: dict[str, Any], old: dict[str, float | None]) -> Response:
             if audit is not None:
@@ -227,12 +231,12 @@ def build_app(
             return answer(r.status, {"ok": False, "error": r.reason}, polled)
         if raw is None:
             return answer(413, {"ok": False, "error": f"the body is over {MAX_BODY} bytes"}, polled)
-        try:
-            body = json.loads(raw)
-        except ValueError:
+        if not is_json:
             return answer(400, {"ok": False, "error": "the body is not JSON"}, polled)
+        if bad is not None:
+            return answer(400, {"ok": False, "error": f"{bad} (nothing was sent)"}, polled)
+        values = asked
         try:
-            values = parse_write(body, plc)
             plc.check_write(values)
             old: dict[str, float | None] = dict(await plc.read(*values))
             await plc.write(values)
