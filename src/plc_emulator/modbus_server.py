@@ -26,6 +26,7 @@ serving.
 from __future__ import annotations
 
 import asyncio
+import functools
 import ssl
 import struct
 from collections import deque
@@ -296,6 +297,7 @@ def _report_id_class(payload: bytes) -> type[ModbusPDU]:
     return _ReportId
 
 
+@functools.cache  # one class per function code, not one per request
 def _illegal_function_class(fc: int) -> type[ModbusPDU]:
     def decode(self: ModbusPDU, data: bytes) -> None:
         pass
@@ -477,6 +479,7 @@ class _Hc900TlsServer(ModbusTlsServer):
         return _Hc900Connection(self, self.trace_packet, self.trace_pdu, self.trace_connect)
 
 
+@functools.cache  # one class per function code, not one per request
 def _malformed_class(fc: int) -> type[ModbusPDU]:
     async def datastore_update(self: ModbusPDU, context: Any, device_id: int) -> ModbusPDU:
         return _exc(fc, ExcCodes.ILLEGAL_VALUE)
