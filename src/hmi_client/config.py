@@ -3,16 +3,15 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from hc900 import FloatFormat
-from labcore.tls import tls_files, with_tls_port
+from labcore.tls import TlsSettings
 
 
-class PlcConnection(BaseModel):
-    """Where the PLC is and how to talk to it."""
+class PlcConnection(TlsSettings):
+    """Where the PLC is and how to talk to it (over TLS with ``TlsSettings``' three files)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
@@ -45,28 +44,6 @@ class PlcConnection(BaseModel):
         description="target is a real HC900: rates below 0.1 min are rounded to 0 (with a warning)",
     )
     read_only: bool = Field(default=False, description="refuse every write (dry run)")
-    tls_cert: Path | None = Field(
-        default=None, description="Modbus/TCP Security: this client's certificate (PEM); port 802"
-    )
-    tls_key: Path | None = Field(default=None, description="its private key (PEM)")
-    tls_ca: Path | None = Field(
-        default=None, description="CA that signs the PLC's certificate (PEM)"
-    )
-
-    @model_validator(mode="before")
-    @classmethod
-    def _tls_port(cls, data: Any) -> Any:
-        return with_tls_port(data, 5020)
-
-    @model_validator(mode="after")
-    def _tls_complete(self) -> PlcConnection:
-        tls_files(self.__dict__)
-        return self
-
-    @property
-    def tls(self) -> tuple[Path, Path, Path] | None:
-        """(cert, key, ca) when the PLC is reached over Modbus/TCP Security."""
-        return tls_files(self.__dict__)
 
 
 class DashboardConfig(BaseModel):

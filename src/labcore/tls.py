@@ -6,7 +6,7 @@ its CA, and the client checks the server's against its own CA and host name. The
 client has is in its certificate (``plc_emulator.roles``).
 
 Both configurations (``[plc]`` and ``[hmi]``) carry the same three fields, ``tls_cert``,
-``tls_key`` and ``tls_ca``: all three or none. ``with_tls_port`` makes 802 the default
+``tls_key`` and ``tls_ca``, from :class:`TlsSettings`: all three or none, and 802 the default
 port when they are set.
 """
 
@@ -15,7 +15,9 @@ from __future__ import annotations
 import ssl
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
+
+from pydantic import BaseModel, Field, model_validator
 
 from labcore.config import ConfigInvalid
 
@@ -39,12 +41,38 @@ def tls_files(values: Mapping[str, Any]) -> tuple[Path, Path, Path] | None:
     return cert, key, ca
 
 
-def with_tls_port(data: Any, default_port: int) -> Any:
-    """A model's input with ``port`` 802 when TLS is configured and no port was given."""
-    if isinstance(data, dict) and data.get("port") is None:
-        data = dict(data)
-        data["port"] = TLS_PORT if any(data.get(k) for k in TLS_FIELDS) else default_port
-    return data
+class TlsSettings(BaseModel):
+    """The TLS fields of a configuration with a ``port``: all three or none; with them, a
+    port not given is 802."""
+
+    tls_cert: Path | None = Field(
+        default=None, description="Modbus/TCP Security: this end's certificate (PEM); port 802"
+    )
+    tls_key: Path | None = Field(default=None, description="its private key (PEM)")
+    tls_ca: Path | None = Field(
+        default=None, description="CA that signs the other end's certificate (PEM)"
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _tls_port(cls, data: Any) -> Any:
+        if (
+            isinstance(data, dict)
+            and data.get("port") is None
+            and any(data.get(k) for k in TLS_FIELDS)
+        ):
+            data = {**data, "port": TLS_PORT}
+        return data
+
+    @model_validator(mode="after")
+    def _tls_complete(self) -> Self:
+        tls_files(self.__dict__)
+        return self
+
+    @property
+    def tls(self) -> tuple[Path, Path, Path] | None:
+        """(cert, key, ca) when this end speaks Modbus/TCP Security."""
+        return tls_files(self.__dict__)
 
 
 def _load(ctx: ssl.SSLContext, cert: Path, key: Path, ca: Path) -> ssl.SSLContext:

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from hc900 import FloatFormat, paper_start
-from labcore.tls import tls_files, with_tls_port
+from labcore.tls import TlsSettings
 from plc_emulator.plant import PlantParams
 
 # The level transmitter's noise: white Gaussian on the measured level the loop samples, std
@@ -62,7 +62,7 @@ class SafeGains(BaseModel):
     kd: float = Field(default=_START.kd, ge=0, description="derivative gain, s")
 
 
-class EmulatorConfig(BaseModel):
+class EmulatorConfig(TlsSettings):
     """Everything the soft-PLC runs with."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -101,22 +101,9 @@ class EmulatorConfig(BaseModel):
     safe: SafeGains = Field(default_factory=SafeGains, description="level loop safe gains")
     plant: PlantParams = Field(default_factory=PlantParams, description="plant constants")
     map_file: Path | None = Field(default=None, description="custom register map (TOML/JSON)")
-    tls_cert: Path | None = Field(
-        default=None, description="Modbus/TCP Security: the PLC's certificate (PEM); port 802"
-    )
-    tls_key: Path | None = Field(default=None, description="its private key (PEM)")
-    tls_ca: Path | None = Field(
-        default=None, description="CA that signs the clients' certificates (PEM); one is required"
-    )
-
-    @model_validator(mode="before")
-    @classmethod
-    def _tls_port(cls, data: Any) -> Any:
-        return with_tls_port(data, 5020)
 
     @model_validator(mode="after")
     def _checks(self) -> EmulatorConfig:
-        tls_files(self.__dict__)
         if isinstance(self.speed, float | int) and self.speed <= 0:
             raise ValueError("speed must be > 0 or 'max'")
         for name, loop in (("level", self.level), ("flow", self.flow)):
@@ -126,11 +113,6 @@ class EmulatorConfig(BaseModel):
                     f"{name}.dt_s must be a whole number of scans of {self.scan_ms:g} ms"
                 )
         return self
-
-    @property
-    def tls(self) -> tuple[Path, Path, Path] | None:
-        """(cert, key, ca) when the PLC speaks Modbus/TCP Security."""
-        return tls_files(self.__dict__)
 
     @property
     def max_speed(self) -> bool:
