@@ -82,10 +82,7 @@ def test_sigterm_stops_every_part(tmp_path: Path) -> None:
     for log in (out / "logs").glob("*.log"):
         name = log.stem
         assert name in {"plc", "dashboard", "agent", "hmi"}
-    leftover = subprocess.run(
-        ["pgrep", "-f", str(out)], capture_output=True, text=True, check=False
-    )
-    assert leftover.stdout.strip() == "", leftover.stdout
+    assert_no_part_left(out)
     assert len(data.read_rows(out / "data")) > 5  # what was recorded is readable
 
 
@@ -105,6 +102,14 @@ def test_bad_flag(tmp_path: Path) -> None:
     r = run_lab("--episodes", "0", "--out", str(tmp_path))
     assert r.returncode == 2 and "lab.episodes" in r.stderr
     assert os.listdir(tmp_path) == []
+
+
+def assert_no_part_left(out: Path) -> None:
+    """No process of the lab in ``out`` is still running."""
+    leftover = subprocess.run(
+        ["pgrep", "-f", str(out)], capture_output=True, text=True, check=False
+    )
+    assert leftover.stdout.strip() == "", leftover.stdout
 
 
 def _wait(what: str, check: Callable[[], bool], p: subprocess.Popen[str], timeout: float) -> None:
@@ -180,9 +185,7 @@ def test_the_lab_survives_kill_9_of_each_part(tmp_path: Path) -> None:
     recorded = data.read_rows(out / "data")
     assert max(r.plc_run for r in recorded) == 1  # the PLC's restart is a new plc_run
     assert any(r.has(data.FLAG_RESTART) for r in recorded)
-    leftover = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True,
-                              check=False)  # fmt: skip
-    assert leftover.stdout.strip() == ""
+    assert_no_part_left(out)
     # the progress counts episodes, whatever their ids after a cut
     assert f"episode   {n}/{n}" in err and f"episode   {n + 1}/{n}" not in err
 
@@ -211,6 +214,4 @@ def test_a_part_that_keeps_dying_stops_the_lab_after_3_restarts(tmp_path: Path) 
     assert p.returncode == 1, err
     assert "restarting it (3 of 3)" in err
     assert "tanklab: agent was killed by SIGKILL after 3 restarts; stopping the others." in err
-    leftover = subprocess.run(["pgrep", "-f", str(out)], capture_output=True, text=True,
-                              check=False)  # fmt: skip
-    assert leftover.stdout.strip() == ""
+    assert_no_part_left(out)
