@@ -146,10 +146,7 @@ def _frame(tid: int, unit: int, pdu: bytes) -> bytes:
 
 
 def _rule(pdu: bytes) -> str:
-    fc = pdu[0]
-    if fc == 0 or fc >= 0x80 or fc not in SUPPORTED:
-        return "01"
-    return "answer"
+    return "answer" if pdu[0] in SUPPORTED else "01"  # 0 and 0x80 up are not in it
 
 
 class _Link:

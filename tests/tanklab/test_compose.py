@@ -232,41 +232,12 @@ def test_services_run_as_local_processes(tmp_path: Path) -> None:
             "TANKLAB_HOLD_S": "30",
         }
     )
-    modbus, http = free_port(), free_port()
-    mapping = {
-        "502": str(modbus),
-        "8080": str(http),
-        "0.0.0.0": "127.0.0.1",
-        "plc": "127.0.0.1",
-        "/data": str(tmp_path / "data"),
-    }
-    bindir = Path(sys.executable).parent
-    procs: dict[str, subprocess.Popen[bytes]] = {}
-
-    def start(name: str) -> None:
-        svc = cfg["services"][name]
-        cmd = localise(svc["command"], mapping)
-        cmd[0] = str(bindir / cmd[0])  # the console script installed with the package
-        env = {
-            **os.environ,
-            **{k: mapping.get(str(v), str(v)) for k, v in svc.get("environment", {}).items()},
-        }
-        log = open(tmp_path / f"{name}.log", "wb")  # noqa: SIM115 - the process owns it
-        procs[name] = subprocess.Popen(
-            cmd, env=env, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
-        )
-
-    def healthy(name: str) -> bool:
-        test = localise(cfg["services"][name]["healthcheck"]["test"][1:], mapping)
-        test[0] = str(bindir / test[0])
-        return subprocess.run(test, capture_output=True, timeout=30, check=False).returncode == 0
+    lab = ComposeAsProcesses(cfg, tmp_path)
+    modbus, http, procs, start = lab.modbus, lab.http, lab.procs, lab.start
 
     try:
         start("plc")
-        deadline = time.monotonic() + 30
-        while not healthy("plc"):
-            assert time.monotonic() < deadline, (tmp_path / "plc.log").read_text()
-            time.sleep(0.3)
+        lab.wait_healthy("plc")
         start("agent")
         start("dashboard")
         time.sleep(1.0)
@@ -313,7 +284,4 @@ def test_services_run_as_local_processes(tmp_path: Path) -> None:
         audit = (tmp_path / "data" / "dashboard-audit.jsonl").read_text().splitlines()
         assert [json.loads(line)["status"] for line in audit] == [401]
     finally:
-        for p in procs.values():
-            if p.poll() is None:
-                p.terminate()
-                p.wait(timeout=10)
+        lab.stop()
