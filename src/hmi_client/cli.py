@@ -69,7 +69,9 @@ def common_flags(*, suppress: bool = False) -> argparse.ArgumentParser:
         "--config", type=Path, help="lab.toml; its [hmi] section (env TANKLAB_HMI_* overrides)"
     )
     g.add_argument("--host", help="PLC host or IP (default 127.0.0.1)")
-    g.add_argument("--port", type=int, help="Modbus/TCP port (default 5020; a real HC900: 502)")
+    g.add_argument(
+        "--port", type=int, help="Modbus/TCP port (default 5020, 802 with TLS; a real HC900: 502)"
+    )
     g.add_argument("--unit", type=int, help="Modbus unit id (default 1)")
     g.add_argument(
         "--float-format", choices=[f.value for f in FloatFormat], help="word order (default FP_B)"
