@@ -18,7 +18,7 @@ system-deps:
 	scripts/install-system-deps.sh
 
 lab: setup
-	$(BIN)/tanklab lab --speed 50 --episodes 12 --out out/lab
+	$(BIN)/tanklab lab --speed 50 --episodes 12 --out out/lab --overwrite
 
 lint: setup
 	$(BIN)/ruff check src tests bench scripts

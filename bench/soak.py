@@ -85,15 +85,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "soak")
     args = ap.parse_args(argv)
     out: Path = args.out
-    if out.exists():
-        import shutil
-
-        shutil.rmtree(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
     port = free_port()
     lab = subprocess.Popen(
         [sys.executable, "-m", "tanklab.cli", "lab", "--speed", f"{args.speed:g}",
-         "--episodes", "1000", "--no-evaluate", "--out", str(out), "--plc-port", str(port),
-         "--http-port", "0"],
+         "--episodes", "1000", "--no-evaluate", "--out", str(out), "--overwrite",
+         "--plc-port", str(port), "--http-port", "0"],
         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=open(out.parent / "soak-lab.log", "w"),  # noqa: SIM115
     )  # fmt: skip
     history = out / "data" / "agent" / "gains.csv"

@@ -31,7 +31,7 @@ import structlog
 from hc900 import FloatFormat, LoopTags, MapError, PidGains, from_hc900
 from hmi_client import cli_study
 from hmi_client.config import PlcConnection
-from hmi_client.errors import HmiError, PlcError, ProcedureError, TagError
+from hmi_client.errors import HmiError, OutputInUse, PlcError, ProcedureError, TagError
 from hmi_client.experiments import (
     PRESETS,
     Experiment,
@@ -399,7 +399,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ExperimentError, labconfig.ConfigInvalid) as exc:
         print(f"hmi-client: error: {exc}", file=sys.stderr)
         return 2
-    except TagError as exc:
+    except (TagError, OutputInUse) as exc:
         print(f"hmi-client: error: {exc} (nothing was sent)", file=sys.stderr)
         return 2
     except PlcError as exc:

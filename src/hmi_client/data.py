@@ -34,6 +34,7 @@ from typing import Any
 from hc900 import HC900Tuning, from_hc900, sample
 from hc900.sample import LevelSample
 
+EVENTS = "events.jsonl"  # an experiment run's events, beside its process data
 FLAG_GAP = "gap"  # level-loop samples were missed before this row (count in ``missed``)
 FLAG_RESTART = "restart"  # the PLC restarted (scan counter went back) before this row
 FLAG_RECONNECT = "reconnect"  # the connection was lost and regained before this row
@@ -161,6 +162,13 @@ def data_files(directory: Path) -> list[Path]:
     return sorted(directory.glob("process-*.csv"))
 
 
+def run_files(directory: Path) -> list[Path]:
+    """What an experiment run records in ``directory`` (process data and its events): a new run
+    there would be read together with these."""
+    events = directory / EVENTS
+    return [*data_files(directory), *([events] if events.exists() else [])]
+
+
 def read_new_rows(directory: Path, cursor: Cursor | None = None) -> tuple[list[Row], Cursor]:
     """Rows added since ``cursor`` (all rows without one), oldest file first."""
     cursor = cursor or Cursor()
@@ -225,7 +233,7 @@ class EventLog:
     """``events.jsonl``: one JSON object a line, same append discipline as the CSV."""
 
     def __init__(self, directory: Path) -> None:
-        self.path = directory / "events.jsonl"
+        self.path = directory / EVENTS
         self._fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
 
     def emit(self, event: str, **fields: Any) -> None:

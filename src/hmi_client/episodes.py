@@ -44,7 +44,6 @@ from typing import Any
 from hmi_client import data
 from hmi_client.tags import TagClient
 
-EVENTS = "events.jsonl"
 EXPERIMENT_START = "experiment_start"
 EPISODE_START = "episode_start"
 EPISODE_END = "episode_end"
@@ -68,7 +67,7 @@ class EventReader:
     since the last (whole lines only: a line being written is read once it is complete)."""
 
     def __init__(self, directory: Path) -> None:
-        self.path = directory / EVENTS
+        self.path = directory / data.EVENTS
         self.offset = 0
 
     def new(self) -> list[dict[str, Any]]:
@@ -109,7 +108,7 @@ class ResumePoint:
 def resume_point(directory: Path, name: str) -> ResumePoint:
     """The schedule ``name``'s progress in ``directory``'s log: episodes finished since its last
     fresh (not resumed) start."""
-    path = directory / EVENTS
+    path = directory / data.EVENTS
     events = data.read_events(directory) if path.exists() else []
     done = 0
     last_training = 0

@@ -3,6 +3,8 @@
 HmiError (Exception)
 ├── TagError (ValueError)        bad tag name, value out of range, write to a read-only tag:
 │                                refused before anything is sent
+├── OutputInUse (FileExistsError)  a new run's output directory holds a previous run's data:
+│                                refused before anything is sent
 └── PlcError                     the PLC did not do what was asked
     ├── PlcUnavailable (ConnectionError)   no connection after the configured retries
     ├── PlcTimeout (TimeoutError)          no answer within the timeout
@@ -27,6 +29,12 @@ class HmiError(Exception):
 
 class TagError(HmiError, ValueError):
     """A request refused by the client itself: nothing was sent to the PLC."""
+
+
+class OutputInUse(HmiError, FileExistsError):
+    """A new run asked to record where a previous run's data is: its samples and events would
+    mix with the old ones (every reader takes a directory's files together). Refused before
+    anything is sent; continue that run (``--resume``) or record elsewhere."""
 
 
 class ProcedureError(HmiError):

@@ -23,7 +23,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from hmi_client import cli as hmi_cli
 from hmi_client.config import PlcConnection
-from hmi_client.errors import PlcError
+from hmi_client.errors import OutputInUse, PlcError
 from hmi_client.tags import TagClient
 from labcore import config as labconfig
 from labcore import logs
@@ -119,15 +119,19 @@ async def _train(args: argparse.Namespace, conn: PlcConnection, cfg: AgentConfig
             f"return {e.ret:.0f} IAE {e.iae:.0f}",
         )
 
-    trainer = Trainer(
-        cfg,
-        TagClient(conn),
-        args.data,
-        checkpoint_dir=args.checkpoint,
-        episodes=args.episodes,
-        resume=args.resume,
-        on_episode=show,
-    )
+    try:
+        trainer = Trainer(
+            cfg,
+            TagClient(conn),
+            args.data,
+            checkpoint_dir=args.checkpoint,
+            episodes=args.episodes,
+            resume=args.resume,
+            on_episode=show,
+        )
+    except OutputInUse as exc:
+        print(f"rl-agent: error: {exc}", file=sys.stderr)
+        return 2
     try:
         with progress:
             state = await trainer.run(stop)

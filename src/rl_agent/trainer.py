@@ -29,7 +29,7 @@ from hc900 import PidGains
 from hmi_client import data
 from hmi_client.clock import level_loop_law
 from hmi_client.episodes import AgentLink
-from hmi_client.errors import PlcError
+from hmi_client.errors import OutputInUse, PlcError
 from hmi_client.tags import TagClient
 from rl_agent.config import AgentConfig
 from rl_agent.history import HISTORY_FILE, EpisodeLog, write_history
@@ -77,6 +77,11 @@ class Trainer:
         self.plc = plc
         self.data_dir = data_dir
         self.ckpt_dir = checkpoint_dir or data_dir / "agent"
+        if not resume and self.ckpt_path.exists():
+            raise OutputInUse(
+                f"{self.ckpt_path} is a previous run's checkpoint, whose episodes are in "
+                f"{data_dir}: train elsewhere or remove it (rl-agent train --resume continues it)"
+            )
         self.episodes = episodes
         self.on_episode = on_episode
         torch.set_num_threads(threads)

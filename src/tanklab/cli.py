@@ -1,7 +1,9 @@
 """``tanklab``: the whole lab on one machine.
 
-    tanklab lab [--speed 50] [--episodes 12] [--out DIR] [--http-port 8080] [--config lab.toml]
-    tanklab reproduce --out DIR [--speed max] [--seeds N] [--episodes 15] [--config lab.toml]
+    tanklab lab [--speed 50] [--episodes 12] [--out DIR] [--overwrite] [--http-port 8080]
+                [--config lab.toml]
+    tanklab reproduce --out DIR [--overwrite] [--speed max] [--seeds N] [--episodes 15]
+                [--config lab.toml]
 
 Exit codes: 0 done, 1 a part failed (the lab says which and why), 2 bad flag or configuration,
 130 stopped by Ctrl-C or SIGTERM (every part stopped, data left readable).
@@ -16,9 +18,10 @@ from typing import TypeVar
 
 from pydantic import BaseModel
 
-from hmi_client.errors import HmiError
+from hmi_client.errors import HmiError, OutputInUse
 from labcore import config as labconfig
 from labcore import logs
+from tanklab import outdir
 from tanklab.lab import LabConfig, run_lab
 
 M = TypeVar("M", bound=BaseModel)
@@ -33,6 +36,8 @@ def parser() -> argparse.ArgumentParser:
     lab.add_argument("--speed", type=float, help="plant seconds per wall second (default 50)")
     lab.add_argument("--episodes", type=int, help="training episodes (default 12)")
     lab.add_argument("--out", type=Path, help="output directory (default out/lab)")
+    lab.add_argument("--overwrite", action="store_true", default=None,
+                     help="replace a previous lab run in --out (refused otherwise)")  # fmt: skip
     lab.add_argument("--http-port", type=int, help="dashboard port (default 8080; 0 = any free)")
     lab.add_argument("--plc-port", type=int, help="emulator's Modbus port (default any free)")
     lab.add_argument("--init-kp", type=float, help="agent's initial kp (default 4.0)")
@@ -55,6 +60,8 @@ def parser() -> argparse.ArgumentParser:
         "reproduce", help="the paper's study through Modbus: RL, SIMC, relay, robustness; a report"
     )
     rep.add_argument("--out", type=Path, help="report directory (default out/reproduce)")
+    rep.add_argument("--overwrite", action="store_true", default=None,
+                     help="replace a previous study in --out (refused otherwise)")  # fmt: skip
     rep.add_argument("--speed", help="emulator speed: max (default) or plant s per wall s")
     rep.add_argument("--seeds", type=int, help="runs of each RL experiment (default 1)")
     rep.add_argument("--seed", type=int, help="first seed (default 0)")
@@ -106,12 +113,26 @@ def _config(model: type[M], section: str, args: argparse.Namespace) -> M | None:
         return None
 
 
+def _claim(out: Path, entries: tuple[str, ...], *, overwrite: bool) -> bool:
+    """``out`` made ready for a new run (tanklab.outdir.claim); False after saying why not."""
+    try:
+        removed = outdir.claim(out, entries, overwrite=overwrite)
+    except OutputInUse as exc:
+        print(f"tanklab: error: {exc}", file=sys.stderr)
+        return False
+    if removed:
+        print(
+            f"tanklab: replaced the previous run in {out} ({', '.join(removed)})", file=sys.stderr
+        )
+    return True
+
+
 def reproduce(args: argparse.Namespace) -> int:
     from tanklab import report
     from tanklab.study import Study, StudyConfig
 
     cfg = _config(StudyConfig, "reproduce", args)
-    if cfg is None:
+    if cfg is None or not _claim(cfg.out, outdir.STUDY, overwrite=cfg.overwrite):
         return 2
     logs.configure(level="error", json=False)
     try:
@@ -142,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "reproduce":
         return reproduce(args)
     lab = _config(LabConfig, "lab", args)
-    if lab is None:
+    if lab is None or not _claim(lab.out, outdir.LAB, overwrite=lab.overwrite):
         return 2
     return run_lab(lab, config_file=args.config)
 

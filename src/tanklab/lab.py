@@ -35,6 +35,9 @@ class LabConfig(BaseModel):
     speed: float = Field(default=50.0, gt=0, description="plant seconds per wall second")
     episodes: int = Field(default=12, ge=1, le=1000, description="training episodes")
     out: Path = Field(default=Path("out/lab"), description="directory for data, logs, summary")
+    overwrite: bool = Field(
+        default=False, description="replace what a previous lab run left in out (else refused)"
+    )
     http_port: int = Field(
         default=8080, ge=0, le=65535, description="dashboard port (0 = any free port)"
     )

@@ -58,6 +58,9 @@ class StudyConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     out: Path = Field(default=Path("out/reproduce"), description="directory for the report")
+    overwrite: bool = Field(
+        default=False, description="replace what a previous study left in out (else refused)"
+    )
     speed: str = Field(default="max", description="emulator speed: max, or plant s per wall s")
     seeds: int = Field(default=1, ge=1, le=20, description="runs of each RL experiment")
     seed: int = Field(default=0, ge=0, description="first seed (agent and emulator noise)")

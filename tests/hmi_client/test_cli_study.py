@@ -61,11 +61,17 @@ def test_evaluate_and_metrics(
     )
     assert "3 comma-separated" in capsys.readouterr().err
     assert main(["metrics", str(tmp_path / "nope")]) == 2
-    # evaluating again into the same directory judges the new run alone, not both
-    r2 = run_json(capsys, "evaluate", "--gains", "2.997,0.02566,0", "--out", str(tmp_path / "ev"),
-                  "--port", str(plc.port))  # fmt: skip
-    assert len(r2["steps"]) == 4
-    assert r2["average"]["iae"] == pytest.approx(r["average"]["iae"], rel=0.05)
+    # evaluating again into the same directory is refused (its readers would take both runs
+    # for one), before anything is sent, and leaves the directory as it was
+    before = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "ev").iterdir()}
+    gains = ["--gains", "4.5,0.03,0", "--port", str(plc.port)]
+    assert main(["evaluate", *gains, "--out", str(tmp_path / "ev")]) == 2
+    err = capsys.readouterr().err
+    assert "holds a previous run (process-" in err and "nothing was sent" in err
+    assert {p.name: p.stat().st_mtime_ns for p in (tmp_path / "ev").iterdir()} == before
+    assert run_json(capsys, "metrics", str(tmp_path / "ev"))["average"] == again["average"]
+    r2 = run_json(capsys, "evaluate", *gains, "--out", str(tmp_path / "ev2"))
+    assert len(r2["steps"]) == 4 and r2["average"]["iae"] != r["average"]["iae"]
 
 
 def test_tune_best_and_bo_search_through_the_evaluation(

@@ -5,6 +5,7 @@ from pathlib import Path
 import pytest
 
 from rl_agent.cli import main
+from tests.conftest import free_port
 
 
 @pytest.mark.parametrize(
@@ -34,3 +35,19 @@ def test_bad_agent_config_file(tmp_path: Path, capsys: pytest.CaptureFixture[str
     f.write_text("[agent]\ngamma = 1.5\n", encoding="utf-8")
     assert main(["train", "--data", str(tmp_path), "--config", str(f)]) == 2
     assert "agent.gamma" in capsys.readouterr().err
+
+
+def test_a_previous_runs_checkpoint_is_not_trained_over(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Without --resume, a data directory whose agent checkpointed is refused before the agent
+    connects (the port has no PLC) and left as it was."""
+    ckpt = tmp_path / "agent" / "checkpoint.pt"
+    ckpt.parent.mkdir()
+    ckpt.write_bytes(b"previous")
+    port = free_port()
+    assert main(["train", "--data", str(tmp_path), "--port", str(port), "--timeout", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "previous run's checkpoint" in err and "--resume continues it" in err
+    assert ckpt.read_bytes() == b"previous"
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["agent", "checkpoint.pt"]

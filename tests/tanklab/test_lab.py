@@ -13,6 +13,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from hmi_client.data import read_rows
+from tanklab import outdir
 from tests.tanklab.helpers import TANKLAB, run_tanklab
 
 LAB = [*TANKLAB, "lab"]
@@ -57,6 +58,14 @@ def test_lab_trains_and_summarises(tmp_path: Path) -> None:
     for path in figs.values():
         assert Path(path).read_bytes()[:4] == b"\x89PNG", path
     assert f"figures {out / 'figures'}" in r.stderr
+    # all it wrote is what a new run in --out would replace; without --overwrite it refuses
+    assert {p.name for p in out.iterdir()} <= set(outdir.LAB)
+    before = {str(p): p.stat().st_mtime_ns for p in out.rglob("*")}
+    again = run_lab("--episodes", "2", "--out", str(out), "--http-port", "0", timeout=60)
+    assert again.returncode == 2, again.stderr
+    assert f"out: {out} holds a previous run (data, logs, evaluation" in again.stderr
+    assert "--overwrite" in again.stderr
+    assert {str(p): p.stat().st_mtime_ns for p in out.rglob("*")} == before
 
 
 def test_sigterm_stops_every_part(tmp_path: Path) -> None:

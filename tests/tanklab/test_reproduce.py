@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import shutil
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -14,7 +15,7 @@ import pytest
 
 from hmi_client.analysis.evaluation import Evaluation, Metrics, summarise
 from hmi_client.data import read_rows
-from tanklab import report
+from tanklab import outdir, report
 from tanklab.report import mean_std, ordering, tables
 from tanklab.results import Tuning
 from tests.tanklab.helpers import run_tanklab
@@ -119,10 +120,18 @@ def test_numbers_agree_between_json_csv_report_and_raw_data(
 def test_a_study_is_repeatable_bit_for_bit(
     study: tuple[Path, dict[str, Any], str], tmp_path: Path
 ) -> None:
-    """Lockstep, the plant held between runs, seeded agents: the same numbers again."""
-    _, first, _ = study
-    r = run("--out", str(tmp_path / "again"), *SHORT)
+    """Lockstep, the plant held between runs, seeded agents: the same numbers again, also where
+    a previous study was (refused without --overwrite: its data would be read with the new)."""
+    out, first, _ = study
+    assert {p.name for p in out.iterdir()} <= set(outdir.STUDY)
+    shutil.copytree(out, tmp_path / "again", symlinks=True)
+    before = {str(p): p.stat().st_mtime_ns for p in (tmp_path / "again").rglob("*")}
+    refused = run("--out", str(tmp_path / "again"), *SHORT, timeout=60)
+    assert refused.returncode == 2 and "holds a previous run (runs, logs" in refused.stderr
+    assert {str(p): p.stat().st_mtime_ns for p in (tmp_path / "again").rglob("*")} == before
+    r = run("--out", str(tmp_path / "again"), "--overwrite", *SHORT)
     assert r.returncode == 0, r.stderr[-3000:]
+    assert "replaced the previous run" in r.stderr
     again = json.loads((tmp_path / "again" / "results.json").read_text(encoding="utf-8"))
     assert again["tables"] == first["tables"]
     assert again["tunings"] == first["tunings"]

@@ -54,7 +54,7 @@ async def evaluate(
     if gains is not None:
         exp = exp.model_copy(update={"gains": gains})
     summary = await run_schedule(conn, exp, out_dir)
-    # this run's file only: an earlier evaluation into the same directory is not this one
+    # the run's own file (a directory holding an earlier run was refused by the runner)
     rows = data.read_rows(summary.data_file)
     per_step = episode_metrics(rows)
     return Evaluation(

@@ -29,7 +29,7 @@ from hc900.sample import LevelSample
 from hmi_client import data, episodes
 from hmi_client.analysis.relay import LimitCycle, RelayError, limit_cycle
 from hmi_client.clock import ClockError, SampleClock
-from hmi_client.errors import PlcError
+from hmi_client.errors import OutputInUse, PlcError
 from hmi_client.experiments.schema import Experiment, ExperimentError, Perturbation, Phase
 from hmi_client.experiments.supervisor import EpisodeWatch, Settling
 from hmi_client.recorder import SampleLog
@@ -95,6 +95,12 @@ class ExperimentRunner:
         first_episode: int = 1,
         resume: bool = False,
     ) -> None:
+        if not resume and (previous := data.run_files(out_dir)):
+            names = ", ".join(p.name for p in previous[:3]) + (", ..." if len(previous) > 3 else "")
+            raise OutputInUse(
+                f"{out_dir} holds a previous run ({names}), which a new run there would be read "
+                "with: record elsewhere or remove it (hmi-client run --resume continues it)"
+            )
         self.plc = plc
         self.exp = exp
         self.out_dir = out_dir
