@@ -42,7 +42,11 @@ log = structlog.get_logger("plc_emulator")
 
 _BATCH_WALL_S = 0.002  # at max speed: wall time per batch of scans before serving clients
 _YIELDS_PER_BATCH = 6
-_SPIN_S = 0.0015  # paced scans: wait the last 1.5 ms before a deadline on the clock
+# Paced scans: the last 5 ms before a deadline are waited out awake, polling the clock (measured
+# on this 2-core VM: asleep to the deadline, a 2-min bench.soak at speed 50 had 97 overruns;
+# awake for the last 5 ms, 1). With 100 ms scans that is 5 % of a core at speed 1 and all of
+# one at speed 20 and above, as speed max takes.
+_POLL_S = 0.005
 
 
 def load_map(cfg: EmulatorConfig) -> RegisterMap:
@@ -61,11 +65,7 @@ class ScanEngine:
         self.flow_span = self.image.map.pv_span("loop2")  # the built-in: 0-30 L/min
         self.image.policy = self._policy
         self.dt = cfg.scan_ms / 1000.0
-        self.seed = cfg.seed if cfg.seed is not None else secrets.randbits(32)
-        self._rng = random.Random(self.seed)
-        # the agent's exploration steps: a stream of their own, so that turning them on leaves
-        # the measurement noise of a seeded run as it was
-        self._explore_rng = random.Random(f"{self.seed}:explore")
+        self.reseed(cfg.seed if cfg.seed is not None else secrets.randbits(32))
         self._noise = 0.0
         self._local_sp = {"loop1": cfg.level.sp, "loop2": cfg.flow.sp}
         self._init_image()
@@ -75,6 +75,7 @@ class ScanEngine:
         )
         self._last_heartbeat_t = 0.0
         self._tripped = False
+        self._reset_rig = False
         self.fallbacks = 0
         self.overruns = 0
         self.scan_last_ms = 0.0
@@ -131,6 +132,7 @@ class ScanEngine:
                 ("lab.speed", 0.0 if cfg.max_speed else float(cfg.speed)),
                 ("plant.pump_run", 1.0),
                 ("lab.hold_at_scan", 1.0 if cfg.start_held else 0.0),
+                ("lab.seed", float(self.seed)),
             ]
         )
         # With the level loop in auto at start the rig is at rest at the initial level.
@@ -185,6 +187,13 @@ class ScanEngine:
                 return f"must be a whole number of {self.cfg.scan_ms:g} ms scans"
         return None
 
+    def reseed(self, seed: int) -> None:
+        """Seed the measurement noise and, a stream of their own (so that turning them on leaves
+        the noise of a seeded run as it was), the agent's exploration steps."""
+        self.seed = seed
+        self._rng = random.Random(seed)
+        self._explore_rng = random.Random(f"{seed}:explore")
+
     def _apply(self, writes: list[Write]) -> None:
         img = self.image
         for w in writes:
@@ -201,6 +210,12 @@ class ScanEngine:
                 img.set("lab.fallback", 0.0)
             elif field == "dt_s":
                 img.set(f"{loop}.cycle_s", w.value)
+            elif w.tag == "lab.seed":
+                self.reseed(int(w.value))
+                log.info("reseeded", seed=self.seed, plant_time_s=self.plant_time)
+            elif w.tag == "lab.reset_rig" and w.value:
+                self._reset_rig = True
+                img.set("lab.reset_rig", 0.0)
 
     def fall_back(self, reason: str) -> None:
         """Put the level loop on its safe gains."""
@@ -227,6 +242,16 @@ class ScanEngine:
         if writes:
             self._apply(writes)
             self._settings = self._read_settings()
+            if self._reset_rig:  # at rest again, with the settings written with the request
+                self._reset_rig = False
+                rest = cascade.initial_state(
+                    self._settings, self.cfg.initial_level_cm, self.cfg.plant
+                )
+                self.state = rest._replace(scan=self.state.scan)
+                # a loop in manual holds the rest output too, not the one written before
+                self.image.set_many([("loop1.out", rest.level.out), ("loop2.out", rest.flow.out)])
+                self._settings = self._read_settings()
+                log.info("rig_reset", plant_time_s=self.plant_time)
         noise_sd = self.image.values["plant.noise_cm"]
         self._noise = self._rng.gauss(0.0, noise_sd) if noise_sd > 0 else 0.0
         scan = self.state.scan
@@ -383,7 +408,7 @@ class ScanEngine:
             return
         assert not isinstance(self.cfg.speed, str)
         period = self._period = self.dt / self.cfg.speed
-        spin = _SPIN_S if period >= 10 * _SPIN_S else 0.0
+        poll = min(_POLL_S, period)  # periods this short are polled all through
         self._scans_left = max_scans
         await asyncio.sleep(0)  # let the caller finish starting up before the clock starts
         self._sched_start, self._sched_k = time.monotonic(), 0
@@ -397,9 +422,9 @@ class ScanEngine:
                 assert self._sched_start is not None
                 deadline = self._sched_start + self._sched_k * period
                 now = time.monotonic()
-                if now < deadline - spin:
+                if now < deadline - poll:
                     try:
-                        await asyncio.wait_for(stop.wait(), timeout=deadline - spin - now)
+                        await asyncio.wait_for(stop.wait(), timeout=deadline - poll - now)
                         break
                     except TimeoutError:
                         pass
@@ -409,11 +434,12 @@ class ScanEngine:
                     await asyncio.sleep(0)
                 if self._sched_start is None or self.held:
                     continue  # a client's request held the plant meanwhile
-                # asyncio wakes up to ~1 ms late (epoll rounds its timeout up to whole ms):
-                # sleep to just short of the deadline, then wait out the rest on the clock.
+                # A process asleep in epoll wakes up late: epoll rounds up to whole ms, and a
+                # busy machine or a VM's idle vCPU adds ms more. So the last _POLL_S before a
+                # deadline is waited out awake, the event loop serving clients meanwhile.
                 deadline = self._sched_start + self._sched_k * period
-                while time.monotonic() < deadline:
-                    pass
+                while time.monotonic() < deadline and self._sched_start is not None:  # noqa: ASYNC110 - polling is the point
+                    await asyncio.sleep(0)
                 self.scan_due()
         finally:
             self._sched_start = None
