@@ -14,6 +14,7 @@ import enum
 import itertools
 import json
 import math
+import struct
 import tomllib
 from collections.abc import Iterable, Iterator, Mapping
 from functools import cached_property
@@ -101,8 +102,13 @@ class Tag(BaseModel):
         return self.access is Access.RW
 
     def check(self, value: float) -> float:
-        """Return ``value`` if this tag accepts it, else raise ValueOutOfRange."""
-        if not math.isfinite(value) or not self.lo <= value <= self.hi:
+        """Return ``value`` if this tag accepts it, else raise ValueOutOfRange. A float32 tag
+        compares as float32, the wire's precision: 0.02 written by a client arrives as
+        0.0199999996, which is that bound on the wire, not below it."""
+        v, lo, hi = value, self.lo, self.hi
+        if self.type is DataType.FLOAT32:
+            v, lo, hi = _f32(value), _f32(lo), _f32(hi)
+        if not math.isfinite(value) or not lo <= v <= hi:
             raise ValueOutOfRange(self.name, value, self.lo, self.hi, self.unit)
         if self.type in (DataType.UINT16, DataType.UINT32, DataType.BIT) and value != int(value):
             raise ValueOutOfRange(self.name, value, self.lo, self.hi, self.unit)
@@ -465,8 +471,20 @@ _VARIABLES: list[tuple[int, str, str, Access, str, float, float, DataType]] = [
     ],
     (46, "lab.explore_pct", "emulator only: std of a seeded random step (clipped at 3 std) added to each level-loop output increment in automatic, an agent's action exploration (0 = none; on an HC900, a summer after the PID block with external reset feedback)", Access.RW, "%", 0, 5, DataType.FLOAT32),
     (47, "lab.agent_ready", "the hello the agent last answered, written once its gains are in force (hmi_client.episodes)", Access.RW, "", 0, U32, DataType.UINT32),
+    (48, "lab.seed", "emulator only: seed of the measurement noise and of the exploration steps; a write reseeds both from the next scan on (a Gymnasium reset(seed=...))", Access.RW, "", 0, U32, DataType.UINT32),
+    (49, "lab.reset_rig", "emulator only: a write of 1 puts the plant and both loops' inner states back at rest at the initial level from the next scan on, the scan count going on (a Gymnasium reset); reads 0", Access.RW, "", 0, 1, DataType.UINT32),
 ]
 # fmt: on
+
+
+def _f32(x: float) -> float:
+    """``x`` as the nearest float32 (beyond float32's range, an infinity)."""
+    if not math.isfinite(x) or abs(x) > F32_MAX:
+        return math.copysign(math.inf, x) if not math.isnan(x) else x
+    return float(struct.unpack("<f", struct.pack("<f", x))[0])
+
+
+F32_MAX = 3.4028234663852886e38
 
 
 def _builtin_tags() -> list[Tag]:

@@ -192,3 +192,22 @@ def test_bad_custom_maps_name_the_problem(tmp_path: Path, text: str, message: st
     f.write_text(text, encoding="utf-8")
     with pytest.raises(MapError, match=message):
         builtin_map().with_file(f)
+
+
+def test_a_float32_bound_is_the_same_bound_on_the_wire() -> None:
+    """A client writing exactly lo = 0.02 sends float32 0.0199999996: both ends accept it."""
+    from hc900 import builtin_map, decode_value, encode_value
+    from hc900.codec import FloatFormat
+
+    tag = builtin_map()["loop1.reset"]
+    assert tag.lo == 0.02
+    wire = decode_value(encode_value(0.02, tag.type, FloatFormat.FP_B), tag.type, FloatFormat.FP_B)
+    assert wire < 0.02
+    assert tag.check(0.02) == 0.02 and tag.check(wire) == wire
+    with pytest.raises(ValueOutOfRange):
+        tag.check(0.0199)
+    with pytest.raises(ValueOutOfRange):
+        builtin_map()["loop1.gain"].check(0.0999)  # lo 0.1, float32 0.100000001
+    assert builtin_map()["loop1.gain"].check(0.1) == 0.1
+    with pytest.raises(ValueOutOfRange):
+        tag.check(1e300)  # beyond float32: out of range, not an overflow

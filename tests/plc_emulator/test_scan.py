@@ -293,3 +293,43 @@ def test_the_flow_loops_span_is_its_pv_range_in_the_map() -> None:
     assert e.image.values["loop2.sp_hi"] == 60.0
     narrow_move, wide_move = pump_after_step(built_in), pump_after_step(wide)
     assert narrow_move > 0 and wide_move == pytest.approx(narrow_move / 2, rel=0.05)
+
+
+def test_a_write_to_lab_seed_reseeds_the_noise_from_the_next_scan() -> None:
+    def pvs_after_reseed(seed: int, warmup: int) -> list[float]:
+        e = ScanEngine(EmulatorConfig(seed=1))  # noise on
+        write_tag(e.image, "loop1.auto", 0.0)  # in manual at rest the level stays at 60 cm
+        e.advance(warmup)  # wherever the first stream has got to
+        write_tag(e.image, "lab.seed", float(seed))
+        out = []
+        for _ in range(50):
+            e.advance(10)
+            out.append(e.image.values["sample.pv"] - 60.0)  # the noise alone
+        assert e.image.values["lab.seed"] == seed and e.seed == seed
+        return out
+
+    assert pvs_after_reseed(7, 30) == pvs_after_reseed(7, 530)  # the stream starts again
+    assert pvs_after_reseed(7, 30) != pvs_after_reseed(8, 30)
+    assert ScanEngine(EmulatorConfig(seed=42)).image.values["lab.seed"] == 42
+
+
+def test_a_rig_reset_puts_plant_and_loops_at_rest_and_the_scan_count_goes_on() -> None:
+    e = engine()
+    rest = e.state
+    write_tag(e.image, "loop1.wsp", 65.0)
+    e.advance(900)
+    write_tag(e.image, "loop1.auto", 0.0)
+    write_tag(e.image, "loop1.out", 80.0)  # a manual output far from the rest one
+    e.advance(300)
+    assert e.image.values["loop1.pv"] > 62.0
+    write_tag(e.image, "loop1.wsp", 60.0)
+    write_tag(e.image, "lab.reset_rig", 1.0)
+    e.advance(1)
+    assert e.state.scan == 1201  # not back to 0: the sample clock sees no PLC restart
+    assert e.state.plant == rest.plant and e.state.level.pid == rest.level.pid
+    assert e.image.values["lab.reset_rig"] == 0.0
+    assert e.image.values["loop1.out"] == pytest.approx(rest.level.out)  # manual, bumpless
+    e.advance(600)  # held there in manual
+    assert e.image.values["loop1.pv"] == pytest.approx(60.0, abs=1e-6)
+    with pytest.raises(RequestRejected):
+        write_tag(e.image, "lab.reset_rig", 2.0)
