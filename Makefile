@@ -21,7 +21,7 @@ lab: setup
 	$(BIN)/tanklab lab --speed 50 --episodes 12 --out out/lab --overwrite
 
 lint: setup
-	$(BIN)/ruff check src tests bench scripts
+	$(BIN)/ruff check src tests bench scripts examples
 
 types: setup
 	$(BIN)/mypy

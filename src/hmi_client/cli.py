@@ -58,23 +58,33 @@ def command(name: str) -> Callable[[Command], Command]:
     return register
 
 
-def common_flags(*, suppress: bool = False) -> argparse.ArgumentParser:
+def config_help(*sections: str) -> str:
+    """--config's help, the same words in every command."""
+    names = " and ".join(f"[{x}]" for x in sections)
+    env = ", ".join(f"TANKLAB_{x.upper()}_*" for x in sections)
+    return (
+        f"lab.toml; its {names} section{'s' if len(sections) > 1 else ''} (env {env} overrides it)"
+    )
+
+
+def common_flags(*, suppress: bool = False, sections: str = "hmi") -> argparse.ArgumentParser:
     """The connection flags; ``suppress`` for sub-commands, so that a flag given before the
-    command is not reset by the sub-command's default."""
+    command is not reset by the sub-command's default; ``sections`` those --config is read for
+    (``"hmi agent"`` for the agent)."""
     p = argparse.ArgumentParser(
         add_help=False, argument_default=argparse.SUPPRESS if suppress else None
     )
     g = p.add_argument_group("connection")
-    g.add_argument(
-        "--config", type=Path, help="lab.toml; its [hmi] section (env TANKLAB_HMI_* overrides)"
-    )
+    g.add_argument("--config", type=Path, help=config_help(*sections.split()))
     g.add_argument("--host", help="PLC host or IP (default 127.0.0.1)")
     g.add_argument(
         "--port", type=int, help="Modbus/TCP port (default 5020, 802 with TLS; a real HC900: 502)"
     )
     g.add_argument("--unit", type=int, help="Modbus unit id (default 1)")
     g.add_argument(
-        "--float-format", choices=[f.value for f in FloatFormat], help="word order (default FP_B)"
+        "--float-format",
+        choices=[f.value for f in FloatFormat],
+        help="32-bit word order (default FP_B)",
     )
     g.add_argument("--map", type=Path, dest="map_file", help="custom register map (TOML or JSON)")
     g.add_argument(

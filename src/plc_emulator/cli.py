@@ -22,24 +22,12 @@ import structlog
 from hc900 import FloatFormat, MapError
 from hc900.docs import render_markdown
 from labcore import config as labconfig
-from labcore import logs
+from labcore import logs, speed
 from plc_emulator.config import EmulatorConfig
 from plc_emulator.plc import SoftPlc
 from plc_emulator.scan import load_map
 
 log = structlog.get_logger("plc_emulator")
-
-
-def _speed(text: str) -> float | str:
-    if text == "max":
-        return "max"
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number or 'max'") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError("must be > 0 or 'max'")
-    return value
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -58,7 +46,7 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--unit", type=int, help="Modbus unit id answered, besides 0 (default 1)")
     s.add_argument("--scan-ms", type=float, help="scan period in ms of plant time (default 100)")
     s.add_argument(
-        "--speed", type=_speed, help="1 = real time, N = N times faster, max (default 1)"
+        "--speed", type=speed.arg, help="plant s per wall s (1 = real time), or max (default 1)"
     )
     s.add_argument("--seed", type=int, help="seed for measurement noise (default: fresh, logged)")
     s.add_argument(

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from hc900 import FloatFormat, paper_start
+from labcore.speed import Speed
 from labcore.tls import TlsSettings
 from plc_emulator.plant import PlantParams
 
@@ -79,7 +79,7 @@ class EmulatorConfig(TlsSettings):
     scan_ms: float = Field(
         default=100.0, gt=0, le=10_000, description="scan period, ms of plant time"
     )
-    speed: float | Literal["max"] = Field(
+    speed: Speed = Field(
         default=1.0, description="plant seconds per wall second, or 'max' for as fast as possible"
     )
     seed: int | None = Field(default=None, ge=0, description="noise seed; none = fresh, logged")
@@ -104,8 +104,6 @@ class EmulatorConfig(TlsSettings):
 
     @model_validator(mode="after")
     def _checks(self) -> EmulatorConfig:
-        if isinstance(self.speed, float | int) and self.speed <= 0:
-            raise ValueError("speed must be > 0 or 'max'")
         for name, loop in (("level", self.level), ("flow", self.flow)):
             scans = loop.dt_s * 1000.0 / self.scan_ms
             if scans < 1 - 1e-9 or abs(scans - round(scans)) > 1e-6:

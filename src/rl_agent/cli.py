@@ -41,7 +41,7 @@ def parser() -> argparse.ArgumentParser:
     # The PLC connection flags are the HMI's own: the agent reaches the PLC through its tag client.
     t = sub.add_parser(
         "train",
-        parents=[hmi_cli.common_flags()],
+        parents=[hmi_cli.common_flags(sections="hmi agent")],
         help="train from process data, writing gains to the PLC",
     )
     t.add_argument("--data", type=Path, required=True, help="the HMI's data directory")
@@ -66,7 +66,7 @@ def parser() -> argparse.ArgumentParser:
         help="TD3 updates per episode (default 100)",
     )
     t.add_argument("--resume", action="store_true", help="continue from the checkpoint")
-    t.add_argument("--seed", type=int, help="seed (default 0)")
+    t.add_argument("--seed", type=int, help="seed of the agent (default 0)")
     t.add_argument("--json", action="store_true", help="print the summary as JSON")
     return p
 
@@ -116,7 +116,7 @@ async def _train(args: argparse.Namespace, conn: PlcConnection, cfg: AgentConfig
             task,
             advance=1,
             detail=f"episode {e.episode}: kp {e.kp:.3f} ki {e.ki:.4f} kd {e.kd:.3f} "
-            f"return {e.ret:.0f} IAE {e.iae:.0f}",
+            f"return {e.ret:.0f} training IAE {e.iae:.0f} cm*s",
         )
 
     try:

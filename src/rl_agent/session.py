@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from hmi_client.config import PlcConnection
@@ -21,16 +21,24 @@ from rl_agent.trainer import Trainer, TrainState
 
 
 def training_schedule(
-    episodes: int, *, constrained: bool = False, hold_s: float = 240.0
+    episodes: int,
+    *,
+    constrained: bool = False,
+    hold_s: float = 240.0,
+    setpoints: Sequence[float] | None = None,
 ) -> Experiment:
     """The paper's schedule, exactly ``episodes`` episodes long, waiting for gains after each
-    (the same as ``hmi-client run train --episodes N --wait-for-gains``)."""
+    (the same as ``hmi-client run train --episodes N --wait-for-gains``); ``setpoints`` for
+    the constrained one's steps (the paper's RL-9: 65, 60)."""
+    if setpoints is not None and not constrained:
+        raise ValueError("setpoints: only the constrained schedule takes them")
     return preset(
         "train-constrained" if constrained else "train",
         episodes=episodes,
         hold_s=hold_s,
         wait_for_gains=True,
         gains_timeout_s=600.0,
+        **({"setpoints": list(setpoints)} if setpoints is not None else {}),
     )
 
 
@@ -43,9 +51,12 @@ async def train_in_lab(
     hold_s: float = 240.0,
     on_episode: Callable[[EpisodeLog], None] | None = None,
     release: bool = True,
+    setpoints: Sequence[float] | None = None,
 ) -> TrainState:
     trainer = Trainer(cfg, TagClient(conn), data_dir, episodes=episodes, on_episode=on_episode)
-    exp = training_schedule(episodes, constrained=cfg.constrained, hold_s=hold_s)
+    exp = training_schedule(
+        episodes, constrained=cfg.constrained, hold_s=hold_s, setpoints=setpoints
+    )
     exp = exp.model_copy(update={"release": release})
     stop = asyncio.Event()
     # no start-up order: the schedule's handshake (hmi_client.episodes) waits for the agent

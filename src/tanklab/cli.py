@@ -4,6 +4,8 @@
                 [--config lab.toml]
     tanklab reproduce --out DIR [--overwrite] [--speed max] [--seeds N] [--episodes 15]
                 [--config lab.toml]
+    tanklab sweep [--init-kp 2 --init-kp 4] [--reward NAME ...] [--constrained] [--seeds N]
+                [--condition C ...] [--episodes N] [--hold-s S] --out DIR [--address ADDR]
 
 Exit codes: 0 done, 1 a part failed (the lab says which and why), 2 bad flag or configuration,
 130 stopped by Ctrl-C or SIGTERM (every part stopped, data left readable).
@@ -13,14 +15,17 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from pathlib import Path
 from typing import TypeVar
 
 from pydantic import BaseModel
 
+from hmi_client.cli import config_help
 from hmi_client.errors import HmiError, OutputInUse
 from labcore import config as labconfig
-from labcore import logs
+from labcore import logs, speed
+from rl_agent.rewards import COSTS
 from tanklab import outdir
 from tanklab.lab import LabConfig, run_lab
 
@@ -33,7 +38,9 @@ def parser() -> argparse.ArgumentParser:
     lab = sub.add_parser(
         "lab", help="PLC, HMI, dashboard and agent on 127.0.0.1; then an evaluation"
     )
-    lab.add_argument("--speed", type=float, help="plant seconds per wall second (default 50)")
+    lab.add_argument(
+        "--speed", type=speed.arg, help="plant s per wall s (1 = real time), or max (default 50)"
+    )
     lab.add_argument("--episodes", type=int, help="training episodes (default 12)")
     lab.add_argument("--out", type=Path, help="output directory (default out/lab)")
     lab.add_argument("--overwrite", action="store_true", default=None,
@@ -45,7 +52,9 @@ def parser() -> argparse.ArgumentParser:
     lab.add_argument(
         "--eval-hold-s", type=float, help="plant seconds per evaluation step (default 240)"
     )
-    lab.add_argument("--seed", type=int, help="seed (default 0)")
+    lab.add_argument(
+        "--seed", type=int, help="seed of the emulator's noise and the agent (default 0)"
+    )
     lab.add_argument(
         "--no-evaluate",
         dest="evaluate",
@@ -54,7 +63,9 @@ def parser() -> argparse.ArgumentParser:
         help="skip the final evaluation",
     )
     lab.add_argument(
-        "--config", type=Path, help="lab.toml: [lab], and [plc]/[hmi]/[agent] for the parts"
+        "--config",
+        type=Path,
+        help=config_help("lab") + "; the parts read their [plc], [hmi] and [agent] sections",
     )
     rep = sub.add_parser(
         "reproduce", help="the paper's study through Modbus: RL, SIMC, relay, robustness; a report"
@@ -62,7 +73,9 @@ def parser() -> argparse.ArgumentParser:
     rep.add_argument("--out", type=Path, help="report directory (default out/reproduce)")
     rep.add_argument("--overwrite", action="store_true", default=None,
                      help="replace a previous study in --out (refused otherwise)")  # fmt: skip
-    rep.add_argument("--speed", help="emulator speed: max (default) or plant s per wall s")
+    rep.add_argument(
+        "--speed", type=speed.arg, help="plant s per wall s (1 = real time), or max (default max)"
+    )
     rep.add_argument("--seeds", type=int, help="runs of each RL experiment (default 1)")
     rep.add_argument("--seed", type=int, help="first seed (default 0)")
     rep.add_argument("--episodes", type=int, help="training episodes per RL run (default 15)")
@@ -96,7 +109,41 @@ def parser() -> argparse.ArgumentParser:
         default=None,
         help="skip evaluating every episode's gains (the learning curve uses training IAE)",
     )
-    rep.add_argument("--config", type=Path, help="lab.toml: its [reproduce] section")
+    rep.add_argument("--appendix", action="store_true", default=None,
+                     help="the appendix's grid: RL-1 to RL-10 (rewards, starts, constraints) as "
+                     "Ray tasks, SIMC for each Tc and the relay; the table beside the paper's")  # fmt: skip
+    rep.add_argument("--address", help="with --appendix: a Ray cluster (default: a local Ray)")
+    rep.add_argument(
+        "--workers", type=int, help="with --appendix: CPUs of the local Ray (default: all)"
+    )
+    rep.add_argument("--config", type=Path, help=config_help("reproduce"))
+    sw = sub.add_parser(
+        "sweep", help="RL runs over a grid of configurations on Ray, each with its own soft-PLC"
+    )
+    sw.add_argument("--init-kp", type=float, action="append",
+                    help="agent's initial kp (repeatable; default 4)")  # fmt: skip
+    sw.add_argument("--reward", action="append", choices=sorted(COSTS),
+                    help="cost (repeatable; default abs_du2: |e| + 0.1 du^2)")  # fmt: skip
+    sw.add_argument("--constrained", action="store_true", default=None,
+                    help="the constrained training schedule (loop 1's output at most 50 %%)")  # fmt: skip
+    sw.add_argument("--seeds", type=int, help="runs of each configuration (default 1)")
+    sw.add_argument("--seed", type=int, help="first seed (default 0)")
+    sw.add_argument("--condition", action="append",
+                    help="evaluation condition (repeatable; default nominal valve50 flowkp50)")  # fmt: skip
+    sw.add_argument("--episodes", type=int, help="training episodes per run (default 15)")
+    sw.add_argument("--hold-s", type=float, help="plant s per training episode (default 240)")
+    sw.add_argument("--eval-hold-s", type=float, help="plant s per evaluation step (default 240)")
+    sw.add_argument("--settle-s", type=float, help="plant s of settling before runs (default 300)")
+    sw.add_argument("--noise-cm", type=float,
+                    help="level measurement noise std, cm (default 0.0075; 0 = noise-free)")  # fmt: skip
+    sw.add_argument(
+        "--out", type=Path, help="directory for sweep.json, report.md (default out/sweep)"
+    )
+    sw.add_argument("--overwrite", action="store_true", default=None,
+                    help="replace a previous sweep in --out (refused otherwise)")  # fmt: skip
+    sw.add_argument("--address", help="a Ray cluster (ray start --head); default: a local Ray")
+    sw.add_argument("--workers", type=int, help="CPUs of the local Ray (default: all)")
+    sw.add_argument("--config", type=Path, help=config_help("sweep"))
     return p
 
 
@@ -111,6 +158,16 @@ def _config(model: type[M], section: str, args: argparse.Namespace) -> M | None:
     except labconfig.ConfigInvalid as exc:
         print(f"tanklab: error: {exc}", file=sys.stderr)
         return None
+
+
+def _has_ray() -> bool:
+    """Ray is an extra: say so before anything starts."""
+    try:
+        import ray  # noqa: F401
+    except ImportError:
+        print("tanklab: error: this needs Ray: pip install -e '.[ray]'", file=sys.stderr)
+        return False
+    return True
 
 
 def _claim(out: Path, entries: tuple[str, ...], *, overwrite: bool) -> bool:
@@ -132,7 +189,9 @@ def reproduce(args: argparse.Namespace) -> int:
     from tanklab.study import Study, StudyConfig
 
     cfg = _config(StudyConfig, "reproduce", args)
-    if cfg is None or not _claim(cfg.out, outdir.STUDY, overwrite=cfg.overwrite):
+    if cfg is None or (cfg.appendix and not _has_ray()):
+        return 2
+    if not _claim(cfg.out, outdir.STUDY, overwrite=cfg.overwrite):
         return 2
     logs.configure(level="error", json=False)
     try:
@@ -155,6 +214,34 @@ def reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def sweep(args: argparse.Namespace) -> int:
+    from tanklab.sweep import SweepConfig, run_sweep, write
+
+    cfg = _config(SweepConfig, "sweep", args)
+    if cfg is None:
+        return 2
+    if not _has_ray() or not _claim(cfg.out, outdir.SWEEP, overwrite=cfg.overwrite):
+        return 2
+    logs.configure(level="error", json=False)
+    runs = cfg.runs()
+    where = f"the Ray cluster at {cfg.address}" if cfg.address else "a local Ray"
+    print(f"tanklab sweep: {len(runs)} runs on {where}", file=sys.stderr, flush=True)
+    t0 = time.monotonic()
+    try:
+        entries = run_sweep(runs, cfg.out, address=cfg.address, workers=cfg.workers)
+    except KeyboardInterrupt:
+        print("tanklab: stopped (signal); finished runs are in --out/runs", file=sys.stderr)
+        return 130
+    except Exception as exc:  # a run failed: ray.exceptions.RayTaskError names it
+        print(f"tanklab: sweep failed: {exc}", file=sys.stderr)
+        return 1
+    wall_s = round(time.monotonic() - t0, 1)
+    files = write(cfg.out, entries, about={"config": cfg.model_dump(mode="json"), "wall_s": wall_s})
+    print(f"tanklab sweep: {len(entries)} runs in {wall_s / 60:.1f} min; "
+          f"report {files['report']}; runs {files['json']}")  # fmt: skip
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         args = parser().parse_args(argv)
@@ -162,6 +249,8 @@ def main(argv: list[str] | None = None) -> int:
         return int(exc.code or 0)
     if args.command == "reproduce":
         return reproduce(args)
+    if args.command == "sweep":
+        return sweep(args)
     lab = _config(LabConfig, "lab", args)
     if lab is None or not _claim(lab.out, outdir.LAB, overwrite=lab.overwrite):
         return 2

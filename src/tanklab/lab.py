@@ -20,7 +20,8 @@ from hmi_client.analysis.evaluation import Evaluation
 from hmi_client.config import PlcConnection
 from hmi_client.dashboard.access import new_token
 from hmi_client.experiments import evaluate
-from labcore import logs
+from labcore import logs, speed
+from labcore.speed import Speed
 from rl_agent.history import HISTORY_FILE, EpisodeLog, read_history
 from tanklab.paper import SIMC_TC20
 from tanklab.parts import MAX_RESTARTS, Part, died, free_port, stop_all, wait_for_port
@@ -32,7 +33,7 @@ class LabConfig(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    speed: float = Field(default=50.0, gt=0, description="plant seconds per wall second")
+    speed: Speed = Field(default=50.0, description="plant seconds per wall second, or max")
     episodes: int = Field(default=12, ge=1, le=1000, description="training episodes")
     out: Path = Field(default=Path("out/lab"), description="directory for data, logs, summary")
     overwrite: bool = Field(
@@ -102,7 +103,7 @@ class Lab:
             "--port",
             port,
             "--speed",
-            f"{cfg.speed:g}",
+            speed.text(cfg.speed),
             "--seed",
             str(cfg.seed),
             "--log-json",
@@ -166,7 +167,7 @@ class Lab:
             dash.start()
             wait_for_port(self.http_port, dash)
             self._say(
-                f"tanklab: PLC on 127.0.0.1:{self.port} (speed {cfg.speed:g}x); "
+                f"tanklab: PLC on 127.0.0.1:{self.port} (speed {speed.text(cfg.speed)}); "
                 f"dashboard {self.dashboard_url}; data in {self.data}"
             )
             # no start-up order to keep: the HMI's schedule waits for the agent's hello answer
@@ -240,7 +241,7 @@ class Lab:
             ident = "" if r.episode == i else f" (episode id {r.episode})"
             self._say(
                 f"  episode {i:3d}/{self.cfg.episodes}{ident}: kp {r.kp:.3f} "
-                f"ki {r.ki:.5f} kd {r.kd:.4f}  IAE {r.iae:7.1f}"
+                f"ki {r.ki:.5f} kd {r.kd:.4f}  training IAE {r.iae:7.1f} cm*s"
             )
         return len(rows)
 
@@ -328,6 +329,7 @@ class Lab:
         if "metrics" in r:
             lines.append(
                 f"  {'evaluation':<12} {'IAE':>7} {'ISE':>7} {'TV':>6} {'TV_u':>6} {'%OS':>6} {'ST [s]':>7}"
+                "   (IAE, ISE: of the error normalised by each step, s)"
             )
             for name, m in r["metrics"].items():
                 lines.append(

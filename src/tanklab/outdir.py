@@ -20,6 +20,7 @@ STUDY = (
     "runs", "logs", "figures", "report.md", "results.json", "tunings.csv", "metrics.csv",
     "nominal.csv", "robustness.csv", "learning_curve.csv",
 )  # fmt: skip
+SWEEP = ("runs", "figures", "sweep.json", "report.md")
 
 
 def claim(out: Path, entries: Sequence[str], *, overwrite: bool) -> list[str]:

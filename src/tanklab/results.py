@@ -14,8 +14,9 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from hmi_client.analysis.evaluation import Evaluation, Metrics
 
-Family = Literal["rl", "simc", "relay", "bo", "best"]
-FAMILIES: tuple[Family, ...] = ("rl", "simc", "relay", "bo", "best")  # the report's order
+# rl: the paper's three headline runs (its nominal "RL" row); rl_grid: the appendix's others
+Family = Literal["rl", "rl_grid", "simc", "relay", "bo", "best"]
+FAMILIES: tuple[Family, ...] = ("rl", "rl_grid", "simc", "relay", "bo", "best")  # report order
 
 
 class _Frozen(BaseModel):

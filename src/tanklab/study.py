@@ -12,7 +12,7 @@ figures and ``report.md``.
 from __future__ import annotations
 
 import asyncio
-import math
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -34,8 +34,10 @@ from hmi_client.clock import LoopTiming, level_loop_law
 from hmi_client.config import PlcConnection
 from hmi_client.experiments import CONDITIONS, evaluate, relay_test, run_step_test, search_gains
 from hmi_client.tags import TagClient
+from labcore import speed
+from labcore.speed import Speed
 from plc_emulator.config import NOISE_CM
-from rl_agent.config import AgentConfig, PlantModel
+from rl_agent.config import AgentConfig, PlantModel, RewardName
 from rl_agent.history import EpisodeLog
 from rl_agent.session import train_in_lab
 from tanklab.parts import Part, free_port, wait_for_port
@@ -61,7 +63,7 @@ class StudyConfig(BaseModel):
     overwrite: bool = Field(
         default=False, description="replace what a previous study left in out (else refused)"
     )
-    speed: str = Field(default="max", description="emulator speed: max, or plant s per wall s")
+    speed: Speed = Field(default="max", description="emulator speed: max, or plant s per wall s")
     seeds: int = Field(default=1, ge=1, le=20, description="runs of each RL experiment")
     seed: int = Field(default=0, ge=0, description="first seed (agent and emulator noise)")
     episodes: int = Field(default=15, ge=1, le=200, description="training episodes per RL run")
@@ -94,19 +96,12 @@ class StudyConfig(BaseModel):
         default=NOISE_CM, ge=0, le=5, description="level measurement noise std, cm (0 = none)"
     )
     plc_port: int = Field(default=0, ge=0, le=65535, description="emulator port (0 = any free)")
-
-    @field_validator("speed")
-    @classmethod
-    def _speed(cls, v: str) -> str:
-        if v == "max":
-            return v
-        try:
-            x = float(v)
-        except ValueError:
-            raise ValueError("must be max or a number of plant seconds per wall second") from None
-        if not x > 0 or not math.isfinite(x):
-            raise ValueError("must be max or a positive number")
-        return f"{x:g}"
+    appendix: bool = Field(
+        default=False,
+        description="the appendix's grid: RL-1 to RL-10, each run a Ray task (tanklab.sweep)",
+    )
+    address: str | None = Field(default=None, description="Ray cluster (appendix); none: local")
+    workers: int | None = Field(default=None, ge=1, description="CPUs of a local Ray (appendix)")
 
     @field_validator("tcs")
     @classmethod
@@ -123,6 +118,9 @@ class RlExperiment:
     init_kp: float
     constrained: bool
     paper_row: str
+    reward: RewardName = "abs_du2"
+    setpoints: tuple[float, ...] | None = None  # the constrained schedule's, where not its own
+    headline: bool = True  # one of the paper's three RL runs (its nominal "RL" row)
 
 
 RL_EXPERIMENTS = (
@@ -130,6 +128,23 @@ RL_EXPERIMENTS = (
     RlExperiment("rl_kp2", "RL kp=2", 2.0, False, "RL-3 (kp=2, |e|+0.1du^2)"),
     RlExperiment("rl_kp4c", "RL kp=4 constrained", 4.0, True, "RL-8 (kp=4, constrained)"),
 )
+# The appendix's grid (table:experimentSpecs): rewards, starts, constraint; RL-9 steps 60<->65
+# only (it "hits the constraints at each step change"), RL-8 and RL-10 the 65, 60, 63, 60 cycle.
+APPENDIX = (
+    RlExperiment("rl1", "RL-1", 4.0, False, "RL-1 (kp=4, e^2+0.1du^2)", "sq_du2", headline=False),
+    RlExperiment("rl2", "RL-2", 4.0, False, "RL-2 (kp=4, |e|+0.1du^2)"),
+    RlExperiment("rl3", "RL-3", 2.0, False, "RL-3 (kp=2, |e|+0.1du^2)"),
+    RlExperiment("rl4", "RL-4", 2.0, False, "RL-4 (kp=2, e^2+0.1du^2)", "sq_du2", headline=False),
+    RlExperiment("rl5", "RL-5", 4.0, False, "RL-5 (kp=4, hybrid+0.1du^2)", "hybrid_du2",
+                 headline=False),
+    RlExperiment("rl6", "RL-6", 4.0, False, "RL-6 (kp=4, hybrid)", "hybrid", headline=False),
+    RlExperiment("rl7", "RL-7", 2.0, False, "RL-7 (kp=2, hybrid)", "hybrid", headline=False),
+    RlExperiment("rl8", "RL-8", 4.0, True, "RL-8 (kp=4, constrained)"),
+    RlExperiment("rl9", "RL-9", 4.0, True, "RL-9 (kp=4, hybrid, constrained, 60<->65)", "hybrid",
+                 setpoints=(65.0, 60.0), headline=False),
+    RlExperiment("rl10", "RL-10", 4.0, True, "RL-10 (kp=4, hybrid, constrained)", "hybrid",
+                 headline=False),
+)  # fmt: skip
 DEFAULT_KTAU = 0.1  # the emulator's anti-windup gain, for tunings that do not set one
 # For the time-left estimate only (it corrects itself as runs finish): plant s per wall s of a
 # lockstep run at --speed max on a 2-core machine, the agent's wall s per episode, and the
@@ -206,7 +221,7 @@ class Study:
         self.plc = Part(
             "plc",
             [
-                "plc_emulator.cli", "serve", "--port", str(self.port), "--speed", cfg.speed,
+                "plc_emulator.cli", "serve", "--port", str(self.port), "--speed", speed.text(cfg.speed),
                 "--start-held", "--seed", str(cfg.seed), "--noise-cm", f"{cfg.noise_cm:g}",
                 "--log-json", "--log-level", "warning", *(python_args or []),
             ],
@@ -227,9 +242,13 @@ class Study:
         return plant_s / pace + episodes * AGENT_S
 
     def tuning_names(self) -> list[str]:
-        rl = [f"{e.key}_s{s}" for e in RL_EXPERIMENTS for s in self._seeds()]
+        rl = [f"{e.key}_s{s}" for e in self.experiments for s in self._seeds()]
         searches = [n for n, b in (("best", self.cfg.best_budget), ("bo", self.cfg.bo_budget)) if b]
         return [*rl, *(_tc_name(tc) for tc in self.cfg.tcs), "relay_slow", "relay_fast", *searches]
+
+    @property
+    def experiments(self) -> tuple[RlExperiment, ...]:
+        return APPENDIX if self.cfg.appendix else RL_EXPERIMENTS
 
     def _seeds(self) -> range:
         return range(self.cfg.seed, self.cfg.seed + self.cfg.seeds)
@@ -237,9 +256,11 @@ class Study:
     def plan(self) -> tuple[int, float]:
         """(runs, estimated wall seconds) of the study, for the progress display."""
         c = self.cfg
-        curve = c.episodes * self._eval_plant_s() if c.curve else 0.0
+        curve = c.episodes * self._eval_plant_s() if c.curve and not c.appendix else 0.0
         per_rl = self._work(c.episodes * c.hold_s + curve, c.episodes)
-        n_rl = len(RL_EXPERIMENTS) * c.seeds
+        n_rl = len(self.experiments) * c.seeds
+        if c.appendix:  # in parallel, each with its own start-up
+            per_rl = (per_rl + 10.0) / (c.workers or os.cpu_count() or 1)
         evals = sum(self._eval_plant_s(cond) for cond in CONDITIONS) * len(self.tuning_names())
         n_search = int(c.best_budget > 0) + int(c.bo_budget > 0)
         work = (
@@ -340,17 +361,21 @@ class Study:
             )
 
         training: dict[str, TrainingRun] = {}
-        for exp in RL_EXPERIMENTS:
+        if c.appendix:
+            training = await self._train_on_ray(progress)
+        for exp in () if c.appendix else RL_EXPERIMENTS:
             for seed in self._seeds():
                 self._check_plc()
                 name = f"{exp.key}_s{seed}"
                 progress.start(f"{exp.label}, seed {seed}: {c.episodes} episodes")
                 training[name] = await self._train(exp, seed, progress)
-                last = training[name].history[-1]
-                tunings[name] = self._tuning(
+        for exp in self.experiments:
+            for seed in self._seeds():
+                last = training[f"{exp.key}_s{seed}"].history[-1]
+                tunings[f"{exp.key}_s{seed}"] = self._tuning(
                     PidGains(kp=last.kp, ki=last.ki, kd=last.kd), ktau=last.ktau,
-                    label=f"{exp.label} (seed {seed})", family="rl", experiment=exp.key,
-                    seed=seed, paper_row=exp.paper_row,
+                    label=f"{exp.label} (seed {seed})", family="rl" if exp.headline else "rl_grid",
+                    experiment=exp.key, seed=seed, paper_row=exp.paper_row,
                 )  # fmt: skip
 
         evaluations: dict[str, dict[str, Evaluation]] = {}
@@ -420,6 +445,44 @@ class Study:
                     progress.advance(self._work(self._eval_plant_s()))
         return TrainingRun(experiment=exp.key, label=exp.label, seed=seed, history=history,
                            curve=curve, data_dir=str(d / "data"))  # fmt: skip
+
+    async def _train_on_ray(self, progress: StudyProgress) -> dict[str, TrainingRun]:
+        """The appendix's RL runs as Ray tasks (``tanklab.sweep``), each with a soft-PLC of its
+        own seeded as this one; the study's PLC waits, held, and evaluates them after."""
+        from tanklab.sweep import RunConfig, RunSpec, run_sweep
+
+        c, m = self.cfg, self.model
+        assert m is not None, "the step test runs first"
+        model = PlantModel(k=m.k, tau_s=m.tau, theta_s=m.theta)
+        specs = [
+            RunSpec(config=RunConfig(init_kp=e.init_kp, reward=e.reward, constrained=e.constrained,
+                                     setpoints=e.setpoints, label=e.label),
+                    seed=seed, episodes=c.episodes, hold_s=c.hold_s, conditions=(),
+                    noise_cm=c.noise_cm, model=model)
+            for e in APPENDIX for seed in self._seeds()
+        ]  # fmt: skip
+        where = f"the Ray cluster at {c.address}" if c.address else "a local Ray"
+        progress.start(f"the appendix's RL runs: {len(specs)} on {where}")
+        per_run = self._work(c.episodes * c.hold_s, c.episodes) + 10.0
+        per_run /= c.workers or os.cpu_count() or 1
+
+        def say(text: str) -> None:
+            progress.advance(per_run)
+            progress.start(text.removeprefix("tanklab sweep "))
+
+        entries = await asyncio.to_thread(
+            run_sweep, specs, self.runs_dir / "appendix", address=c.address, workers=c.workers,
+            say=say,
+        )  # fmt: skip
+        runs = {}
+        for (e, seed), entry in zip(((e, s) for e in APPENDIX for s in self._seeds()), entries,
+                                    strict=True):  # fmt: skip
+            runs[f"{e.key}_s{seed}"] = TrainingRun(
+                experiment=e.key, label=e.label, seed=seed, curve=[],
+                history=[HistoryPoint.model_validate(h) for h in entry["history"]],
+                data_dir=str(Path(entry["data"]) / "data"),
+            )  # fmt: skip
+        return runs
 
     async def _level_loop_law(self) -> LoopTiming:
         """The level loop's sample time and Tf as the PLC runs them (for the Ms column)."""

@@ -27,7 +27,7 @@ def test_lab_trains_and_summarises(tmp_path: Path) -> None:
     out = tmp_path / "lab"
     r = run_lab(
         "--speed",
-        "400",
+        "max",
         "--episodes",
         "2",
         "--hold-s",
@@ -50,6 +50,8 @@ def test_lab_trains_and_summarises(tmp_path: Path) -> None:
     for key in ("data", "logs", "gains_history", "summary", "evaluation"):
         assert Path(s["paths"][key]).exists(), key
     assert "tuned gains" in r.stderr and "simc_tc20" in r.stderr
+    assert "(speed max)" in r.stderr  # --speed max, as every command with --speed takes it
+    assert re.search(r"episode +1/2: .* training IAE +[\d.]+ cm\*s", r.stderr), r.stderr
     # every flag reaches the lab: the evaluation ran 40-s steps (--eval-hold-s 40)
     rows = read_rows(out / "evaluation" / "tuned")
     assert sum(1 for r in rows if r.episode == 1) == 40
@@ -110,6 +112,8 @@ def test_a_part_that_dies_is_named(tmp_path: Path) -> None:
 def test_bad_flag(tmp_path: Path) -> None:
     r = run_lab("--episodes", "0", "--out", str(tmp_path))
     assert r.returncode == 2 and "lab.episodes" in r.stderr
+    r = run_lab("--speed", "0", "--out", str(tmp_path))
+    assert r.returncode == 2 and "--speed" in r.stderr and "must be max or a positive" in r.stderr
     assert os.listdir(tmp_path) == []
 
 

@@ -231,3 +231,27 @@ def test_bad_flags_name_the_field_and_start_nothing(
     assert r.returncode == 2
     assert field in r.stderr
     assert not out.exists()
+
+
+def test_the_appendix_grid_runs_on_ray_beside_the_papers_table(tmp_path: Path) -> None:
+    out = tmp_path / "appendix"
+    short = ["--episodes", "3", "--hold-s", "40", "--eval-hold-s", "40", "--settle-s", "20",
+             "--perturbed-settle-s", "60", "--step-hold-s", "400", "--tc", "20",
+             "--best-budget", "0", "--bo-budget", "0", "--no-curve"]  # fmt: skip
+    r = run("--out", str(out), "--appendix", "--workers", "2", *short, timeout=900)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "the appendix's RL runs: 10 on a local Ray" in r.stderr and "[10/10]" in r.stderr
+    res = json.loads((out / "results.json").read_text(encoding="utf-8"))
+    rl = [k for k, t in res["tunings"].items() if t["family"] in ("rl", "rl_grid")]
+    assert rl == [f"rl{i}_s0" for i in (2, 3, 8)] + [f"rl{i}_s0" for i in (1, 4, 5, 6, 7, 9, 10)]
+    assert "RL (3 runs)" in res["tables"]["nominal"]  # the paper's headline: RL-2, 3 and 8
+    md = (out / "report.md").read_text(encoding="utf-8")
+    for i in range(1, 11):  # ours, and the paper's row beside it
+        assert f"| RL-{i} (seed 0) | ours |" in md
+        assert f"| RL-{i} (kp=" in md
+    # RL-9 trains on 65/60 only, RL-10 on the 65, 60, 63, 60 cycle (3 episodes: 65, 60, 63)
+    runs = out / "runs" / "appendix" / "runs"
+    sp9 = {row.sp for row in read_rows(runs / "kp4_hybrid_c_65-60_s0" / "data") if row.episode}
+    sp10 = {row.sp for row in read_rows(runs / "kp4_hybrid_c_s0" / "data") if row.episode}
+    assert sp9 == {65.0, 60.0} and sp10 == {65.0, 60.0, 63.0}
+    assert all(t["ms"] > 0 for t in res["tunings"].values())

@@ -46,8 +46,8 @@ class Metrics(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    iae: float  # cm*s
-    ise: float  # cm^2*s
+    iae: float  # of the error normalised by the step size, s
+    ise: float  # of the normalised error squared, s
     tv: float  # total variation of the level, normalised by the step
     tv_u: float  # total variation of the output, normalised by the step
     os_pct: float  # overshoot, % of the step

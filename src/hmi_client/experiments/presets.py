@@ -54,11 +54,13 @@ def _train_constrained(
     hold_s: float = 240.0,
     out_hi: float = 50.0,
     episodes: int | None = None,
+    setpoints: list[float] | None = None,
     **kw: Any,
 ) -> Experiment:
+    sps = setpoints or [65.0, 60.0, 63.0, 60.0]  # the paper's RL-9 steps 60<->65 only
     ph = Phase(
-        name="60<->65, 60<->63 constrained",
-        setpoints=[65.0, 60.0, 63.0, 60.0],
+        name=f"{'<->'.join(f'{x:g}' for x in sps)} constrained",
+        setpoints=sps,
         cycles=cycles,
         hold_s=hold_s,
         perturb=Perturbation(level_out_hi=out_hi),

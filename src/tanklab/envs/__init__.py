@@ -1,0 +1,33 @@
+"""Gymnasium environments whose every step goes over Modbus/TCP to a PLC: the soft-PLC they
+start for themselves, or the one at ``host``.
+
+    import gymnasium as gym
+    env = gym.make("tanklab.envs:LevelLoop-v0")          # the agent is the level controller
+    env = gym.make("tanklab.envs:PidTuning-v0", host="10.0.0.5", port=502)  # the agent tunes
+
+Both take ``host`` (None: start a soft-PLC on a free loopback port, stopped by ``close()``),
+``port``, ``unit`` and ``speed`` (the started soft-PLC's; ``"max"`` by default), step the PLC in
+lockstep (``lab.hold_at_scan``) and pass ``reset(seed=...)`` to the PLC's noise
+(``lab.seed``). ``env.unwrapped.address`` is the PLC's (host, port).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import structlog
+
+from labcore import logs
+from tanklab.envs.level_loop import LevelLoopEnv
+from tanklab.envs.pid_tuning import PidTuningEnv
+
+if not structlog.is_configured():  # a notebook or a script of its own: warnings, not every write
+    logs.configure(level="warning", json=False)
+
+for _id, _entry in (
+    ("LevelLoop-v0", "tanklab.envs.level_loop:LevelLoopEnv"),
+    ("PidTuning-v0", "tanklab.envs.pid_tuning:PidTuningEnv"),
+):
+    if _id not in gym.registry:
+        gym.register(id=_id, entry_point=_entry, disable_env_checker=False)
+
+__all__ = ["LevelLoopEnv", "PidTuningEnv"]

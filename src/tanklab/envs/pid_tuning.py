@@ -1,0 +1,168 @@
+"""``PidTuning-v0``: the agent is the tuner. One step is one training episode.
+
+The action is (kp, ki [1/s], kd [s]) within ``[agent.bounds]``, written as the level loop's
+Gain, Reset and Rate (each within its register's range) with the loop in automatic. The
+episode then holds the next setpoint of the paper's training schedule (65, 60, 65, ... cm) for
+``hold_s`` plant seconds. The observation is that response's normalised features (IAE, ISE,
+TV, TV_u, overshoot as a fraction, settling time as a fraction of the hold: the paper's
+metrics, ``hmi_client.analysis.metrics``) and the gains in force as fractions of their upper
+bounds. The reward is minus the episode's cost: the mean over its samples of a cost of the
+paper by name (default ``abs_du2``: |e| + 0.1 du^2). ``episodes`` steps make an episode of the
+environment (the paper's budget: 15), then it is truncated. ``reset`` writes the starting
+gains (``options={"gains": (kp, ki, kd)}``, default the paper's start from ``init_kp``) and
+settles the loop at the schedule's last setpoint for ``settle_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+import numpy.typing as npt
+from gymnasium import spaces
+
+from hc900 import LEVEL, HC900Tuning, PidGains, from_hc900, paper_start
+from hmi_client.analysis.metrics import MetricsError, step_metrics
+from rl_agent.config import GainBounds
+from rl_agent.rewards import COSTS
+from tanklab.envs.session import PlcSession
+
+Obs = npt.NDArray[np.float32]
+Act = npt.NDArray[np.float32]
+
+TRAINING_SETPOINTS = (65.0, 60.0)
+FEATURES = ("iae", "ise", "tv", "tv_u", "os", "st", "kp", "ki", "kd")
+
+
+class PidTuningEnv(gym.Env[Obs, Act]):
+    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 - gymnasium's convention
+
+    def __init__(
+        self,
+        host: str | None = None,
+        port: int = 502,
+        unit: int = 1,
+        speed: str | float = "max",
+        *,
+        episodes: int = 15,
+        hold_s: float = 240.0,
+        settle_s: float = 300.0,
+        reward: str = "abs_du2",
+        init_kp: float = 4.0,
+        bounds: GainBounds | None = None,
+        setpoints: Sequence[float] = TRAINING_SETPOINTS,
+        noise_cm: float | None = None,
+        timeout_s: float = 5.0,
+    ) -> None:
+        if reward not in COSTS:
+            raise ValueError(f"reward: unknown {reward!r}; choose from {', '.join(COSTS)}")
+        for name, v, lo in (("episodes", episodes, 1), ("hold_s", hold_s, 1e-9)):
+            if not v >= lo:
+                raise ValueError(f"{name}: must be at least {lo:g}, not {v}")
+        if not settle_s >= 0:
+            raise ValueError(f"settle_s: must be >= 0, not {settle_s}")
+        if not setpoints:
+            raise ValueError("setpoints: at least one")
+        self.episodes, self.hold_s, self.settle_s = episodes, hold_s, settle_s
+        self.reward_name, self._cost = reward, COSTS[reward]
+        self.bounds = bounds or GainBounds()
+        self.start = paper_start(init_kp)
+        self.setpoints = tuple(float(s) for s in setpoints)
+        self.session = PlcSession(
+            host=host, port=port, unit=unit, speed=speed, noise_cm=noise_cm, timeout_s=timeout_s
+        )
+        b = self.bounds
+        self._lo = np.array([b.kp[0], b.ki[0], b.kd[0]], dtype=np.float32)
+        self._hi = np.array([b.kp[1], b.ki[1], b.kd[1]], dtype=np.float32)
+        self.action_space = spaces.Box(self._lo, self._hi, dtype=np.float32)
+        self.observation_space = spaces.Box(0.0, np.inf, shape=(len(FEATURES),), dtype=np.float32)
+        self.dt = self.session.timing.dt
+        self._tags = {t: self.session.tags.tag(t) for t in LEVEL.tuning}
+        self._i = 0
+        self._gains = self.start
+        self._ready = False
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The PLC's (host, port)."""
+        return self.session.address
+
+    def _write_gains(self, g: PidGains) -> PidGains:
+        """``g`` as Gain/Reset/Rate, each within its register's range; the gains in force."""
+        hc = self.session.tags.tuning_for(g)
+        vals = {}
+        for name, v in LEVEL.tuning_values(hc).items():
+            tag = self._tags[name]
+            vals[name] = min(max(v, tag.lo), tag.hi)
+        self.session.write({**vals, LEVEL["auto"]: 1.0})
+        back = self.session.read(*LEVEL.tuning)
+        return from_hc900(HC900Tuning(**{k.split(".")[1]: back[k] for k in LEVEL.tuning}))
+
+    def _obs(self, m: dict[str, float] | None) -> Obs:
+        g = self._gains
+        gains = [g.kp / float(self._hi[0]), g.ki / float(self._hi[1]), g.kd / float(self._hi[2])]
+        resp = [m[k] for k in FEATURES[:6]] if m is not None else [0.0] * 6
+        return np.asarray([*resp, *gains], dtype=np.float32)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Obs, dict[str, Any]]:
+        super().reset(seed=seed)
+        if seed is not None:
+            self.session.seed(seed)
+        start = self.start
+        if options and "gains" in options:
+            g = options["gains"]
+            start = g if isinstance(g, PidGains) else PidGains(kp=g[0], ki=g[1], kd=g[2])
+        self._gains = self._write_gains(start)
+        # at rest (where the PLC can) with the start in force, then settled at the last setpoint
+        rigged = self.session.reset_rig({LEVEL["wsp"]: self.setpoints[-1]})
+        for _ in range(max(1, round(self.settle_s / self.dt))):
+            self.session.next_sample()
+        self._i = 0
+        self._ready = True
+        return self._obs(None), {"gains": self._gains.model_dump(), "episode": 0,
+                                 "rig_reset": rigged}  # fmt: skip
+
+    def step(self, action: Act) -> tuple[Obs, SupportsFloat, bool, bool, dict[str, Any]]:
+        if not self._ready:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        a = np.clip(np.asarray(action, dtype=np.float64).reshape(-1), self._lo, self._hi)
+        self._gains = self._write_gains(PidGains(kp=a[0], ki=a[1], kd=a[2]))
+        sp = self.setpoints[self._i % len(self.setpoints)]
+        now = self.session.current()
+        self.session.write({LEVEL["wsp"]: sp})
+        ys, us = [now.pv], [now.out]
+        for _ in range(max(3, round(self.hold_s / self.dt))):
+            s = self.session.next_sample()
+            ys.append(s.pv)
+            us.append(s.out)
+        y, u = np.asarray(ys), np.asarray(us)
+        cost = float(np.mean(self._cost(sp - y[1:], np.diff(u))))
+        m = self._response(y, np.full_like(y, sp), u)
+        self._i += 1
+        info = {"episode": self._i, "setpoint": sp, "gains": self._gains.model_dump(),
+                "cost": cost, "metrics": m}  # fmt: skip
+        return self._obs(m), -cost, False, self._i >= self.episodes, info
+
+    def _response(self, y: npt.NDArray[np.float64], sp: npt.NDArray[np.float64],
+                  u: npt.NDArray[np.float64]) -> dict[str, float]:  # fmt: skip
+        try:
+            m = step_metrics(y, sp, u, self.dt)
+        except MetricsError:  # no step (the level was at the setpoint already)
+            return dict.fromkeys(FEATURES[:6], 0.0)
+        return {
+            "iae": m.iae, "ise": m.ise, "tv": m.tv,
+            "tv_u": 0.0 if math.isnan(m.tv_u) else m.tv_u,
+            "os": m.os_pct / 100.0,
+            "st": 1.0 if math.isnan(m.st_s) else m.st_s / self.hold_s,
+        }  # fmt: skip
+
+    def close(self) -> None:
+        session = getattr(self, "session", None)
+        if session is not None:
+            session.close()
+            del self.session

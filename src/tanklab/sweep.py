@@ -1,0 +1,353 @@
+"""``tanklab sweep``: RL runs over a grid of configurations, each run a Ray task with a soft-PLC of
+its own on a free loopback port.
+
+A run trains the agent through the lab's one path (``rl_agent.session.train_in_lab``: the HMI's
+schedule and the trainer over Modbus, in lockstep, the plant held from its first scan) and
+evaluates the final gains on the paper's sequence nominally and under each condition asked
+for. Its PLC is seeded with the run's seed and nothing in a run reads the wall clock, so a run
+gives the same numbers wherever it runs: in one process after another, on a local Ray, or on a
+cluster (``--address``). The driver writes ``sweep.json`` (one entry per run) and ``report.md``
+(mean ± std per configuration, with a figure).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import os
+import statistics
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import structlog
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from hc900 import PidGains
+from hmi_client.config import PlcConnection
+from hmi_client.experiments import CONDITIONS, evaluate
+from hmi_client.tags import TagClient
+from labcore import logs
+from plc_emulator.config import NOISE_CM
+from rl_agent.config import AgentConfig, PlantModel, RewardName
+from rl_agent.rewards import COSTS
+from rl_agent.session import train_in_lab
+from tanklab.parts import Part, free_port, wait_for_port
+
+METRICS = ("iae", "ise", "tv", "tv_u", "os_pct", "st_s")
+
+
+class RunConfig(BaseModel):
+    """What distinguishes one configuration of the grid (seeds repeat it)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    init_kp: float = Field(gt=0)
+    reward: RewardName = "abs_du2"
+    constrained: bool = False
+    setpoints: tuple[float, ...] | None = None  # the constrained schedule's steps (RL-9: 65, 60)
+    label: str = ""  # e.g. the paper's "RL-3"; else made from the fields
+
+    @property
+    def name(self) -> str:
+        return self.label or (
+            f"kp={self.init_kp:g} {self.reward}{' constrained' if self.constrained else ''}"
+        )
+
+    @property
+    def key(self) -> str:
+        c = "_c" if self.constrained else ""
+        sp = "_" + "-".join(f"{x:g}" for x in self.setpoints) if self.setpoints else ""
+        return f"kp{self.init_kp:g}_{self.reward}{c}{sp}".replace(".", "_")
+
+
+class RunSpec(BaseModel):
+    """One run: a configuration, a seed, and how long it trains and is judged."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    config: RunConfig
+    seed: int = Field(ge=0)
+    episodes: int = Field(default=15, ge=1)
+    hold_s: float = Field(default=240.0, gt=0)
+    eval_hold_s: float = Field(default=240.0, gt=0)
+    settle_s: float = Field(default=300.0, ge=0)
+    perturbed_settle_s: float = Field(default=900.0, ge=0)
+    conditions: tuple[str, ...] = ("nominal", "valve50", "flowkp50")  # () = train only
+    noise_cm: float = Field(default=NOISE_CM, ge=0, le=5)
+    model: PlantModel | None = None  # the agent's stability check (None: the paper's model)
+
+    @property
+    def key(self) -> str:
+        return f"{self.config.key}_s{self.seed}"
+
+
+def run_one(spec: RunSpec, out_dir: str) -> dict[str, Any]:
+    """Run ``spec`` with a soft-PLC of its own; its entry of ``sweep.json`` (a Ray task's body,
+    and callable as it is: this is all a worker runs)."""
+    if not structlog.is_configured():  # a Ray worker: warnings, not every write
+        logs.configure(level="warning", json=False)
+    t0 = time.monotonic()
+    d = Path(out_dir) / spec.key
+    d.mkdir(parents=True, exist_ok=True)
+    port = free_port()
+    plc = Part(
+        "plc",
+        [
+            "plc_emulator.cli", "serve", "--port", str(port), "--speed", "max", "--start-held",
+            "--seed", str(spec.seed), "--noise-cm", f"{spec.noise_cm:g}",
+            "--log-json", "--log-level", "warning",
+        ],
+        d / "plc.log",
+    )  # fmt: skip
+    plc.start()
+    try:
+        wait_for_port(port, plc)
+        gains, history, metrics = asyncio.run(
+            _train_and_evaluate(spec, PlcConnection(port=port), d)
+        )
+    finally:
+        plc.stop()
+    return {
+        "key": spec.key,
+        "configuration": spec.config.name,
+        "config": spec.config.model_dump(),
+        "seed": spec.seed,
+        "spec": spec.model_dump(exclude={"config", "seed"}),
+        "gains": gains,
+        "history": history,
+        "metrics": metrics,
+        "wall_s": round(time.monotonic() - t0, 3),
+        "data": str(d),
+    }
+
+
+async def _train_and_evaluate(
+    spec: RunSpec, conn: PlcConnection, d: Path
+) -> tuple[dict[str, float], list[dict[str, Any]], dict[str, dict[str, float]]]:
+    c = spec.config
+    cfg = AgentConfig(seed=spec.seed, init_kp=c.init_kp, constrained=c.constrained,
+                      reward=c.reward, **({"model": spec.model} if spec.model else {}))  # fmt: skip
+    state = await train_in_lab(conn=conn, cfg=cfg, data_dir=d / "data", episodes=spec.episodes,
+                               hold_s=spec.hold_s, release=False, setpoints=c.setpoints)  # fmt: skip
+    kp0, ki0, kd0, ktau0 = cfg.initial_gains
+    history: list[dict[str, Any]] = [{"episode": 0, "kp": kp0, "ki": ki0, "kd": kd0, "ktau": ktau0}]
+    history += [
+        {"episode": h.episode, "kp": h.kp, "ki": h.ki, "kd": h.kd, "ktau": h.ktau,
+         "return": h.ret, "iae": h.iae, "compute_s": h.compute_s}
+        for h in state.history
+    ]  # fmt: skip
+    last = state.history[-1]
+    plc = TagClient(conn)
+    await plc.connect()
+    try:
+        await plc.write({"loop1.ktau": last.ktau})
+    finally:
+        await plc.close()
+    g = PidGains(kp=last.kp, ki=last.ki, kd=last.kd)
+    metrics = {}
+    for cond in spec.conditions:
+        ev = await evaluate(conn, g, d / "evaluation" / cond, condition=cond,
+                            hold_s=spec.eval_hold_s, settle_s=spec.settle_s,
+                            perturbed_settle_s=spec.perturbed_settle_s, release=False)  # fmt: skip
+        metrics[cond] = ev.average.as_dict()
+    return {"kp": last.kp, "ki": last.ki, "kd": last.kd, "ktau": last.ktau}, history, metrics
+
+
+# ----- the grid and the sweep --------------------------------------------------------------
+class SweepConfig(BaseModel):
+    """``tanklab sweep``'s settings: ``[sweep]`` in lab.toml, ``TANKLAB_SWEEP_*``, flags."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    init_kp: tuple[float, ...] = Field(default=(4.0,), description="starting kp of the agent")
+    reward: tuple[RewardName, ...] = Field(default=("abs_du2",), description="costs by name")
+    constrained: bool = Field(default=False, description="the constrained training schedule")
+    seeds: int = Field(default=1, ge=1, le=1000, description="runs of each configuration")
+    seed: int = Field(default=0, ge=0, description="first seed")
+    condition: tuple[str, ...] = Field(
+        default=("nominal", "valve50", "flowkp50"), description="evaluation conditions"
+    )
+    episodes: int = Field(default=15, ge=1, le=1000, description="training episodes per run")
+    hold_s: float = Field(default=240.0, gt=0, description="plant s per training episode")
+    eval_hold_s: float = Field(default=240.0, gt=0, description="plant s per evaluation step")
+    settle_s: float = Field(default=300.0, ge=0, description="plant s settling before a run")
+    perturbed_settle_s: float = Field(
+        default=900.0, ge=0, description="plant s settling under a robustness condition"
+    )
+    noise_cm: float = Field(default=NOISE_CM, ge=0, le=5, description="level noise std, cm")
+    out: Path = Field(default=Path("out/sweep"), description="directory for sweep.json, report")
+    overwrite: bool = Field(default=False, description="replace a previous sweep in out")
+    address: str | None = Field(
+        default=None, description="Ray cluster to use (ray start --head's address); none: local"
+    )
+    workers: int | None = Field(
+        default=None, ge=1, description="CPUs of a local Ray (none: the machine's)"
+    )
+
+    @field_validator("condition")
+    @classmethod
+    def _conditions(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        bad = [c for c in v if c not in CONDITIONS]
+        if bad or not v:
+            raise ValueError(
+                f"choose from {', '.join(CONDITIONS)} (not {', '.join(bad) or 'none'})"
+            )
+        return tuple(dict.fromkeys(v))
+
+    @field_validator("init_kp")
+    @classmethod
+    def _kps(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if not v or not all(k > 0 and math.isfinite(k) for k in v):
+            raise ValueError("each must be a positive number")
+        return tuple(dict.fromkeys(v))
+
+    @field_validator("reward")
+    @classmethod
+    def _rewards(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        if not v:
+            raise ValueError(f"at least one of {', '.join(COSTS)}")
+        return tuple(dict.fromkeys(v))
+
+    def runs(self) -> list[RunSpec]:
+        configs = [
+            RunConfig(init_kp=kp, reward=r, constrained=self.constrained)
+            for kp in self.init_kp
+            for r in self.reward
+        ]
+        return specs(configs, self)
+
+
+def specs(configs: Iterable[RunConfig], cfg: SweepConfig) -> list[RunSpec]:
+    """Every configuration with each of the sweep's seeds."""
+    common = {
+        "episodes": cfg.episodes, "hold_s": cfg.hold_s, "eval_hold_s": cfg.eval_hold_s,
+        "settle_s": cfg.settle_s, "perturbed_settle_s": cfg.perturbed_settle_s,
+        "conditions": cfg.condition, "noise_cm": cfg.noise_cm,
+    }  # fmt: skip
+    return [
+        RunSpec(config=c, seed=s, **common)
+        for c in configs
+        for s in range(cfg.seed, cfg.seed + cfg.seeds)
+    ]
+
+
+def run_sweep(
+    runs: Sequence[RunSpec],
+    out: Path,
+    *,
+    address: str | None = None,
+    workers: int | None = None,
+    say: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True),
+) -> list[dict[str, Any]]:
+    """Every run as a Ray task; the entries in the order of ``runs``, saying each as it ends."""
+    import ray
+
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # offline machines: no prompt, no call
+    kw: dict[str, Any] = {"address": address} if address else {"num_cpus": workers}
+    ray.init(include_dashboard=False, log_to_driver=False, **kw)
+    try:
+        task = ray.remote(num_cpus=1)(run_one)
+        runs_dir = str(out.resolve() / "runs")  # workers need not share the driver's cwd
+        pending = {task.remote(r, runs_dir): i for i, r in enumerate(runs)}
+        results: list[dict[str, Any] | None] = [None] * len(runs)
+        t0 = time.monotonic()
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            i = pending.pop(ready[0])
+            results[i] = entry = ray.get(ready[0])
+            done = len(runs) - len(pending)
+            el = time.monotonic() - t0
+            left = el / done * len(pending)
+            m = entry["metrics"]
+            iae = (m.get("nominal") or next(iter(m.values())))["iae"] if m else None
+            what = (
+                f"IAE {iae:.2f}"
+                if iae is not None
+                else f"{len(entry['history']) - 1} episodes trained"
+            )
+            say(f"tanklab sweep [{done}/{len(runs)}] {entry['key']}: {what} in "
+                f"{entry['wall_s']:.0f} s (elapsed {el / 60:.1f} min, about {left / 60:.1f} min "
+                "left)")  # fmt: skip
+        return [r for r in results if r is not None]
+    finally:
+        ray.shutdown()
+
+
+# ----- what a sweep writes -----------------------------------------------------------------
+def _mean_std(values: Sequence[float]) -> tuple[float, float]:
+    v = [x for x in values if not math.isnan(x)]
+    if not v:
+        return math.nan, math.nan
+    return statistics.fmean(v), statistics.stdev(v) if len(v) > 1 else 0.0
+
+
+def summary(entries: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per configuration: runs, and mean ± std over its runs of each metric under each
+    condition, and over runs x conditions ("robust", as the paper's appendix averages)."""
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for e in entries:
+        groups.setdefault(e["configuration"], []).append(e)
+    out = {}
+    for name, runs in groups.items():
+        conds = list(runs[0]["metrics"])
+        row: dict[str, Any] = {"runs": len(runs), "seeds": [r["seed"] for r in runs]}
+        for cond in [*conds, "robust"]:
+            cells = [r["metrics"][c] for r in runs for c in (conds if cond == "robust" else [cond])]
+            row[cond] = {m: _mean_std([c[m] for c in cells]) for m in METRICS}
+        out[name] = row
+    return out
+
+
+def write(out: Path, entries: Sequence[dict[str, Any]], *, about: dict[str, Any]) -> dict[str, str]:
+    """``sweep.json``, ``report.md`` and ``figures/sweep_iae.png`` in ``out``."""
+    table = summary(entries)
+    tmp = out / "sweep.json.tmp"
+    tmp.write_text(json.dumps({"about": about, "runs": list(entries), "summary": table},
+                              indent=2, default=str), encoding="utf-8")  # fmt: skip
+    os.replace(tmp, out / "sweep.json")
+    fig = _figure(table, out / "figures" / "sweep_iae.png")
+    conds = [c for c in next(iter(table.values())) if c not in ("runs", "seeds")] if table else []
+    lines = [
+        "# tanklab sweep",
+        "",
+        f"{len(entries)} runs; {about.get('wall_s', 0) / 60:.1f} min wall. Each cell: mean ± std "
+        "over the configuration's runs (robust: over its runs and conditions, as the paper's "
+        "appendix). IAE and ISE of the error normalised by each step, s.",
+        "",
+    ]
+    for cond in conds:
+        lines += [f"## {cond}", "", "| configuration | runs | " + " | ".join(METRICS) + " |",
+                  "|---|---|" + "---|" * len(METRICS)]  # fmt: skip
+        for name, row in table.items():
+            cells = " | ".join(f"{m:.2f} ± {s:.2f}" for m, s in (row[cond][k] for k in METRICS))
+            lines.append(f"| {name} | {row['runs']} | {cells} |")
+        lines.append("")
+    lines += [f"![IAE per configuration]({fig.relative_to(out)})", ""]
+    (out / "report.md").write_text("\n".join(lines), encoding="utf-8")
+    return {"json": str(out / "sweep.json"), "report": str(out / "report.md"), "figure": str(fig)}
+
+
+def _figure(table: dict[str, dict[str, Any]], path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    names = list(table)
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.2 * len(names) + 2), 3.5))
+    for j, cond in enumerate(("nominal", "robust")):
+        vals = [table[n].get(cond, {}).get("iae", (math.nan, math.nan)) for n in names]
+        x = [i + (j - 0.5) * 0.35 for i in range(len(names))]
+        ax.bar(x, [v[0] for v in vals], 0.35, yerr=[v[1] for v in vals], capsize=3, label=cond)
+    ax.set_xticks(range(len(names)), names, rotation=20, ha="right")
+    ax.set_ylabel("IAE (normalised, s)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,171 @@
+"""The Gymnasium environments, each step over Modbus/TCP to a real soft-PLC process."""
+
+from __future__ import annotations
+
+import asyncio
+import re
+import socket
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+from hc900 import HC900Tuning, from_hc900
+from hmi_client.config import PlcConnection
+from hmi_client.tags import TagClient
+from tanklab.envs import LevelLoopEnv, PidTuningEnv
+
+pytestmark = pytest.mark.timeout(300)
+ROOT = Path(__file__).resolve().parents[2]
+
+SHORT_TUNING = {"episodes": 2, "hold_s": 30.0, "settle_s": 10.0}
+
+
+def read(address: tuple[str, int], *names: str) -> dict[str, float]:
+    """Another Modbus client's view of the PLC."""
+
+    async def go() -> dict[str, float]:
+        async with TagClient(PlcConnection(host=address[0], port=address[1])) as plc:
+            return await plc.read(*names)
+
+    return asyncio.run(asyncio.wait_for(go(), timeout=20))
+
+
+def listening(address: tuple[str, int]) -> bool:
+    try:
+        with socket.create_connection(address, timeout=1):
+            return True
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize(
+    ("env_id", "kw"),
+    [("tanklab.envs:LevelLoop-v0", {"hold_s": 20.0}), ("tanklab.envs:PidTuning-v0", SHORT_TUNING)],
+)
+def test_each_passes_gymnasiums_and_sb3s_checks_and_close_stops_its_plc(
+    env_id: str, kw: dict[str, Any]
+) -> None:
+    env = gym.make(env_id, **kw)
+    address = env.unwrapped.address  # type: ignore[attr-defined]
+    try:
+        assert address[0] == "127.0.0.1" and listening(address)
+        check_env(env.unwrapped, skip_render_check=True)  # incl. same seed -> same steps
+        sb3_check_env(env.unwrapped, warn=True)
+        obs, _ = env.reset(seed=3)
+        assert env.observation_space.contains(obs)
+    finally:
+        env.close()
+    assert not listening(address)
+
+
+def test_level_loop_writes_the_output_in_manual_and_rewards_the_papers_cost() -> None:
+    env = LevelLoopEnv(hold_s=5.0)
+    try:
+        obs, info = env.reset(seed=1, options={"setpoint": 65.0})
+        assert info["rig_reset"] and obs.shape == (10, 5) and not obs.any()
+        assert info["pv_cm"] == pytest.approx(60.0, abs=0.1)  # at rest at the initial level
+        assert env.action_space.low[0] == 0.0 and env.action_space.high[0] == 100.0
+        total, truncated, t = 0.0, False, 0
+        u = np.array([42.0], dtype=np.float32)
+        while not truncated:
+            obs, r, terminated, truncated, info = env.step(u)
+            assert not terminated
+            t += 1
+            if t > 1:  # |e| + 0.1 du^2 with du = 0 once the output stays at 42 %
+                assert float(r) == pytest.approx(-abs(65.0 - info["pv_cm"]), rel=1e-6)
+            total += float(r)
+        assert t == env.steps == 5
+        seen = read(env.address, "loop1.out", "loop1.auto", "loop1.wsp", "sample.out")
+        assert seen == {"loop1.out": pytest.approx(42.0), "loop1.auto": 0.0,
+                        "loop1.wsp": 65.0, "sample.out": pytest.approx(42.0)}  # fmt: skip
+        assert obs[-1, 4] == pytest.approx(42.0)  # u_prev, the newest row last
+        env.step(np.array([500.0], dtype=np.float32))  # outside the limits: clipped to 100
+        assert read(env.address, "loop1.out")["loop1.out"] == 100.0
+    finally:
+        env.close()
+
+
+def test_pid_tuning_writes_gain_reset_rate_in_auto() -> None:
+    env = PidTuningEnv(**SHORT_TUNING)  # type: ignore[arg-type]
+    try:
+        obs, info = env.reset(seed=0)
+        assert info["gains"] == pytest.approx({"kp": 4.0, "ki": 4 / 60, "kd": 0.04}, rel=1e-6)
+        obs, r, _, truncated, info = env.step(np.array([3.0, 0.02, 1.5], dtype=np.float32))
+        v = read(env.address, "loop1.gain", "loop1.reset", "loop1.rate", "loop1.auto")
+        g = from_hc900(HC900Tuning(gain=v["loop1.gain"], reset=v["loop1.reset"],
+                                   rate=v["loop1.rate"]))  # fmt: skip
+        assert (g.kp, g.ki, g.kd) == pytest.approx((3.0, 0.02, 1.5), rel=1e-5)
+        assert v["loop1.auto"] == 1.0 and info["setpoint"] == 65.0 and not truncated
+        assert float(r) == pytest.approx(-info["cost"]) and info["cost"] > 0
+        assert obs[6:] == pytest.approx([3.0 / 20, 0.02 / 0.5, 1.5 / 5], rel=1e-5)
+        assert obs[0] == pytest.approx(info["metrics"]["iae"])
+        # ki 0 is below the smallest Reset (0.02 repeats/min): the nearest writable is in force
+        obs, _, _, truncated, info = env.step(np.array([25.0, 0.0, 0.0], dtype=np.float32))
+        assert info["gains"]["kp"] == pytest.approx(20.0)  # the bound
+        assert info["gains"]["ki"] == pytest.approx(20.0 * 0.02 / 60, rel=1e-5)
+        assert truncated and info["setpoint"] == 60.0
+    finally:
+        env.close()
+
+
+def test_the_seed_reaches_the_plcs_noise() -> None:
+    env = LevelLoopEnv(hold_s=30.0)
+    try:
+
+        def pvs(seed: int) -> list[float]:
+            env.reset(seed=seed, options={"setpoint": 63.0})
+            return [env.step(np.array([50.0], dtype=np.float32))[4]["pv_cm"] for _ in range(30)]
+
+        a = pvs(5)
+        assert read(env.address, "lab.seed")["lab.seed"] == 5
+        assert pvs(5) == a and pvs(6) != a
+    finally:
+        env.close()
+
+
+def test_on_a_plc_of_others_it_leaves_the_plc_running_in_auto(plc_process: Any) -> None:
+    plc = plc_process("--speed", "max")
+    env = gym.make("tanklab.envs:LevelLoop-v0", host="127.0.0.1", port=plc.port, hold_s=5.0)
+    assert env.unwrapped.address == ("127.0.0.1", plc.port)  # type: ignore[attr-defined]
+    env.reset(seed=2)
+    env.step(np.array([30.0], dtype=np.float32))
+    env.close()
+    after = read(("127.0.0.1", plc.port), "loop1.auto", "lab.hold_at_scan", "plant.scan_count")
+    assert after["loop1.auto"] == 1.0 and after["lab.hold_at_scan"] == 0.0
+    later = read(("127.0.0.1", plc.port), "plant.scan_count")
+    assert later["plant.scan_count"] > after["plant.scan_count"]  # released: it runs on
+
+
+@pytest.mark.parametrize(
+    ("kw", "field"),
+    [({"reward": "best"}, "reward"), ({"hold_s": 0.0}, "hold_s"), ({"history": 0}, "history")],
+)
+def test_bad_arguments_name_the_field(kw: dict[str, Any], field: str) -> None:
+    with pytest.raises(ValueError, match=field):
+        LevelLoopEnv(**kw)
+
+
+def test_bad_tuning_arguments_name_the_field() -> None:
+    with pytest.raises(ValueError, match="episodes"):
+        PidTuningEnv(episodes=0)
+    with pytest.raises(ValueError, match="reward"):
+        PidTuningEnv(reward="nope")
+
+
+def test_the_sb3_example_trains_td3_on_level_loop() -> None:
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "sb3_td3_level_loop.py"), "--timesteps", "200",
+         "--hold-s", "30"],
+        capture_output=True, text=True, timeout=240, check=False, stdin=subprocess.DEVNULL,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert re.search(r"TD3 after 200 steps: episode reward -[\d.]+; output held at rest: -[\d.]+",
+                     r.stdout), r.stdout  # fmt: skip
+    assert "tag_written" not in r.stderr  # the environments log warnings, not every write
