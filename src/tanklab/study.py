@@ -466,9 +466,9 @@ class Study:
         per_run = self._work(c.episodes * c.hold_s, c.episodes) + 10.0
         per_run /= c.workers or os.cpu_count() or 1
 
-        def say(text: str) -> None:
+        def say(text: str) -> None:  # the sweep's line, with the study's time left
             progress.advance(per_run)
-            progress.start(text.removeprefix("tanklab sweep "))
+            progress.start(text.removeprefix("tanklab sweep ").split(" (elapsed")[0])
 
         entries = await asyncio.to_thread(
             run_sweep, specs, self.runs_dir / "appendix", address=c.address, workers=c.workers,
