@@ -16,24 +16,18 @@ from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
-import numpy.typing as npt
 from gymnasium import spaces
 
 from hc900 import LEVEL, pid_law
 from hc900.pid_law import PidState
 from hc900.sample import LevelSample
-from rl_agent.rewards import COSTS
+from tanklab.envs.base import Act, Obs, PlcEnv, named_cost
 from tanklab.envs.session import PlcSession
-
-Obs = npt.NDArray[np.float32]
-Act = npt.NDArray[np.float32]
 
 PAPER_SETPOINTS = (60.0, 63.0, 65.0)
 
 
-class LevelLoopEnv(gym.Env[Obs, Act]):
-    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 - gymnasium's convention
-
+class LevelLoopEnv(PlcEnv):
     def __init__(
         self,
         host: str | None = None,
@@ -48,8 +42,7 @@ class LevelLoopEnv(gym.Env[Obs, Act]):
         noise_cm: float | None = None,
         timeout_s: float = 5.0,
     ) -> None:
-        if reward not in COSTS:
-            raise ValueError(f"reward: unknown {reward!r}; choose from {', '.join(COSTS)}")
+        self._cost = named_cost(reward)
         if not hold_s > 0:
             raise ValueError(f"hold_s: must be > 0 plant seconds, not {hold_s}")
         if history < 1:
@@ -57,11 +50,8 @@ class LevelLoopEnv(gym.Env[Obs, Act]):
         if len(setpoints) < 2:
             raise ValueError("setpoints: at least two, so that each episode is a step")
         self.hold_s, self.reward_name, self.setpoints = hold_s, reward, tuple(setpoints)
-        self._cost = COSTS[reward]
         self.history = history
-        self.session = PlcSession(
-            host=host, port=port, unit=unit, speed=speed, noise_cm=noise_cm, timeout_s=timeout_s
-        )
+        self._connect(host, port, unit, speed, noise_cm, timeout_s)
         lim = self.session.read(LEVEL["out_lo"], LEVEL["out_hi"])
         self.u_lo, self.u_hi = lim[LEVEL["out_lo"]], lim[LEVEL["out_hi"]]
         self.span = self.session.tags.map.pv_span("loop1")
@@ -74,11 +64,6 @@ class LevelLoopEnv(gym.Env[Obs, Act]):
         self._sp = 0.0
         self._t = 0
         self._was_auto: float | None = None
-
-    @property
-    def address(self) -> tuple[str, int]:
-        """The PLC's (host, port)."""
-        return self.session.address
 
     def _pct(self, cm: float) -> float:
         return float(pid_law.percent(cm, self.span))
@@ -135,11 +120,6 @@ class LevelLoopEnv(gym.Env[Obs, Act]):
             "t": self._t,
         }  # no scan: it goes on
 
-    def close(self) -> None:
-        session = getattr(self, "session", None)
-        if session is None:
-            return
-        if session.plc is not None and session.part is None and self._was_auto:
-            session.write({LEVEL["auto"]: self._was_auto})  # a PLC of others: back in auto
-        session.close()
-        del self.session
+    def _leave(self, session: PlcSession) -> None:
+        if self._was_auto:  # a PLC of others goes back to automatic
+            session.write({LEVEL["auto"]: self._was_auto})

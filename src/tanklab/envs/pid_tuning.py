@@ -27,19 +27,13 @@ from gymnasium import spaces
 from hc900 import LEVEL, HC900Tuning, PidGains, from_hc900, paper_start
 from hmi_client.analysis.metrics import MetricsError, step_metrics
 from rl_agent.config import GainBounds
-from rl_agent.rewards import COSTS
-from tanklab.envs.session import PlcSession
-
-Obs = npt.NDArray[np.float32]
-Act = npt.NDArray[np.float32]
+from tanklab.envs.base import Act, Obs, PlcEnv, named_cost
 
 TRAINING_SETPOINTS = (65.0, 60.0)
 FEATURES = ("iae", "ise", "tv", "tv_u", "os", "st", "kp", "ki", "kd")
 
 
-class PidTuningEnv(gym.Env[Obs, Act]):
-    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 - gymnasium's convention
-
+class PidTuningEnv(PlcEnv):
     def __init__(
         self,
         host: str | None = None,
@@ -57,8 +51,7 @@ class PidTuningEnv(gym.Env[Obs, Act]):
         noise_cm: float | None = None,
         timeout_s: float = 5.0,
     ) -> None:
-        if reward not in COSTS:
-            raise ValueError(f"reward: unknown {reward!r}; choose from {', '.join(COSTS)}")
+        self._cost = named_cost(reward)
         for name, v, lo in (("episodes", episodes, 1), ("hold_s", hold_s, 1e-9)):
             if not v >= lo:
                 raise ValueError(f"{name}: must be at least {lo:g}, not {v}")
@@ -67,13 +60,11 @@ class PidTuningEnv(gym.Env[Obs, Act]):
         if not setpoints:
             raise ValueError("setpoints: at least one")
         self.episodes, self.hold_s, self.settle_s = episodes, hold_s, settle_s
-        self.reward_name, self._cost = reward, COSTS[reward]
+        self.reward_name = reward
         self.bounds = bounds or GainBounds()
         self.start = paper_start(init_kp)
         self.setpoints = tuple(float(s) for s in setpoints)
-        self.session = PlcSession(
-            host=host, port=port, unit=unit, speed=speed, noise_cm=noise_cm, timeout_s=timeout_s
-        )
+        self._connect(host, port, unit, speed, noise_cm, timeout_s)
         b = self.bounds
         self._lo = np.array([b.kp[0], b.ki[0], b.kd[0]], dtype=np.float32)
         self._hi = np.array([b.kp[1], b.ki[1], b.kd[1]], dtype=np.float32)
@@ -84,11 +75,6 @@ class PidTuningEnv(gym.Env[Obs, Act]):
         self._i = 0
         self._gains = self.start
         self._ready = False
-
-    @property
-    def address(self) -> tuple[str, int]:
-        """The PLC's (host, port)."""
-        return self.session.address
 
     def _write_gains(self, g: PidGains) -> PidGains:
         """``g`` as Gain/Reset/Rate, each within its register's range; the gains in force."""
@@ -160,9 +146,3 @@ class PidTuningEnv(gym.Env[Obs, Act]):
             "os": m.os_pct / 100.0,
             "st": 1.0 if math.isnan(m.st_s) else m.st_s / self.hold_s,
         }  # fmt: skip
-
-    def close(self) -> None:
-        session = getattr(self, "session", None)
-        if session is not None:
-            session.close()
-            del self.session

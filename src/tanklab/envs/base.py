@@ -1,0 +1,54 @@
+"""What both environments share: the PLC session they step, its address, the named cost, and
+closing (a PLC of the environment's own is stopped; one of others is left running)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import numpy.typing as npt
+
+from rl_agent.rewards import COSTS, Array
+from tanklab.envs.session import PlcSession
+
+Obs = npt.NDArray[np.float32]
+Act = npt.NDArray[np.float32]
+
+
+def named_cost(reward: str) -> Callable[[Array, Array], Array]:
+    """The paper's cost called ``reward``; ValueError naming the argument otherwise."""
+    if reward not in COSTS:
+        raise ValueError(f"reward: unknown {reward!r}; choose from {', '.join(COSTS)}")
+    return COSTS[reward]
+
+
+class PlcEnv(gym.Env[Obs, Act]):
+    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 - gymnasium's convention
+    session: PlcSession
+
+    def _connect(
+        self, host: str | None, port: int, unit: int, speed: str | float,
+        noise_cm: float | None, timeout_s: float,
+    ) -> None:  # fmt: skip
+        self.session = PlcSession(
+            host=host, port=port, unit=unit, speed=speed, noise_cm=noise_cm, timeout_s=timeout_s
+        )
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The PLC's (host, port)."""
+        return self.session.address
+
+    def _leave(self, session: PlcSession) -> None:
+        """What to put back on a PLC of others before closing (nothing by default)."""
+
+    def close(self) -> None:
+        session = getattr(self, "session", None)
+        if session is None:
+            return
+        if session.plc is not None and session.part is None:
+            self._leave(session)
+        session.close()
+        del self.session
