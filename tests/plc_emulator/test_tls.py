@@ -101,6 +101,7 @@ WRITES = [  # the level loop starts in manual here, so that its output holds sti
     ("plant.outflow_valve_pct", 80.0, Role.engineer),
     ("lab.episode", 7.0, Role.engineer),
     ("loop1.auto", 1.0, Role.operator),
+    ("lab.seed", 9.0, Role.engineer),  # an environment's reset(seed): not for viewers or operators
 ]
 
 
