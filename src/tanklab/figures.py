@@ -46,7 +46,8 @@ def evaluation(panels: Mapping[str, Evaluation], path: Path) -> str:
                              squeeze=False)  # fmt: skip
     for ax, name in zip(axes.flat, names, strict=False):
         rows = [r for r in data.read_rows(Path(panels[name].data_file)) if r.episode > 0]
-        if not rows:
+        if not rows:  # e.g. run on a cluster's worker, whose disk holds it
+            ax.set_title(f"{name}: no process data on this machine", fontsize=9)
             continue
         t0 = rows[0].plant_time_s
         t = np.array([r.plant_time_s - t0 for r in rows])

@@ -150,6 +150,7 @@ DEFAULT_KTAU = 0.1  # the emulator's anti-windup gain, for tunings that do not s
 # lockstep run at --speed max on a 2-core machine, the agent's wall s per episode, and the
 # plant s a relay test usually takes.
 LOCKSTEP_PACE, AGENT_S, RELAY_PLANT_S, SEARCH_S = 1000.0, 2.0, 600.0, 0.5
+RUN_START_S = 10.0  # a Ray task's start-up: its worker, its soft-PLC's process
 
 
 def _tc_name(tc: float) -> str:
@@ -256,20 +257,22 @@ class Study:
     def plan(self) -> tuple[int, float]:
         """(runs, estimated wall seconds) of the study, for the progress display."""
         c = self.cfg
-        curve = c.episodes * self._eval_plant_s() if c.curve and not c.appendix else 0.0
-        per_rl = self._work(c.episodes * c.hold_s + curve, c.episodes)
+        evals = sum(self._eval_plant_s(cond) for cond in CONDITIONS)  # one tuning's, plant s
         n_rl = len(self.experiments) * c.seeds
-        if c.appendix:  # in parallel, each with its own start-up
-            per_rl = (per_rl + 10.0) / (c.workers or os.cpu_count() or 1)
-        evals = sum(self._eval_plant_s(cond) for cond in CONDITIONS) * len(self.tuning_names())
+        n_fixed = len(c.tcs) + 2  # SIMC for each Tc, the relay's two
         n_search = int(c.best_budget > 0) + int(c.bo_budget > 0)
-        work = (
-            self._work(c.settle_s + 4 * c.step_hold_s)  # step test
-            + self._work(c.settle_s + RELAY_PLANT_S)  # relay test, typically
-            + n_rl * per_rl
-            + self._work((c.best_budget + c.bo_budget) * self._eval_plant_s()) + SEARCH_S * (c.best_budget + c.bo_budget)
-            + self._work(evals)
-        )  # fmt: skip
+        budget = c.best_budget + c.bo_budget
+        searches = self._work(budget * self._eval_plant_s()) + SEARCH_S * budget
+        ident = self._work(c.settle_s + 4 * c.step_hold_s) + self._work(c.settle_s + RELAY_PLANT_S)
+        if c.appendix:  # the grid in parallel, each run with its own start-up; then the searches'
+            workers = c.workers or os.cpu_count() or 1
+            rl = self._work(c.episodes * c.hold_s + evals, c.episodes) + RUN_START_S
+            grid = (n_rl * rl + n_fixed * (self._work(evals) + RUN_START_S)) / workers
+            work = ident + searches + grid + n_search * self._work(evals)
+            return 3 + n_search + n_rl + n_fixed + n_search * len(CONDITIONS), work
+        curve = c.episodes * self._eval_plant_s() if c.curve else 0.0
+        rl = self._work(c.episodes * c.hold_s + curve, c.episodes)
+        work = ident + searches + n_rl * rl + self._work(evals) * len(self.tuning_names())
         return 2 + n_search + n_rl + len(self.tuning_names()) * len(CONDITIONS), work
 
     # ----- running -------------------------------------------------------------------------
@@ -361,8 +364,10 @@ class Study:
             )
 
         training: dict[str, TrainingRun] = {}
-        if c.appendix:
-            training = await self._train_on_ray(progress)
+        evaluations: dict[str, dict[str, Evaluation]] = {}
+        if c.appendix:  # the grid on Ray; the searches stay on this PLC
+            grid = {n: t for n, t in tunings.items() if t.family in ("simc", "relay")}
+            training, evaluations = await self._appendix_on_ray(grid, progress)
         for exp in () if c.appendix else RL_EXPERIMENTS:
             for seed in self._seeds():
                 self._check_plc()
@@ -378,8 +383,9 @@ class Study:
                     experiment=exp.key, seed=seed, paper_row=exp.paper_row,
                 )  # fmt: skip
 
-        evaluations: dict[str, dict[str, Evaluation]] = {}
         for name, t in tunings.items():
+            if name in evaluations:  # evaluated in its run on Ray
+                continue
             evaluations[name] = {}
             for cond in CONDITIONS:
                 self._check_plc()
@@ -446,43 +452,66 @@ class Study:
         return TrainingRun(experiment=exp.key, label=exp.label, seed=seed, history=history,
                            curve=curve, data_dir=str(d / "data"))  # fmt: skip
 
-    async def _train_on_ray(self, progress: StudyProgress) -> dict[str, TrainingRun]:
-        """The appendix's RL runs as Ray tasks (``tanklab.sweep``), each with a soft-PLC of its
-        own seeded as this one; the study's PLC waits, held, and evaluates them after."""
-        from tanklab.sweep import RunConfig, RunSpec, run_sweep
+    async def _appendix_on_ray(
+        self, fixed: dict[str, Tuning], progress: StudyProgress
+    ) -> tuple[dict[str, TrainingRun], dict[str, dict[str, Evaluation]]]:
+        """The appendix's grid as Ray tasks (``tanklab.sweep``), each with a soft-PLC of its own:
+        RL-1 to RL-10 (each seed's trained and then evaluated on its PLC, seeded with the run's
+        seed) and the ``fixed`` tunings (SIMC for each Tc, the relay's: evaluated on a PLC seeded
+        as this one). Every run is evaluated under each condition. The study's PLC waits, held."""
+        from tanklab.sweep import FixedGains, RunConfig, RunSpec, run_sweep, write
 
         c, m = self.cfg, self.model
         assert m is not None, "the step test runs first"
+        judged = {"eval_hold_s": c.eval_hold_s, "settle_s": c.settle_s,
+                  "perturbed_settle_s": c.perturbed_settle_s, "conditions": tuple(CONDITIONS),
+                  "noise_cm": c.noise_cm}  # fmt: skip
         model = PlantModel(k=m.k, tau_s=m.tau, theta_s=m.theta)
+        names = [f"{e.key}_s{seed}" for e in APPENDIX for seed in self._seeds()]
         specs = [
             RunSpec(config=RunConfig(init_kp=e.init_kp, reward=e.reward, constrained=e.constrained,
                                      setpoints=e.setpoints, label=e.label),
-                    seed=seed, episodes=c.episodes, hold_s=c.hold_s, conditions=(),
-                    noise_cm=c.noise_cm, model=model)
+                    seed=seed, episodes=c.episodes, hold_s=c.hold_s, model=model, **judged)
             for e in APPENDIX for seed in self._seeds()
         ]  # fmt: skip
+        for name, t in fixed.items():  # the shortest last: they fill the workers' tails
+            ktau = DEFAULT_KTAU if t.ktau is None else t.ktau
+            gains = FixedGains(label=t.label, key=name, kp=t.kp, ki=t.ki, kd=t.kd, ktau=ktau)
+            specs.append(RunSpec(config=gains, seed=c.seed, **judged))
+            names.append(name)
         where = f"the Ray cluster at {c.address}" if c.address else "a local Ray"
-        progress.start(f"the appendix's RL runs: {len(specs)} on {where}")
-        per_run = self._work(c.episodes * c.hold_s, c.episodes) + 10.0
-        per_run /= c.workers or os.cpu_count() or 1
+        progress.start(f"the appendix's runs: {len(APPENDIX) * c.seeds} RL and {len(fixed)} "
+                       f"fixed tunings on {where}")  # fmt: skip
+        workers = c.workers or os.cpu_count() or 1
+        evals = self._work(sum(self._eval_plant_s(cond) for cond in CONDITIONS))
+        per_rl = (self._work(c.episodes * c.hold_s, c.episodes) + evals + RUN_START_S) / workers
+        per_fixed = (evals + RUN_START_S) / workers
 
         def say(text: str) -> None:  # the sweep's line, with the study's time left
-            progress.advance(per_run)
+            key = text.split("] ", 1)[1].split(":", 1)[0]
+            progress.advance(per_fixed if key.removesuffix(f"_s{c.seed}") in fixed else per_rl)
             progress.start(text.removeprefix("tanklab sweep ").split(" (elapsed")[0])
 
+        sweep_dir = self.runs_dir / "appendix"
+        t0 = time.monotonic()
         entries = await asyncio.to_thread(
-            run_sweep, specs, self.runs_dir / "appendix", address=c.address, workers=c.workers,
-            say=say,
-        )  # fmt: skip
-        runs = {}
-        for (e, seed), entry in zip(((e, s) for e in APPENDIX for s in self._seeds()), entries,
-                                    strict=True):  # fmt: skip
-            runs[f"{e.key}_s{seed}"] = TrainingRun(
-                experiment=e.key, label=e.label, seed=seed, curve=[],
-                history=[HistoryPoint.model_validate(h) for h in entry["history"]],
-                data_dir=str(Path(entry["data"]) / "data"),
-            )  # fmt: skip
-        return runs
+            run_sweep, specs, sweep_dir, address=c.address, workers=c.workers, say=say
+        )
+        about = {"study": str(self.out), "wall_s": round(time.monotonic() - t0, 1)}
+        write(sweep_dir, entries, about=about)  # the grid's own sweep.json and report.md
+        training: dict[str, TrainingRun] = {}
+        evaluations: dict[str, dict[str, Evaluation]] = {}
+        for name, spec, entry in zip(names, specs, entries, strict=True):
+            evaluations[name] = {
+                cond: Evaluation.model_validate(ev) for cond, ev in entry["evaluations"].items()
+            }
+            if isinstance(spec.config, RunConfig):
+                training[name] = TrainingRun(
+                    experiment=name.rsplit("_s", 1)[0], label=spec.config.label, seed=spec.seed,
+                    curve=[], history=[HistoryPoint.model_validate(h) for h in entry["history"]],
+                    data_dir=str(Path(entry["data"]) / "data"),
+                )  # fmt: skip
+        return training, evaluations
 
     async def _level_loop_law(self) -> LoopTiming:
         """The level loop's sample time and Tf as the PLC runs them (for the Ms column)."""

@@ -21,12 +21,13 @@ import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import structlog
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from hc900 import PidGains
+from hmi_client.analysis.evaluation import Evaluation
 from hmi_client.config import PlcConnection
 from hmi_client.experiments import CONDITIONS, evaluate
 from hmi_client.tags import TagClient
@@ -45,6 +46,7 @@ class RunConfig(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
+    kind: Literal["rl"] = "rl"
     init_kp: float = Field(gt=0)
     reward: RewardName = "abs_du2"
     constrained: bool = False
@@ -64,12 +66,31 @@ class RunConfig(BaseModel):
         return f"kp{self.init_kp:g}_{self.reward}{c}{sp}".replace(".", "_")
 
 
-class RunSpec(BaseModel):
-    """One run: a configuration, a seed, and how long it trains and is judged."""
+class FixedGains(BaseModel):
+    """A tuning that is not learnt (SIMC for a Tc, the relay's): its run only evaluates it."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    config: RunConfig
+    kind: Literal["fixed"] = "fixed"
+    label: str = Field(min_length=1)  # e.g. "SIMC Tc=20"
+    key: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_]+$")  # e.g. simc_tc20
+    kp: float = Field(ge=0)
+    ki: float = Field(ge=0)
+    kd: float = Field(ge=0)
+    ktau: float = Field(gt=0)
+
+    @property
+    def name(self) -> str:
+        return self.label
+
+
+class RunSpec(BaseModel):
+    """One run: a configuration (trained from a start, or fixed gains), a seed, and how long it
+    trains and is judged."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    config: RunConfig | FixedGains = Field(discriminator="kind")
     seed: int = Field(ge=0)
     episodes: int = Field(default=15, ge=1)
     hold_s: float = Field(default=240.0, gt=0)
@@ -106,20 +127,20 @@ def run_one(spec: RunSpec, out_dir: str) -> dict[str, Any]:
     plc.start()
     try:
         wait_for_port(port, plc)
-        gains, history, metrics = asyncio.run(
-            _train_and_evaluate(spec, PlcConnection(port=port), d)
-        )
+        history, evaluations = asyncio.run(_train_and_evaluate(spec, PlcConnection(port=port), d))
     finally:
         plc.stop()
+    last = history[-1]
     return {
         "key": spec.key,
         "configuration": spec.config.name,
         "config": spec.config.model_dump(),
         "seed": spec.seed,
         "spec": spec.model_dump(exclude={"config", "seed"}),
-        "gains": gains,
+        "gains": {k: last[k] for k in ("kp", "ki", "kd", "ktau")},
         "history": history,
-        "metrics": metrics,
+        "metrics": {cond: ev.average.as_dict() for cond, ev in evaluations.items()},
+        "evaluations": {cond: ev.model_dump(mode="json") for cond, ev in evaluations.items()},
         "wall_s": round(time.monotonic() - t0, 3),
         "data": str(d),
     }
@@ -127,34 +148,41 @@ def run_one(spec: RunSpec, out_dir: str) -> dict[str, Any]:
 
 async def _train_and_evaluate(
     spec: RunSpec, conn: PlcConnection, d: Path
-) -> tuple[dict[str, float], list[dict[str, Any]], dict[str, dict[str, float]]]:
+) -> tuple[list[dict[str, Any]], dict[str, Evaluation]]:
+    """The run's history of gains (episode 0: the start; fixed gains: that alone) and its
+    evaluation under each condition."""
     c = spec.config
-    cfg = AgentConfig(seed=spec.seed, init_kp=c.init_kp, constrained=c.constrained,
-                      reward=c.reward, **({"model": spec.model} if spec.model else {}))  # fmt: skip
-    state = await train_in_lab(conn=conn, cfg=cfg, data_dir=d / "data", episodes=spec.episodes,
-                               hold_s=spec.hold_s, release=False, setpoints=c.setpoints)  # fmt: skip
-    kp0, ki0, kd0, ktau0 = cfg.initial_gains
-    history: list[dict[str, Any]] = [{"episode": 0, "kp": kp0, "ki": ki0, "kd": kd0, "ktau": ktau0}]
-    history += [
-        {"episode": h.episode, "kp": h.kp, "ki": h.ki, "kd": h.kd, "ktau": h.ktau,
-         "return": h.ret, "iae": h.iae, "compute_s": h.compute_s}
-        for h in state.history
-    ]  # fmt: skip
-    last = state.history[-1]
+    if isinstance(c, FixedGains):
+        history: list[dict[str, Any]] = [
+            {"episode": 0, "kp": c.kp, "ki": c.ki, "kd": c.kd, "ktau": c.ktau}
+        ]
+    else:
+        cfg = AgentConfig(seed=spec.seed, init_kp=c.init_kp, constrained=c.constrained,
+                          reward=c.reward, **({"model": spec.model} if spec.model else {}))  # fmt: skip
+        state = await train_in_lab(conn=conn, cfg=cfg, data_dir=d / "data", episodes=spec.episodes,
+                                   hold_s=spec.hold_s, release=False, setpoints=c.setpoints)  # fmt: skip
+        kp0, ki0, kd0, ktau0 = cfg.initial_gains
+        history = [{"episode": 0, "kp": kp0, "ki": ki0, "kd": kd0, "ktau": ktau0}]
+        history += [
+            {"episode": h.episode, "kp": h.kp, "ki": h.ki, "kd": h.kd, "ktau": h.ktau,
+             "return": h.ret, "iae": h.iae, "compute_s": h.compute_s}
+            for h in state.history
+        ]  # fmt: skip
+    last = history[-1]
     plc = TagClient(conn)
     await plc.connect()
     try:
-        await plc.write({"loop1.ktau": last.ktau})
+        await plc.write({"loop1.ktau": last["ktau"]})
     finally:
         await plc.close()
-    g = PidGains(kp=last.kp, ki=last.ki, kd=last.kd)
-    metrics = {}
+    g = PidGains(kp=last["kp"], ki=last["ki"], kd=last["kd"])
+    evaluations = {}
     for cond in spec.conditions:
-        ev = await evaluate(conn, g, d / "evaluation" / cond, condition=cond,
-                            hold_s=spec.eval_hold_s, settle_s=spec.settle_s,
-                            perturbed_settle_s=spec.perturbed_settle_s, release=False)  # fmt: skip
-        metrics[cond] = ev.average.as_dict()
-    return {"kp": last.kp, "ki": last.ki, "kd": last.kd, "ktau": last.ktau}, history, metrics
+        evaluations[cond] = await evaluate(
+            conn, g, d / "evaluation" / cond, condition=cond, hold_s=spec.eval_hold_s,
+            settle_s=spec.settle_s, perturbed_settle_s=spec.perturbed_settle_s, release=False,
+        )  # fmt: skip
+    return history, evaluations
 
 
 # ----- the grid and the sweep --------------------------------------------------------------

@@ -240,7 +240,9 @@ def test_the_appendix_grid_runs_on_ray_beside_the_papers_table(tmp_path: Path) -
              "--best-budget", "0", "--bo-budget", "0", "--no-curve"]  # fmt: skip
     r = run("--out", str(out), "--appendix", "--workers", "2", *short, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
-    assert "the appendix's RL runs: 10 on a local Ray" in r.stderr and "[10/10]" in r.stderr
+    # RL-1..10, SIMC Tc=20 and the relay's two: each a Ray task with a soft-PLC of its own
+    assert "the appendix's runs: 10 RL and 3 fixed tunings on a local Ray" in r.stderr
+    assert "[13/13]" in r.stderr
     res = json.loads((out / "results.json").read_text(encoding="utf-8"))
     rl = [k for k, t in res["tunings"].items() if t["family"] in ("rl", "rl_grid")]
     assert rl == [f"rl{i}_s0" for i in (2, 3, 8)] + [f"rl{i}_s0" for i in (1, 4, 5, 6, 7, 9, 10)]
@@ -255,3 +257,17 @@ def test_the_appendix_grid_runs_on_ray_beside_the_papers_table(tmp_path: Path) -
     sp10 = {row.sp for row in read_rows(runs / "kp4_hybrid_c_s0" / "data") if row.episode}
     assert sp9 == {65.0, 60.0} and sp10 == {65.0, 60.0, 63.0}
     assert all(t["ms"] > 0 for t in res["tunings"].values())
+    # every tuning was evaluated in its run, on its PLC, under each condition, from its gains
+    for name, t in res["tunings"].items():
+        assert set(res["evaluations"][name]) == {"nominal", "valve50", "flowkp50"}
+        for cond, ev in res["evaluations"][name].items():
+            where = Path(ev["data_file"]).relative_to(runs).parts[0]
+            trained = res["training"].get(name)
+            assert where == (Path(trained["data_dir"]).parent.name if trained else f"{name}_s0")
+            assert Path(ev["data_file"]).is_relative_to(runs / where / "evaluation" / cond)
+            assert {k: ev["gains"][k] for k in ("kp", "ki", "kd")} == {
+                k: t[k] for k in ("kp", "ki", "kd")
+            }
+    sweep = json.loads((out / "runs" / "appendix" / "sweep.json").read_text(encoding="utf-8"))
+    simc = next(e for e in sweep["runs"] if e["key"] == "simc_tc20_s0")
+    assert simc["config"]["kind"] == "fixed" and len(simc["history"]) == 1

@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from tanklab.sweep import RunConfig, RunSpec, run_one, summary
+from tanklab.sweep import RunSpec, run_one, summary
 from tests.tanklab.helpers import run_tanklab
 
 pytestmark = pytest.mark.timeout(900)
@@ -42,7 +42,7 @@ def test_a_tiny_sweep_on_a_local_ray(tmp_path: Path) -> None:
     assert left.stdout.strip() == ""  # the local Ray is shut down
     # a run is its spec: the same numbers one after another in this process, without Ray
     e = runs[1]
-    spec = RunSpec(config=RunConfig(**e["config"]), seed=e["seed"], **e["spec"])
+    spec = RunSpec.model_validate({"config": e["config"], "seed": e["seed"], **e["spec"]})
     again = run_one(spec, str(tmp_path / "again"))
     # (as JSON text: a response that never settles has st_s NaN, and NaN != NaN)
     assert json.dumps(again["gains"]) == json.dumps(e["gains"])
