@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 from bench.common import ROOT, free_port, median
+from tanklab.parts import plc_core
 
 PARTS = ("plc", "dashboard", "agent", "hmi")
 
@@ -106,6 +107,10 @@ def main(argv: list[str] | None = None) -> int:
          f"{seconds:g}"],
         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
+    # the PLC's clients are other machines: here they share the lab's other CPUs, not the PLC's
+    core = plc_core()
+    if core is not None:
+        os.sched_setaffinity(pollers.pid, core[1])
     assert pollers.stdout is not None
     assert pollers.stdout.readline().strip() == "polling"
     t0 = time.monotonic()
@@ -132,9 +137,14 @@ def main(argv: list[str] | None = None) -> int:
     scanned, rows = samples_and_rows(out / "data", every=10)
     asked = int(args.clients * args.hz * seconds)
     episodes = len(history.read_text().splitlines()) - 1
+    where = (
+        f"the PLC on CPU {sorted(core[0])}, the other parts and the clients on {sorted(core[1])}"
+        if core
+        else "every part and the clients on every CPU"
+    )
     print(
         f"soak: {args.minutes:g} min of training at speed {args.speed:g} with {args.clients} "
-        f"clients at {args.hz:g} Hz; {episodes} episodes"
+        f"clients at {args.hz:g} Hz; {episodes} episodes; {where}"
     )
     print(
         f"  {'part':<10} {'RSS start':>10} {'RSS end':>10} {'growth':>8} {'fds':>9} {'growth':>8}"

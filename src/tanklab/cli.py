@@ -63,6 +63,13 @@ def parser() -> argparse.ArgumentParser:
         help="skip the final evaluation",
     )
     lab.add_argument(
+        "--no-plc-core",
+        dest="plc_core",
+        action="store_false",
+        default=None,
+        help="let the soft-PLC share the CPUs with the other parts (default: one of its own)",
+    )
+    lab.add_argument(
         "--config",
         type=Path,
         help=config_help("lab") + "; the parts read their [plc], [hmi] and [agent] sections",
@@ -110,8 +117,8 @@ def parser() -> argparse.ArgumentParser:
         help="skip evaluating every episode's gains (the learning curve uses training IAE)",
     )
     rep.add_argument("--appendix", action="store_true", default=None,
-                     help="the appendix's grid: RL-1 to RL-10 (rewards, starts, constraints) as "
-                     "Ray tasks, SIMC for each Tc and the relay; the table beside the paper's")  # fmt: skip
+                     help="the appendix's grid as Ray tasks: RL-1 to RL-10 (rewards, starts, "
+                     "constraints), SIMC for each Tc and the relay; the table beside the paper's")  # fmt: skip
     rep.add_argument("--address", help="with --appendix: a Ray cluster (default: a local Ray)")
     rep.add_argument(
         "--workers", type=int, help="with --appendix: CPUs of the local Ray (default: all)"

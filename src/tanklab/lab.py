@@ -24,7 +24,15 @@ from labcore import logs, speed
 from labcore.speed import Speed
 from rl_agent.history import HISTORY_FILE, EpisodeLog, read_history
 from tanklab.paper import SIMC_TC20
-from tanklab.parts import MAX_RESTARTS, Part, died, free_port, stop_all, wait_for_port
+from tanklab.parts import (
+    MAX_RESTARTS,
+    Part,
+    died,
+    free_port,
+    plc_core,
+    stop_all,
+    wait_for_port,
+)
 from tanklab.results import HistoryPoint, TrainingRun
 
 
@@ -56,6 +64,10 @@ class LabConfig(BaseModel):
     evaluate: bool = Field(
         default=True, description="evaluate start, tuned and SIMC gains at the end"
     )
+    plc_core: bool = Field(
+        default=True,
+        description="give the soft-PLC a CPU of its own, the other parts the rest (Linux, 2+ CPUs)",
+    )
 
 
 class Lab:
@@ -70,6 +82,9 @@ class Lab:
         self.config_file = config_file
         self.parts: list[Part] = []
         self._stop = False
+        # A paced scan waits out its last ms awake (plc_emulator.scan); on a core of its own no
+        # other part preempts it (bench.soak: overruns at speed 50, see docs/design-notes.md)
+        self.cpus = plc_core() if cfg.plc_core else None
 
     def _part(
         self,
@@ -80,9 +95,10 @@ class Lab:
         restart_args: tuple[str, ...] = (),
     ) -> Part:
         conf = ["--config", str(self.config_file)] if self.config_file else []
+        cpus = None if self.cpus is None else self.cpus[0 if name == "plc" else 1]
         part = Part(
             name, [*args, *conf], self.logs / f"{name}.log", expected_exit=expected_exit,
-            env=env or {}, restart_args=list(restart_args),
+            env=env or {}, restart_args=list(restart_args), cpus=cpus,
         )  # fmt: skip
         self.parts.append(part)
         return part

@@ -25,6 +25,7 @@ class Part:
     env: dict[str, str] = field(default_factory=dict)  # added to the lab's environment
     restart_args: list[str] = field(default_factory=list)  # added on a restart (--resume)
     restarts: int = 0
+    cpus: frozenset[int] | None = None  # the CPUs it may run on (Linux); None: any
     _log: object = field(default=None, repr=False)
 
     def start(self) -> None:
@@ -41,6 +42,8 @@ class Part:
             env=env,
             start_new_session=True,
         )
+        if self.cpus and hasattr(os, "sched_setaffinity"):  # before it has started a thread
+            os.sched_setaffinity(self.proc.pid, self.cpus)
 
     @property
     def returncode(self) -> int | None:
@@ -90,6 +93,17 @@ class Part:
 
 
 MAX_RESTARTS = 3
+
+
+def plc_core() -> tuple[frozenset[int], frozenset[int]] | None:
+    """(the PLC's CPU, the others') for a lab whose soft-PLC gets a core of its own: the last of
+    the CPUs this process may use, and the rest; None with fewer than two (or off Linux)."""
+    if not hasattr(os, "sched_getaffinity"):
+        return None
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        return None
+    return frozenset(cpus[-1:]), frozenset(cpus[:-1])
 
 
 def died(parts: Sequence[Part]) -> Part | None:

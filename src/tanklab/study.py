@@ -98,7 +98,7 @@ class StudyConfig(BaseModel):
     plc_port: int = Field(default=0, ge=0, le=65535, description="emulator port (0 = any free)")
     appendix: bool = Field(
         default=False,
-        description="the appendix's grid: RL-1 to RL-10, each run a Ray task (tanklab.sweep)",
+        description="the appendix's grid as Ray tasks (tanklab.sweep): RL-1 to RL-10, SIMC, relay",
     )
     address: str | None = Field(default=None, description="Ray cluster (appendix); none: local")
     workers: int | None = Field(default=None, ge=1, description="CPUs of a local Ray (appendix)")

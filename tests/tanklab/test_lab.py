@@ -86,6 +86,13 @@ def test_sigterm_stops_every_part(tmp_path: Path) -> None:
         not (out / "data").exists() or len(data.read_rows(out / "data")) <= 5
     ):
         time.sleep(0.2)
+    # with two or more CPUs the soft-PLC has one of its own, and no other part runs on it
+    parts = json.loads((out / "parts.json").read_text(encoding="utf-8"))
+    cpus = {name: os.sched_getaffinity(int(part["pid"])) for name, part in parts.items()}
+    mine = sorted(os.sched_getaffinity(0))
+    if len(mine) >= 2:
+        assert cpus["plc"] == {mine[-1]}, cpus
+        assert all(c == set(mine[:-1]) for n, c in cpus.items() if n != "plc"), cpus
     p.send_signal(signal.SIGTERM)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
@@ -228,3 +235,23 @@ def test_a_part_that_keeps_dying_stops_the_lab_after_3_restarts(tmp_path: Path) 
     assert "restarting it (3 of 3)" in err
     assert "tanklab: agent was killed by SIGKILL after 3 restarts; stopping the others." in err
     assert_no_part_left(out)
+
+
+def test_a_part_runs_on_the_cpus_it_is_given(tmp_path: Path) -> None:
+    from tanklab.parts import Part, plc_core
+
+    mine = sorted(os.sched_getaffinity(0))
+    core = plc_core()
+    assert core == (None if len(mine) < 2 else (frozenset(mine[-1:]), frozenset(mine[:-1])))
+    sleep = ["timeit", "-n", "1", "-r", "1", "import time; time.sleep(30)"]
+    pinned = Part("pinned", sleep, tmp_path / "pinned.log", cpus=frozenset(mine[:1]))
+    free = Part("free", sleep, tmp_path / "free.log")
+    try:
+        pinned.start()
+        free.start()
+        assert pinned.pid is not None and free.pid is not None
+        assert os.sched_getaffinity(pinned.pid) == set(mine[:1])
+        assert os.sched_getaffinity(free.pid) == set(mine)
+    finally:
+        pinned.stop()
+        free.stop()
