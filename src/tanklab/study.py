@@ -21,7 +21,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import Field, field_validator
 
 from hc900 import PidGains, to_hc900
 from hmi_client.analysis.evaluation import Evaluation
@@ -36,7 +36,6 @@ from hmi_client.experiments import CONDITIONS, evaluate, relay_test, run_step_te
 from hmi_client.tags import TagClient
 from labcore import speed
 from labcore.speed import Speed
-from plc_emulator.config import NOISE_CM
 from rl_agent.config import AgentConfig, PlantModel, RewardName
 from rl_agent.history import EpisodeLog
 from rl_agent.session import train_in_lab
@@ -52,12 +51,12 @@ from tanklab.results import (
     TrainingRun,
     Tuning,
 )
+from tanklab.sweep import RunTiming
 
 
-class StudyConfig(BaseModel):
-    """The ``[reproduce]`` section of lab.toml (env ``TANKLAB_REPRODUCE_*``), overridden by flags."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
+class StudyConfig(RunTiming):
+    """The ``[reproduce]`` section of lab.toml (env ``TANKLAB_REPRODUCE_*``), overridden by flags;
+    the run lengths and the noise are ``RunTiming``'s, as a sweep's."""
 
     out: Path = Field(default=Path("out/reproduce"), description="directory for the report")
     overwrite: bool = Field(
@@ -66,13 +65,6 @@ class StudyConfig(BaseModel):
     speed: Speed = Field(default="max", description="emulator speed: max, or plant s per wall s")
     seeds: int = Field(default=1, ge=1, le=20, description="runs of each RL experiment")
     seed: int = Field(default=0, ge=0, description="first seed (agent and emulator noise)")
-    episodes: int = Field(default=15, ge=1, le=200, description="training episodes per RL run")
-    hold_s: float = Field(default=240.0, gt=0, description="plant s per training episode")
-    eval_hold_s: float = Field(default=240.0, gt=0, description="plant s per evaluation step")
-    settle_s: float = Field(default=300.0, ge=0, description="plant s of settling before a run")
-    perturbed_settle_s: float = Field(
-        default=900.0, ge=0, description="plant s settling under a robustness condition first"
-    )
     step_hold_s: float = Field(default=1200.0, gt=0, description="plant s per step-test step")
     tcs: tuple[float, ...] = Field(
         default=(9.21, 15.0, 20.0, 25.0, 30.0), min_length=1, description="SIMC Tc values, s"
@@ -91,9 +83,6 @@ class StudyConfig(BaseModel):
     )
     curve: bool = Field(
         default=True, description="evaluate every episode's gains for the learning curve"
-    )
-    noise_cm: float = Field(
-        default=NOISE_CM, ge=0, le=5, description="level measurement noise std, cm (0 = none)"
     )
     plc_port: int = Field(default=0, ge=0, le=65535, description="emulator port (0 = any free)")
     appendix: bool = Field(
@@ -463,15 +452,13 @@ class Study:
 
         c, m = self.cfg, self.model
         assert m is not None, "the step test runs first"
-        judged = {"eval_hold_s": c.eval_hold_s, "settle_s": c.settle_s,
-                  "perturbed_settle_s": c.perturbed_settle_s, "conditions": tuple(CONDITIONS),
-                  "noise_cm": c.noise_cm}  # fmt: skip
+        judged = {"conditions": tuple(CONDITIONS), **c.timing()}
         model = PlantModel(k=m.k, tau_s=m.tau, theta_s=m.theta)
         names = [f"{e.key}_s{seed}" for e in APPENDIX for seed in self._seeds()]
         specs = [
             RunSpec(config=RunConfig(init_kp=e.init_kp, reward=e.reward, constrained=e.constrained,
                                      setpoints=e.setpoints, label=e.label),
-                    seed=seed, episodes=c.episodes, hold_s=c.hold_s, model=model, **judged)
+                    seed=seed, model=model, **judged)
             for e in APPENDIX for seed in self._seeds()
         ]  # fmt: skip
         for name, t in fixed.items():  # the shortest last: they fill the workers' tails

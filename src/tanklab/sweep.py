@@ -84,21 +84,35 @@ class FixedGains(BaseModel):
         return self.label
 
 
-class RunSpec(BaseModel):
-    """One run: a configuration (trained from a start, or fixed gains), a seed, and how long it
-    trains and is judged."""
+class RunTiming(BaseModel):
+    """How long a run trains and is judged, and the rig's noise: one owner for the fields a
+    sweep, a study and each of their runs share (``[sweep]``, ``[reproduce]``, ``RunSpec``)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
+    episodes: int = Field(default=15, ge=1, le=1000, description="training episodes per RL run")
+    hold_s: float = Field(default=240.0, gt=0, description="plant s per training episode")
+    eval_hold_s: float = Field(default=240.0, gt=0, description="plant s per evaluation step")
+    settle_s: float = Field(default=300.0, ge=0, description="plant s of settling before a run")
+    perturbed_settle_s: float = Field(
+        default=900.0, ge=0, description="plant s settling under a robustness condition first"
+    )
+    noise_cm: float = Field(
+        default=NOISE_CM, ge=0, le=5, description="level measurement noise std, cm (0 = none)"
+    )
+
+    def timing(self) -> dict[str, Any]:
+        """These fields alone, for a ``RunSpec``."""
+        return {k: getattr(self, k) for k in RunTiming.model_fields}
+
+
+class RunSpec(RunTiming):
+    """One run: a configuration (trained from a start, or fixed gains), a seed, how long it
+    trains and is judged, and under which conditions."""
+
     config: RunConfig | FixedGains = Field(discriminator="kind")
     seed: int = Field(ge=0)
-    episodes: int = Field(default=15, ge=1)
-    hold_s: float = Field(default=240.0, gt=0)
-    eval_hold_s: float = Field(default=240.0, gt=0)
-    settle_s: float = Field(default=300.0, ge=0)
-    perturbed_settle_s: float = Field(default=900.0, ge=0)
     conditions: tuple[str, ...] = ("nominal", "valve50", "flowkp50")  # () = train only
-    noise_cm: float = Field(default=NOISE_CM, ge=0, le=5)
     model: PlantModel | None = None  # the agent's stability check (None: the paper's model)
 
     @property
@@ -186,10 +200,8 @@ async def _train_and_evaluate(
 
 
 # ----- the grid and the sweep --------------------------------------------------------------
-class SweepConfig(BaseModel):
+class SweepConfig(RunTiming):
     """``tanklab sweep``'s settings: ``[sweep]`` in lab.toml, ``TANKLAB_SWEEP_*``, flags."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
 
     init_kp: tuple[float, ...] = Field(default=(4.0,), description="starting kp of the agent")
     reward: tuple[RewardName, ...] = Field(default=("abs_du2",), description="costs by name")
@@ -199,14 +211,6 @@ class SweepConfig(BaseModel):
     condition: tuple[str, ...] = Field(
         default=("nominal", "valve50", "flowkp50"), description="evaluation conditions"
     )
-    episodes: int = Field(default=15, ge=1, le=1000, description="training episodes per run")
-    hold_s: float = Field(default=240.0, gt=0, description="plant s per training episode")
-    eval_hold_s: float = Field(default=240.0, gt=0, description="plant s per evaluation step")
-    settle_s: float = Field(default=300.0, ge=0, description="plant s settling before a run")
-    perturbed_settle_s: float = Field(
-        default=900.0, ge=0, description="plant s settling under a robustness condition"
-    )
-    noise_cm: float = Field(default=NOISE_CM, ge=0, le=5, description="level noise std, cm")
     out: Path = Field(default=Path("out/sweep"), description="directory for sweep.json, report")
     overwrite: bool = Field(default=False, description="replace a previous sweep in out")
     address: str | None = Field(
@@ -251,13 +255,8 @@ class SweepConfig(BaseModel):
 
 def specs(configs: Iterable[RunConfig], cfg: SweepConfig) -> list[RunSpec]:
     """Every configuration with each of the sweep's seeds."""
-    common = {
-        "episodes": cfg.episodes, "hold_s": cfg.hold_s, "eval_hold_s": cfg.eval_hold_s,
-        "settle_s": cfg.settle_s, "perturbed_settle_s": cfg.perturbed_settle_s,
-        "conditions": cfg.condition, "noise_cm": cfg.noise_cm,
-    }  # fmt: skip
     return [
-        RunSpec(config=c, seed=s, **common)
+        RunSpec(config=c, seed=s, conditions=cfg.condition, **cfg.timing())
         for c in configs
         for s in range(cfg.seed, cfg.seed + cfg.seeds)
     ]
