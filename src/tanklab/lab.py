@@ -111,6 +111,8 @@ class Lab:
         self.out.mkdir(parents=True, exist_ok=True)
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._on_signal)
+        if self.cpus is not None:  # the lab itself (watching, then evaluating) keeps off it too
+            os.sched_setaffinity(0, self.cpus[1])
         port = str(self.port)
         plc = self._part(
             "plc",

@@ -89,6 +89,7 @@ def test_sigterm_stops_every_part(tmp_path: Path) -> None:
     # with two or more CPUs the soft-PLC has one of its own, and no other part runs on it
     parts = json.loads((out / "parts.json").read_text(encoding="utf-8"))
     cpus = {name: os.sched_getaffinity(int(part["pid"])) for name, part in parts.items()}
+    cpus["lab"] = os.sched_getaffinity(p.pid)
     mine = sorted(os.sched_getaffinity(0))
     if len(mine) >= 2:
         assert cpus["plc"] == {mine[-1]}, cpus
