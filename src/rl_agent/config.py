@@ -96,6 +96,13 @@ class AgentConfig(BaseModel):
     updates_per_episode: int = Field(
         default=60, ge=1, description="TD3 updates after each episode's data"
     )
+    critic_warmup: int = Field(
+        default=0,
+        ge=0,
+        description="episodes after which only the critics learn (the actor's gains stay, "
+        "explored around; TD3's update_after): its first steps then follow a critic that has "
+        "seen more than one episode",
+    )
     # --- networks ---
     history: int = Field(
         default=10, ge=1, description="observations in a state, d + 1 (one per 1 s sample)"

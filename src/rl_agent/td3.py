@@ -95,9 +95,12 @@ class TD3:
             cfg.u_hi,
         )  # the PLC's output limits; the trainer keeps them current
 
-    def update(self, b: Batch, actor_s: torch.Tensor | None = None) -> dict[str, float]:
+    def update(
+        self, b: Batch, actor_s: torch.Tensor | None = None, *, actor: bool = True
+    ) -> dict[str, float]:
         """One critic step; every ``policy_delay`` steps one actor step (on ``actor_s``, or on
-        the batch's states) and the polyak updates."""
+        the batch's states; none while ``actor`` is False: the critic's warm-up) and the
+        polyak updates."""
         cfg = self.cfg
         with torch.no_grad():
             u2 = target_actions(
@@ -119,8 +122,9 @@ class TD3:
         self.updates += 1
         out = {"loss_q": float(loss_q.detach()), "q": float(q1.detach().mean())}
         if self.updates % cfg.policy_delay == 0:
-            out["loss_pi"] = self.actor_step(b.s if actor_s is None else actor_s)
-            polyak_update(self.actor_target, self.actor, cfg.polyak)
+            if actor:
+                out["loss_pi"] = self.actor_step(b.s if actor_s is None else actor_s)
+                polyak_update(self.actor_target, self.actor, cfg.polyak)
             polyak_update(self.critic_target, self.critic, cfg.polyak)
         return out
 

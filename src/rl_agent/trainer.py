@@ -187,8 +187,10 @@ class Trainer:
         stats: dict[str, float] = {}
         if len(self.replay):
             actor_s = self.replay.states() if self.cfg.actor_states == "replay" else None
+            actor = self.state.episodes_done >= self.cfg.critic_warmup
             for _ in range(self.cfg.updates_per_episode):
-                stats = self.td3.update(self.replay.sample(self.cfg.batch_size, self.rng), actor_s)
+                batch = self.replay.sample(self.cfg.batch_size, self.rng)
+                stats = self.td3.update(batch, actor_s, actor=actor)
         self.state.cursor = cursor.offsets
         self.state.tail = rows[-(FILTER_WARMUP + self.cfg.history) :]
         kp, ki, kd, ktau = self.actor.as_tuple()

@@ -106,6 +106,22 @@ def test_policy_delay_and_targets() -> None:
     assert torch.allclose(step, 0.005 * (td3.actor.theta - theta0).detach())
 
 
+def test_a_critic_warm_up_update_moves_the_critics_alone() -> None:
+    td3 = make(policy_delay=1)
+    theta0 = td3.actor.theta.detach().clone()
+    critic0 = copy.deepcopy(td3.critic.state_dict())
+    target0 = copy.deepcopy(td3.critic_target.state_dict())
+    for i in range(3):
+        out = td3.update(batch(seed=i), actor=False)
+        assert "loss_pi" not in out
+    assert torch.equal(td3.actor.theta, theta0) and torch.equal(td3.actor_target.theta, theta0)
+    moved = [k for k, v in critic0.items() if not torch.equal(v, td3.critic.state_dict()[k])]
+    assert moved  # the critics learnt, and their targets followed
+    assert any(not torch.equal(v, td3.critic_target.state_dict()[k]) for k, v in target0.items())
+    assert "loss_pi" in td3.update(batch(seed=9))  # and then the actor steps again
+    assert not torch.equal(td3.actor.theta, theta0)
+
+
 def test_constrained_actor_step_reverses_at_the_limit() -> None:
     """Beyond u_hi, a critic that wants more output moves the gains the other way."""
     td3 = make(constrained=True, u_lo=0.0, u_hi=40.0)

@@ -34,7 +34,8 @@ def read_plc(port: int, *names: str) -> dict[str, float]:
 
 def test_agent_writes_gains_each_episode(plc_process: Any, tmp_path: Path) -> None:
     plc = plc_process("--speed", "max", "--start-held")
-    cfg = AgentConfig(updates_per_episode=20, batch_size=32, hidden=16, seed=1)
+    # the critics alone learn from episode 1's data: the actor's first step follows episode 2's
+    cfg = AgentConfig(updates_per_episode=20, batch_size=32, hidden=16, seed=1, critic_warmup=1)
     exp = preset("train", cycles=2, hold_s=60, settle_s=20).model_copy(
         update={"wait_for_gains": True, "gains_timeout_s": 60}
     )
@@ -53,6 +54,11 @@ def test_agent_writes_gains_each_episode(plc_process: Any, tmp_path: Path) -> No
     assert [e.episode for e in summary.episodes] == [1, 2, 3, 4]
     assert [h.episode for h in state.history] == [1, 2, 3, 4]
     assert all(h.written for h in state.history)
+    kp0, ki0, kd0, _ = cfg.initial_gains
+    first, second = state.history[0], state.history[1]
+    assert (first.kp, first.ki, first.kd) == pytest.approx((kp0, ki0, kd0), rel=1e-12)
+    assert (second.kp, second.ki, second.kd) != pytest.approx((kp0, ki0, kd0), rel=1e-6)
+    assert first.written_kp != first.kp  # explored around the start all the same
     v = read_plc(plc.port, "loop1.gain", "loop1.reset", "loop1.rate", "loop1.ktau", "lab.agent_ack")
     last = state.history[-1]
     assert v["loop1.gain"] == pytest.approx(last.kp, rel=1e-6)
