@@ -51,7 +51,7 @@ from tanklab.results import (
     TrainingRun,
     Tuning,
 )
-from tanklab.sweep import RunTiming
+from tanklab.sweep import FixedGains, RunConfig, RunSpec, RunTiming, run_sweep, write
 
 
 class StudyConfig(RunTiming):
@@ -448,8 +448,6 @@ class Study:
         RL-1 to RL-10 (each seed's trained and then evaluated on its PLC, seeded with the run's
         seed) and the ``fixed`` tunings (SIMC for each Tc, the relay's: evaluated on a PLC seeded
         as this one). Every run is evaluated under each condition. The study's PLC waits, held."""
-        from tanklab.sweep import FixedGains, RunConfig, RunSpec, run_sweep, write
-
         c, m = self.cfg, self.model
         assert m is not None, "the step test runs first"
         judged = {"conditions": tuple(CONDITIONS), **c.timing()}
