@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import structlog
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from hc900 import PidGains
 from hmi_client.analysis.evaluation import Evaluation
@@ -114,6 +114,17 @@ class RunSpec(RunTiming):
     seed: int = Field(ge=0)
     conditions: tuple[str, ...] = ("nominal", "valve50", "flowkp50")  # () = train only
     model: PlantModel | None = None  # the agent's stability check (None: the paper's model)
+
+    @model_validator(mode="after")
+    def _conditions(self) -> RunSpec:
+        bad = [c for c in self.conditions if c not in CONDITIONS]
+        if bad:
+            raise ValueError(
+                f"conditions: choose from {', '.join(CONDITIONS)} (not {', '.join(bad)})"
+            )
+        if isinstance(self.config, FixedGains) and not self.conditions:
+            raise ValueError("conditions: a fixed-gains run is its evaluation; give at least one")
+        return self
 
     @property
     def key(self) -> str:
