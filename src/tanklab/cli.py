@@ -85,20 +85,10 @@ def parser() -> argparse.ArgumentParser:
     )
     rep.add_argument("--seeds", type=int, help="runs of each RL experiment (default 1)")
     rep.add_argument("--seed", type=int, help="first seed (default 0)")
-    rep.add_argument("--episodes", type=int, help="training episodes per RL run (default 15)")
-    rep.add_argument("--hold-s", type=float, help="plant s per training episode (default 240)")
-    rep.add_argument("--eval-hold-s", type=float, help="plant s per evaluation step (default 240)")
-    rep.add_argument("--settle-s", type=float, help="plant s of settling before runs (default 300)")
-    rep.add_argument("--perturbed-settle-s", type=float,
-                     help="plant s settling under a robustness condition (default 900)")  # fmt: skip
+    _timing_flags(rep)
     rep.add_argument("--step-hold-s", type=float, help="plant s per step-test step (default 1200)")
     rep.add_argument("--tc", type=float, action="append", dest="tcs",
                      help="SIMC Tc, s (repeatable; default 9.21 15 20 25 30)")  # fmt: skip
-    rep.add_argument(
-        "--noise-cm",
-        type=float,
-        help="level measurement noise std, cm (default 0.0075; 0 = noise-free)",
-    )
     rep.add_argument(
         "--best-budget", type=int, help="evaluations of the best-PID search (default 40; 0 = none)"
     )
@@ -137,12 +127,7 @@ def parser() -> argparse.ArgumentParser:
     sw.add_argument("--seed", type=int, help="first seed (default 0)")
     sw.add_argument("--condition", action="append",
                     help="evaluation condition (repeatable; default nominal valve50 flowkp50)")  # fmt: skip
-    sw.add_argument("--episodes", type=int, help="training episodes per run (default 15)")
-    sw.add_argument("--hold-s", type=float, help="plant s per training episode (default 240)")
-    sw.add_argument("--eval-hold-s", type=float, help="plant s per evaluation step (default 240)")
-    sw.add_argument("--settle-s", type=float, help="plant s of settling before runs (default 300)")
-    sw.add_argument("--noise-cm", type=float,
-                    help="level measurement noise std, cm (default 0.0075; 0 = noise-free)")  # fmt: skip
+    _timing_flags(sw)
     sw.add_argument(
         "--out", type=Path, help="directory for sweep.json, report.md (default out/sweep)"
     )
@@ -152,6 +137,18 @@ def parser() -> argparse.ArgumentParser:
     sw.add_argument("--workers", type=int, help="CPUs of the local Ray (default: all)")
     sw.add_argument("--config", type=Path, help=config_help("sweep"))
     return p
+
+
+def _timing_flags(p: argparse.ArgumentParser) -> None:
+    """The flags of ``tanklab.sweep.RunTiming``'s fields, which a study and a sweep share."""
+    p.add_argument("--episodes", type=int, help="training episodes per RL run (default 15)")
+    p.add_argument("--hold-s", type=float, help="plant s per training episode (default 240)")
+    p.add_argument("--eval-hold-s", type=float, help="plant s per evaluation step (default 240)")
+    p.add_argument("--settle-s", type=float, help="plant s of settling before runs (default 300)")
+    p.add_argument("--perturbed-settle-s", type=float,
+                   help="plant s settling under a robustness condition (default 900)")  # fmt: skip
+    p.add_argument("--noise-cm", type=float,
+                   help="level measurement noise std, cm (default 0.0075; 0 = noise-free)")  # fmt: skip
 
 
 def _config(model: type[M], section: str, args: argparse.Namespace) -> M | None:
