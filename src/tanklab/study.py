@@ -472,16 +472,18 @@ class Study:
         per_rl = (self._work(c.episodes * c.hold_s, c.episodes) + evals + RUN_START_S) / workers
         per_fixed = (evals + RUN_START_S) / workers
 
+        def ended(entry: dict[str, Any]) -> None:
+            progress.advance(per_fixed if entry["config"]["kind"] == "fixed" else per_rl)
+
         def say(text: str) -> None:  # the sweep's line, with the study's time left
-            key = text.split("] ", 1)[1].split(":", 1)[0]
-            progress.advance(per_fixed if key.removesuffix(f"_s{c.seed}") in fixed else per_rl)
             progress.start(text.removeprefix("tanklab sweep ").split(" (elapsed")[0])
 
         sweep_dir = self.runs_dir / "appendix"
         t0 = time.monotonic()
         entries = await asyncio.to_thread(
-            run_sweep, specs, sweep_dir, address=c.address, workers=c.workers, say=say
-        )
+            run_sweep, specs, sweep_dir, address=c.address, workers=c.workers, say=say,
+            on_entry=ended,
+        )  # fmt: skip
         about = {"study": str(self.out), "wall_s": round(time.monotonic() - t0, 1)}
         write(sweep_dir, entries, about=about)  # the grid's own sweep.json and report.md
         training: dict[str, TrainingRun] = {}

@@ -280,8 +280,10 @@ def run_sweep(
     address: str | None = None,
     workers: int | None = None,
     say: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True),
+    on_entry: Callable[[dict[str, Any]], None] | None = None,
 ) -> list[dict[str, Any]]:
-    """Every run as a Ray task; the entries in the order of ``runs``, saying each as it ends."""
+    """Every run as a Ray task; the entries in the order of ``runs``, each given to
+    ``on_entry`` and said as it ends."""
     import ray
 
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # offline machines: no prompt, no call
@@ -297,6 +299,8 @@ def run_sweep(
             ready, _ = ray.wait(list(pending), num_returns=1)
             i = pending.pop(ready[0])
             results[i] = entry = ray.get(ready[0])
+            if on_entry is not None:
+                on_entry(entry)
             done = len(runs) - len(pending)
             el = time.monotonic() - t0
             left = el / done * len(pending)
