@@ -95,6 +95,29 @@ class Part:
 MAX_RESTARTS = 3
 
 
+def held_plc(
+    port: int,
+    log_path: Path,
+    *,
+    speed: str,
+    seed: int,
+    noise_cm: float | None = None,
+    extra: Sequence[str] = (),
+) -> Part:
+    """A soft-PLC on 127.0.0.1:``port``, held from its first scan (so a seeded run repeats), for
+    a study, a sweep's run or an environment (``noise_cm`` None: the emulator's default)."""
+    noise = [] if noise_cm is None else ["--noise-cm", f"{noise_cm:g}"]
+    return Part(
+        "plc",
+        [
+            "plc_emulator.cli", "serve", "--host", "127.0.0.1", "--port", str(port),
+            "--speed", speed, "--start-held", "--seed", str(seed), *noise,
+            "--log-json", "--log-level", "warning", *extra,
+        ],
+        log_path,
+    )  # fmt: skip
+
+
 def plc_core() -> tuple[frozenset[int], frozenset[int]] | None:
     """(the PLC's CPU, the others') for a lab whose soft-PLC gets a core of its own: the last of
     the CPUs this process may use, and the rest; None with fewer than two (or off Linux)."""

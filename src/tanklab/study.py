@@ -39,7 +39,7 @@ from labcore.speed import Speed
 from rl_agent.config import AgentConfig, PlantModel, RewardName
 from rl_agent.history import EpisodeLog
 from rl_agent.session import train_in_lab
-from tanklab.parts import Part, free_port, wait_for_port
+from tanklab.parts import free_port, held_plc, wait_for_port
 from tanklab.results import (
     FAMILIES,
     CurvePoint,
@@ -208,14 +208,9 @@ class Study:
         self.conn = PlcConnection(port=self.port, timeout_s=10)
         self.model: Fopdt | None = None  # the step test's, once it has run
         self.timing: LoopTiming | None = None  # the level loop's, read after the step test
-        self.plc = Part(
-            "plc",
-            [
-                "plc_emulator.cli", "serve", "--port", str(self.port), "--speed", speed.text(cfg.speed),
-                "--start-held", "--seed", str(cfg.seed), "--noise-cm", f"{cfg.noise_cm:g}",
-                "--log-json", "--log-level", "warning", *(python_args or []),
-            ],
-            self.out / "logs" / "plc.log",
+        self.plc = held_plc(
+            self.port, self.out / "logs" / "plc.log", speed=speed.text(cfg.speed), seed=cfg.seed,
+            noise_cm=cfg.noise_cm, extra=python_args or (),
         )  # fmt: skip
 
     # ----- the plan ------------------------------------------------------------------------

@@ -36,7 +36,7 @@ from plc_emulator.config import NOISE_CM
 from rl_agent.config import AgentConfig, PlantModel, RewardName
 from rl_agent.rewards import COSTS
 from rl_agent.session import train_in_lab
-from tanklab.parts import Part, free_port, wait_for_port
+from tanklab.parts import free_port, held_plc, wait_for_port
 
 METRICS = ("iae", "ise", "tv", "tv_u", "os_pct", "st_s")
 
@@ -140,15 +140,7 @@ def run_one(spec: RunSpec, out_dir: str) -> dict[str, Any]:
     d = Path(out_dir) / spec.key
     d.mkdir(parents=True, exist_ok=True)
     port = free_port()
-    plc = Part(
-        "plc",
-        [
-            "plc_emulator.cli", "serve", "--port", str(port), "--speed", "max", "--start-held",
-            "--seed", str(spec.seed), "--noise-cm", f"{spec.noise_cm:g}",
-            "--log-json", "--log-level", "warning",
-        ],
-        d / "plc.log",
-    )  # fmt: skip
+    plc = held_plc(port, d / "plc.log", speed="max", seed=spec.seed, noise_cm=spec.noise_cm)
     plc.start()
     try:
         wait_for_port(port, plc)

@@ -21,7 +21,7 @@ from hmi_client.clock import SampleClock, level_loop_law
 from hmi_client.config import PlcConnection
 from hmi_client.errors import HmiError
 from hmi_client.tags import TagClient
-from tanklab.parts import Part, free_port, wait_for_port
+from tanklab.parts import Part, free_port, held_plc, wait_for_port
 
 T = TypeVar("T")
 
@@ -76,16 +76,8 @@ class PlcSession:
 
     def _start_plc(self, port: int, speed: str | float, noise_cm: float | None) -> None:
         self._tmp = tempfile.TemporaryDirectory(prefix="tanklab-env-")
-        noise = [] if noise_cm is None else ["--noise-cm", f"{noise_cm:g}"]
-        self.part = Part(
-            "plc",
-            [
-                "plc_emulator.cli", "serve", "--host", "127.0.0.1", "--port", str(port),
-                "--speed", str(speed), "--start-held", "--seed", "0", *noise,
-                "--log-level", "warning",
-            ],
-            Path(self._tmp.name) / "plc.log",
-        )  # fmt: skip
+        log = Path(self._tmp.name) / "plc.log"
+        self.part = held_plc(port, log, speed=str(speed), seed=0, noise_cm=noise_cm)
         self.part.start()
         wait_for_port(port, self.part)
 
