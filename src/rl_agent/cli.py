@@ -29,7 +29,7 @@ from labcore import config as labconfig
 from labcore import logs
 from rl_agent.config import AgentConfig
 from rl_agent.history import EpisodeLog
-from rl_agent.rewards import COSTS
+from rl_agent.rewards import COSTS, DU2_WEIGHT, PAPER_DU2_WEIGHT
 from rl_agent.trainer import Trainer, summary
 
 
@@ -52,7 +52,12 @@ def parser() -> argparse.ArgumentParser:
     t.add_argument(
         "--init-kp", type=float, help="initial kp (default 4.0; ki = kp/60, kd = 0.01 kp)"
     )
-    t.add_argument("--reward", choices=sorted(COSTS), help="cost (default abs_du2: |e| + 0.1 du^2)")
+    t.add_argument("--reward", choices=sorted(COSTS), help="cost (default abs_du2: |e| + w du^2)")
+    t.add_argument(
+        "--du2-weight",
+        type=float,
+        help=f"the move penalty's weight w, du in %% (default {DU2_WEIGHT}; the paper's {PAPER_DU2_WEIGHT})",
+    )
     t.add_argument(
         "--constrained",
         action="store_true",

@@ -12,6 +12,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from hc900 import paper_start
+from rl_agent.rewards import DU2_WEIGHT, PAPER_DU2_WEIGHT
 
 RewardName = Literal["abs_du2", "sq_du2", "hybrid", "hybrid_du2"]
 
@@ -23,7 +24,7 @@ class GainBounds(BaseModel):
 
     kp: tuple[float, float] = Field(default=(0.1, 20.0), description="kp range, % per %")
     ki: tuple[float, float] = Field(default=(0.0, 0.5), description="ki range, 1/s")
-    kd: tuple[float, float] = Field(default=(0.0, 5.0), description="kd range, s")
+    kd: tuple[float, float] = Field(default=(0.0, 20.0), description="kd range, s")
 
 
 class PlantModel(BaseModel):
@@ -113,7 +114,14 @@ class AgentConfig(BaseModel):
     # --- problem ---
     reward: RewardName = Field(
         default="abs_du2",
-        description="cost: abs_du2 |e|+0.1du^2, sq_du2 e^2+0.1du^2, hybrid, hybrid_du2",
+        description="cost: abs_du2 |e|+w du^2, sq_du2 e^2+w du^2, hybrid, hybrid_du2 "
+        "(w: du2_weight)",
+    )
+    du2_weight: float = Field(
+        default=DU2_WEIGHT,
+        ge=0,
+        description="the move penalty's weight w (the paper's lambda) in the *_du2 costs, du in "
+        f"% of output; the paper's own units took {PAPER_DU2_WEIGHT}",
     )
     reward_scale: float = Field(
         default=0.1, gt=0, description="reward multiplier seen by the critic (conditioning only)"
@@ -162,8 +170,9 @@ class AgentConfig(BaseModel):
         description="trust region: each written gain within (1 +- trust_step) of the gains in force",
     )
     trust_floor: tuple[float, float, float] = Field(
-        default=(0.05, 0.0005, 0.01),
-        description="absolute step always allowed for kp, ki (1/s), kd (s), so a gain near 0 can move",
+        default=(0.05, 0.0005, 1.0),
+        description="absolute step always allowed for kp, ki (1/s), kd (s), so a gain near 0 can "
+        "move (kd: from the paper's kd0 = 0.01 kp to the seconds this loop can use)",
     )
     max_ms: float = Field(
         default=2.0,
@@ -177,6 +186,12 @@ class AgentConfig(BaseModel):
         default=True,
         description="actor weights are softplus^-1 of each gain over its starting value, so "
         "kp, ki and kd move at comparable relative rates (False: of the gains themselves)",
+    )
+    kd_unit_s: float | None = Field(
+        default=10.0,
+        gt=0,
+        description="the actor's kd is its weight times this many s (a step moves kd by a fixed "
+        "amount); none = like kp and ki (relative_gains)",
     )
     seed: int = Field(default=0, ge=0, description="seed for torch, numpy and random")
 

@@ -15,6 +15,10 @@ from torch import nn
 from hc900 import pid_law
 
 OBS_DIM = len(pid_law.Features._fields)
+# With ``kd_unit`` kd = kd_unit * softplus(beta w) / beta: linear in w above about 1/beta, and
+# multiplicative below (from a small kd it grows, or shrinks, by a factor per step; it never
+# sticks at 0 as a clamp would)
+KD_BETA = 10.0
 
 
 def inverse_softplus(x: float) -> float:
@@ -35,7 +39,10 @@ class PidActor(nn.Module):
 
     With ``scale`` (kp0, ki0, kd0) the weights are the inverse-softplus of each gain over its
     scale, so that one optimiser step moves kp, ki and kd by comparable fractions; the law and
-    its gains are the same.
+    its gains are the same. With ``kd_unit`` (s) kd is about that weight times kd_unit instead
+    (``KD_BETA``): one optimiser step moves it by a fixed amount, not a fraction of itself (from the paper's
+    kd0 = 0.01 kp a fraction of kd0 takes hundreds of episodes to reach the seconds of
+    derivative time a loop like this one can use).
     """
 
     scale: torch.Tensor
@@ -47,9 +54,11 @@ class PidActor(nn.Module):
         kd: float,
         ktau: float,
         scale: tuple[float, float, float] | None = None,
+        kd_unit: float | None = None,
     ) -> None:
         super().__init__()
         self.register_buffer("scale", torch.tensor(scale or (1.0, 1.0, 1.0), dtype=torch.float64))
+        self.kd_unit = kd_unit
         self.theta = nn.Parameter(torch.zeros(4, dtype=torch.float64))
         self.set_gains(kp, ki, kd, ktau)
 
@@ -57,14 +66,22 @@ class PidActor(nn.Module):
     def set_gains(self, kp: float, ki: float, kd: float, ktau: float) -> None:
         tiny = 1e-6  # softplus never reaches 0: a zero gain starts as a tiny one
         sc = [float(x) for x in self.scale]
+        kd_w = (
+            inverse_softplus(KD_BETA * max(kd / self.kd_unit, tiny)) / KD_BETA
+            if self.kd_unit
+            else inverse_softplus(max(kd / sc[2], tiny))
+        )
         self.theta.copy_(torch.tensor([
             inverse_softplus(max(kp / sc[0], tiny)), inverse_softplus(max(ki / sc[1], tiny)),
-            inverse_softplus(max(kd / sc[2], tiny)), inverse_sigmoid(ktau),
+            kd_w, inverse_sigmoid(ktau),
         ], dtype=torch.float64))  # fmt: skip
 
     def gains(self) -> torch.Tensor:
         """(kp, ki, kd, ktau)."""
         g = nn.functional.softplus(self.theta[:3]) * self.scale
+        if self.kd_unit:  # kd about linear in its weight, in steps of kd_unit, and positive
+            kd = nn.functional.softplus(self.theta[2:3], beta=KD_BETA) * self.kd_unit
+            g = torch.cat([g[:2], kd])
         return torch.cat([g, torch.sigmoid(self.theta[3:])])
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:

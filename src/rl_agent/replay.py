@@ -23,7 +23,7 @@ import torch
 from hc900 import pid_law
 from hmi_client.data import FLAG_GAP, FLAG_RECONNECT, FLAG_RESTART, Row
 from rl_agent.networks import OBS_DIM
-from rl_agent.rewards import reward
+from rl_agent.rewards import DU2_WEIGHT, reward
 from rl_agent.td3 import Batch
 
 F64 = npt.NDArray[np.float64]
@@ -128,6 +128,7 @@ def transitions(
     reward_scale: float = 1.0,
     n: int = 1,
     gamma: float = 0.99,
+    du2_weight: float = DU2_WEIGHT,
 ) -> Transitions:
     """(s, u, r, s', discount) from process data; r_t = -cost(e_{t+1}, u_t - u_{t-1}), summed
     over ``n`` steps (never past the segment, so never across an episode or a gap). States and
@@ -142,7 +143,7 @@ def transitions(
         if not ts:
             continue
         du = np.array([u[t] - obs[t, 4] for t in ts])  # u_t - u_{t-1}
-        r1 = reward(reward_name, e[first + 1 : len(obs)], du) * reward_scale
+        r1 = reward(reward_name, e[first + 1 : len(obs)], du, du2_weight) * reward_scale
         rn, disc, last = n_step(np.asarray(r1, dtype=float), n, gamma)
         for i, t in enumerate(ts):
             ss.append(obs[t - history + 1 : t + 1])

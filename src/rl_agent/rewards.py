@@ -1,4 +1,13 @@
-"""The paper's costs (reward r = -cost), by name. ``e`` in cm, ``du`` in % of output."""
+"""The paper's costs (reward r = -cost), by name. ``e`` in cm, ``du`` in % of output.
+
+The move penalty's weight ``du2_weight`` (the paper's lambda) is a tuning parameter the paper
+leaves to the user ("a reasonable initial choice is lambda = 1/|du|_max"); it used 0.1 in its
+own units. In this rig's units (du in % of the flow span) 0.1 prices the proportional kick of a
+5 cm step so high that the exact optimum of |e| + 0.1 du^2 is a gentle PI whose evaluation IAE
+is 1.21 times the best PID's; at the default, 0.03 (about 1/|du|_max, a 30 % kick), the optimum
+is the best PID itself, derivative action included (``python -m bench.objective``;
+docs/design-notes.md, rows zx-zz3).
+"""
 
 from __future__ import annotations
 
@@ -16,22 +25,28 @@ def hybrid(e: Array) -> Array:
     return np.where(a < 1.0, a, (e**2 + 1.0) / 2.0)
 
 
-DU2_WEIGHT = 0.1  # the move penalty's weight in the *_du2 costs
+PAPER_DU2_WEIGHT = 0.1  # the paper's lambda, in its units
+DU2_WEIGHT = 0.03  # the default lambda in this rig's units (module docstring)
 
-COSTS: dict[str, Callable[[Array, Array], Array]] = {
-    "abs_du2": lambda e, du: (
-        np.abs(e) + DU2_WEIGHT * du**2
-    ),  # eq. baselineReward2: the paper's best
-    "sq_du2": lambda e, du: e**2 + DU2_WEIGHT * du**2,  # eq. baselineReward1
-    "hybrid": lambda e, du: hybrid(e),  # eq. hybridReward
-    "hybrid_du2": lambda e, du: hybrid(e) + DU2_WEIGHT * du**2,  # eq. hybridPenalty
+Cost = Callable[[Array, Array, float], Array]  # (e, du, du2_weight) -> cost per sample
+
+COSTS: dict[str, Cost] = {
+    "abs_du2": lambda e, du, w: np.abs(e) + w * du**2,  # eq. baselineReward2: the paper's best
+    "sq_du2": lambda e, du, w: e**2 + w * du**2,  # eq. baselineReward1
+    "hybrid": lambda e, du, w: hybrid(e),  # eq. hybridReward
+    "hybrid_du2": lambda e, du, w: hybrid(e) + w * du**2,  # eq. hybridPenalty
 }
 
 
-def reward(name: str, e: Array, du: Array) -> Array:
-    """r = -cost(e, du)."""
+def cost(name: str, e: Array, du: Array, du2_weight: float = DU2_WEIGHT) -> Array:
+    """The named cost per sample; ValueError naming the cost if there is no such one."""
     try:
-        cost = COSTS[name]
+        fn = COSTS[name]
     except KeyError:
         raise ValueError(f"unknown reward {name!r}; choose from {', '.join(COSTS)}") from None
-    return -cost(np.asarray(e, dtype=float), np.asarray(du, dtype=float))
+    return fn(np.asarray(e, dtype=float), np.asarray(du, dtype=float), du2_weight)
+
+
+def reward(name: str, e: Array, du: Array, du2_weight: float = DU2_WEIGHT) -> Array:
+    """r = -cost(e, du)."""
+    return -cost(name, e, du, du2_weight)

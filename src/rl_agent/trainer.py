@@ -88,7 +88,7 @@ class Trainer:
         self.rng = seed_everything(cfg.seed)
         kp0, ki0, kd0, ktau0 = cfg.initial_gains
         scale = (kp0, max(ki0, 1e-6), max(kd0, 1e-6)) if cfg.relative_gains else None
-        self.actor = PidActor(kp0, ki0, kd0, ktau0, scale=scale)
+        self.actor = PidActor(kp0, ki0, kd0, ktau0, scale=scale, kd_unit=cfg.kd_unit_s)
         self.critic = TwinCritic(cfg.hidden)
         self.td3 = TD3(cfg, self.actor, self.critic)
         self.replay = ReplayBuffer(cfg.replay_size, cfg.history, cfg.gamma)
@@ -177,6 +177,7 @@ class Trainer:
             reward_scale=self.cfg.reward_scale,
             n=self.cfg.n_step,
             gamma=self.cfg.gamma,
+            du2_weight=self.cfg.du2_weight,
         )
         ep_rows = [r for r in new if r.episode == episode]
         iae = float(sum(abs(r.sp - r.pv) for r in ep_rows) * self.dt)

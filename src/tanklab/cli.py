@@ -70,6 +70,13 @@ def parser() -> argparse.ArgumentParser:
         help="let the soft-PLC share the CPUs with the other parts (default: one of its own)",
     )
     lab.add_argument(
+        "--plc-realtime",
+        type=int,
+        metavar="PRIORITY",
+        help="SCHED_FIFO priority of the soft-PLC's scan where the OS allows it (default 50; "
+        "0 = the normal scheduler)",
+    )
+    lab.add_argument(
         "--config",
         type=Path,
         help=config_help("lab") + "; the parts read their [plc], [hmi] and [agent] sections",
@@ -120,7 +127,7 @@ def parser() -> argparse.ArgumentParser:
     sw.add_argument("--init-kp", type=float, action="append",
                     help="agent's initial kp (repeatable; default 4)")  # fmt: skip
     sw.add_argument("--reward", action="append", choices=sorted(COSTS),
-                    help="cost (repeatable; default abs_du2: |e| + 0.1 du^2)")  # fmt: skip
+                    help="cost (repeatable; default abs_du2: |e| + w du^2, w = [agent] du2_weight)")  # fmt: skip
     sw.add_argument("--constrained", action="store_true", default=None,
                     help="the constrained training schedule (loop 1's output at most 50 %%)")  # fmt: skip
     sw.add_argument("--seeds", type=int, help="runs of each configuration (default 1)")

@@ -3,7 +3,7 @@
 A soft-PLC runs as its own process; everything else talks to it over Modbus/TCP exactly as it
 would to a real HC900: the HMI's step test (FOPDT model), SIMC for each Tc from that model,
 the relay test (slow and fast rules), the three RL experiments of the paper (kp = 4 and kp = 2
-unconstrained, kp = 4 constrained; reward |e| + 0.1 du^2), each episode's gains evaluated for
+unconstrained, kp = 4 constrained; reward |e| + w du^2), each episode's gains evaluated for
 the learning curve, then every final tuning evaluated nominally and under both robustness
 conditions. The numbers go to ``results.json``; ``tanklab.report`` turns them into tables,
 figures and ``report.md``.

@@ -39,6 +39,27 @@ def test_weights_are_the_inverse_transforms_of_the_gains() -> None:
     assert inverse_sigmoid(0.5) == 0.0
 
 
+def test_kd_in_seconds_moves_by_a_fixed_amount_per_step_and_stays_positive() -> None:
+    """With ``kd_unit`` the same optimiser step moves kd by about the same number of seconds
+    whether kd is 2 s or 12 s (relative, it moves by a fraction of kd0 = 0.04 s); and from a
+    small kd it shrinks by a factor, never to 0 or below."""
+    scale = (4.0, 4 / 60, 0.04)
+    for kd in (2.0, 12.0):
+        a = PidActor(4.0, 4 / 60, kd, 0.1, scale=scale, kd_unit=10.0)
+        assert a.as_tuple() == pytest.approx((4.0, 4 / 60, kd, 0.1), rel=1e-9)
+        with torch.no_grad():
+            a.theta[2] += 0.02  # one Adam step of lr 0.02
+        assert 0.15 < a.as_tuple()[2] - kd <= 0.2  # 10 s x 0.02, a little less near 0
+    rel = PidActor(4.0, 4 / 60, 2.0, 0.1, scale=scale)
+    with torch.no_grad():
+        rel.theta[2] += 0.02
+    assert rel.as_tuple()[2] - 2.0 == pytest.approx(0.02 * 0.04, rel=0.01)  # 0.0008 s
+    small = PidActor(4.0, 4 / 60, 0.04, 0.1, scale=scale, kd_unit=10.0)
+    with torch.no_grad():
+        small.theta[2] -= 1.0
+    assert 0.0 < small.as_tuple()[2] < 0.04 * 0.01  # a factor e^-10 smaller, still positive
+
+
 def test_actor_matches_the_plc_pid_including_saturation() -> None:
     g = pid.LoopGains(kp=4.0, ki=0.05, kd=0.5, ktau=0.3, tf=0.1)
     actor = PidActor(g.kp, g.ki, g.kd, g.ktau)

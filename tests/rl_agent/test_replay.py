@@ -7,6 +7,7 @@ import pytest
 
 from hmi_client.data import Row
 from rl_agent.replay import FILTER_WARMUP, ReplayBuffer, Segment, n_step, segments, transitions
+from rl_agent.rewards import DU2_WEIGHT
 from tests.rows import sample_row
 
 SPAN = (0.0, 100.0)  # the built-in map's level range: 1 cm = 1 %
@@ -55,7 +56,7 @@ def test_an_episode_learns_from_its_first_action_when_a_lead_is_recorded() -> No
     )
     assert len(tr) == len(ep) - 1  # every action of the episode but the last (no s')
     assert float(tr.u[0, 0]) == 55.0  # the kick ...
-    assert float(tr.r[0, 0]) == pytest.approx(-(5.0 + 0.1 * 20.0**2))  # ... and its cost
+    assert float(tr.r[0, 0]) == pytest.approx(-(5.0 + DU2_WEIGHT * 20.0**2))  # ... and its cost
     assert float(tr.s[0, -1, 0]) == pytest.approx(5.0)  # the setpoint jump: de = e_t - e_(t-1)
     # without the lead the same episode starts FILTER_WARMUP + h samples late
     alone = transitions(
@@ -78,8 +79,14 @@ def test_transitions_count_and_reward() -> None:
     # whose u_t is row t+1's output and e_{t+1} is row t+2's error
     t = FILTER_WARMUP + h - 1
     e_next = 62.0 - (60.0 + 0.01 * (t + 2))
-    assert float(tr.r[0, 0]) == pytest.approx(-(abs(e_next) + 0.1 * 0.1**2))
+    assert float(tr.r[0, 0]) == pytest.approx(-(abs(e_next) + DU2_WEIGHT * 0.1**2))
     assert float(tr.u[0, 0]) == pytest.approx(35.0 + 0.1 * (t + 1))
+    # the move penalty's weight is the caller's: without it the reward is the error alone
+    plain = transitions(
+        rows, {1}, every=10, dt=1.0, tf=0.1, history=h, reward_name="abs_du2", pv_span=SPAN,
+        du2_weight=0.0,
+    )  # fmt: skip
+    assert float(plain.r[0, 0]) == pytest.approx(-abs(e_next))
 
 
 def test_other_episodes_and_short_runs_give_nothing() -> None:

@@ -7,10 +7,11 @@ import copy
 import numpy as np
 import pytest
 import torch
+from pydantic import ValidationError
 
 from rl_agent.config import AgentConfig
 from rl_agent.networks import PidActor, TwinCritic
-from rl_agent.rewards import reward
+from rl_agent.rewards import DU2_WEIGHT, reward
 from rl_agent.td3 import (
     TD3,
     Batch,
@@ -167,7 +168,16 @@ def test_seeding_makes_updates_repeatable() -> None:
     ],
 )
 def test_rewards_closed_form(name: str, e: float, du: float, cost: float) -> None:
-    assert float(reward(name, np.array(e), np.array(du))) == pytest.approx(-cost)
+    assert float(reward(name, np.array(e), np.array(du), 0.1)) == pytest.approx(-cost)
+
+
+def test_the_move_penalty_weight_is_the_agents_setting() -> None:
+    e, du = np.array(-2.0), np.array(3.0)
+    assert float(reward("abs_du2", e, du)) == pytest.approx(-(2 + DU2_WEIGHT * 9))
+    assert float(reward("abs_du2", e, du, 0.0)) == pytest.approx(-2.0)
+    assert AgentConfig().du2_weight == DU2_WEIGHT
+    with pytest.raises(ValidationError, match="du2_weight"):
+        AgentConfig(du2_weight=-0.1)
 
 
 def test_unknown_reward() -> None:

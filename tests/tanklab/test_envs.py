@@ -157,6 +157,8 @@ def test_bad_tuning_arguments_name_the_field() -> None:
         PidTuningEnv(episodes=0)
     with pytest.raises(ValueError, match="reward"):
         PidTuningEnv(reward="nope")
+    with pytest.raises(ValueError, match="du2_weight"):
+        PidTuningEnv(du2_weight=-1.0)
 
 
 def test_the_sb3_example_trains_td3_on_level_loop() -> None:

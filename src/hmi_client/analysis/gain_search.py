@@ -36,7 +36,7 @@ class SearchSpace:
 
     kp: tuple[float, float] = (0.5, 10.0)  # % per %
     ki_over_kp: tuple[float, float] = (0.021 / 60, 1.2 / 60)  # 1/s (0.021: float32 of 0.02 < 0.02)
-    kd: tuple[float, float] = (1e-3, 10.0)  # s
+    kd: tuple[float, float] = (1e-3, 20.0)  # s: the agent's own bound ([agent.bounds])
 
     def __post_init__(self) -> None:
         for name in ("kp", "ki_over_kp", "kd"):

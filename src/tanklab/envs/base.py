@@ -10,18 +10,22 @@ import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 
-from rl_agent.rewards import COSTS, Array
+from rl_agent.rewards import COSTS, DU2_WEIGHT, Array
 from tanklab.envs.session import PlcSession
 
 Obs = npt.NDArray[np.float32]
 Act = npt.NDArray[np.float32]
 
 
-def named_cost(reward: str) -> Callable[[Array, Array], Array]:
-    """The paper's cost called ``reward``; ValueError naming the argument otherwise."""
+def named_cost(reward: str, du2_weight: float = DU2_WEIGHT) -> Callable[[Array, Array], Array]:
+    """The paper's cost called ``reward`` as a function of (e, du), with the move penalty's
+    weight ``du2_weight``; ValueError naming the argument otherwise."""
     if reward not in COSTS:
         raise ValueError(f"reward: unknown {reward!r}; choose from {', '.join(COSTS)}")
-    return COSTS[reward]
+    if not du2_weight >= 0:
+        raise ValueError(f"du2_weight: must be >= 0, not {du2_weight!r}")
+    fn = COSTS[reward]
+    return lambda e, du: fn(e, du, du2_weight)
 
 
 class PlcEnv(gym.Env[Obs, Act]):

@@ -5,8 +5,8 @@ to ``loop1.out`` with the loop in manual; the flow loop below it follows as in t
 observation is the paper's last ``history`` observations o_t = (de, dt e, -d2yf, dt (u_hat - u),
 u_prev) (``hc900.pid_law.features``, PV and setpoint in % of the transmitter's range), the
 oldest first. The reward is minus a cost of the paper by name (default ``abs_du2``:
-|e| + 0.1 du^2, e in cm, du in %). An episode is one setpoint step held ``hold_s`` plant
-seconds, then truncated; the setpoint comes from ``reset(options={"setpoint": ...})`` or is
+|e| + w du^2 with w = ``du2_weight``, e in cm, du in %). An episode is one setpoint step held
+``hold_s`` plant seconds, then truncated; the setpoint comes from ``reset(options={"setpoint": ...})`` or is
 drawn from the paper's (60, 63, 65 cm), other than the one in force.
 """
 
@@ -21,6 +21,7 @@ from gymnasium import spaces
 from hc900 import LEVEL, pid_law
 from hc900.pid_law import PidState
 from hc900.sample import LevelSample
+from rl_agent.rewards import DU2_WEIGHT
 from tanklab.envs.base import Act, Obs, PlcEnv, named_cost
 from tanklab.envs.session import PlcSession
 
@@ -37,12 +38,13 @@ class LevelLoopEnv(PlcEnv):
         *,
         hold_s: float = 240.0,
         reward: str = "abs_du2",
+        du2_weight: float = DU2_WEIGHT,
         setpoints: tuple[float, ...] = PAPER_SETPOINTS,
         history: int = 10,
         noise_cm: float | None = None,
         timeout_s: float = 5.0,
     ) -> None:
-        self._cost = named_cost(reward)
+        self._cost = named_cost(reward, du2_weight)
         if not hold_s > 0:
             raise ValueError(f"hold_s: must be > 0 plant seconds, not {hold_s}")
         if history < 1:

@@ -7,8 +7,8 @@ episode then holds the next setpoint of the paper's training schedule (65, 60, 6
 TV, TV_u, overshoot as a fraction, settling time as a fraction of the hold: the paper's
 metrics, ``hmi_client.analysis.metrics``) and the gains in force as fractions of their upper
 bounds. The reward is minus the episode's cost: the mean over its samples of a cost of the
-paper by name (default ``abs_du2``: |e| + 0.1 du^2). ``episodes`` steps make an episode of the
-environment (the paper's budget: 15), then it is truncated. ``reset`` writes the starting
+paper by name (default ``abs_du2``: |e| + w du^2, w = ``du2_weight``). ``episodes`` steps
+make an episode of the environment (the paper's budget: 15), then it is truncated. ``reset`` writes the starting
 gains (``options={"gains": (kp, ki, kd)}``, default the paper's start from ``init_kp``) and
 settles the loop at the schedule's last setpoint for ``settle_s``.
 """
@@ -27,6 +27,7 @@ from gymnasium import spaces
 from hc900 import LEVEL, HC900Tuning, PidGains, from_hc900, paper_start
 from hmi_client.analysis.metrics import MetricsError, step_metrics
 from rl_agent.config import GainBounds
+from rl_agent.rewards import DU2_WEIGHT
 from tanklab.envs.base import Act, Obs, PlcEnv, named_cost
 
 TRAINING_SETPOINTS = (65.0, 60.0)
@@ -45,13 +46,14 @@ class PidTuningEnv(PlcEnv):
         hold_s: float = 240.0,
         settle_s: float = 300.0,
         reward: str = "abs_du2",
+        du2_weight: float = DU2_WEIGHT,
         init_kp: float = 4.0,
         bounds: GainBounds | None = None,
         setpoints: Sequence[float] = TRAINING_SETPOINTS,
         noise_cm: float | None = None,
         timeout_s: float = 5.0,
     ) -> None:
-        self._cost = named_cost(reward)
+        self._cost = named_cost(reward, du2_weight)
         for name, v, lo in (("episodes", episodes, 1), ("hold_s", hold_s, 1e-9)):
             if not v >= lo:
                 raise ValueError(f"{name}: must be at least {lo:g}, not {v}")

@@ -60,8 +60,9 @@ def test_bad_settings_are_refused() -> None:
 
 
 def test_the_compass_search_polishes_what_the_bayesian_optimisation_found() -> None:
-    bo = asyncio.run(search(bowl, 12, seed=5)).best
-    gs = asyncio.run(search(bowl, 30, seed=5, polish=18))
+    space = SearchSpace(kd=(1e-3, 10.0))  # the bowl's kd term is weak: a space it can cover
+    bo = asyncio.run(search(bowl, 12, seed=5, space=space)).best
+    gs = asyncio.run(search(bowl, 30, seed=5, polish=18, space=space))
     assert gs.best.iae <= bo.iae  # it starts from the same 12 trials and only moves downhill
     assert gs.best.iae < 20.05
     assert gs.best.gains.kp == pytest.approx(OPT.kp, rel=0.05)

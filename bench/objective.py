@@ -1,0 +1,160 @@
+"""Benchmark: where the agent's training cost has its optimum, for each move-penalty weight.
+
+The agent minimises sum |e| + w du^2 over its training episodes (60 <-> 65 cm); it is judged on
+the evaluation's normalised IAE with the overshoot beside it. Their optima differ, and by how
+much depends on w (``[agent] du2_weight``). For each weight this finds the exact optimum of the
+training cost over (kp, ki, kd), then evaluates it over Modbus exactly as ``bench.agent`` judges
+the agent (a held soft-PLC, seed 1, the paper's evaluation 60, 65, 60, 63 cm), beside the best
+PID's tuning (``--best``). The ratio column is the optimum's evaluation IAE over the best PID's:
+no agent that minimises that cost can do better than it, however well it learns.
+
+The search runs the soft-PLC's own scan (``plc_emulator.cascade.scan``, the same law and
+plant, the default sensor noise, seeded) in process, faster than over Modbus; the cost is taken
+on the level loop's 1 s samples, as the agent's replay takes it.
+
+Usage: python -m bench.objective [--weights 0.1 0.05 0.03 0.02 0.01] [--best KP,KI,KD]
+       [--episodes 8] [--budget 120] [--jobs 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import random
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.optimize import minimize
+
+from bench.agent import plc_args
+from bench.common import free_port, process, wait_port
+from hc900 import PidGains
+from hmi_client.config import PlcConnection
+from hmi_client.experiments import evaluate
+from labcore import logs
+from plc_emulator import cascade
+from plc_emulator.config import NOISE_CM, EmulatorConfig, LoopConfig
+from plc_emulator.scan import ScanEngine
+from rl_agent.rewards import cost
+
+HOLD_S = 240.0
+SETTLE_S = 300.0
+
+
+def training_cost(
+    gains: tuple[float, float, float], weight: float, episodes: int, seed: int = 0
+) -> float:
+    """sum over the training episodes (65, 60, 65, ... from rest at 60 cm) of |e| + w du^2 on the
+    level loop's samples, e in cm and du in % (the agent's ``abs_du2`` cost)."""
+    kp, ki, kd = gains
+    cfg = EmulatorConfig(seed=seed, level=LoopConfig(kp=kp, ki=ki, kd=kd, dt_s=1.0, sp=60.0))
+    eng = ScanEngine(cfg)
+    settings, state, dt = eng._read_settings(), eng.state, eng.dt
+    every = settings.level.every
+    rng = random.Random(seed)
+    total = 0.0
+    u_prev = state.level.out
+    for ep in range(-1, episodes):
+        sp = 60.0 if ep < 0 or ep % 2 else 65.0
+        s = settings._replace(level=settings.level._replace(sp=sp))
+        for _ in range(round((SETTLE_S if ep < 0 else HOLD_S) / dt)):
+            noise = rng.gauss(0.0, NOISE_CM)
+            sampled = state.scan % every == 0
+            state = cascade.scan(state, s, dt, cfg.plant, noise)
+            if sampled and ep >= 0:
+                e = np.array([sp - (state.plant.meas_cm + noise)])
+                du = np.array([state.level.out - u_prev])
+                total += float(cost("abs_du2", e, du, weight)[0])
+            if sampled:
+                u_prev = state.level.out
+    return total
+
+
+KD_MAX = 20.0  # s: twice the oracle's bound (its optimum sat at 10)
+
+
+def gains_of(x: np.ndarray) -> tuple[float, float, float]:
+    """The search's coordinates to gains: log kp, log ki, kd / 10 s (linear: kd = 0 is a
+    tuning, and its effect is shallow), kd clipped to 0..KD_MAX."""
+    return float(np.exp(x[0])), float(np.exp(x[1])), float(np.clip(10.0 * x[2], 0.0, KD_MAX))
+
+
+def optimum(job: dict[str, Any]) -> dict[str, Any]:
+    """The training cost's minimum over (kp, ki, kd), by Nelder-Mead from the best PI region's
+    edge (kp 4.8, ki 0.014, kd 1 s), with a simplex wide enough to feel kd."""
+    w, episodes, budget = job["weight"], job["episodes"], job["budget"]
+    t0 = time.perf_counter()
+    x0 = np.array([np.log(4.8), np.log(0.014), 0.1])
+    simplex = x0 + np.array([[0, 0, 0], [0.25, 0, 0], [0, 0.35, 0], [0, 0, 0.5]])
+
+    def f(x: np.ndarray) -> float:
+        return training_cost(gains_of(x), w, episodes)
+
+    r = minimize(
+        f, x0, method="Nelder-Mead",
+        options={"maxfev": budget, "xatol": 0.005, "fatol": 0.2, "initial_simplex": simplex},
+    )  # fmt: skip
+    kp, ki, kd = gains_of(r.x)
+    return {"weight": w, "kp": kp, "ki": ki, "kd": kd, "cost": float(r.fun),
+            "evals": int(r.nfev), "s": time.perf_counter() - t0}  # fmt: skip
+
+
+def judged(gains: dict[str, PidGains]) -> dict[str, dict[str, float]]:
+    """Each tuning's evaluation over Modbus on one held soft-PLC seeded 1 (bench.agent's)."""
+    logs.configure(level="error", json=False)
+    port = free_port()
+    out = {}
+    with process(plc_args(port, None, 1)), tempfile.TemporaryDirectory() as d:
+        wait_port(port)
+        conn = PlcConnection(port=port)
+        for name, g in gains.items():
+            ev = evaluate(conn, g, Path(d) / name, release=False)
+            out[name] = asyncio.run(ev).average.as_dict()
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--weights", type=float, nargs="+", default=[0.1, 0.05, 0.03, 0.02, 0.01])
+    ap.add_argument("--best", default="5.8842,0.016546,10.0", help="kp,ki,kd of the best PID")
+    ap.add_argument("--episodes", type=int, default=8, help="training episodes in the cost")
+    ap.add_argument("--budget", type=int, default=120, help="cost evaluations per weight")
+    ap.add_argument("--jobs", type=int, default=2)
+    a = ap.parse_args(argv)
+    if any(w < 0 for w in a.weights):
+        ap.error("--weights: each must be >= 0")
+    try:
+        kp, ki, kd = (float(x) for x in a.best.split(","))
+    except ValueError:
+        ap.error(f"--best: three numbers kp,ki,kd, not {a.best!r}")
+    jobs = [{"weight": w, "episodes": a.episodes, "budget": a.budget} for w in a.weights]
+    with ProcessPoolExecutor(max_workers=a.jobs) as pool:
+        opts = list(pool.map(optimum, jobs))
+    gains = {"best": PidGains(kp=kp, ki=ki, kd=kd)}
+    gains.update({f"w{o['weight']:g}": PidGains(kp=o["kp"], ki=o["ki"], kd=o["kd"]) for o in opts})
+    ev = judged(gains)
+    best = ev["best"]
+    print(f"bench objective: the optimum of sum |e| + w du^2 over {a.episodes} training episodes")
+    print(
+        f"  best PID kp {kp:g} ki {ki:g} kd {kd:g}: IAE {best['iae']:.2f}, %OS {best['os_pct']:.1f}"
+    )
+    print("  | w | optimum kp, ki, kd | its evaluation IAE, ISE, %OS | x best | search |")
+    for o in opts:
+        m = ev[f"w{o['weight']:g}"]
+        print(
+            f"  | {o['weight']:g} | {o['kp']:.2f}, {o['ki']:.4f}, {o['kd']:.3f} "
+            f"| {m['iae']:.2f}, {m['ise']:.2f}, {m['os_pct']:.1f} | {m['iae'] / best['iae']:.3f} "
+            f"| {o['evals']} runs, {o['s']:.0f} s |"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
