@@ -24,7 +24,7 @@ from hc900.docs import render_markdown
 from labcore import config as labconfig
 from labcore import logs, speed
 from plc_emulator.config import EmulatorConfig
-from plc_emulator.plc import SoftPlc
+from plc_emulator.plc import RealtimeRefused, SoftPlc, enter_realtime
 from plc_emulator.scan import load_map
 
 log = structlog.get_logger("plc_emulator")
@@ -62,6 +62,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     s.add_argument(
         "--watchdog-s", type=float, help="heartbeat timeout in plant s, 0 = off (default 0)"
+    )
+    s.add_argument(
+        "--realtime",
+        type=int,
+        metavar="PRIORITY",
+        help="scan under SCHED_FIFO at PRIORITY 1-99 (Linux; root or CAP_SYS_NICE; default 0: "
+        "the normal scheduler)",
     )
     s.add_argument(
         "--start-held",
@@ -150,6 +157,13 @@ def main(argv: list[str] | None = None) -> int:
             print(render_markdown(regmap), end="")
         return 0
     logs.configure(level=args.log_level, json=args.log_json)
+    if cfg.realtime:
+        try:
+            enter_realtime(cfg.realtime)
+        except RealtimeRefused as exc:
+            print(f"plc-emulator: error: plc.{exc}", file=sys.stderr)
+            return 2
+        log.info("realtime", policy="SCHED_FIFO", priority=cfg.realtime)
     return asyncio.run(_serve(cfg))
 
 

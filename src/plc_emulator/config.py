@@ -96,6 +96,13 @@ class EmulatorConfig(TlsSettings):
         default=False,
         description="hold after the first scan until a client writes lab.hold_at_scan (lockstep runs)",
     )
+    realtime: int = Field(
+        default=0,
+        ge=0,
+        le=99,
+        description="SCHED_FIFO priority of the paced scan (Linux, root or CAP_SYS_NICE; "
+        "0 = the normal scheduler)",
+    )
     level: LoopConfig = Field(default_factory=_level_default, description="loop 1 (level)")
     flow: LoopConfig = Field(default_factory=_flow_default, description="loop 2 (flow)")
     safe: SafeGains = Field(default_factory=SafeGains, description="level loop safe gains")
@@ -110,6 +117,11 @@ class EmulatorConfig(TlsSettings):
                 raise ValueError(
                     f"{name}.dt_s must be a whole number of scans of {self.scan_ms:g} ms"
                 )
+        if self.realtime and self.max_speed:
+            raise ValueError(
+                "realtime: a PLC at speed max never sleeps, so it would only starve the machine;"
+                " give a speed"
+            )
         return self
 
     @property

@@ -12,6 +12,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import gc
+import os
 from types import TracebackType
 
 import structlog
@@ -22,6 +23,28 @@ from plc_emulator.modbus_server import ModbusFrontEnd
 from plc_emulator.scan import ScanEngine
 
 log = structlog.get_logger("plc_emulator")
+
+
+def enter_realtime(priority: int) -> None:
+    """Run this process's threads under SCHED_FIFO at ``priority`` (1-99): kernel threads and
+    every normal process then wait for the scan, as on a PLC's own CPU. ``RealtimeRefused``
+    names what is missing if the OS says no."""
+    if not hasattr(os, "sched_setscheduler"):
+        raise RealtimeRefused("realtime: SCHED_FIFO needs Linux")
+    lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
+    if not lo <= priority <= hi:
+        raise RealtimeRefused(f"realtime: a SCHED_FIFO priority is {lo}-{hi}, not {priority}")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        raise RealtimeRefused(
+            "realtime: SCHED_FIFO needs root or CAP_SYS_NICE (or an rtprio limit in "
+            "/etc/security/limits.conf); run without --realtime"
+        ) from None
+
+
+class RealtimeRefused(RuntimeError):
+    """The OS would not give the scan a real-time priority."""
 
 
 class SoftPlc:

@@ -47,6 +47,18 @@ _YIELDS_PER_BATCH = 6
 # awake for the last 5 ms, 1). With 100 ms scans that is 5 % of a core at speed 1 and all of
 # one at speed 20 and above, as speed max takes.
 _POLL_S = 0.005
+# Under SCHED_FIFO (``realtime``) nothing of normal priority delays the wake-up, and epoll's
+# whole-ms rounding is what is left: awake for the last half period, at most 1.5 ms (at speed
+# 50, 2 ms scans, the scan sleeps half the time; a real-time task that never slept would be
+# throttled by the kernel for 50 ms of every second).
+_RT_POLL_S = 0.0015
+
+
+def poll_window(period: float, *, realtime: bool) -> float:
+    """How long before each deadline the paced scan stops sleeping and polls the clock, s:
+    the last 5 ms (periods shorter than that all through), or under SCHED_FIFO the last half
+    period, at most 1.5 ms."""
+    return min(_RT_POLL_S, period / 2) if realtime else min(_POLL_S, period)
 
 
 def load_map(cfg: EmulatorConfig) -> RegisterMap:
@@ -408,7 +420,7 @@ class ScanEngine:
             return
         assert not isinstance(self.cfg.speed, str)
         period = self._period = self.dt / self.cfg.speed
-        poll = min(_POLL_S, period)  # periods this short are polled all through
+        poll = poll_window(period, realtime=bool(self.cfg.realtime))
         self._scans_left = max_scans
         await asyncio.sleep(0)  # let the caller finish starting up before the clock starts
         self._sched_start, self._sched_k = time.monotonic(), 0

@@ -30,6 +30,7 @@ from tanklab.parts import (
     died,
     free_port,
     plc_core,
+    realtime_allowed,
     stop_all,
     wait_for_port,
 )
@@ -68,6 +69,13 @@ class LabConfig(BaseModel):
         default=True,
         description="give the soft-PLC a CPU of its own, the other parts the rest (Linux, 2+ CPUs)",
     )
+    plc_realtime: int = Field(
+        default=50,
+        ge=0,
+        le=99,
+        description="SCHED_FIFO priority of the soft-PLC's paced scan, where the OS allows it "
+        "(root or CAP_SYS_NICE; not at speed max); 0 = the normal scheduler",
+    )
 
 
 class Lab:
@@ -85,6 +93,10 @@ class Lab:
         # A paced scan waits out its last ms awake (plc_emulator.scan); on a core of its own no
         # other part preempts it (bench.soak: overruns at speed 50, see docs/design-notes.md)
         self.cpus = plc_core() if cfg.plc_core else None
+        # and under SCHED_FIFO not even the kernel's own threads do (docs/design-notes.md)
+        self.realtime = (
+            cfg.plc_realtime if cfg.speed != "max" and realtime_allowed(cfg.plc_realtime) else 0
+        )
 
     def _part(
         self,
@@ -127,6 +139,7 @@ class Lab:
             "--log-json",
             "--log-level",
             "warning",
+            *(["--realtime", str(self.realtime)] if self.realtime else []),
         )
         dash = self._part(
             "dashboard",
@@ -185,7 +198,9 @@ class Lab:
             dash.start()
             wait_for_port(self.http_port, dash)
             self._say(
-                f"tanklab: PLC on 127.0.0.1:{self.port} (speed {speed.text(cfg.speed)}); "
+                f"tanklab: PLC on 127.0.0.1:{self.port} (speed {speed.text(cfg.speed)}"
+                + (f", SCHED_FIFO {self.realtime}" if self.realtime else "")
+                + "); "
                 f"dashboard {self.dashboard_url}; data in {self.data}"
             )
             # no start-up order to keep: the HMI's schedule waits for the agent's hello answer

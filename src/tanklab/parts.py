@@ -5,6 +5,7 @@ order."""
 from __future__ import annotations
 
 import os
+import resource
 import signal
 import socket
 import subprocess
@@ -127,6 +128,17 @@ def plc_core() -> tuple[frozenset[int], frozenset[int]] | None:
     if len(cpus) < 2:
         return None
     return frozenset(cpus[-1:]), frozenset(cpus[:-1])
+
+
+def realtime_allowed(priority: int) -> bool:
+    """Whether a process started from this one may run under SCHED_FIFO at ``priority``: as
+    root (CAP_SYS_NICE) or within its RLIMIT_RTPRIO (Linux)."""
+    if priority < 1 or not hasattr(os, "sched_setscheduler"):
+        return False
+    if os.geteuid() == 0:
+        return True
+    soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
+    return soft == resource.RLIM_INFINITY or priority <= soft
 
 
 def died(parts: Sequence[Part]) -> Part | None:

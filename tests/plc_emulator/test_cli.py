@@ -1,6 +1,8 @@
 from __future__ import annotations
 
 import json
+import os
+import resource
 import signal
 import socket
 from pathlib import Path
@@ -47,6 +49,8 @@ def test_registers_markdown_is_the_docs_page(capsys: pytest.CaptureFixture[str])
         (["serve", "--port", "70000"], "plc.port"),
         (["serve", "--unit", "0"], "plc.unit"),
         (["serve", "--bogus"], "--bogus"),
+        (["serve", "--realtime", "100"], "plc.realtime"),
+        (["serve", "--realtime", "5", "--speed", "max"], "realtime: a PLC at speed max"),
         (["frobnicate"], "invalid choice"),
     ],
 )
@@ -130,3 +134,48 @@ def test_a_speed_the_machine_cannot_keep_still_serves_clients(plc_process: Any) 
     t1, t2 = asyncio.run(asyncio.wait_for(two_reads(), timeout=30))
     assert t2 > t1  # the plant runs on between the answers
     assert time.monotonic() - t0 < 20
+
+
+ROOT_ONLY = pytest.mark.skipif(os.geteuid() != 0, reason="SCHED_FIFO needs root here")
+
+
+@ROOT_ONLY
+def test_realtime_scan_runs_under_sched_fifo_and_serves(plc_process: Any) -> None:
+    plc = plc_process("--speed", "50", "--realtime", "10")
+    assert os.sched_getscheduler(plc.proc.pid) == os.SCHED_FIFO
+    assert os.sched_getparam(plc.proc.pid).sched_priority == 10
+    with socket.create_connection(("127.0.0.1", plc.port), timeout=5):
+        pass
+    assert plc.stop(signal.SIGTERM) == 0
+    events = [json.loads(line) for line in plc.log().splitlines() if line.startswith("{")]
+    assert {"event": "realtime", "policy": "SCHED_FIFO", "priority": 10}.items() <= next(
+        e for e in events if e["event"] == "realtime"
+    ).items()
+
+
+def test_realtime_without_the_privilege_is_refused_naming_the_field() -> None:
+    """Without CAP_SYS_NICE and with no real-time rlimit (root drops the capability with
+    util-linux's setpriv for this) the OS says no: exit 2, a message naming plc.realtime, and
+    no server."""
+    import shutil
+    import subprocess
+    import sys
+
+    drop_caps: list[str] = []
+    if os.geteuid() == 0:
+        setpriv = shutil.which("setpriv")
+        if setpriv is None:
+            pytest.skip("root, and no setpriv to drop CAP_SYS_NICE with")
+        drop_caps = [setpriv, "--bounding-set", "-sys_nice", "--inh-caps", "-sys_nice"]
+
+    def no_rtprio() -> None:
+        resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))
+
+    r = subprocess.run(
+        [*drop_caps, sys.executable, "-m", "plc_emulator.cli", "serve", "--port", "0",
+         "--speed", "5", "--realtime", "10", "--log-level", "error"],
+        capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL,
+        preexec_fn=no_rtprio, check=False,
+    )  # fmt: skip
+    assert r.returncode == 2, r.stderr
+    assert "plc.realtime: SCHED_FIFO needs root or CAP_SYS_NICE" in r.stderr

@@ -9,7 +9,7 @@ import pytest
 from hc900 import DataType, Table, encode_value
 from plc_emulator.config import EmulatorConfig, LoopConfig
 from plc_emulator.errors import ExceptionCode, RequestRejected
-from plc_emulator.scan import ScanEngine
+from plc_emulator.scan import ScanEngine, poll_window
 from tests.plc_emulator.helpers import write_tag
 
 
@@ -333,3 +333,13 @@ def test_a_rig_reset_puts_plant_and_loops_at_rest_and_the_scan_count_goes_on() -
     assert e.image.values["loop1.pv"] == pytest.approx(60.0, abs=1e-6)
     with pytest.raises(RequestRejected):
         write_tag(e.image, "lab.reset_rig", 2.0)
+
+
+def test_the_poll_window_leaves_a_realtime_scan_asleep_half_the_time() -> None:
+    # normal scheduler: the last 5 ms awake (all of a shorter period)
+    assert poll_window(0.1, realtime=False) == 0.005
+    assert poll_window(0.002, realtime=False) == 0.002
+    # SCHED_FIFO: at most 1.5 ms, and never more than half the period (the kernel throttles a
+    # real-time task that never sleeps)
+    assert poll_window(0.1, realtime=True) == 0.0015
+    assert poll_window(0.002, realtime=True) == 0.001

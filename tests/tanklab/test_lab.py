@@ -14,6 +14,7 @@ from pathlib import Path
 
 from hmi_client.data import read_rows
 from tanklab import outdir
+from tanklab.parts import realtime_allowed
 from tests.tanklab.helpers import TANKLAB, run_tanklab
 
 LAB = [*TANKLAB, "lab"]
@@ -94,6 +95,11 @@ def test_sigterm_stops_every_part(tmp_path: Path) -> None:
     if len(mine) >= 2:
         assert cpus["plc"] == {mine[-1]}, cpus
         assert all(c == set(mine[:-1]) for n, c in cpus.items() if n != "plc"), cpus
+    # and where the OS allows it (root here) its scan runs under SCHED_FIFO, the others not
+    policy = {name: os.sched_getscheduler(int(part["pid"])) for name, part in parts.items()}
+    fifo = os.SCHED_FIFO if realtime_allowed(50) else os.SCHED_OTHER
+    assert policy["plc"] == fifo, policy
+    assert all(v == os.SCHED_OTHER for n, v in policy.items() if n != "plc"), policy
     p.send_signal(signal.SIGTERM)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 130, err
