@@ -42,6 +42,28 @@ def fds(pid: int) -> int:
     return len(os.listdir(f"/proc/{pid}/fd"))
 
 
+def steal_ms(cpus: set[int] | frozenset[int]) -> float:
+    """Time the hypervisor ran something else while these (virtual) CPUs had work, ms since
+    boot (/proc/stat's steal column, in USER_HZ ticks): a stall no guest scheduler can prevent."""
+    hz = os.sysconf("SC_CLK_TCK")
+    total = 0
+    for line in Path("/proc/stat").read_text().splitlines():
+        name, *fields = line.split()
+        if name.startswith("cpu") and name[3:].isdigit() and int(name[3:]) in cpus:
+            total += int(fields[7])
+    return 1000.0 * total / hz
+
+
+def scheduler(pid: int) -> str:
+    """The scheduling policy (and real-time priority) of process ``pid``."""
+    try:
+        pol = os.sched_getscheduler(pid)
+        prio = os.sched_getparam(pid).sched_priority
+    except OSError:
+        return "unknown"
+    return f"SCHED_FIFO {prio}" if pol == os.SCHED_FIFO else "normal"
+
+
 def snapshot(out: Path) -> dict[str, dict[str, int]]:
     parts = json.loads((out / "parts.json").read_text())
     snap = {}
@@ -84,6 +106,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--hz", type=float, default=10.0)
     ap.add_argument("--speed", type=float, default=50.0)
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "soak")
+    ap.add_argument(
+        "--lab-arg",
+        action="append",
+        default=[],
+        metavar="ARG",
+        help="an extra flag for tanklab lab (repeatable), e.g. --lab-arg=--plc-realtime=0",
+    )
     args = ap.parse_args(argv)
     out: Path = args.out
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -91,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     lab = subprocess.Popen(
         [sys.executable, "-m", "tanklab.cli", "lab", "--speed", f"{args.speed:g}",
          "--episodes", "1000", "--no-evaluate", "--out", str(out), "--overwrite",
-         "--plc-port", str(port), "--http-port", "0"],
+         "--plc-port", str(port), "--http-port", "0", *args.lab_arg],
         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=open(out.parent / "soak-lab.log", "w"),  # noqa: SIM115
     )  # fmt: skip
     history = out / "data" / "agent" / "gains.csv"
@@ -116,6 +145,9 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.monotonic()
     time.sleep(min(60.0, seconds / 4))  # warm-up: imports, first episodes, caches
     start = snapshot(out)
+    policy = scheduler(start["plc"]["pid"])
+    plc_cpus = core[0] if core else frozenset(os.sched_getaffinity(0))
+    steal0 = steal_ms(plc_cpus)
     c0 = asyncio.run(plc_counters(port))
     trace = []
     while time.monotonic() - t0 < seconds - 1:
@@ -131,6 +163,7 @@ def main(argv: list[str] | None = None) -> int:
         )
     end = snapshot(out)
     c1 = asyncio.run(plc_counters(port))
+    stolen = steal_ms(plc_cpus) - steal0
     served = int(pollers.communicate(timeout=120)[0].strip().splitlines()[-1])
     lab.send_signal(signal.SIGINT)
     lab.wait(timeout=120)
@@ -141,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
         f"the PLC on CPU {sorted(core[0])}, the other parts and the clients on {sorted(core[1])}"
         if core
         else "every part and the clients on every CPU"
-    )
+    ) + f"; the PLC's scheduler {policy}"
     print(
         f"soak: {args.minutes:g} min of training at speed {args.speed:g} with {args.clients} "
         f"clients at {args.hz:g} Hz; {episodes} episodes; {where}"
@@ -169,6 +202,9 @@ def main(argv: list[str] | None = None) -> int:
         f"  overruns {int(c1['lab.overruns'] - c0['lab.overruns'])} in the measured span "
         f"({int(c1['lab.overruns'])} since start); longest scan {c1['lab.scan_max_ms']:.1f} ms; "
         f"restarts {sum(max(0, end[n]['restarts']) for n in PARTS)}"
+    )
+    print(
+        f"  steal on the PLC's CPU {sorted(plc_cpus)} in the span: {stolen:.0f} ms (the hypervisor's)"
     )
     ok = worst < 10.0 and rows == scanned and c1["lab.overruns"] == c0["lab.overruns"]
     print(f"  targets (growth < 10 %, 100 % of samples, 0 overruns): {'met' if ok else 'NOT met'}")
