@@ -19,6 +19,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from hc900 import HC900Tuning, from_hc900
 from hmi_client.config import PlcConnection
 from hmi_client.tags import TagClient
+from rl_agent.config import GainBounds
 from tanklab.envs import LevelLoopEnv, PidTuningEnv
 
 pytestmark = pytest.mark.timeout(300)
@@ -104,7 +105,8 @@ def test_pid_tuning_writes_gain_reset_rate_in_auto() -> None:
         assert (g.kp, g.ki, g.kd) == pytest.approx((3.0, 0.02, 1.5), rel=1e-5)
         assert v["loop1.auto"] == 1.0 and info["setpoint"] == 65.0 and not truncated
         assert float(r) == pytest.approx(-info["cost"]) and info["cost"] > 0
-        assert obs[6:] == pytest.approx([3.0 / 20, 0.02 / 0.5, 1.5 / 5], rel=1e-5)
+        hi = GainBounds()  # the gains as fractions of the agent's upper bounds
+        assert obs[6:] == pytest.approx([3.0 / hi.kp[1], 0.02 / hi.ki[1], 1.5 / hi.kd[1]], rel=1e-5)
         assert obs[0] == pytest.approx(info["metrics"]["iae"])
         # ki 0 is below the smallest Reset (0.02 repeats/min): the nearest writable is in force
         obs, _, _, truncated, info = env.step(np.array([25.0, 0.0, 0.0], dtype=np.float32))
