@@ -19,24 +19,17 @@ Usage: python -m bench.objective [--weights 0.1 0.05 0.03 0.02 0.01] [--best KP,
 from __future__ import annotations
 
 import argparse
-import asyncio
 import random
 import sys
-import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from scipy.optimize import minimize
 
-from bench.agent import plc_args
-from bench.common import free_port, process, wait_port
+from bench.agent import reference
 from hc900 import PidGains
-from hmi_client.config import PlcConnection
-from hmi_client.experiments import evaluate
-from labcore import logs
 from plc_emulator import cascade
 from plc_emulator.config import NOISE_CM, EmulatorConfig, LoopConfig
 from plc_emulator.scan import ScanEngine
@@ -104,20 +97,6 @@ def optimum(job: dict[str, Any]) -> dict[str, Any]:
             "evals": int(r.nfev), "s": time.perf_counter() - t0}  # fmt: skip
 
 
-def judged(gains: dict[str, PidGains]) -> dict[str, dict[str, float]]:
-    """Each tuning's evaluation over Modbus on one held soft-PLC seeded 1 (bench.agent's)."""
-    logs.configure(level="error", json=False)
-    port = free_port()
-    out = {}
-    with process(plc_args(port, None, 1)), tempfile.TemporaryDirectory() as d:
-        wait_port(port)
-        conn = PlcConnection(port=port)
-        for name, g in gains.items():
-            ev = evaluate(conn, g, Path(d) / name, release=False)
-            out[name] = asyncio.run(ev).average.as_dict()
-    return out
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -139,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
         opts = list(pool.map(optimum, jobs))
     gains = {"best": PidGains(kp=kp, ki=ki, kd=kd)}
     gains.update({f"w{o['weight']:g}": PidGains(kp=o["kp"], ki=o["ki"], kd=o["kd"]) for o in opts})
-    ev = judged(gains)
+    ev = reference(None, gains)  # bench.agent's reference rig: held, seeded 1
     best = ev["best"]
     print(f"bench objective: the optimum of sum |e| + w du^2 over {a.episodes} training episodes")
     print(
