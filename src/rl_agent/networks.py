@@ -40,9 +40,9 @@ class PidActor(nn.Module):
     With ``scale`` (kp0, ki0, kd0) the weights are the inverse-softplus of each gain over its
     scale, so that one optimiser step moves kp, ki and kd by comparable fractions; the law and
     its gains are the same. With ``kd_unit`` (s) kd is about that weight times kd_unit instead
-    (``KD_BETA``): one optimiser step moves it by a fixed amount, not a fraction of itself (from the paper's
-    kd0 = 0.01 kp a fraction of kd0 takes hundreds of episodes to reach the seconds of
-    derivative time a loop like this one can use).
+    (``KD_BETA``): one optimiser step moves it by a fixed amount, not a fraction of itself
+    (from the paper's kd0 = 0.01 kp a fraction of kd0 takes hundreds of episodes to reach the
+    seconds of derivative time a loop like this one can use).
     """
 
     scale: torch.Tensor
@@ -78,11 +78,12 @@ class PidActor(nn.Module):
 
     def gains(self) -> torch.Tensor:
         """(kp, ki, kd, ktau)."""
-        g = nn.functional.softplus(self.theta[:3]) * self.scale
+        kp_ki = nn.functional.softplus(self.theta[:2]) * self.scale[:2]
         if self.kd_unit:  # kd about linear in its weight, in steps of kd_unit, and positive
             kd = nn.functional.softplus(self.theta[2:3], beta=KD_BETA) * self.kd_unit
-            g = torch.cat([g[:2], kd])
-        return torch.cat([g, torch.sigmoid(self.theta[3:])])
+        else:
+            kd = nn.functional.softplus(self.theta[2:3]) * self.scale[2:3]
+        return torch.cat([kp_ki, kd, torch.sigmoid(self.theta[3:])])
 
     def forward(self, state: torch.Tensor) -> torch.Tensor:
         """u_hat for the last observation of each state: (B, H, 5) -> (B, 1)."""
