@@ -6,8 +6,9 @@ observation is the paper's last ``history`` observations o_t = (de, dt e, -d2yf,
 u_prev) (``hc900.pid_law.features``, PV and setpoint in % of the transmitter's range), the
 oldest first. The reward is minus a cost of the paper by name (default ``abs_du2``:
 |e| + w du^2 with w = ``du2_weight``, e in cm, du in %). An episode is one setpoint step held
-``hold_s`` plant seconds, then truncated; the setpoint comes from ``reset(options={"setpoint": ...})`` or is
-drawn from the paper's (60, 63, 65 cm), other than the one in force.
+``hold_s`` plant seconds, then truncated; the setpoint comes from
+``reset(options={"setpoint": ...})`` or is drawn from the paper's (60, 63, 65 cm), other than
+the one in force.
 """
 
 from __future__ import annotations

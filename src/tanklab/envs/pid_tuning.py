@@ -8,9 +8,9 @@ TV, TV_u, overshoot as a fraction, settling time as a fraction of the hold: the 
 metrics, ``hmi_client.analysis.metrics``) and the gains in force as fractions of their upper
 bounds. The reward is minus the episode's cost: the mean over its samples of a cost of the
 paper by name (default ``abs_du2``: |e| + w du^2, w = ``du2_weight``). ``episodes`` steps
-make an episode of the environment (the paper's budget: 15), then it is truncated. ``reset`` writes the starting
-gains (``options={"gains": (kp, ki, kd)}``, default the paper's start from ``init_kp``) and
-settles the loop at the schedule's last setpoint for ``settle_s``.
+make an episode of the environment (the paper's budget: 15), then it is truncated. ``reset``
+writes the starting gains (``options={"gains": (kp, ki, kd)}``, default the paper's start from
+``init_kp``) and settles the loop at the schedule's last setpoint for ``settle_s``.
 """
 
 from __future__ import annotations
