@@ -10,7 +10,7 @@ from hc900.codec import FloatFormat, decode_value, encode_value
 from hc900.errors import HC900Error, MapError, TagNotFound, ValueOutOfRange
 from hc900.loop_tags import FLOW, LEVEL, LoopTags
 from hc900.registers import Access, Area, DataType, RegisterMap, Table, Tag, builtin_map
-from hc900.tuning import HC900Tuning, PidGains, from_hc900, paper_start, to_hc900
+from hc900.tuning import HC900Tuning, PidGains, from_hc900, ki_range, paper_start, to_hc900
 
 __all__ = [
     "FLOW",
@@ -33,6 +33,7 @@ __all__ = [
     "decode_value",
     "encode_value",
     "from_hc900",
+    "ki_range",
     "paper_start",
     "to_hc900",
 ]

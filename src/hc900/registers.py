@@ -25,6 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from hc900 import sample
 from hc900.errors import MapError, TagNotFound, ValueOutOfRange
+from hc900.tuning import HC900_RESET_RANGE
 
 
 class Table(enum.StrEnum):
@@ -383,8 +384,8 @@ def _loop_tags(
             "Reset #1, repeats/min (ki = gain*reset/60)",
             access=rw,
             unit="1/min",
-            lo=0.02,
-            hi=50,
+            lo=HC900_RESET_RANGE[0],
+            hi=HC900_RESET_RANGE[1],
         ),
         t(
             0x12,
@@ -447,7 +448,7 @@ _VARIABLES: list[tuple[int, str, str, Access, str, float, float, DataType]] = [
     (10, "loop1.tf", "level loop derivative filter coefficient Tf", Access.RW, "", 0, 1, DataType.FLOAT32),
     (11, "loop1.dt_s", "level loop sample time (whole scans)", Access.RW, "s", 0.01, 60, DataType.FLOAT32),
     (12, "loop1.safe_gain", "safe Gain the level loop falls back to", Access.RW, "", 0.1, 1000, DataType.FLOAT32),
-    (13, "loop1.safe_reset", "safe Reset", Access.RW, "1/min", 0.02, 50, DataType.FLOAT32),
+    (13, "loop1.safe_reset", "safe Reset", Access.RW, "1/min", *HC900_RESET_RANGE, DataType.FLOAT32),
     (14, "loop1.safe_rate", "safe Rate", Access.RW, "min", 0, 10, DataType.FLOAT32),
     (15, "loop2.ktau", "flow loop anti-windup gain ktau", Access.RW, "", 0, 1, DataType.FLOAT32),
     (16, "loop2.tf", "flow loop derivative filter coefficient Tf", Access.RW, "", 0, 1, DataType.FLOAT32),

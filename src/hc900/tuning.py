@@ -17,6 +17,14 @@ from __future__ import annotations
 from pydantic import BaseModel, ConfigDict, Field
 
 HC900_MIN_RATE_MIN = 0.1  # a real HC900 treats a smaller nonzero Rate as invalid
+HC900_RESET_RANGE = (0.02, 50.0)  # repeats/min: the Reset an HC900 (and the emulator) accepts
+
+
+def ki_range(kp: float) -> tuple[float, float]:
+    """The ki (1/s) an HC900 accepts with this kp: Reset within ``HC900_RESET_RANGE``, the low
+    end raised by a float32 ulp's worth so that the Reset written rounds to no less than it."""
+    lo, hi = HC900_RESET_RANGE
+    return kp * lo * (1.0 + 1e-6) / 60.0, kp * hi * (1.0 - 1e-6) / 60.0
 
 
 class PidGains(BaseModel):

@@ -3,7 +3,7 @@
 Pure functions over gains ``(kp, ki, kd)`` in per-second units. The trainer proposes a tuning
 (the actor's gains, or an exploratory draw around them); before anything reaches the PLC the
 tuning is clipped to the configured bounds and to a trust region around the gains in force,
-then checked against the loop's fitted FOPDT model: the PID as the PLC runs it (discrete,
+its ki to the Reset the controller accepts with that kp (0.02-50 repeats/min), then checked against the loop's fitted FOPDT model: the PID as the PLC runs it (discrete,
 incremental, filtered derivative, behind the zero-order hold) must keep Ms at or below a
 limit. A tuning that fails is backed off towards the gains in force, halving the step until
 it passes; if none does, the gains in force stay.
@@ -16,6 +16,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from hc900 import ki_range
 from hmi_client.analysis.sensitivity import frequencies, max_sensitivity
 from rl_agent.config import AgentConfig, GainBounds, PlantModel
 
@@ -37,8 +38,16 @@ def clip_bounds(g: Gains, b: GainBounds) -> Gains:
     )
 
 
+def clip_reset(g: Gains) -> Gains:
+    """ki within the Reset the controller accepts with this kp (``hc900.ki_range``): a Reset
+    below 0.02 repeats/min is refused by an HC900 and by the emulator's register map."""
+    lo, hi = ki_range(g.kp)
+    return g._replace(ki=min(max(g.ki, lo), hi))
+
+
 def in_bounds(g: Gains, b: GainBounds) -> bool:
-    return clip_bounds(g, b) == g
+    """Within the configured bounds, and a Reset the controller accepts."""
+    return clip_bounds(g, b) == g and clip_reset(g) == g
 
 
 def clip_trust(g: Gains, ref: Gains, step: float, floor: Gains) -> Gains:
@@ -81,16 +90,19 @@ class Verdict(NamedTuple):
     gains: Gains  # what may be written
     ms: float  # its Ms
     refused: int  # candidates refused on the way (0: the proposal passed as it was)
-    clipped: bool  # the proposal was clipped to the bounds or the trust region
+    clipped: bool  # the proposal was clipped to the bounds, the trust region or the Reset range
 
 
 def safe_tuning(
     proposal: Gains, in_force: Gains, cfg: AgentConfig, *, dt: float, tf: float, halvings: int = 5
 ) -> Verdict:
-    """The proposal clipped to bounds and trust region, then backed off towards ``in_force``
+    """The proposal clipped to bounds, trust region and the controller's Reset range, then backed
+    off towards ``in_force``
     until Ms <= ``cfg.max_ms`` (``in_force`` itself if nothing between passes)."""
     floor = Gains(*cfg.trust_floor)
-    cand = clip_trust(clip_bounds(proposal, cfg.bounds), in_force, cfg.trust_step, floor)
+    # the Reset last: a tuning in force that the controller accepted keeps the clipped ki within
+    # the trust region (the mediants of the back-off below keep ki / kp in range too)
+    cand = clip_reset(clip_trust(clip_bounds(proposal, cfg.bounds), in_force, cfg.trust_step, floor))
     clipped = cand != proposal
     refused = 0
     for _ in range(halvings + 1):

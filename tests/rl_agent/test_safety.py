@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 from hmi_client.analysis.sensitivity import max_sensitivity
 from rl_agent.config import AgentConfig
+from hc900 import PidGains, builtin_map, to_hc900
 from rl_agent.safety import Gains, clip_trust, explore, in_bounds, ms, safe_tuning, within_trust
 
 CFG = AgentConfig()
@@ -57,6 +58,23 @@ def test_exploration_never_leaves_bounds_trust_region_or_stability(
     assert in_bounds(v.gains, CFG.bounds)
     assert within_trust(v.gains, in_force, CFG.trust_step, FLOOR)
     assert v.ms <= CFG.max_ms
+    builtin_map()["loop1.reset"].check(to_hc900(PidGains(**v.gains._asdict())).reset)
+
+
+def test_a_reset_below_what_the_controller_accepts_is_raised_to_its_floor() -> None:
+    # seen in bench.agent (policy_delay 2, from kp = 2): the actor's kp 5.4 with ki 0.00167 is
+    # Reset 0.0185 repeats/min, which the PLC's register map refuses (0.02-50), and the run died
+    in_force = Gains(5.0, 0.0018, 10.0)
+    proposal = Gains(5.4, 0.00167, 10.0)
+    reset = builtin_map()["loop1.reset"]
+    with pytest.raises(ValueError, match="loop1.reset"):
+        reset.check(to_hc900(PidGains(**proposal._asdict())).reset)
+    v = safe_tuning(proposal, in_force, CFG, dt=1.0, tf=0.1)
+    assert v.clipped and v.gains.kp == proposal.kp and v.gains.kd == proposal.kd
+    hc = to_hc900(PidGains(**v.gains._asdict()))
+    assert reset.check(hc.reset) == pytest.approx(0.02, rel=1e-5)
+    assert within_trust(v.gains, in_force, CFG.trust_step, FLOOR)
+    assert not in_bounds(proposal, CFG.bounds) and in_bounds(v.gains, CFG.bounds)
 
 
 def test_trust_region_is_relative_with_an_absolute_floor() -> None:
