@@ -152,6 +152,15 @@ class AgentConfig(BaseModel):
         description="per-episode exploration: each written gain is the actor's times "
         "exp(explore_std * N(0,1)) (0 = none, the paper's u = mu(s))",
     )
+    # Log-normal, a kd near 0 (the paper's kd0 = 0.01 kp) is never explored: from kp = 2 eight
+    # seeds in ten let kd sink to 0 in the first episodes and never tried it again. Added in
+    # seconds, half the draws try 0-6 s of derivative (bench.agent, docs/design-notes.md).
+    explore_kd_s: float | None = Field(
+        default=2.0,
+        ge=0,
+        description="std of kd's per-episode exploration in s, added to the actor's kd (not below "
+        "0); none = log-normal like kp and ki",
+    )
     # Without exploration on u the critic sees the output vary in a given state only through
     # the gains' drift and the per-episode draws (15 setpoint kicks in a run); its dQ/du was
     # then too weak to hold kp up. 0.3 % per 1 s sample, measured in bench.agent.

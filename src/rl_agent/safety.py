@@ -66,10 +66,18 @@ def within_trust(g: Gains, ref: Gains, step: float, floor: Gains, tol: float = 1
     return all(abs(a - b) <= tol * max(1.0, abs(b)) for a, b in zip(c, g, strict=True))
 
 
-def explore(mean: Gains, std: float, rng: np.random.Generator) -> Gains:
-    """A log-normal draw around ``mean``: each gain times exp(std * N(0, 1))."""
-    f = [math.exp(std * float(z)) for z in rng.standard_normal(3)]
-    return mean.scaled((f[0], f[1], f[2]))
+def explore(
+    mean: Gains, std: float, rng: np.random.Generator, kd_std: float | None = None
+) -> Gains:
+    """A log-normal draw around ``mean``: each gain times exp(std * N(0, 1)); with ``kd_std``
+    (s), kd plus kd_std * N(0, 1) instead (not below 0), so that a kd at or near 0 is still
+    explored."""
+    z = rng.standard_normal(3)
+    f = [math.exp(std * float(x)) for x in z]
+    g = mean.scaled((f[0], f[1], f[2]))
+    if kd_std is not None:
+        g = g._replace(kd=max(0.0, mean.kd + kd_std * float(z[2])))
+    return g
 
 
 _W_CACHE: dict[float, np.ndarray] = {}

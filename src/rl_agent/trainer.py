@@ -231,7 +231,7 @@ class Trainer:
         cand = mean.gains
         explored = cfg.explore_std > 0 and not last
         if explored:
-            cand = explore(mean.gains, cfg.explore_std, self.rng)
+            cand = explore(mean.gains, cfg.explore_std, self.rng, cfg.explore_kd_s)
         out = safe_tuning(cand, in_force, cfg, dt=self.dt, tf=self.tf)
         entry.written_kp, entry.written_ki, entry.written_kd = out.gains
         entry.ms, entry.explored = out.ms, explored

@@ -89,3 +89,17 @@ def test_exploration_is_seeded_and_log_normal() -> None:
     draws = np.log([explore(Gains(1, 1, 1), 0.1, np.random.default_rng(i)) for i in range(2000)])
     assert draws.mean() == pytest.approx(0.0, abs=0.01)
     assert draws.std() == pytest.approx(0.1, rel=0.05)
+
+
+def test_kd_is_explored_in_seconds_when_asked_even_from_zero() -> None:
+    # log-normal, a kd of 0 is never explored; with kd_std (s) it is, and never below 0
+    mean = Gains(4.0, 0.02, 0.0)
+    assert {explore(mean, 0.2, np.random.default_rng(i)).kd for i in range(50)} == {0.0}
+    draws = [explore(mean, 0.2, np.random.default_rng(i), kd_std=2.0) for i in range(2000)]
+    kd = np.array([g.kd for g in draws])
+    assert kd.min() == 0.0 and (kd > 0).mean() == pytest.approx(0.5, abs=0.05)
+    assert np.median(kd[kd > 0]) == pytest.approx(2.0 * 0.674, rel=0.1)  # half-normal median
+    # kp and ki are drawn as before, from the same seed
+    same = explore(mean, 0.2, np.random.default_rng(7))
+    other = explore(mean, 0.2, np.random.default_rng(7), kd_std=2.0)
+    assert (same.kp, same.ki) == (other.kp, other.ki)

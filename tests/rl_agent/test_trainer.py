@@ -139,7 +139,7 @@ def test_exploration_is_bounded_and_a_fallback_episode_is_learned_from(
     cfg = AgentConfig(
         updates_per_episode=10, batch_size=32, hidden=16, seed=2, explore_std=0.8, explore_u=0.5
     )
-    sup = Supervisor(band_cm=0.01, settle_band_cm=2.0, settle_hold_s=1.0)
+    sup = Supervisor(band_cm=1e-6, settle_band_cm=2.0, settle_hold_s=1.0)  # trips every time
     exp = preset("train", episodes=4, hold_s=40, settle_s=20).model_copy(
         update={"wait_for_gains": True, "gains_timeout_s": 60, "supervisor": sup}
     )
