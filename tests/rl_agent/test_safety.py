@@ -7,9 +7,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from hc900 import PidGains, builtin_map, to_hc900
 from hmi_client.analysis.sensitivity import max_sensitivity
 from rl_agent.config import AgentConfig
-from hc900 import PidGains, builtin_map, to_hc900
 from rl_agent.safety import Gains, clip_trust, explore, in_bounds, ms, safe_tuning, within_trust
 
 CFG = AgentConfig()
@@ -67,7 +67,7 @@ def test_a_reset_below_what_the_controller_accepts_is_raised_to_its_floor() -> N
     in_force = Gains(5.0, 0.0018, 10.0)
     proposal = Gains(5.4, 0.00167, 10.0)
     reset = builtin_map()["loop1.reset"]
-    with pytest.raises(ValueError, match="loop1.reset"):
+    with pytest.raises(ValueError, match=r"loop1\.reset"):
         reset.check(to_hc900(PidGains(**proposal._asdict())).reset)
     v = safe_tuning(proposal, in_force, CFG, dt=1.0, tf=0.1)
     assert v.clipped and v.gains.kp == proposal.kp and v.gains.kd == proposal.kd
