@@ -110,7 +110,9 @@ def safe_tuning(
     floor = Gains(*cfg.trust_floor)
     # the Reset last: a tuning in force that the controller accepted keeps the clipped ki within
     # the trust region (the mediants of the back-off below keep ki / kp in range too)
-    cand = clip_reset(clip_trust(clip_bounds(proposal, cfg.bounds), in_force, cfg.trust_step, floor))
+    cand = clip_reset(
+        clip_trust(clip_bounds(proposal, cfg.bounds), in_force, cfg.trust_step, floor)
+    )
     clipped = cand != proposal
     refused = 0
     for _ in range(halvings + 1):
