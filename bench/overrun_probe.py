@@ -3,12 +3,13 @@
     python -m bench.overrun_probe [--minutes 5] [--speed 50] [--pollers 64] [--fsync-mb 10]
                                   [--burst-s 1.4] [--every-s 7]
 
-A soft-PLC at ``--speed`` on CPU 1 (under SCHED_FIFO 50 where the OS allows it, as ``tanklab
-lab`` runs it), and on CPU 0 only the loads asked for: ``--pollers`` Modbus clients reading 40
+A soft-PLC at ``--speed`` on the CPU ``tanklab lab`` gives it (``tanklab.parts.plc_core``; under
+SCHED_FIFO 50 where the OS allows it, as the lab runs it), and on another CPU only the loads
+asked for: ``--pollers`` Modbus clients reading 40
 registers at 10 Hz (``bench.pollers``), a ``--fsync-mb`` MB file written and fsynced every
 ``--every-s`` (the agent's checkpoint), a ``--burst-s`` one-thread torch burst every
 ``--every-s`` (the agent's updates). Every 100 ms it reads ``lab.overruns`` over Modbus and the
-hypervisor's steal on CPU 1 (``/proc/stat``), and reports both, and how many overruns fell in
+hypervisor's steal on the PLC's CPU (``/proc/stat``), and reports both, and how many overruns fell in
 or next to a 100 ms bin with steal. ``bench.soak`` runs the whole lab instead.
 """
 
@@ -26,9 +27,10 @@ from pathlib import Path
 from bench.common import ROOT, free_port, soft_plc, wait_port
 from bench.soak import steal_ms
 from hc900 import builtin_map, decode_value
-from tanklab.parts import realtime_allowed
+from tanklab.parts import plc_core, realtime_allowed
 
-PLC_CPU, LOAD_CPU = 1, 0
+_CORE = plc_core()
+PLC_CPU, LOAD_CPU = (min(_CORE[0]), min(_CORE[1])) if _CORE else (0, 0)
 
 FSYNC = """import os, sys, time
 b = os.urandom(int(float(sys.argv[1]) * 2**20))

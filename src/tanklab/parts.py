@@ -119,15 +119,45 @@ def held_plc(
     )  # fmt: skip
 
 
+def device_interrupts(text: str) -> dict[int, int]:
+    """Per CPU, the device interrupts in ``/proc/interrupts``' text: the numbered lines (the
+    named ones, the timer and the IPIs, land on every CPU alike)."""
+    lines = text.splitlines()
+    if not lines:
+        return {}
+    cpus = [int(c[3:]) for c in lines[0].split() if c.startswith("CPU") and c[3:].isdigit()]
+    out = dict.fromkeys(cpus, 0)
+    for line in lines[1:]:
+        label, _, rest = line.partition(":")
+        if not label.strip().isdigit():
+            continue
+        for cpu, field_ in zip(cpus, rest.split(), strict=False):
+            if field_.isdigit():
+                out[cpu] += int(field_)
+    return out
+
+
+def quietest(cpus: Sequence[int], interrupts: dict[int, int]) -> int:
+    """The CPU of ``cpus`` that device interrupts disturb least (the last of them on a tie)."""
+    return min(sorted(cpus), key=lambda c: (interrupts.get(c, 0), -c))
+
+
 def plc_core() -> tuple[frozenset[int], frozenset[int]] | None:
-    """(the PLC's CPU, the others') for a lab whose soft-PLC gets a core of its own: the last of
-    the CPUs this process may use, and the rest; None with fewer than two (or off Linux)."""
+    """(the PLC's CPU, the others') for a lab whose soft-PLC gets a core of its own: of the
+    CPUs this process may use, the one with the fewest device interrupts so far (an interrupt
+    preempts even a SCHED_FIFO scan; on this VM the disk's all land on CPU 1), and the rest;
+    None with fewer than two (or off Linux)."""
     if not hasattr(os, "sched_getaffinity"):
         return None
     cpus = sorted(os.sched_getaffinity(0))
     if len(cpus) < 2:
         return None
-    return frozenset(cpus[-1:]), frozenset(cpus[:-1])
+    try:
+        counts = device_interrupts(Path("/proc/interrupts").read_text(encoding="utf-8"))
+    except OSError:
+        counts = {}
+    pick = quietest(cpus, counts)
+    return frozenset({pick}), frozenset(c for c in cpus if c != pick)
 
 
 def realtime_allowed(priority: int) -> bool:

@@ -244,12 +244,40 @@ def test_a_part_that_keeps_dying_stops_the_lab_after_3_restarts(tmp_path: Path) 
     assert_no_part_left(out)
 
 
+PROC_INTERRUPTS = """\
+           CPU0       CPU1       CPU2
+ 26:          0          1          0  IO-APIC   4-edge      ttyS0
+ 36:          0    3660553          7  PCI-MSIX-0000:00:02.0   1-edge      virtio1-req.0
+ 39:     120155          0          0  PCI-MSIX-0000:00:03.0   2-edge      virtio2-output.0
+ 44:          0          0  PCI-MSIX-0000:00:04.0   3-edge      short line
+NMI:          0          0          0   Non-maskable interrupts
+LOC:   19556085   21233308   19000000   Local timer interrupts
+ERR:          0
+"""
+
+
+def test_the_plc_gets_the_cpu_device_interrupts_disturb_least() -> None:
+    from tanklab.parts import device_interrupts, quietest
+
+    counts = device_interrupts(PROC_INTERRUPTS)
+    assert counts == {0: 120155, 1: 3660554, 2: 7}  # devices only: not the timer, not NMIs
+    assert quietest([0, 1, 2], counts) == 2
+    assert quietest([0, 1], counts) == 0  # the disk's interrupts all land on CPU 1
+    assert quietest([0, 1], {}) == 1  # nothing known: the last CPU, as before
+    assert quietest([3, 5], {3: 10, 5: 10}) == 5
+    assert device_interrupts("") == {}
+
+
 def test_a_part_runs_on_the_cpus_it_is_given(tmp_path: Path) -> None:
     from tanklab.parts import Part, plc_core
 
     mine = sorted(os.sched_getaffinity(0))
     core = plc_core()
-    assert core == (None if len(mine) < 2 else (frozenset(mine[-1:]), frozenset(mine[:-1])))
+    if len(mine) < 2:
+        assert core is None
+    else:
+        assert core is not None and len(core[0]) == 1
+        assert core[0] | core[1] == set(mine) and not core[0] & core[1]
     sleep = ["timeit", "-n", "1", "-r", "1", "import time; time.sleep(30)"]
     pinned = Part("pinned", sleep, tmp_path / "pinned.log", cpus=frozenset(mine[:1]))
     free = Part("free", sleep, tmp_path / "free.log")
