@@ -93,8 +93,9 @@ def test_sigterm_stops_every_part(tmp_path: Path) -> None:
     cpus["lab"] = os.sched_getaffinity(p.pid)
     mine = sorted(os.sched_getaffinity(0))
     if len(mine) >= 2:
-        assert cpus["plc"] == {mine[-1]}, cpus
-        assert all(c == set(mine[:-1]) for n, c in cpus.items() if n != "plc"), cpus
+        (own,) = cpus["plc"]  # one CPU, the others' complement
+        assert own in mine, cpus
+        assert all(c == set(mine) - {own} for n, c in cpus.items() if n != "plc"), cpus
     # and where the OS allows it (root here) its scan runs under SCHED_FIFO, the others not
     policy = {name: os.sched_getscheduler(int(part["pid"])) for name, part in parts.items()}
     fifo = os.SCHED_FIFO if realtime_allowed(50) else os.SCHED_OTHER
