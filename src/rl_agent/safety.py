@@ -3,9 +3,9 @@
 Pure functions over gains ``(kp, ki, kd)`` in per-second units. The trainer proposes a tuning
 (the actor's gains, or an exploratory draw around them); before anything reaches the PLC the
 tuning is clipped to the configured bounds and to a trust region around the gains in force,
-its ki to the Reset the controller accepts with that kp (0.02-50 repeats/min), then checked against the loop's fitted FOPDT model: the PID as the PLC runs it (discrete,
-incremental, filtered derivative, behind the zero-order hold) must keep Ms at or below a
-limit. A tuning that fails is backed off towards the gains in force, halving the step until
+its ki to the Reset the controller accepts with that kp (0.02-50 repeats/min), then checked
+against the loop's fitted FOPDT model: the PID as the PLC runs it (discrete, incremental,
+filtered derivative, behind the zero-order hold) must keep Ms at or below a limit. A tuning that fails is backed off towards the gains in force, halving the step until
 it passes; if none does, the gains in force stay.
 """
 
@@ -105,8 +105,8 @@ def safe_tuning(
     proposal: Gains, in_force: Gains, cfg: AgentConfig, *, dt: float, tf: float, halvings: int = 5
 ) -> Verdict:
     """The proposal clipped to bounds, trust region and the controller's Reset range, then backed
-    off towards ``in_force``
-    until Ms <= ``cfg.max_ms`` (``in_force`` itself if nothing between passes)."""
+    off towards ``in_force`` until Ms <= ``cfg.max_ms`` (``in_force`` itself if nothing between
+    passes)."""
     floor = Gains(*cfg.trust_floor)
     # the Reset last: a tuning in force that the controller accepted keeps the clipped ki within
     # the trust region (the mediants of the back-off below keep ki / kp in range too)
