@@ -9,8 +9,8 @@ asked for: ``--pollers`` Modbus clients reading 40
 registers at 10 Hz (``bench.pollers``), a ``--fsync-mb`` MB file written and fsynced every
 ``--every-s`` (the agent's checkpoint), a ``--burst-s`` one-thread torch burst every
 ``--every-s`` (the agent's updates). Every 100 ms it reads ``lab.overruns`` over Modbus and the
-hypervisor's steal on the PLC's CPU (``/proc/stat``), and reports both, and how many overruns fell in
-or next to a 100 ms bin with steal. ``bench.soak`` runs the whole lab instead.
+hypervisor's steal on the PLC's CPU (``/proc/stat``), and reports both, and how many overruns
+fell in or next to a 100 ms bin with steal. ``bench.soak`` runs the whole lab instead.
 """
 
 from __future__ import annotations

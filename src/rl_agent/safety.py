@@ -5,8 +5,9 @@ Pure functions over gains ``(kp, ki, kd)`` in per-second units. The trainer prop
 tuning is clipped to the configured bounds and to a trust region around the gains in force,
 its ki to the Reset the controller accepts with that kp (0.02-50 repeats/min), then checked
 against the loop's fitted FOPDT model: the PID as the PLC runs it (discrete, incremental,
-filtered derivative, behind the zero-order hold) must keep Ms at or below a limit. A tuning that fails is backed off towards the gains in force, halving the step until
-it passes; if none does, the gains in force stay.
+filtered derivative, behind the zero-order hold) must keep Ms at or below a limit. A tuning
+that fails is backed off towards the gains in force, halving the step until it passes; if none
+does, the gains in force stay.
 """
 
 from __future__ import annotations
