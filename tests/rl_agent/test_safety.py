@@ -62,8 +62,8 @@ def test_exploration_never_leaves_bounds_trust_region_or_stability(
 
 
 def test_a_reset_below_what_the_controller_accepts_is_raised_to_its_floor() -> None:
-    # seen in bench.agent (policy_delay 2, from kp = 2): the actor's kp 5.4 with ki 0.00167 is
-    # Reset 0.0185 repeats/min, which the PLC's register map refuses (0.02-50), and the run died
+    # seen in bench.agent (policy_delay 2, from kp = 2): a tuning of Reset 0.0185 repeats/min
+    # (here kp 5.4, ki 0.00167), which the PLC's register map refuses (0.02-50): the run died
     in_force = Gains(5.0, 0.0018, 10.0)
     proposal = Gains(5.4, 0.00167, 10.0)
     reset = builtin_map()["loop1.reset"]
