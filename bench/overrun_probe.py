@@ -16,21 +16,17 @@ fell in or next to a 100 ms bin with steal. ``bench.soak`` runs the whole lab in
 from __future__ import annotations
 
 import argparse
+import asyncio
+import contextlib
 import os
-import socket
-import struct
-import subprocess
-import sys
 import time
 from pathlib import Path
 
-from bench.common import ROOT, free_port, soft_plc, wait_port
+from bench.common import free_port, process, soft_plc, wait_port
 from bench.soak import steal_ms
-from hc900 import builtin_map, decode_value
+from hmi_client.config import PlcConnection
+from hmi_client.tags import TagClient
 from tanklab.parts import plc_core, realtime_allowed
-
-_CORE = plc_core()
-PLC_CPU, LOAD_CPU = (min(_CORE[0]), min(_CORE[1])) if _CORE else (0, 0)
 
 FSYNC = """import os, sys, time
 b = os.urandom(int(float(sys.argv[1]) * 2**20))
@@ -50,30 +46,23 @@ while True:
 """
 
 
-def read_overruns(sock: socket.socket, tid: int) -> int:
-    """``lab.overruns`` by one Modbus/TCP read (fc 03) on an open connection."""
-    tag = builtin_map()["lab.overruns"]
-    sock.sendall(struct.pack(">HHHBBHH", tid & 0xFFFF, 0, 6, 1, 3, tag.address, tag.words))
-    want, buf = 9 + 2 * tag.words, b""
-    while len(buf) < want:
-        chunk = sock.recv(want - len(buf))
-        if not chunk:
-            raise ConnectionError("the PLC closed the connection")
-        buf += chunk
-    words = list(struct.unpack(f">{tag.words}H", buf[9:]))
-    return int(decode_value(words, tag.type))
+async def sample(port: int, cpu: int, seconds: float) -> list[tuple[int, float]]:
+    """Every 100 ms for ``seconds``: the overruns since the last sample and the steal on
+    ``cpu`` (ms) since then, one HMI tag client held open throughout."""
+    async with TagClient(PlcConnection(port=port, timeout_s=5)) as plc:
 
+        async def overruns() -> int:
+            return int((await plc.read("lab.overruns"))["lab.overruns"])
 
-def connect(port: int) -> socket.socket:
-    """A Modbus/TCP connection to the PLC, every wait on it bounded (5 s)."""
-    return socket.create_connection(("127.0.0.1", port), timeout=5)
-
-
-def on_cpu(cpu: int, args: list[str]) -> subprocess.Popen[bytes]:
-    return subprocess.Popen(
-        ["taskset", "-c", str(cpu), sys.executable, *args],
-        cwd=ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
+        prev_o, prev_s = await overruns(), steal_ms({cpu})
+        bins: list[tuple[int, float]] = []
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            await asyncio.sleep(0.1)
+            o, s = await overruns(), steal_ms({cpu})
+            bins.append((o - prev_o, s - prev_s))
+            prev_o, prev_s = o, s
+        return bins
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -87,46 +76,28 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--burst-s", type=float, default=0.0, help="s of torch work (0: none)")
     ap.add_argument("--every-s", type=float, default=7.0, help="period of the fsync and burst")
     a = ap.parse_args(argv)
+    core = plc_core()
+    plc_cpu, load_cpu = (min(core[0]), min(core[1])) if core else (0, 0)
     port = free_port()
     rt = ["--realtime", "50"] if realtime_allowed(50) else []
-    loads: list[subprocess.Popen[bytes]] = []
-    plc = on_cpu(PLC_CPU, soft_plc(port, a.speed, *rt))
+    secs = 60 * a.minutes
     scratch = Path(f"/tmp/overrun_probe.{os.getpid()}.bin")
+    loads = []
+    if a.pollers:
+        loads.append(["-m", "bench.pollers", str(port), str(a.pollers), "10", str(secs + 15)])
+    if a.fsync_mb:
+        loads.append(["-c", FSYNC, str(a.fsync_mb), str(scratch), str(a.every_s)])
+    if a.burst_s:
+        loads.append(["-c", BURST, str(a.burst_s), str(a.every_s - a.burst_s)])
     try:
-        wait_port(port)
-        with connect(port) as sock:
-            secs = 60 * a.minutes
-            if a.pollers:
-                loads.append(
-                    on_cpu(
-                        LOAD_CPU,
-                        ["-m", "bench.pollers", str(port), str(a.pollers), "10", str(secs + 15)],
-                    )
-                )
-            if a.fsync_mb:
-                loads.append(
-                    on_cpu(LOAD_CPU, ["-c", FSYNC, str(a.fsync_mb), str(scratch), str(a.every_s)])
-                )
-            if a.burst_s:
-                loads.append(
-                    on_cpu(LOAD_CPU, ["-c", BURST, str(a.burst_s), str(a.every_s - a.burst_s)])
-                )
+        with contextlib.ExitStack() as stack:
+            stack.enter_context(process(soft_plc(port, a.speed, *rt), cpu=plc_cpu))
+            wait_port(port)
+            for args in loads:
+                stack.enter_context(process(args, cpu=load_cpu))
             time.sleep(5)  # the loads connected and started
-            tid = 0
-            prev_o, prev_s = read_overruns(sock, tid), steal_ms({PLC_CPU})
-            bins: list[tuple[int, float]] = []
-            end = time.monotonic() + secs
-            while time.monotonic() < end:
-                time.sleep(0.1)
-                tid += 1
-                o, s = read_overruns(sock, tid), steal_ms({PLC_CPU})
-                bins.append((o - prev_o, s - prev_s))
-                prev_o, prev_s = o, s
+            bins = asyncio.run(sample(port, plc_cpu, secs))
     finally:
-        for p in (*loads, plc):
-            p.terminate()
-        for p in (*loads, plc):
-            p.wait(10)
         scratch.unlink(missing_ok=True)
     n = len(bins)
     over = sum(b[0] for b in bins)
@@ -134,12 +105,12 @@ def main(argv: list[str] | None = None) -> int:
     near = sum(b[0] for i, b in enumerate(bins) if b[0] and any(abs(i - j) <= 1 for j in stolen))
     sched = "SCHED_FIFO 50" if rt else "the normal scheduler"
     print(
-        f"overrun probe: {a.minutes:g} min at speed {a.speed:g}, the PLC alone on CPU {PLC_CPU} "
-        f"({sched}); on CPU {LOAD_CPU}: {a.pollers} pollers at 10 Hz, fsync {a.fsync_mb:g} MB and "
+        f"overrun probe: {a.minutes:g} min at speed {a.speed:g}, the PLC alone on CPU {plc_cpu} "
+        f"({sched}); on CPU {load_cpu}: {a.pollers} pollers at 10 Hz, fsync {a.fsync_mb:g} MB and "
         f"burst {a.burst_s:g} s every {a.every_s:g} s"
     )
     print(
-        f"  overruns {over} in {n} bins of 100 ms; steal on CPU {PLC_CPU} "
+        f"  overruns {over} in {n} bins of 100 ms; steal on CPU {plc_cpu} "
         f"{sum(b[1] for b in bins):.0f} ms, in {len(stolen)} bins; overruns in or next to a bin "
         f"with steal: {near}"
     )
