@@ -11,16 +11,29 @@ registers at 10 Hz (``bench.pollers``), a ``--fsync-mb`` MB file written and fsy
 ``--every-s`` (the agent's updates). Every 100 ms it reads ``lab.overruns`` over Modbus and the
 hypervisor's steal on the PLC's CPU (``/proc/stat``), and reports both, and how many overruns
 fell in or next to a 100 ms bin with steal. ``bench.soak`` runs the whole lab instead.
+
+With ``--trace`` (Linux, root) the kernel's own trace (ftrace) records the PLC's CPU meanwhile,
+and the PLC marks each overrun in it (``plc-emulator serve --trace-marker``). Each overrun is
+then put down to what the trace shows in the time the scan was late: another task ran on the
+PLC's CPU, a device interrupt, the PLC asleep and woken late (the timer of an idle virtual CPU
+fired late: the hypervisor), or the PLC the running task with no event at all in the guest for
+most of the delay (its virtual CPU was not running: the hypervisor).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import collections
 import contextlib
+import itertools
 import os
+import re
+import subprocess
 import time
+from collections.abc import Iterator
 from pathlib import Path
+from typing import NamedTuple
 
 from bench.common import free_port, process, soft_plc, wait_port
 from bench.soak import steal_ms
@@ -44,6 +57,103 @@ while True:
         a @ a
     time.sleep(float(sys.argv[2]))
 """
+
+
+TRACEFS = Path("/sys/kernel/tracing")
+EVENTS = (
+    "sched:sched_switch", "sched:sched_wakeup", "irq:irq_handler_entry", "irq:softirq_entry",
+    "irq_vectors:local_timer_entry", "irq_vectors:reschedule_entry",
+    "irq_vectors:call_function_entry", "irq_vectors:call_function_single_entry",
+    "workqueue:workqueue_execute_start",
+)  # fmt: skip
+MARK = "tanklab overrun"
+_LINE = re.compile(r"\s*(.+?)-(\d+)\s+\[(\d+)\]\s+\S+\s+([\d.]+): (\w+): (.*)")
+
+
+class Event(NamedTuple):
+    t: float  # s, CLOCK_MONOTONIC (the trace's "mono" clock: the PLC's own clock)
+    pid: int  # the task on the CPU when it happened
+    name: str
+    detail: str
+
+
+def parse_trace(text: str) -> list[Event]:
+    """The events of ftrace's ``trace`` file, in order."""
+    out = []
+    for line in text.splitlines():
+        m = _LINE.match(line)
+        if m and not line.startswith("#"):
+            out.append(Event(float(m[4]), int(m[2]), m[5], m[6]))
+    return out
+
+
+def causes(events: list[Event], period_s: float) -> collections.Counter[str]:
+    """What held the scan back, for each overrun the PLC marked in ``events``: the span from
+    the deadline it missed (its marker says how late it was) to the marker, on the PLC's CPU."""
+    out: collections.Counter[str] = collections.Counter()
+    marks = [i for i, e in enumerate(events) if e.name == "tracing_mark_write" and MARK in e.detail]
+    for i in marks:
+        m = events[i]
+        late = float(m.detail.rsplit("late_ms=", 1)[1]) / 1000.0
+        plc, since = m.pid, m.t - late - period_s
+        j = i
+        while j > 0 and events[j - 1].t >= since:
+            j -= 1
+        span = events[max(j - 1, 0) : i + 1]  # from what was on the CPU when the scan fell due
+        if any(
+            e.name == "sched_switch"
+            and f"next_pid={plc} " not in e.detail + " "
+            and "next_pid=0 " not in e.detail + " "
+            for e in span
+        ):
+            out["another task ran on the PLC's CPU"] += 1
+            continue
+        if any(e.name == "irq_handler_entry" for e in span):
+            out["a device interrupt"] += 1
+            continue
+        gap, opener = max(((b.t - max(a.t, since), a) for a, b in itertools.pairwise(span)),
+                          default=(0.0, m), key=lambda x: x[0])  # fmt: skip
+        if gap < late / 2:  # no one silence makes up most of the delay
+            out["unexplained"] += 1
+        elif (
+            opener.name == "sched_switch"
+            and f"prev_pid={plc} " in opener.detail
+            and ("prev_state=S" in opener.detail)
+        ):
+            out["asleep, woken late (the hypervisor ran the idle CPU late)"] += 1
+        else:
+            out["running, no guest event for most of the delay (the hypervisor)"] += 1
+    return out
+
+
+@contextlib.contextmanager
+def kernel_trace(cpu: int, buffer_kb: int) -> Iterator[Path]:
+    """ftrace of ``cpu`` alone on the monotonic clock, its events recorded while inside; yields
+    the trace marker's path. Tracing is switched off and its events cleared on the way out."""
+    if not (TRACEFS / "trace").exists():
+        subprocess.run(["mount", "-t", "tracefs", "nodev", str(TRACEFS)], check=True)
+
+    def put(name: str, value: str) -> None:
+        (TRACEFS / name).write_text(value)
+
+    put("tracing_on", "0")
+    put("trace", "")
+    put("tracing_cpumask", f"{1 << cpu:x}")
+    put("trace_clock", "mono")
+    put("buffer_size_kb", str(buffer_kb))
+    put("set_event", "")
+    fd = os.open(TRACEFS / "set_event", os.O_WRONLY | os.O_APPEND)  # one event a write
+    try:
+        for ev in EVENTS:
+            os.write(fd, ev.encode())
+    finally:
+        os.close(fd)
+    put("tracing_on", "1")
+    try:
+        yield TRACEFS / "trace_marker"
+    finally:
+        put("tracing_on", "0")
+        put("set_event", "")
 
 
 async def sample(port: int, cpu: int, seconds: float) -> list[tuple[int, float]]:
@@ -75,7 +185,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fsync-mb", type=float, default=0.0, help="MB written and fsynced (0: none)")
     ap.add_argument("--burst-s", type=float, default=0.0, help="s of torch work (0: none)")
     ap.add_argument("--every-s", type=float, default=7.0, help="period of the fsync and burst")
+    ap.add_argument(
+        "--trace", action="store_true", help="put each overrun down to its cause (ftrace; root)"
+    )
     a = ap.parse_args(argv)
+    if a.trace and not os.access(TRACEFS.parent, os.W_OK):
+        ap.error("--trace needs root (the kernel's trace, /sys/kernel/tracing)")
     core = plc_core()
     plc_cpu, load_cpu = (min(core[0]), min(core[1])) if core else (0, 0)
     port = free_port()
@@ -91,12 +206,20 @@ def main(argv: list[str] | None = None) -> int:
         loads.append(["-c", BURST, str(a.burst_s), str(a.every_s - a.burst_s)])
     try:
         with contextlib.ExitStack() as stack:
+            if a.trace:  # about 4,000 events a second on the PLC's CPU: 32 bytes each
+                marker = stack.enter_context(
+                    kernel_trace(plc_cpu, int(secs * 4000 * 32 / 1024) + 65536)
+                )
+                rt += ["--trace-marker", str(marker)]
             stack.enter_context(process(soft_plc(port, a.speed, *rt), cpu=plc_cpu))
             wait_port(port)
             for args in loads:
                 stack.enter_context(process(args, cpu=load_cpu))
             time.sleep(5)  # the loads connected and started
             bins = asyncio.run(sample(port, plc_cpu, secs))
+        why = (
+            causes(parse_trace((TRACEFS / "trace").read_text()), 0.1 / a.speed) if a.trace else None
+        )
     finally:
         scratch.unlink(missing_ok=True)
     n = len(bins)
@@ -114,6 +237,11 @@ def main(argv: list[str] | None = None) -> int:
         f"{sum(b[1] for b in bins):.0f} ms, in {len(stolen)} bins; overruns in or next to a bin "
         f"with steal: {near}"
     )
+    if why is not None:
+        print(f"  the kernel's trace of CPU {plc_cpu}, every overrun marked since the PLC started "
+              f"({sum(why.values())}):")  # fmt: skip
+        for cause, k in why.most_common():
+            print(f"    {k:5d}  {cause}")
     return 0
 
 

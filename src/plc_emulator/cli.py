@@ -71,6 +71,13 @@ def _parser() -> argparse.ArgumentParser:
         "the normal scheduler)",
     )
     s.add_argument(
+        "--trace-marker",
+        type=Path,
+        metavar="FILE",
+        help="write a line to FILE at each overrun (Linux: /sys/kernel/tracing/trace_marker, "
+        "to see in the kernel's trace what held the scan back)",
+    )
+    s.add_argument(
         "--start-held",
         action="store_true",
         default=None,

@@ -103,6 +103,12 @@ class EmulatorConfig(TlsSettings):
         description="SCHED_FIFO priority of the paced scan (Linux, root or CAP_SYS_NICE; "
         "0 = the normal scheduler)",
     )
+    trace_marker: Path | None = Field(
+        default=None,
+        description="a file each overrun is written to as a line, when it is counted (on "
+        "Linux /sys/kernel/tracing/trace_marker: the kernel's trace then shows what ran on the "
+        "PLC's CPU while the scan was late; bench.overrun_probe --trace reads it)",
+    )
     level: LoopConfig = Field(default_factory=_level_default, description="loop 1 (level)")
     flow: LoopConfig = Field(default_factory=_flow_default, description="loop 2 (flow)")
     safe: SafeGains = Field(default_factory=SafeGains, description="level loop safe gains")

@@ -14,9 +14,11 @@ import contextlib
 import gc
 import os
 from types import TracebackType
+from typing import TextIO
 
 import structlog
 
+from labcore.config import ConfigInvalid
 from labcore.tls import server_context
 from plc_emulator.config import EmulatorConfig
 from plc_emulator.modbus_server import ModbusFrontEnd
@@ -63,6 +65,24 @@ class SoftPlc:
         self._stop = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
         self.port = 0
+        self._marker: TextIO | None = None
+        if cfg.trace_marker is not None:
+            self._marker = self._open_marker(cfg.trace_marker)
+
+    def _open_marker(self, path: os.PathLike[str]) -> TextIO:
+        """``path`` opened for one line per overrun, each written at once (line-buffered: a
+        trace marker must come while the kernel's trace still holds what delayed the scan)."""
+        try:
+            f = open(path, "a", buffering=1, encoding="ascii")  # noqa: SIM115 - closed in close()
+        except OSError as exc:
+            raise ConfigInvalid("trace_marker", f"cannot write {path}: {exc.strerror}") from exc
+
+        def mark(late_s: float, overruns: int) -> None:
+            with contextlib.suppress(OSError):  # a marker must never stop the scan
+                f.write(f"tanklab overrun {overruns} late_ms={late_s * 1000.0:.3f}\n")
+
+        self.engine.on_overrun = mark
+        return f
 
     async def start(self) -> None:
         self.port = await self.front.start()
@@ -103,6 +123,10 @@ class SoftPlc:
                 await self._task
             self._task = None
         await self.front.stop()
+        if self._marker is not None:
+            self.engine.on_overrun = None
+            self._marker.close()
+            self._marker = None
         log.info(
             "plc_stopped",
             scans=self.engine.state.scan,

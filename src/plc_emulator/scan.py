@@ -18,6 +18,7 @@ import random
 import secrets
 import time
 from collections import deque
+from collections.abc import Callable
 
 import structlog
 
@@ -90,6 +91,8 @@ class ScanEngine:
         self._reset_rig = False
         self.fallbacks = 0
         self.overruns = 0
+        # called with (how late, s; overruns so far) at each overrun, where one is counted
+        self.on_overrun: Callable[[float, int], None] | None = None
         self.scan_last_ms = 0.0
         self.scan_max_ms = 0.0
         self.start_log: deque[float] | None = None  # wall start times, when a caller wants them
@@ -473,6 +476,8 @@ class ScanEngine:
                 break
             if now - deadline > period:
                 self.overruns += 1
+                if self.on_overrun is not None:
+                    self.on_overrun(now - deadline, self.overruns)
                 if self.overruns & (self.overruns - 1) == 0:  # 1, 2, 4, 8, ...: no log floods
                     log.warning(
                         "scan_overrun", late_ms=(now - deadline) * 1000.0, overruns=self.overruns

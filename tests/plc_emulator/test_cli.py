@@ -5,6 +5,7 @@ import os
 import resource
 import signal
 import socket
+import time
 from pathlib import Path
 from typing import Any
 
@@ -179,3 +180,33 @@ def test_realtime_without_the_privilege_is_refused_naming_the_field() -> None:
     )  # fmt: skip
     assert r.returncode == 2, r.stderr
     assert "plc.realtime: SCHED_FIFO needs root or CAP_SYS_NICE" in r.stderr
+
+
+def test_each_overrun_is_marked_in_the_trace_marker_file(plc_process: Any, tmp_path: Any) -> None:
+    """At 100,000x the PLC overruns all the time: each overrun it counts is one line in the
+    --trace-marker file, numbered, with how late the scan was."""
+    import re
+
+    marks = tmp_path / "marks"
+    plc = plc_process("--speed", "100000", "--trace-marker", str(marks), "--log-json")
+    with socket.create_connection(("127.0.0.1", plc.port), timeout=5):
+        pass
+    time.sleep(0.3)
+    assert plc.stop(signal.SIGTERM) == 0
+    stopped = [json.loads(line) for line in plc.log().splitlines() if line.startswith("{")][-1]
+    assert stopped["event"] == "plc_stopped" and stopped["overruns"] > 0
+    lines = marks.read_text().splitlines()
+    assert len(lines) == stopped["overruns"]
+    for n, line in enumerate(lines, start=1):
+        m = re.fullmatch(r"tanklab overrun (\d+) late_ms=(\d+\.\d{3})", line)
+        assert m is not None and int(m[1]) == n and float(m[2]) > 0
+
+
+def test_a_trace_marker_that_cannot_be_written_is_a_config_error(
+    tmp_path: Any, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "no-such-dir" / "marks"
+    assert main(["serve", "--port", "0", "--trace-marker", str(bad), "--log-level", "error"]) == 2
+    err = capsys.readouterr().err
+    assert "plc.trace_marker" in err and str(bad) in err
+    assert not bad.parent.exists()
