@@ -31,7 +31,7 @@ import os
 import re
 import subprocess
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import NamedTuple
 
@@ -126,16 +126,28 @@ def causes(events: list[Event], period_s: float) -> collections.Counter[str]:
     return out
 
 
+class KernelTrace(NamedTuple):
+    marker: Path  # where the PLC writes its overruns
+    read: Callable[[], list[Event]]  # the events so far
+
+
 @contextlib.contextmanager
-def kernel_trace(cpu: int, buffer_kb: int) -> Iterator[Path]:
-    """ftrace of ``cpu`` alone on the monotonic clock, its events recorded while inside; yields
-    the trace marker's path. Tracing is switched off and its events cleared on the way out."""
+def kernel_trace(cpu: int, buffer_kb: int) -> Iterator[KernelTrace]:
+    """ftrace of ``cpu`` alone on the monotonic clock, its events recorded while inside. On
+    the way out tracing is switched off and the CPU mask, clock and buffer size it found are
+    put back (which empties the buffer: read it inside)."""
     if not (TRACEFS / "trace").exists():
         subprocess.run(["mount", "-t", "tracefs", "nodev", str(TRACEFS)], check=True)
 
     def put(name: str, value: str) -> None:
         (TRACEFS / name).write_text(value)
 
+    def get(name: str) -> str:
+        return (TRACEFS / name).read_text().strip()
+
+    clock = re.search(r"\[(\w+)\]", get("trace_clock"))
+    found = {"tracing_cpumask": get("tracing_cpumask"), "buffer_size_kb": get("buffer_size_kb"),
+             "trace_clock": clock[1] if clock else "local"}  # fmt: skip
     put("tracing_on", "0")
     put("trace", "")
     put("tracing_cpumask", f"{1 << cpu:x}")
@@ -150,10 +162,13 @@ def kernel_trace(cpu: int, buffer_kb: int) -> Iterator[Path]:
         os.close(fd)
     put("tracing_on", "1")
     try:
-        yield TRACEFS / "trace_marker"
+        yield KernelTrace(TRACEFS / "trace_marker", lambda: parse_trace(get("trace")))
     finally:
         put("tracing_on", "0")
         put("set_event", "")
+        for name, value in found.items():  # an unused buffer reads "7 (expanded: 1408)"
+            expanded = re.search(r"expanded: (\d+)", value)
+            put(name, expanded[1] if expanded else value.split()[0])
 
 
 async def sample(port: int, cpu: int, seconds: float) -> list[tuple[int, float]]:
@@ -204,22 +219,23 @@ def main(argv: list[str] | None = None) -> int:
         loads.append(["-c", FSYNC, str(a.fsync_mb), str(scratch), str(a.every_s)])
     if a.burst_s:
         loads.append(["-c", BURST, str(a.burst_s), str(a.every_s - a.burst_s)])
+    why = None
     try:
-        with contextlib.ExitStack() as stack:
+        with contextlib.ExitStack() as traced:
             if a.trace:  # about 4,000 events a second on the PLC's CPU: 32 bytes each
-                marker = stack.enter_context(
+                kt = traced.enter_context(
                     kernel_trace(plc_cpu, int(secs * 4000 * 32 / 1024) + 65536)
                 )
-                rt += ["--trace-marker", str(marker)]
-            stack.enter_context(process(soft_plc(port, a.speed, *rt), cpu=plc_cpu))
-            wait_port(port)
-            for args in loads:
-                stack.enter_context(process(args, cpu=load_cpu))
-            time.sleep(5)  # the loads connected and started
-            bins = asyncio.run(sample(port, plc_cpu, secs))
-        why = (
-            causes(parse_trace((TRACEFS / "trace").read_text()), 0.1 / a.speed) if a.trace else None
-        )
+                rt += ["--trace-marker", str(kt.marker)]
+            with contextlib.ExitStack() as stack:
+                stack.enter_context(process(soft_plc(port, a.speed, *rt), cpu=plc_cpu))
+                wait_port(port)
+                for args in loads:
+                    stack.enter_context(process(args, cpu=load_cpu))
+                time.sleep(5)  # the loads connected and started
+                bins = asyncio.run(sample(port, plc_cpu, secs))
+            if a.trace:  # the PLC stopped, the trace not yet put away
+                why = causes(kt.read(), 0.1 / a.speed)
     finally:
         scratch.unlink(missing_ok=True)
     n = len(bins)
