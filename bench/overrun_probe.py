@@ -87,6 +87,12 @@ def parse_trace(text: str) -> list[Event]:
     return out
 
 
+def _field(detail: str, key: str) -> str | None:
+    """``key``'s value in a trace event's ``key=value`` detail (None if it has none)."""
+    m = re.search(rf"\b{key}=(\S+)", detail)
+    return m[1] if m else None
+
+
 def causes(events: list[Event], period_s: float) -> collections.Counter[str]:
     """What held the scan back, for each overrun the PLC marked in ``events``: the span from
     the deadline it missed (its marker says how late it was) to the marker, on the PLC's CPU."""
@@ -95,15 +101,13 @@ def causes(events: list[Event], period_s: float) -> collections.Counter[str]:
     for i in marks:
         m = events[i]
         late = float(m.detail.rsplit("late_ms=", 1)[1]) / 1000.0
-        plc, since = m.pid, m.t - late - period_s
+        plc, since = str(m.pid), m.t - late - period_s
         j = i
         while j > 0 and events[j - 1].t >= since:
             j -= 1
         span = events[max(j - 1, 0) : i + 1]  # from what was on the CPU when the scan fell due
         if any(
-            e.name == "sched_switch"
-            and f"next_pid={plc} " not in e.detail + " "
-            and "next_pid=0 " not in e.detail + " "
+            e.name == "sched_switch" and _field(e.detail, "next_pid") not in (plc, "0")
             for e in span
         ):
             out["another task ran on the PLC's CPU"] += 1
@@ -117,8 +121,8 @@ def causes(events: list[Event], period_s: float) -> collections.Counter[str]:
             out["unexplained"] += 1
         elif (
             opener.name == "sched_switch"
-            and f"prev_pid={plc} " in opener.detail
-            and ("prev_state=S" in opener.detail)
+            and _field(opener.detail, "prev_pid") == plc
+            and _field(opener.detail, "prev_state") == "S"
         ):
             out["asleep, woken late (the hypervisor ran the idle CPU late)"] += 1
         else:
