@@ -84,8 +84,18 @@ class SoftPlc:
         self.engine.on_overrun = mark
         return f
 
+    def _close_marker(self) -> None:
+        if self._marker is not None:
+            self.engine.on_overrun = None
+            self._marker.close()
+            self._marker = None
+
     async def start(self) -> None:
-        self.port = await self.front.start()
+        try:
+            self.port = await self.front.start()
+        except BaseException:
+            self._close_marker()  # a PLC that never served keeps no file open
+            raise
         # Everything built so far lives for the whole run: keep it out of the collector's
         # full passes, which otherwise pause the scan for tens of ms now and then.
         gc.collect()
@@ -94,6 +104,7 @@ class SoftPlc:
             self._task = asyncio.create_task(self.engine.run(self._stop), name="plc-scan")
         except BaseException:
             await self.front.stop()
+            self._close_marker()
             raise
         log.info(
             "plc_started",
@@ -123,10 +134,7 @@ class SoftPlc:
                 await self._task
             self._task = None
         await self.front.stop()
-        if self._marker is not None:
-            self.engine.on_overrun = None
-            self._marker.close()
-            self._marker = None
+        self._close_marker()
         log.info(
             "plc_stopped",
             scans=self.engine.state.scan,

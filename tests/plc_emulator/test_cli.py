@@ -210,3 +210,28 @@ def test_a_trace_marker_that_cannot_be_written_is_a_config_error(
     err = capsys.readouterr().err
     assert "plc.trace_marker" in err and str(bad) in err
     assert not bad.parent.exists()
+
+
+def test_a_plc_that_cannot_listen_leaves_no_trace_marker_open(tmp_path: Any) -> None:
+    """A failed start (the port taken) closes the marker file it opened: none of this process's
+    descriptors points at it afterwards."""
+    import asyncio
+
+    from plc_emulator.config import EmulatorConfig
+    from plc_emulator.plc import SoftPlc
+
+    marks = tmp_path / "marks"
+
+    def open_on_marks() -> int:
+        fds = Path("/proc/self/fd")
+        return sum(1 for fd in fds.iterdir() if os.path.realpath(fd) == str(marks))
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        cfg = EmulatorConfig(host="127.0.0.1", port=taken.getsockname()[1], trace_marker=marks)
+        plc = SoftPlc(cfg)
+        assert open_on_marks() == 1
+        with pytest.raises(RuntimeError, match="listen"):  # pymodbus's word for EADDRINUSE
+            asyncio.run(plc.start())
+    assert open_on_marks() == 0
