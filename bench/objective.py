@@ -12,8 +12,13 @@ The search runs the soft-PLC's own scan (``plc_emulator.cascade.scan``, the same
 plant, the default sensor noise, seeded) in process, faster than over Modbus; the cost is taken
 on the level loop's 1 s samples, as the agent's replay takes it.
 
+With ``--landscape KP,KI,KD ...`` it searches nothing: for each named tuning it prints its
+training cost over the best PID's, for each weight, beside its evaluation IAE over the best
+PID's. Where the first ratio is near 1 while the second is not, the cost cannot tell that tuning
+from the best one, and neither can a critic that learns it.
+
 Usage: python -m bench.objective [--weights 0.1 0.05 0.03 0.02 0.01] [--best KP,KI,KD]
-       [--episodes 8] [--budget 120] [--jobs 2]
+       [--episodes 8] [--budget 120] [--jobs 2] [--landscape KP,KI,KD ...]
 """
 
 from __future__ import annotations
@@ -97,6 +102,31 @@ def optimum(job: dict[str, Any]) -> dict[str, Any]:
             "evals": int(r.nfev), "s": time.perf_counter() - t0}  # fmt: skip
 
 
+def landscape(
+    best: tuple[float, float, float],
+    others: list[tuple[float, float, float]],
+    weights: list[float],
+    episodes: int,
+) -> None:
+    """Print each tuning's training cost over the best PID's for each weight, and its evaluation
+    IAE over the best PID's."""
+    tunings = [best, *others]
+    ev = reference(
+        None, {str(i): PidGains(kp=g[0], ki=g[1], kd=g[2]) for i, g in enumerate(tunings)}
+    )
+    print(f"bench objective: training cost over {episodes} episodes against the evaluation IAE,")
+    print("  each as a ratio to the best PID's")
+    print(
+        "  | kp, ki, kd | " + " | ".join(f"cost w {w:g}" for w in weights) + " | evaluation IAE |"
+    )
+    costs = {w: [training_cost(g, w, episodes) for g in tunings] for w in weights}
+    for i, g in enumerate(tunings):
+        cells = " | ".join(f"{costs[w][i] / costs[w][0]:.3f}" for w in weights)
+        iae = ev[str(i)]["iae"] / ev["0"]["iae"]
+        name = f"{g[0]:g}, {g[1]:g}, {g[2]:g}" + (" (best)" if i == 0 else "")
+        print(f"  | {name} | {cells} | {iae:.3f} ({ev[str(i)]['iae']:.2f}) |")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -106,13 +136,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=8, help="training episodes in the cost")
     ap.add_argument("--budget", type=int, default=120, help="cost evaluations per weight")
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument(
+        "--landscape", nargs="+", metavar="KP,KI,KD", help="tunings to compare with the best PID"
+    )
     a = ap.parse_args(argv)
     if any(w < 0 for w in a.weights):
         ap.error("--weights: each must be >= 0")
-    try:
-        kp, ki, kd = (float(x) for x in a.best.split(","))
-    except ValueError:
-        ap.error(f"--best: three numbers kp,ki,kd, not {a.best!r}")
+
+    def tuning(flag: str, text: str) -> tuple[float, float, float]:
+        try:
+            kp, ki, kd = (float(x) for x in text.split(","))
+        except ValueError:
+            ap.error(f"{flag}: three numbers kp,ki,kd, not {text!r}")
+        return kp, ki, kd
+
+    kp, ki, kd = tuning("--best", a.best)
+    if a.landscape:
+        others = [tuning("--landscape", t) for t in a.landscape]
+        landscape((kp, ki, kd), others, a.weights, a.episodes)
+        return 0
     jobs = [{"weight": w, "episodes": a.episodes, "budget": a.budget} for w in a.weights]
     with ProcessPoolExecutor(max_workers=a.jobs) as pool:
         opts = list(pool.map(optimum, jobs))
