@@ -1,6 +1,7 @@
 """Soak: the lab trains for a long stretch of wall time while many clients poll the PLC.
 
     python -m bench.soak [--minutes 30] [--clients 64] [--hz 10] [--speed 50] [--out out/soak]
+                         [--trace]
 
 ``tanklab lab`` runs (training without an end, no evaluation) while ``bench.pollers`` keeps
 ``--clients`` Modbus clients reading 40 registers at ``--hz`` each. After a warm-up minute the
@@ -11,12 +12,18 @@ Reported, with the targets of issue 12:
 - rows the HMI recorded against the level-loop samples the PLC scanned in that span
   (target 100 %), and the polls served against those asked for;
 - the PLC's overruns (``lab.overruns``, target 0) and any part's restarts.
+
+With ``--trace`` (Linux, root) the kernel's trace records the PLC's CPU for the whole run, the
+PLC marks each overrun in it, and each overrun is put down to its cause as
+``bench.overrun_probe --trace`` does (another task, a device interrupt, asleep and woken late,
+or running with no guest event: the hypervisor).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
 import signal
@@ -113,7 +120,36 @@ def main(argv: list[str] | None = None) -> int:
         metavar="ARG",
         help="an extra flag for tanklab lab (repeatable), e.g. --lab-arg=--plc-realtime=0",
     )
+    ap.add_argument(
+        "--trace", action="store_true", help="put each overrun down to its cause (ftrace; root)"
+    )
     args = ap.parse_args(argv)
+    # here, not at the top: the probe takes its steal counter from this module
+    from bench.overrun_probe import TRACEFS, causes, kernel_trace
+
+    if args.trace and not os.access(TRACEFS.parent, os.W_OK):
+        ap.error("--trace needs root (the kernel's trace, /sys/kernel/tracing)")
+    with contextlib.ExitStack() as traced:
+        env = dict(os.environ)
+        kt = None
+        if args.trace:
+            core = plc_core()
+            cpu = min(core[0]) if core else 0
+            # about 4,000 events a second on the PLC's CPU, 32 bytes each, and a warm-up
+            kb = int((args.minutes + 2) * 60 * 4000 * 32 / 1024) + 65536
+            kt = traced.enter_context(kernel_trace(cpu, kb))
+            env["TANKLAB_PLC_TRACE_MARKER"] = str(kt.marker)
+        rc = soak(args, env)
+        if kt is not None:  # every part has stopped; the trace is not yet put away
+            why = causes(kt.read(), 0.1 / args.speed)
+            print(f"  the kernel's trace of CPU {cpu}, every overrun marked since the PLC "
+                  f"started ({sum(why.values())}):")  # fmt: skip
+            for cause, k in why.most_common():
+                print(f"    {k:5d}  {cause}")
+    return rc
+
+
+def soak(args: argparse.Namespace, env: dict[str, str]) -> int:
     out: Path = args.out
     out.parent.mkdir(parents=True, exist_ok=True)
     port = free_port()
@@ -122,6 +158,7 @@ def main(argv: list[str] | None = None) -> int:
          "--episodes", "1000", "--no-evaluate", "--out", str(out), "--overwrite",
          "--plc-port", str(port), "--http-port", "0", *args.lab_arg],
         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=open(out.parent / "soak-lab.log", "w"),  # noqa: SIM115
+        env=env,
     )  # fmt: skip
     history = out / "data" / "agent" / "gains.csv"
     deadline = time.monotonic() + 180
