@@ -106,11 +106,12 @@ def causes(events: list[Event], period_s: float) -> collections.Counter[str]:
         while j > 0 and events[j - 1].t >= since:
             j -= 1
         span = events[max(j - 1, 0) : i + 1]  # from what was on the CPU when the scan fell due
-        if any(
-            e.name == "sched_switch" and _field(e.detail, "next_pid") not in (plc, "0")
-            for e in span
-        ):
-            out["another task ran on the PLC's CPU"] += 1
+        others = sorted({
+            _field(e.detail, "next_comm") or "?" for e in span
+            if e.name == "sched_switch" and _field(e.detail, "next_pid") not in (plc, "0")
+        })  # fmt: skip
+        if others:
+            out[f"another task ran on the PLC's CPU ({', '.join(others)})"] += 1
             continue
         if any(e.name == "irq_handler_entry" for e in span):
             out["a device interrupt"] += 1

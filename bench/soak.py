@@ -160,6 +160,30 @@ def soak(args: argparse.Namespace, env: dict[str, str]) -> int:
         stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=open(out.parent / "soak-lab.log", "w"),  # noqa: SIM115
         env=env,
     )  # fmt: skip
+    procs: list[subprocess.Popen[str]] = []
+    try:
+        return measure(args, port, lab, procs)
+    finally:  # whatever happened, no part of the lab and no poller outlives the soak
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait(timeout=30)
+        if lab.poll() is None:
+            lab.send_signal(signal.SIGINT)
+            try:
+                lab.wait(timeout=120)
+            except subprocess.TimeoutExpired:
+                lab.kill()
+                lab.wait(timeout=30)
+
+
+def measure(
+    args: argparse.Namespace,
+    port: int,
+    lab: subprocess.Popen[bytes],
+    procs: list[subprocess.Popen[str]],
+) -> int:
+    out: Path = args.out
     history = out / "data" / "agent" / "gains.csv"
     deadline = time.monotonic() + 180
     while not history.exists():
@@ -173,12 +197,15 @@ def soak(args: argparse.Namespace, env: dict[str, str]) -> int:
          f"{seconds:g}"],
         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
+    procs.append(pollers)
     # the PLC's clients are other machines: here they share the lab's other CPUs, not the PLC's
     core = plc_core()
     if core is not None:
         os.sched_setaffinity(pollers.pid, core[1])
     assert pollers.stdout is not None
-    assert pollers.stdout.readline().strip() == "polling"
+    if pollers.stdout.readline().strip() != "polling":
+        print(f"soak: the {args.clients} pollers did not all connect to the PLC")
+        return 1
     t0 = time.monotonic()
     time.sleep(min(60.0, seconds / 4))  # warm-up: imports, first episodes, caches
     start = snapshot(out)

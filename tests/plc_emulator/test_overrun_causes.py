@@ -44,7 +44,7 @@ def test_each_marked_overrun_gets_the_cause_the_trace_shows() -> None:
     assert got == {
         "asleep, woken late (the hypervisor ran the idle CPU late)": 1,
         "running, no guest event for most of the delay (the hypervisor)": 1,
-        "another task ran on the PLC's CPU": 1,
+        "another task ran on the PLC's CPU (kworker/0:1)": 1,
         "a device interrupt": 1,
         "unexplained": 1,
     }
