@@ -153,6 +153,7 @@ def soak(args: argparse.Namespace, env: dict[str, str]) -> int:
     out: Path = args.out
     out.parent.mkdir(parents=True, exist_ok=True)
     port = free_port()
+    started = time.time()
     lab = subprocess.Popen(
         [sys.executable, "-m", "tanklab.cli", "lab", "--speed", f"{args.speed:g}",
          "--episodes", "1000", "--no-evaluate", "--out", str(out), "--overwrite",
@@ -162,7 +163,7 @@ def soak(args: argparse.Namespace, env: dict[str, str]) -> int:
     )  # fmt: skip
     procs: list[subprocess.Popen[str]] = []
     try:
-        return measure(args, port, lab, procs)
+        return measure(args, port, lab, procs, started)
     finally:  # whatever happened, no part of the lab and no poller outlives the soak
         for p in procs:
             if p.poll() is None:
@@ -182,11 +183,18 @@ def measure(
     port: int,
     lab: subprocess.Popen[bytes],
     procs: list[subprocess.Popen[str]],
+    started: float,
 ) -> int:
     out: Path = args.out
     history = out / "data" / "agent" / "gains.csv"
     deadline = time.monotonic() + 180
-    while not history.exists():
+
+    def training() -> bool:  # this lab's history: a previous run's in --out is not replaced yet
+        with contextlib.suppress(FileNotFoundError):
+            return history.stat().st_mtime >= started
+        return False
+
+    while not training():
         if lab.poll() is not None or time.monotonic() > deadline:
             print("soak: the lab did not start training; see", out.parent / "soak-lab.log")
             return 1
