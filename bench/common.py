@@ -21,6 +21,18 @@ def pin(cpu: int) -> None:
         os.sched_setaffinity(0, {cpu % (os.cpu_count() or 1)})
 
 
+def steal_ms(cpus: set[int] | frozenset[int]) -> float:
+    """Time the hypervisor ran something else while these (virtual) CPUs had work, ms since
+    boot (/proc/stat's steal column, in USER_HZ ticks): a stall no guest scheduler can prevent."""
+    hz = os.sysconf("SC_CLK_TCK")
+    total = 0
+    for line in Path("/proc/stat").read_text().splitlines():
+        name, *fields = line.split()
+        if name.startswith("cpu") and name[3:].isdigit() and int(name[3:]) in cpus:
+            total += int(fields[7])
+    return 1000.0 * total / hz
+
+
 def median(xs: Sequence[float]) -> float:
     return float(statistics.median(xs))
 

@@ -35,8 +35,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import NamedTuple
 
-from bench.common import free_port, process, soft_plc, wait_port
-from bench.soak import steal_ms
+from bench.common import free_port, process, soft_plc, steal_ms, wait_port
 from hmi_client.config import PlcConnection
 from hmi_client.tags import TagClient
 from tanklab.parts import plc_core, realtime_allowed
@@ -129,6 +128,20 @@ def causes(events: list[Event], period_s: float) -> collections.Counter[str]:
         else:
             out["running, no guest event for most of the delay (the hypervisor)"] += 1
     return out
+
+
+def buffer_kb(seconds: float) -> int:
+    """A trace buffer that holds ``seconds`` of the PLC's CPU: about 4,000 events a second,
+    32 bytes each, and a margin."""
+    return int(seconds * 4000 * 32 / 1024) + 65536
+
+
+def report(cpu: int, why: collections.Counter[str]) -> None:
+    """Print the causes ``causes`` found, most frequent first."""
+    print(f"  the kernel's trace of CPU {cpu}, every overrun marked since the PLC started "
+          f"({sum(why.values())}):")  # fmt: skip
+    for cause, k in why.most_common():
+        print(f"    {k:5d}  {cause}")
 
 
 class KernelTrace(NamedTuple):
@@ -227,10 +240,8 @@ def main(argv: list[str] | None = None) -> int:
     why = None
     try:
         with contextlib.ExitStack() as traced:
-            if a.trace:  # about 4,000 events a second on the PLC's CPU: 32 bytes each
-                kt = traced.enter_context(
-                    kernel_trace(plc_cpu, int(secs * 4000 * 32 / 1024) + 65536)
-                )
+            if a.trace:
+                kt = traced.enter_context(kernel_trace(plc_cpu, buffer_kb(secs)))
                 rt += ["--trace-marker", str(kt.marker)]
             with contextlib.ExitStack() as stack:
                 stack.enter_context(process(soft_plc(port, a.speed, *rt), cpu=plc_cpu))
@@ -259,10 +270,7 @@ def main(argv: list[str] | None = None) -> int:
         f"with steal: {near}"
     )
     if why is not None:
-        print(f"  the kernel's trace of CPU {plc_cpu}, every overrun marked since the PLC started "
-              f"({sum(why.values())}):")  # fmt: skip
-        for cause, k in why.most_common():
-            print(f"    {k:5d}  {cause}")
+        report(plc_cpu, why)
     return 0
 
 

@@ -32,7 +32,8 @@ import sys
 import time
 from pathlib import Path
 
-from bench.common import ROOT, free_port, median
+from bench.common import ROOT, free_port, median, steal_ms
+from bench.overrun_probe import TRACEFS, buffer_kb, causes, kernel_trace, report
 from tanklab.parts import plc_core
 
 PARTS = ("plc", "dashboard", "agent", "hmi")
@@ -47,18 +48,6 @@ def rss_kib(pid: int) -> int:
 
 def fds(pid: int) -> int:
     return len(os.listdir(f"/proc/{pid}/fd"))
-
-
-def steal_ms(cpus: set[int] | frozenset[int]) -> float:
-    """Time the hypervisor ran something else while these (virtual) CPUs had work, ms since
-    boot (/proc/stat's steal column, in USER_HZ ticks): a stall no guest scheduler can prevent."""
-    hz = os.sysconf("SC_CLK_TCK")
-    total = 0
-    for line in Path("/proc/stat").read_text().splitlines():
-        name, *fields = line.split()
-        if name.startswith("cpu") and name[3:].isdigit() and int(name[3:]) in cpus:
-            total += int(fields[7])
-    return 1000.0 * total / hz
 
 
 def scheduler(pid: int) -> str:
@@ -124,9 +113,6 @@ def main(argv: list[str] | None = None) -> int:
         "--trace", action="store_true", help="put each overrun down to its cause (ftrace; root)"
     )
     args = ap.parse_args(argv)
-    # here, not at the top: the probe takes its steal counter from this module
-    from bench.overrun_probe import TRACEFS, causes, kernel_trace
-
     if args.trace and not os.access(TRACEFS.parent, os.W_OK):
         ap.error("--trace needs root (the kernel's trace, /sys/kernel/tracing)")
     with contextlib.ExitStack() as traced:
@@ -135,17 +121,12 @@ def main(argv: list[str] | None = None) -> int:
         if args.trace:
             core = plc_core()
             cpu = min(core[0]) if core else 0
-            # about 4,000 events a second on the PLC's CPU, 32 bytes each, and a warm-up
-            kb = int((args.minutes + 2) * 60 * 4000 * 32 / 1024) + 65536
-            kt = traced.enter_context(kernel_trace(cpu, kb))
+            # the warm-up until training starts, then the soak
+            kt = traced.enter_context(kernel_trace(cpu, buffer_kb((args.minutes + 2) * 60)))
             env["TANKLAB_PLC_TRACE_MARKER"] = str(kt.marker)
         rc = soak(args, env)
         if kt is not None:  # every part has stopped; the trace is not yet put away
-            why = causes(kt.read(), 0.1 / args.speed)
-            print(f"  the kernel's trace of CPU {cpu}, every overrun marked since the PLC "
-                  f"started ({sum(why.values())}):")  # fmt: skip
-            for cause, k in why.most_common():
-                print(f"    {k:5d}  {cause}")
+            report(cpu, causes(kt.read(), 0.1 / args.speed))
     return rc
 
 
