@@ -55,22 +55,35 @@ class PidActor(nn.Module):
         ktau: float,
         scale: tuple[float, float, float] | None = None,
         kd_unit: float | None = None,
+        kd_floor: float = 0.0,
     ) -> None:
         super().__init__()
         self.register_buffer("scale", torch.tensor(scale or (1.0, 1.0, 1.0), dtype=torch.float64))
         self.kd_unit = kd_unit
         self.theta = nn.Parameter(torch.zeros(4, dtype=torch.float64))
-        self.set_gains(kp, ki, kd, ktau)
+        self.kd_w_min = -math.inf
+        self.set_gains(kp, ki, kd, ktau)  # the start as given; the floor holds from the first step
+        if kd_floor > 0:
+            self.kd_w_min = self._kd_weight(kd_floor)
+
+    def _kd_weight(self, kd: float) -> float:
+        tiny = 1e-6
+        if self.kd_unit:
+            return inverse_softplus(KD_BETA * max(kd / self.kd_unit, tiny)) / KD_BETA
+        return inverse_softplus(max(kd / float(self.scale[2]), tiny))
+
+    @torch.no_grad()
+    def hold_kd_floor(self) -> None:
+        """Keep kd's weight at or above the floor's: below it softplus is exponential, and a
+        run of negative steps there leaves kd where positive ones take episodes to undo."""
+        if self.theta[2] < self.kd_w_min:
+            self.theta[2] = self.kd_w_min
 
     @torch.no_grad()
     def set_gains(self, kp: float, ki: float, kd: float, ktau: float) -> None:
         tiny = 1e-6  # softplus never reaches 0: a zero gain starts as a tiny one
         sc = [float(x) for x in self.scale]
-        kd_w = (
-            inverse_softplus(KD_BETA * max(kd / self.kd_unit, tiny)) / KD_BETA
-            if self.kd_unit
-            else inverse_softplus(max(kd / sc[2], tiny))
-        )
+        kd_w = max(self._kd_weight(kd), self.kd_w_min)
         self.theta.copy_(torch.tensor([
             inverse_softplus(max(kp / sc[0], tiny)), inverse_softplus(max(ki / sc[1], tiny)),
             kd_w, inverse_sigmoid(ktau),

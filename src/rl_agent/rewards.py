@@ -5,8 +5,10 @@ leaves to the user ("a reasonable initial choice is lambda = 1/|du|_max"); it us
 own units. In this rig's units (du in % of the flow span) 0.1 prices the proportional kick of a
 5 cm step so high that the exact optimum of |e| + 0.1 du^2 is a gentle PI whose evaluation IAE
 is 1.21 times the best PID's; at the default, 0.03 (about 1/|du|_max, a 30 % kick), the optimum
-is the best PID itself, derivative action included (``python -m bench.objective``;
-docs/design-notes.md, rows zx-zz3).
+has derivative action and evaluates 1.09 times the best PID with kd <= 20 s (at 0.01, 1.005
+times; at 0, 0.99). The agent does no better at the lower weights, and its other defaults were
+measured at 0.03, so 0.03 stays (``python -m bench.objective``; docs/design-notes.md, rows zx-zz3
+and pj1-pw1).
 """
 
 from __future__ import annotations

@@ -102,12 +102,64 @@ class Verdict(NamedTuple):
     clipped: bool  # the proposal was clipped to the bounds, the trust region or the Reset range
 
 
+def _box(in_force: Gains, cfg: AgentConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The bounds within the trust region around ``in_force``: low, high, and each gain's
+    trust-region half-width (the projection's unit of length)."""
+    b, step, floor = cfg.bounds, cfg.trust_step, cfg.trust_floor
+    ref = np.array(in_force)
+    half = ref * step + np.array(floor)
+    lo = np.maximum(np.maximum(ref - half, 0.0), [b.kp[0], b.ki[0], b.kd[0]])
+    hi = np.minimum(ref + half, [b.kp[1], b.ki[1], b.kd[1]])
+    return lo, np.maximum(hi, lo), np.maximum(half, 1e-9)
+
+
+def project_stable(
+    cand: Gains, in_force: Gains, cfg: AgentConfig, *, dt: float, tf: float, iters: int = 12
+) -> Gains | None:
+    """The tuning nearest ``cand`` (each gain measured in its trust-region half-width) with
+    Ms <= ``cfg.max_ms``, within the bounds, the trust region and the Reset range; None if the
+    search does not find one.
+
+    Newton steps onto the surface Ms = max_ms along its normal (a forward-difference gradient),
+    holding any gain that sits at a face of the box the step would cross. Where the proposal
+    crosses the wall mostly in kp, the nearest stable tuning has less ki and more kd than the
+    proposal: along the wall is how a PID gains kp (the halving back-off, towards the gains in
+    force, kept the ki and kd of those instead)."""
+    lo, hi, unit = _box(in_force, cfg)
+    target = cfg.max_ms - 1e-3 * (cfg.max_ms - 1.0)
+    x = np.array(cand, dtype=float)
+    h = 1e-4
+    for _ in range(iters):
+        g = clip_reset(Gains(*(float(v) for v in x)))
+        x = np.array(g)
+        m = ms(g, cfg.model, dt=dt, tf=tf)
+        if m <= cfg.max_ms:
+            return g
+        grad = np.zeros(3)
+        for i in range(3):
+            d = h * unit[i] if x[i] + h * unit[i] <= hi[i] else -h * unit[i]
+            y = x.copy()
+            y[i] += d
+            m_i = ms(Gains(*(float(v) for v in y)), cfg.model, dt=dt, tf=tf)
+            grad[i] = (m_i - m) * unit[i] / d  # per trust-region half-width
+        # a gain at a face the descent would cross is held (the active set)
+        held = ((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0))
+        grad[held] = 0.0
+        n2 = float(grad @ grad)
+        if n2 == 0.0:
+            return None
+        x = np.clip(x - (m - target) / n2 * grad * unit, lo, hi)
+    g = clip_reset(Gains(*(float(v) for v in x)))
+    return g if ms(g, cfg.model, dt=dt, tf=tf) <= cfg.max_ms else None
+
+
 def safe_tuning(
     proposal: Gains, in_force: Gains, cfg: AgentConfig, *, dt: float, tf: float, halvings: int = 5
 ) -> Verdict:
-    """The proposal clipped to bounds, trust region and the controller's Reset range, then backed
-    off towards ``in_force`` until Ms <= ``cfg.max_ms`` (``in_force`` itself if nothing between
-    passes)."""
+    """The proposal clipped to bounds, trust region and the controller's Reset range. If its Ms
+    is above ``cfg.max_ms``: with ``cfg.stability_repair`` "project", the nearest tuning that
+    passes (:func:`project_stable`); with "halve", or if that finds none, backed off towards
+    ``in_force`` until Ms <= ``cfg.max_ms`` (``in_force`` itself if nothing between passes)."""
     floor = Gains(*cfg.trust_floor)
     # the Reset last: a tuning in force that the controller accepted keeps the clipped ki within
     # the trust region (the mediants of the back-off below keep ki / kp in range too)
@@ -116,6 +168,13 @@ def safe_tuning(
     )
     clipped = cand != proposal
     refused = 0
+    if cfg.stability_repair == "project":
+        m = ms(cand, cfg.model, dt=dt, tf=tf)
+        if m <= cfg.max_ms:
+            return Verdict(cand, m, 0, clipped)
+        near = project_stable(cand, in_force, cfg, dt=dt, tf=tf)
+        if near is not None:
+            return Verdict(near, ms(near, cfg.model, dt=dt, tf=tf), 1, clipped)
     for _ in range(halvings + 1):
         m = ms(cand, cfg.model, dt=dt, tf=tf)
         if m <= cfg.max_ms:

@@ -148,6 +148,7 @@ class TD3:
                 for g in grads:
                     g.div_(norm + 1e-12)
             self.actor_opt.step()
+            self.actor.hold_kd_floor()
             return float(-q.detach().mean())
         finally:
             self.critic.requires_grad_(True)

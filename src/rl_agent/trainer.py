@@ -88,7 +88,9 @@ class Trainer:
         self.rng = seed_everything(cfg.seed)
         kp0, ki0, kd0, ktau0 = cfg.initial_gains
         scale = (kp0, max(ki0, 1e-6), max(kd0, 1e-6)) if cfg.relative_gains else None
-        self.actor = PidActor(kp0, ki0, kd0, ktau0, scale=scale, kd_unit=cfg.kd_unit_s)
+        self.actor = PidActor(
+            kp0, ki0, kd0, ktau0, scale=scale, kd_unit=cfg.kd_unit_s, kd_floor=cfg.kd_floor_s
+        )
         self.critic = TwinCritic(cfg.hidden)
         self.td3 = TD3(cfg, self.actor, self.critic)
         self.replay = ReplayBuffer(cfg.replay_size, cfg.history, cfg.gamma)

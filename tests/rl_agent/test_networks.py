@@ -60,6 +60,30 @@ def test_kd_in_seconds_moves_by_a_fixed_amount_per_step_and_stays_positive() -> 
     assert 0.0 < small.as_tuple()[2] < 0.04 * 0.01  # a factor e^-10 smaller, still positive
 
 
+def test_kd_floor_holds_the_actors_kd_from_its_first_step_not_its_start() -> None:
+    """``kd_floor`` (s): the paper's start (kd0 = 0.01 kp) stands as given, then no optimiser
+    step and no tuning set on the actor takes kd below the floor; above it kd moves freely."""
+    scale = (2.0, 2 / 60, 0.02)
+    a = PidActor(2.0, 2 / 60, 0.02, 0.1, scale=scale, kd_unit=10.0, kd_floor=0.5)
+    assert a.as_tuple()[2] == pytest.approx(0.02)
+    with torch.no_grad():
+        a.theta[2] -= 1.0  # a run of steps down
+    a.hold_kd_floor()
+    assert a.as_tuple()[2] == pytest.approx(0.5)
+    a.set_gains(2.0, 2 / 60, 0.1, 0.1)  # a projected tuning with less kd than the floor
+    assert a.as_tuple()[2] == pytest.approx(0.5)
+    a.set_gains(2.0, 2 / 60, 3.0, 0.1)
+    with torch.no_grad():
+        a.theta[2] -= 0.02
+    a.hold_kd_floor()
+    assert 2.8 < a.as_tuple()[2] < 3.0
+    free = PidActor(2.0, 2 / 60, 0.02, 0.1, scale=scale, kd_unit=10.0)
+    with torch.no_grad():
+        free.theta[2] -= 1.0
+    free.hold_kd_floor()  # no floor: nothing held
+    assert free.as_tuple()[2] < 0.001
+
+
 def test_actor_matches_the_plc_pid_including_saturation() -> None:
     g = pid.LoopGains(kp=4.0, ki=0.05, kd=0.5, ktau=0.3, tf=0.1)
     actor = PidActor(g.kp, g.ki, g.kd, g.ktau)

@@ -44,17 +44,53 @@ def test_a_tuning_that_cannot_be_made_stable_keeps_the_gains_in_force() -> None:
     assert v.gains == in_force and v.refused == 6
 
 
+PROJECT = CFG.model_copy(update={"stability_repair": "project"})  # the default
+HALVE = CFG.model_copy(update={"stability_repair": "halve"})
+
+
+def _distance(a: Gains, b: Gains, in_force: Gains) -> float:
+    """In trust-region half-widths, the projection's metric."""
+    half = [r * CFG.trust_step + f for r, f in zip(in_force, CFG.trust_floor, strict=True)]
+    return float(np.sqrt(sum(((x - y) / h) ** 2 for x, y, h in zip(a, b, half, strict=True))))
+
+
+def test_a_step_across_the_stability_wall_is_projected_onto_it() -> None:
+    # seen in bench.agent (seed 3 from kp = 4): the actor at the Ms wall with no derivative
+    # asks for more kp and a little kd; halving keeps neither, the projection keeps the kd
+    in_force = Gains(6.0, 0.02, 0.0)
+    proposal = Gains(6.8, 0.02, 0.5)
+    assert ms(proposal, CFG.model, dt=1.0, tf=0.1) > CFG.max_ms
+    halved = safe_tuning(proposal, in_force, HALVE, dt=1.0, tf=0.1)
+    near = safe_tuning(proposal, in_force, PROJECT, dt=1.0, tf=0.1)
+    assert near.refused == 1 and CFG.max_ms - 0.01 <= near.ms <= CFG.max_ms
+    assert in_bounds(near.gains, CFG.bounds)
+    assert within_trust(near.gains, in_force, CFG.trust_step, FLOOR)
+    assert _distance(near.gains, proposal, in_force) < _distance(halved.gains, proposal, in_force)
+    assert near.gains.kd > halved.gains.kd and near.gains.kp > in_force.kp
+    # a proposal that passes is written as it is, under either rule
+    ok = Gains(6.1, 0.02, 1.0)
+    assert safe_tuning(ok, in_force, PROJECT, dt=1.0, tf=0.1).gains == ok
+
+
+def test_a_projection_that_finds_nothing_falls_back_to_halving() -> None:
+    in_force = Gains(3.0, 0.02, 0.0)
+    cfg = PROJECT.model_copy(update={"max_ms": 1.01})  # nothing passes this
+    v = safe_tuning(Gains(3.2, 0.021, 0.0), in_force, cfg, dt=1.0, tf=0.1)
+    assert v.gains == in_force and v.refused == 6
+
+
 gain = st.floats(min_value=1e-4, max_value=50.0, allow_nan=False)
 
 
+@pytest.mark.parametrize("cfg", [HALVE, PROJECT], ids=["halve", "project"])
 @settings(max_examples=200, deadline=None)
 @given(kp=gain, ki=gain, kd=gain, seed=st.integers(0, 2**31 - 1), std=st.floats(0.0, 1.0))
 def test_exploration_never_leaves_bounds_trust_region_or_stability(
-    kp: float, ki: float, kd: float, seed: int, std: float
+    cfg: AgentConfig, kp: float, ki: float, kd: float, seed: int, std: float
 ) -> None:
     in_force = Gains(4.0, 4 / 60, 0.04)
     cand = explore(Gains(kp, ki, kd), std, np.random.default_rng(seed))
-    v = safe_tuning(cand, in_force, CFG, dt=1.0, tf=0.1)
+    v = safe_tuning(cand, in_force, cfg, dt=1.0, tf=0.1)
     assert in_bounds(v.gains, CFG.bounds)
     assert within_trust(v.gains, in_force, CFG.trust_step, FLOOR)
     assert v.ms <= CFG.max_ms
