@@ -58,11 +58,11 @@ class AgentConfig(BaseModel):
     )
     critic_lr: float = Field(default=0.002, gt=0, description="Adam learning rate of the critics")
     gamma: float = Field(
-        default=0.998,
+        default=0.995,
         ge=0,
         lt=1,
-        description="discount factor per level-loop sample (the paper: 0.99; 0.998 reaches "
-        "500 s, past the loop's 300 s lag, where the cost of too much ki and too little kd is)",
+        description="discount factor per level-loop sample (the paper: 0.99; 0.995 reaches "
+        "200 s, closer to the loop's 300 s lag; 0.998, 500 s, is pw2's)",
     )
     polyak: float = Field(
         default=0.995,
@@ -91,21 +91,21 @@ class AgentConfig(BaseModel):
     # (64 units and 100 updates took 4.4 s here).
     # With every state in replay the actor's gradient is the critic's exact one, so Adam moves
     # each gain at its full rate: from kp = 2 kp reaches the Ms wall in about 8 episodes (on a
-    # minibatch of 256, half the runs were still below kp 4.5 after 15). What keeps that from
-    # running into the wall or away with ki is stability_repair and critic_warmup below.
+    # minibatch of 256, half the runs were still below kp 4.5 after 15). pw2 (docs/design-notes.md)
+    # pairs it with stability_repair "project" and critic_warmup 2.
     actor_states: Literal["batch", "replay"] = Field(
-        default="replay",
+        default="batch",
         description="the states each actor step ascends Q on: the critic's minibatch (the "
         "paper), or every state in replay (the kp gradient then holds every setpoint kick)",
     )
     updates_per_episode: int = Field(
         default=60, ge=1, description="TD3 updates after each episode's data"
     )
-    # Two episodes: the actor's first step then follows a critic that has seen two episodes
-    # of data around the start, not one (from kp = 2, one episode's critic sent kd to 0 in the
-    # first step, and it never came back).
+    # pw2 takes two episodes: the actor's first step then follows a critic that has seen two
+    # episodes of data around the start, not one (from kp = 2, one episode's critic sent kd to 0
+    # in the first step, and it never came back).
     critic_warmup: int = Field(
-        default=2,
+        default=0,
         ge=0,
         description="episodes after which only the critics learn (the actor's gains stay, "
         "explored around; TD3's update_after): its first steps then follow a critic that has "
@@ -161,11 +161,11 @@ class AgentConfig(BaseModel):
     )
     # Log-normal, a kd near 0 (the paper's kd0 = 0.01 kp) is never explored: from kp = 2 eight
     # seeds in ten let kd sink to 0 in the first episodes and never tried it again. Added in
-    # seconds, half the draws try derivative action (5 s: the critic then sees episodes with
-    # several seconds of it, up to the trust floor's 4 s a step, from kp = 2 too; with 2 s and
-    # a 1 s floor it saw 0-1 s there and learned nothing of what kd does; bench.agent, wu2kdx).
+    # seconds, half the draws try 0-6 s of derivative (bench.agent, docs/design-notes.md; pw2
+    # takes 5 s with a 4 s kd trust floor, so that from kp = 2 too the critic sees episodes with
+    # several seconds of it).
     explore_kd_s: float | None = Field(
-        default=5.0,
+        default=2.0,
         ge=0,
         description="std of kd's per-episode exploration in s, added to the actor's kd (not below "
         "0); none = log-normal like kp and ki",
@@ -188,7 +188,7 @@ class AgentConfig(BaseModel):
         description="trust region: each written gain within (1 +- trust_step) of the gains in force",
     )
     trust_floor: tuple[float, float, float] = Field(
-        default=(0.05, 0.0005, 4.0),
+        default=(0.05, 0.0005, 1.0),
         description="absolute step always allowed for kp, ki (1/s), kd (s), so a gain near 0 can "
         "move (kd: from the paper's kd0 = 0.01 kp to the 10-20 s this loop can use)",
     )
@@ -197,12 +197,13 @@ class AgentConfig(BaseModel):
         gt=1,
         description="stability check: a tuning whose Ms against `model` exceeds this is not written",
     )
-    # Halving, three runs in five from kp = 4 stopped at the wall for the rest of the run (57-74
-    # tunings refused, kd near 0, ki 0.04-0.06, 22-26 % OS): every step's kp part crossed it, so
-    # the whole step, kd's and ki's parts too, was undone. Projected, those runs slide along
-    # the wall to kd 15-20 s (bench.agent, docs/design-notes.md rows pj1-pw1).
+    # With the replay actor, halving stopped three runs in five from kp = 4 at the wall for the
+    # rest of the run (57-74 tunings refused, kd near 0, ki 0.04-0.06, 22-26 % OS): every
+    # step's kp part crossed it, so the whole step, kd's and ki's parts too, was undone.
+    # Projected, those runs slide along the wall to kd 15-20 s (bench.agent, docs/design-notes.md
+    # rows pj1-pw2). With the batch actor (the default) it changes nothing measurable.
     stability_repair: Literal["halve", "project"] = Field(
-        default="project",
+        default="halve",
         description="a tuning above max_ms is replaced by: the nearest that passes, each gain "
         "in its trust-region half-width (project: it slides along the wall, trading ki for kd "
         "as kp climbs), or the step halved towards the gains in force (halve)",
@@ -223,10 +224,10 @@ class AgentConfig(BaseModel):
     )
     # Below about 1 s (kd_unit_s / KD_BETA) kd's weight is exponential: from kp = 2 the first
     # actor steps, while derivative only slows a loop that slow, took kd from 0.02 s to 0.0001,
-    # where the steps up it needs once kp is high take episodes. Held at 0.5 s, one seed in
-    # five more builds derivative (bench.agent, pw2).
+    # where the steps up it needs once kp is high take episodes. pw2 holds it at 0.5 s (one
+    # seed in five more then builds derivative; bench.agent).
     kd_floor_s: float = Field(
-        default=0.5,
+        default=0.0,
         ge=0,
         description="the actor's kd never below this many s (0 = none; the written kd may be "
         "lower, from exploration)",

@@ -53,9 +53,6 @@ def test_fifteen_episodes_beat_simc_on_iae_and_ise_with_no_more_overshoot(
     assert start["os_pct"] > 2 * simc["os_pct"]
     assert tuned["iae"] < simc["iae"]
     assert tuned["iae"] < start["iae"]  # and it improved on where it started
-    # ISE no worse than SIMC's. Overshoot: the criterion is the median over seeds (bench.agent:
-    # 9.2 % from kp = 4 and 8.5 % from kp = 2 over ten, SIMC 9.9 %). One draw may be one of the
-    # failures docs/design-notes.md names: from kp = 2 this seed ends at the Ms wall with kd
-    # 0.6 s and 16 % OS. What one draw must not be is a runaway (ki 0.1, 30-50 % OS).
+    # ISE and overshoot comparable to SIMC's, as the study's verdict judges them
     assert tuned["ise"] < 1.05 * simc["ise"]
-    assert tuned["os_pct"] <= 2.0 * simc["os_pct"]
+    assert tuned["os_pct"] <= simc["os_pct"] + 5.0

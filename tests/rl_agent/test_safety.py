@@ -44,8 +44,8 @@ def test_a_tuning_that_cannot_be_made_stable_keeps_the_gains_in_force() -> None:
     assert v.gains == in_force and v.refused == 6
 
 
-PROJECT = CFG.model_copy(update={"stability_repair": "project"})  # the default
-HALVE = CFG.model_copy(update={"stability_repair": "halve"})
+PROJECT = CFG.model_copy(update={"stability_repair": "project"})
+HALVE = CFG.model_copy(update={"stability_repair": "halve"})  # the default
 
 
 def _distance(a: Gains, b: Gains, in_force: Gains) -> float:
