@@ -8,7 +8,7 @@ is 1.21 times the best PID's; at the default, 0.03 (about 1/|du|_max, a 30 % kic
 has derivative action and evaluates 1.09 times the best PID with kd <= 20 s (at 0.01, 1.005
 times; at 0, 0.99). The agent does no better at the lower weights, and its other defaults were
 measured at 0.03, so 0.03 stays (``python -m bench.objective``; docs/design-notes.md, rows zx-zz3
-and pj1-pw1).
+and pj1-pw2).
 """
 
 from __future__ import annotations

@@ -122,9 +122,10 @@ def project_stable(
 
     Newton steps onto the surface Ms = max_ms along its normal (a forward-difference gradient),
     holding any gain that sits at a face of the box the step would cross. Where the proposal
-    crosses the wall mostly in kp, the nearest stable tuning has less ki and more kd than the
-    proposal: along the wall is how a PID gains kp (the halving back-off, towards the gains in
-    force, kept the ki and kd of those instead)."""
+    crosses the wall mostly in kp, the nearest stable tuning keeps the proposal's ki and kd
+    steps, with a little more kd (kd moves the wall: kp 6.3 at kd 0, 7.3 at kd 16 s, on the
+    paper's model); the halving back-off, towards the gains in force, undid them with the kp
+    step."""
     lo, hi, unit = _box(in_force, cfg)
     target = cfg.max_ms - 1e-3 * (cfg.max_ms - 1.0)
     x = np.array(cand, dtype=float)
