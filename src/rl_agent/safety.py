@@ -103,22 +103,32 @@ class Verdict(NamedTuple):
 
 
 def _box(in_force: Gains, cfg: AgentConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The bounds within the trust region around ``in_force``: low, high, and each gain's
+    """Where :func:`safe_tuning` may put a candidate: the lowest and highest gains its clipping
+    to the bounds and the trust region around ``in_force`` lets through, and each gain's
     trust-region half-width (the projection's unit of length)."""
-    b, step, floor = cfg.bounds, cfg.trust_step, cfg.trust_floor
-    ref = np.array(in_force)
-    half = ref * step + np.array(floor)
-    lo = np.maximum(np.maximum(ref - half, 0.0), [b.kp[0], b.ki[0], b.kd[0]])
-    hi = np.minimum(ref + half, [b.kp[1], b.ki[1], b.kd[1]])
-    return lo, np.maximum(hi, lo), np.maximum(half, 1e-9)
+    floor = Gains(*cfg.trust_floor)
+
+    def clipped(x: float) -> np.ndarray:
+        g = clip_trust(clip_bounds(Gains(x, x, x), cfg.bounds), in_force, cfg.trust_step, floor)
+        return np.array(g)
+
+    half = np.array(in_force) * cfg.trust_step + np.array(floor)
+    return clipped(-math.inf), clipped(math.inf), np.maximum(half, 1e-9)
 
 
 def project_stable(
-    cand: Gains, in_force: Gains, cfg: AgentConfig, *, dt: float, tf: float, iters: int = 12
-) -> Gains | None:
-    """The tuning nearest ``cand`` (each gain measured in its trust-region half-width) with
-    Ms <= ``cfg.max_ms``, within the bounds, the trust region and the Reset range; None if the
-    search does not find one.
+    cand: Gains,
+    m: float,
+    in_force: Gains,
+    cfg: AgentConfig,
+    *,
+    dt: float,
+    tf: float,
+    iters: int = 12,
+) -> tuple[Gains, float] | None:
+    """The tuning nearest ``cand`` (whose Ms is ``m``; each gain measured in its trust-region
+    half-width) with Ms <= ``cfg.max_ms``, within the bounds, the trust region and the Reset
+    range, with its Ms; None if the search does not find one.
 
     Newton steps onto the surface Ms = max_ms along its normal (a forward-difference gradient),
     holding any gain that sits at a face of the box the step would cross. Where the proposal
@@ -128,14 +138,12 @@ def project_stable(
     step."""
     lo, hi, unit = _box(in_force, cfg)
     target = cfg.max_ms - 1e-3 * (cfg.max_ms - 1.0)
-    x = np.array(cand, dtype=float)
+    g = cand
+    x = np.array(g, dtype=float)
     h = 1e-4
     for _ in range(iters):
-        g = clip_reset(Gains(*(float(v) for v in x)))
-        x = np.array(g)
-        m = ms(g, cfg.model, dt=dt, tf=tf)
         if m <= cfg.max_ms:
-            return g
+            return g, m
         grad = np.zeros(3)
         for i in range(3):
             d = h * unit[i] if x[i] + h * unit[i] <= hi[i] else -h * unit[i]
@@ -150,8 +158,10 @@ def project_stable(
         if n2 == 0.0:
             return None
         x = np.clip(x - (m - target) / n2 * grad * unit, lo, hi)
-    g = clip_reset(Gains(*(float(v) for v in x)))
-    return g if ms(g, cfg.model, dt=dt, tf=tf) <= cfg.max_ms else None
+        g = clip_reset(Gains(*(float(v) for v in x)))
+        x = np.array(g)
+        m = ms(g, cfg.model, dt=dt, tf=tf)
+    return (g, m) if m <= cfg.max_ms else None
 
 
 def safe_tuning(
@@ -173,9 +183,9 @@ def safe_tuning(
         m = ms(cand, cfg.model, dt=dt, tf=tf)
         if m <= cfg.max_ms:
             return Verdict(cand, m, 0, clipped)
-        near = project_stable(cand, in_force, cfg, dt=dt, tf=tf)
+        near = project_stable(cand, m, in_force, cfg, dt=dt, tf=tf)
         if near is not None:
-            return Verdict(near, ms(near, cfg.model, dt=dt, tf=tf), 1, clipped)
+            return Verdict(near[0], near[1], 1, clipped)
     for _ in range(halvings + 1):
         m = ms(cand, cfg.model, dt=dt, tf=tf)
         if m <= cfg.max_ms:
