@@ -44,15 +44,20 @@ def parser() -> argparse.ArgumentParser:
         parents=[hmi_cli.common_flags(sections="hmi agent")],
         help="train from process data, writing gains to the PLC",
     )
+    d = AgentConfig()  # the defaults the help states are the configuration's own
     t.add_argument("--data", type=Path, required=True, help="the HMI's data directory")
     t.add_argument("--checkpoint", type=Path, help="checkpoint directory (default DATA/agent)")
     t.add_argument(
         "--episodes", type=int, default=15, help="training episodes to learn from (default 15)"
     )
     t.add_argument(
-        "--init-kp", type=float, help="initial kp (default 4.0; ki = kp/60, kd = 0.01 kp)"
+        "--init-kp",
+        type=float,
+        help=f"initial kp (default {d.init_kp:g}; ki = kp/60, kd = 0.01 kp)",
     )
-    t.add_argument("--reward", choices=sorted(COSTS), help="cost (default abs_du2: |e| + w du^2)")
+    t.add_argument(
+        "--reward", choices=sorted(COSTS), help=f"cost (default {d.reward}: |e| + w du^2)"
+    )
     t.add_argument(
         "--du2-weight",
         type=float,
@@ -68,10 +73,10 @@ def parser() -> argparse.ArgumentParser:
         "--updates",
         type=int,
         dest="updates_per_episode",
-        help="TD3 updates per episode (default 100)",
+        help=f"TD3 updates per episode (default {d.updates_per_episode})",
     )
     t.add_argument("--resume", action="store_true", help="continue from the checkpoint")
-    t.add_argument("--seed", type=int, help="seed of the agent (default 0)")
+    t.add_argument("--seed", type=int, help=f"seed of the agent (default {d.seed})")
     t.add_argument("--json", action="store_true", help="print the summary as JSON")
     return p
 

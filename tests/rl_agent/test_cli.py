@@ -5,6 +5,7 @@ from pathlib import Path
 import pytest
 
 from rl_agent.cli import main
+from rl_agent.config import AgentConfig
 from tests.conftest import free_port
 
 
@@ -51,3 +52,14 @@ def test_a_previous_runs_checkpoint_is_not_trained_over(
     assert "previous run's checkpoint" in err and "--resume continues it" in err
     assert ckpt.read_bytes() == b"previous"
     assert sorted(p.name for p in tmp_path.rglob("*")) == ["agent", "checkpoint.pt"]
+
+
+def test_train_help_states_the_configurations_defaults(capsys: pytest.CaptureFixture[str]) -> None:
+    # it said 100 updates per episode while the agent ran 60
+    assert main(["train", "--help"]) == 0
+    text = " ".join(capsys.readouterr().out.split())
+    d = AgentConfig()
+    assert f"TD3 updates per episode (default {d.updates_per_episode})" in text
+    assert f"initial kp (default {d.init_kp:g};" in text
+    assert f"seed of the agent (default {d.seed})" in text
+    assert f"cost (default {d.reward}:" in text
