@@ -202,6 +202,13 @@ class AgentConfig(BaseModel):
     # step's kp part crossed it, so the whole step, kd's and ki's parts too, was undone.
     # Projected, those runs slide along the wall to kd 15-20 s (bench.agent, docs/design-notes.md
     # rows pj1-pw2). With the batch actor (the default) it changes nothing measurable.
+    max_os_pct: float | None = Field(
+        default=None,
+        gt=0,
+        description="overshoot check: a tuning whose setpoint step against `model` overshoots "
+        "by more than this many % (or than the gains in force, if more) is not written; "
+        "none = no such check",
+    )
     stability_repair: Literal["halve", "project"] = Field(
         default="halve",
         description="a tuning above max_ms is replaced by: the nearest that passes, each gain "

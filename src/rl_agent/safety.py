@@ -18,6 +18,7 @@ from typing import NamedTuple
 import numpy as np
 
 from hc900 import ki_range
+from hmi_client.analysis.closed_loop import overshoot_pct, step_response
 from hmi_client.analysis.sensitivity import frequencies, max_sensitivity
 from rl_agent.config import AgentConfig, GainBounds, PlantModel
 
@@ -95,11 +96,41 @@ def ms(g: Gains, model: PlantModel, *, dt: float, tf: float) -> float:
     )  # fmt: skip
 
 
+def overshoot(g: Gains, model: PlantModel, *, dt: float, tf: float) -> float:
+    """% overshoot of a setpoint step with these gains against ``model``
+    (see hmi_client.analysis.closed_loop)."""
+    y = step_response(
+        kp=g.kp, ki=g.ki, kd=g.kd, k=model.k, tau=model.tau_s, theta=model.theta_s,
+        dt=dt, tf=tf,
+    )  # fmt: skip
+    return overshoot_pct(y)
+
+
 class Verdict(NamedTuple):
     gains: Gains  # what may be written
     ms: float  # its Ms
     refused: int  # candidates refused on the way (0: the proposal passed as it was)
     clipped: bool  # the proposal was clipped to the bounds, the trust region or the Reset range
+    os_pct: float | None = None  # its predicted % overshoot (None: the check is off)
+
+
+class _Check:
+    """A tuning against the limits: Ms <= ``max_ms`` and, with ``max_os_pct`` set, predicted
+    overshoot <= ``os_allow``. ``violation`` is the larger of the two excesses, each in units of
+    its limit's margin (<= 0: passes), so that one Newton step serves either wall."""
+
+    def __init__(self, cfg: AgentConfig, os_allow: float | None, *, dt: float, tf: float) -> None:
+        self.cfg, self.os_allow, self.dt, self.tf = cfg, os_allow, dt, tf
+
+    def __call__(self, g: Gains) -> tuple[float, float, float | None]:
+        """(violation, Ms, % OS or None) of ``g``."""
+        cfg = self.cfg
+        m = ms(g, cfg.model, dt=self.dt, tf=self.tf)
+        v = (m - cfg.max_ms) / (cfg.max_ms - 1.0)
+        if self.os_allow is None:
+            return v, m, None
+        os_pct = overshoot(g, cfg.model, dt=self.dt, tf=self.tf)
+        return max(v, (os_pct - self.os_allow) / max(self.os_allow, 1.0)), m, os_pct
 
 
 def _box(in_force: Gains, cfg: AgentConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -118,60 +149,72 @@ def _box(in_force: Gains, cfg: AgentConfig) -> tuple[np.ndarray, np.ndarray, np.
 
 def project_stable(
     cand: Gains,
-    m: float,
+    judged: tuple[float, float, float | None],
     in_force: Gains,
     cfg: AgentConfig,
+    check: _Check,
     *,
-    dt: float,
-    tf: float,
     iters: int = 12,
-) -> tuple[Gains, float] | None:
-    """The tuning nearest ``cand`` (whose Ms is ``m``; each gain measured in its trust-region
-    half-width) with Ms <= ``cfg.max_ms``, within the bounds, the trust region and the Reset
-    range, with its Ms; None if the search does not find one.
+) -> tuple[Gains, tuple[float, float, float | None]] | None:
+    """The tuning nearest ``cand`` (``judged``: its ``check``; each gain measured in its
+    trust-region half-width) that passes ``check``, within the bounds, the trust region and the
+    Reset range, with its ``check``; None if the search does not find one.
 
-    Newton steps onto the surface Ms = max_ms along its normal (a forward-difference gradient),
-    holding any gain that sits at a face of the box the step would cross. Where the proposal
-    crosses the wall mostly in kp, the nearest stable tuning keeps the proposal's ki and kd
-    steps, with a little more kd (kd moves the wall: kp 6.3 at kd 0, 7.3 at kd 16 s, on the
-    paper's model); the halving back-off, towards the gains in force, undid them with the kp
-    step."""
+    Newton steps onto the surface where the violation is just below 0 along its normal (a
+    forward-difference gradient), holding any gain that sits at a face of the box the step
+    would cross. Where the proposal crosses the Ms wall mostly in kp, the nearest stable tuning
+    keeps the proposal's ki and kd steps, with a little more kd (kd moves the wall: kp 6.3 at
+    kd 0, 7.3 at kd 16 s, on the paper's model); the halving back-off, towards the gains in
+    force, undid them with the kp step."""
     lo, hi, unit = _box(in_force, cfg)
-    target = cfg.max_ms - 1e-3 * (cfg.max_ms - 1.0)
-    g = cand
+    target = -1e-3
+    g, c = cand, judged
     x = np.array(g, dtype=float)
     h = 1e-4
     for _ in range(iters):
-        if m <= cfg.max_ms:
-            return g, m
+        if c[0] <= 0.0:
+            return g, c
         grad = np.zeros(3)
         for i in range(3):
             d = h * unit[i] if x[i] + h * unit[i] <= hi[i] else -h * unit[i]
             y = x.copy()
             y[i] += d
-            m_i = ms(Gains(*(float(v) for v in y)), cfg.model, dt=dt, tf=tf)
-            grad[i] = (m_i - m) * unit[i] / d  # per trust-region half-width
+            v_i = check(Gains(*(float(v) for v in y)))[0]
+            grad[i] = (v_i - c[0]) * unit[i] / d  # per trust-region half-width
         # a gain at a face the descent would cross is held (the active set)
         held = ((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0))
         grad[held] = 0.0
         n2 = float(grad @ grad)
         if n2 == 0.0:
             return None
-        x = np.clip(x - (m - target) / n2 * grad * unit, lo, hi)
+        x = np.clip(x - (c[0] - target) / n2 * grad * unit, lo, hi)
         g = clip_reset(Gains(*(float(v) for v in x)))
         x = np.array(g)
-        m = ms(g, cfg.model, dt=dt, tf=tf)
-    return (g, m) if m <= cfg.max_ms else None
+        c = check(g)
+    return (g, c) if c[0] <= 0.0 else None
 
 
 def safe_tuning(
-    proposal: Gains, in_force: Gains, cfg: AgentConfig, *, dt: float, tf: float, halvings: int = 5
+    proposal: Gains,
+    in_force: Gains,
+    cfg: AgentConfig,
+    *,
+    dt: float,
+    tf: float,
+    halvings: int = 5,
 ) -> Verdict:
-    """The proposal clipped to bounds, trust region and the controller's Reset range. If its Ms
-    is above ``cfg.max_ms``: with ``cfg.stability_repair`` "project", the nearest tuning that
-    passes (:func:`project_stable`); with "halve", or if that finds none, backed off towards
-    ``in_force`` until Ms <= ``cfg.max_ms`` (``in_force`` itself if nothing between passes)."""
+    """The proposal clipped to bounds, trust region and the controller's Reset range, then
+    checked: Ms <= ``cfg.max_ms`` and, with ``cfg.max_os_pct`` set, a predicted overshoot no
+    more than that or than the gains in force predict, whichever is more (a run that starts
+    above the limit may not rise further above it). A tuning that fails is, with
+    ``cfg.stability_repair`` "project", the nearest tuning that passes
+    (:func:`project_stable`); with "halve", or if that finds none, backed off towards
+    ``in_force`` until it passes (``in_force`` itself if nothing between does)."""
     floor = Gains(*cfg.trust_floor)
+    os_allow = None
+    if cfg.max_os_pct is not None:
+        os_allow = max(cfg.max_os_pct, overshoot(in_force, cfg.model, dt=dt, tf=tf))
+    check = _Check(cfg, os_allow, dt=dt, tf=tf)
     # the Reset last: a tuning in force that the controller accepted keeps the clipped ki within
     # the trust region (the mediants of the back-off below keep ki / kp in range too)
     cand = clip_reset(
@@ -180,16 +223,17 @@ def safe_tuning(
     clipped = cand != proposal
     refused = 0
     if cfg.stability_repair == "project":
-        m = ms(cand, cfg.model, dt=dt, tf=tf)
-        if m <= cfg.max_ms:
-            return Verdict(cand, m, 0, clipped)
-        near = project_stable(cand, m, in_force, cfg, dt=dt, tf=tf)
+        c = check(cand)
+        if c[0] <= 0.0:
+            return Verdict(cand, c[1], 0, clipped, c[2])
+        near = project_stable(cand, c, in_force, cfg, check)
         if near is not None:
-            return Verdict(near[0], near[1], 1, clipped)
+            return Verdict(near[0], near[1][1], 1, clipped, near[1][2])
     for _ in range(halvings + 1):
-        m = ms(cand, cfg.model, dt=dt, tf=tf)
-        if m <= cfg.max_ms:
-            return Verdict(cand, m, refused, clipped)
+        c = check(cand)
+        if c[0] <= 0.0:
+            return Verdict(cand, c[1], refused, clipped, c[2])
         refused += 1
         cand = Gains(*((a + b) / 2.0 for a, b in zip(cand, in_force, strict=True)))
-    return Verdict(in_force, ms(in_force, cfg.model, dt=dt, tf=tf), refused, clipped)
+    c = check(in_force)
+    return Verdict(in_force, c[1], refused, clipped, c[2])

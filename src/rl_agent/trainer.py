@@ -228,7 +228,7 @@ class Trainer:
             self.actor.set_gains(*mean.gains, entry.ktau)
             entry.kp, entry.ki, entry.kd = mean.gains
             log.info("actor_projected", episode=entry.episode, refused=mean.refused, ms=mean.ms,
-                     kp=entry.kp, ki=entry.ki, kd=entry.kd)  # fmt: skip
+                     os_pct=mean.os_pct, kp=entry.kp, ki=entry.ki, kd=entry.kd)  # fmt: skip
         self.state.mean = mean.gains
         cand = mean.gains
         explored = cfg.explore_std > 0 and not last
@@ -240,7 +240,8 @@ class Trainer:
         entry.refused, entry.clipped = mean.refused + out.refused, mean.clipped or out.clipped
         if entry.refused:
             log.warning("tuning_refused", episode=entry.episode, refused=entry.refused,
-                        max_ms=cfg.max_ms, written_ms=out.ms)  # fmt: skip
+                        max_ms=cfg.max_ms, written_ms=out.ms, max_os_pct=cfg.max_os_pct,
+                        written_os_pct=out.os_pct)  # fmt: skip
 
     async def set_exploration(self, on: bool) -> None:
         """The PLC's exploration steps on u for the next episode (where the PLC has them)."""

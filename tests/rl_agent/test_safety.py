@@ -10,7 +10,16 @@ from hypothesis import strategies as st
 from hc900 import PidGains, builtin_map, to_hc900
 from hmi_client.analysis.sensitivity import max_sensitivity
 from rl_agent.config import AgentConfig
-from rl_agent.safety import Gains, clip_trust, explore, in_bounds, ms, safe_tuning, within_trust
+from rl_agent.safety import (
+    Gains,
+    clip_trust,
+    explore,
+    in_bounds,
+    ms,
+    overshoot,
+    safe_tuning,
+    within_trust,
+)
 
 CFG = AgentConfig()
 FLOOR = Gains(*CFG.trust_floor)
@@ -79,10 +88,57 @@ def test_a_projection_that_finds_nothing_falls_back_to_halving() -> None:
     assert v.gains == in_force and v.refused == 6
 
 
+def _os(g: Gains) -> float:
+    return overshoot(g, CFG.model, dt=1.0, tf=0.1)
+
+
+def test_a_ki_runaway_that_passes_ms_is_stopped_by_the_overshoot_check() -> None:
+    # seen in `tanklab reproduce` with pw2 from kp = 2: ki walked to 0.095 at kp 4.94, kd 1.53;
+    # Ms 1.9 let it through, the rig overshot by 39 %
+    in_force = Gains(4.8, 0.076, 1.5)
+    proposal = Gains(4.94, 0.095, 1.53)
+    assert ms(proposal, CFG.model, dt=1.0, tf=0.1) <= CFG.max_ms and _os(proposal) > 30
+    assert safe_tuning(proposal, in_force, PROJECT, dt=1.0, tf=0.1).gains == proposal
+    in_force = Gains(5.0, 0.022, 1.5)  # 10 % OS or less
+    assert _os(in_force) <= 10
+    for repair in ("project", "halve"):
+        cfg = CFG.model_copy(update={"max_os_pct": 10.0, "stability_repair": repair})
+        v = safe_tuning(proposal, in_force, cfg, dt=1.0, tf=0.1)
+        assert v.refused >= 1 and v.os_pct is not None and v.os_pct <= 10.0
+        assert v.os_pct == pytest.approx(_os(v.gains)) and v.ms <= CFG.max_ms
+        assert within_trust(v.gains, in_force, CFG.trust_step, FLOOR)
+        assert in_bounds(v.gains, CFG.bounds)
+    # the projection lands on the limit, not short of it
+    near = safe_tuning(proposal, in_force, PROJECT.model_copy(update={"max_os_pct": 10.0}),
+                       dt=1.0, tf=0.1)  # fmt: skip
+    assert near.os_pct is not None and near.os_pct > 9.9
+
+
+def test_above_the_overshoot_limit_a_run_may_only_come_down() -> None:
+    # the paper's start from kp = 2 overshoots by about 25 %: a limit of 10 allows no more than
+    # the gains in force, so steps that lower the overshoot pass and steps that raise it do not
+    start = Gains(2.0, 2 / 60, 0.02)
+    cfg = PROJECT.model_copy(update={"max_os_pct": 10.0})
+    assert _os(start) > 20
+    down = Gains(2.4, 2 / 60, 1.0)
+    assert _os(down) < _os(start)
+    assert safe_tuning(down, start, cfg, dt=1.0, tf=0.1).gains == down
+    up = Gains(2.0, 0.04, 0.02)
+    v = safe_tuning(up, start, cfg, dt=1.0, tf=0.1)
+    assert v.refused == 1 and v.os_pct is not None and v.os_pct <= _os(start)
+    # off (the default), neither Ms nor the gains change, and no overshoot is computed
+    off = safe_tuning(up, start, PROJECT, dt=1.0, tf=0.1)
+    assert off.gains == up and off.os_pct is None
+
+
 gain = st.floats(min_value=1e-4, max_value=50.0, allow_nan=False)
 
 
-@pytest.mark.parametrize("cfg", [HALVE, PROJECT], ids=["halve", "project"])
+@pytest.mark.parametrize(
+    "cfg",
+    [HALVE, PROJECT, PROJECT.model_copy(update={"max_os_pct": 10.0})],
+    ids=["halve", "project", "project-os"],
+)
 @settings(max_examples=200, deadline=None)
 @given(kp=gain, ki=gain, kd=gain, seed=st.integers(0, 2**31 - 1), std=st.floats(0.0, 1.0))
 def test_exploration_never_leaves_bounds_trust_region_or_stability(
@@ -94,6 +150,8 @@ def test_exploration_never_leaves_bounds_trust_region_or_stability(
     assert in_bounds(v.gains, CFG.bounds)
     assert within_trust(v.gains, in_force, CFG.trust_step, FLOOR)
     assert v.ms <= CFG.max_ms
+    if cfg.max_os_pct is not None:
+        assert v.os_pct is not None and v.os_pct <= max(cfg.max_os_pct, _os(in_force)) + 1e-9
     builtin_map()["loop1.reset"].check(to_hc900(PidGains(**v.gains._asdict())).reset)
 
 

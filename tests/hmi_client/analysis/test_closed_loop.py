@@ -1,0 +1,67 @@
+"""The model's setpoint-step response in time (hmi_client.analysis.closed_loop)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hc900 import pid_law
+from hmi_client.analysis.closed_loop import overshoot_pct, step_response
+
+MODEL = {"k": 3.44, "tau": 301.19, "theta": 9.21}
+
+
+def _fine(
+    kp: float, ki: float, kd: float, *, theta: float, sub: int = 100, horizon: int = 300
+) -> np.ndarray:
+    """The same loop, the plant integrated exactly on a grid ``sub`` times finer than the PLC's
+    sample, the delayed held input looked up on that grid: no discrete plant formula shared."""
+    k, tau, h = MODEL["k"], MODEL["tau"], 1.0 / sub
+    lag = round(theta / h)
+    assert abs(lag * h - theta) < 1e-9
+    gains = pid_law.LoopGains(kp, ki, kd, 0.0, 0.1)
+    state, x, us, y = pid_law.initial_state(0.0, 0.0, 0.0), 0.0, [], [0.0]
+    a = math.exp(-h / tau)
+    for _ in range(horizon):
+        state, u = pid_law.step(state, x, 100.0, gains, 1.0, -math.inf, math.inf)
+        us.append(u)
+        for j in range(sub):
+            idx = (len(us) - 1) * sub + j - lag  # fine step's time minus theta, in fine steps
+            held = us[idx // sub] if idx >= 0 else 0.0
+            x = a * x + k * (1 - a) * held
+        y.append(x)
+    return np.array(y)
+
+
+@pytest.mark.parametrize("theta", [9.21, 3.0, 0.5])
+def test_the_discrete_plant_is_the_continuous_one_behind_the_hold(theta: float) -> None:
+    g = (4.0, 0.0667, 0.04)
+    y = step_response(kp=g[0], ki=g[1], kd=g[2], k=MODEL["k"], tau=MODEL["tau"], theta=theta,
+                      horizon_s=300.0)  # fmt: skip
+    assert y == pytest.approx(_fine(*g, theta=theta), abs=1e-9)
+
+
+def test_dead_time_and_steady_state() -> None:
+    # theta = 3 samples: the step's first output reaches the plant at t = 3 s, so the PV moves
+    # from sample 4; a P-only loop settles at K kp / (1 + K kp) of the step
+    kp = 0.5
+    y = step_response(kp=kp, ki=0.0, kd=0.0, k=MODEL["k"], tau=MODEL["tau"], theta=3.0,
+                      horizon_s=6000.0)  # fmt: skip
+    assert np.all(y[:4] == 0.0) and y[4] > 0.0
+    assert y[-1] == pytest.approx(100 * MODEL["k"] * kp / (1 + MODEL["k"] * kp), rel=1e-6)
+    assert overshoot_pct(y) == 0.0
+
+
+def test_overshoot_of_the_paper_s_tunings_as_the_rig_measured_them() -> None:
+    # the rig's % OS on the evaluation sequence (bench.objective, noise-free) against the model's
+    rig = {(2.0, 2 / 60, 0.02): 26.3, (6.958, 0.018575, 20.0): 7.65, (3.545, 0.1149, 0.012): 47.7}
+    for (kp, ki, kd), os_rig in rig.items():
+        y = step_response(kp=kp, ki=ki, kd=kd, **MODEL)
+        assert overshoot_pct(y) == pytest.approx(os_rig, abs=2.0)
+
+
+def test_bad_arguments_are_refused() -> None:
+    with pytest.raises(ValueError, match="theta"):
+        step_response(kp=1.0, ki=0.0, kd=0.0, k=1.0, tau=10.0, theta=-1.0)
