@@ -197,22 +197,26 @@ class AgentConfig(BaseModel):
         gt=1,
         description="stability check: a tuning whose Ms against `model` exceeds this is not written",
     )
+    # With pw2 from kp = 4, 8 % gives 1.07 times the best PID over ten seeds (pw2 alone: 1.09);
+    # from kp = 2 it does no better, and against the model the study's step test fits (theta
+    # 1.3 s longer) it predicts 15 % for a best PID the rig overshoots by 7, so it steers the
+    # agent away from the optimum there (docs/design-notes.md, rows pwos10-pwos8). Off.
+    max_os_pct: float | None = Field(
+        default=None,
+        gt=0,
+        description="overshoot check: a tuning whose setpoint step against `model` overshoots "
+        "by more than this many % (or than the gains in force, if more) is not written, and "
+        "stability_repair applies to it as to Ms; none = no such check",
+    )
     # With the replay actor, halving stopped three runs in five from kp = 4 at the wall for the
     # rest of the run (57-74 tunings refused, kd near 0, ki 0.04-0.06, 22-26 % OS): every
     # step's kp part crossed it, so the whole step, kd's and ki's parts too, was undone.
     # Projected, those runs slide along the wall to kd 15-20 s (bench.agent, docs/design-notes.md
     # rows pj1-pw2). With the batch actor (the default) it changes nothing measurable.
-    max_os_pct: float | None = Field(
-        default=None,
-        gt=0,
-        description="overshoot check: a tuning whose setpoint step against `model` overshoots "
-        "by more than this many % (or than the gains in force, if more) is not written; "
-        "none = no such check",
-    )
     stability_repair: Literal["halve", "project"] = Field(
         default="halve",
-        description="a tuning above max_ms is replaced by: the nearest that passes, each gain "
-        "in its trust-region half-width (project: it slides along the wall, trading ki for kd "
+        description="a tuning above max_ms (or max_os_pct) is replaced by: the nearest that "
+        "passes, each gain in its trust-region half-width (project: it slides along the wall, trading ki for kd "
         "as kp climbs), or the step halved towards the gains in force (halve)",
     )
     model: PlantModel = Field(

@@ -11,7 +11,9 @@ plant is
 
 The loop is linear (no output limits), so the response to a 1 % step is every step's shape;
 its overshoot is what the loop's fitted model predicts the rig's would be. Measured against the
-rig on 13 tunings from the paper's starts to the best PID: within 2 points of % OS for 12.
+rig on 13 tunings from the paper's starts to the best PID, with the paper's model: within 2
+points of % OS for 8, within 3.5 for all (high for the ones with derivative). The model a step
+test fits (theta 1.3 s longer) over-predicts more: 15 % for a best PID the rig overshoots by 7.
 """
 
 from __future__ import annotations
