@@ -56,6 +56,11 @@ class AgentConfig(BaseModel):
         description="the actor's optimiser: Adam (the paper), or SGD with momentum 0.9 on the "
         "gradient scaled to unit length (the gains share one step size)",
     )
+    actor_consensus: bool = Field(
+        default=False,
+        description="each actor step moves a gain only where the twin critics' gradients on it "
+        "agree in sign (Q1's gradient; 0 where Q2's has the other sign)",
+    )
     critic_lr: float = Field(default=0.002, gt=0, description="Adam learning rate of the critics")
     gamma: float = Field(
         default=0.995,

@@ -128,6 +128,22 @@ class TD3:
             polyak_update(self.critic_target, self.critic, cfg.polyak)
         return out
 
+    def _consensus_grads(
+        self, s: torch.Tensor, u: torch.Tensor, u_d: torch.Tensor, dq1: torch.Tensor
+    ) -> None:
+        """Q1's gradient on the actor's weights, zero for each weight whose gradient under Q2
+        has the other sign: a gain moves only where the twin critics agree on its direction."""
+        q2 = self.critic.q2(s, u_d)
+        (dq2,) = torch.autograd.grad(q2.sum(), u_d)
+        if self.cfg.constrained:
+            dq2 = invert_gradients(dq2, u_d.detach(), self.u_lo, self.u_hi)
+        params = [p for p in self.actor.parameters() if p.requires_grad]
+        n = u.shape[0]
+        g1 = torch.autograd.grad(u, params, grad_outputs=-dq1 / n, retain_graph=True)
+        g2 = torch.autograd.grad(u, params, grad_outputs=-dq2 / n)
+        for p, a, b in zip(params, g1, g2, strict=True):
+            p.grad = torch.where(a * b > 0, a, torch.zeros_like(a))
+
     def actor_step(self, s: torch.Tensor) -> float:
         """Ascend Q1(s, mu(s)); with ``constrained``, through inverted gradients at the limits."""
         self.critic.requires_grad_(False)
@@ -139,7 +155,10 @@ class TD3:
             if self.cfg.constrained:
                 dq = invert_gradients(dq, u_d.detach(), self.u_lo, self.u_hi)
             self.actor_opt.zero_grad()
-            u.backward(-dq / u.shape[0])  # d(-mean Q)/d theta
+            if self.cfg.actor_consensus:
+                self._consensus_grads(s, u, u_d, dq)
+            else:
+                u.backward(-dq / u.shape[0])  # d(-mean Q)/d theta
             if self.cfg.actor_optimizer == "normalised":
                 # one step of fixed length along the gradient: the gains share one scale, so a
                 # gain whose gradient is weak moves little (Adam would move each at full rate)

@@ -146,6 +146,42 @@ def test_constrained_actor_step_reverses_at_the_limit() -> None:
     assert td3.actor.as_tuple()[0] < kp1  # inverted: back towards the feasible range
 
 
+def test_consensus_moves_a_gain_only_where_the_twin_critics_agree() -> None:
+    """Q1 wants more output wherever de > 0 (kp up); Q2 agrees on kp's feature but wants less
+    output where e > 0 (ki down): with consensus only kp moves; without it both do."""
+
+    class Linear(torch.nn.Module):
+        def __init__(self, w: float) -> None:
+            super().__init__()
+            self.w = w
+
+        def forward(self, s: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+            return self.w * u
+
+    s = torch.zeros(16, 4, 5, dtype=torch.float64)
+    s[:8, -1, 0] = 1.0  # de > 0 in half the states: kp's feature
+    s[8:, -1, 1] = 1.0  # dt*e > 0 in the others: ki's
+    s[:, -1, 4] = 30.0
+
+    def step(consensus: bool) -> tuple[float, float, float]:
+        td3 = make(actor_consensus=consensus)
+        for p in td3.critic.parameters():
+            p.requires_grad_(False)
+        q2 = Linear(1.0)
+        td3.critic.q1, td3.critic.q2 = Linear(1.0), q2  # type: ignore[assignment]
+        # Q2 = u where kp acts, -u where ki acts: the two agree on kp, not on ki
+        q2.forward = lambda s_, u: torch.where(s_[:, -1, 1:2] > 0, -u, u)  # type: ignore[method-assign]
+        kp0, ki0, kd0, _ = td3.actor.as_tuple()
+        td3.actor_step(s)
+        kp, ki, kd, _ = td3.actor.as_tuple()
+        return kp - kp0, ki - ki0, kd - kd0
+
+    dkp, dki, dkd = step(True)
+    assert dkp > 0 and dki == 0.0 and dkd == 0.0
+    dkp, dki, _ = step(False)
+    assert dkp > 0 and dki > 0  # Q1 alone: both up
+
+
 def test_seeding_makes_updates_repeatable() -> None:
     def run(seed: int) -> list[float]:
         td3 = make(seed)
