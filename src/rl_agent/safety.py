@@ -5,9 +5,10 @@ Pure functions over gains ``(kp, ki, kd)`` in per-second units. The trainer prop
 tuning is clipped to the configured bounds and to a trust region around the gains in force,
 its ki to the Reset the controller accepts with that kp (0.02-50 repeats/min), then checked
 against the loop's fitted FOPDT model: the PID as the PLC runs it (discrete, incremental,
-filtered derivative, behind the zero-order hold) must keep Ms at or below a limit. A tuning
-that fails is backed off towards the gains in force, halving the step until it passes; if none
-does, the gains in force stay.
+filtered derivative, behind the zero-order hold) must keep Ms at or below a limit and, if
+configured, the overshoot of a setpoint step at or below another (:class:`Limits`). A tuning
+that fails is projected onto the nearest that passes, or backed off towards the gains in
+force, halving the step until it passes; if none does, the gains in force stay.
 """
 
 from __future__ import annotations
@@ -114,7 +115,7 @@ class Verdict(NamedTuple):
     os_pct: float | None = None  # its predicted % overshoot (None: the check is off)
 
 
-class _Check:
+class Limits:
     """A tuning against the limits: Ms <= ``max_ms`` and, with ``max_os_pct`` set, predicted
     overshoot <= ``os_allow``. ``violation`` is the larger of the two excesses, each in units of
     its limit's margin (<= 0: passes), so that one Newton step serves either wall."""
@@ -147,12 +148,12 @@ def _box(in_force: Gains, cfg: AgentConfig) -> tuple[np.ndarray, np.ndarray, np.
     return clipped(-math.inf), clipped(math.inf), np.maximum(half, 1e-9)
 
 
-def project_stable(
+def project_onto_limits(
     cand: Gains,
     judged: tuple[float, float, float | None],
     in_force: Gains,
     cfg: AgentConfig,
-    check: _Check,
+    check: Limits,
     *,
     iters: int = 12,
 ) -> tuple[Gains, tuple[float, float, float | None]] | None:
@@ -208,13 +209,13 @@ def safe_tuning(
     more than that or than the gains in force predict, whichever is more (a run that starts
     above the limit may not rise further above it). A tuning that fails is, with
     ``cfg.stability_repair`` "project", the nearest tuning that passes
-    (:func:`project_stable`); with "halve", or if that finds none, backed off towards
+    (:func:`project_onto_limits`); with "halve", or if that finds none, backed off towards
     ``in_force`` until it passes (``in_force`` itself if nothing between does)."""
     floor = Gains(*cfg.trust_floor)
     os_allow = None
     if cfg.max_os_pct is not None:
         os_allow = max(cfg.max_os_pct, overshoot(in_force, cfg.model, dt=dt, tf=tf))
-    check = _Check(cfg, os_allow, dt=dt, tf=tf)
+    check = Limits(cfg, os_allow, dt=dt, tf=tf)
     # the Reset last: a tuning in force that the controller accepted keeps the clipped ki within
     # the trust region (the mediants of the back-off below keep ki / kp in range too)
     cand = clip_reset(
@@ -226,7 +227,7 @@ def safe_tuning(
         c = check(cand)
         if c[0] <= 0.0:
             return Verdict(cand, c[1], 0, clipped, c[2])
-        near = project_stable(cand, c, in_force, cfg, check)
+        near = project_onto_limits(cand, c, in_force, cfg, check)
         if near is not None:
             return Verdict(near[0], near[1][1], 1, clipped, near[1][2])
     for _ in range(halvings + 1):
