@@ -221,8 +221,8 @@ class AgentConfig(BaseModel):
     stability_repair: Literal["halve", "project"] = Field(
         default="halve",
         description="a tuning above max_ms (or max_os_pct) is replaced by: the nearest that "
-        "passes, each gain in its trust-region half-width (project: it slides along the wall, trading ki for kd "
-        "as kp climbs), or the step halved towards the gains in force (halve)",
+        "passes, each gain in its trust-region half-width (project: it slides along the wall, "
+        "trading ki for kd as kp climbs), or the step halved towards the gains in force (halve)",
     )
     model: PlantModel = Field(
         default_factory=PlantModel, description="the loop's FOPDT model for the stability check"
