@@ -26,6 +26,16 @@ def frequencies(dt: float, n: int = 4000) -> F64:
     return np.logspace(-5, np.log10(np.pi / dt * 0.999), n)
 
 
+def controller_response(w: F64, *, kp: float, ki: float, kd: float, tf: float, dt: float) -> C128:
+    """C_y(e^{jwT}) of the incremental PID (see the module docstring): what multiplies a
+    process's sampled response, a model's or one measured on the rig, to give L."""
+    q = np.exp(-1j * w * dt)
+    c: C128 = (kp * (1 - q) + ki * dt + kd * (1 - tf) * (1 - q) ** 2 / (dt**2 * (1 - tf * q))) / (
+        1 - q
+    )
+    return c
+
+
 def loop_response(
     w: F64,
     *,
@@ -39,8 +49,7 @@ def loop_response(
     theta: float,
 ) -> C128:
     """L(jw) for the incremental PID against the FOPDT model (see the module docstring)."""
-    q = np.exp(-1j * w * dt)
-    c = (kp * (1 - q) + ki * dt + kd * (1 - tf) * (1 - q) ** 2 / (dt**2 * (1 - tf * q))) / (1 - q)
+    c = controller_response(w, kp=kp, ki=ki, kd=kd, tf=tf, dt=dt)
     zoh = (1 - np.exp(-1j * w * dt)) / (1j * w * dt)
     g = k * np.exp(-1j * w * theta) / (tau * 1j * w + 1)
     out: C128 = c * zoh * g

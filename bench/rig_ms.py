@@ -1,0 +1,131 @@
+"""Benchmark: the rig's own Ms for a tuning, beside the FOPDT models' that the agent is checked on.
+
+The agent writes only tunings with Ms <= 2 against a FOPDT model: the paper's in bench.agent,
+the one the step test fits in ``tanklab reproduce``. This measures what those models stand for.
+It identifies the sampled process the level loop sees (its output, % of the flow span, to the
+measured level, % of the level span) by sine tests on the soft-PLC's own scan
+(``plc_emulator.cascade.scan``: the nonlinear two tanks, the flow loop as configured, the level
+loop in manual with its output a small sine about the operating point, no noise), one
+frequency at a time, the response taken from whole periods after the transient. Then, for each
+tuning, L = C(e^{jwT}) P(e^{jwT}) on that grid (C from ``hmi_client.analysis.sensitivity``) and
+Ms = max |1 / (1 + L)|, beside each model's Ms on the same grid.
+
+Usage: python -m bench.rig_ms [--gains KP,KI,KD ...] [--model K,TAU,THETA ...] [--points 28]
+       [--amp 0.5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+
+import numpy as np
+import numpy.typing as npt
+
+from hmi_client.analysis.sensitivity import controller_response, loop_response
+from plc_emulator import cascade
+from plc_emulator.config import EmulatorConfig
+from plc_emulator.scan import ScanEngine
+
+C128 = npt.NDArray[np.complex128]
+F64 = npt.NDArray[np.float64]
+
+PAPER_MODEL = (3.44, 301.19, 9.21)
+# the model `tanklab reproduce`'s step test fitted on this rig (results.json, seed 0)
+FITTED_MODEL = (3.395861, 301.0863, 10.484396)
+# the best PID (bench.agent's --best), the study's oracle, RL's study runs, SIMC Tc = 20
+GAINS = (
+    (6.958, 0.018575, 20.0),
+    (7.1166, 0.00249, 20.0),
+    (6.281, 0.0093, 7.91),
+    (5.77, 0.00306, 0.0),
+    (2.908, 0.02385, 0.0),
+)
+SETTLE_S = 900.0  # a few of the process's 300 s lags
+MIN_TEST_S = 600.0
+
+
+def process_response(w: float, amp: float = 0.5) -> complex:
+    """P(e^{jwT}) at ``w`` rad/s: the level (% of span) per % of the level loop's output."""
+    eng = ScanEngine(EmulatorConfig(seed=0, noise_cm=0.0))
+    settings, state, dt = eng._read_settings(), eng.state, eng.dt
+    level = settings.level
+    every = level.every
+    u0 = state.level.out
+    periods = max(3, math.ceil(MIN_TEST_S * w / (2 * math.pi)))
+    test_s = periods * 2 * math.pi / w
+    n_scans = round((SETTLE_S + test_s) / dt)
+    t_s, y, u = [], [], []
+    s = settings
+    for k in range(n_scans):
+        t = k * dt
+        if k % every == 0:
+            out = u0 + amp * math.sin(w * t)
+            s = settings._replace(level=level._replace(auto=False, manual_out=out))
+            if t >= SETTLE_S and t < SETTLE_S + test_s:
+                t_s.append(t)
+                y.append(state.plant.meas_cm * 100.0 / (level.pv_hi - level.pv_lo))
+                u.append(out)
+        state = cascade.scan(state, s, dt, eng.cfg.plant)
+    ts, ys, us = np.array(t_s), np.array(y), np.array(u)
+    e = np.exp(-1j * w * ts)
+    return complex(np.sum((ys - ys.mean()) * e) / np.sum((us - us.mean()) * e))
+
+
+def ms_on(c: C128, p: C128) -> float:
+    return float(np.max(np.abs(1.0 / (1.0 + c * p))))
+
+
+def parse_triple(text: str) -> tuple[float, float, float]:
+    parts = [float(x) for x in text.split(",")]
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"{text!r}: three numbers, comma-separated")
+    return parts[0], parts[1], parts[2]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--gains", type=parse_triple, action="append", help="KP,KI,KD (repeatable)")
+    ap.add_argument("--model", type=parse_triple, action="append", help="K,TAU,THETA (repeatable)")
+    ap.add_argument("--points", type=int, default=28, help="frequencies, 0.004-0.6 rad/s")
+    ap.add_argument("--amp", type=float, default=0.5, help="sine amplitude, % of output")
+    a = ap.parse_args(argv)
+    if a.points < 2 or not 0 < a.amp <= 5:
+        ap.error("--points must be >= 2 and --amp in (0, 5] %")
+    models = a.model or [PAPER_MODEL, FITTED_MODEL]
+    gains = a.gains or list(GAINS)
+    ws: F64 = np.logspace(math.log10(0.004), math.log10(0.6), a.points)
+    t0 = time.perf_counter()
+    p = np.array([process_response(float(w), a.amp) for w in ws])
+    print(f"bench rig_ms: the rig's sampled process at {a.points} frequencies "
+          f"({time.perf_counter() - t0:.0f} s)")  # fmt: skip
+    k, tau, th = PAPER_MODEL
+    print("  w rad/s   rig |P|  phase deg   paper FOPDT |P|  phase deg")
+    for i in range(0, len(ws), max(1, len(ws) // 8)):
+        w = ws[i : i + 1]
+        g = loop_response(w, kp=1.0, ki=0.0, kd=0.0, tf=0.0, dt=1.0, k=k, tau=tau, theta=th)
+        g = g / controller_response(w, kp=1.0, ki=0.0, kd=0.0, tf=0.0, dt=1.0)
+        print(f"  {w[0]:7.4f}   {abs(p[i]):7.4f}  {math.degrees(np.angle(p[i])):8.1f}"
+              f"   {abs(g[0]):15.4f}  {math.degrees(np.angle(g[0])):8.1f}")  # fmt: skip
+    for i, m in enumerate(models, 1):
+        print(f"  model {i}: K {m[0]:g}, tau {m[1]:g} s, theta {m[2]:g} s")
+    heads = "".join(f"  model {i} Ms" for i in range(1, len(models) + 1))
+    print(f"  {'kp':>8} {'ki':>9} {'kd':>7}  rig Ms{heads}")
+    for kp, ki, kd in gains:
+        c = controller_response(ws, kp=kp, ki=ki, kd=kd, tf=0.1, dt=1.0)
+        on = [
+            float(np.max(np.abs(1.0 / (1.0 + loop_response(
+                ws, kp=kp, ki=ki, kd=kd, tf=0.1, dt=1.0, k=m[0], tau=m[1], theta=m[2])))))
+            for m in models
+        ]  # fmt: skip
+        cols = "".join(f"  {x:10.3f}" for x in on)
+        print(f"  {kp:8.4f} {ki:9.5f} {kd:7.3f}  {ms_on(c, p):6.3f}{cols}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
