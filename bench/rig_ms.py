@@ -24,12 +24,16 @@ import time
 import numpy as np
 import numpy.typing as npt
 
-from hmi_client.analysis.sensitivity import controller_response, loop_response
+from hmi_client.analysis.sensitivity import (
+    controller_response,
+    loop_response,
+    max_sensitivity,
+    peak_sensitivity,
+)
 from plc_emulator import cascade
 from plc_emulator.config import EmulatorConfig
 from plc_emulator.scan import ScanEngine
 
-C128 = npt.NDArray[np.complex128]
 F64 = npt.NDArray[np.float64]
 
 PAPER_MODEL = (3.44, 301.19, 9.21)
@@ -74,10 +78,6 @@ def process_response(w: float, amp: float = 0.5) -> complex:
     return complex(np.sum((ys - ys.mean()) * e) / np.sum((us - us.mean()) * e))
 
 
-def ms_on(c: C128, p: C128) -> float:
-    return float(np.max(np.abs(1.0 / (1.0 + c * p))))
-
-
 def parse_triple(text: str) -> tuple[float, float, float]:
     parts = [float(x) for x in text.split(",")]
     if len(parts) != 3:
@@ -107,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     print("  w rad/s   rig |P|  phase deg   paper FOPDT |P|  phase deg")
     for i in range(0, len(ws), max(1, len(ws) // 8)):
         w = ws[i : i + 1]
+        # the model's process response: its L over the controller's C, for a unit P-controller
         g = loop_response(w, kp=1.0, ki=0.0, kd=0.0, tf=0.0, dt=1.0, k=k, tau=tau, theta=th)
         g = g / controller_response(w, kp=1.0, ki=0.0, kd=0.0, tf=0.0, dt=1.0)
         print(f"  {w[0]:7.4f}   {abs(p[i]):7.4f}  {math.degrees(np.angle(p[i])):8.1f}"
@@ -118,12 +119,10 @@ def main(argv: list[str] | None = None) -> int:
     for kp, ki, kd in gains:
         c = controller_response(ws, kp=kp, ki=ki, kd=kd, tf=0.1, dt=1.0)
         on = [
-            float(np.max(np.abs(1.0 / (1.0 + loop_response(
-                ws, kp=kp, ki=ki, kd=kd, tf=0.1, dt=1.0, k=m[0], tau=m[1], theta=m[2])))))
-            for m in models
-        ]  # fmt: skip
+            max_sensitivity(kp=kp, ki=ki, kd=kd, k=m[0], tau=m[1], theta=m[2], w=ws) for m in models
+        ]
         cols = "".join(f"  {x:10.3f}" for x in on)
-        print(f"  {kp:8.4f} {ki:9.5f} {kd:7.3f}  {ms_on(c, p):6.3f}{cols}")
+        print(f"  {kp:8.4f} {ki:9.5f} {kd:7.3f}  {peak_sensitivity(c * p):6.3f}{cols}")
     return 0
 
 

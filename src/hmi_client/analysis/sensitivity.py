@@ -30,9 +30,8 @@ def controller_response(w: F64, *, kp: float, ki: float, kd: float, tf: float, d
     """C_y(e^{jwT}) of the incremental PID (see the module docstring): what multiplies a
     process's sampled response, a model's or one measured on the rig, to give L."""
     q = np.exp(-1j * w * dt)
-    c: C128 = (kp * (1 - q) + ki * dt + kd * (1 - tf) * (1 - q) ** 2 / (dt**2 * (1 - tf * q))) / (
-        1 - q
-    )
+    num = kp * (1 - q) + ki * dt + kd * (1 - tf) * (1 - q) ** 2 / (dt**2 * (1 - tf * q))
+    c: C128 = num / (1 - q)
     return c
 
 
@@ -70,5 +69,12 @@ def max_sensitivity(
 ) -> float:
     """Ms of the loop (>= 1; larger is less robust)."""
     w = frequencies(dt) if w is None else w
-    loop = loop_response(w, kp=kp, ki=ki, kd=kd, tf=tf, dt=dt, k=k, tau=tau, theta=theta)
+    return peak_sensitivity(
+        loop_response(w, kp=kp, ki=ki, kd=kd, tf=tf, dt=dt, k=k, tau=tau, theta=theta)
+    )
+
+
+def peak_sensitivity(loop: C128) -> float:
+    """max |1 / (1 + L)| over the frequencies ``loop`` holds L at: Ms of a model's loop, or
+    of one whose process response was measured."""
     return float(np.max(np.abs(1.0 / (1.0 + loop))))
