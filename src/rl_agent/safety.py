@@ -222,19 +222,17 @@ def safe_tuning(
         clip_trust(clip_bounds(proposal, cfg.bounds), in_force, cfg.trust_step, floor)
     )
     clipped = cand != proposal
-    refused = 0
+    c = check(cand)
+    if c[0] <= 0.0:
+        return Verdict(cand, c[1], 0, clipped, c[2])
     if cfg.stability_repair == "project":
-        c = check(cand)
-        if c[0] <= 0.0:
-            return Verdict(cand, c[1], 0, clipped, c[2])
         near = project_onto_limits(cand, c, in_force, cfg, check)
         if near is not None:
             return Verdict(near[0], near[1][1], 1, clipped, near[1][2])
-    for _ in range(halvings + 1):
+    for refused in range(1, halvings + 1):
+        cand = Gains(*((a + b) / 2.0 for a, b in zip(cand, in_force, strict=True)))
         c = check(cand)
         if c[0] <= 0.0:
             return Verdict(cand, c[1], refused, clipped, c[2])
-        refused += 1
-        cand = Gains(*((a + b) / 2.0 for a, b in zip(cand, in_force, strict=True)))
     c = check(in_force)
-    return Verdict(in_force, c[1], refused, clipped, c[2])
+    return Verdict(in_force, c[1], halvings + 1, clipped, c[2])

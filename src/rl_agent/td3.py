@@ -128,15 +128,22 @@ class TD3:
             polyak_update(self.critic_target, self.critic, cfg.polyak)
         return out
 
+    def _dq_du(
+        self, q_net: nn.Module, s: torch.Tensor, u_d: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Q(s, u) and dQ/du at ``u_d``; with ``constrained``, dQ/du inverted at the limits."""
+        q: torch.Tensor = q_net(s, u_d)
+        (dq,) = torch.autograd.grad(q.sum(), u_d)
+        if self.cfg.constrained:
+            dq = invert_gradients(dq, u_d.detach(), self.u_lo, self.u_hi)
+        return q, dq
+
     def _consensus_grads(
         self, s: torch.Tensor, u: torch.Tensor, u_d: torch.Tensor, dq1: torch.Tensor
     ) -> None:
         """Q1's gradient on the actor's weights, zero for each weight whose gradient under Q2
         has the other sign: a gain moves only where the twin critics agree on its direction."""
-        q2 = self.critic.q2(s, u_d)
-        (dq2,) = torch.autograd.grad(q2.sum(), u_d)
-        if self.cfg.constrained:
-            dq2 = invert_gradients(dq2, u_d.detach(), self.u_lo, self.u_hi)
+        _, dq2 = self._dq_du(self.critic.q2, s, u_d)
         params = [p for p in self.actor.parameters() if p.requires_grad]
         n = u.shape[0]
         g1 = torch.autograd.grad(u, params, grad_outputs=-dq1 / n, retain_graph=True)
@@ -150,10 +157,7 @@ class TD3:
         try:
             u = self.actor(s)
             u_d = u.detach().requires_grad_(True)
-            q = self.critic.q1(s, u_d)
-            (dq,) = torch.autograd.grad(q.sum(), u_d)
-            if self.cfg.constrained:
-                dq = invert_gradients(dq, u_d.detach(), self.u_lo, self.u_hi)
+            q, dq = self._dq_du(self.critic.q1, s, u_d)
             self.actor_opt.zero_grad()
             if self.cfg.actor_consensus:
                 self._consensus_grads(s, u, u_d, dq)
