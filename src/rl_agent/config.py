@@ -56,6 +56,19 @@ class AgentConfig(BaseModel):
         description="the actor's optimiser: Adam (the paper), or SGD with momentum 0.9 on the "
         "gradient scaled to unit length (the gains share one step size)",
     )
+    # bench.actor_gradient: ki's share of the gradient is negative in 43 of the 45 episodes of
+    # three pw2 runs, from the first, so Adam moves ki at its full rate all run long, and where
+    # it ends is set by how far that takes it (pw2's median final ki is 0.0098-0.0116 on seeds
+    # 0-4, the best PID's 0.0186). At half the rate (pw3: examples/agent-pw3.toml) the ten-seed
+    # medians end at 0.018 and 0.025, and the IAE at 1.05 and 1.15 times the best PID's (pw2:
+    # 1.09 and 1.19), its overshoot 0.2-0.5 points above SIMC's (docs/design-notes.md).
+    ki_lr_scale: float = Field(
+        default=1.0,
+        gt=0,
+        le=1,
+        description="ki's actor learning rate as a fraction of actor_lr (kp's, kd's and ktau's "
+        "stay at actor_lr)",
+    )
     actor_consensus: bool = Field(
         default=False,
         description="each actor step moves a gain only where the twin critics' gradients on it "

@@ -12,7 +12,7 @@ import torch
 from torch import nn
 
 from rl_agent.config import AgentConfig
-from rl_agent.networks import PidActor, TwinCritic
+from rl_agent.networks import KI_WEIGHT, PidActor, TwinCritic
 
 
 @dataclass
@@ -170,7 +170,13 @@ class TD3:
                 norm = torch.linalg.vector_norm(torch.cat([g.flatten() for g in grads]))
                 for g in grads:
                     g.div_(norm + 1e-12)
+            ki_lr = self.cfg.ki_lr_scale
+            before = float(self.actor.theta[KI_WEIGHT].detach()) if ki_lr != 1.0 else None
             self.actor_opt.step()
+            if before is not None:  # ki's weight at a rate of its own: an optimiser's step on
+                with torch.no_grad():  # a weight is its learning rate times what it computes
+                    after = self.actor.theta[KI_WEIGHT]
+                    self.actor.theta[KI_WEIGHT] = before + ki_lr * (after - before)
             self.actor.hold_kd_floor()
             return float(-q.detach().mean())
         finally:
