@@ -24,7 +24,6 @@ import asyncio
 import random
 import sys
 import tempfile
-from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
@@ -53,20 +52,17 @@ class Share(NamedTuple):
         return self.kick + self.rest
 
 
+def kicks(states: torch.Tensor, kick_pct: float) -> torch.Tensor:
+    """The states whose last sample is a setpoint kick: |de| over ``kick_pct`` % of the span."""
+    return states[:, -1, 0].abs() > kick_pct
+
+
 def gradient_shares(
-    q: Callable[[torch.Tensor, torch.Tensor], torch.Tensor],
-    states: torch.Tensor,
-    u: torch.Tensor,
-    gains: dict[str, float],
-    *,
-    kick_pct: float = 1.0,
+    dq: torch.Tensor, states: torch.Tensor, gains: dict[str, float], kick: torch.Tensor
 ) -> dict[str, Share]:
-    """d mean_s Q(s, u) / d ln(gain) for each gain, split into kick states and the rest; ``u``
-    is the actor's output at ``states`` (B, H, 5), where dQ/du is taken."""
-    u_d = u.detach().clone().requires_grad_(True)
-    (dq,) = torch.autograd.grad(q(states, u_d).sum(), u_d)
+    """d mean_s Q / d ln(gain) for each gain, split into the ``kick`` states and the rest:
+    ``dq`` (B, 1) is dQ/du at the actor's output in each of ``states`` (B, H, 5)."""
     last = states[:, -1, :]
-    kick = last[:, 0].abs() > kick_pct
     n = len(states)
     out = {}
     for g in GAINS:
@@ -76,22 +72,25 @@ def gradient_shares(
 
 
 def report(trainer: Trainer, entry: EpisodeLog, kick_pct: float) -> str:
-    """One episode's line, from ``trainer`` loaded from the checkpoint after ``entry``."""
+    """One episode's line, from ``trainer`` loaded from the checkpoint after ``entry``: dQ1/du
+    as the actor step takes it (``TD3.dq_du``). With ``constrained`` it is inverted at the
+    config's output limits (``u_lo``, ``u_hi``), not the lower high limit the constrained
+    schedule writes to the PLC, which the trainer reads each episode and a checkpoint does not
+    keep."""
     s = trainer.replay.states()
     with torch.no_grad():
         u = trainer.actor(s)
+    _, dq = trainer.td3.dq_du(trainer.critic.q1, s, u.requires_grad_(True))
     kp, ki, kd, _ = trainer.actor.as_tuple()
-    shares = gradient_shares(
-        trainer.critic.q1, s, u, {"kp": kp, "ki": ki, "kd": kd}, kick_pct=kick_pct
-    )
-    kicks = int((s[:, -1, 0].abs() > kick_pct).sum())
+    kick = kicks(s, kick_pct)
+    shares = gradient_shares(dq, s, {"kp": kp, "ki": ki, "kd": kd}, kick)
     parts = " | ".join(
         f"{g} {shares[g].total:+.4f} (kicks {shares[g].kick:+.4f}, rest {shares[g].rest:+.4f})"
         for g in GAINS
     )
     return (
         f"  episode {entry.episode:2d}: kp {kp:.3f} ki {ki:.4f} kd {kd:6.3f}, {len(s)} states, "
-        f"{kicks} kicks | {parts}"
+        f"{int(kick.sum())} kicks | {parts}"
     )
 
 

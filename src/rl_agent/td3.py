@@ -128,10 +128,11 @@ class TD3:
             polyak_update(self.critic_target, self.critic, cfg.polyak)
         return out
 
-    def _dq_du(
+    def dq_du(
         self, q_net: nn.Module, s: torch.Tensor, u_d: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Q(s, u) and dQ/du at ``u_d``; with ``constrained``, dQ/du inverted at the limits."""
+        """Q(s, u) and dQ/du at ``u_d`` (which requires grad); with ``constrained``, dQ/du
+        inverted at the limits: what the actor step follows."""
         q: torch.Tensor = q_net(s, u_d)
         (dq,) = torch.autograd.grad(q.sum(), u_d)
         if self.cfg.constrained:
@@ -143,7 +144,7 @@ class TD3:
     ) -> None:
         """Q1's gradient on the actor's weights, zero for each weight whose gradient under Q2
         has the other sign: a gain moves only where the twin critics agree on its direction."""
-        _, dq2 = self._dq_du(self.critic.q2, s, u_d)
+        _, dq2 = self.dq_du(self.critic.q2, s, u_d)
         params = [p for p in self.actor.parameters() if p.requires_grad]
         n = u.shape[0]
         g1 = torch.autograd.grad(u, params, grad_outputs=-dq1 / n, retain_graph=True)
@@ -157,7 +158,7 @@ class TD3:
         try:
             u = self.actor(s)
             u_d = u.detach().requires_grad_(True)
-            q, dq = self._dq_du(self.critic.q1, s, u_d)
+            q, dq = self.dq_du(self.critic.q1, s, u_d)
             self.actor_opt.zero_grad()
             if self.cfg.actor_consensus:
                 self._consensus_grads(s, u, u_d, dq)

@@ -9,6 +9,7 @@ from bench import actor_gradient
 from hc900 import pid_law
 from rl_agent.config import AgentConfig
 from rl_agent.networks import OBS_DIM, PidActor, TwinCritic
+from rl_agent.td3 import TD3
 
 
 def states() -> torch.Tensor:
@@ -22,38 +23,40 @@ def states() -> torch.Tensor:
 
 
 def test_each_share_is_dq_du_times_the_gains_feature_split_at_the_kicks() -> None:
-    """With Q = -(u - 50)^2 / 2, dQ/du = 50 - u: each gain's share is the mean over states of
+    """With dQ/du = 50 - u (Q = -(u - 50)^2 / 2), each gain's share is the mean over states of
     (50 - u) times its feature, times the gain, the kick's state apart from the rest."""
     s = states()
     u = torch.tensor([[60.0], [45.0], [41.0], [44.0]], dtype=torch.float64)
-
-    def q(s_: torch.Tensor, u_: torch.Tensor) -> torch.Tensor:
-        return -((u_ - 50.0) ** 2) / 2 + s_[:, -1, :1]  # the state's part has no dQ/du
-
+    dq = 50.0 - u
     gains = {"kp": 2.0, "ki": 0.03, "kd": 4.0}
-    out = actor_gradient.gradient_shares(q, s, u, gains, kick_pct=1.0)
-    dq = [-10.0, 5.0, 9.0, 6.0]
+    kick = actor_gradient.kicks(s, 1.0)
+    assert kick.tolist() == [True, False, False, False]
+    out = actor_gradient.gradient_shares(dq, s, gains, kick)
+    d = [-10.0, 5.0, 9.0, 6.0]
     kp_rest = (5.0 * -0.2 + 9.0 * -0.1 + 6.0 * 0.05) * 2.0 / 4
     assert out["kp"].kick == pytest.approx(-10.0 * 5.0 * 2.0 / 4)
     assert out["kp"].rest == pytest.approx(kp_rest)
     assert out["kp"].total == pytest.approx(-25.0 + kp_rest)
     assert out["ki"].kick == pytest.approx(-10.0 * 5.0 * 0.03 / 4)
-    ki_rest = sum(d * e for d, e in zip(dq[1:], [4.0, 3.0, 2.0], strict=True)) * 0.03 / 4
+    ki_rest = sum(a * e for a, e in zip(d[1:], [4.0, 3.0, 2.0], strict=True)) * 0.03 / 4
     assert out["ki"].rest == pytest.approx(ki_rest)
     assert out["kd"].kick == pytest.approx(0.0)
-    kd_rest = sum(d * x for d, x in zip(dq[1:], [0.01, -0.02, 0.03], strict=True)) * 4.0 / 4
+    kd_rest = sum(a * x for a, x in zip(d[1:], [0.01, -0.02, 0.03], strict=True)) * 4.0 / 4
     assert out["kd"].rest == pytest.approx(kd_rest)
     # a higher threshold counts no kick: everything is in the rest
-    none = actor_gradient.gradient_shares(q, s, u, gains, kick_pct=6.0)
+    none = actor_gradient.gradient_shares(dq, s, gains, actor_gradient.kicks(s, 6.0))
     assert none["kp"].kick == 0.0 and none["kp"].rest == pytest.approx(out["kp"].total)
 
 
 def test_the_shares_sum_to_the_gradient_the_actor_step_follows() -> None:
-    """On the real networks, the three totals are d mean Q1 / d ln(gain): autograd's gradient
-    of mean Q1(s, mu(s)) on the gains, times each gain."""
+    """On the real networks, with dQ1/du as the actor step takes it (``TD3.dq_du``), the three
+    totals are d mean Q1 / d ln(gain): autograd's gradient of mean Q1(s, mu(s)) on the gains,
+    times each gain."""
     torch.manual_seed(0)
+    cfg = AgentConfig()
     actor = PidActor(4.0, 4 / 60, 0.04, 0.1)
-    critic = TwinCritic(AgentConfig().hidden)
+    critic = TwinCritic(cfg.hidden)
+    td3 = TD3(cfg, actor, critic)
     s = states()
     g = actor.gains().detach().requires_grad_(True)
     o = s[:, -1, :]
@@ -61,9 +64,10 @@ def test_the_shares_sum_to_the_gradient_the_actor_step_follows() -> None:
     assert torch.equal(u, actor(s))  # the actor's own output
     critic.q1(s, u).mean().backward()
     assert g.grad is not None
+    _, dq = td3.dq_du(critic.q1, s, u.detach().requires_grad_(True))
     kp, ki, kd, _ = actor.as_tuple()
     shares = actor_gradient.gradient_shares(
-        critic.q1, s, u, {"kp": kp, "ki": ki, "kd": kd}, kick_pct=1.0
+        dq, s, {"kp": kp, "ki": ki, "kd": kd}, actor_gradient.kicks(s, 1.0)
     )
     for i, name in enumerate(("kp", "ki", "kd")):
         expected = float(g.grad[i]) * (kp, ki, kd)[i]
