@@ -434,6 +434,12 @@ def _loop_tags(
 # published: a real HC900 configured for this lab would hold them in the same places.
 U32 = 2**32 - 1
 
+
+def _wire_range(wire: str) -> tuple[float, float]:
+    """A latched sample field's (lo, hi): a counter's unsigned range, or any float."""
+    return (0, U32) if wire == "uint32" else (-math.inf, math.inf)
+
+
 # fmt: off
 _VARIABLES: list[tuple[int, str, str, Access, str, float, float, DataType]] = [
     (1, "plant.time_s", "plant time since start (display; use scan_count for keys)", Access.R, "s", -math.inf, math.inf, DataType.FLOAT32),
@@ -466,8 +472,8 @@ _VARIABLES: list[tuple[int, str, str, Access, str, float, float, DataType]] = [
     (28, "lab.hold_at_scan", "emulator only: scan until scan_count reaches this, then hold (0 = run freely); lets an HMI step the plant in lockstep at any speed", Access.RW, "", 0, U32, DataType.UINT32),
     (29, "lab.agent_hello", "a fresh number the HMI writes when it waits for an agent (hmi_client.episodes)", Access.RW, "", 0, U32, DataType.UINT32),
     *[  # the level loop's last sample, latched as one block: declared in hc900.sample
-        (f.variable, f.tag, f.description, Access.R, f.unit,
-         *((0, U32) if f.wire == "uint32" else (-math.inf, math.inf)), DataType(f.wire))
+        (f.variable, f.tag, f.description, Access.R, f.unit, *_wire_range(f.wire),
+         DataType(f.wire))
         for f in sample.FIELDS
     ],
     (46, "lab.explore_pct", "emulator only: std of a seeded random step (clipped at 3 std) added to each level-loop output increment in automatic, an agent's action exploration (0 = none; on an HC900, a summer after the PID block with external reset feedback)", Access.RW, "%", 0, 5, DataType.FLOAT32),

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import asyncio
 import functools
+import inspect
 import ssl
 import struct
 from collections import deque
@@ -35,6 +36,7 @@ from typing import Any, ClassVar
 
 import structlog
 from pymodbus.constants import ExcCodes
+from pymodbus.exceptions import ModbusIOException
 from pymodbus.pdu import ExceptionResponse, ModbusPDU
 from pymodbus.pdu.bit_message import (
     ReadCoilsResponse,
@@ -77,8 +79,36 @@ def _exc(fc: int, code: int) -> ExceptionResponse:
     return ExceptionResponse(fc, code)
 
 
+# ----- pymodbus 3.16.1 and 3.16.3 alike ------------------------------------------------------
+# 3.16.3, a patch release, renamed ModbusPDU's encode/decode to x_encode/x_decode (and dropped
+# the base's defaults), made the decoder raise ModbusIOException where it returned None, and gave
+# the handler's handle_request the PDU to answer instead of reading last_pdu. Our classes keep
+# the old names and answer to both; the handler is called as the installed version wants.
+_HANDLE_TAKES_PDU = "pdu" in inspect.signature(ServerRequestHandler.handle_request).parameters
+
+
+class _Pdu(ModbusPDU):
+    """Ours: ``decode``/``encode`` under both of pymodbus's spellings."""
+
+    def decode(self, data: bytes) -> None:
+        pass
+
+    def encode(self) -> bytes:
+        return b""
+
+    def x_decode(self, data: bytes) -> None:
+        self.decode(data)
+
+    def x_encode(self) -> bytes:
+        return self.encode()
+
+    @classmethod
+    def x_calculateRtuFrameSize(cls, data: bytes) -> int:  # noqa: N802 (pymodbus's name)
+        return 0  # this server speaks Modbus/TCP (and TLS) only: nothing is framed as RTU
+
+
 # ----- request classes ---------------------------------------------------------------------
-class _Fields(ModbusPDU):
+class _Fields(_Pdu):
     """A request whose data is fixed fields: ``decode`` never raises; a PDU too short (or,
     for a fixed-size request, too long) for them is answered 03 with its function code."""
 
@@ -100,7 +130,6 @@ class _ReadRegisters(_Fields):
     """FC03 with the HC900's 127-register limit (FC04 subclasses it)."""
 
     function_code = 3
-    rtu_frame_size = 8
     response: type[ModbusPDU] = ReadHoldingRegistersResponse
 
     def decode(self, data: bytes) -> None:
@@ -126,7 +155,6 @@ class _ReadInputRegisters(_ReadRegisters):
 
 class _ReadBits(_Fields):
     function_code = 1
-    rtu_frame_size = 8
     response: type[ModbusPDU] = ReadCoilsResponse
 
     def decode(self, data: bytes) -> None:
@@ -152,7 +180,6 @@ class _ReadDiscreteInputs(_ReadBits):
 
 class _WriteCoil(_Fields):
     function_code = 5
-    rtu_frame_size = 8
     # FF00 on, 0000 off, FFFF releases a forced output (here: back to off)
     _VALUES: ClassVar[dict[int, bool]] = {0xFF00: True, 0x0000: False, 0xFFFF: False}
 
@@ -174,7 +201,6 @@ class _WriteCoil(_Fields):
 
 class _WriteRegister(_Fields):
     function_code = 6
-    rtu_frame_size = 8
 
     def decode(self, data: bytes) -> None:
         self.address, value = self._fields(data)
@@ -197,7 +223,6 @@ class _WriteRegister(_Fields):
 
 class _WriteRegisters(_Fields):
     function_code = 16
-    rtu_byte_count_pos = 6
     _layout = ">HHB"
     _fixed = False
 
@@ -224,7 +249,7 @@ class _WriteRegisters(_Fields):
         )
 
 
-class _Diagnostics(ModbusPDU):
+class _Diagnostics(_Pdu):
     """FC08: the HC900 offers loopback (sub-function 00) only."""
 
     function_code = 8
@@ -245,7 +270,7 @@ class _Diagnostics(ModbusPDU):
         return echo
 
 
-class _Raw(ModbusPDU):
+class _Raw(_Pdu):
     """A response whose data bytes are prepared in full."""
 
     def __init__(self, function_code: int, payload: bytes, **kw: Any) -> None:
@@ -284,9 +309,8 @@ def hc900_id_payload(regmap: RegisterMap, *, description: str = "HC900 C50 2.000
 
 
 def _report_id_class(payload: bytes) -> type[ModbusPDU]:
-    class _ReportId(ModbusPDU):
+    class _ReportId(_Pdu):
         function_code = 17
-        rtu_frame_size = 4
 
         def decode(self, data: bytes) -> None:
             pass
@@ -307,12 +331,12 @@ def _illegal_function_class(fc: int) -> type[ModbusPDU]:
 
     return type(
         f"_Unsupported{fc:02X}",
-        (ModbusPDU,),
+        (_Pdu,),
         {"function_code": fc, "decode": decode, "datastore_update": datastore_update},
     )
 
 
-class _WrongUnit(ModbusPDU):
+class _WrongUnit(_Pdu):
     """Stands in for a request addressed to another unit id."""
 
     def __init__(self, original: ModbusPDU) -> None:
@@ -362,7 +386,10 @@ class _Hc900Connection(ServerRequestHandler):
         fc = pdu[0]
         if fc == 0 or fc >= 0x80:
             return _illegal_function_class(fc)()
-        decoded: ModbusPDU | None = self.server.decoder.decode(pdu)
+        try:
+            decoded: ModbusPDU | None = self.server.decoder.decode(pdu)
+        except ModbusIOException:  # 3.16.3's way of saying what 3.16.1 says with None
+            decoded = None
         if decoded is None:  # a class of ours raised: answer, never drop
             return _malformed_class(fc)()
         return decoded
@@ -448,7 +475,8 @@ class _Hc900Connection(ServerRequestHandler):
                     no.dev_id, no.transaction_id = pdu.dev_id, pdu.transaction_id
                     self.server_send(no, None)  # type: ignore[no-untyped-call]
                 else:  # pymodbus's error boundary: exception 04 if anything breaks
-                    await self.handle_request()  # type: ignore[no-untyped-call]
+                    handle: Any = self.handle_request  # its signature is the version's
+                    await (handle(pdu, None) if _HANDLE_TAKES_PDU else handle())
                 if self._paused and len(self._pending) < MAX_PENDING // 2:
                     self._pause(False)
         finally:
@@ -484,7 +512,7 @@ def _malformed_class(fc: int) -> type[ModbusPDU]:
     async def datastore_update(self: ModbusPDU, context: Any, device_id: int) -> ModbusPDU:
         return _exc(fc, ExcCodes.ILLEGAL_VALUE)
 
-    return type(f"_Malformed{fc:02X}", (ModbusPDU,), {"function_code": fc,
+    return type(f"_Malformed{fc:02X}", (_Pdu,), {"function_code": fc,
                 "datastore_update": datastore_update})  # fmt: skip
 
 
