@@ -59,11 +59,11 @@ class AgentConfig(BaseModel):
     # bench.actor_gradient: ki's share of the gradient is negative in 43 of the 45 episodes of
     # three pw2 runs, from the first, so Adam moves ki at its full rate all run long, and where
     # it ends is set by how far that takes it (pw2's median final ki is 0.0098-0.0116 on seeds
-    # 0-4, the best PID's 0.0186). At half the rate (pw3) the ten-seed medians end at 0.018 and
-    # 0.025 with 0.2-0.5 points more overshoot than SIMC's; 0.6 with Ms <= 1.9 (pw4, the
-    # defaults) ends within SIMC's overshoot from kp = 4 (docs/design-notes.md, rows pwki*).
+    # 0-4, the best PID's 0.0186). At half the rate (pw3: examples/agent-pw3.toml) the ten-seed
+    # medians end at 0.018 and 0.025, and the IAE at 1.05 and 1.15 times the best PID's (pw2:
+    # 1.09 and 1.19), its overshoot 0.2-0.5 points above SIMC's (docs/design-notes.md).
     ki_lr_scale: float = Field(
-        default=0.6,
+        default=1.0,
         gt=0,
         le=1,
         description="ki's actor learning rate as a fraction of actor_lr (kp's, kd's and ktau's "
@@ -76,11 +76,11 @@ class AgentConfig(BaseModel):
     )
     critic_lr: float = Field(default=0.002, gt=0, description="Adam learning rate of the critics")
     gamma: float = Field(
-        default=0.998,
+        default=0.995,
         ge=0,
         lt=1,
-        description="discount factor per level-loop sample (the paper: 0.99; 0.998 reaches "
-        "500 s, past the loop's 300 s lag)",
+        description="discount factor per level-loop sample (the paper: 0.99; 0.995 reaches "
+        "200 s, closer to the loop's 300 s lag; 0.998, 500 s, is pw2's)",
     )
     polyak: float = Field(
         default=0.995,
@@ -109,21 +109,21 @@ class AgentConfig(BaseModel):
     # (64 units and 100 updates took 4.4 s here).
     # With every state in replay the actor's gradient is the critic's exact one, so Adam moves
     # each gain at its full rate: from kp = 2 kp reaches the Ms wall in about 8 episodes (on a
-    # minibatch of 256, half the runs were still below kp 4.5 after 15). It needs
-    # stability_repair "project" and critic_warmup 2 (docs/design-notes.md, rows pj1-pw2).
+    # minibatch of 256, half the runs were still below kp 4.5 after 15). pw2 (docs/design-notes.md)
+    # pairs it with stability_repair "project" and critic_warmup 2.
     actor_states: Literal["batch", "replay"] = Field(
-        default="replay",
+        default="batch",
         description="the states each actor step ascends Q on: the critic's minibatch (the "
         "paper), or every state in replay (the kp gradient then holds every setpoint kick)",
     )
     updates_per_episode: int = Field(
         default=60, ge=1, description="TD3 updates after each episode's data"
     )
-    # Two episodes: the actor's first step then follows a critic that has seen two episodes of
-    # data around the start, not one (from kp = 2, one episode's critic sent kd to 0 in the first
-    # step, and it never came back).
+    # pw2 takes two episodes: the actor's first step then follows a critic that has seen two
+    # episodes of data around the start, not one (from kp = 2, one episode's critic sent kd to 0
+    # in the first step, and it never came back).
     critic_warmup: int = Field(
-        default=2,
+        default=0,
         ge=0,
         description="episodes after which only the critics learn (the actor's gains stay, "
         "explored around; TD3's update_after): its first steps then follow a critic that has "
@@ -179,11 +179,11 @@ class AgentConfig(BaseModel):
     )
     # Log-normal, a kd near 0 (the paper's kd0 = 0.01 kp) is never explored: from kp = 2 eight
     # seeds in ten let kd sink to 0 in the first episodes and never tried it again. Added in
-    # seconds, half the draws try 0-6 s of derivative at 2 s (bench.agent, docs/design-notes.md);
-    # 5 s with a 4 s kd trust floor (pw1) lets the critic see episodes with several seconds of it
-    # from kp = 2 too.
+    # seconds, half the draws try 0-6 s of derivative (bench.agent, docs/design-notes.md; pw2
+    # takes 5 s with a 4 s kd trust floor, so that from kp = 2 too the critic sees episodes with
+    # several seconds of it).
     explore_kd_s: float | None = Field(
-        default=5.0,
+        default=2.0,
         ge=0,
         description="std of kd's per-episode exploration in s, added to the actor's kd (not below "
         "0); none = log-normal like kp and ki",
@@ -206,17 +206,12 @@ class AgentConfig(BaseModel):
         description="trust region: each written gain within (1 +- trust_step) of the gains in force",
     )
     trust_floor: tuple[float, float, float] = Field(
-        default=(0.05, 0.0005, 4.0),
+        default=(0.05, 0.0005, 1.0),
         description="absolute step always allowed for kp, ki (1/s), kd (s), so a gain near 0 can "
         "move (kd: from the paper's kd0 = 0.01 kp to the 10-20 s this loop can use)",
     )
-    # 1.9 is the best PID's own Ms on the paper's model (6.96, 0.0186, 20 s: 1.90), and a
-    # tuning of that much derivative with kp at the Ms = 2 wall (7.3) overshoots by 9-12 % on the
-    # rig: at 1.9 the runs that reach the wall end at kp 6.9 with 7-9 % OS. Ten seeds of
-    # bench.agent: 1.03 times the best PID from kp = 4 (2.0: 1.07), the same from kp = 2 (pw4,
-    # docs/design-notes.md).
     max_ms: float = Field(
-        default=1.9,
+        default=2.0,
         gt=1,
         description="stability check: a tuning whose Ms against `model` exceeds this is not written",
     )
@@ -235,9 +230,9 @@ class AgentConfig(BaseModel):
     # rest of the run (57-74 tunings refused, kd near 0, ki 0.04-0.06, 22-26 % OS): every
     # step's kp part crossed it, so the whole step, kd's and ki's parts too, was undone.
     # Projected, those runs slide along the wall to kd 15-20 s (bench.agent, docs/design-notes.md
-    # rows pj1-pw2). With the batch actor it changes nothing measurable.
+    # rows pj1-pw2). With the batch actor (the default) it changes nothing measurable.
     stability_repair: Literal["halve", "project"] = Field(
-        default="project",
+        default="halve",
         description="a tuning above max_ms (or max_os_pct) is replaced by: the nearest that "
         "passes, each gain in its trust-region half-width (project: it slides along the wall, "
         "trading ki for kd as kp climbs), or the step halved towards the gains in force (halve)",
@@ -258,10 +253,10 @@ class AgentConfig(BaseModel):
     )
     # Below about 1 s (kd_unit_s / KD_BETA) kd's weight is exponential: from kp = 2 the first
     # actor steps, while derivative only slows a loop that slow, took kd from 0.02 s to 0.0001,
-    # where the steps up it needs once kp is high take episodes. Held at 0.5 s one seed in five
-    # more then builds derivative (pw2; bench.agent).
+    # where the steps up it needs once kp is high take episodes. pw2 holds it at 0.5 s (one
+    # seed in five more then builds derivative; bench.agent).
     kd_floor_s: float = Field(
-        default=0.5,
+        default=0.0,
         ge=0,
         description="the actor's kd never below this many s (0 = none; the written kd may be "
         "lower, from exploration)",
