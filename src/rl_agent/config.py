@@ -59,9 +59,10 @@ class AgentConfig(BaseModel):
     # bench.actor_gradient: ki's share of the gradient is negative in 43 of the 45 episodes of
     # three pw2 runs, from the first, so Adam moves ki at its full rate all run long, and where
     # it ends is set by how far that takes it (pw2's median final ki is 0.0098-0.0116 on seeds
-    # 0-4, the best PID's 0.0186). At half the rate (pw3: examples/agent-pw3.toml) the ten-seed
-    # medians end at 0.018 and 0.025, and the IAE at 1.05 and 1.15 times the best PID's (pw2:
-    # 1.09 and 1.19), its overshoot 0.2-0.5 points above SIMC's (docs/design-notes.md).
+    # 0-4, the best PID's 0.0186). At half the rate (pw3) the ten-seed medians end at 0.018 and
+    # 0.025, and the IAE at 1.05 and 1.15 times the best PID's (pw2: 1.09 and 1.19), its
+    # overshoot 0.2-0.5 points above SIMC's; at 0.6 with max_ms 1.9 (pw4:
+    # examples/agent-pw4.toml) 1.03 and 1.16 times (docs/design-notes.md).
     ki_lr_scale: float = Field(
         default=1.0,
         gt=0,
@@ -210,6 +211,10 @@ class AgentConfig(BaseModel):
         description="absolute step always allowed for kp, ki (1/s), kd (s), so a gain near 0 can "
         "move (kd: from the paper's kd0 = 0.01 kp to the 10-20 s this loop can use)",
     )
+    # pw4 (examples/agent-pw4.toml) takes 1.9, the best PID's own Ms on the paper's model: its
+    # runs that reach the wall then end at kp 6.9, not 7.3, with 7-9 % OS, not 9-12. Against the
+    # model the study's step test fits (1.3 s more dead time) 1.9 holds the agent far below it,
+    # and the study is not reproduced (docs/design-notes.md, pw4).
     max_ms: float = Field(
         default=2.0,
         gt=1,
