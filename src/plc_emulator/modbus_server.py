@@ -88,7 +88,8 @@ _HANDLE_TAKES_PDU = "pdu" in inspect.signature(ServerRequestHandler.handle_reque
 
 
 class _Pdu(ModbusPDU):
-    """Ours: ``decode``/``encode`` under both of pymodbus's spellings."""
+    """Ours: ``decode``/``encode`` under both of pymodbus's spellings; by default a PDU with no
+    fields to decode and no data to encode."""
 
     def decode(self, data: bytes) -> None:
         pass
@@ -310,10 +311,7 @@ def hc900_id_payload(regmap: RegisterMap, *, description: str = "HC900 C50 2.000
 
 def _report_id_class(payload: bytes) -> type[ModbusPDU]:
     class _ReportId(_Pdu):
-        function_code = 17
-
-        def decode(self, data: bytes) -> None:
-            pass
+        function_code = 17  # no fields: _Pdu's decode takes nothing
 
         async def datastore_update(self, context: Any, device_id: int) -> ModbusPDU:
             return _Raw(17, payload, dev_id=device_id, transaction_id=self.transaction_id)
@@ -323,16 +321,13 @@ def _report_id_class(payload: bytes) -> type[ModbusPDU]:
 
 @functools.cache  # one class per function code, not one per request
 def _illegal_function_class(fc: int) -> type[ModbusPDU]:
-    def decode(self: ModbusPDU, data: bytes) -> None:
-        pass
-
     async def datastore_update(self: ModbusPDU, context: Any, device_id: int) -> ModbusPDU:
         return _exc(fc, ExcCodes.ILLEGAL_FUNCTION)
 
     return type(
         f"_Unsupported{fc:02X}",
         (_Pdu,),
-        {"function_code": fc, "decode": decode, "datastore_update": datastore_update},
+        {"function_code": fc, "datastore_update": datastore_update},  # _Pdu decodes nothing
     )
 
 
