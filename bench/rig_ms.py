@@ -10,7 +10,7 @@ frequency at a time, the response taken from whole periods after the transient. 
 tuning, L = C(e^{jwT}) P(e^{jwT}) on that grid (C from ``hmi_client.analysis.sensitivity``) and
 Ms = max |1 / (1 + L)|, beside each model's Ms on the same grid.
 
-Usage: python -m bench.rig_ms [--gains KP,KI,KD ...] [--model K,TAU,THETA ...] [--points 28]
+Usage: python -m bench.rig_ms [--gains KP,KI,KD ...] [--model K,TAU,THETA[,TAU2] ...] [--points 28]
        [--amp 0.5]
 """
 
@@ -39,6 +39,9 @@ F64 = npt.NDArray[np.float64]
 PAPER_MODEL = (3.44, 301.19, 9.21)
 # the model `tanklab reproduce`'s step test fitted on this rig (results.json, seed 0)
 FITTED_MODEL = (3.395861, 301.0863, 10.484396)
+# the same step test's model with a second lag (hmi_client.analysis.fopdt.fit_sopdt; the
+# soft-PLC's step test noise-free, in process): K, tau, theta, tau2
+SECOND_LAG_MODEL = (3.4135, 301.12, 4.7763, 5.7695)
 # the best PID (bench.agent's --best), the study's oracle, RL's study runs, SIMC Tc = 20
 GAINS = (
     (6.958, 0.018575, 20.0),
@@ -85,18 +88,27 @@ def parse_triple(text: str) -> tuple[float, float, float]:
     return parts[0], parts[1], parts[2]
 
 
+def parse_model(text: str) -> tuple[float, ...]:
+    parts = tuple(float(x) for x in text.split(","))
+    if len(parts) not in (3, 4):
+        raise argparse.ArgumentTypeError(f"{text!r}: K,TAU,THETA or K,TAU,THETA,TAU2")
+    return parts
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--gains", type=parse_triple, action="append", help="KP,KI,KD (repeatable)")
-    ap.add_argument("--model", type=parse_triple, action="append", help="K,TAU,THETA (repeatable)")
+    ap.add_argument(
+        "--model", type=parse_model, action="append", help="K,TAU,THETA[,TAU2] (repeatable)"
+    )
     ap.add_argument("--points", type=int, default=28, help="frequencies, 0.004-0.6 rad/s")
     ap.add_argument("--amp", type=float, default=0.5, help="sine amplitude, % of output")
     a = ap.parse_args(argv)
     if a.points < 2 or not 0 < a.amp <= 5:
         ap.error("--points must be >= 2 and --amp in (0, 5] %")
-    models = a.model or [PAPER_MODEL, FITTED_MODEL]
+    models = a.model or [PAPER_MODEL, FITTED_MODEL, SECOND_LAG_MODEL]
     gains = a.gains or list(GAINS)
     ws: F64 = np.logspace(math.log10(0.004), math.log10(0.6), a.points)
     t0 = time.perf_counter()
@@ -113,13 +125,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {w[0]:7.4f}   {abs(p[i]):7.4f}  {math.degrees(np.angle(p[i])):8.1f}"
               f"   {abs(g[0]):15.4f}  {math.degrees(np.angle(g[0])):8.1f}")  # fmt: skip
     for i, m in enumerate(models, 1):
-        print(f"  model {i}: K {m[0]:g}, tau {m[1]:g} s, theta {m[2]:g} s")
+        lag = f", tau2 {m[3]:g} s" if len(m) > 3 else ""
+        print(f"  model {i}: K {m[0]:g}, tau {m[1]:g} s, theta {m[2]:g} s{lag}")
     heads = "".join(f"  model {i} Ms" for i in range(1, len(models) + 1))
     print(f"  {'kp':>8} {'ki':>9} {'kd':>7}  rig Ms{heads}")
     for kp, ki, kd in gains:
         c = controller_response(ws, kp=kp, ki=ki, kd=kd, tf=0.1, dt=1.0)
         on = [
-            max_sensitivity(kp=kp, ki=ki, kd=kd, k=m[0], tau=m[1], theta=m[2], w=ws) for m in models
+            max_sensitivity(
+                kp=kp, ki=ki, kd=kd, k=m[0], tau=m[1], theta=m[2], tau2=(*m, 0.0)[3], w=ws
+            )
+            for m in models
         ]
         cols = "".join(f"  {x:10.3f}" for x in on)
         print(f"  {kp:8.4f} {ki:9.5f} {kd:7.3f}  {peak_sensitivity(c * p):6.3f}{cols}")

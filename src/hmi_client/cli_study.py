@@ -143,18 +143,23 @@ def _emit(args: argparse.Namespace, result: dict[str, Any], text: str) -> int:
 
 async def step_test(args: argparse.Namespace, conn: PlcConnection) -> int:
     try:
-        model = await run_step_test(conn, args.out, du=args.du, hold_s=args.hold_s)
+        model, second = await run_step_test(conn, args.out, du=args.du, hold_s=args.hold_s)
     except FitError as exc:
         raise ProcedureError(f"step test: {exc}") from exc
     path = args.model_out or args.out / "model.json"
-    path.write_text(json.dumps(model.as_dict(), indent=2), encoding="utf-8")
+    # the FOPDT model's keys at the top (SIMC's --from), the second-lag model beside them (the
+    # agent's stability check: rl-agent train --model)
+    doc = {**model.as_dict(), "second_lag": second.as_dict()}
+    path.write_text(json.dumps(doc, indent=2), encoding="utf-8")
     this_run = data.data_files(args.out)[-1]  # the newest file: the step test just run
     figure = fit_figure(steps_from_rows(data.read_rows(this_run)), model, path.with_suffix(".png"))
     text = (
         f"FOPDT: K {model.k:.3f}, tau {model.tau:.2f} s, theta {model.theta:.2f} s "
-        f"(rms {model.rms:.3f}, R^2 {model.r2:.4f}); written to {path}, fit figure {figure}"
+        f"(rms {model.rms:.3f}, R^2 {model.r2:.4f}); with a second lag: K {second.k:.3f}, "
+        f"tau {second.tau:.2f} s, tau2 {second.tau2:.2f} s, theta {second.theta:.2f} s "
+        f"(rms {second.rms:.3f}); written to {path}, fit figure {figure}"
     )
-    return _emit(args, {**model.as_dict(), "model_file": str(path), "figure": str(figure)}, text)
+    return _emit(args, {**doc, "model_file": str(path), "figure": str(figure)}, text)
 
 
 def _load_model(args: argparse.Namespace) -> Fopdt:

@@ -27,7 +27,7 @@ from hmi_client.errors import OutputInUse, PlcError
 from hmi_client.tags import TagClient
 from labcore import config as labconfig
 from labcore import logs
-from rl_agent.config import AgentConfig
+from rl_agent.config import AgentConfig, PlantModel
 from rl_agent.history import EpisodeLog
 from rl_agent.rewards import COSTS, DU2_WEIGHT, PAPER_DU2_WEIGHT
 from rl_agent.trainer import Trainer, summary
@@ -75,10 +75,30 @@ def parser() -> argparse.ArgumentParser:
         dest="updates_per_episode",
         help=f"TD3 updates per episode (default {d.updates_per_episode})",
     )
+    t.add_argument(
+        "--model",
+        type=Path,
+        dest="model_json",  # not agent.model's flag: a file, read below
+        help="the stability check's model: a model.json from hmi-client step-test (its second-lag "
+        "model; K, tau, theta without one) instead of the configuration's [agent.model]",
+    )
     t.add_argument("--resume", action="store_true", help="continue from the checkpoint")
     t.add_argument("--seed", type=int, help=f"seed of the agent (default {d.seed})")
     t.add_argument("--json", action="store_true", help="print the summary as JSON")
     return p
+
+
+def load_model(path: Path) -> PlantModel:
+    """The stability check's model from ``hmi-client step-test``'s model.json: its second-lag
+    model if it has one, else its FOPDT model (ConfigInvalid naming the file if neither).
+    A bad value (say tau <= 0) is refused as the configuration's would be."""
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        m = doc.get("second_lag", doc) if isinstance(doc, dict) else doc
+        return PlantModel(k=m["K"], tau_s=m["tau"], tau2_s=m.get("tau2", 0.0), theta_s=m["theta"])
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+        reason = f"no {exc} in it" if isinstance(exc, KeyError) else str(exc)
+        raise labconfig.ConfigInvalid(f"--model {path}", reason) from exc
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -95,6 +115,8 @@ def main(argv: list[str] | None = None) -> int:
         conn = hmi_cli.connection(args)
         agent_over = labconfig.flags(AgentConfig, args)
         cfg = labconfig.load(AgentConfig, section="agent", path=args.config, overrides=agent_over)
+        if args.model_json is not None:
+            cfg = cfg.model_copy(update={"model": load_model(args.model_json)})
     except labconfig.ConfigInvalid as exc:
         print(f"rl-agent: error: {exc}", file=sys.stderr)
         return 2

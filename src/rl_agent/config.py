@@ -28,15 +28,21 @@ class GainBounds(BaseModel):
 
 
 class PlantModel(BaseModel):
-    """The level loop's FOPDT model (output % of the PV span per % of the output), used to check
-    each tuning's stability before it is written. Default: the paper's fitted model; on a real
-    plant use the one ``hmi-client step-test`` fits (``rl-agent train --model model.json``)."""
+    """The level loop's model K e^{-theta s} / ((tau s + 1)(tau2 s + 1)) (output % of the PV
+    span per % of the output), used to check each tuning's stability before it is written.
+    Default: the paper's fitted FOPDT model; on a real plant use the one ``hmi-client
+    step-test`` fits (``rl-agent train --model model.json``)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     k: float = Field(default=3.44, gt=0, description="process gain K, % PV per % output")
     tau_s: float = Field(default=301.19, gt=0, description="time constant tau, s")
     theta_s: float = Field(default=9.21, ge=0, description="dead time theta, s")
+    tau2_s: float = Field(
+        default=0.0,
+        ge=0,
+        description="second lag, s (0: the FOPDT model K e^-theta s / (tau s + 1))",
+    )
 
 
 class AgentConfig(BaseModel):
@@ -243,7 +249,7 @@ class AgentConfig(BaseModel):
         "trading ki for kd as kp climbs), or the step halved towards the gains in force (halve)",
     )
     model: PlantModel = Field(
-        default_factory=PlantModel, description="the loop's FOPDT model for the stability check"
+        default_factory=PlantModel, description="the loop's model for the stability check"
     )
     relative_gains: bool = Field(
         default=True,

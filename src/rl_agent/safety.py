@@ -4,11 +4,12 @@ Pure functions over gains ``(kp, ki, kd)`` in per-second units. The trainer prop
 (the actor's gains, or an exploratory draw around them); before anything reaches the PLC the
 tuning is clipped to the configured bounds and to a trust region around the gains in force,
 its ki to the Reset the controller accepts with that kp (0.02-50 repeats/min), then checked
-against the loop's fitted FOPDT model: the PID as the PLC runs it (discrete, incremental,
-filtered derivative, behind the zero-order hold) must keep Ms at or below a limit and, if
-configured, the overshoot of a setpoint step at or below another (:class:`Limits`). A tuning
-that fails is projected onto the nearest that passes, or backed off towards the gains in
-force, halving the step until it passes; if none does, the gains in force stay.
+against the loop's fitted model (with a second lag, or FOPDT): the PID as the PLC runs it
+(discrete, incremental, filtered derivative, behind the zero-order hold) must keep Ms at or
+below a limit and, if configured, the overshoot of a setpoint step at or below another
+(:class:`Limits`). A tuning that fails is projected onto the nearest that passes, or backed
+off towards the gains in force, halving the step until it passes; if none does, the gains in
+force stay.
 """
 
 from __future__ import annotations
@@ -93,7 +94,7 @@ def ms(g: Gains, model: PlantModel, *, dt: float, tf: float) -> float:
         w = _W_CACHE[dt] = frequencies(dt, n=1500)
     return max_sensitivity(
         kp=g.kp, ki=g.ki, kd=g.kd, k=model.k, tau=model.tau_s, theta=model.theta_s,
-        dt=dt, tf=tf, w=w,
+        tau2=model.tau2_s, dt=dt, tf=tf, w=w,
     )  # fmt: skip
 
 
@@ -102,7 +103,7 @@ def overshoot(g: Gains, model: PlantModel, *, dt: float, tf: float) -> float:
     (see hmi_client.analysis.closed_loop)."""
     y = step_response(
         kp=g.kp, ki=g.ki, kd=g.kd, k=model.k, tau=model.tau_s, theta=model.theta_s,
-        dt=dt, tf=tf,
+        tau2=model.tau2_s, dt=dt, tf=tf,
     )  # fmt: skip
     return overshoot_pct(y)
 

@@ -292,7 +292,7 @@ class Study:
         tunings: dict[str, Tuning] = {}
 
         progress.start("step test (FOPDT model of flow setpoint -> level)")
-        model = await run_step_test(
+        model, _ = await run_step_test(
             conn, self.runs_dir / "step-test", hold_s=c.step_hold_s, release=False
         )
         progress.advance(self._work(c.settle_s + 4 * c.step_hold_s))

@@ -29,6 +29,12 @@ def test_step_test_then_simc(
     assert m["tau"] == pytest.approx(301.19, rel=0.1)
     # the paper's 9.21 s; this rig's is 10.42 s without noise, 10.1-10.8 s with it (seeds 1-8)
     assert m["theta"] == pytest.approx(9.21, rel=0.2)
+    # the second lag takes 5.8 s of that dead time (4.8 s left: bench.rig_ms's fit, noise-free)
+    lag = m["second_lag"]
+    assert lag["K"] == pytest.approx(m["K"], rel=0.01) and 3.0 < lag["tau2"] < 9.0
+    assert lag["theta"] + lag["tau2"] == pytest.approx(m["theta"], abs=1.5)
+    assert lag["rms"] <= m["rms"] * 1.001
+    assert json.loads(Path(m["model_file"]).read_text())["second_lag"] == lag
     fig = Path(m["figure"])  # the fit-quality figure beside the model
     assert fig == Path(m["model_file"]).with_suffix(".png")
     assert fig.read_bytes()[:4] == b"\x89PNG" and fig.stat().st_size > 10_000

@@ -4,8 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from rl_agent.cli import main
-from rl_agent.config import AgentConfig
+from rl_agent.cli import load_model, main
+from rl_agent.config import AgentConfig, PlantModel
 from tests.conftest import free_port
 
 
@@ -63,3 +63,40 @@ def test_train_help_states_the_configurations_defaults(capsys: pytest.CaptureFix
     assert f"initial kp (default {d.init_kp:g};" in text
     assert f"seed of the agent (default {d.seed})" in text
     assert f"cost (default {d.reward}:" in text
+
+
+def test_model_json_from_the_step_test_sets_the_stability_checks_model(tmp_path: Path) -> None:
+    """hmi-client step-test's model.json: its second-lag model when it has one, else its FOPDT
+    model (an older file, or one written by hand)."""
+    both = tmp_path / "model.json"
+    both.write_text(
+        '{"K": 3.41, "tau": 301.4, "theta": 10.4, "rms": 0.12, "r2": 0.999, '
+        '"second_lag": {"K": 3.41, "tau": 301.1, "tau2": 5.77, "theta": 4.78, "rms": 0.12, '
+        '"r2": 0.999}}',
+        encoding="utf-8",
+    )
+    m = load_model(both)
+    assert (m.k, m.tau_s, m.tau2_s, m.theta_s) == (3.41, 301.1, 5.77, 4.78)
+    first = tmp_path / "fopdt.json"
+    first.write_text('{"K": 3.44, "tau": 301.19, "theta": 9.21}', encoding="utf-8")
+    assert load_model(first) == PlantModel(k=3.44, tau_s=301.19, theta_s=9.21, tau2_s=0.0)
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("{not json", "Expecting property name"),
+        ('{"K": 3.4, "tau": 301}', "no 'theta' in it"),
+        ('{"K": 3.4, "tau": -1, "theta": 9}', "tau_s"),
+        ("[1, 2]", "--model"),
+    ],
+)
+def test_a_bad_model_file_exits_2_naming_it(
+    text: str, needle: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    f = tmp_path / "model.json"
+    f.write_text(text, encoding="utf-8")
+    assert main(["train", "--data", str(tmp_path / "d"), "--model", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert f"--model {f}" in err and needle in err
+    assert not (tmp_path / "d").exists()

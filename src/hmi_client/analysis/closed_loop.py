@@ -9,6 +9,10 @@ plant is
     x_{k+1} = a x_k + K (1 - a / a_f) u_{k-n} + K (a / a_f - a) u_{k-n-1},
     a = e^{-dt/tau},  a_f = e^{-f/tau}.
 
+With a second lag (``tau2`` > 0) the plant is K e^{-theta s} / ((tau s + 1)(tau2 s + 1)) and the
+same split of the sample gives x_{k+1} = Phi x_k + e^{A (dt - f)} Gamma(f) u_{k-n-1} +
+Gamma(dt - f) u_{k-n}, with Phi = e^{A dt} and Gamma(h) = int_0^h e^{A s} ds B.
+
 The loop is linear (no output limits), so the response to a 1 % step is every step's shape;
 its overshoot is what the loop's fitted model predicts the rig's would be. Measured against the
 rig on 13 tunings from the paper's starts to the best PID, with the paper's model: within 2
@@ -22,6 +26,7 @@ import math
 
 import numpy as np
 import numpy.typing as npt
+from scipy.linalg import expm
 
 from hc900 import pid_law
 
@@ -36,15 +41,19 @@ def step_response(
     k: float,
     tau: float,
     theta: float,
+    tau2: float = 0.0,
     dt: float = 1.0,
     tf: float = 0.1,
     horizon_s: float = 600.0,
 ) -> F64:
     """PV (% of the step) at each sample for ``horizon_s`` after a setpoint step, the loop at
     rest before it; sample 0 is the last one before the step."""
-    if dt <= 0 or tau <= 0 or theta < 0 or horizon_s < dt:
-        raise ValueError("dt and tau must be > 0, theta >= 0 and horizon_s >= dt")
+    if dt <= 0 or tau <= 0 or tau2 < 0 or theta < 0 or horizon_s < dt:
+        raise ValueError("dt and tau must be > 0, tau2 and theta >= 0 and horizon_s >= dt")
     n = int(theta // dt)
+    if tau2 > 0:
+        return _two_lags(kp=kp, ki=ki, kd=kd, k=k, tau=tau, tau2=tau2, n=n,
+                         f=theta - n * dt, dt=dt, tf=tf, steps=int(horizon_s / dt))  # fmt: skip
     a = math.exp(-dt / tau)
     af = math.exp(-(theta - n * dt) / tau)
     b0, b1 = k * (1.0 - a / af), k * (a / af - a)
@@ -61,6 +70,39 @@ def step_response(
         del held[0]
         x = a * x + b0 * held[1] + b1 * held[0]
         y[i] = x
+    return y
+
+
+def _two_lags(
+    *, kp: float, ki: float, kd: float, k: float, tau: float, tau2: float, n: int, f: float,
+    dt: float, tf: float, steps: int,
+) -> F64:  # fmt: skip
+    """:func:`step_response` with the second lag (see the module docstring)."""
+    a_mat = np.array([[-1.0 / tau, 0.0], [1.0 / tau2, -1.0 / tau2]])
+    b_vec = np.array([k / tau, 0.0])
+
+    def flow(h: float) -> tuple[F64, F64]:  # e^{A h} and Gamma(h), from one exponential
+        m = np.zeros((3, 3))
+        m[:2, :2], m[:2, 2] = a_mat * h, b_vec * h
+        e = expm(m)
+        return e[:2, :2], e[:2, 2]
+
+    phi, _ = flow(dt)
+    e_rest, g0 = flow(dt - f)
+    _, g_f = flow(f)
+    g1 = e_rest @ g_f
+    gains = pid_law.LoopGains(kp, ki, kd, 0.0, tf)
+    held = [0.0] * (n + 2)
+    state = pid_law.initial_state(0.0, 0.0, 0.0)
+    x = np.zeros(2)
+    y = np.empty(steps + 1)
+    y[0] = 0.0
+    for i in range(1, steps + 1):
+        state, u = pid_law.step(state, float(x[1]), 100.0, gains, dt, -math.inf, math.inf)
+        held.append(u)
+        del held[0]
+        x = phi @ x + g0 * held[1] + g1 * held[0]
+        y[i] = x[1]
     return y
 
 

@@ -4,6 +4,14 @@
 
 Several steps (up and down, each with its own start) are fitted to one model. The fit reports
 its quality (rms residual, and R^2 over all samples) and refuses data that cannot support it.
+
+:func:`fit_sopdt` fits the same steps with a second lag, K e^{-theta s} / ((tau s + 1)
+(tau2 s + 1)). The FOPDT model is what SIMC and the paper's figures take. The second lag stands
+for the rig's small lags (pump, pipes, level sensor, flow loop), which a pure delay does not: on
+the soft-PLC the FOPDT fit puts the dead time at 10.4 s, and its frequency response keeps its
+gain above 0.1 rad/s where the rig's rolls off, so it over-states Ms (2.10 against the rig's
+1.47 for the best PID); the second-lag fit gives 1.58 (``bench.rig_ms``). A stability or
+overshoot check near the optimum wants that one.
 """
 
 from __future__ import annotations
@@ -46,9 +54,40 @@ class Fopdt:
         return {"K": self.k, "tau": self.tau, "theta": self.theta, "rms": self.rms, "r2": self.r2}
 
 
+@dataclass(frozen=True)
+class Sopdt:
+    """K e^{-theta s} / ((tau s + 1)(tau2 s + 1)), tau >= tau2 >= 0."""
+
+    k: float
+    tau: float  # s, the slower lag
+    tau2: float  # s
+    theta: float  # s
+    rms: float
+    r2: float
+
+    def as_dict(self) -> dict[str, float]:
+        return {
+            "K": self.k, "tau": self.tau, "tau2": self.tau2, "theta": self.theta,
+            "rms": self.rms, "r2": self.r2,
+        }  # fmt: skip
+
+
 def response(t: F64, k: float, tau: float, theta: float, du: float) -> F64:
     """Deviation from y0 of the model's step response."""
     return k * du * np.where(t > theta, 1.0 - np.exp(-(t - theta) / tau), 0.0)
+
+
+def response2(t: F64, k: float, tau: float, tau2: float, theta: float, du: float) -> F64:
+    """Deviation from y0 of the second-lag model's step response."""
+    x = np.maximum(t - theta, 0.0)
+    if tau2 <= 1e-9 * tau:
+        shape = 1.0 - np.exp(-x / tau)
+    elif abs(tau - tau2) <= 1e-6 * tau:  # a double lag
+        shape = 1.0 - (1.0 + x / tau) * np.exp(-x / tau)
+    else:
+        shape = 1.0 - (tau * np.exp(-x / tau) - tau2 * np.exp(-x / tau2)) / (tau - tau2)
+    out: F64 = k * du * np.where(t > theta, shape, 0.0)
+    return out
 
 
 def fit(
@@ -68,6 +107,58 @@ def fit(
     ``saturation`` (lo, hi) with ``u_start`` (the input before each step) rejects steps that
     push the input past its limits.
     """
+    span = _check(steps, saturation, u_start)
+
+    def residual(q: F64) -> F64:
+        return np.concatenate([response(s.t, q[0], q[1], q[2], s.du) - (s.y - s.y0) for s in steps])
+
+    k0 = float(np.mean([(s.y[-1] - s.y0) / s.du for s in steps]))
+    x0 = [k0 if k0 != 0 else 1.0, span / 4, span / 50]
+    sol = least_squares(
+        residual, x0=x0, bounds=([-np.inf, 1e-6, 0.0], [np.inf, 100 * span, span / 2])
+    )
+    k, tau, theta = (float(v) for v in sol.x)
+    rms, r2 = _quality(steps, sol.fun, k, tau, span, min_duration_tau, max_error)
+    return Fopdt(k, tau, theta, rms, r2)
+
+
+def fit_sopdt(
+    steps: Sequence[StepData],
+    *,
+    min_duration_tau: float = 1.0,
+    saturation: tuple[float, float] | None = None,
+    u_start: Sequence[float] | None = None,
+    max_error: float = 0.5,
+) -> Sopdt:
+    """Fit one second-lag model to ``steps``, from the FOPDT fit (its dead time shared between
+    the delay and the second lag to start); the same checks as :func:`fit`."""
+    first = fit(steps, min_duration_tau=min_duration_tau, saturation=saturation,
+                u_start=u_start, max_error=max_error)  # fmt: skip
+    span = float(max(s.t[-1] for s in steps))
+
+    def residual(q: F64) -> F64:
+        return np.concatenate(
+            [response2(s.t, q[0], q[1], q[2], q[3], s.du) - (s.y - s.y0) for s in steps]
+        )
+
+    half = max(first.theta / 2, 1e-3)
+    x0 = [first.k, first.tau, half, half]
+    sol = least_squares(
+        residual, x0=x0,
+        bounds=([-np.inf, 1e-6, 0.0, 0.0], [np.inf, 100 * span, span / 2, span / 2]),
+    )  # fmt: skip
+    k, tau, tau2, theta = (float(v) for v in sol.x)
+    tau, tau2 = max(tau, tau2), min(tau, tau2)  # the same model either way round
+    rms, r2 = _quality(steps, sol.fun, k, tau, span, min_duration_tau, max_error)
+    return Sopdt(k, tau, tau2, theta, rms, r2)
+
+
+def _check(
+    steps: Sequence[StepData],
+    saturation: tuple[float, float] | None,
+    u_start: Sequence[float] | None,
+) -> float:
+    """Refuse steps that cannot support a fit; the longest step's duration, s."""
     if not steps:
         raise FitError("no step data")
     for i, s in enumerate(steps):
@@ -81,26 +172,27 @@ def fit(
                 raise FitError(
                     f"step {i}: the input {u_start[i] + s.du:g} is outside {lo:g}..{hi:g} (saturated)"
                 )
-    y_all = np.concatenate([s.y - s.y0 for s in steps])
-    span = float(max(s.t[-1] for s in steps))
     moved = max(abs(float(np.max(np.abs(s.y - s.y0)))) for s in steps)
     if moved < 1e-6:
         raise FitError("the output did not respond: no step to fit")
+    return float(max(s.t[-1] for s in steps))
 
-    def residual(q: F64) -> F64:
-        return np.concatenate([response(s.t, q[0], q[1], q[2], s.du) - (s.y - s.y0) for s in steps])
 
-    k0 = float(np.mean([(s.y[-1] - s.y0) / s.du for s in steps]))
-    x0 = [k0 if k0 != 0 else 1.0, span / 4, span / 50]
-    sol = least_squares(
-        residual, x0=x0, bounds=([-np.inf, 1e-6, 0.0], [np.inf, 100 * span, span / 2])
-    )
-    k, tau, theta = (float(v) for v in sol.x)
+def _quality(
+    steps: Sequence[StepData],
+    res: F64,
+    k: float,
+    tau: float,
+    span: float,
+    min_duration_tau: float,
+    max_error: float,
+) -> tuple[float, float]:
+    """(rms, R^2) of a fit, or FitError if the record cannot support it."""
     if tau * min_duration_tau > span:
         raise FitError(
             f"the record ({span:g} s) is shorter than the fitted time constant ({tau:g} s): too short"
         )
-    res = sol.fun
+    y_all = np.concatenate([s.y - s.y0 for s in steps])
     rms = float(np.sqrt(np.mean(res**2)))
     ss = float(np.sum((y_all - y_all.mean()) ** 2))
     r2 = 1.0 - float(np.sum(res**2)) / ss if ss > 0 else float("nan")
@@ -110,7 +202,7 @@ def fit(
             f"the fitted model's rms error ({rms:.3g}) is over {max_error:g} times the response "
             f"it models ({size:.3g}): the record ({span:g} s) is too short or too noisy"
         )
-    return Fopdt(k, tau, theta, rms, r2)
+    return rms, r2
 
 
 def steps_from_rows(rows: Sequence[Row]) -> list[StepData]:

@@ -5,9 +5,12 @@ measurement, coefficient Tf), seen from the measurement: with q = exp(-jwT),
 
     C_y = [kp (1 - q) + ki T + kd (1 - Tf) (1 - q)^2 / (T^2 (1 - Tf q))] / (1 - q)
 
-and the plant is the FOPDT model with its exact delay behind the PLC's zero-order hold:
+and the plant is the lag model with its exact delay behind the PLC's zero-order hold:
 
-    L(jw) = C_y(e^{jwT}) * (1 - e^{-jwT}) / (jwT) * K e^{-jw theta} / (tau jw + 1)
+    L(jw) = C_y(e^{jwT}) * (1 - e^{-jwT}) / (jwT) * K e^{-jw theta} / ((tau jw + 1)(tau2 jw + 1))
+
+(tau2 = 0: the FOPDT model; tau2 > 0: a second lag, as :func:`hmi_client.analysis.fopdt.fit`
+fits with ``second_lag``, which stands for the rig's small lags where a pure delay does not)
 
 evaluated from w -> 0 up to the Nyquist frequency pi/T.
 """
@@ -46,11 +49,12 @@ def loop_response(
     k: float,
     tau: float,
     theta: float,
+    tau2: float = 0.0,
 ) -> C128:
-    """L(jw) for the incremental PID against the FOPDT model (see the module docstring)."""
+    """L(jw) for the incremental PID against the lag model (see the module docstring)."""
     c = controller_response(w, kp=kp, ki=ki, kd=kd, tf=tf, dt=dt)
     zoh = (1 - np.exp(-1j * w * dt)) / (1j * w * dt)
-    g = k * np.exp(-1j * w * theta) / (tau * 1j * w + 1)
+    g = k * np.exp(-1j * w * theta) / ((tau * 1j * w + 1) * (tau2 * 1j * w + 1))
     out: C128 = c * zoh * g
     return out
 
@@ -63,6 +67,7 @@ def max_sensitivity(
     k: float,
     tau: float,
     theta: float,
+    tau2: float = 0.0,
     dt: float = 1.0,
     tf: float = 0.1,
     w: F64 | None = None,
@@ -70,7 +75,7 @@ def max_sensitivity(
     """Ms of the loop (>= 1; larger is less robust)."""
     w = frequencies(dt) if w is None else w
     return peak_sensitivity(
-        loop_response(w, kp=kp, ki=ki, kd=kd, tf=tf, dt=dt, k=k, tau=tau, theta=theta)
+        loop_response(w, kp=kp, ki=ki, kd=kd, tf=tf, dt=dt, k=k, tau=tau, theta=theta, tau2=tau2)
     )
 
 

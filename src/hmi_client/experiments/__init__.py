@@ -20,6 +20,7 @@ from hmi_client.experiments.presets import (
     preset,
 )
 from hmi_client.experiments.procedures import (
+    StepModels,
     evaluate,
     relay_test,
     run_schedule,
@@ -51,6 +52,7 @@ __all__ = [
     "Progress",
     "Relay",
     "RunSummary",
+    "StepModels",
     "Supervisor",
     "evaluate",
     "exactly",

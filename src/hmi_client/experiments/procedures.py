@@ -6,6 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
+from typing import NamedTuple
 
 from hc900 import PidGains
 from hmi_client import data
@@ -15,7 +16,7 @@ from hmi_client.analysis.evaluation import (
     StepResult,
     episode_metrics,
 )
-from hmi_client.analysis.fopdt import Fopdt, fit, steps_from_rows
+from hmi_client.analysis.fopdt import Fopdt, Sopdt, fit, fit_sopdt, steps_from_rows
 from hmi_client.analysis.gain_search import GainSearch, Trial, search
 from hmi_client.analysis.metrics import average
 from hmi_client.analysis.relay import LimitCycle
@@ -112,6 +113,14 @@ async def search_gains(
     )  # fmt: skip
 
 
+class StepModels(NamedTuple):
+    """What a step test fits: the FOPDT model (SIMC's, the paper's) and the one with a second
+    lag (the stability check's: see :mod:`hmi_client.analysis.fopdt`)."""
+
+    fopdt: Fopdt
+    sopdt: Sopdt
+
+
 async def run_step_test(
     conn: PlcConnection,
     out_dir: Path,
@@ -119,12 +128,13 @@ async def run_step_test(
     du: float = 2.0,
     hold_s: float = 1200.0,
     release: bool = True,
-) -> Fopdt:
+) -> StepModels:
     """Open-loop steps of loop 1's output (+du, back, -du, back) from rest at 60 cm, recorded
-    in ``out_dir``; returns the FOPDT model fitted to them (raises FitError if it cannot)."""
+    in ``out_dir``; returns the models fitted to them (raises FitError if it cannot)."""
     exp = preset("step-test", du=du, hold_s=hold_s, release=release)
     summary = await run_schedule(conn, exp, out_dir)
-    return fit(steps_from_rows(data.read_rows(summary.data_file)))  # this run's file only
+    steps = steps_from_rows(data.read_rows(summary.data_file))  # this run's file only
+    return StepModels(fit(steps), fit_sopdt(steps))
 
 
 async def relay_test(

@@ -65,3 +65,45 @@ def test_overshoot_of_the_paper_s_tunings_as_the_rig_measured_them() -> None:
 def test_bad_arguments_are_refused() -> None:
     with pytest.raises(ValueError, match="theta"):
         step_response(kp=1.0, ki=0.0, kd=0.0, k=1.0, tau=10.0, theta=-1.0)
+
+
+def _fine_two_lags(
+    kp: float, ki: float, kd: float, *, tau2: float, theta: float, sub: int = 200,
+    horizon: int = 300,
+) -> np.ndarray:  # fmt: skip
+    """:func:`_fine` with a second lag behind the first, each fine step's second lag driven by
+    the first's mean over the step (exact for the first, second order for the second)."""
+    k, tau, h = MODEL["k"], MODEL["tau"], 1.0 / sub
+    lag = round(theta / h)
+    gains = pid_law.LoopGains(kp, ki, kd, 0.0, 0.1)
+    state, x1, x2, us, y = pid_law.initial_state(0.0, 0.0, 0.0), 0.0, 0.0, [], [0.0]
+    a1, a2 = math.exp(-h / tau), math.exp(-h / tau2)
+    for _ in range(horizon):
+        state, u = pid_law.step(state, x2, 100.0, gains, 1.0, -math.inf, math.inf)
+        us.append(u)
+        for j in range(sub):
+            idx = (len(us) - 1) * sub + j - lag
+            held = us[idx // sub] if idx >= 0 else 0.0
+            x1_next = a1 * x1 + k * (1 - a1) * held
+            x2 = a2 * x2 + (1 - a2) * 0.5 * (x1 + x1_next)
+            x1 = x1_next
+        y.append(x2)
+    return np.array(y)
+
+
+@pytest.mark.parametrize(("tau2", "theta"), [(5.77, 4.78), (20.0, 0.5), (2.0, 9.0)])
+def test_the_second_lag_is_the_continuous_plant_behind_the_hold(tau2: float, theta: float) -> None:
+    g = (6.958, 0.018575, 20.0)  # derivative-heavy: the fast lag matters most here
+    y = step_response(kp=g[0], ki=g[1], kd=g[2], k=MODEL["k"], tau=MODEL["tau"], tau2=tau2,
+                      theta=theta, horizon_s=300.0)  # fmt: skip
+    fine = _fine_two_lags(*g, tau2=tau2, theta=theta)
+    assert np.max(np.abs(y - fine)) < 1e-3 * np.max(np.abs(fine))
+
+
+def test_a_vanishing_second_lag_is_the_fopdt_model() -> None:
+    g = {"kp": 4.0, "ki": 0.0667, "kd": 0.04}
+    y1 = step_response(**g, **MODEL)
+    y2 = step_response(**g, **MODEL, tau2=1e-6)
+    assert y2 == pytest.approx(y1, abs=1e-4)
+    with pytest.raises(ValueError, match="tau2"):
+        step_response(**g, **MODEL, tau2=-1.0)

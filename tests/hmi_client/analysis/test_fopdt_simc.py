@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hmi_client.analysis.fopdt import FitError, StepData, fit, response
+from hmi_client.analysis.fopdt import FitError, StepData, fit, fit_sopdt, response, response2
 from hmi_client.analysis.tuning_rules import simc_pi
 
 
@@ -76,3 +76,31 @@ def test_simc_on_the_papers_model() -> None:
     assert slow.tau_i == 301.19  # min(tau, 4 (Tc + theta))
     with pytest.raises(ValueError, match="SIMC needs"):
         simc_pi(0, 1, 1, 1)
+
+
+def synthetic2(
+    k: float, tau: float, tau2: float, theta: float, du: float, noise: float = 0.0, seed: int = 0
+) -> StepData:
+    t = np.arange(1.0, 1500.0, 1.0)
+    y = response2(t, k, tau, tau2, theta, du)
+    return StepData(t, 60.0 + y + np.random.default_rng(seed).normal(0, noise, len(t)), du, 60.0)
+
+
+def test_the_second_lag_model_is_recovered_and_the_fopdt_one_lumps_it_into_the_delay() -> None:
+    steps = [synthetic2(3.41, 301.1, 5.77, 4.78, 2.0, noise=0.005),
+             synthetic2(3.41, 301.1, 5.77, 4.78, -2.0, noise=0.005, seed=1)]  # fmt: skip
+    m = fit_sopdt(steps)
+    assert (m.k, m.tau, m.tau2, m.theta) == pytest.approx((3.41, 301.1, 5.77, 4.78), rel=0.05)
+    first = fit(steps)
+    assert first.theta == pytest.approx(4.78 + 5.77, abs=1.0) and m.rms < first.rms
+    # a FOPDT process: the second lag comes out near zero, the delay where it is
+    plain = fit_sopdt([synthetic(3.44, 301.19, 9.21, 2.0, noise=0.005)])
+    assert plain.tau2 < 1.0 and plain.theta == pytest.approx(9.21, abs=1.0)
+    assert plain.tau >= plain.tau2 and plain.as_dict()["tau2"] == plain.tau2
+
+
+def test_the_second_lag_fit_refuses_what_the_fopdt_fit_does() -> None:
+    with pytest.raises(FitError, match="too short"):
+        fit_sopdt([synthetic(3.44, 301.19, 9.21, 2.0, seconds=100)])
+    with pytest.raises(FitError, match="no step"):
+        fit_sopdt([])

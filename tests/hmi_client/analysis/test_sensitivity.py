@@ -44,3 +44,20 @@ def test_more_gain_less_robust() -> None:
     hi = max_sensitivity(kp=8.0, ki=0.02, kd=0.0, **PAPER)
     assert hi > lo > 1.0
     assert np.isfinite(hi)
+
+
+def test_a_second_lag_against_pythoncontrol_and_in_the_limit() -> None:
+    """The second lag: python-control's margin on the same frequency data, the FOPDT model
+    as tau2 -> 0, and less Ms than the FOPDT model whose delay holds the same lag (the
+    rig's roll-off: its Ms for the best PID is 1.47, bench.rig_ms)."""
+    best = {"kp": 6.958, "ki": 0.018575, "kd": 20.0}
+    lag = {"k": 3.41, "tau": 301.1, "tau2": 5.77, "theta": 4.78}
+    w = frequencies(1.0)
+    L = loop_response(w, tf=0.1, dt=1.0, **best, **lag)
+    _, _, sm, _, _, _ = control.stability_margins(control.frd(L, w))
+    assert max_sensitivity(**best, **lag, w=w) == pytest.approx(1.0 / sm, rel=1e-4)
+    assert max_sensitivity(**best, **{**lag, "tau2": 1e-9}) == pytest.approx(
+        max_sensitivity(**best, k=3.41, tau=301.1, theta=4.78), rel=1e-6
+    )
+    as_delay = max_sensitivity(**best, k=3.41, tau=301.1, theta=4.78 + 5.77)
+    assert 1.0 < max_sensitivity(**best, **lag) < as_delay - 0.3
