@@ -1,7 +1,9 @@
-"""Benchmark: the rig's own Ms for a tuning, beside the FOPDT models' that the agent is checked on.
+"""Benchmark: the rig's own Ms for a tuning, beside the models' that the agent may be checked on.
 
-The agent writes only tunings with Ms <= 2 against a FOPDT model: the paper's in bench.agent,
-the one the step test fits in ``tanklab reproduce``. This measures what those models stand for.
+The agent writes only tunings with Ms <= ``max_ms`` against a model: by default the soft-PLC's
+step test's fit with a second lag (Ms <= 1.6), in ``tanklab reproduce`` the one its own step
+test fits, in ``examples/agent-e1.toml`` and ``agent-pw4.toml`` the paper's FOPDT model. This
+measures what those models stand for.
 It identifies the sampled process the level loop sees (its output, % of the flow span, to the
 measured level, % of the level span) by sine tests on the soft-PLC's own scan
 (``plc_emulator.cascade.scan``: the nonlinear two tanks, the flow loop as configured, the level

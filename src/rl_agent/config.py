@@ -30,16 +30,20 @@ class GainBounds(BaseModel):
 class PlantModel(BaseModel):
     """The level loop's model K e^{-theta s} / ((tau s + 1)(tau2 s + 1)) (output % of the PV
     span per % of the output), used to check each tuning's stability before it is written.
-    Default: the paper's fitted FOPDT model; on a real plant use the one ``hmi-client
-    step-test`` fits (``rl-agent train --model model.json``)."""
+
+    Default: the virtual rig's, as ``hmi-client step-test`` fits it on the soft-PLC with a second
+    lag (``bench.rig_ms``: it follows the rig's frequency response, where the FOPDT model's delay
+    over-states Ms). On a real plant use its own step test's (``rl-agent train --model
+    model.json``). The paper's FOPDT model is ``PlantModel(k=3.44, tau_s=301.19, theta_s=9.21,
+    tau2_s=0)``."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    k: float = Field(default=3.44, gt=0, description="process gain K, % PV per % output")
-    tau_s: float = Field(default=301.19, gt=0, description="time constant tau, s")
-    theta_s: float = Field(default=9.21, ge=0, description="dead time theta, s")
+    k: float = Field(default=3.4135, gt=0, description="process gain K, % PV per % output")
+    tau_s: float = Field(default=301.12, gt=0, description="time constant tau, s")
+    theta_s: float = Field(default=4.7763, ge=0, description="dead time theta, s")
     tau2_s: float = Field(
-        default=0.0,
+        default=5.7695,
         ge=0,
         description="second lag, s (0: the FOPDT model K e^-theta s / (tau s + 1))",
     )
@@ -67,10 +71,11 @@ class AgentConfig(BaseModel):
     # it ends is set by how far that takes it (pw2's median final ki is 0.0098-0.0116 on seeds
     # 0-4, the best PID's 0.0186). At half the rate (pw3) the ten-seed medians end at 0.018 and
     # 0.025, and the IAE at 1.05 and 1.15 times the best PID's (pw2: 1.09 and 1.19), its
-    # overshoot 0.2-0.5 points above SIMC's; at 0.6 with max_ms 1.9 (pw4:
-    # examples/agent-pw4.toml) 1.03 and 1.16 times (docs/design-notes.md).
+    # overshoot 0.2-0.5 points above SIMC's; at 0.6 with Ms <= 1.9 on the paper's model (pw4:
+    # examples/agent-pw4.toml) 1.03 and 1.16 times, and with Ms <= 1.6 on the second-lag model
+    # (s16, the defaults) 1.02 and 1.21 (docs/design-notes.md).
     ki_lr_scale: float = Field(
-        default=1.0,
+        default=0.6,
         gt=0,
         le=1,
         description="ki's actor learning rate as a fraction of actor_lr (kp's, kd's and ktau's "
@@ -83,11 +88,11 @@ class AgentConfig(BaseModel):
     )
     critic_lr: float = Field(default=0.002, gt=0, description="Adam learning rate of the critics")
     gamma: float = Field(
-        default=0.995,
+        default=0.998,
         ge=0,
         lt=1,
-        description="discount factor per level-loop sample (the paper: 0.99; 0.995 reaches "
-        "200 s, closer to the loop's 300 s lag; 0.998, 500 s, is pw2's)",
+        description="discount factor per level-loop sample (the paper: 0.99; 0.998 reaches "
+        "500 s, past the loop's 300 s lag)",
     )
     polyak: float = Field(
         default=0.995,
@@ -116,21 +121,21 @@ class AgentConfig(BaseModel):
     # (64 units and 100 updates took 4.4 s here).
     # With every state in replay the actor's gradient is the critic's exact one, so Adam moves
     # each gain at its full rate: from kp = 2 kp reaches the Ms wall in about 8 episodes (on a
-    # minibatch of 256, half the runs were still below kp 4.5 after 15). pw2 (docs/design-notes.md)
-    # pairs it with stability_repair "project" and critic_warmup 2.
+    # minibatch of 256, half the runs were still below kp 4.5 after 15). It needs
+    # stability_repair "project" and critic_warmup 2 (docs/design-notes.md, rows pj1-pw2).
     actor_states: Literal["batch", "replay"] = Field(
-        default="batch",
+        default="replay",
         description="the states each actor step ascends Q on: the critic's minibatch (the "
         "paper), or every state in replay (the kp gradient then holds every setpoint kick)",
     )
     updates_per_episode: int = Field(
         default=60, ge=1, description="TD3 updates after each episode's data"
     )
-    # pw2 takes two episodes: the actor's first step then follows a critic that has seen two
-    # episodes of data around the start, not one (from kp = 2, one episode's critic sent kd to 0
-    # in the first step, and it never came back).
+    # Two episodes: the actor's first step then follows a critic that has seen two episodes of
+    # data around the start, not one (from kp = 2, one episode's critic sent kd to 0 in the first
+    # step, and it never came back).
     critic_warmup: int = Field(
-        default=0,
+        default=2,
         ge=0,
         description="episodes after which only the critics learn (the actor's gains stay, "
         "explored around; TD3's update_after): its first steps then follow a critic that has "
@@ -186,11 +191,11 @@ class AgentConfig(BaseModel):
     )
     # Log-normal, a kd near 0 (the paper's kd0 = 0.01 kp) is never explored: from kp = 2 eight
     # seeds in ten let kd sink to 0 in the first episodes and never tried it again. Added in
-    # seconds, half the draws try 0-6 s of derivative (bench.agent, docs/design-notes.md; pw2
-    # takes 5 s with a 4 s kd trust floor, so that from kp = 2 too the critic sees episodes with
-    # several seconds of it).
+    # seconds, half the draws try 0-6 s of derivative at 2 s (bench.agent, docs/design-notes.md);
+    # 5 s with a 4 s kd trust floor (pw1) lets the critic see episodes with several seconds of it
+    # from kp = 2 too.
     explore_kd_s: float | None = Field(
-        default=2.0,
+        default=5.0,
         ge=0,
         description="std of kd's per-episode exploration in s, added to the actor's kd (not below "
         "0); none = log-normal like kp and ki",
@@ -213,16 +218,17 @@ class AgentConfig(BaseModel):
         description="trust region: each written gain within (1 +- trust_step) of the gains in force",
     )
     trust_floor: tuple[float, float, float] = Field(
-        default=(0.05, 0.0005, 1.0),
+        default=(0.05, 0.0005, 4.0),
         description="absolute step always allowed for kp, ki (1/s), kd (s), so a gain near 0 can "
         "move (kd: from the paper's kd0 = 0.01 kp to the 10-20 s this loop can use)",
     )
-    # pw4 (examples/agent-pw4.toml) takes 1.9, the best PID's own Ms on the paper's model: its
-    # runs that reach the wall then end at kp 6.9, not 7.3, with 7-9 % OS, not 9-12. Against the
-    # model the study's step test fits (1.3 s more dead time) 1.9 holds the agent far below it,
-    # and the study is not reproduced (docs/design-notes.md, pw4).
+    # On the second-lag model (the default `model`) the best PID's Ms is 1.58 (the rig's own:
+    # 1.47; the FOPDT fit's: 2.10), and 1.6 is a common robustness target. Runs that reach the
+    # wall then end at kp 6.8-7.1 with kd 16-20 s and 8-9 % OS; at 1.7 they pass the optimum to
+    # kp 7.8 with 11-12 % OS (bench.agent, docs/design-notes.md rows s16, s17). On the paper's
+    # FOPDT model the same wall is at 1.9 (pw4, examples/agent-pw4.toml).
     max_ms: float = Field(
-        default=2.0,
+        default=1.6,
         gt=1,
         description="stability check: a tuning whose Ms against `model` exceeds this is not written",
     )
@@ -241,15 +247,17 @@ class AgentConfig(BaseModel):
     # rest of the run (57-74 tunings refused, kd near 0, ki 0.04-0.06, 22-26 % OS): every
     # step's kp part crossed it, so the whole step, kd's and ki's parts too, was undone.
     # Projected, those runs slide along the wall to kd 15-20 s (bench.agent, docs/design-notes.md
-    # rows pj1-pw2). With the batch actor (the default) it changes nothing measurable.
+    # rows pj1-pw2). With the batch actor it changes nothing measurable.
     stability_repair: Literal["halve", "project"] = Field(
-        default="halve",
+        default="project",
         description="a tuning above max_ms (or max_os_pct) is replaced by: the nearest that "
         "passes, each gain in its trust-region half-width (project: it slides along the wall, "
         "trading ki for kd as kp climbs), or the step halved towards the gains in force (halve)",
     )
     model: PlantModel = Field(
-        default_factory=PlantModel, description="the loop's model for the stability check"
+        default_factory=PlantModel,
+        description="the loop's model for the stability check (default: the virtual rig's, "
+        "with a second lag)",
     )
     relative_gains: bool = Field(
         default=True,
@@ -264,10 +272,10 @@ class AgentConfig(BaseModel):
     )
     # Below about 1 s (kd_unit_s / KD_BETA) kd's weight is exponential: from kp = 2 the first
     # actor steps, while derivative only slows a loop that slow, took kd from 0.02 s to 0.0001,
-    # where the steps up it needs once kp is high take episodes. pw2 holds it at 0.5 s (one
-    # seed in five more then builds derivative; bench.agent).
+    # where the steps up it needs once kp is high take episodes. Held at 0.5 s one seed in five
+    # more then builds derivative (pw2; bench.agent).
     kd_floor_s: float = Field(
-        default=0.0,
+        default=0.5,
         ge=0,
         description="the actor's kd never below this many s (0 = none; the written kd may be "
         "lower, from exploration)",

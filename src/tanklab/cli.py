@@ -90,7 +90,7 @@ def parser() -> argparse.ArgumentParser:
     rep.add_argument(
         "--speed", type=speed.arg, help="plant s per wall s (1 = real time), or max (default max)"
     )
-    rep.add_argument("--seeds", type=int, help="runs of each RL experiment (default 1)")
+    rep.add_argument("--seeds", type=int, help="runs of each RL experiment (default 3)")
     rep.add_argument("--seed", type=int, help="first seed (default 0)")
     _timing_flags(rep)
     rep.add_argument("--step-hold-s", type=float, help="plant s per step-test step (default 1200)")

@@ -220,13 +220,19 @@ def report_md(results: StudyResults, out: Path, tab: dict[str, Any], verdict: di
         f"- {'✓' if c['holds'] else '✗'} {c['check']}: {c['detail']}" for c in verdict["checks"]
     ]
     lines += ["", "## The FOPDT model (step test, flow setpoint -> level)", ""]
+    fits: list[tuple[str, ...]] = [("ours (fitted)", f"{model.k:.3f}", f"{model.tau:.2f}", "", f"{model.theta:.2f}",
+             f"{model.rms:.4f}", f"{model.r2:.5f}")]  # fmt: skip
+    lag = results.check_model
+    if lag is not None:
+        fits.append((
+            "ours, second lag (the agent's stability check)", f"{lag.k:.3f}", f"{lag.tau:.2f}",
+            f"{lag.tau2:.2f}", f"{lag.theta:.2f}", f"{lag.rms:.4f}", f"{lag.r2:.5f}",
+        ))  # fmt: skip
+    fits.append(("paper", f"{paper.MODEL['K']:.2f}", f"{paper.MODEL['tau']:.2f}", "",
+                 f"{paper.MODEL['theta']:.2f}", "", ""))  # fmt: skip
     lines += _md_table(
-        ("", "K (cm/%)", "tau (s)", "theta (s)", "rms (cm)", "R^2"),
-        [("ours (fitted)", f"{model.k:.3f}", f"{model.tau:.2f}", f"{model.theta:.2f}",
-          f"{model.rms:.4f}", f"{model.r2:.5f}"),
-         ("paper", f"{paper.MODEL['K']:.2f}", f"{paper.MODEL['tau']:.2f}",
-          f"{paper.MODEL['theta']:.2f}", "", "")],
-    )  # fmt: skip
+        ("", "K (cm/%)", "tau (s)", "tau2 (s)", "theta (s)", "rms (cm)", "R^2"), fits
+    )
     relay = results.relay
     if relay.error is not None or relay.ku is None:
         lines += ["", f"Relay test: **aborted** ({relay.error})."]

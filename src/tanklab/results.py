@@ -103,9 +103,21 @@ class FopdtModel(_Frozen):
     r2: float
 
 
+class SecondLagModel(_Frozen):
+    """The step test's model with a second lag: the agent's stability check's."""
+
+    k: float = Field(alias="K")
+    tau: float
+    tau2: float
+    theta: float
+    rms: float
+    r2: float
+
+
 class StudyResults(_Frozen):
     config: dict[str, Any]  # the StudyConfig the study ran with, as JSON
     model: FopdtModel
+    check_model: SecondLagModel | None = None  # None: results from before it was fitted
     relay: RelayResult
     searches: dict[str, SearchResult]
     tunings: dict[str, Tuning]  # in the report's order

@@ -47,6 +47,7 @@ from tanklab.results import (
     HistoryPoint,
     RelayResult,
     SearchResult,
+    SecondLagModel,
     StudyResults,
     TrainingRun,
     Tuning,
@@ -63,7 +64,11 @@ class StudyConfig(RunTiming):
         default=False, description="replace what a previous study left in out (else refused)"
     )
     speed: Speed = Field(default="max", description="emulator speed: max, or plant s per wall s")
-    seeds: int = Field(default=1, ge=1, le=20, description="runs of each RL experiment")
+    # One run of each is one draw: with the defaults (s16) a study of one seed said "not
+    # reproduced" (its kp = 2 run ran ki away to 0.066: RL's mean IAE 32.8 against relay slow's
+    # 29.5), one of three seeds "reproduced" (RL's mean over nine runs 23.2, eight of them 19.5
+    # to 23.9). In bench.agent one kp = 2 run in ten (seed 8) runs ki away so.
+    seeds: int = Field(default=3, ge=1, le=20, description="runs of each RL experiment")
     seed: int = Field(default=0, ge=0, description="first seed (agent and emulator noise)")
     step_hold_s: float = Field(default=1200.0, gt=0, description="plant s per step-test step")
     tcs: tuple[float, ...] = Field(
@@ -207,6 +212,7 @@ class Study:
         self.port = cfg.plc_port or free_port()
         self.conn = PlcConnection(port=self.port, timeout_s=10)
         self.model: Fopdt | None = None  # the step test's, once it has run
+        self.check_model: PlantModel | None = None  # its second-lag model: the agent's check
         self.timing: LoopTiming | None = None  # the level loop's, read after the step test
         self.plc = held_plc(
             self.port, self.out / "logs" / "plc.log", speed=speed.text(cfg.speed), seed=cfg.seed,
@@ -292,11 +298,15 @@ class Study:
         tunings: dict[str, Tuning] = {}
 
         progress.start("step test (FOPDT model of flow setpoint -> level)")
-        model, _ = await run_step_test(
+        model, second = await run_step_test(
             conn, self.runs_dir / "step-test", hold_s=c.step_hold_s, release=False
         )
         progress.advance(self._work(c.settle_s + 4 * c.step_hold_s))
         self.model = model
+        # the agent checks each tuning's stability against the model with the second lag, which
+        # follows the rig's frequency response where the FOPDT model's delay does not
+        self.check_model = PlantModel(k=second.k, tau_s=second.tau, tau2_s=second.tau2,
+                                      theta_s=second.theta)  # fmt: skip
         self.timing = await self._level_loop_law()  # for each tuning's Ms
         for tc in c.tcs:
             r = simc_pi(model.k, model.tau, model.theta, tc)
@@ -381,6 +391,7 @@ class Study:
         return StudyResults(
             config=c.model_dump(mode="json"),
             model=FopdtModel.model_validate(model.as_dict()),
+            check_model=SecondLagModel.model_validate(second.as_dict()),
             relay=relay,
             searches=searches,
             tunings=tunings,
@@ -403,11 +414,9 @@ class Study:
     async def _train(self, exp: RlExperiment, seed: int, progress: StudyProgress) -> TrainingRun:
         c = self.cfg
         d = self.runs_dir / "training" / f"{exp.key}_s{seed}"
-        # the agent checks each tuning's stability against the model the step test fitted
-        m = self.model
+        m = self.check_model
         assert m is not None, "the step test runs first"
-        cfg = AgentConfig(seed=seed, init_kp=exp.init_kp, constrained=exp.constrained,
-                          model=PlantModel(k=m.k, tau_s=m.tau, theta_s=m.theta))  # fmt: skip
+        cfg = AgentConfig(seed=seed, init_kp=exp.init_kp, constrained=exp.constrained, model=m)
         logs: list[EpisodeLog] = []
 
         def on_episode(h: EpisodeLog) -> None:
@@ -443,10 +452,9 @@ class Study:
         RL-1 to RL-10 (each seed's trained and then evaluated on its PLC, seeded with the run's
         seed) and the ``fixed`` tunings (SIMC for each Tc, the relay's: evaluated on a PLC seeded
         as this one). Every run is evaluated under each condition. The study's PLC waits, held."""
-        c, m = self.cfg, self.model
-        assert m is not None, "the step test runs first"
+        c, model = self.cfg, self.check_model
+        assert model is not None, "the step test runs first"
         judged = {"conditions": tuple(CONDITIONS), **c.timing()}
-        model = PlantModel(k=m.k, tau_s=m.tau, theta_s=m.theta)
         names = [f"{e.key}_s{seed}" for e in APPENDIX for seed in self._seeds()]
         specs = [
             RunSpec(config=RunConfig(init_kp=e.init_kp, reward=e.reward, constrained=e.constrained,

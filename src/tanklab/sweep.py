@@ -113,7 +113,9 @@ class RunSpec(RunTiming):
     config: RunConfig | FixedGains = Field(discriminator="kind")
     seed: int = Field(ge=0)
     conditions: tuple[str, ...] = ("nominal", "valve50", "flowkp50")  # () = train only
-    model: PlantModel | None = None  # the agent's stability check (None: the paper's model)
+    model: PlantModel | None = (
+        None  # the agent's stability check (None: the configuration's default)
+    )
 
     @model_validator(mode="after")
     def _conditions(self) -> RunSpec:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -9,6 +11,7 @@ from hypothesis import strategies as st
 
 from hc900 import PidGains, builtin_map, to_hc900
 from hmi_client.analysis.sensitivity import max_sensitivity
+from labcore import config as labconfig
 from rl_agent.config import AgentConfig
 from rl_agent.safety import (
     Gains,
@@ -21,25 +24,36 @@ from rl_agent.safety import (
     within_trust,
 )
 
-CFG = AgentConfig()
+# Most cases below were seen with the settings of examples/agent-e1.toml (the paper's FOPDT model
+# in the check, Ms <= 2, a refused step halved), and their numbers are that model's; DEFAULT is
+# the configuration's own (the second-lag model, Ms <= 1.6, projection).
+EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "agent-e1.toml"
+CFG = labconfig.load(AgentConfig, section="agent", path=EXAMPLE, overrides={})
+DEFAULT = AgentConfig()
 FLOOR = Gains(*CFG.trust_floor)
 
 
-def test_ms_is_the_analysis_modules_for_the_configured_model() -> None:
+@pytest.mark.parametrize("cfg", [CFG, DEFAULT], ids=["paper-fopdt", "second-lag"])
+def test_ms_is_the_analysis_modules_for_the_configured_model(cfg: AgentConfig) -> None:
     g = Gains(2.997, 2.997 / 116.8, 0.0)
-    ref = max_sensitivity(kp=g.kp, ki=g.ki, kd=g.kd, k=3.44, tau=301.19, theta=9.21)
-    assert ms(g, CFG.model, dt=1.0, tf=0.1) == pytest.approx(ref, rel=1e-3)
+    m = cfg.model
+    ref = max_sensitivity(kp=g.kp, ki=g.ki, kd=g.kd, k=m.k, tau=m.tau_s, theta=m.theta_s,
+                          tau2=m.tau2_s)  # fmt: skip
+    assert ms(g, m, dt=1.0, tf=0.1) == pytest.approx(ref, rel=1e-3)
+    assert (m.tau2_s > 0) == (cfg is DEFAULT)
 
 
-def test_the_unstable_tuning_an_agent_once_proposed_is_never_written() -> None:
+@pytest.mark.parametrize("cfg", [CFG, DEFAULT], ids=["e1", "defaults"])
+def test_the_unstable_tuning_an_agent_once_proposed_is_never_written(cfg: AgentConfig) -> None:
     # seen through `tanklab lab --init-kp 2`, seed 2: kp 1.50, ki 0.269 (from 0.033) oscillated
     in_force = Gains(1.6, 0.033, 0.02)
     bad = Gains(1.50, 0.269, 0.02)
-    assert ms(bad, CFG.model, dt=1.0, tf=0.1) > CFG.max_ms
-    v = safe_tuning(bad, in_force, CFG, dt=1.0, tf=0.1)
-    assert v.ms <= CFG.max_ms
-    assert within_trust(v.gains, in_force, CFG.trust_step, FLOOR)
-    assert v.gains.ki <= 0.033 * (1 + CFG.trust_step) + FLOOR.ki + 1e-12
+    floor = Gains(*cfg.trust_floor)
+    assert ms(bad, cfg.model, dt=1.0, tf=0.1) > cfg.max_ms
+    v = safe_tuning(bad, in_force, cfg, dt=1.0, tf=0.1)
+    assert v.ms <= cfg.max_ms and (v.refused >= 1 or v.clipped) and v.gains != bad
+    assert within_trust(v.gains, in_force, cfg.trust_step, floor)
+    assert v.gains.ki <= 0.033 * (1 + cfg.trust_step) + floor.ki + 1e-12
     # with a tighter stability limit than the proposal can meet, the step is backed off
     tight = CFG.model_copy(update={"max_ms": 1.5, "trust_step": 1.0})
     v2 = safe_tuning(bad, in_force, tight, dt=1.0, tf=0.1)
@@ -53,8 +67,8 @@ def test_a_tuning_that_cannot_be_made_stable_keeps_the_gains_in_force() -> None:
     assert v.gains == in_force and v.refused == 6
 
 
-PROJECT = CFG.model_copy(update={"stability_repair": "project"})
-HALVE = CFG.model_copy(update={"stability_repair": "halve"})  # the default
+PROJECT = CFG.model_copy(update={"stability_repair": "project"})  # the defaults' repair
+HALVE = CFG.model_copy(update={"stability_repair": "halve"})
 
 
 def _distance(a: Gains, b: Gains, in_force: Gains) -> float:
@@ -126,7 +140,7 @@ def test_above_the_overshoot_limit_a_run_may_only_come_down() -> None:
     up = Gains(2.0, 0.04, 0.02)
     v = safe_tuning(up, start, cfg, dt=1.0, tf=0.1)
     assert v.refused == 1 and v.os_pct is not None and v.os_pct <= _os(start)
-    # off (the default), neither Ms nor the gains change, and no overshoot is computed
+    # off (the defaults), neither Ms nor the gains change, and no overshoot is computed
     off = safe_tuning(up, start, PROJECT, dt=1.0, tf=0.1)
     assert off.gains == up and off.os_pct is None
 
@@ -136,8 +150,8 @@ gain = st.floats(min_value=1e-4, max_value=50.0, allow_nan=False)
 
 @pytest.mark.parametrize(
     "cfg",
-    [HALVE, PROJECT, PROJECT.model_copy(update={"max_os_pct": 10.0})],
-    ids=["halve", "project", "project-os"],
+    [HALVE, PROJECT, PROJECT.model_copy(update={"max_os_pct": 10.0}), DEFAULT],
+    ids=["halve", "project", "project-os", "defaults"],
 )
 @settings(max_examples=200, deadline=None)
 @given(kp=gain, ki=gain, kd=gain, seed=st.integers(0, 2**31 - 1), std=st.floats(0.0, 1.0))
@@ -147,9 +161,10 @@ def test_exploration_never_leaves_bounds_trust_region_or_stability(
     in_force = Gains(4.0, 4 / 60, 0.04)
     cand = explore(Gains(kp, ki, kd), std, np.random.default_rng(seed))
     v = safe_tuning(cand, in_force, cfg, dt=1.0, tf=0.1)
-    assert in_bounds(v.gains, CFG.bounds)
-    assert within_trust(v.gains, in_force, CFG.trust_step, FLOOR)
-    assert v.ms <= CFG.max_ms
+    assert in_bounds(v.gains, cfg.bounds)
+    assert within_trust(v.gains, in_force, cfg.trust_step, Gains(*cfg.trust_floor))
+    assert v.ms <= cfg.max_ms
+    assert v.ms == pytest.approx(ms(v.gains, cfg.model, dt=1.0, tf=0.1))
     if cfg.max_os_pct is not None:
         assert v.os_pct is not None and v.os_pct <= max(cfg.max_os_pct, _os(in_force)) + 1e-9
     builtin_map()["loop1.reset"].check(to_hc900(PidGains(**v.gains._asdict())).reset)

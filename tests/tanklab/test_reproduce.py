@@ -20,7 +20,7 @@ from tanklab.report import mean_std, ordering, tables
 from tanklab.results import Tuning
 from tests.tanklab.helpers import run_tanklab
 
-SHORT = ["--episodes", "2", "--hold-s", "60", "--eval-hold-s", "60", "--settle-s", "30",
+SHORT = ["--seeds", "1", "--episodes", "2", "--hold-s", "60", "--eval-hold-s", "60", "--settle-s", "30",
          "--step-hold-s", "400", "--tc", "20", "--tc", "30", "--best-budget", "4",
          "--bo-budget", "3"]  # fmt: skip
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -111,6 +111,10 @@ def test_numbers_agree_between_json_csv_report_and_raw_data(
         assert f"- {'✓' if c['holds'] else '✗'} {c['check']}: {c['detail']}" in md
     # the fitted model and the paper's, side by side
     assert f"| ours (fitted) | {res['model']['K']:.3f} |" in md and "| paper | 3.44 |" in md
+    # and the one with a second lag, that the agent checks its tunings against
+    lag = res["check_model"]
+    assert f"| ours, second lag (the agent's stability check) | {lag['K']:.3f} |" in md
+    assert lag["tau2"] > 0 and lag["theta"] < res["model"]["theta"]
     # the learning curve has the initial gains and one point per episode for every run
     with open(out / "learning_curve.csv", encoding="utf-8") as f:
         curve = list(csv.DictReader(f))
@@ -235,7 +239,7 @@ def test_bad_flags_name_the_field_and_start_nothing(
 
 def test_the_appendix_grid_runs_on_ray_beside_the_papers_table(tmp_path: Path) -> None:
     out = tmp_path / "appendix"
-    short = ["--episodes", "3", "--hold-s", "40", "--eval-hold-s", "40", "--settle-s", "20",
+    short = ["--seeds", "1", "--episodes", "3", "--hold-s", "40", "--eval-hold-s", "40", "--settle-s", "20",
              "--perturbed-settle-s", "60", "--step-hold-s", "400", "--tc", "20",
              "--best-budget", "0", "--bo-budget", "0", "--no-curve"]  # fmt: skip
     r = run("--out", str(out), "--appendix", "--workers", "2", *short, timeout=900)
