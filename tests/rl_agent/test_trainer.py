@@ -34,8 +34,12 @@ def read_plc(port: int, *names: str) -> dict[str, float]:
 
 def test_agent_writes_gains_each_episode(plc_process: Any, tmp_path: Path) -> None:
     plc = plc_process("--speed", "max", "--start-held")
-    # the critics alone learn from episode 1's data: the actor's first step follows episode 2's
-    cfg = AgentConfig(updates_per_episode=20, batch_size=32, hidden=16, seed=1, critic_warmup=1)
+    # the critics alone learn from episode 1's data: the actor's first step follows episode 2's.
+    # Ms <= 2: the paper's start (Ms 1.62 on the default model) passes the check as it is, so
+    # what is written after episode 1 is the start (at 1.6 it is projected onto the wall)
+    cfg = AgentConfig(
+        updates_per_episode=20, batch_size=32, hidden=16, seed=1, critic_warmup=1, max_ms=2.0
+    )
     exp = preset("train", cycles=2, hold_s=60, settle_s=20).model_copy(
         update={"wait_for_gains": True, "gains_timeout_s": 60}
     )
