@@ -219,7 +219,7 @@ def report_md(results: StudyResults, out: Path, tab: dict[str, Any], verdict: di
     lines += [
         f"- {'✓' if c['holds'] else '✗'} {c['check']}: {c['detail']}" for c in verdict["checks"]
     ]
-    lines += ["", "## The FOPDT model (step test, flow setpoint -> level)", ""]
+    lines += ["", "## The fitted models (step test, flow setpoint -> level)", ""]
     fits: list[tuple[str, ...]] = [("ours (fitted)", f"{model.k:.3f}", f"{model.tau:.2f}", "", f"{model.theta:.2f}",
              f"{model.rms:.4f}", f"{model.r2:.5f}")]  # fmt: skip
     lag = results.check_model

@@ -1,9 +1,10 @@
 """``tanklab reproduce``: the paper's study, unattended, through the Modbus path.
 
 A soft-PLC runs as its own process; everything else talks to it over Modbus/TCP exactly as it
-would to a real HC900: the HMI's step test (FOPDT model), SIMC for each Tc from that model,
-the relay test (slow and fast rules), the three RL experiments of the paper (kp = 4 and kp = 2
-unconstrained, kp = 4 constrained; reward |e| + w du^2), each episode's gains evaluated for
+would to a real HC900: the HMI's step test (a FOPDT model, and one with a second lag that the
+agent's stability check uses), SIMC for each Tc from the FOPDT model, the relay test (slow and
+fast rules), the three RL experiments of the paper (kp = 4 and kp = 2 unconstrained, kp = 4
+constrained; reward |e| + w du^2; ``seeds`` runs of each), each episode's gains evaluated for
 the learning curve, then every final tuning evaluated nominally and under both robustness
 conditions. The numbers go to ``results.json``; ``tanklab.report`` turns them into tables,
 figures and ``report.md``.
@@ -297,7 +298,7 @@ class Study:
         conn = self.conn
         tunings: dict[str, Tuning] = {}
 
-        progress.start("step test (FOPDT model of flow setpoint -> level)")
+        progress.start("step test (FOPDT and second-lag models of flow setpoint -> level)")
         model, second = await run_step_test(
             conn, self.runs_dir / "step-test", hold_s=c.step_hold_s, release=False
         )
