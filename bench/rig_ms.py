@@ -35,6 +35,7 @@ from hmi_client.analysis.sensitivity import (
 from plc_emulator import cascade
 from plc_emulator.config import EmulatorConfig
 from plc_emulator.scan import ScanEngine
+from rl_agent.config import PlantModel
 
 F64 = npt.NDArray[np.float64]
 
@@ -42,8 +43,9 @@ PAPER_MODEL = (3.44, 301.19, 9.21)
 # the model `tanklab reproduce`'s step test fitted on this rig (results.json, seed 0)
 FITTED_MODEL = (3.395861, 301.0863, 10.484396)
 # the same step test's model with a second lag (hmi_client.analysis.fopdt.fit_sopdt; the
-# soft-PLC's step test noise-free, in process): K, tau, theta, tau2
-SECOND_LAG_MODEL = (3.4135, 301.12, 4.7763, 5.7695)
+# soft-PLC's step test noise-free, in process): the agent's default, as K, tau, theta, tau2
+_LAG = PlantModel()
+SECOND_LAG_MODEL = (_LAG.k, _LAG.tau_s, _LAG.theta_s, _LAG.tau2_s)
 # the best PID (bench.agent's --best), the study's oracle, RL's study runs, SIMC Tc = 20
 GAINS = (
     (6.958, 0.018575, 20.0),

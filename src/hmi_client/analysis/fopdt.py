@@ -129,12 +129,16 @@ def fit_sopdt(
     saturation: tuple[float, float] | None = None,
     u_start: Sequence[float] | None = None,
     max_error: float = 0.5,
+    start: Fopdt | None = None,
 ) -> Sopdt:
-    """Fit one second-lag model to ``steps``, from the FOPDT fit (its dead time shared between
-    the delay and the second lag to start); the same checks as :func:`fit`."""
-    first = fit(steps, min_duration_tau=min_duration_tau, saturation=saturation,
-                u_start=u_start, max_error=max_error)  # fmt: skip
-    span = float(max(s.t[-1] for s in steps))
+    """Fit one second-lag model to ``steps``, from their FOPDT fit (``start``, if the caller
+    has it already; its dead time shared between the delay and the second lag to start); the
+    same checks as :func:`fit`."""
+    span = _check(steps, saturation, u_start)
+    first = start if start is not None else fit(
+        steps, min_duration_tau=min_duration_tau, saturation=saturation, u_start=u_start,
+        max_error=max_error,
+    )  # fmt: skip
 
     def residual(q: F64) -> F64:
         return np.concatenate(

@@ -134,7 +134,8 @@ async def run_step_test(
     exp = preset("step-test", du=du, hold_s=hold_s, release=release)
     summary = await run_schedule(conn, exp, out_dir)
     steps = steps_from_rows(data.read_rows(summary.data_file))  # this run's file only
-    return StepModels(fit(steps), fit_sopdt(steps))
+    first = fit(steps)
+    return StepModels(first, fit_sopdt(steps, start=first))
 
 
 async def relay_test(

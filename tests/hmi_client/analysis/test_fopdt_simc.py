@@ -93,6 +93,7 @@ def test_the_second_lag_model_is_recovered_and_the_fopdt_one_lumps_it_into_the_d
     assert (m.k, m.tau, m.tau2, m.theta) == pytest.approx((3.41, 301.1, 5.77, 4.78), rel=0.05)
     first = fit(steps)
     assert first.theta == pytest.approx(4.78 + 5.77, abs=1.0) and m.rms < first.rms
+    assert fit_sopdt(steps, start=first) == m  # a caller's own FOPDT fit, not fitted again
     # a FOPDT process: the second lag comes out near zero, the delay where it is
     plain = fit_sopdt([synthetic(3.44, 301.19, 9.21, 2.0, noise=0.005)])
     assert plain.tau2 < 1.0 and plain.theta == pytest.approx(9.21, abs=1.0)
