@@ -17,6 +17,7 @@ from hmi_client.analysis.evaluation import episode_metrics
 from hmi_client.analysis.fit_figure import fit_figure
 from hmi_client.analysis.fopdt import FitError, Fopdt, steps_from_rows
 from hmi_client.analysis.metrics import average
+from hmi_client.analysis.model_file import ModelFileError, read_models, write_models
 from hmi_client.analysis.relay import RelayError, relay_tuning
 from hmi_client.analysis.tuning_rules import simc_pi
 from hmi_client.config import PlcConnection
@@ -147,10 +148,7 @@ async def step_test(args: argparse.Namespace, conn: PlcConnection) -> int:
     except FitError as exc:
         raise ProcedureError(f"step test: {exc}") from exc
     path = args.model_out or args.out / "model.json"
-    # the FOPDT model's keys at the top (SIMC's --from), the second-lag model beside them (the
-    # agent's stability check: rl-agent train --model)
-    doc = {**model.as_dict(), "second_lag": second.as_dict()}
-    path.write_text(json.dumps(doc, indent=2), encoding="utf-8")
+    doc = write_models(path, model, second)
     this_run = data.data_files(args.out)[-1]  # the newest file: the step test just run
     figure = fit_figure(steps_from_rows(data.read_rows(this_run)), model, path.with_suffix(".png"))
     text = (
@@ -167,9 +165,8 @@ def _load_model(args: argparse.Namespace) -> Fopdt:
         k, tau, theta = _numbers(args.model, 3, "--model")
         return Fopdt(k, tau, theta, float("nan"), float("nan"))
     try:
-        d = json.loads(args.model_file.read_text(encoding="utf-8"))
-        return Fopdt(float(d["K"]), float(d["tau"]), float(d["theta"]), float("nan"), float("nan"))
-    except (OSError, KeyError, ValueError) as exc:
+        return read_models(args.model_file)[0]
+    except ModelFileError as exc:
         raise TagError(f"--from {args.model_file}: {exc}") from exc
 
 

@@ -22,6 +22,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from hmi_client import cli as hmi_cli
+from hmi_client.analysis.model_file import read_models
 from hmi_client.config import PlcConnection
 from hmi_client.errors import OutputInUse, PlcError
 from hmi_client.tags import TagClient
@@ -93,12 +94,12 @@ def load_model(path: Path) -> PlantModel:
     model if it has one, else its FOPDT model (ConfigInvalid naming the file if neither).
     A bad value (say tau <= 0) is refused as the configuration's would be."""
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-        m = doc.get("second_lag", doc) if isinstance(doc, dict) else doc
-        return PlantModel(k=m["K"], tau_s=m["tau"], tau2_s=m.get("tau2", 0.0), theta_s=m["theta"])
-    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
-        reason = f"no {exc} in it" if isinstance(exc, KeyError) else str(exc)
-        raise labconfig.ConfigInvalid(f"--model {path}", reason) from exc
+        fopdt, sopdt = read_models(path)
+        if sopdt is not None:
+            return PlantModel(k=sopdt.k, tau_s=sopdt.tau, tau2_s=sopdt.tau2, theta_s=sopdt.theta)
+        return PlantModel(k=fopdt.k, tau_s=fopdt.tau, tau2_s=0.0, theta_s=fopdt.theta)
+    except ValueError as exc:  # ModelFileError, or the model's own validation
+        raise labconfig.ConfigInvalid(f"--model {path}", str(exc)) from exc
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -132,3 +132,12 @@ def test_a_step_test_that_cannot_fit_says_so_without_claiming_nothing_was_sent(
     err = capsys.readouterr().err
     assert "step test:" in err and "too short or too noisy" in err
     assert "nothing was sent" not in err
+
+
+def test_simc_from_a_bad_model_file_exits_naming_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    f = tmp_path / "model.json"
+    f.write_text('{"K": 3.4, "tau": 301}', encoding="utf-8")
+    assert main(["tune", "simc", "--tc", "20", "--from", str(f)]) != 0
+    assert f"--from {f}: no 'theta' in it" in capsys.readouterr().err
