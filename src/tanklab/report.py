@@ -162,7 +162,7 @@ def write_csvs(results: StudyResults, tab: dict[str, Any], out: Path) -> dict[st
     files = {}
     tun = results.tunings
     p = out / "tunings.csv"
-    cols = ("kp", "ki", "kd", "ktau", "gain", "reset", "rate", "ms")
+    cols = ("kp", "ki", "kd", "ktau", "gain", "reset", "rate", "ms", "ms_check")
     _write_csv(p, ("tuning", "label", "family", *cols),
                [(n, t.label, t.family, *(_blank(getattr(t, c)) for c in cols)) for n, t in tun.items()])  # fmt: skip
     files["tunings"] = str(p)
@@ -239,12 +239,16 @@ def report_md(results: StudyResults, out: Path, tab: dict[str, Any], verdict: di
     else:
         lines += ["", f"Relay test: Ku {relay.ku:.3f}, Pu {relay.pu_s:.1f} s "
                       f"(relay ±{relay.d:g} %, limit cycle amplitude {relay.amplitude:.3f} cm)."]  # fmt: skip
-    lines += ["", "## Tunings", "", "SIMC from the fitted model; Ms against the fitted model, "
-              "for the incremental PID with its filter as the PLC runs it.", ""]  # fmt: skip
+    lines += ["", "## Tunings", "", "SIMC from the fitted FOPDT model. Ms for the incremental "
+              "PID with its filter as the PLC runs it: against the FOPDT model (as the paper's), "
+              "and against the second-lag model, the one the agent's stability check holds "
+              "at or below its limit (its delay over-states Ms less).", ""]  # fmt: skip
     lines += _md_table(
-        ("tuning", "kp", "ki (1/s)", "kd (s)", "Gain", "Reset (1/min)", "Rate (min)", "Ms"),
+        ("tuning", "kp", "ki (1/s)", "kd (s)", "Gain", "Reset (1/min)", "Rate (min)", "Ms",
+         "Ms (second lag)"),
         [(t.label, f"{t.kp:.4f}", f"{t.ki:.5f}", f"{t.kd:.4f}", f"{t.gain:.4f}",
-          f"{t.reset:.4f}", f"{t.rate:.5f}", f"{t.ms:.3f}") for t in tun.values()],
+          f"{t.reset:.4f}", f"{t.rate:.5f}", f"{t.ms:.3f}",
+          "" if t.ms_check is None else f"{t.ms_check:.3f}") for t in tun.values()],
     )  # fmt: skip
     lines += ["", "## Nominal performance (the paper's nominal table beside ours)", "",
               "Normalised metrics averaged over the evaluation's step changes; RL is the mean ± "

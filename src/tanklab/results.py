@@ -37,6 +37,9 @@ class Tuning(_Frozen):
     reset: float
     rate: float
     ms: float  # max sensitivity against the fitted model, for the loop as the PLC runs it
+    # the same against the second-lag model, the agent's stability check (its wall is
+    # AgentConfig.max_ms); None in results written before it was recorded
+    ms_check: float | None = None
     # where it came from, by family
     tc: float | None = None  # simc: the closed-loop time constant, s
     kc: float | None = None  # simc: the PI's gain

@@ -143,8 +143,12 @@ APPENDIX = (
 DEFAULT_KTAU = 0.1  # the emulator's anti-windup gain, for tunings that do not set one
 # For the time-left estimate only (it corrects itself as runs finish): plant s per wall s of a
 # lockstep run at --speed max on a 2-core machine, the agent's wall s per episode, and the
-# plant s a relay test usually takes.
-LOCKSTEP_PACE, AGENT_S, RELAY_PLANT_S, SEARCH_S = 1000.0, 2.0, 600.0, 0.5
+# plant s a relay test usually takes. The evaluations of the tunings' table run slower than
+# the training and the searches (the emulator's plant takes more steps where the tuning moves
+# the output more, and most of them are of the robustness conditions): 54 of them took 270 s
+# for 100,440 plant s in a three-seed study on a clean clone, where the pace of the rest put
+# them at 100 s, and the display said 1.9 min left with 4.5 to go.
+LOCKSTEP_PACE, EVAL_PACE, AGENT_S, RELAY_PLANT_S, SEARCH_S = 1000.0, 370.0, 2.0, 600.0, 0.5
 RUN_START_S = 10.0  # a Ray task's start-up: its worker, its soft-PLC's process
 
 
@@ -225,12 +229,12 @@ class Study:
         extra = self.cfg.perturbed_settle_s if cond != "nominal" else 0.0
         return self.cfg.settle_s + extra + 4 * self.cfg.eval_hold_s
 
-    def _work(self, plant_s: float, episodes: int = 0) -> float:
+    def _work(self, plant_s: float, episodes: int = 0, *, pace: float = LOCKSTEP_PACE) -> float:
         """Estimated wall seconds of a run, the unit of the progress display: plant time at the
-        emulator's pace plus the agent's updates (about AGENT_S per episode)."""
-        pace = (
-            LOCKSTEP_PACE if self.cfg.speed == "max" else min(float(self.cfg.speed), LOCKSTEP_PACE)
-        )
+        emulator's pace (``pace`` at --speed max) plus the agent's updates (about AGENT_S per
+        episode)."""
+        if self.cfg.speed != "max":
+            pace = min(float(self.cfg.speed), pace)
         return plant_s / pace + episodes * AGENT_S
 
     def tuning_names(self) -> list[str]:
@@ -263,7 +267,8 @@ class Study:
             return 3 + n_search + n_rl + n_fixed + n_search * len(CONDITIONS), work
         curve = c.episodes * self._eval_plant_s() if c.curve else 0.0
         rl = self._work(c.episodes * c.hold_s + curve, c.episodes)
-        work = ident + searches + n_rl * rl + self._work(evals) * len(self.tuning_names())
+        table = self._work(evals, pace=EVAL_PACE) * len(self.tuning_names())
+        work = ident + searches + n_rl * rl + table
         return 2 + n_search + n_rl + len(self.tuning_names()) * len(CONDITIONS), work
 
     # ----- running -------------------------------------------------------------------------
@@ -386,7 +391,7 @@ class Study:
                 self._check_plc()
                 progress.start(f"evaluate {t.label}, {cond}")
                 evaluations[name][cond] = await self._evaluate(name, t, cond)
-                progress.advance(self._work(self._eval_plant_s(cond)))
+                progress.advance(self._work(self._eval_plant_s(cond), pace=EVAL_PACE))
         # the paper's order, then the peers
         tunings = dict(sorted(tunings.items(), key=lambda kv: FAMILIES.index(kv[1].family)))
         return StudyResults(
@@ -402,7 +407,8 @@ class Study:
         )
 
     def _tuning(self, g: PidGains, *, ktau: float | None = None, **about: Any) -> Tuning:
-        """A tuning with both forms of its gains and its Ms against the fitted model."""
+        """A tuning with both forms of its gains and its Ms against the fitted models (the
+        FOPDT one, as the paper's Ms; the second-lag one, as the agent's check)."""
         m, timing = self.model, self.timing
         assert m is not None, "the step test runs first"
         assert timing is not None, "the loop's timing is read after the step test"
@@ -410,7 +416,13 @@ class Study:
         ms = max_sensitivity(
             kp=g.kp, ki=g.ki, kd=g.kd, k=m.k, tau=m.tau, theta=m.theta, dt=dt, tf=tf
         )
-        return Tuning(**g.model_dump(), ktau=ktau, **to_hc900(g).model_dump(), ms=ms, **about)
+        c = self.check_model
+        ms_check = None if c is None else max_sensitivity(
+            kp=g.kp, ki=g.ki, kd=g.kd, k=c.k, tau=c.tau_s, theta=c.theta_s, tau2=c.tau2_s, dt=dt,
+            tf=tf,
+        )  # fmt: skip
+        return Tuning(**g.model_dump(), ktau=ktau, **to_hc900(g).model_dump(), ms=ms,
+                      ms_check=ms_check, **about)  # fmt: skip
 
     async def _train(self, exp: RlExperiment, seed: int, progress: StudyProgress) -> TrainingRun:
         c = self.cfg

@@ -15,6 +15,7 @@ import pytest
 
 from hmi_client.analysis.evaluation import Evaluation, Metrics, summarise
 from hmi_client.data import read_rows
+from rl_agent.config import AgentConfig
 from tanklab import outdir, report
 from tanklab.report import mean_std, ordering, tables
 from tanklab.results import Tuning
@@ -115,6 +116,18 @@ def test_numbers_agree_between_json_csv_report_and_raw_data(
     lag = res["check_model"]
     assert f"| ours, second lag (the agent's stability check) | {lag['K']:.3f} |" in md
     assert lag["tau2"] > 0 and lag["theta"] < res["model"]["theta"]
+    # each tuning's Ms against both models; the agent's are within its check's wall on the
+    # second-lag one, and that model's delay over-states Ms less than the FOPDT model's
+    wall = AgentConfig().max_ms
+    for n, t in res["tunings"].items():
+        assert 1.0 < t["ms_check"] < t["ms"], n
+        row = f"| {t['label']} | {t['kp']:.4f} |"
+        assert any(line.startswith(row) and line.endswith(f"| {t['ms_check']:.3f} |")
+                   for line in md.splitlines()), n  # fmt: skip
+    assert all(res["tunings"][n]["ms_check"] <= wall + 2e-3 for n in rl)
+    with open(out / "tunings.csv", encoding="utf-8") as f:
+        for r in csv.DictReader(f):
+            assert float(r["ms_check"]) == pytest.approx(res["tunings"][r["tuning"]]["ms_check"])
     # the learning curve has the initial gains and one point per episode for every run
     with open(out / "learning_curve.csv", encoding="utf-8") as f:
         curve = list(csv.DictReader(f))
