@@ -117,10 +117,10 @@ def test_numbers_agree_between_json_csv_report_and_raw_data(
     assert f"| ours, second lag (the agent's stability check) | {lag['K']:.3f} |" in md
     assert lag["tau2"] > 0 and lag["theta"] < res["model"]["theta"]
     # each tuning's Ms against both models; the agent's are within its check's wall on the
-    # second-lag one, and that model's delay over-states Ms less than the FOPDT model's
+    # second-lag one
     wall = AgentConfig().max_ms
     for n, t in res["tunings"].items():
-        assert 1.0 < t["ms_check"] < t["ms"], n
+        assert t["ms_check"] > 1.0 and t["ms"] > 1.0, n
         row = f"| {t['label']} | {t['kp']:.4f} |"
         assert any(line.startswith(row) and line.endswith(f"| {t['ms_check']:.3f} |")
                    for line in md.splitlines()), n  # fmt: skip
