@@ -81,6 +81,12 @@ class AgentConfig(BaseModel):
         description="ki's actor learning rate as a fraction of actor_lr (kp's, kd's and ktau's "
         "stay at actor_lr)",
     )
+    kd_lr_scale: float = Field(
+        default=1.0,
+        gt=0,
+        le=1,
+        description="kd's actor learning rate as a fraction of actor_lr",
+    )
     actor_consensus: bool = Field(
         default=False,
         description="each actor step moves a gain only where the twin critics' gradients on it "

@@ -19,7 +19,8 @@ OBS_DIM = len(pid_law.Features._fields)
 # multiplicative below (from a small kd it grows, or shrinks, by a factor per step; it never
 # sticks at 0 as a clamp would)
 KD_BETA = 10.0
-KI_WEIGHT = 1  # the index of ki's weight in PidActor.theta: (kp, ki, kd, ktau)
+# the indices of ki's and kd's weights in PidActor.theta: (kp, ki, kd, ktau)
+KI_WEIGHT, KD_WEIGHT = 1, 2
 
 
 def inverse_softplus(x: float) -> float:

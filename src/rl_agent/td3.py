@@ -12,7 +12,7 @@ import torch
 from torch import nn
 
 from rl_agent.config import AgentConfig
-from rl_agent.networks import KI_WEIGHT, PidActor, TwinCritic
+from rl_agent.networks import KD_WEIGHT, KI_WEIGHT, PidActor, TwinCritic
 
 
 @dataclass
@@ -171,13 +171,16 @@ class TD3:
                 norm = torch.linalg.vector_norm(torch.cat([g.flatten() for g in grads]))
                 for g in grads:
                     g.div_(norm + 1e-12)
-            ki_lr = self.cfg.ki_lr_scale
-            before = float(self.actor.theta[KI_WEIGHT].detach()) if ki_lr != 1.0 else None
+            rates = {KI_WEIGHT: self.cfg.ki_lr_scale, KD_WEIGHT: self.cfg.kd_lr_scale}
+            rates = {i: r for i, r in rates.items() if r != 1.0}
+            before = self.actor.theta.detach().clone() if rates else None
             self.actor_opt.step()
-            if before is not None:  # ki's weight at a rate of its own: an optimiser's step on
-                with torch.no_grad():  # a weight is its learning rate times what it computes
-                    after = self.actor.theta[KI_WEIGHT]
-                    self.actor.theta[KI_WEIGHT] = before + ki_lr * (after - before)
+            # ki's and kd's weights at rates of their own: an optimiser's step on a weight is
+            # its learning rate times what it computes
+            if before is not None:
+                with torch.no_grad():
+                    for i, r in rates.items():
+                        self.actor.theta[i] = before[i] + r * (self.actor.theta[i] - before[i])
             self.actor.hold_kd_floor()
             return float(-q.detach().mean())
         finally:

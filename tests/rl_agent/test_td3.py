@@ -182,9 +182,14 @@ def test_consensus_moves_a_gain_only_where_the_twin_critics_agree() -> None:
     assert dkp > 0 and dki > 0  # Q1 alone: both up
 
 
-def test_ki_learns_at_its_own_rate() -> None:
-    """With ki_lr_scale, one actor step moves ki's weight by that fraction of the step it takes
-    at actor_lr, and kp's and kd's weights by the same as without it."""
+@pytest.mark.parametrize(
+    ("field", "index", "others"), [("ki_lr_scale", 1, (0, 2)), ("kd_lr_scale", 2, (0, 1))]
+)
+def test_ki_and_kd_learn_at_rates_of_their_own(
+    field: str, index: int, others: tuple[int, int]
+) -> None:
+    """With ki_lr_scale (kd_lr_scale), one actor step moves ki's (kd's) weight by that fraction
+    of the step it takes at actor_lr, and the other gains' weights by the same as without it."""
     s = torch.zeros(16, 4, 5, dtype=torch.float64)
     s[:8, -1, 0] = 1.0  # de
     s[8:, -1, 1] = 1.0  # dt*e
@@ -192,7 +197,7 @@ def test_ki_learns_at_its_own_rate() -> None:
     s[:, -1, 4] = 30.0
 
     def step(scale: float) -> list[float]:
-        td3 = make(ki_lr_scale=scale)
+        td3 = make(**{field: scale})
         torch.manual_seed(1)
         td3.critic = TwinCritic(16)  # the same critic for both
         before = td3.actor.theta.detach().clone()
@@ -200,9 +205,9 @@ def test_ki_learns_at_its_own_rate() -> None:
         return (td3.actor.theta.detach() - before).tolist()
 
     full, half = step(1.0), step(0.5)
-    assert full[1] != 0.0
-    assert half[1] == pytest.approx(0.5 * full[1], rel=1e-12)
-    assert half[0] == full[0] and half[2] == full[2] and full[0] != 0.0 and full[2] != 0.0
+    assert full[index] != 0.0
+    assert half[index] == pytest.approx(0.5 * full[index], rel=1e-12)
+    assert all(half[i] == full[i] and full[i] != 0.0 for i in others)
 
 
 def test_seeding_makes_updates_repeatable() -> None:
