@@ -195,6 +195,12 @@ class AgentConfig(BaseModel):
         description="per-episode exploration: each written gain is the actor's times "
         "exp(explore_std * N(0,1)) (0 = none, the paper's u = mu(s))",
     )
+    explore_mirrored: bool = Field(
+        default=False,
+        description="exploratory draws in mirrored pairs: each second draw is the first's "
+        "negated, so a pair's gains lie either side of the actor's (symmetric sampling, as in "
+        "PGPE)",
+    )
     # Log-normal, a kd near 0 (the paper's kd0 = 0.01 kp) is never explored: from kp = 2 eight
     # seeds in ten let kd sink to 0 in the first episodes and never tried it again. Added in
     # seconds, half the draws try 0-6 s of derivative at 2 s (bench.agent, docs/design-notes.md);

@@ -71,12 +71,20 @@ def within_trust(g: Gains, ref: Gains, step: float, floor: Gains, tol: float = 1
 
 
 def explore(
-    mean: Gains, std: float, rng: np.random.Generator, kd_std: float | None = None
+    mean: Gains,
+    std: float,
+    rng: np.random.Generator | None,
+    kd_std: float | None = None,
+    *,
+    z: np.ndarray | None = None,
 ) -> Gains:
     """A log-normal draw around ``mean``: each gain times exp(std * N(0, 1)); with ``kd_std``
     (s), kd plus kd_std * N(0, 1) instead (not below 0), so that a kd at or near 0 is still
-    explored."""
-    z = rng.standard_normal(3)
+    explored. ``z``: the three standard normals to use instead of drawing them from ``rng``
+    (a mirrored draw passes the last one's, negated)."""
+    if z is None:
+        assert rng is not None, "explore needs rng or z"
+        z = rng.standard_normal(3)
     f = [math.exp(std * float(x)) for x in z]
     g = mean.scaled((f[0], f[1], f[2]))
     if kd_std is not None:

@@ -51,6 +51,8 @@ class TrainState:
     tail: list[data.Row] = field(default_factory=list)  # last rows read: the next one's lead
     in_force: Gains | None = None  # the tuning last written to the PLC
     mean: Gains | None = None  # the actor's gains when it was written (trust-region centre)
+    explorations: int = 0  # exploratory draws made
+    last_z: tuple[float, float, float] | None = None  # the last draw's normals (for mirroring)
 
 
 def seed_everything(seed: int) -> np.random.Generator:
@@ -135,9 +137,11 @@ class Trainer:
         self.td3.updates = blob["updates"]
         self.replay.load_state_dict(blob["replay"])
         self.state = blob["state"]
-        for name in ("in_force", "mean"):  # a checkpoint from before the trust region
+        # a checkpoint from before the trust region, or before mirrored draws
+        for name, default in (("in_force", None), ("mean", None), ("explorations", 0),
+                              ("last_z", None)):  # fmt: skip
             if not hasattr(self.state, name):
-                setattr(self.state, name, None)
+                setattr(self.state, name, default)
         self.rng.bit_generator.state = blob["rng"]
         torch.set_rng_state(blob["torch_rng"])
         self.td3.generator.set_state(blob["gen"])
@@ -233,7 +237,14 @@ class Trainer:
         cand = mean.gains
         explored = cfg.explore_std > 0 and not last
         if explored:
-            cand = explore(mean.gains, cfg.explore_std, self.rng, cfg.explore_kd_s)
+            st = self.state
+            if cfg.explore_mirrored and st.explorations % 2 == 1 and st.last_z is not None:
+                z = -np.asarray(st.last_z)  # the pair's second: the first's mirror image
+            else:
+                z = self.rng.standard_normal(3)  # as explore() would draw it
+            st.last_z = (float(z[0]), float(z[1]), float(z[2]))
+            st.explorations += 1
+            cand = explore(mean.gains, cfg.explore_std, None, cfg.explore_kd_s, z=z)
         out = safe_tuning(cand, in_force, cfg, dt=self.dt, tf=self.tf)
         entry.written_kp, entry.written_ki, entry.written_kd = out.gains
         entry.ms, entry.explored = out.ms, explored

@@ -250,3 +250,37 @@ def test_resume_after_kill_9_loses_no_episode(plc_process: Any, tmp_path: Path) 
     assert [e.episode for e in summary.episodes] == [1, 2, 3, 4]
     assert [g["episode"] for g in result["gains"]] == [1, 2, 3, 4]  # nothing lost, nothing twice
     assert read_plc(plc.port, "lab.agent_ack")["lab.agent_ack"] == 4
+
+
+@pytest.mark.parametrize("mirrored", [False, True])
+def test_mirrored_exploration_draws_each_second_tuning_the_other_side(
+    mirrored: bool, tmp_path: Path
+) -> None:
+    """With explore_mirrored, the draws come in pairs either side of the actor's gains (in log
+    space for kp and ki, in seconds for kd); without it, each is fresh. Neither changes what
+    the safety check lets through, and the first draw of each pair is the unmirrored one."""
+    from rl_agent.history import EpisodeLog
+    from rl_agent.safety import Gains
+
+    def draws(on: bool) -> list[Gains]:
+        cfg = AgentConfig(explore_mirrored=on, max_ms=5.0, trust_step=1.0, seed=3)
+        trainer = Trainer(cfg, TagClient(PlcConnection(port=1)), tmp_path / str(on), episodes=9)
+        trainer.dt, trainer.tf = 1.0, cfg.tf
+        kp, ki, kd, ktau = 4.0, 0.05, 8.0, 0.1
+        out = []
+        for ep in range(1, 5):  # the actor's gains held: only the draws move
+            entry = EpisodeLog(ep, kp, ki, kd, ktau, 0, 0, False, 0)
+            trainer.propose(entry, Gains(kp, ki, kd), last=False)
+            assert entry.explored and entry.refused == 0 and not entry.clipped
+            out.append(entry.written_gains)
+        return out
+
+    plain, got = draws(False), draws(mirrored)
+    log = [np.log([g.kp / 4.0, g.ki / 0.05]) for g in got]
+    assert got[0] == plain[0] and got[2] == (plain[2] if not mirrored else plain[1])
+    for a, b, ga, gb in ((log[0], log[1], got[0], got[1]), (log[2], log[3], got[2], got[3])):
+        if mirrored:
+            assert a == pytest.approx(-b, abs=1e-12)
+            assert ga.kd - 8.0 == pytest.approx(8.0 - gb.kd, abs=1e-12)
+        else:
+            assert np.abs(a + b).max() > 1e-3
