@@ -143,12 +143,13 @@ APPENDIX = (
 DEFAULT_KTAU = 0.1  # the emulator's anti-windup gain, for tunings that do not set one
 # For the time-left estimate only (it corrects itself as runs finish): plant s per wall s of a
 # lockstep run at --speed max on a 2-core machine, the agent's wall s per episode, and the
-# plant s a relay test usually takes. The evaluations of the tunings' table run slower than
-# the training and the searches (the emulator's plant takes more steps where the tuning moves
-# the output more, and most of them are of the robustness conditions): 54 of them took 270 s
-# for 100,440 plant s in a three-seed study on a clean clone, where the pace of the rest put
-# them at 100 s, and the display said 1.9 min left with 4.5 to go.
-LOCKSTEP_PACE, EVAL_PACE, AGENT_S, RELAY_PLANT_S, SEARCH_S = 1000.0, 370.0, 2.0, 600.0, 0.5
+# plant s a relay test usually takes. Measured on the three-seed study alone on a clean clone
+# (909 s): the step tests 667 plant s per wall s, the searches 548, the RL runs 600 (with
+# 1.5 s per episode for the agent), the table's evaluations 543; with these the plan comes to
+# 926 s. (1000 and 2 s put it at 676 s.) An earlier measurement, of a study with other work
+# beside it, took 270 s for the evaluations: the machine's load moves the pace more than
+# the phases differ.
+LOCKSTEP_PACE, AGENT_S, RELAY_PLANT_S, SEARCH_S = 560.0, 1.5, 600.0, 0.5
 RUN_START_S = 10.0  # a Ray task's start-up: its worker, its soft-PLC's process
 
 
@@ -229,12 +230,12 @@ class Study:
         extra = self.cfg.perturbed_settle_s if cond != "nominal" else 0.0
         return self.cfg.settle_s + extra + 4 * self.cfg.eval_hold_s
 
-    def _work(self, plant_s: float, episodes: int = 0, *, pace: float = LOCKSTEP_PACE) -> float:
+    def _work(self, plant_s: float, episodes: int = 0) -> float:
         """Estimated wall seconds of a run, the unit of the progress display: plant time at the
-        emulator's pace (``pace`` at --speed max) plus the agent's updates (about AGENT_S per
-        episode)."""
-        if self.cfg.speed != "max":
-            pace = min(float(self.cfg.speed), pace)
+        emulator's pace plus the agent's updates (about AGENT_S per episode)."""
+        pace = (
+            LOCKSTEP_PACE if self.cfg.speed == "max" else min(float(self.cfg.speed), LOCKSTEP_PACE)
+        )
         return plant_s / pace + episodes * AGENT_S
 
     def tuning_names(self) -> list[str]:
@@ -265,10 +266,9 @@ class Study:
             grid = (n_rl * rl + n_fixed * (self._work(evals) + RUN_START_S)) / workers
             work = ident + searches + grid + n_search * self._work(evals)
             return 3 + n_search + n_rl + n_fixed + n_search * len(CONDITIONS), work
-        curve = c.episodes * self._eval_plant_s() if c.curve else 0.0
+        curve = (c.episodes + 1) * self._eval_plant_s() if c.curve else 0.0  # and the start
         rl = self._work(c.episodes * c.hold_s + curve, c.episodes)
-        table = self._work(evals, pace=EVAL_PACE) * len(self.tuning_names())
-        work = ident + searches + n_rl * rl + table
+        work = ident + searches + n_rl * rl + self._work(evals) * len(self.tuning_names())
         return 2 + n_search + n_rl + len(self.tuning_names()) * len(CONDITIONS), work
 
     # ----- running -------------------------------------------------------------------------
@@ -391,7 +391,7 @@ class Study:
                 self._check_plc()
                 progress.start(f"evaluate {t.label}, {cond}")
                 evaluations[name][cond] = await self._evaluate(name, t, cond)
-                progress.advance(self._work(self._eval_plant_s(cond), pace=EVAL_PACE))
+                progress.advance(self._work(self._eval_plant_s(cond)))
         # the paper's order, then the peers
         tunings = dict(sorted(tunings.items(), key=lambda kv: FAMILIES.index(kv[1].family)))
         return StudyResults(
@@ -453,8 +453,7 @@ class Study:
                                    d / "curve" / f"episode-{h.episode:03d}",
                                    hold_s=c.eval_hold_s, settle_s=c.settle_s, release=False)  # fmt: skip
                 curve.append(CurvePoint(episode=h.episode, **r.average.as_dict()))
-                if h.episode > 0:
-                    progress.advance(self._work(self._eval_plant_s()))
+                progress.advance(self._work(self._eval_plant_s()))
         return TrainingRun(experiment=exp.key, label=exp.label, seed=seed, history=history,
                            curve=curve, data_dir=str(d / "data"))  # fmt: skip
 
