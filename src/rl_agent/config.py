@@ -78,8 +78,8 @@ class AgentConfig(BaseModel):
         default=0.6,
         gt=0,
         le=1,
-        description="ki's actor learning rate as a fraction of actor_lr (kp's, kd's and ktau's "
-        "stay at actor_lr)",
+        description="ki's actor learning rate as a fraction of actor_lr (kp's and ktau's stay "
+        "at actor_lr; kd's is kd_lr_scale)",
     )
     kd_lr_scale: float = Field(
         default=1.0,
