@@ -242,7 +242,7 @@ def report_md(results: StudyResults, out: Path, tab: dict[str, Any], verdict: di
     lines += ["", "## Tunings", "", "SIMC from the fitted FOPDT model. Ms for the incremental "
               "PID with its filter as the PLC runs it: against the FOPDT model (as the paper's), "
               "and against the second-lag model, the one the agent's stability check holds "
-              "at or below its limit (its delay over-states Ms less).", ""]  # fmt: skip
+              "at or below its limit (it follows the rig's frequency response more closely).", ""]  # fmt: skip
     lines += _md_table(
         ("tuning", "kp", "ki (1/s)", "kd (s)", "Gain", "Reset (1/min)", "Rate (min)", "Ms",
          "Ms (second lag)"),
