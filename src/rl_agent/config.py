@@ -195,6 +195,12 @@ class AgentConfig(BaseModel):
         description="per-episode exploration: each written gain is the actor's times "
         "exp(explore_std * N(0,1)) (0 = none, the paper's u = mu(s))",
     )
+    on_policy_last: bool = Field(
+        default=False,
+        description="the last training episode runs the actor's own gains, not a draw: the "
+        "final write is then within the trust region of what the plant ran, and is the "
+        "actor's (otherwise it is clipped to the trust region around the last draw)",
+    )
     explore_mirrored: bool = Field(
         default=False,
         description="exploratory draws in mirrored pairs: each second draw is the first's "

@@ -217,7 +217,9 @@ class Trainer:
         )
         return entry
 
-    def propose(self, entry: EpisodeLog, in_force: Gains, *, last: bool) -> None:
+    def propose(
+        self, entry: EpisodeLog, in_force: Gains, *, last: bool, explore_next: bool = True
+    ) -> None:
         """Decide what to write after ``entry``'s updates (filled into ``entry``).
 
         The actor's gains are first held to the trust region around the actor's previous ones and
@@ -235,7 +237,7 @@ class Trainer:
                      os_pct=mean.os_pct, kp=entry.kp, ki=entry.ki, kd=entry.kd)  # fmt: skip
         self.state.mean = mean.gains
         cand = mean.gains
-        explored = cfg.explore_std > 0 and not last
+        explored = cfg.explore_std > 0 and not last and explore_next
         if explored:
             st = self.state
             if cfg.explore_mirrored and st.explorations % 2 == 1 and st.last_z is not None:
@@ -337,7 +339,12 @@ class Trainer:
                 entry.fallback = why  # its samples are learned from all the same
                 in_force = self.state.in_force or Gains(entry.kp, entry.ki, entry.kd)
                 final = self.state.episodes_done + 1 >= self.episodes
-                self.propose(entry, in_force, last=final)
+                # with on_policy_last, the last episode runs the actor's own gains: the final
+                # write is then a step from them, within the trust region, and is the actor's
+                on_policy = (
+                    self.cfg.on_policy_last and self.state.episodes_done + 2 >= self.episodes
+                )
+                self.propose(entry, in_force, last=final, explore_next=not on_policy)
                 entry.written = await self.write_gains(entry)
                 await self.set_exploration(not final)
                 self.state.history.append(entry)

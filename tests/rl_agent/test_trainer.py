@@ -32,14 +32,18 @@ def read_plc(port: int, *names: str) -> dict[str, float]:
     return asyncio.run(go())
 
 
-def test_agent_writes_gains_each_episode(plc_process: Any, tmp_path: Path) -> None:
+@pytest.mark.parametrize("on_policy_last", [False, True])
+def test_agent_writes_gains_each_episode(
+    on_policy_last: bool, plc_process: Any, tmp_path: Path
+) -> None:
     plc = plc_process("--speed", "max", "--start-held")
     # the critics alone learn from episode 1's data: the actor's first step follows episode 2's.
     # Ms <= 2: the paper's start (Ms 1.62 on the default model) passes the check as it is, so
     # what is written after episode 1 is the start (at 1.6 it is projected onto the wall)
     cfg = AgentConfig(
-        updates_per_episode=20, batch_size=32, hidden=16, seed=1, critic_warmup=1, max_ms=2.0
-    )
+        updates_per_episode=20, batch_size=32, hidden=16, seed=1, critic_warmup=1, max_ms=2.0,
+        on_policy_last=on_policy_last,
+    )  # fmt: skip
     exp = preset("train", cycles=2, hold_s=60, settle_s=20).model_copy(
         update={"wait_for_gains": True, "gains_timeout_s": 60}
     )
@@ -63,6 +67,14 @@ def test_agent_writes_gains_each_episode(plc_process: Any, tmp_path: Path) -> No
     assert (first.kp, first.ki, first.kd) == pytest.approx((kp0, ki0, kd0), rel=1e-12)
     assert (second.kp, second.ki, second.kd) != pytest.approx((kp0, ki0, kd0), rel=1e-6)
     assert first.written_kp != first.kp  # explored around the start all the same
+    # the draws: after each episode but the last; with on_policy_last, not before the last
+    # either, which then runs the actor's own gains, and the final write is the actor's
+    assert [h.explored for h in state.history] == [True, True, not on_policy_last, False]
+    if on_policy_last:
+        third = state.history[2]
+        assert third.written_gains == (third.kp, third.ki, third.kd)
+    assert state.history[-1].written_gains == (state.history[-1].kp, state.history[-1].ki,
+                                               state.history[-1].kd)  # fmt: skip
     v = read_plc(plc.port, "loop1.gain", "loop1.reset", "loop1.rate", "loop1.ktau", "lab.agent_ack")
     last = state.history[-1]
     assert v["loop1.gain"] == pytest.approx(last.kp, rel=1e-6)
