@@ -195,11 +195,15 @@ class AgentConfig(BaseModel):
         description="per-episode exploration: each written gain is the actor's times "
         "exp(explore_std * N(0,1)) (0 = none, the paper's u = mu(s))",
     )
+    # Without it the final write is the actor's gains clipped to the trust region around the
+    # last draw: in a three-seed study 7 of 9 runs left the PLC below the actor's gains (kp
+    # 4-12 % lower in six), not the actor's the study evaluates. Over ten seeds of bench.agent
+    # it changes nothing else (opl: 1.015 and 1.207 times the best PID; s16 1.016 and 1.207).
     on_policy_last: bool = Field(
-        default=False,
+        default=True,
         description="the last training episode runs the actor's own gains, not a draw: the "
         "final write is then within the trust region of what the plant ran, and is the "
-        "actor's (otherwise it is clipped to the trust region around the last draw)",
+        "actor's (False: it is clipped to the trust region around the last draw)",
     )
     explore_mirrored: bool = Field(
         default=False,

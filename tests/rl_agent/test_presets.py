@@ -21,7 +21,7 @@ def test_the_e1_example_loads_and_sets_what_it_says() -> None:
     cfg, keys = changed("agent-e1.toml")
     assert keys == {
         "actor_states", "stability_repair", "gamma", "critic_warmup", "explore_kd_s",
-        "trust_floor", "kd_floor_s", "ki_lr_scale", "max_ms", "model",
+        "trust_floor", "kd_floor_s", "ki_lr_scale", "max_ms", "model", "on_policy_last",
     }  # fmt: skip
     assert (cfg.actor_states, cfg.stability_repair, cfg.kd_floor_s) == ("batch", "halve", 0.0)
     assert (cfg.ki_lr_scale, cfg.max_ms, cfg.gamma) == (1.0, 2.0, 0.995)

@@ -147,7 +147,8 @@ def test_exploration_is_bounded_and_a_fallback_episode_is_learned_from(
 ) -> None:
     """Wide exploration on a schedule whose supervisor trips at the end of every episode: each
     written tuning stays inside the bounds, the trust region and Ms <= max_ms; each episode is
-    recorded as explored and as a fallback, and its samples still reach replay. The PLC's
+    recorded as a fallback (the writes explored but for the last two: on_policy_last), and its
+    samples still reach replay. The PLC's
     exploration steps on u are on in the training episodes and off once training is over."""
     from rl_agent.safety import Gains, ms, within_trust
 
@@ -176,7 +177,8 @@ def test_exploration_is_bounded_and_a_fallback_episode_is_learned_from(
     assert summary.fallbacks == 4
     hist = state.history
     assert [bool(h.fallback) for h in hist] == [True] * 4
-    assert [h.explored for h in hist] == [True, True, True, False]  # the last is the actor's own
+    # the last two are the actor's own: the last episode runs its gains (on_policy_last)
+    assert [h.explored for h in hist] == [True, True, False, False]
     assert sizes == sorted(set(sizes)) and sizes[0] > 0  # every episode added transitions
     prev = Gains(*cfg.initial_gains[:3])
     for h in hist:
@@ -187,7 +189,7 @@ def test_exploration_is_bounded_and_a_fallback_episode_is_learned_from(
         prev = g
     with open(tmp_path / "agent" / "gains.csv", encoding="utf-8") as f:
         rows = list(csv.DictReader(f))
-    assert [r["explored"] for r in rows] == ["1", "1", "1", "0"]
+    assert [r["explored"] for r in rows] == ["1", "1", "0", "0"]
     assert all("end of the timer" in r["fallback"] for r in rows)
     # what ran in episode 2 is what the agent wrote after episode 1
     rows2 = [r for r in data.read_rows(tmp_path) if r.episode == 2]

@@ -266,9 +266,10 @@ def test_services_run_as_local_processes(tmp_path: Path) -> None:
 
         v = asyncio.run(read())
         assert v["lab.agent_ack"] == rows[-1].episode  # the agent answered the last episode
-        # what it wrote is on the PLC: its explored tuning after episode 1 (the two episodes are
-        # its critic's warm-up, so the actor's own gains are still the start's after episode 2)
-        assert rows[0].explored and rows[0].written_kp != 4.0
+        # what it wrote is on the PLC. The two episodes are its critic's warm-up, and the last
+        # runs the actor's own gains (on_policy_last): after episode 1 it wrote the start's,
+        # projected onto the Ms wall (kp 3.91), not a draw
+        assert not rows[0].explored and rows[0].refused and rows[0].written_kp != 4.0
         second = [r.kp for r in read_rows(tmp_path / "data") if r.episode == rows[1].episode]
         assert second and all(kp == pytest.approx(rows[0].written_kp, rel=1e-6) for kp in second)
         assert v["loop1.gain"] == pytest.approx(rows[-1].written_kp, rel=1e-6)
