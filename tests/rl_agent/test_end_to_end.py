@@ -45,7 +45,11 @@ def test_fifteen_episodes_beat_simc_on_iae_and_ise_with_no_more_overshoot(
     state, tuned, simc, start = asyncio.run(asyncio.wait_for(go(), timeout=900))
     assert [h.episode for h in state.history] == list(range(1, 16))
     assert all(h.written for h in state.history)
-    assert sum(h.explored for h in state.history) == 14  # every episode but the last explores
+    # a draw is written after every episode but the last two: the last runs the actor's own
+    # gains (on_policy_last), so what is left on the PLC is the tuning judged below
+    assert [h.explored for h in state.history] == [True] * 13 + [False, False]
+    last = state.history[-1]
+    assert last.written_gains == (last.kp, last.ki, last.kd)
     # from either start, which overshoots badly: a lower IAE and ISE than SIMC Tc = 20 with
     # overshoot no worse than SIMC's (the medians over 10 seeds are in docs/design-notes.md;
     # one seed is one draw, so the test asks no more than that)
