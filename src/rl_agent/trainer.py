@@ -51,7 +51,6 @@ class TrainState:
     tail: list[data.Row] = field(default_factory=list)  # last rows read: the next one's lead
     in_force: Gains | None = None  # the tuning last written to the PLC
     mean: Gains | None = None  # the actor's gains when it was written (trust-region centre)
-    explorations: int = 0  # exploratory draws made
     last_z: tuple[float, float, float] | None = None  # the last draw's normals (for mirroring)
 
 
@@ -138,10 +137,9 @@ class Trainer:
         self.replay.load_state_dict(blob["replay"])
         self.state = blob["state"]
         # a checkpoint from before the trust region, or before mirrored draws
-        for name, default in (("in_force", None), ("mean", None), ("explorations", 0),
-                              ("last_z", None)):  # fmt: skip
+        for name in ("in_force", "mean", "last_z"):
             if not hasattr(self.state, name):
-                setattr(self.state, name, default)
+                setattr(self.state, name, None)
         self.rng.bit_generator.state = blob["rng"]
         torch.set_rng_state(blob["torch_rng"])
         self.td3.generator.set_state(blob["gen"])
@@ -240,12 +238,12 @@ class Trainer:
         explored = cfg.explore_std > 0 and not last and explore_next
         if explored:
             st = self.state
-            if cfg.explore_mirrored and st.explorations % 2 == 1 and st.last_z is not None:
+            drawn = sum(h.explored for h in st.history)  # this entry joins history after
+            if cfg.explore_mirrored and drawn % 2 == 1 and st.last_z is not None:
                 z = -np.asarray(st.last_z)  # the pair's second: the first's mirror image
             else:
                 z = self.rng.standard_normal(3)  # as explore() would draw it
             st.last_z = (float(z[0]), float(z[1]), float(z[2]))
-            st.explorations += 1
             cand = explore(mean.gains, cfg.explore_std, None, cfg.explore_kd_s, z=z)
         out = safe_tuning(cand, in_force, cfg, dt=self.dt, tf=self.tf)
         entry.written_kp, entry.written_ki, entry.written_kd = out.gains

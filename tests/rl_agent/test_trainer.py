@@ -286,6 +286,7 @@ def test_mirrored_exploration_draws_each_second_tuning_the_other_side(
             entry = EpisodeLog(ep, kp, ki, kd, ktau, 0, 0, False, 0)
             trainer.propose(entry, Gains(kp, ki, kd), last=False)
             assert entry.explored and entry.refused == 0 and not entry.clipped
+            trainer.state.history.append(entry)  # as the trainer's loop does
             out.append(entry.written_gains)
         return out
 
