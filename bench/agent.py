@@ -13,7 +13,7 @@ final %OS, compute per episode) and the medians over the seeds.
 
 Usage: python -m bench.agent [--seeds 5] [--first-seed 0] [--episodes 15] [--init-kp 4 2] [--noise-cm CM]
        [--set explore_std=0.1 --set trust_step=0.25 ...] [--eval-at 5 10 15] [--jobs 2]
-       [--best KP,KI,KD]
+       [--best KP,KI,KD] [--plc-seed-offset K]
 """
 
 from __future__ import annotations
@@ -55,8 +55,9 @@ def one_run(job: dict[str, Any]) -> dict[str, Any]:
     pin(cpu)  # the agent (and the HMI's schedule) on one core, its PLC on the other
     port = free_port()
     cfg = AgentConfig(seed=job["seed"], init_kp=job["init_kp"], **job["overrides"])
+    plc_seed = job["seed"] + job["plc_seed_offset"]
     with (
-        process(plc_args(port, job["noise_cm"], job["seed"]), cpu=cpu + 1),
+        process(plc_args(port, job["noise_cm"], plc_seed), cpu=cpu + 1),
         tempfile.TemporaryDirectory() as d,
     ):
         wait_port(port)
@@ -137,6 +138,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=1, help="runs side by side (each with its own PLC)")
     ap.add_argument("--best", help="kp,ki,kd of the best PID, for the ratio column")
     ap.add_argument("--name", default="default", help="the variant's name in the table")
+    ap.add_argument(
+        "--plc-seed-offset",
+        type=int,
+        default=0,
+        help="each run's PLC (its sensor noise and u exploration) is seeded with the agent's "
+        "seed plus this, so the plant's draws can change while the agent's stay (default 0)",
+    )
     a = ap.parse_args(argv)
     overrides = {k: parse_value(v) for k, v in (s.split("=", 1) for s in a.set)}
     AgentConfig(**overrides)  # a bad setting fails here, before anything runs
@@ -158,7 +166,8 @@ def main(argv: list[str] | None = None) -> int:
         )
     jobs = [
         {"seed": seed, "init_kp": kp, "overrides": overrides, "noise_cm": a.noise_cm,
-         "episodes": a.episodes, "eval_at": a.eval_at, "cpu": i % 2}
+         "episodes": a.episodes, "eval_at": a.eval_at, "cpu": i % 2,
+         "plc_seed_offset": a.plc_seed_offset}
         for i, (kp, seed) in enumerate((kp, s) for kp in a.init_kp for s in range(a.first_seed, a.first_seed + a.seeds))
     ]  # fmt: skip
     with ProcessPoolExecutor(max_workers=a.jobs) as pool:
