@@ -24,14 +24,14 @@ from typing import Any
 
 from pydantic import Field, field_validator
 
-from hc900 import PidGains, to_hc900
+from hc900 import LoopTags, PidGains, to_hc900
 from hmi_client.analysis.evaluation import Evaluation
 from hmi_client.analysis.fopdt import Fopdt
 from hmi_client.analysis.gain_search import Trial
 from hmi_client.analysis.relay import RelayError, relay_tuning
 from hmi_client.analysis.sensitivity import max_sensitivity
 from hmi_client.analysis.tuning_rules import simc_pi
-from hmi_client.clock import LoopTiming, level_loop_law
+from hmi_client.clock import HOLD, LoopTiming, level_loop_law
 from hmi_client.config import PlcConnection
 from hmi_client.experiments import CONDITIONS, evaluate, relay_test, run_step_test, search_gains
 from hmi_client.tags import TagClient
@@ -39,7 +39,7 @@ from labcore import speed
 from labcore.speed import Speed
 from rl_agent.config import AgentConfig, PlantModel, RewardName
 from rl_agent.history import EpisodeLog
-from rl_agent.session import train_in_lab
+from rl_agent.session import train_in_lab, training_schedule
 from tanklab.parts import free_port, held_plc, wait_for_port
 from tanklab.results import (
     FAMILIES,
@@ -208,6 +208,39 @@ class StudyProgress:
     def advance(self, work: float) -> None:
         self.done = min(self.total, self.done + work)
         self._bar.update(self._task, completed=self.done, left=self._left_text())
+
+
+async def _hold_at(plc: TagClient, scan: int, timeout_s: float = 30.0) -> None:
+    """Let a held PLC run until its scan count is ``scan`` (``lab.hold_at_scan``), and hold."""
+    await plc.write({HOLD: float(scan)})
+    deadline = time.monotonic() + timeout_s
+    while int((await plc.read("plant.scan_count"))["plant.scan_count"]) < scan:
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"the PLC did not reach scan {scan} in {timeout_s:g} s")
+        await asyncio.sleep(0.005)
+
+
+async def fresh_rig(
+    conn: PlcConnection, *, seed: int, every: int, sp: float, gains: PidGains, ktau: float
+) -> None:
+    """A held soft-PLC put where an RL run starts from, whatever ran on it before: the noise
+    and exploration streams reseeded (``lab.seed``), the rig and both loops at rest at the
+    initial level (``lab.reset_rig``), with the run's setpoint, starting gains and ktau in
+    force, all in one scan, the first of a level-loop sample, then held. An RL run of the
+    study is then a function of its seed and experiment only: what ran before it (the step
+    test, the relay, the searches, the other runs) does not move its draws
+    (tests/tanklab/test_reproduce.py)."""
+    plc = TagClient(conn)
+    await plc.connect()
+    try:
+        scan = int((await plc.read("plant.scan_count"))["plant.scan_count"])
+        await _hold_at(plc, scan + (-scan) % every)  # held where the next scan samples
+        tuning = LoopTags(1).tuning_values(plc.tuning_for(gains))
+        await plc.write({"lab.seed": float(seed), "lab.reset_rig": 1.0, "loop1.wsp": sp,
+                         "loop1.ktau": ktau, **tuning})  # fmt: skip
+        await _hold_at(plc, scan + (-scan) % every + 1)
+    finally:
+        await plc.close()
 
 
 class Study:
@@ -431,6 +464,11 @@ class Study:
         assert m is not None, "the step test runs first"
         cfg = AgentConfig(seed=seed, init_kp=exp.init_kp, constrained=exp.constrained, model=m)
         logs: list[EpisodeLog] = []
+        assert self.timing is not None, "the loop's timing is read after the step test"
+        kp0, ki0, kd0, ktau0 = cfg.initial_gains
+        rest = training_schedule(c.episodes, constrained=exp.constrained).initial_sp
+        await fresh_rig(self.conn, seed=seed, every=self.timing.every, sp=rest,
+                        gains=PidGains(kp=kp0, ki=ki0, kd=kd0), ktau=ktau0)  # fmt: skip
 
         def on_episode(h: EpisodeLog) -> None:
             logs.append(h)
@@ -438,7 +476,6 @@ class Study:
 
         await train_in_lab(conn=self.conn, cfg=cfg, data_dir=d / "data", episodes=c.episodes,
                            hold_s=c.hold_s, on_episode=on_episode, release=False)  # fmt: skip
-        kp0, ki0, kd0, ktau0 = cfg.initial_gains
         history = [HistoryPoint(episode=0, kp=kp0, ki=ki0, kd=kd0, ktau=ktau0)]
         history += [
             HistoryPoint(episode=h.episode, kp=h.kp, ki=h.ki, kd=h.kd, ktau=h.ktau, ret=h.ret,

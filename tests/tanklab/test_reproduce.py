@@ -3,6 +3,7 @@ the report's parts checked against each other and against the raw data they came
 
 from __future__ import annotations
 
+import asyncio
 import csv
 import json
 import math
@@ -13,12 +14,17 @@ from typing import Any
 
 import pytest
 
+from hc900 import PidGains
 from hmi_client.analysis.evaluation import Evaluation, Metrics, summarise
+from hmi_client.config import PlcConnection
 from hmi_client.data import read_rows
-from rl_agent.config import AgentConfig
+from rl_agent.config import AgentConfig, PlantModel
+from rl_agent.history import EpisodeLog
+from rl_agent.session import train_in_lab
 from tanklab import outdir, report
 from tanklab.report import mean_std, ordering, tables
 from tanklab.results import Tuning
+from tanklab.study import fresh_rig
 from tests.tanklab.helpers import run_tanklab
 
 SHORT = ["--seeds", "1", "--episodes", "2", "--hold-s", "60", "--eval-hold-s", "60", "--settle-s", "30",
@@ -153,6 +159,43 @@ def test_a_study_is_repeatable_bit_for_bit(
     assert again["tables"] == first["tables"]
     assert again["tunings"] == first["tunings"]
     assert again["verdict"] == first["verdict"]
+
+
+def test_an_rl_run_of_the_study_does_not_depend_on_what_ran_before_it(
+    study: tuple[Path, dict[str, Any], str], plc_process: Any, tmp_path: Path
+) -> None:
+    """Each RL run starts from ``fresh_rig`` (the PLC reseeded, the rig at rest, the run's
+    setpoint and starting gains), so the study's kp = 2 run of seed 0, after the step test,
+    the relay, the searches and the kp = 4 run on the same PLC, is gain for gain and sample for
+    sample the run on a soft-PLC that ran nothing before it."""
+    _, res, _ = study
+    m = res["check_model"]
+    model = PlantModel(k=m["K"], tau_s=m["tau"], tau2_s=m["tau2"], theta_s=m["theta"])
+    cfg = AgentConfig(seed=0, init_kp=2.0, model=model)
+    kp, ki, kd, ktau = cfg.initial_gains
+    plc = plc_process("--speed", "max", "--start-held", "--seed", "7")  # another stream at first
+    conn = PlcConnection(port=plc.port)
+    hist: list[EpisodeLog] = []
+
+    async def alone() -> None:
+        await fresh_rig(conn, seed=0, every=10, sp=60.0, gains=PidGains(kp=kp, ki=ki, kd=kd),
+                        ktau=ktau)  # fmt: skip
+        await train_in_lab(conn, cfg, tmp_path / "alone", episodes=res["config"]["episodes"],
+                           hold_s=res["config"]["hold_s"], on_episode=hist.append, release=False)  # fmt: skip
+
+    asyncio.run(asyncio.wait_for(alone(), timeout=300))
+    # the episodes' IAE and return are the plant's (its noise, the exploration steps, where
+    # the rig was): without the reset they differ from the first episode on
+    runs = [(h.episode, h.kp, h.ki, h.kd, h.iae, h.ret) for h in hist]
+    in_study = [(h["episode"], h["kp"], h["ki"], h["kd"], h["iae"], h["return"])
+                for h in res["training"]["rl_kp2_s0"]["history"][1:]]  # fmt: skip
+    assert len(runs) == 2 and runs == in_study
+    study_rows = read_rows(next(Path(res["training"]["rl_kp2_s0"]["data_dir"]).glob("*.csv")))
+    alone_rows = read_rows(next((tmp_path / "alone").glob("*.csv")))
+    assert len(study_rows) == len(alone_rows) > 200
+    assert [(r.pv, r.out, r.episode) for r in study_rows] == [
+        (r.pv, r.out, r.episode) for r in alone_rows
+    ]
 
 
 Fake = tuple[dict[str, Tuning], dict[str, dict[str, Evaluation]]]
