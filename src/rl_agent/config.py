@@ -276,6 +276,14 @@ class AgentConfig(BaseModel):
         "passes, each gain in its trust-region half-width (project: it slides along the wall, "
         "trading ki for kd as kp climbs), or the step halved towards the gains in force (halve)",
     )
+    project_kd_scale: float = Field(
+        default=1.0,
+        ge=1.0,
+        le=10.0,
+        description="stability_repair project: kd's move is measured in this many of its "
+        "trust-region half-widths, so that a tuning over the wall is brought back more by "
+        "adding derivative action than by cutting the other gains (1: every gain alike)",
+    )
     model: PlantModel = Field(
         default_factory=PlantModel,
         description="the loop's model for the stability check (default: the virtual rig's, "

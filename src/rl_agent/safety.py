@@ -146,7 +146,8 @@ class Limits:
 def _box(in_force: Gains, cfg: AgentConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Where :func:`safe_tuning` may put a candidate: the lowest and highest gains its clipping
     to the bounds and the trust region around ``in_force`` lets through, and each gain's
-    trust-region half-width (the projection's unit of length)."""
+    trust-region half-width, kd's times ``cfg.project_kd_scale`` (the projection's unit of
+    length: the larger a gain's unit, the more of the repair it takes)."""
     floor = Gains(*cfg.trust_floor)
 
     def clipped(x: float) -> np.ndarray:
@@ -154,6 +155,7 @@ def _box(in_force: Gains, cfg: AgentConfig) -> tuple[np.ndarray, np.ndarray, np.
         return np.array(g)
 
     half = np.array(in_force) * cfg.trust_step + np.array(floor)
+    half[2] *= cfg.project_kd_scale
     return clipped(-math.inf), clipped(math.inf), np.maximum(half, 1e-9)
 
 
