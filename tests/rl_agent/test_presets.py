@@ -30,5 +30,5 @@ def test_the_e1_example_loads_and_sets_what_it_says() -> None:
 
 def test_the_pw4_example_is_the_defaults_on_the_papers_model() -> None:
     cfg, keys = changed("agent-pw4.toml")
-    assert keys == {"max_ms", "model"}
-    assert cfg.max_ms == 1.9 and cfg.model == PAPER_MODEL
+    assert keys == {"max_ms", "model", "project_kd_scale"}
+    assert cfg.max_ms == 1.9 and cfg.model == PAPER_MODEL and cfg.project_kd_scale == 1.0

@@ -100,13 +100,15 @@ def test_project_kd_scale_repairs_a_step_over_the_wall_with_derivative() -> None
     # floor, the actor asks for more kp; the repair keeps more of that kp and takes the rest in kd
     in_force = Gains(4.98, 0.0182, 0.5)
     proposal = Gains(5.6, 0.0182, 0.5)
-    alike = safe_tuning(proposal, in_force, DEFAULT, dt=1.0, tf=0.1)
-    kd_first = DEFAULT.model_copy(update={"project_kd_scale": 3.0})
+    each_alike = DEFAULT.model_copy(update={"project_kd_scale": 1.0})
+    alike = safe_tuning(proposal, in_force, each_alike, dt=1.0, tf=0.1)
+    kd_first = DEFAULT  # project_kd_scale 3
     more_kd = safe_tuning(proposal, in_force, kd_first, dt=1.0, tf=0.1)
     for v in (alike, more_kd):
         assert v.refused == 1 and DEFAULT.max_ms - 0.01 <= v.ms <= DEFAULT.max_ms
         assert in_bounds(v.gains, DEFAULT.bounds)
         assert within_trust(v.gains, in_force, DEFAULT.trust_step, Gains(*DEFAULT.trust_floor))
+    assert DEFAULT.project_kd_scale == 3.0
     assert more_kd.gains.kd > 2 * alike.gains.kd and more_kd.gains.kp > alike.gains.kp
     assert alike.gains.kd == pytest.approx(1.18, abs=0.05)  # 1 s of kd per unit of kp pushed
     # a proposal that passes is written as it is: the scale is the repair's, not the check's
