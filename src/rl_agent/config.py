@@ -276,12 +276,12 @@ class AgentConfig(BaseModel):
         "passes, each gain in its trust-region half-width (project: it slides along the wall, "
         "trading ki for kd as kp climbs), or the step halved towards the gains in force (halve)",
     )
-    # From kp = 2, four runs in twenty (bench.agent, two sets of plant draws) let kd sink to its
-    # floor while kp was low, where derivative only costs moves, and stopped at the wall at kp
-    # 5.0-5.3 (IAE 22-24): measured alike, each unit of kp pushed past the wall came back as
+    # From kp = 2, three runs in twenty (bench.agent, two sets of plant draws) let kd sink to
+    # 1-2 s while kp was low, where derivative only costs moves, and stopped at the wall at kp
+    # 5.0-5.3 (IAE 23.3-23.7): measured alike, each unit of kp pushed past the wall came back as
     # about 1 s of kd, less than the actor's own kd steps took away. At 3 the same push is
-    # repaired with about 3 s of kd and keeps more of the kp, and those runs slide up the wall
-    # to kp 5.7-7.1 with kd 6-20 s. Ten seeds from each start (kdu3): 1.008 and 1.083 times the
+    # repaired with about 3 s of kd and keeps more of the kp, and those runs climb the wall to
+    # kp 5.6-7.1 with kd 4-20 s (IAE 20.4-22.8). Ten seeds from each start (kdu3): 1.008 and 1.083 times the
     # best PID from kp = 4 and kp = 2 (at 1: 1.015 and 1.207; at 2 from kp = 2: 1.118).
     project_kd_scale: float = Field(
         default=3.0,

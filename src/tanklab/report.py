@@ -83,7 +83,8 @@ def tables(tun: Tunings, evaluations: Evaluations) -> dict[str, Any]:
 def ordering(tab: dict[str, Any], tun: Tunings) -> dict[str, Any]:
     """The paper's ordering on our rig: RL beats SIMC Tc=20 and the relay's slow rule (the
     paper's Accutune III) on IAE and ISE at comparable TV and % OS to SIMC's, and the relay
-    tuner has the worst TV_u. Each check says what it compared and by how much."""
+    tuner has the worst TV_u of the nominal table's rows (RL's row the mean of its runs). Each
+    check says what it compared and by how much."""
     nom = tab["nominal"]
     rl_key = next((k for k in nom if k.startswith("RL (")), None)
     simc_key = "SIMC Tc=20"
@@ -113,15 +114,18 @@ def ordering(tab: dict[str, Any], tun: Tunings) -> dict[str, Any]:
     check("RL's % OS comparable to SIMC's", rl["os_pct"][0] <= simc["os_pct"][0] + OS_POINTS,
           f"RL {rl['os_pct'][0]:.2f} vs SIMC {simc['os_pct'][0]:.2f}, "
           f"{rl['os_pct'][0] - simc['os_pct'][0]:+.2f} points (comparable: at most {OS_POINTS:g} above)")  # fmt: skip
-    per = tab["per_tuning"]
-    others = {t.label: per[n]["nominal"]["tv_u"] for n, t in tun.items() if t.family != "relay"}
+    # the rows of the nominal table, as the paper's table compares them: RL as the mean of its
+    # runs (as the IAE and ISE checks take it), not each run against the relay
+    relay = {t.label for t in tun.values() if t.family == "relay"}
+    others = {label: row["tv_u"][0] for label, row in nom.items() if label not in relay}
     worst_other = max(others.values()) if others else float("nan")
-    for n, t in tun.items():
-        if t.family == "relay":
-            tvu = per[n]["nominal"]["tv_u"]
+    top = max(others, key=lambda k: others[k]) if others else "none"
+    for t in tun.values():
+        if t.family == "relay" and t.label in nom:
+            tvu = nom[t.label]["tv_u"][0]
             role = " (the paper's Accutune III mode)" if t.mode == "slow" else ""
             check(f"{t.label}{role} has the worst TV_u", tvu > worst_other,
-                  f"{t.label} vs the highest of the others: {vs(tvu, worst_other)}")  # fmt: skip
+                  f"{t.label} vs the highest other row ({top}): {vs(tvu, worst_other)}")  # fmt: skip
     relay_checks = [c for c in checks if "worst TV_u" in c["check"]]
     core = [c for c in checks if c not in relay_checks]
     reproduced = all(c["holds"] for c in core) and any(c["holds"] for c in relay_checks)

@@ -235,6 +235,30 @@ def test_ordering_holds_when_rl_is_better_and_the_relay_noisiest() -> None:
     assert len(v["checks"]) == 7
 
 
+def test_the_relay_tv_u_check_compares_the_tables_rows_with_rl_as_its_mean() -> None:
+    """As the paper's table does, and as the IAE and ISE checks take RL: one RL run noisier than
+    the relay (a run that walked kp down with 20 s of derivative) does not make RL the noisier
+    method while the mean of its runs is not; a mean above the relay's does."""
+    rows = {
+        "simc_tc20": ("simc", {"iae": 40.0, "ise": 25.0, "tv": 1.0, "os_pct": 7.0, "tv_u": 2.0}),
+        "relay_slow": ("relay", {"iae": 50.0, "ise": 30.0, "tv_u": 7.0}),
+    }
+    run = {"iae": 30.0, "ise": 20.0, "tv": 1.1, "os_pct": 8.0}
+    one_noisy = _fake({"rl_a": ("rl", {**run, "tv_u": 8.6}), "rl_b": ("rl", {**run, "tv_u": 3.0}),
+                       **rows})  # fmt: skip
+    v = ordering(tables(*one_noisy), one_noisy[0])
+    tvu = next(c for c in v["checks"] if "worst TV_u" in c["check"])
+    assert v["reproduced"] and tvu["holds"]
+    assert "(RL (2 runs)): 7.00 vs 5.80" in tvu["detail"]
+    all_noisy = _fake({"rl_a": ("rl", {**run, "tv_u": 8.6}), "rl_b": ("rl", {**run, "tv_u": 7.2}),
+                       **rows})  # fmt: skip
+    v = ordering(tables(*all_noisy), all_noisy[0])
+    assert not v["reproduced"]
+    assert [c["check"] for c in v["checks"] if not c["holds"]] == [
+        "relay slow (the paper's Accutune III mode) has the worst TV_u"
+    ]
+
+
 SLOW = "RL beats relay slow (the paper's Accutune III)"
 
 
