@@ -118,8 +118,8 @@ def ordering(tab: dict[str, Any], tun: Tunings) -> dict[str, Any]:
     # runs (as the IAE and ISE checks take it), not each run against the relay
     relay = {t.label for t in tun.values() if t.family == "relay"}
     others = {label: row["tv_u"][0] for label, row in nom.items() if label not in relay}
-    worst_other = max(others.values()) if others else float("nan")
     top = max(others, key=lambda k: others[k]) if others else "none"
+    worst_other = others.get(top, float("nan"))
     for t in tun.values():
         if t.family == "relay" and t.label in nom:
             tvu = nom[t.label]["tv_u"][0]

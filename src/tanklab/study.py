@@ -24,7 +24,7 @@ from typing import Any
 
 from pydantic import Field, field_validator
 
-from hc900 import LoopTags, PidGains, to_hc900
+from hc900 import PidGains, to_hc900
 from hmi_client.analysis.evaluation import Evaluation
 from hmi_client.analysis.fopdt import Fopdt
 from hmi_client.analysis.gain_search import Trial
@@ -234,11 +234,13 @@ async def fresh_rig(
     await plc.connect()
     try:
         scan = int((await plc.read("plant.scan_count"))["plant.scan_count"])
-        await _hold_at(plc, scan + (-scan) % every)  # held where the next scan samples
-        tuning = LoopTags(1).tuning_values(plc.tuning_for(gains))
+        sample = scan + (-scan) % every  # held here, the next scan is a level-loop sample
+        await _hold_at(plc, sample)
+        # all land in that one scan: the PLC is held until the next _hold_at
         await plc.write({"lab.seed": float(seed), "lab.reset_rig": 1.0, "loop1.wsp": sp,
-                         "loop1.ktau": ktau, **tuning})  # fmt: skip
-        await _hold_at(plc, scan + (-scan) % every + 1)
+                         "loop1.ktau": ktau})  # fmt: skip
+        await plc.write_gains(gains)
+        await _hold_at(plc, sample + 1)
     finally:
         await plc.close()
 
