@@ -8,7 +8,7 @@ the agent (a held soft-PLC, seed 1, the paper's evaluation 60, 65, 60, 63 cm), b
 PID's tuning (``--best``). The ratio column is the optimum's evaluation IAE over the best PID's:
 no agent that minimises that cost can do better than it, however well it learns.
 
-The search runs the soft-PLC's own scan (``plc_emulator.cascade.scan``, the same law and
+The search runs the soft-PLC's own scan (``twotank.cascade.scan``, the same law and
 plant, the default sensor noise, seeded) in process, faster than over Modbus; the cost is taken
 on the level loop's 1 s samples, as the agent's replay takes it.
 
@@ -35,10 +35,10 @@ from scipy.optimize import minimize
 
 from bench.agent import reference
 from hc900 import PidGains
-from plc_emulator import cascade
 from plc_emulator.config import NOISE_CM, EmulatorConfig, LoopConfig
 from plc_emulator.scan import ScanEngine
 from rl_agent.rewards import cost
+from twotank import cascade
 
 HOLD_S = 240.0
 SETTLE_S = 300.0

@@ -6,10 +6,10 @@ test fits, in ``examples/agent-e1.toml`` and ``agent-pw4.toml`` the paper's FOPD
 measures what those models stand for.
 It identifies the sampled process the level loop sees (its output, % of the flow span, to the
 measured level, % of the level span) by sine tests on the soft-PLC's own scan
-(``plc_emulator.cascade.scan``: the nonlinear two tanks, the flow loop as configured, the level
+(``twotank.cascade.scan``: the nonlinear two tanks, the flow loop as configured, the level
 loop in manual with its output a small sine about the operating point, no noise), one
 frequency at a time, the response taken from whole periods after the transient. Then, for each
-tuning, L = C(e^{jwT}) P(e^{jwT}) on that grid (C from ``hmi_client.analysis.sensitivity``) and
+tuning, L = C(e^{jwT}) P(e^{jwT}) on that grid (C from ``loopmath.sensitivity``) and
 Ms = max |1 / (1 + L)|, beside each model's Ms on the same grid.
 
 Usage: python -m bench.rig_ms [--gains KP,KI,KD ...] [--model K,TAU,THETA[,TAU2] ...] [--points 28]
@@ -26,23 +26,23 @@ import time
 import numpy as np
 import numpy.typing as npt
 
-from hmi_client.analysis.sensitivity import (
+from loopmath.sensitivity import (
     controller_response,
     loop_response,
     max_sensitivity,
     peak_sensitivity,
 )
-from plc_emulator import cascade
 from plc_emulator.config import EmulatorConfig
 from plc_emulator.scan import ScanEngine
 from rl_agent.config import PlantModel
+from twotank import cascade
 
 F64 = npt.NDArray[np.float64]
 
 PAPER_MODEL = (3.44, 301.19, 9.21)
 # the model `tanklab reproduce`'s step test fitted on this rig (results.json, seed 0)
 FITTED_MODEL = (3.395861, 301.0863, 10.484396)
-# the same step test's model with a second lag (hmi_client.analysis.fopdt.fit_sopdt; the
+# the same step test's model with a second lag (loopmath.fopdt.fit_sopdt; the
 # soft-PLC's step test noise-free, in process): the agent's default, as K, tau, theta, tau2
 _LAG = PlantModel()
 SECOND_LAG_MODEL = (_LAG.k, _LAG.tau_s, _LAG.theta_s, _LAG.tau2_s)

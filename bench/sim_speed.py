@@ -16,9 +16,9 @@ import time
 from scipy.integrate import solve_ivp
 
 from bench.common import median, pin
-from plc_emulator import cascade, plant
 from plc_emulator.config import EmulatorConfig
 from plc_emulator.scan import ScanEngine
+from twotank import cascade, plant
 
 TARGET = 5000.0
 

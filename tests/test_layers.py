@@ -11,10 +11,12 @@ SRC = Path(__file__).resolve().parents[1] / "src"
 ALLOWED = {  # package -> project packages it may import
     "labcore": set(),
     "hc900": set(),
-    "plc_emulator": {"hc900", "labcore"},
-    "hmi_client": {"hc900", "labcore"},
-    "rl_agent": {"hc900", "labcore", "hmi_client"},
-    "tanklab": {"hc900", "labcore", "hmi_client", "rl_agent", "plc_emulator"},
+    "loopmath": {"hc900"},
+    "twotank": {"hc900", "loopmath"},
+    "plc_emulator": {"hc900", "labcore", "loopmath", "twotank"},
+    "hmi_client": {"hc900", "labcore", "loopmath"},
+    "rl_agent": {"hc900", "labcore", "loopmath", "twotank", "hmi_client"},
+    "tanklab": {"hc900", "labcore", "loopmath", "twotank", "hmi_client", "rl_agent", "plc_emulator"},
 }
 PYMODBUS_ADAPTERS = {"plc_emulator/modbus_server.py", "hmi_client/modbus_client.py"}
 

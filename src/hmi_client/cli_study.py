@@ -15,15 +15,16 @@ from hc900 import PidGains
 from hmi_client import data
 from hmi_client.analysis.evaluation import episode_metrics
 from hmi_client.analysis.fit_figure import fit_figure
-from hmi_client.analysis.fopdt import FitError, Fopdt, steps_from_rows
-from hmi_client.analysis.metrics import average
 from hmi_client.analysis.model_file import ModelFileError, read_models, write_models
-from hmi_client.analysis.relay import RelayError, relay_tuning
-from hmi_client.analysis.tuning_rules import simc_pi
+from hmi_client.analysis.step_data import steps_from_rows
 from hmi_client.config import PlcConnection
 from hmi_client.errors import ProcedureError, TagError
 from hmi_client.experiments import CONDITIONS, evaluate, relay_test, run_step_test, search_gains
 from hmi_client.tags import TagClient
+from loopmath.fopdt import FitError, Fopdt
+from loopmath.metrics import average
+from loopmath.relay import RelayError, relay_tuning
+from loopmath.tuning_rules import simc_pi
 
 METRIC_KEYS = ("iae", "ise", "tv", "tv_u", "os_pct", "st_s")
 

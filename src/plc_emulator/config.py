@@ -9,7 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from hc900 import FloatFormat, paper_start
 from labcore.speed import Speed
 from labcore.tls import TlsSettings
-from plc_emulator.plant import PlantParams
+from twotank.plant import PlantParams
 
 # The level transmitter's noise: white Gaussian on the measured level the loop samples, std
 # 0.0075 cm (0.0075 % of the 0-100 cm span). Chosen so that SIMC Tc = 20 shows the paper's

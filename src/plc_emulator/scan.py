@@ -34,10 +34,10 @@ from hc900 import (
     to_hc900,
 )
 from hc900.pid_law import LoopGains
-from plc_emulator import cascade
-from plc_emulator.cascade import LoopSettings, RigSettings, RigState
 from plc_emulator.config import EmulatorConfig
 from plc_emulator.image import RegisterImage, Write
+from twotank import cascade
+from twotank.cascade import LoopSettings, RigSettings, RigState
 
 log = structlog.get_logger("plc_emulator")
 

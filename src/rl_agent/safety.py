@@ -20,8 +20,8 @@ from typing import NamedTuple
 import numpy as np
 
 from hc900 import ki_range
-from hmi_client.analysis.closed_loop import overshoot_pct, step_response
-from hmi_client.analysis.sensitivity import frequencies, max_sensitivity
+from loopmath.closed_loop import overshoot_pct, step_response
+from loopmath.sensitivity import frequencies, max_sensitivity
 from rl_agent.config import AgentConfig, GainBounds, PlantModel
 
 
@@ -96,7 +96,7 @@ _W_CACHE: dict[float, np.ndarray] = {}
 
 
 def ms(g: Gains, model: PlantModel, *, dt: float, tf: float) -> float:
-    """Ms of the level loop with these gains against ``model`` (see hmi_client.analysis.sensitivity)."""
+    """Ms of the level loop with these gains against ``model`` (see loopmath.sensitivity)."""
     w = _W_CACHE.get(dt)
     if w is None:
         w = _W_CACHE[dt] = frequencies(dt, n=1500)
@@ -108,7 +108,7 @@ def ms(g: Gains, model: PlantModel, *, dt: float, tf: float) -> float:
 
 def overshoot(g: Gains, model: PlantModel, *, dt: float, tf: float) -> float:
     """% overshoot of a setpoint step with these gains against ``model``
-    (see hmi_client.analysis.closed_loop)."""
+    (see loopmath.closed_loop)."""
     y = step_response(
         kp=g.kp, ki=g.ki, kd=g.kd, k=model.k, tau=model.tau_s, theta=model.theta_s,
         tau2=model.tau2_s, dt=dt, tf=tf,

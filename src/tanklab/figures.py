@@ -24,7 +24,8 @@ import numpy as np
 from hmi_client import data
 from hmi_client.analysis.evaluation import Evaluation
 from hmi_client.analysis.fit_figure import fit_figure
-from hmi_client.analysis.fopdt import Fopdt, steps_from_rows
+from hmi_client.analysis.step_data import steps_from_rows
+from loopmath.fopdt import Fopdt
 from tanklab.results import CurvePoint, FopdtModel, HistoryPoint, StudyResults, TrainingRun
 
 RESPONSE_BINS = np.linspace(-0.3, 1.6, 77)  # (level - start) / step

@@ -4,7 +4,7 @@ Source: ../shared/seed (the paper's LaTeX): the nominal table
 (``table:table_subsetExperiments_nominal``), the robustness table of the appendix
 (``table:table_Robustness_allExperiments``: mean and std over the nominal evaluation and the two
 robustness conditions) and the FOPDT model of the SIMC section. Metrics are normalised as in
-``hmi_client.analysis.metrics``; ST in seconds.
+``loopmath.metrics``; ST in seconds.
 """
 
 from __future__ import annotations

@@ -26,17 +26,17 @@ from pydantic import Field, field_validator
 
 from hc900 import PidGains, to_hc900
 from hmi_client.analysis.evaluation import Evaluation
-from hmi_client.analysis.fopdt import Fopdt
-from hmi_client.analysis.gain_search import Trial
-from hmi_client.analysis.relay import RelayError, relay_tuning
-from hmi_client.analysis.sensitivity import max_sensitivity
-from hmi_client.analysis.tuning_rules import simc_pi
 from hmi_client.clock import HOLD, LoopTiming, level_loop_law
 from hmi_client.config import PlcConnection
 from hmi_client.experiments import CONDITIONS, evaluate, relay_test, run_step_test, search_gains
 from hmi_client.tags import TagClient
 from labcore import speed
 from labcore.speed import Speed
+from loopmath.fopdt import Fopdt
+from loopmath.gain_search import Trial
+from loopmath.relay import RelayError, relay_tuning
+from loopmath.sensitivity import max_sensitivity
+from loopmath.tuning_rules import simc_pi
 from rl_agent.config import AgentConfig, PlantModel, RewardName
 from rl_agent.history import EpisodeLog
 from rl_agent.session import train_in_lab, training_schedule

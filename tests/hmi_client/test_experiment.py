@@ -271,8 +271,8 @@ noise_cm = 0.2
 def test_relay_test_finds_a_limit_cycle_and_the_rules_tune_from_it(
     plc_process: Any, tmp_path: Path
 ) -> None:
-    from hmi_client.analysis.relay import relay_tuning
     from hmi_client.experiments import relay_test
+    from loopmath.relay import relay_tuning
 
     plc = plc_process("--speed", "max")
     cycle = asyncio.run(

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from hmi_client.analysis.fopdt import Fopdt, Sopdt
 from hmi_client.analysis.model_file import ModelFileError, read_models, write_models
+from loopmath.fopdt import Fopdt, Sopdt
 
 FOPDT = Fopdt(3.41, 301.4, 10.4, 0.12, 0.999)
 SOPDT = Sopdt(3.41, 301.1, 5.77, 4.78, 0.11, 0.9995)

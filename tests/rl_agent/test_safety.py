@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hc900 import PidGains, builtin_map, to_hc900
-from hmi_client.analysis.sensitivity import max_sensitivity
 from labcore import config as labconfig
+from loopmath.sensitivity import max_sensitivity
 from rl_agent.config import AgentConfig
 from rl_agent.safety import (
     Gains,

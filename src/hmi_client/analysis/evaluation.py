@@ -7,8 +7,8 @@ from collections.abc import Mapping, Sequence
 from pydantic import BaseModel, ConfigDict
 
 from hc900 import PidGains
-from hmi_client.analysis.metrics import MetricsError, StepMetrics, average, step_metrics
 from hmi_client.data import Row
+from loopmath.metrics import MetricsError, StepMetrics, average, step_metrics
 
 
 def episode_metrics(

@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
 
-from hmi_client.analysis.fopdt import Fopdt, StepData, response
+from loopmath.fopdt import Fopdt, StepData, response
 
 
 def fit_figure(steps: Sequence[StepData], model: Fopdt, path: Path) -> Path:

@@ -17,7 +17,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-from hmi_client.analysis.fopdt import Fopdt, Sopdt
+from loopmath.fopdt import Fopdt, Sopdt
 
 SECOND_LAG = "second_lag"
 

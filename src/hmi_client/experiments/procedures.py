@@ -16,15 +16,16 @@ from hmi_client.analysis.evaluation import (
     StepResult,
     episode_metrics,
 )
-from hmi_client.analysis.fopdt import Fopdt, Sopdt, fit, fit_sopdt, steps_from_rows
-from hmi_client.analysis.gain_search import GainSearch, Trial, search
-from hmi_client.analysis.metrics import average
-from hmi_client.analysis.relay import LimitCycle
+from hmi_client.analysis.step_data import steps_from_rows
 from hmi_client.config import PlcConnection
 from hmi_client.experiments.presets import CONDITIONS, PERTURBED_SETTLE_S, preset
 from hmi_client.experiments.runner import ExperimentRunner, RunSummary
 from hmi_client.experiments.schema import Experiment, ExperimentError
 from hmi_client.tags import TagClient
+from loopmath.fopdt import Fopdt, Sopdt, fit, fit_sopdt
+from loopmath.gain_search import GainSearch, Trial, search
+from loopmath.metrics import average
+from loopmath.relay import LimitCycle
 
 
 async def run_schedule(conn: PlcConnection, exp: Experiment, out_dir: Path) -> RunSummary:
@@ -82,7 +83,7 @@ async def search_gains(
     on_trial: Callable[[Trial], None] | None = None,
 ) -> GainSearch:
     """Bayesian optimisation of the level loop's gains through the paper's evaluation sequence
-    on the PLC (``hmi_client.analysis.gain_search``): ``budget`` evaluations, each recorded in
+    on the PLC (``loopmath.gain_search``): ``budget`` evaluations, each recorded in
     ``out_dir/trial-NNN``, the history in ``out_dir/search.csv``; the objective is the
     evaluation's normalised IAE with %OS <= ``max_os``; the last ``polish`` evaluations are a
     compass search from the best found."""
@@ -115,7 +116,7 @@ async def search_gains(
 
 class StepModels(NamedTuple):
     """What a step test fits: the FOPDT model (SIMC's, the paper's) and the one with a second
-    lag (the stability check's: see :mod:`hmi_client.analysis.fopdt`)."""
+    lag (the stability check's: see :mod:`loopmath.fopdt`)."""
 
     fopdt: Fopdt
     sopdt: Sopdt

@@ -27,13 +27,13 @@ import structlog
 
 from hc900.sample import LevelSample
 from hmi_client import data, episodes
-from hmi_client.analysis.relay import LimitCycle, RelayError, limit_cycle
 from hmi_client.clock import ClockError, SampleClock
 from hmi_client.errors import OutputInUse, PlcError
 from hmi_client.experiments.schema import Experiment, ExperimentError, Perturbation, Phase
 from hmi_client.experiments.supervisor import EpisodeWatch, Settling
 from hmi_client.recorder import SampleLog
 from hmi_client.tags import TagClient
+from loopmath.relay import LimitCycle, RelayError, limit_cycle
 
 log = structlog.get_logger("hmi_client")
 

@@ -5,7 +5,7 @@ Gain, Reset and Rate (each within its register's range) with the loop in automat
 episode then holds the next setpoint of the paper's training schedule (65, 60, 65, ... cm) for
 ``hold_s`` plant seconds. The observation is that response's normalised features (IAE, ISE,
 TV, TV_u, overshoot as a fraction, settling time as a fraction of the hold: the paper's
-metrics, ``hmi_client.analysis.metrics``) and the gains in force as fractions of their upper
+metrics, ``loopmath.metrics``) and the gains in force as fractions of their upper
 bounds. The reward is minus the episode's cost: the mean over its samples of a cost of the
 paper by name (default ``abs_du2``: |e| + w du^2, w = ``du2_weight``). ``episodes`` steps
 make an episode of the environment (the paper's budget: 15), then it is truncated. ``reset``
@@ -25,7 +25,7 @@ import numpy.typing as npt
 from gymnasium import spaces
 
 from hc900 import LEVEL, HC900Tuning, PidGains, from_hc900, paper_start
-from hmi_client.analysis.metrics import MetricsError, step_metrics
+from loopmath.metrics import MetricsError, step_metrics
 from rl_agent.config import GainBounds
 from rl_agent.rewards import DU2_WEIGHT
 from tanklab.envs.base import Act, Obs, PlcEnv, named_cost

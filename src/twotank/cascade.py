@@ -14,8 +14,8 @@ from typing import NamedTuple
 
 from hc900 import pid_law as pid
 from hc900.pid_law import LoopGains, PidState
-from plc_emulator import plant
-from plc_emulator.plant import PlantInputs, PlantParams, PlantState
+from twotank import plant
+from twotank.plant import PlantInputs, PlantParams, PlantState
 
 
 class LoopSettings(NamedTuple):

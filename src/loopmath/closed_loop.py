@@ -1,6 +1,6 @@
 """The setpoint-step response of the loop the PLC runs, against the FOPDT model, in time.
 
-The companion of :mod:`hmi_client.analysis.sensitivity` (which judges the same loop in
+The companion of :mod:`loopmath.sensitivity` (which judges the same loop in
 frequency): the paper's incremental PID, as :func:`hc900.pid_law.step` computes it, sampled
 every ``dt`` behind the zero-order hold, driving K e^{-theta s} / (tau s + 1). Over one sample
 the held input reaches the plant ``theta`` late, so with theta = n dt + f the exact discrete

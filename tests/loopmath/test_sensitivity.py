@@ -6,7 +6,7 @@ import control
 import numpy as np
 import pytest
 
-from hmi_client.analysis.sensitivity import frequencies, loop_response, max_sensitivity
+from loopmath.sensitivity import frequencies, loop_response, max_sensitivity
 
 PAPER = {"k": 3.44, "tau": 301.19, "theta": 9.21}
 

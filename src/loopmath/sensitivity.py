@@ -9,7 +9,7 @@ and the plant is the lag model with its exact delay behind the PLC's zero-order 
 
     L(jw) = C_y(e^{jwT}) * (1 - e^{-jwT}) / (jwT) * K e^{-jw theta} / ((tau jw + 1)(tau2 jw + 1))
 
-(tau2 = 0: the FOPDT model; tau2 > 0: a second lag, as :func:`hmi_client.analysis.fopdt.fit_sopdt`
+(tau2 = 0: the FOPDT model; tau2 > 0: a second lag, as :func:`loopmath.fopdt.fit_sopdt`
 fits it, which stands for the rig's small lags where a pure delay does not)
 
 evaluated from w -> 0 up to the Nyquist frequency pi/T.

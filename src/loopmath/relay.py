@@ -11,7 +11,7 @@ Ku = 4 d / (pi a). Two rules follow:
   comparable lag; on a lag-dominant loop such as this level (tau ~ 30 theta, Pu ~ 4 theta) its
   integral is fast against the lag and a setpoint step overshoots by 14 %. With the integral
   time at 4 Pu (~16 theta) and the gain a little lower the step overshoots by about 3 %
-  (measured on the soft-PLC: tests/hmi_client/analysis/test_relay.py).
+  (measured on the soft-PLC: tests/loopmath/test_relay.py).
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hmi_client.analysis.relay import LimitCycle, RelayError, limit_cycle, relay_tuning
+from loopmath.relay import LimitCycle, RelayError, limit_cycle, relay_tuning
 
 
 def test_limit_cycle_of_a_sine() -> None:

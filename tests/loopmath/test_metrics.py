@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from hmi_client.analysis.metrics import MetricsError, average, step_metrics
+from loopmath.metrics import MetricsError, average, step_metrics
 
 
 def test_first_order_response() -> None:

@@ -3,8 +3,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hmi_client.analysis.fopdt import FitError, StepData, fit, fit_sopdt, response, response2
-from hmi_client.analysis.tuning_rules import simc_pi
+from loopmath.fopdt import FitError, StepData, fit, fit_sopdt, response, response2
+from loopmath.tuning_rules import simc_pi
 
 
 def synthetic(

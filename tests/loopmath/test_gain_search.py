@@ -8,7 +8,7 @@ import math
 import pytest
 
 from hc900 import PidGains
-from hmi_client.analysis.gain_search import GainSearch, SearchSpace, search
+from loopmath.gain_search import GainSearch, SearchSpace, search
 
 OPT = PidGains(kp=4.0, ki=0.015, kd=0.3)
 

@@ -7,8 +7,8 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 
-from plc_emulator import plant
-from plc_emulator.plant import PlantInputs, PlantParams, PlantState
+from twotank import plant
+from twotank.plant import PlantInputs, PlantParams, PlantState
 
 
 def test_steady_state_stays_put() -> None:

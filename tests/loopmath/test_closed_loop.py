@@ -1,4 +1,4 @@
-"""The model's setpoint-step response in time (hmi_client.analysis.closed_loop)."""
+"""The model's setpoint-step response in time (loopmath.closed_loop)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hc900 import pid_law
-from hmi_client.analysis.closed_loop import overshoot_pct, step_response
+from loopmath.closed_loop import overshoot_pct, step_response
 
 MODEL = {"k": 3.44, "tau": 301.19, "theta": 9.21}
 
