@@ -16,7 +16,15 @@ ALLOWED = {  # package -> project packages it may import
     "plc_emulator": {"hc900", "labcore", "loopmath", "twotank"},
     "hmi_client": {"hc900", "labcore", "loopmath"},
     "rl_agent": {"hc900", "labcore", "loopmath", "twotank", "hmi_client"},
-    "tanklab": {"hc900", "labcore", "loopmath", "twotank", "hmi_client", "rl_agent", "plc_emulator"},
+    "tanklab": {
+        "hc900",
+        "labcore",
+        "loopmath",
+        "twotank",
+        "hmi_client",
+        "rl_agent",
+        "plc_emulator",
+    },
 }
 PYMODBUS_ADAPTERS = {"plc_emulator/modbus_server.py", "hmi_client/modbus_client.py"}
 

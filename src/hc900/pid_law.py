@@ -14,6 +14,8 @@ The observation the RL agent sees is ``[de, dt*e, -d2yf, dt*eu, u_{t-1}]``: exac
 features the gains multiply. This module is the law's one owner: the soft-PLC's scan runs
 ``step``, the agent's replay rebuilds the observations of recorded samples with
 ``features_of_samples`` and its actor computes ``output`` on them, so the three cannot disagree.
+``step`` and ``track`` take floats (one loop) or numpy arrays of one shape (a batch of loops,
+``twotank.batch``), with the same code.
 """
 
 from __future__ import annotations
@@ -117,7 +119,10 @@ def step(
     increment starts from (an exploration step an agent asked for; 0 for the plain law)."""
     f, dyf = features(state, y, y_sp, dt, gains.tf)
     u_hat = output(*f, gains.kp, gains.ki, gains.kd, gains.ktau) + dither
-    u = u_lo if u_hat < u_lo else u_hi if u_hat > u_hi else u_hat
+    if isinstance(u_hat, np.ndarray):  # a batch of loops, one a column (twotank.batch)
+        u = np.minimum(np.maximum(u_hat, u_lo), u_hi)
+    else:
+        u = u_lo if u_hat < u_lo else u_hi if u_hat > u_hi else u_hat
     return PidState(y, y_sp - y, dyf, u, u_hat), u
 
 

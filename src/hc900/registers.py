@@ -108,7 +108,7 @@ class Tag(BaseModel):
         0.0199999996, which is that bound on the wire, not below it."""
         v, lo, hi = value, self.lo, self.hi
         if self.type is DataType.FLOAT32:
-            v, lo, hi = _f32(value), _f32(lo), _f32(hi)
+            v, lo, hi = f32(value), f32(lo), f32(hi)
         if not math.isfinite(value) or not lo <= v <= hi:
             raise ValueOutOfRange(self.name, value, self.lo, self.hi, self.unit)
         if self.type in (DataType.UINT16, DataType.UINT32, DataType.BIT) and value != int(value):
@@ -218,6 +218,21 @@ class RegisterMap:
         if not (math.isfinite(tag.lo) and math.isfinite(tag.hi) and tag.hi > tag.lo):
             raise MapError(f"{tag.name}: lo..hi must be the transmitter's finite range")
         return tag.lo, tag.hi
+
+    def with_pv_range(self, loop: str, lo: float, hi: float) -> RegisterMap:
+        """This map with ``loop``'s transmitter ranged ``lo .. hi`` (PV units): its PV's range,
+        and room for setpoints up to ``hi``. What a tank of another span serves."""
+        if not (math.isfinite(lo) and math.isfinite(hi) and hi > lo):
+            raise MapError(f"{loop}.pv: the range {lo:g}..{hi:g} is not a finite lo < hi")
+        pv = self[f"{loop}.pv"]
+        new = {pv.name: pv.model_copy(update={"lo": lo, "hi": hi})}
+        for field in ("rsp", "wsp", "sp_lo", "sp_hi"):
+            name = f"{loop}.{field}"
+            if name in self and self[name].hi < hi:
+                new[name] = self[name].model_copy(update={"hi": hi})
+        if all(new[n] == self[n] for n in new):
+            return self
+        return RegisterMap([new.get(t.name, t) for t in self.tags], list(self.areas))
 
     def as_json(self) -> list[dict[str, Any]]:
         return [t.as_json() for t in self.tags]
@@ -484,7 +499,7 @@ _VARIABLES: list[tuple[int, str, str, Access, str, float, float, DataType]] = [
 # fmt: on
 
 
-def _f32(x: float) -> float:
+def f32(x: float) -> float:
     """``x`` as the nearest float32 (beyond float32's range, an infinity)."""
     if not math.isfinite(x) or abs(x) > F32_MAX:
         return math.copysign(math.inf, x) if not math.isnan(x) else x

@@ -2,7 +2,9 @@
 
     plc-emulator serve [--host 127.0.0.1] [--port 5020] [--unit 1] [--scan-ms 100]
                        [--speed 1|N|max] [--seed N] [--float-format FP_B] [--config lab.toml]
-    plc-emulator registers [--json | --markdown]
+                       [--plant TANK.toml]
+    plc-emulator registers [--json | --markdown] [--plant TANK.toml]
+    plc-emulator family --describe | --sample N --seed S --out DIR | --heldout --out DIR
 
 Exit codes: 0 after a clean stop (SIGINT/SIGTERM), 2 for a bad flag or configuration,
 1 if the server could not start or the scan task failed.
@@ -23,9 +25,11 @@ from hc900 import FloatFormat, MapError
 from hc900.docs import render_markdown
 from labcore import config as labconfig
 from labcore import logs, speed
+from plc_emulator import family_cli
 from plc_emulator.config import EmulatorConfig
 from plc_emulator.plc import RealtimeRefused, SoftPlc, enter_realtime
 from plc_emulator.scan import load_map
+from twotank.tank import Tank, TankInvalid
 
 log = structlog.get_logger("plc_emulator")
 
@@ -55,6 +59,13 @@ def _parser() -> argparse.ArgumentParser:
         help="32-bit word order (default FP_B)",
     )
     s.add_argument("--map", type=Path, dest="map_file", help="custom register map (TOML or JSON)")
+    s.add_argument(
+        "--plant",
+        type=Path,
+        metavar="TANK.toml",
+        help="serve this tank (a member file: plc-emulator family --sample writes them; "
+        "default: [plc.plant] of --config, else the paper's rig)",
+    )
     s.add_argument(
         "--noise-cm",
         type=float,
@@ -102,11 +113,37 @@ def _parser() -> argparse.ArgumentParser:
     fmt.add_argument("--markdown", action="store_true", help="the docs/registers.md page")
     r.add_argument("--config", type=Path, help="lab.toml (for a custom map_file)")
     r.add_argument("--map", type=Path, dest="map_file", help="custom register map (TOML or JSON)")
+    r.add_argument(
+        "--plant", type=Path, metavar="TANK.toml", help="the map as this tank's spans make it"
+    )
+    f = sub.add_parser("family", help="the family of tanks: its ranges, members, held-out split")
+    what = f.add_mutually_exclusive_group(required=True)
+    what.add_argument(
+        "--describe",
+        action="store_true",
+        help="the ranges, and the FOPDT models (K, tau, theta) the family spans",
+    )
+    what.add_argument("--sample", type=int, metavar="N", help="write N training members")
+    what.add_argument(
+        "--heldout", action="store_true", help="write the held-out split (the paper's rig first)"
+    )
+    f.add_argument("--seed", type=int, default=0, help="the sampler's seed (default 0)")
+    f.add_argument("--out", type=Path, help="directory for the member files (tank-NNN.toml)")
+    f.add_argument(
+        "--models",
+        type=int,
+        default=40,
+        metavar="N",
+        help="--describe: members whose step tests give the FOPDT spans (default 40)",
+    )
+    f.add_argument("--json", action="store_true", help="--describe as one JSON object")
     return p
 
 
 def _config(args: argparse.Namespace) -> EmulatorConfig:
     overrides = labconfig.flags(EmulatorConfig, args)
+    if args.plant is not None:
+        overrides["plant"] = Tank.from_file(args.plant).model_dump()
     return labconfig.load(EmulatorConfig, section="plc", path=args.config, overrides=overrides)
 
 
@@ -142,19 +179,21 @@ def main(argv: list[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse has printed the message naming the flag
         return int(exc.code or 0)
+    if args.command == "family":
+        return family_cli.run(args)
     try:
-        cfg = (
-            _config(args)
-            if args.command == "serve"
-            else labconfig.load(
+        if args.command == "serve":
+            cfg = _config(args)
+        else:
+            plant = {} if args.plant is None else {"plant": Tank.from_file(args.plant).model_dump()}
+            cfg = labconfig.load(
                 EmulatorConfig,
                 section="plc",
                 path=args.config,
-                overrides={"map_file": args.map_file},
+                overrides={"map_file": args.map_file, **plant},
             )
-        )
         regmap = load_map(cfg)
-    except (labconfig.ConfigInvalid, MapError) as exc:
+    except (labconfig.ConfigInvalid, MapError, TankInvalid) as exc:
         print(f"plc-emulator: error: {exc}", file=sys.stderr)
         return 2
     if args.command == "registers":

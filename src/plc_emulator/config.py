@@ -3,18 +3,16 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from hc900 import FloatFormat, paper_start
 from labcore.speed import Speed
 from labcore.tls import TlsSettings
-from twotank.plant import PlantParams
+from twotank.tank import NOISE_CM, Tank
 
-# The level transmitter's noise: white Gaussian on the measured level the loop samples, std
-# 0.0075 cm (0.0075 % of the 0-100 cm span). Chosen so that SIMC Tc = 20 shows the paper's
-# TV of 1.50 on the evaluation; see docs/design-notes.md ("Sensor noise") for the figures.
-NOISE_CM = 0.0075
+__all__ = ["NOISE_CM", "EmulatorConfig", "LoopConfig", "SafeGains"]
 
 
 class LoopConfig(BaseModel):
@@ -28,7 +26,9 @@ class LoopConfig(BaseModel):
     ktau: float = Field(default=0.1, ge=0, le=1, description="anti-windup gain ktau, 1/s")
     tf: float = Field(default=0.1, ge=0, le=1, description="derivative filter coefficient Tf")
     dt_s: float = Field(gt=0, description="sample time, s (a whole number of scans)")
-    sp: float = Field(default=0.0, ge=0, description="local setpoint, PV units")
+    sp: float = Field(
+        default=0.0, ge=0, description="local setpoint, PV units (level loop: 0 = the start level)"
+    )
     out_lo: float = Field(default=0.0, ge=0, le=100, description="output low limit, %")
     out_hi: float = Field(default=100.0, ge=0, le=100, description="output high limit, %")
     auto: bool = Field(default=True, description="start in automatic")
@@ -44,7 +44,7 @@ _START = paper_start(4.0)  # the paper's starting tuning: the level loop's, and 
 
 
 def _level_default() -> LoopConfig:
-    return LoopConfig(kp=_START.kp, ki=_START.ki, kd=_START.kd, dt_s=1.0, sp=60.0)
+    return LoopConfig(kp=_START.kp, ki=_START.ki, kd=_START.kd, dt_s=1.0)
 
 
 def _flow_default() -> LoopConfig:
@@ -83,13 +83,19 @@ class EmulatorConfig(TlsSettings):
         default=1.0, description="plant seconds per wall second, or 'max' for as fast as possible"
     )
     seed: int | None = Field(default=None, ge=0, description="noise seed; none = fresh, logged")
-    initial_level_cm: float = Field(default=60.0, ge=0, description="level at start, cm (at rest)")
-    valve_pct: float = Field(default=100.0, ge=0, le=100, description="outflow valve opening, %")
+    # The three below default to the tank's (``plant``): its operating level, valve and noise.
+    initial_level_cm: float = Field(
+        default=60.0, ge=0, description="level at start, cm (at rest; default: the tank's)"
+    )
+    valve_pct: float = Field(
+        default=100.0, ge=0, le=100, description="outflow valve opening, % (default: the tank's)"
+    )
     noise_cm: float = Field(
         default=NOISE_CM,
         ge=0,
         le=5,
-        description="level measurement noise std, cm (white, seeded; 0 = the exact noise-free rig)",
+        description="level measurement noise std, cm (white, seeded; 0 = the exact noise-free "
+        "rig; default: the tank's)",
     )
     watchdog_s: float = Field(default=0.0, ge=0, description="heartbeat timeout, plant s; 0 = off")
     start_held: bool = Field(
@@ -112,8 +118,32 @@ class EmulatorConfig(TlsSettings):
     level: LoopConfig = Field(default_factory=_level_default, description="loop 1 (level)")
     flow: LoopConfig = Field(default_factory=_flow_default, description="loop 2 (flow)")
     safe: SafeGains = Field(default_factory=SafeGains, description="level loop safe gains")
-    plant: PlantParams = Field(default_factory=PlantParams, description="plant constants")
+    plant: Tank = Field(
+        default_factory=Tank,
+        description="the tank rig: plant constants, spans, operating level (a member file: "
+        "plc-emulator serve --plant FILE.toml)",
+    )
     map_file: Path | None = Field(default=None, description="custom register map (TOML/JSON)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _tank_defaults(cls, data: Any) -> Any:
+        if not isinstance(data, dict):
+            return data
+        plant = data.get("plant", {})
+        try:
+            tank = plant if isinstance(plant, Tank) else Tank.model_validate(plant)
+        except ValidationError:
+            return data  # the field's own validation names what is wrong
+        out = dict(data)
+        for name, value in (
+            ("initial_level_cm", tank.level_cm),
+            ("valve_pct", tank.valve_pct),
+            ("noise_cm", tank.noise_cm),
+        ):
+            if out.get(name) is None:
+                out[name] = value
+        return out
 
     @model_validator(mode="after")
     def _checks(self) -> EmulatorConfig:
@@ -129,6 +159,11 @@ class EmulatorConfig(TlsSettings):
                 " give a speed"
             )
         return self
+
+    @property
+    def level_sp_cm(self) -> float:
+        """The level loop's local setpoint at start, cm."""
+        return self.level.sp if self.level.sp > 0 else self.initial_level_cm
 
     @property
     def max_speed(self) -> bool:

@@ -63,7 +63,13 @@ def poll_window(period: float, *, realtime: bool) -> float:
 
 
 def load_map(cfg: EmulatorConfig) -> RegisterMap:
-    regmap = builtin_map()
+    """The built-in map with the tank's transmitter ranges, then the custom map file if any."""
+    tank = cfg.plant
+    regmap = (
+        builtin_map()
+        .with_pv_range("loop1", 0.0, tank.span_cm)
+        .with_pv_range("loop2", 0.0, tank.flow_span_lpm)
+    )
     return regmap.with_file(cfg.map_file) if cfg.map_file is not None else regmap
 
 
@@ -80,11 +86,11 @@ class ScanEngine:
         self.dt = cfg.scan_ms / 1000.0
         self.reseed(cfg.seed if cfg.seed is not None else secrets.randbits(32))
         self._noise = 0.0
-        self._local_sp = {"loop1": cfg.level.sp, "loop2": cfg.flow.sp}
+        self._local_sp = {"loop1": cfg.level_sp_cm, "loop2": cfg.flow.sp}
         self._init_image()
         self._settings = self._read_settings()
         self.state: RigState = cascade.initial_state(
-            self._settings, cfg.initial_level_cm, cfg.plant
+            self._settings, cfg.initial_level_cm, cfg.plant, self.dt
         )
         self._last_heartbeat_t = 0.0
         self._tripped = False
@@ -121,7 +127,7 @@ class ScanEngine:
                     (f"{n}.out_lo", loop.out_lo),
                     (f"{n}.out_hi", loop.out_hi),
                     (f"{n}.auto", 1.0 if loop.auto else 0.0),
-                    (f"{n}.wsp", loop.sp),
+                    (f"{n}.wsp", self._local_sp[n]),
                 ]
             )
         img.set_many(
@@ -150,9 +156,6 @@ class ScanEngine:
                 ("lab.seed", float(self.seed)),
             ]
         )
-        # With the level loop in auto at start the rig is at rest at the initial level.
-        if cfg.level.auto:
-            self._local_sp["loop1"] = cfg.level.sp if cfg.level.sp > 0 else cfg.initial_level_cm
 
     def _loop_settings(self, n: str, every: int, pv_span: tuple[float, float]) -> LoopSettings:
         v = self.image.values
@@ -260,7 +263,7 @@ class ScanEngine:
             if self._reset_rig:  # at rest again, with the settings written with the request
                 self._reset_rig = False
                 rest = cascade.initial_state(
-                    self._settings, self.cfg.initial_level_cm, self.cfg.plant
+                    self._settings, self.cfg.initial_level_cm, self.cfg.plant, self.dt
                 )
                 self.state = rest._replace(scan=self.state.scan)
                 # a loop in manual holds the rest output too, not the one written before
@@ -277,7 +280,7 @@ class ScanEngine:
             dither = min(
                 max(self._explore_rng.gauss(0.0, explore_sd), -3 * explore_sd), 3 * explore_sd
             )
-        pv_seen = self.state.plant.meas_cm + self._noise
+        pv_seen = self.state.level_seen() + self._noise
         self.state = cascade.scan(
             self.state, self._settings, self.dt, self.cfg.plant, self._noise, dither
         )
@@ -319,7 +322,7 @@ class ScanEngine:
         """Write the live values into the register image."""
         s = self.state
         x = s.plant
-        pv_level = x.meas_cm + self._noise
+        pv_level = s.level_seen() + self._noise
         auto1 = self.image.values["loop1.auto"] >= 0.5
         auto2 = self.image.values["loop2.auto"] >= 0.5
         # The working SP a client reads is the one in force from the next scan on: an operator's
@@ -357,7 +360,7 @@ class ScanEngine:
             ("lab.overruns", self.overruns),
             ("lab.fallback_count", self.fallbacks),
             ("plant.level_high", float(x.level_cm >= 0.95 * self.cfg.plant.height_cm)),
-            ("plant.level_low", float(x.level_cm <= 5.0)),
+            ("plant.level_low", float(x.level_cm <= 0.05 * self.cfg.plant.height_cm)),
             ("lab.watchdog_tripped", float(self._tripped)),
         ]
         if auto1:

@@ -6,20 +6,27 @@
 Each loop runs on its own sample time, a whole number of scans (level loop every 1 s of plant
 time, flow loop every scan by default); between samples its output holds. ``scan`` advances
 the whole rig by one scan period and is what the soft-PLC's scan task calls.
+
+The level transmitter reads the measured level through the sample line: ``dead_time_s`` of
+transport delay, a whole number of scans, kept in the state as a delay line. ``scan`` runs on
+floats (one rig) or on numpy arrays, a rig a column (``twotank.batch``), the settings' gains,
+setpoints and plant coefficients then arrays too; the line is a tuple for one rig and a ring
+buffer for a batch (``twotank.batch.RingLine``), the same two operations.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple, Protocol
 
 from hc900 import pid_law as pid
 from hc900.pid_law import LoopGains, PidState
 from twotank import plant
-from twotank.plant import PlantInputs, PlantParams, PlantState
+from twotank.plant import PlantInputs, PlantParams, PlantState, _Coeffs
 
 
 class LoopSettings(NamedTuple):
-    """Operator-visible settings of one loop, in engineering units."""
+    """Operator-visible settings of one loop, in engineering units (for a batch, the gains'
+    fields, ``sp`` and the PV span may be arrays, a rig an element)."""
 
     gains: LoopGains
     every: int  # sample time in scans
@@ -46,11 +53,47 @@ class LoopState(NamedTuple):
     wsp: float  # working setpoint, PV units
 
 
+class DelayLine(Protocol):
+    """A transport delay of a whole number of scans."""
+
+    def peek(self, now: Any) -> Any:
+        """What the line delivers in this scan: the value taken in ``delay`` scans ago (``now``
+        itself for no delay)."""
+        ...
+
+    def pushed(self, now: Any) -> DelayLine:
+        """The line after taking in this scan's value."""
+        ...
+
+
+class TupleLine(NamedTuple):
+    """One rig's delay line: the last ``len(held)`` values, oldest first (immutable)."""
+
+    held: tuple[float, ...]
+
+    def peek(self, now: Any) -> Any:
+        return self.held[0] if self.held else now
+
+    def pushed(self, now: Any) -> TupleLine:
+        return TupleLine((*self.held[1:], now)) if self.held else self
+
+
+def delay_scans(params: PlantParams, dt: float) -> int:
+    """The sample line's delay in whole scans of ``dt`` s."""
+    return round(params.dead_time_s / dt)
+
+
 class RigState(NamedTuple):
     plant: PlantState
     level: LoopState
     flow: LoopState
     scan: int  # scans completed
+    line: DelayLine = TupleLine(())  # the sample line: the measured level, delayed
+
+    def level_seen(self) -> Any:
+        """The measured level the transmitter reads now, cm (the line's oldest value; no
+        noise): what the level loop samples in this scan."""
+        return self.line.peek(self.plant.meas_cm)
 
 
 def _pct(value: float, lo: float, hi: float) -> float:
@@ -66,13 +109,16 @@ def _loop_sample(
     if s.auto:
         state, out = pid.step(loop.pid, y, y_sp, s.gains, dt, s.out_lo, s.out_hi, dither)
     else:
-        out = min(max(s.manual_out, s.out_lo), s.out_hi)
+        out = plant.clip(s.manual_out, s.out_lo, s.out_hi)
         state = pid.track(loop.pid, y, y_sp, out, dt, s.gains.tf)
     return LoopState(state, out, wsp)
 
 
-def initial_state(settings: RigSettings, level_cm: float, params: PlantParams) -> RigState:
-    """The rig at rest at ``level_cm`` with both loops holding it there."""
+def initial_state(
+    settings: RigSettings, level_cm: float, params: PlantParams, dt: float = 0.1
+) -> RigState:
+    """The rig at rest at ``level_cm`` with both loops holding it there (and the sample line
+    full of it: ``dt`` is the scan, s)."""
     x = params.steady_state(level_cm, settings.valve_pct)
     fl = settings.flow
     flow_out = x.pump_pct
@@ -91,6 +137,7 @@ def initial_state(settings: RigSettings, level_cm: float, params: PlantParams) -
             pid.initial_state(flow_sp_pct, flow_sp_pct, flow_out), flow_out, x.inflow_lpm
         ),
         scan=0,
+        line=TupleLine((level_cm,) * delay_scans(params, dt)),
     )
 
 
@@ -103,9 +150,9 @@ def scan(
     state: RigState,
     settings: RigSettings,
     dt: float,
-    params: PlantParams,
-    noise_cm: float = 0.0,
-    dither: float = 0.0,
+    params: PlantParams | _Coeffs,
+    noise_cm: Any = 0.0,
+    dither: Any = 0.0,
 ) -> RigState:
     """One scan of ``dt`` seconds: sample the loops that are due, then advance the plant.
 
@@ -115,11 +162,12 @@ def scan(
     lv, fl = settings.level, settings.flow
     level, flow, n = state.level, state.flow, state.scan
     x = state.plant
+    seen, line = state.line.peek(x.meas_cm), state.line.pushed(x.meas_cm)
     if n % lv.every == 0:
-        level = _loop_sample(level, lv, x.meas_cm + noise_cm, lv.sp, lv.every * dt, dither)
+        level = _loop_sample(level, lv, seen + noise_cm, lv.sp, lv.every * dt, dither)
     if n % fl.every == 0:
         flow_rsp = flow_sp_from_level_out(level.out, fl)
         flow = _loop_sample(flow, fl, x.inflow_lpm, flow_rsp, fl.every * dt)
     pump_cmd = flow.out if settings.pump_run else 0.0
     x = plant.step(x, PlantInputs(pump_cmd, settings.valve_pct), dt, params)
-    return RigState(x, level, flow, n + 1)
+    return RigState(x, level, flow, n + 1, line)

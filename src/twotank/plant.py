@@ -10,15 +10,22 @@ Units: level in cm, flows in L/min, pump speed and valve opening in %, time in s
 
 The valve opening ``v`` scales the outflow (100 % is the calibrated plant). The tank is
 physical: the level stays within 0 .. height (the excess spills over, an empty tank drains
-nothing).
+nothing). A long sample line delays what the transmitter reads by ``dead_time_s``; that delay
+is the rig's (``twotank.cascade``), after the measurement lag, so the ODE here has none.
+
+``derivatives`` and ``step`` take floats (the soft-PLC: one tank) or numpy arrays of one shape
+(``twotank.batch``: a tank a column, the coefficients arrays of the same shape), with the same
+code: only ``*``, ``+`` and the two helpers below, which dispatch on the type.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from functools import cached_property
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 G_CM_S2 = 981.0
@@ -32,17 +39,30 @@ class PlantParams(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    r_tank_cm: float = Field(default=11.85, gt=0, description="top tank radius, cm")
-    height_cm: float = Field(default=100.0, gt=0, description="top tank height, cm")
-    r_pipe_cm: float = Field(default=0.52, gt=0, description="outlet pipe radius, cm")
+    # The bounds are physical (what a bench-top two-tank rig can be), wider than the family's
+    # ranges (twotank.family): a value outside them is refused, naming the field.
+    r_tank_cm: float = Field(default=11.85, ge=2, le=100, description="top tank radius, cm")
+    height_cm: float = Field(default=100.0, ge=10, le=1000, description="top tank height, cm")
+    r_pipe_cm: float = Field(default=0.52, ge=0.05, le=5, description="outlet pipe radius, cm")
     discharge_coeff: float = Field(
         default=0.6, gt=0, le=1, description="outlet discharge coefficient f_c"
     )
-    f_max_lpm: float = Field(default=60.0, gt=0, description="pump flow at 100 % speed, L/min")
-    tau_p_s: float = Field(default=1.0, ge=0, description="pump time constant, s")
-    tau_in_s: float = Field(default=1.5, ge=0, description="inflow time constant, s")
-    tau_out_s: float = Field(default=1.5, ge=0, description="outflow time constant, s")
-    tau_m_s: float = Field(default=2.0, ge=0, description="level measurement time constant, s")
+    f_max_lpm: float = Field(
+        default=60.0, ge=1, le=1000, description="pump flow at 100 % speed, L/min"
+    )
+    tau_p_s: float = Field(default=1.0, ge=0, le=60, description="pump time constant, s")
+    tau_in_s: float = Field(default=1.5, ge=0, le=60, description="inflow time constant, s")
+    tau_out_s: float = Field(default=1.5, ge=0, le=60, description="outflow time constant, s")
+    tau_m_s: float = Field(
+        default=2.0, ge=0, le=60, description="level measurement time constant, s"
+    )
+    dead_time_s: float = Field(
+        default=0.0,
+        ge=0,
+        le=120,
+        description="transport delay of the measured level (a long sample line), s; a whole "
+        "number of scans is applied (0 = the paper's rig)",
+    )
 
     @cached_property
     def coeffs(self) -> _Coeffs:
@@ -75,18 +95,40 @@ def _inv(tau: float) -> float:
 
 
 class _Coeffs(NamedTuple):
-    level_per_lpm: float  # cm/s per L/min of net inflow
-    out_lpm_per_sqrt_cm: float  # L/min per sqrt(cm) of level, valve fully open
-    f_max: float
-    inv_tau_p: float
-    inv_tau_in: float
-    inv_tau_out: float
-    inv_tau_m: float
-    height: float
+    """Per tank: floats, or arrays of one shape (``stacked``)."""
+
+    level_per_lpm: Any  # cm/s per L/min of net inflow
+    out_lpm_per_sqrt_cm: Any  # L/min per sqrt(cm) of level, valve fully open
+    f_max: Any
+    inv_tau_p: Any
+    inv_tau_in: Any
+    inv_tau_out: Any
+    inv_tau_m: Any
+    height: Any
+
+
+def stacked(params: Sequence[PlantParams]) -> _Coeffs:
+    """The coefficients of several plants as arrays, a plant an element (the batch's)."""
+    cols = zip(*(p.coeffs for p in params), strict=True)
+    return _Coeffs(*(np.array(col, dtype=np.float64) for col in cols))
+
+
+def _sqrt_pos(x: Any) -> Any:
+    """sqrt(max(x, 0)), of a float or elementwise of an array."""
+    if isinstance(x, np.ndarray):
+        return np.sqrt(np.maximum(x, 0.0))
+    return math.sqrt(x if x > 0.0 else 0.0)
+
+
+def clip(x: Any, lo: Any, hi: Any) -> Any:
+    """x limited to lo .. hi, a float or elementwise."""
+    if isinstance(x, np.ndarray):
+        return np.minimum(np.maximum(x, lo), hi)
+    return lo if x < lo else hi if x > hi else x
 
 
 class PlantState(NamedTuple):
-    """The five states, in the order of the equations."""
+    """The five states, in the order of the equations (floats, or arrays for a batch)."""
 
     pump_pct: float
     inflow_lpm: float
@@ -107,7 +149,7 @@ def derivatives(
 ) -> tuple[float, float, float, float, float]:
     """dx/dt of the five equations (per second)."""
     p, f_in, f_out, level, meas = x
-    bern = u.valve_pct * 0.01 * c.out_lpm_per_sqrt_cm * math.sqrt(level if level > 0.0 else 0.0)
+    bern = u.valve_pct * 0.01 * c.out_lpm_per_sqrt_cm * _sqrt_pos(level)
     return (
         (u.pump_cmd_pct - p) * c.inv_tau_p,
         (c.f_max * p * 0.01 - f_in) * c.inv_tau_in,
@@ -117,10 +159,12 @@ def derivatives(
     )
 
 
-def step(state: PlantState, inputs: PlantInputs, dt: float, params: PlantParams) -> PlantState:
+def step(
+    state: PlantState, inputs: PlantInputs, dt: float, params: PlantParams | _Coeffs
+) -> PlantState:
     """Advance the plant by ``dt`` seconds with the inputs held (classical RK4), then apply the
-    tank's physical limits."""
-    c = params.coeffs
+    tank's physical limits. ``params`` may be the coefficients already folded (a batch's)."""
+    c = params if isinstance(params, _Coeffs) else params.coeffs
     x0 = state
     k1 = derivatives(x0, inputs, c)
     h = 0.5 * dt
@@ -132,8 +176,4 @@ def step(state: PlantState, inputs: PlantInputs, dt: float, params: PlantParams)
         x + s * (a + 2.0 * b + 2.0 * cc + d)
         for x, a, b, cc, d in zip(x0, k1, k2, k3, k4, strict=True)
     )
-    if level < 0.0:
-        level = 0.0
-    elif level > c.height:
-        level = c.height
-    return PlantState(p, f_in, f_out, level, meas)
+    return PlantState(p, f_in, f_out, clip(level, 0.0, c.height), meas)

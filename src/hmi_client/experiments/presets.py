@@ -73,15 +73,20 @@ PERTURBED_SETTLE_S = 900.0  # a few integral times of the slowest tunings studie
 
 
 def _evaluate(
-    perturb: Perturbation | None = None, name: str = "evaluate", hold_s: float = 240.0, **kw: Any
+    perturb: Perturbation | None = None,
+    name: str = "evaluate",
+    hold_s: float = 240.0,
+    setpoints: list[float] | None = None,
+    **kw: Any,
 ) -> Experiment:
     # Settled at 63 cm first, so that each of the four setpoints is a step change (-3, +5, -5, +3).
     # A robustness condition is a changed plant, not a disturbance: it is applied, then the loop
     # settles under it (``perturbed_settle_s``) before the first step.
     perturbed_settle = kw.pop("perturbed_settle_s", PERTURBED_SETTLE_S) if perturb else 0.0
+    sps = list(setpoints or EVALUATION)  # another tank's: its operating level's equivalents
     ph = Phase(
         name=name,
-        setpoints=EVALUATION,
+        setpoints=sps,
         hold_s=hold_s,
         training=False,
         perturb=perturb or Perturbation(),
@@ -89,7 +94,7 @@ def _evaluate(
     )
     kw.setdefault("supervisor", Supervisor(enabled=False))
     return Experiment(
-        name=name, initial_sp=63.0, settle_s=kw.pop("settle_s", 300.0), phases=[ph], **kw
+        name=name, initial_sp=sps[-1], settle_s=kw.pop("settle_s", 300.0), phases=[ph], **kw
     )
 
 

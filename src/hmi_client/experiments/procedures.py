@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from hc900 import PidGains
 from hmi_client import data
@@ -43,15 +43,21 @@ async def evaluate(
     settle_s: float = 300.0,
     perturbed_settle_s: float = PERTURBED_SETTLE_S,
     release: bool = True,
+    setpoints: list[float] | None = None,
 ) -> Evaluation:
-    """Run the paper's evaluation sequence (60, 65, 60, 63 cm) with ``gains`` under a condition
+    """Run the paper's evaluation sequence (60, 65, 60, 63 cm, or ``setpoints``: another tank's
+    equivalents, ``twotank.tank.Tank.evaluation_setpoints``) with ``gains`` under a condition
     (nominal, valve50, flowkp50: applied, then settled under for ``perturbed_settle_s``) and
     return per-step and averaged metrics."""
     if condition not in CONDITIONS:
         raise ExperimentError(
             f"unknown condition {condition!r}; choose from {', '.join(CONDITIONS)}"
         )
-    kw = {"perturbed_settle_s": perturbed_settle_s} if condition != "nominal" else {}
+    kw: dict[str, Any] = (
+        {"perturbed_settle_s": perturbed_settle_s} if condition != "nominal" else {}
+    )
+    if setpoints is not None:
+        kw["setpoints"] = setpoints
     exp = preset(CONDITIONS[condition], hold_s=hold_s, settle_s=settle_s, release=release, **kw)
     if gains is not None:
         exp = exp.model_copy(update={"gains": gains})

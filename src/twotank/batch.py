@@ -1,0 +1,320 @@
+"""Many rigs at once, in process: the soft-PLC's own scan (``twotank.cascade.scan``) on arrays.
+
+Each of N tanks is a column: its plant coefficients, gains, setpoint, spans and state are arrays
+of shape (N,), and one call of ``cascade.scan`` advances all of them by one scan, with the same
+plant equations (``twotank.plant``) and the same PID law (``hc900.pid_law``) as the soft-PLC,
+not copies of them. The one thing a batch holds differently is the sample line: a ring buffer
+(``RingLine``) instead of a tuple, so that tanks of different dead times share one array.
+
+The gains a batch runs are the ones a PLC would run after a Modbus write: through the HC900's
+Gain/Reset/Rate registers in float32 (``plc_gains``). So a tuning found here is, to the bit, the
+tuning the soft-PLC runs (``tests/twotank/test_batch.py`` ties the two: one tank, the same
+evaluation, within 1e-6 cm).
+
+``evaluate`` runs the paper's evaluation (settled at the tank's 63 %-equivalent, then steps to
+the equivalents of 60, 65, 60, 63 cm) on every tank and gives the metrics the HMI's
+``evaluate`` gives from recorded data.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from hc900 import PidGains, from_hc900, to_hc900
+from hc900.pid_law import LoopGains
+from hc900.registers import f32
+from hc900.tuning import HC900Tuning
+from loopmath.fopdt import Fopdt, StepData, fit
+from loopmath.metrics import MetricsError, StepMetrics, average, step_metrics
+from twotank import cascade, plant
+from twotank.cascade import LoopSettings, LoopState, RigSettings, RigState
+from twotank.tank import Tank
+
+F64 = npt.NDArray[np.float64]
+
+SCAN_S = 0.1  # the soft-PLC's default scan, s
+LEVEL_DT_S = 1.0  # the level loop's sample time, s
+FLOW_DT_S = 0.1  # the flow loop's
+# The flow controller "as found" on the paper's rig: kp 0.2, ki = kp/3, kd = 0.67 kp, Tf 0.1
+# (the soft-PLC's default, plc_emulator.config).
+FLOW_GAINS = LoopGains(kp=0.2, ki=0.2 / 3, kd=0.67 * 0.2, ktau=0.1, tf=0.1)
+KTAU = 0.1  # the level loop's anti-windup gain, 1/s (the soft-PLC's default)
+TF = 0.1  # the level loop's derivative filter coefficient
+
+
+def plc_gains(gains: PidGains) -> PidGains:
+    """The gains a PLC runs after ``gains`` is written: Gain, Reset and Rate as float32."""
+    hc = to_hc900(gains)
+    return from_hc900(HC900Tuning(gain=f32(hc.gain), reset=f32(hc.reset), rate=f32(hc.rate)))
+
+
+class RingLine:
+    """The sample lines of a batch: a ring buffer of the last ``max(delays)`` values of every
+    tank, tank i delivering what it took in ``delays[i]`` scans ago. ``pushed`` writes in
+    place and returns the line itself (a batch's one mutable state, for speed)."""
+
+    def __init__(self, delays: npt.NDArray[np.int64], initial: F64) -> None:
+        self.delays = delays
+        self.length = int(delays.max(initial=0)) + 1
+        self.buf = np.tile(initial, (self.length, 1))
+        self.k = 0
+        self._cols = np.arange(len(delays))
+        self._none = delays == 0
+
+    def peek(self, now: Any) -> Any:
+        if self.length == 1:
+            return now
+        held = self.buf[(self.k - self.delays) % self.length, self._cols]
+        return np.where(self._none, now, held)
+
+    def pushed(self, now: Any) -> RingLine:
+        if self.length > 1:
+            self.buf[self.k % self.length] = now
+            self.k += 1
+        return self
+
+
+def _col(values: Any) -> Any:
+    """Values of the tanks as one column (typed Any: it stands where one tank's float does)."""
+    return np.asarray(values, dtype=np.float64)
+
+
+def _stack(items: Sequence[Any]) -> Any:
+    """NamedTuples of floats (nested) as one NamedTuple of arrays."""
+    first = items[0]
+    if isinstance(first, tuple) and hasattr(first, "_fields"):
+        return type(first)(*(_stack([getattr(x, f) for x in items]) for f in first._fields))
+    return _col(items)
+
+
+@dataclass(frozen=True)
+class Samples:
+    """What the level loop sampled, one row a sample (1 s), a tank a column."""
+
+    t_s: F64  # plant time of each sample, s
+    pv: F64  # the measured level the loop saw (with noise), cm
+    sp: F64  # the working setpoint, cm
+    out: F64  # the loop's output, % of the flow span
+
+
+class Batch:
+    """N tanks, each in closed loop with its own level gains (the flow loop as found)."""
+
+    def __init__(
+        self,
+        tanks: Sequence[Tank],
+        gains: Sequence[PidGains],
+        *,
+        start_level_cm: Sequence[float] | None = None,
+        noise: bool = False,
+        seed: int = 0,
+        dt: float = SCAN_S,
+        ktau: float = KTAU,
+        tf: float = TF,
+    ) -> None:
+        if not tanks or len(gains) != len(tanks):
+            raise ValueError(f"need one tuning per tank: {len(tanks)} tanks, {len(gains)} tunings")
+        self.tanks = list(tanks)
+        self.n = len(tanks)
+        self.dt = dt
+        self.every = round(LEVEL_DT_S / dt)
+        self.coeffs = plant.stacked(self.tanks)
+        self.noise_sd = np.array([t.noise_cm for t in tanks]) if noise else np.zeros(self.n)
+        self.rng = np.random.default_rng(seed)
+        levels = [t.level_cm for t in tanks] if start_level_cm is None else list(start_level_cm)
+        per_tank = [
+            self._settings_of(t, plc_gains(g), sp, ktau, tf)
+            for t, g, sp in zip(tanks, gains, levels, strict=True)
+        ]
+        rests = [
+            cascade.initial_state(s, lv, t, dt)
+            for s, lv, t in zip(per_tank, levels, tanks, strict=True)
+        ]
+        self.settings = RigSettings(
+            level=_stack_settings([s.level for s in per_tank]),
+            flow=_stack_settings([s.flow for s in per_tank]),
+            valve_pct=_col([t.valve_pct for t in tanks]),
+            pump_run=True,
+        )
+        delays = np.array([cascade.delay_scans(t, dt) for t in tanks], dtype=np.int64)
+        self.state = RigState(
+            plant=_stack([r.plant for r in rests]),
+            level=LoopState(_stack([r.level.pid for r in rests]),
+                            _col([r.level.out for r in rests]), _col([r.level.wsp for r in rests])),
+            flow=LoopState(_stack([r.flow.pid for r in rests]),
+                           _col([r.flow.out for r in rests]), _col([r.flow.wsp for r in rests])),
+            scan=0,
+            line=RingLine(delays, np.array(levels, dtype=np.float64)),
+        )  # fmt: skip
+
+    @staticmethod
+    def _settings_of(t: Tank, g: PidGains, sp: float, ktau: float, tf: float) -> RigSettings:
+        level = LoopSettings(
+            gains=LoopGains(g.kp, g.ki, g.kd, f32(ktau), f32(tf)),
+            every=round(LEVEL_DT_S / SCAN_S), sp=sp, auto=True, remote=False, manual_out=0.0,
+            out_lo=0.0, out_hi=100.0, pv_lo=0.0, pv_hi=t.span_cm,
+        )  # fmt: skip
+        fg = FLOW_GAINS
+        flow = LoopSettings(
+            gains=LoopGains(*(f32(v) for v in fg)), every=round(FLOW_DT_S / SCAN_S), sp=0.0,
+            auto=True, remote=True, manual_out=0.0, out_lo=0.0, out_hi=100.0, pv_lo=0.0,
+            pv_hi=t.flow_span_lpm,
+        )  # fmt: skip
+        return RigSettings(level, flow, t.valve_pct, True)
+
+    # ----- what an operator changes ------------------------------------------------------
+    def set_setpoint(self, sp_cm: Sequence[float] | F64) -> None:
+        lv = self.settings.level._replace(sp=_col(sp_cm))
+        self.settings = self.settings._replace(level=lv)
+
+    def set_manual(self, out_pct: Sequence[float] | F64 | None) -> None:
+        """Put every level loop in manual at ``out_pct`` (% of the flow span), or back in
+        automatic (None) without a bump: the law tracks the output while in manual."""
+        lv = self.settings.level
+        if out_pct is None:
+            lv = lv._replace(auto=True)
+        else:
+            lv = lv._replace(auto=False, manual_out=_col(out_pct))
+        self.settings = self.settings._replace(level=lv)
+
+    def set_gains(self, gains: Sequence[PidGains]) -> None:
+        g = [plc_gains(x) for x in gains]
+        old = self.settings.level.gains
+        new = old._replace(
+            kp=_col([x.kp for x in g]), ki=_col([x.ki for x in g]), kd=_col([x.kd for x in g]),
+        )  # fmt: skip
+        self.settings = self.settings._replace(level=self.settings.level._replace(gains=new))
+
+    # ----- running -----------------------------------------------------------------------
+    def run(self, seconds: float, *, record: bool = False) -> Samples | None:
+        """Advance every tank by ``seconds`` of plant time; with ``record``, what the level
+        loop sampled meanwhile."""
+        scans = round(seconds / self.dt)
+        rows: list[tuple[int, Any, Any, Any]] = []
+        state, settings, c, dt = self.state, self.settings, self.coeffs, self.dt
+        noisy = bool(np.any(self.noise_sd > 0))
+        zeros = np.zeros(self.n)
+        for _ in range(scans):
+            sampled = state.scan % self.every == 0
+            noise = self.rng.normal(0.0, 1.0, self.n) * self.noise_sd if noisy else zeros
+            if record and sampled:
+                seen = state.line.peek(state.plant.meas_cm) + noise
+            state = cascade.scan(state, settings, dt, c, noise)
+            if record and sampled:
+                lv = state.level
+                rows.append((state.scan - 1, seen, lv.wsp, lv.out))
+        self.state = state
+        if not record:
+            return None
+        if not rows:
+            empty = np.empty((0, self.n))
+            return Samples(np.empty(0), empty, empty, empty)
+        return Samples(
+            t_s=np.array([r[0] for r in rows], dtype=np.float64) * dt,
+            pv=np.array([r[1] for r in rows]),
+            sp=np.array([r[2] for r in rows]),
+            out=np.array([r[3] for r in rows]),
+        )
+
+    @property
+    def level_cm(self) -> F64:
+        return np.asarray(self.state.plant.level_cm)
+
+
+def _stack_settings(items: Sequence[LoopSettings]) -> LoopSettings:
+    first = items[0]
+    return LoopSettings(
+        gains=_stack([s.gains for s in items]),
+        every=first.every, sp=_col([s.sp for s in items]), auto=first.auto,
+        remote=first.remote, manual_out=first.manual_out, out_lo=first.out_lo,
+        out_hi=first.out_hi, pv_lo=first.pv_lo, pv_hi=_col([s.pv_hi for s in items]),
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class Evaluated:
+    """One tank's evaluation: the average over its four steps (the paper's table) and each."""
+
+    average: dict[str, float]
+    steps: list[StepMetrics]
+
+    @property
+    def iae(self) -> float:
+        return self.average["iae"]
+
+    @property
+    def os_pct(self) -> float:
+        return self.average["os_pct"]
+
+
+def step_test(
+    tanks: Sequence[Tank], *, rise_pct: float = 3.0, settle_s: float = 60.0
+) -> list[Fopdt]:
+    """The open-loop step test on every tank and the FOPDT model fitted to each response
+    (``loopmath.fopdt.fit``): the level loop in manual from rest at the operating level, its
+    output stepped by what moves the level by ``rise_pct`` % of its span on the linearised
+    plant (2 % on the paper's rig, its step test's), each record 1.5 times the tank's level
+    time constant."""
+    b = Batch(tanks, [PidGains(kp=1.0, ki=0.0, kd=0.0)] * len(tanks))
+    out0 = np.asarray(b.state.level.out, dtype=np.float64).copy()
+    du = np.array([rise_pct / 100.0 * t.span_cm / t.level_gain() for t in tanks])
+    b.set_manual(out0)
+    b.run(settle_s)
+    b.set_manual(out0 + du)
+    hold = 1.5 * max(level_time_constant_s(t) for t in tanks)
+    rec = b.run(hold, record=True)
+    assert rec is not None
+    models = []
+    for i, t in enumerate(tanks):
+        n = max(10, int(1.5 * level_time_constant_s(t) / LEVEL_DT_S))
+        y = rec.pv[:n, i]
+        t_s = np.arange(1, len(y) + 1, dtype=np.float64) * LEVEL_DT_S
+        models.append(fit([StepData(t_s, y, float(du[i]), t.level_cm)]))
+    return models
+
+
+def level_time_constant_s(tank: Tank) -> float:
+    """The level's linearised time constant at the operating level, s: 2 A l / q."""
+    x = tank.steady_state(tank.level_cm, tank.valve_pct)
+    area = math.pi * tank.r_tank_cm**2
+    return 2.0 * area * tank.level_cm / (x.outflow_lpm * 1000.0 / 60.0)
+
+
+def evaluate(
+    tanks: Sequence[Tank],
+    gains: Sequence[PidGains],
+    *,
+    hold_s: float = 240.0,
+    settle_s: float = 300.0,
+    noise: bool = False,
+    seed: int = 0,
+) -> list[Evaluated]:
+    """The paper's evaluation of ``gains[i]`` on ``tanks[i]``, every tank at once, as
+    ``hmi-client evaluate`` runs it on a soft-PLC just started: from rest at the operating
+    level, ``settle_s`` at the last setpoint, then ``hold_s`` at each; the metrics of each step
+    as the HMI takes them (from the sample before the step, with the step's setpoint)."""
+    sps = np.array([t.evaluation_setpoints for t in tanks])  # (N, 4)
+    b = Batch(tanks, gains, noise=noise, seed=seed)
+    b.set_setpoint(sps[:, -1])
+    rec = b.run(settle_s, record=True)
+    per_tank: list[list[StepMetrics]] = [[] for _ in tanks]
+    for k in range(sps.shape[1]):
+        assert rec is not None
+        before_pv, before_out = rec.pv[-1], rec.out[-1]
+        b.set_setpoint(sps[:, k])
+        rec = b.run(hold_s, record=True)
+        assert rec is not None
+        for i in range(b.n):
+            y = np.concatenate([[before_pv[i]], rec.pv[:, i]])
+            u = np.concatenate([[before_out[i]], rec.out[:, i]])
+            try:
+                per_tank[i].append(step_metrics(y, np.full(len(y), sps[i, k]), u, LEVEL_DT_S))
+            except MetricsError:
+                continue
+    return [Evaluated(average(m), m) for m in per_tank]

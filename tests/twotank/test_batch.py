@@ -1,0 +1,117 @@
+"""The batched simulator against the soft-PLC: the same member, the same evaluation, the same
+level (in process to 1e-6 cm; over Modbus to the float32 the wire carries)."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from hc900 import LoopTags, PidGains, to_hc900
+from hmi_client.config import PlcConnection
+from hmi_client.data import read_rows
+from hmi_client.experiments import evaluate as hmi_evaluate
+from plc_emulator.config import EmulatorConfig
+from plc_emulator.scan import ScanEngine
+from tests.plc_emulator.helpers import write_tag
+from twotank import batch
+from twotank.batch import Batch
+from twotank.tank import Tank
+
+# A member unlike the paper's rig in every way the family varies: a long sample line, a wide
+# span, a slower pump loop, the valve part-closed.
+MEMBER = Tank(
+    r_tank_cm=14.0, r_pipe_cm=0.6, f_max_lpm=80.0, tau_p_s=2.5, tau_in_s=0.7, tau_out_s=3.1,
+    tau_m_s=1.2, dead_time_s=7.3, valve_pct=70.0, noise_cm=0.0, span_cm=200.0, level_pct=45.0,
+)  # fmt: skip
+GAINS = PidGains(kp=3.0, ki=0.01, kd=6.0)
+
+
+def _engine_evaluation(tank: Tank, gains: PidGains) -> np.ndarray:
+    """The level every second through the evaluation, on the soft-PLC's own scan engine driven
+    as the HMI drives it (gains and setpoints written to its registers)."""
+    eng = ScanEngine(EmulatorConfig(plant=tank, noise_cm=0.0, seed=1))
+    for tag, value in LoopTags.named("loop1").tuning_values(to_hc900(gains)).items():
+        write_tag(eng.image, tag, value)
+    levels = []
+    sps = tank.evaluation_setpoints
+    for sp, hold_s in [(sps[-1], 300.0)] + [(s, 240.0) for s in sps]:
+        write_tag(eng.image, "loop1.wsp", sp)
+        for _ in range(round(hold_s)):
+            eng.advance(10)
+            levels.append(eng.state.plant.level_cm)
+    return np.array(levels)
+
+
+def _batch_evaluation(tanks: list[Tank], gains: list[PidGains]) -> np.ndarray:
+    b = Batch(tanks, gains)
+    levels = []
+    sps = np.array([t.evaluation_setpoints for t in tanks])
+    for k, hold_s in [(-1, 300.0), (0, 240.0), (1, 240.0), (2, 240.0), (3, 240.0)]:
+        b.set_setpoint(sps[:, k])
+        for _ in range(round(hold_s)):
+            b.run(1.0)
+            levels.append(b.level_cm.copy())
+    return np.array(levels)
+
+
+def test_one_member_batched_is_the_soft_plcs_scan_to_a_micrometre() -> None:
+    plc = _engine_evaluation(MEMBER, GAINS)
+    # the member among others (the paper's rig, another tuning): a column is its own tank
+    both = _batch_evaluation([Tank(noise_cm=0.0), MEMBER], [PidGains(kp=4, ki=0.05, kd=1), GAINS])
+    assert len(plc) == 1260
+    assert np.ptp(plc) > 8.0  # the steps moved the level: 5 % of a 200 cm span is 10 cm
+    assert np.max(np.abs(both[:, 1] - plc)) < 1e-6
+
+
+def test_the_dead_time_delays_what_the_loop_sees() -> None:
+    """With the sample line the loop sees its step response later, and reacts later."""
+    lines = [MEMBER.model_copy(update={"dead_time_s": d}) for d in (0.0, 7.3, 15.0)]
+    b = Batch(lines, [GAINS] * 3)
+    b.set_setpoint([t.setpoint(5.0) for t in lines])
+    rec = b.run(120.0, record=True)
+    assert rec is not None
+    moved = [int(np.argmax(np.abs(rec.pv[:, i] - rec.pv[0, i]) > 0.05)) for i in range(3)]
+    assert moved[0] < moved[1] < moved[2]
+    assert moved[2] - moved[0] == pytest.approx(15, abs=2)
+
+
+def test_noise_is_seeded_and_off_by_default() -> None:
+    t = [Tank(noise_cm=0.02)] * 2
+    quiet = Batch(t, [GAINS] * 2).run(30.0, record=True)
+    a = Batch(t, [GAINS] * 2, noise=True, seed=5).run(30.0, record=True)
+    b = Batch(t, [GAINS] * 2, noise=True, seed=5).run(30.0, record=True)
+    assert quiet is not None and a is not None and b is not None
+    assert np.ptp(quiet.pv) < 1e-9
+    assert np.array_equal(a.pv, b.pv)
+    assert 0.01 < float(np.std(a.pv)) < 0.03
+
+
+def test_a_batch_needs_a_tuning_per_tank() -> None:
+    with pytest.raises(ValueError, match="need one tuning per tank: 2 tanks, 1 tunings"):
+        Batch([Tank(), Tank()], [GAINS])
+
+
+def test_the_batched_evaluation_is_hmi_client_evaluate_on_a_fresh_soft_plc(
+    plc_process: Any, tmp_path: Path
+) -> None:
+    """The paper's evaluation over Modbus (the HMI's own procedure, a soft-PLC in lockstep at
+    speed max serving a member file) and on the batch: the same samples to the float32 the
+    wire carries, the same metrics."""
+    member = MEMBER.model_copy(update={"span_cm": 100.0, "height_cm": 100.0, "level_pct": 55.0})
+    path = tmp_path / "member.toml"
+    path.write_text(member.as_toml(), encoding="utf-8")
+    plc = plc_process("--speed", "max", "--start-held", "--noise-cm", "0", "--plant", str(path))
+    conn = PlcConnection(port=plc.port, timeout_s=5.0)
+    run = hmi_evaluate(conn, GAINS, tmp_path / "ev", setpoints=member.evaluation_setpoints)
+    ev = asyncio.run(asyncio.wait_for(run, timeout=120))
+    rows = read_rows(Path(ev.data_file))
+    mine = batch.evaluate([member], [GAINS])[0]
+    assert len(rows) == 1260 and len(mine.steps) == len(ev.steps) == 4
+    for got, want in zip(mine.steps, ev.steps.values(), strict=True):
+        assert got.iae == pytest.approx(want.iae, rel=1e-5)
+        assert got.os_pct == pytest.approx(want.os_pct, abs=1e-3)
+    assert mine.iae == pytest.approx(ev.average.iae, rel=1e-5)
