@@ -19,10 +19,18 @@ from hmi_client.analysis.model_file import ModelFileError, read_models, write_mo
 from hmi_client.analysis.step_data import steps_from_rows
 from hmi_client.config import PlcConnection
 from hmi_client.errors import ProcedureError, TagError
-from hmi_client.experiments import CONDITIONS, evaluate, relay_test, run_step_test, search_gains
+from hmi_client.experiments import (
+    CONDITIONS,
+    evaluate,
+    find_best,
+    relay_test,
+    run_step_test,
+    search_gains,
+)
 from hmi_client.tags import TagClient
 from loopmath.fopdt import FitError, Fopdt
 from loopmath.metrics import average
+from loopmath.oracle import starts_from_models
 from loopmath.relay import RelayError, relay_tuning
 from loopmath.tuning_rules import simc_pi
 
@@ -71,9 +79,9 @@ def add_parsers(sub: Any, common: argparse.ArgumentParser) -> None:
     for name, budget, what in (
         (
             "best",
-            60,
-            "the best PID this loop allows: Bayesian optimisation, then a compass "
-            "search from its best (the last third of the budget)",
+            80,
+            "the best PID this loop allows (the oracle): a direct search in log-gains from the "
+            "step-test model's optima and SIMC (--from), or from --start / the gains in force",
         ),
         ("bo", 15, "Bayesian optimisation with the agent's experiment budget (15 evaluations)"),
     ):
@@ -82,10 +90,20 @@ def add_parsers(sub: Any, common: argparse.ArgumentParser) -> None:
             "--budget", type=int, default=budget, help=f"evaluations (default {budget})"
         )
         se.add_argument("--max-os", type=float, default=8.0, help="overshoot limit, %% (default 8)")
-        se.add_argument("--seed", type=int, default=0, help="the search's seed (default 0)")
+        if name == "bo":
+            se.add_argument("--seed", type=int, default=0, help="the search's seed (default 0)")
+        else:
+            se.add_argument(
+                "--from", dest="model_file", type=Path,
+                help="model JSON from step-test: start from its optima and SIMC",
+            )  # fmt: skip
         se.add_argument(
             "--hold-s", type=float, default=240.0, help="plant seconds per step (default 240)"
         )
+        se.add_argument(
+            "--setpoints", metavar="SP,SP,SP,SP",
+            help="the evaluation's four setpoints, PV units (default 60,65,60,63: the paper's)",
+        )  # fmt: skip
         se.add_argument(
             "--start", action="append", default=[], metavar="KP,KI,KD",
             help="a tuning to try first (repeatable), e.g. SIMC's",
@@ -235,13 +253,25 @@ async def tune_search(args: argparse.Namespace, conn: PlcConnection) -> int:
     if args.budget < 1:
         raise TagError("--budget: must be at least 1 evaluation")
     start = [_gains(g, "--start") for g in args.start]
-    gs = await search_gains(
-        conn, args.out, budget=args.budget, max_os=args.max_os, seed=args.seed,
-        hold_s=args.hold_s, start=start, polish=args.budget // 3 if args.rule == "best" else 0,
-    )  # fmt: skip
-    best = gs.best
+    sps = _numbers(args.setpoints, 4, "--setpoints") if args.setpoints else None
+    trials: list[Any]
+    if args.rule == "best":
+        starts = await _oracle_starts(args, conn, start)
+        oracle = await find_best(
+            conn, args.out, starts=starts, budget=args.budget, max_os=args.max_os,
+            hold_s=args.hold_s, setpoints=sps,
+        )  # fmt: skip
+        best: Any = oracle.best
+        trials = oracle.trials
+        extra: dict[str, Any] = {"starts": [g.model_dump() for g in starts]}
+    else:
+        gs = await search_gains(
+            conn, args.out, budget=args.budget, max_os=args.max_os, seed=args.seed,
+            hold_s=args.hold_s, start=start, setpoints=sps,
+        )  # fmt: skip
+        best, trials, extra = gs.best, gs.trials, {"seed": args.seed}
     result = {
-        "method": args.rule, "budget": args.budget, "max_os": args.max_os, "seed": args.seed,
+        "method": args.rule, "budget": args.budget, "max_os": args.max_os, **extra,
         "best": best.as_dict(), "history": str(args.out / "search.csv"),
     }  # fmt: skip
     (args.out / "best.json").write_text(json.dumps(result, indent=2), encoding="utf-8")
@@ -254,12 +284,32 @@ async def tune_search(args: argparse.Namespace, conn: PlcConnection) -> int:
         )
     g = best.gains
     text = (
-        f"{args.rule}: best of {len(gs.trials)} evaluations (trial {best.number}): kp {g.kp:.4f}, "
+        f"{args.rule}: best of {len(trials)} evaluations (trial {best.number}): kp {g.kp:.4f}, "
         f"ki {g.ki:.5f} 1/s, kd {g.kd:.4f} s: IAE {best.iae:.2f}, %OS {best.os_pct:.2f}"
         f"{'' if best.feasible else f' (no trial met %OS <= {args.max_os:g})'}; "
         f"history in {args.out / 'search.csv'}{applied}"
     )
     return _emit(args, result, text)
+
+
+async def _oracle_starts(
+    args: argparse.Namespace, conn: PlcConnection, start: list[PidGains]
+) -> list[PidGains]:
+    """The model's optima and SIMC (with --from), then --start, else the gains in force."""
+    out: list[PidGains] = []
+    if args.model_file is not None:
+        try:
+            fopdt, sopdt = read_models(args.model_file)
+            async with TagClient(conn) as plc:
+                lo, hi = plc.map.pv_span("loop1")
+            out += starts_from_models(fopdt, sopdt, span=hi - lo, max_os=args.max_os)
+        except (ModelFileError, ValueError) as exc:
+            raise TagError(f"--from {args.model_file}: {exc}") from exc
+    out += start
+    if not out:
+        async with TagClient(conn) as plc:
+            out.append(await plc.read_gains())
+    return out
 
 
 async def run_evaluate(args: argparse.Namespace, conn: PlcConnection) -> int:

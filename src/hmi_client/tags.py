@@ -30,6 +30,7 @@ from hc900 import (
     builtin_map,
     decode_value,
     encode_value,
+    from_hc900,
     to_hc900,
 )
 from hc900.errors import TagNotFound, ValueOutOfRange
@@ -247,6 +248,11 @@ class TagClient:
             )
             hc = HC900Tuning(gain=hc.gain, reset=hc.reset, rate=0.0)
         return hc
+
+    async def read_gains(self, *, loop: int = 1) -> PidGains:
+        """The loop's Gain, Reset and Rate as kp, ki [1/s], kd [s]."""
+        tags = LoopTags(loop)
+        return from_hc900(tags.read_tuning(await self.read(*tags.tuning)))
 
     async def write_gains(self, gains: PidGains, *, loop: int = 1) -> HC900Tuning:
         """Write kp, ki [1/s], kd [s] as the loop's Gain, Reset and Rate."""

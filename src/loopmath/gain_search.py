@@ -1,4 +1,4 @@
-"""Black-box search of PID gains: the best PID a loop allows, and Bayesian-optimisation tuning.
+"""Bayesian-optimisation tuning of PID gains: the peer a control engineer would pick instead of RL.
 
 The objective is whatever the caller measures for a tuning (here: the paper's evaluation
 sequence run on the PLC, its normalised IAE averaged over the steps), subject to an overshoot
@@ -6,11 +6,11 @@ limit. The search is Bayesian optimisation with a Gaussian-process surrogate (op
 ``GPSampler``, the overshoot limit as a trial constraint) over log-scaled kp, ki and kd; the first
 trials are seeded random draws, or tunings the caller enqueues (e.g. SIMC).
 
-- ``hmi-client tune best --budget 60``: the oracle, "the best PID this loop allows" for the
-  benchmark: Bayesian optimisation for two thirds of the budget, then a compass search (a
-  direct search in log-gains) from its best for the rest.
-- ``hmi-client tune bo --budget 15``: the peer a control engineer would pick instead of RL,
-  with the same experiment budget as the agent's 15 training episodes.
+``hmi-client tune bo --budget 15`` runs it with the same experiment budget as the agent's 15
+training episodes. The best PID a loop allows (``hmi-client tune best``, the study's oracle) is
+:mod:`loopmath.oracle`'s direct search: as the oracle, this search (40 evaluations, two thirds
+of them Bayesian) stopped at (7.12, 0.0025, 20) on the paper's rig, against its kd bound, 19 %
+above the best (IAE 21.8 against 18.3, noise-free).
 
 ``GainSearch`` is the pure ask/tell core (no I/O); ``search`` drives it with an async objective.
 """
@@ -137,7 +137,6 @@ class GainSearch:
         return trial
 
     def record(self, gains: PidGains, iae: float, os_pct: float) -> Trial:
-        """A trial chosen elsewhere (the compass search)."""
         value = iae if math.isfinite(iae) else 1e9
         os_ = os_pct if math.isfinite(os_pct) else 1e9
         trial = Trial(len(self.trials) + 1, gains, value, os_, os_ <= self.max_os)
@@ -154,43 +153,6 @@ class GainSearch:
         return min(self.trials, key=lambda t: t.os_pct)
 
 
-def _score(t: Trial) -> float:
-    """Feasible trials by IAE, then infeasible ones by overshoot."""
-    return t.iae if t.feasible else 1e6 + t.os_pct
-
-
-class PatternSearch:
-    """Compass search in log-gain space from a start: try a step up and down along kp, ki/kp
-    and kd in turn, move to the first that improves, halve the step when none does. A direct
-    search that polishes what the Bayesian optimisation found."""
-
-    def __init__(self, start: PidGains, space: SearchSpace, step: float = 0.2) -> None:
-        self.space = space
-        self.x = [math.log(v) for v in space.params(start).values()]
-        self.step = step
-        self._moves = self._all_moves()
-
-    def _all_moves(self) -> list[tuple[int, float]]:
-        return [(i, d) for i in range(3) for d in (1.0, -1.0)]
-
-    def _gains(self, x: Sequence[float]) -> PidGains:
-        g = PidGains(kp=math.exp(x[0]), ki=math.exp(x[0] + x[1]), kd=math.exp(x[2]))
-        return self.space.gains(self.space.params(g))
-
-    def ask(self) -> tuple[PidGains, list[float]]:
-        if not self._moves:
-            self.step /= 2.0
-            self._moves = self._all_moves()
-        i, d = self._moves.pop(0)
-        x = list(self.x)
-        x[i] += d * self.step
-        return self._gains(x), x
-
-    def moved(self, x: list[float]) -> None:
-        self.x = x
-        self._moves = self._all_moves()
-
-
 async def search(
     objective: Objective,
     budget: int,
@@ -199,30 +161,15 @@ async def search(
     seed: int = 0,
     space: SearchSpace | None = None,
     start: Sequence[PidGains] = (),
-    polish: int = 0,
     on_trial: Callable[[Trial], None] | None = None,
 ) -> GainSearch:
-    """Run ``budget`` evaluations of ``objective``: Bayesian optimisation, then (``polish`` of
-    them) a compass search from its best; returns the search (``.best``, ``.trials``)."""
-    if not 0 <= polish < budget:
-        raise ValueError("polish must leave the Bayesian optimisation at least 1 evaluation")
+    """Run ``budget`` evaluations of ``objective`` by Bayesian optimisation; returns the search
+    (``.best``, ``.trials``)."""
     gs = GainSearch(budget, max_os, seed, space or SearchSpace(), start)
-    while len(gs.trials) < budget - polish:
+    while not gs.done:
         g = gs.ask()
         iae, os_pct = await objective(g)
         trial = gs.tell(g, iae, os_pct)
         if on_trial is not None:
             on_trial(trial)
-    if polish:
-        best = gs.best
-        ps = PatternSearch(best.gains, gs.space)
-        while not gs.done:
-            g, x = ps.ask()
-            iae, os_pct = await objective(g)
-            trial = gs.record(g, iae, os_pct)
-            if _score(trial) < _score(best):
-                best = trial
-                ps.moved(x)
-            if on_trial is not None:
-                on_trial(trial)
     return gs

@@ -57,8 +57,9 @@ def describe(models: int, seed: int) -> dict[str, Any]:
     """The ranges, and the FOPDT models of ``models`` training members and the held-out split
     (each from its open-loop step test on the batched simulator)."""
     tanks = family.sample(models, seed) + family.heldout()
-    fits = batch.step_test(tanks)
-    k_pct = [m.k * 100.0 / t.span_cm for m, t in zip(fits, tanks, strict=True)]
+    tested = batch.step_test(tanks)
+    fits = [m.fopdt for m in tested]
+    k_pct = [m.k_pct for m in tested]
 
     def span(xs: list[float]) -> dict[str, float]:
         return {"min": float(np.min(xs)), "median": float(np.median(xs)), "max": float(np.max(xs))}

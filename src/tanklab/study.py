@@ -28,12 +28,20 @@ from hc900 import PidGains, to_hc900
 from hmi_client.analysis.evaluation import Evaluation
 from hmi_client.clock import HOLD, LoopTiming, level_loop_law
 from hmi_client.config import PlcConnection
-from hmi_client.experiments import CONDITIONS, evaluate, relay_test, run_step_test, search_gains
+from hmi_client.experiments import (
+    CONDITIONS,
+    evaluate,
+    find_best,
+    relay_test,
+    run_step_test,
+    search_gains,
+)
 from hmi_client.tags import TagClient
 from labcore import speed
 from labcore.speed import Speed
 from loopmath.fopdt import Fopdt
-from loopmath.gain_search import Trial
+from loopmath.gain_search import GainSearch
+from loopmath.oracle import Oracle, starts_from_models
 from loopmath.relay import RelayError, relay_tuning
 from loopmath.sensitivity import max_sensitivity
 from loopmath.tuning_rules import simc_pi
@@ -77,8 +85,9 @@ class StudyConfig(RunTiming):
     )
     relay_d: float = Field(default=5.0, gt=0, le=50, description="relay amplitude, % output")
     best_budget: int = Field(
-        default=40, ge=0, le=500,
-        description="evaluations of the best-PID search (the oracle; 0 = leave it out)",
+        default=80, ge=0, le=500,
+        description="evaluations of the best-PID search (the oracle, loopmath.oracle; 0 = "
+        "leave it out)",
     )  # fmt: skip
     bo_budget: int = Field(
         default=15, ge=0, le=500,
@@ -380,17 +389,26 @@ class Study:
                 continue
             self._check_plc()
             label = "best PID (oracle)" if key == "best" else f"BO ({budget} evaluations)"
-            progress.start(f"{label}: Bayesian optimisation, {budget} evaluations")
+            how = "direct search from the model's optima" if key == "best" else "Bayesian optimisation"
+            progress.start(f"{label}: {how}, {budget} evaluations")
             await self._set_ktau(DEFAULT_KTAU)
 
-            def on_trial(_: Trial) -> None:
+            def on_trial(_: object) -> None:
                 progress.advance(self._work(self._eval_plant_s()) + SEARCH_S)
 
-            gs = await search_gains(
-                conn, self.runs_dir / "search" / key, budget=budget, max_os=c.max_os,
-                seed=c.seed, hold_s=c.eval_hold_s, settle_s=c.settle_s, start=[simc20],
-                polish=budget // 3 if key == "best" else 0, release=False, on_trial=on_trial,
-            )  # fmt: skip
+            out = self.runs_dir / "search" / key
+            gs: GainSearch | Oracle
+            if key == "best":
+                starts = [*starts_from_models(model, second, max_os=c.max_os), simc20]
+                gs = await find_best(
+                    conn, out, starts=starts, budget=budget, max_os=c.max_os,
+                    hold_s=c.eval_hold_s, settle_s=c.settle_s, release=False, on_trial=on_trial,
+                )  # fmt: skip
+            else:
+                gs = await search_gains(
+                    conn, out, budget=budget, max_os=c.max_os, seed=c.seed, start=[simc20],
+                    hold_s=c.eval_hold_s, settle_s=c.settle_s, release=False, on_trial=on_trial,
+                )  # fmt: skip
             b = gs.best
             searches[key] = SearchResult(budget=budget, max_os=c.max_os, best_trial=b.number,
                                          feasible=b.feasible, trials=[t.as_dict() for t in gs.trials])  # fmt: skip

@@ -30,7 +30,7 @@ from hc900 import PidGains, from_hc900, to_hc900
 from hc900.pid_law import LoopGains
 from hc900.registers import f32
 from hc900.tuning import HC900Tuning
-from loopmath.fopdt import Fopdt, StepData, fit
+from loopmath.fopdt import Fopdt, Sopdt, StepData, fit, fit_sopdt
 from loopmath.metrics import MetricsError, StepMetrics, average, step_metrics
 from twotank import cascade, plant
 from twotank.cascade import LoopSettings, LoopState, RigSettings, RigState
@@ -253,14 +253,32 @@ class Evaluated:
         return self.average["os_pct"]
 
 
+@dataclass(frozen=True)
+class StepModels:
+    """What a step test fits (as ``hmi-client step-test`` does): the FOPDT model (SIMC's) and
+    the second-lag one (the stability check's and the oracle's), K in cm per % of the flow
+    span; ``k_pct`` is K in % of the level span per %, the PID's own units."""
+
+    fopdt: Fopdt
+    sopdt: Sopdt
+    span_cm: float
+
+    @property
+    def k_pct(self) -> float:
+        return self.fopdt.k * 100.0 / self.span_cm
+
+    @property
+    def k2_pct(self) -> float:
+        return self.sopdt.k * 100.0 / self.span_cm
+
+
 def step_test(
     tanks: Sequence[Tank], *, rise_pct: float = 3.0, settle_s: float = 60.0
-) -> list[Fopdt]:
-    """The open-loop step test on every tank and the FOPDT model fitted to each response
-    (``loopmath.fopdt.fit``): the level loop in manual from rest at the operating level, its
+) -> list[StepModels]:
+    """The open-loop step test on every tank and the models fitted to each response
+    (``loopmath.fopdt``): the level loop in manual from rest at the operating level, its
     output stepped by what moves the level by ``rise_pct`` % of its span on the linearised
-    plant (2 % on the paper's rig, its step test's), each record 1.5 times the tank's level
-    time constant."""
+    plant (0.9 % on the paper's rig), each record 1.5 times the tank's level time constant."""
     b = Batch(tanks, [PidGains(kp=1.0, ki=0.0, kd=0.0)] * len(tanks))
     out0 = np.asarray(b.state.level.out, dtype=np.float64).copy()
     du = np.array([rise_pct / 100.0 * t.span_cm / t.level_gain() for t in tanks])
@@ -275,7 +293,9 @@ def step_test(
         n = max(10, int(1.5 * level_time_constant_s(t) / LEVEL_DT_S))
         y = rec.pv[:n, i]
         t_s = np.arange(1, len(y) + 1, dtype=np.float64) * LEVEL_DT_S
-        models.append(fit([StepData(t_s, y, float(du[i]), t.level_cm)]))
+        steps = [StepData(t_s, y, float(du[i]), t.level_cm)]
+        first = fit(steps)
+        models.append(StepModels(first, fit_sopdt(steps, start=first), t.span_cm))
     return models
 
 

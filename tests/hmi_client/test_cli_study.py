@@ -141,3 +141,27 @@ def test_simc_from_a_bad_model_file_exits_naming_it(
     f.write_text('{"K": 3.4, "tau": 301}', encoding="utf-8")
     assert main(["tune", "simc", "--tc", "20", "--from", str(f)]) != 0
     assert f"--from {f}: no 'theta' in it" in capsys.readouterr().err
+
+
+def test_tune_best_starts_from_the_step_test_models_optima(
+    plc_process: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from hmi_client.analysis.model_file import read_models, write_models
+    from loopmath.fopdt import Fopdt, Sopdt
+    from loopmath.oracle import starts_from_models
+
+    path = tmp_path / "model.json"
+    write_models(path, Fopdt(3.52, 313.0, 9.78, 0.0, 1.0), Sopdt(3.52, 313.0, 4.39, 5.47, 0.0, 1.0))
+    plc = plc_process("--speed", "max", "--start-held", "--seed", "0")
+    port = ["--port", str(plc.port), "--hold-s", "120"]
+    r = run_json(capsys, "tune", "best", "--budget", "3", "--from", str(path),
+                 "--out", str(tmp_path / "best"), *port)  # fmt: skip
+    want = starts_from_models(*read_models(path))
+    assert r["starts"] == [g.model_dump() for g in want]
+    with open(tmp_path / "best" / "search.csv", encoding="utf-8") as f:
+        rows = f.read().splitlines()
+    assert len(rows) == 4 and rows[0].startswith("trial,kp,ki,kd,iae,os_pct,feasible,phase")
+    assert rows[1].startswith(f"1,{want[0].kp},{want[0].ki},{want[0].kd},")
+    assert main(["tune", "best", "--from", str(tmp_path / "none.json"),
+                 "--out", str(tmp_path / "x"), *port]) == 2  # fmt: skip
+    assert "--from" in capsys.readouterr().err

@@ -1,4 +1,4 @@
-"""The gain search finds a known optimum, honours the overshoot limit and is repeatable."""
+"""The Bayesian search finds a known optimum, honours the overshoot limit and is repeatable."""
 
 from __future__ import annotations
 
@@ -57,14 +57,3 @@ def test_bad_settings_are_refused() -> None:
     gs = GainSearch(2)
     with pytest.raises(RuntimeError, match="ask"):
         gs.tell(OPT, 1.0, 0.0)
-
-
-def test_the_compass_search_polishes_what_the_bayesian_optimisation_found() -> None:
-    space = SearchSpace(kd=(1e-3, 10.0))  # the bowl's kd term is weak: a space it can cover
-    bo = asyncio.run(search(bowl, 12, seed=5, space=space)).best
-    gs = asyncio.run(search(bowl, 30, seed=5, polish=18, space=space))
-    assert gs.best.iae <= bo.iae  # it starts from the same 12 trials and only moves downhill
-    assert gs.best.iae < 20.05
-    assert gs.best.gains.kp == pytest.approx(OPT.kp, rel=0.05)
-    with pytest.raises(ValueError, match="polish"):
-        asyncio.run(search(bowl, 5, polish=5))

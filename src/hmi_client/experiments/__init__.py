@@ -22,6 +22,7 @@ from hmi_client.experiments.presets import (
 from hmi_client.experiments.procedures import (
     StepModels,
     evaluate,
+    find_best,
     relay_test,
     run_schedule,
     run_step_test,
@@ -56,6 +57,7 @@ __all__ = [
     "Supervisor",
     "evaluate",
     "exactly",
+    "find_best",
     "load_experiment",
     "preset",
     "relay_test",

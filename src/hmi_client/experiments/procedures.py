@@ -1,12 +1,12 @@
 """The study's procedures on the PLC, each one schedule in one runner session: the paper's
-evaluation (nominal or under a robustness condition), a search for the best gains, the
-open-loop step test with its FOPDT fit, and the relay test."""
+evaluation (nominal or under a robustness condition), the searches for gains (the oracle and
+Bayesian optimisation), the open-loop step test with its FOPDT fit, and the relay test."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, TypeVar
 
 from hc900 import PidGains
 from hmi_client import data
@@ -25,7 +25,10 @@ from hmi_client.tags import TagClient
 from loopmath.fopdt import Fopdt, Sopdt, fit, fit_sopdt
 from loopmath.gain_search import GainSearch, Trial, search
 from loopmath.metrics import average
+from loopmath.oracle import Evaluated, Oracle
 from loopmath.relay import LimitCycle
+
+T = TypeVar("T", Trial, Evaluated)  # a search's trial: a row of its search.csv
 
 
 async def run_schedule(conn: PlcConnection, exp: Experiment, out_dir: Path) -> RunSummary:
@@ -74,6 +77,38 @@ async def evaluate(
     )
 
 
+def _history(out_dir: Path, on_trial: Callable[[T], None] | None) -> Callable[[T], None]:
+    """Each trial as a row of ``out_dir/search.csv`` (the header with the first), then
+    ``on_trial``."""
+
+    def record(t: T) -> None:
+        row = t.as_dict()
+        out_dir.mkdir(parents=True, exist_ok=True)
+        with open(out_dir / "search.csv", "a" if t.number > 1 else "w", encoding="utf-8") as f:
+            if t.number == 1:
+                f.write(",".join(row) + "\n")
+            f.write(",".join(str(v) for v in row.values()) + "\n")
+        if on_trial is not None:
+            on_trial(t)
+
+    return record
+
+
+def _objective(
+    conn: PlcConnection, out_dir: Path, **kw: Any
+) -> Callable[[PidGains], Awaitable[tuple[float, float]]]:
+    """The paper's evaluation of a tuning on the PLC, recorded as ``out_dir/trial-NNN``."""
+    count = 0
+
+    async def objective(g: PidGains) -> tuple[float, float]:
+        nonlocal count
+        count += 1
+        r = await evaluate(conn, g, out_dir / f"trial-{count:03d}", **kw)
+        return r.average.iae, r.average.os_pct
+
+    return objective
+
+
 async def search_gains(
     conn: PlcConnection,
     out_dir: Path,
@@ -84,40 +119,48 @@ async def search_gains(
     hold_s: float = 240.0,
     settle_s: float = 300.0,
     start: list[PidGains] | None = None,
-    polish: int = 0,
     release: bool = True,
     on_trial: Callable[[Trial], None] | None = None,
+    setpoints: list[float] | None = None,
 ) -> GainSearch:
     """Bayesian optimisation of the level loop's gains through the paper's evaluation sequence
     on the PLC (``loopmath.gain_search``): ``budget`` evaluations, each recorded in
     ``out_dir/trial-NNN``, the history in ``out_dir/search.csv``; the objective is the
-    evaluation's normalised IAE with %OS <= ``max_os``; the last ``polish`` evaluations are a
-    compass search from the best found."""
-    count = 0
-
-    async def objective(g: PidGains) -> tuple[float, float]:
-        nonlocal count
-        count += 1
-        r = await evaluate(
-            conn, g, out_dir / f"trial-{count:03d}", hold_s=hold_s, settle_s=settle_s,
-            release=release,
-        )  # fmt: skip
-        return r.average.iae, r.average.os_pct
-
-    def record(t: Trial) -> None:
-        row = t.as_dict()
-        out_dir.mkdir(parents=True, exist_ok=True)
-        with open(out_dir / "search.csv", "a" if t.number > 1 else "w", encoding="utf-8") as f:
-            if t.number == 1:
-                f.write(",".join(row) + "\n")
-            f.write(",".join(str(v) for v in row.values()) + "\n")
-        if on_trial is not None:
-            on_trial(t)
-
+    evaluation's normalised IAE with %OS <= ``max_os``."""
+    objective = _objective(conn, out_dir, hold_s=hold_s, settle_s=settle_s, release=release,
+                           setpoints=setpoints)  # fmt: skip
     return await search(
-        objective, budget, max_os=max_os, seed=seed, start=start or [], polish=polish,
-        on_trial=record,
+        objective, budget, max_os=max_os, seed=seed, start=start or [],
+        on_trial=_history(out_dir, on_trial),
     )  # fmt: skip
+
+
+async def find_best(
+    conn: PlcConnection,
+    out_dir: Path,
+    *,
+    starts: list[PidGains],
+    budget: int = 80,
+    max_os: float = 8.0,
+    hold_s: float = 240.0,
+    settle_s: float = 300.0,
+    release: bool = True,
+    on_trial: Callable[[Evaluated], None] | None = None,
+    setpoints: list[float] | None = None,
+) -> Oracle:
+    """The oracle on the PLC (``loopmath.oracle``): the best PID this loop allows with
+    %OS <= ``max_os``, from ``starts`` (``starts_from_models`` of a step test, the tuning in
+    force), in at most ``budget`` evaluations of the paper's sequence, each recorded in
+    ``out_dir/trial-NNN``, the history in ``out_dir/search.csv``."""
+    objective = _objective(conn, out_dir, hold_s=hold_s, settle_s=settle_s, release=release,
+                           setpoints=setpoints)  # fmt: skip
+    record = _history(out_dir, on_trial)
+    oracle = Oracle(budget=budget, max_os=max_os, starts=starts)
+    while not oracle.done:
+        g = oracle.ask()
+        iae, os_pct = await objective(g)
+        record(oracle.tell(g, iae, os_pct))
+    return oracle
 
 
 class StepModels(NamedTuple):

@@ -1,0 +1,153 @@
+"""Benchmark: the oracle against a careful direct search, on the paper's rig and the held-out
+tanks of the family (noise-free evaluations on the batched simulator, which
+tests/twotank/test_batch.py ties to the soft-PLC).
+
+For each tank:
+- **careful**: a 14 x 14 x 14 grid over kp, the integral time and the derivative time (each
+  scaled by the tank's own step-test model: kp up to 2 tau / (K theta), Ti from theta/2 to
+  3 tau, Td 0 and from theta/20 to 5 theta), then six rounds of a shrinking 7 x 7 x 7 grid in
+  log-gains around the best three: about 9,000 evaluations;
+- **oracle**: ``loopmath.oracle.Oracle`` with its starts from the same step test
+  (``starts_from_models``: the model's optima, SIMC Tc = theta and 2 theta), ``--budget`` evaluations (default 80).
+
+It prints each tank's best IAE both ways (% OS <= 8), their ratio, and how many evaluations
+the oracle needed to come within 3 % of the careful search; the ratio is the oracle's target
+(<= 1.03). ``--json FILE`` keeps the table (bench.meta reads the careful references from it).
+
+Usage: python -m bench.oracle [--tanks 20] [--budget 80] [--json out/oracle.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hc900 import PidGains
+from loopmath.oracle import Oracle, starts_from_models
+from twotank import batch, family
+from twotank.batch import StepModels
+from twotank.tank import Tank
+
+MAX_OS = 8.0
+CHUNK = 1024
+
+
+def _quiet(t: Tank) -> Tank:
+    return t.model_copy(update={"noise_cm": 0.0})
+
+
+def evaluate_many(jobs: Sequence[tuple[int, PidGains]], tanks: Sequence[Tank]) -> list[tuple[float, float]]:
+    """(IAE, % OS) of each (tank index, tuning), CHUNK at a time on the batch."""
+    out: list[tuple[float, float]] = []
+    for i in range(0, len(jobs), CHUNK):
+        part = jobs[i : i + CHUNK]
+        res = batch.evaluate([tanks[j] for j, _ in part], [g for _, g in part])
+        out += [(e.iae, e.os_pct) for e in res]
+    return out
+
+
+def _best(points: list[tuple[int, PidGains]], res: list[tuple[float, float]], n: int) -> list[list[tuple[float, PidGains]]]:
+    per: list[list[tuple[float, PidGains]]] = [[] for _ in range(n)]
+    for (j, g), (iae, os_) in zip(points, res, strict=True):
+        if os_ <= MAX_OS and np.isfinite(iae):
+            per[j].append((iae, g))
+    for p in per:
+        p.sort(key=lambda x: x[0])
+    return per
+
+
+def careful(tanks: Sequence[Tank], models: Sequence[StepModels]) -> list[tuple[float, PidGains, int]]:
+    n = len(tanks)
+    points: list[tuple[int, PidGains]] = []
+    for j, m in enumerate(models):
+        f = m.fopdt
+        kmax = 2.0 * f.tau / (m.k_pct * max(f.theta, 1.0))
+        for kp, ti, td in itertools.product(
+            np.geomspace(kmax / 40, kmax, 14),
+            np.geomspace(f.theta / 2, 3 * f.tau, 14),
+            np.concatenate([[0.0], np.geomspace(f.theta / 20, 5 * f.theta, 13)]),
+        ):
+            points.append((j, PidGains(kp=kp, ki=kp / ti, kd=kp * td)))
+    res = evaluate_many(points, tanks)
+    count = [len(points) // n] * n
+    per = _best(points, res, n)
+    best = [p[0] if p else (float("inf"), PidGains(kp=1, ki=0, kd=0)) for p in per]
+    centres = [[g for _, g in p[:3]] for p in per]
+    span = np.array([0.25, 0.5, 0.5])
+    for _ in range(6):
+        points = []
+        for j in range(n):
+            for c in centres[j]:
+                lc = np.log([c.kp, c.ki, c.kd + 1.0])
+                for d in itertools.product(np.linspace(-1, 1, 7), repeat=3):
+                    x = np.exp(lc + span * np.array(d))
+                    points.append((j, PidGains(kp=x[0], ki=x[1], kd=max(x[2] - 1.0, 0.0))))
+                count[j] += 343
+        res = evaluate_many(points, tanks)
+        per = _best(points, res, n)
+        for j, p in enumerate(per):
+            if p and p[0][0] < best[j][0]:
+                best[j] = p[0]
+            if p:
+                centres[j] = [g for _, g in p[:3]]
+        span = span * 0.5
+    return [(b[0], b[1], c) for b, c in zip(best, count, strict=True)]
+
+
+def oracles(tanks: Sequence[Tank], models: Sequence[StepModels], budget: int) -> list[Oracle]:
+    """One oracle per tank, run in lockstep: each round's asks evaluated in one batch."""
+    os_ = [Oracle(budget=budget, max_os=MAX_OS, starts=starts_from_models(m.fopdt, m.sopdt, span=m.span_cm, max_os=MAX_OS)) for m in models]
+    while not all(o.done for o in os_):
+        live = [j for j, o in enumerate(os_) if not o.done]
+        asks = [(j, os_[j].ask()) for j in live]
+        for (j, g), (iae, ovs) in zip(asks, evaluate_many(asks, tanks), strict=True):
+            os_[j].tell(g, iae, ovs)
+    return os_
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.oracle", description=__doc__.split("\n")[0])
+    ap.add_argument("--tanks", type=int, default=20, help="held-out tanks (default 20: all)")
+    ap.add_argument("--budget", type=int, default=80, help="the oracle's evaluations (default 80)")
+    ap.add_argument("--json", type=Path, help="write the table here")
+    a = ap.parse_args(argv)
+    tanks = [_quiet(t) for t in family.heldout()[: a.tanks]]
+    t0 = time.perf_counter()
+    models = batch.step_test(tanks)
+    ref = careful(tanks, models)
+    t_careful = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    orc = oracles(tanks, models, a.budget)
+    t_oracle = time.perf_counter() - t0
+    rows: list[dict[str, Any]] = []
+    print(f"{'tank':<12}{'careful':>9}{'oracle':>9}{'ratio':>8}{'to 3 %':>8}  oracle's tuning (kp, ki, kd)")
+    for j, (o, (iae, g, n_eval)) in enumerate(zip(orc, ref, strict=True)):
+        b = o.best
+        within = next((t.number for t in itertools.accumulate(
+            o.trials, lambda x, y: y if y.score < x.score else x) if t.score <= 1.03 * iae), None)  # fmt: skip
+        rows.append({"tank": j, "careful_iae": iae, "careful": g.model_dump(), "careful_evals": n_eval,
+                     "oracle_iae": b.iae, "oracle": b.gains.model_dump(), "ratio": b.iae / iae,
+                     "evals_to_3pct": within, "oracle_evals": len(o.trials)})  # fmt: skip
+        print(f"heldout-{j:02d}  {iae:9.2f}{b.iae:9.2f}{b.iae / iae:8.3f}{within!s:>8}  "
+              f"({b.gains.kp:.3g}, {b.gains.ki:.3g}, {b.gains.kd:.3g})")  # fmt: skip
+    ratios = [r["ratio"] for r in rows]
+    print(f"ratio: median {np.median(ratios):.3f}, worst {max(ratios):.3f}; within 3 %: "
+          f"{sum(r <= 1.03 for r in ratios)}/{len(ratios)} tanks")  # fmt: skip
+    print(f"wall: careful {t_careful:.0f} s ({sum(r['careful_evals'] for r in rows)} evaluations), "
+          f"oracle {t_oracle:.0f} s ({sum(r['oracle_evals'] for r in rows)})")  # fmt: skip
+    if a.json:
+        a.json.parent.mkdir(parents=True, exist_ok=True)
+        a.json.write_text(json.dumps({"rows": rows, "budget": a.budget}, indent=1), encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

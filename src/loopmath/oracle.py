@@ -1,0 +1,256 @@
+"""The oracle: the best PID a loop allows, found by direct search in at most ~80 evaluations.
+
+The objective is whatever the caller measures for a tuning (the paper's evaluation on the PLC,
+or on the batched simulator), minimised subject to an overshoot limit. The search has two
+parts, both in log-gains (log kp, log ki, log(kd + 1 s)), so that no step is too large for a
+small gain or too small for a large one, kd can reach 0, and no bound short of the
+controller's own stops it:
+
+1. **Starts**, evaluated in order: the model's own optima (:func:`model_optimum`: the PID with
+   the least IAE on the fitted second-lag model under the overshoot limit and an Ms limit,
+   found on the model at no cost to the plant; at Ms 1.6 and at 1.5), then the caller's (the
+   tuning in force, SIMC). A direct search is only as good as where it starts. The model's
+   unconstrained optimum is a poor start: its kd (58 s on the paper's rig) rings on the rig,
+   whose fast dynamics the model does not have; under Ms <= 1.6 (the best PID's own Ms on that
+   model) it lands within 2 % of the rig's best.
+2. **An adaptive compass search** (Hooke-Jeeves with step expansion) from the best start: poll
+   each gain up and down by the step, the last successful direction first; on a success move
+   there, try the same move once more, and double the step (to at most ``max_step``); when a
+   whole poll fails, halve it. It moves as far as the evaluations call for, so a start far from
+   the optimum (kd a factor 30 off) costs evaluations, not the result.
+
+A tuning the HC900 cannot hold (Reset outside 0.02-50 repeats/min, Rate over 10 min) is moved
+to the nearest it can. ``Oracle`` is the pure ask/tell core; the HMI drives it over the PLC
+(``hmi-client tune best``), the benchmarks over the batched simulator, many tanks at once.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize
+
+from hc900 import PidGains
+from hc900.tuning import HC900_RESET_RANGE
+from loopmath.closed_loop import overshoot_pct, step_response
+from loopmath.fopdt import Fopdt, Sopdt
+from loopmath.sensitivity import frequencies, max_sensitivity
+from loopmath.tuning_rules import simc_pi
+
+# The HC900's limits on a tuning (hc900-modbus.md): Gain 0.1-1000, Reset 0.02-50 repeats/min,
+# Rate 0-10 min; and a floor on kd so that log kd exists (1e-3 s of derivative is none).
+KP_RANGE = (0.1, 1000.0)
+KD_RANGE = (0.0, 600.0)  # s; the upper end is kp * 10 min at kp = 1
+KD0_S = 1.0  # the search's kd coordinate is log(kd + KD0_S): kd = 0 is within reach
+_LN2 = math.log(2.0)
+
+
+def feasible_gains(kp: float, ki: float, kd: float) -> PidGains:
+    """The nearest tuning an HC900 holds (ki within its Reset range for this kp, Rate within
+    10 min)."""
+    kp = min(max(kp, KP_RANGE[0]), KP_RANGE[1])
+    lo, hi = HC900_RESET_RANGE
+    ki = min(max(ki, kp * lo * (1 + 1e-6) / 60.0), kp * hi * (1 - 1e-6) / 60.0)
+    kd = min(max(kd, KD_RANGE[0]), kp * 600.0 * (1 - 1e-6), KD_RANGE[1])
+    return PidGains(kp=kp, ki=ki, kd=kd)
+
+
+@dataclass(frozen=True)
+class Evaluated:
+    number: int
+    gains: PidGains
+    iae: float
+    os_pct: float
+    feasible: bool
+    phase: str  # "start" or "search"
+
+    @property
+    def score(self) -> float:
+        """Feasible tunings by IAE, then the others by overshoot (a failed run is worst)."""
+        return self.iae if self.feasible else 1e6 + self.os_pct
+
+    def as_dict(self) -> dict[str, float | int | bool | str]:
+        return {"trial": self.number, **self.gains.model_dump(), "iae": self.iae,
+                "os_pct": self.os_pct, "feasible": self.feasible, "phase": self.phase}  # fmt: skip
+
+
+def _log(g: PidGains) -> np.ndarray:
+    return np.log([g.kp, max(g.ki, 1e-12), g.kd + KD0_S])
+
+
+def _gains(x: np.ndarray) -> PidGains:
+    kp, ki, kd1 = (float(v) for v in np.exp(x))
+    return feasible_gains(kp, ki, max(kd1 - KD0_S, 0.0))
+
+
+def _same(a: PidGains, b: PidGains) -> bool:
+    return bool(np.allclose(_log(a), _log(b), atol=1e-6))
+
+
+@dataclass
+class Oracle:
+    """Ask for a tuning, tell what it gave (IAE, % OS); ``best`` is the lowest IAE with
+    % OS <= ``max_os`` (the lowest overshoot if none met it)."""
+
+    budget: int = 80
+    max_os: float = 8.0
+    starts: Sequence[PidGains] = ()
+    step: float = 0.25  # first compass step, in log-gain (a factor 1.28)
+    max_step: float = 2 * _LN2
+    min_step: float = 0.01
+    trials: list[Evaluated] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if self.budget < 1:
+            raise ValueError(f"budget must be at least 1 evaluation, not {self.budget}")
+        if not self.starts:
+            raise ValueError("the oracle needs at least one start")
+        queue: list[PidGains] = []
+        for g in self.starts:
+            f = feasible_gains(g.kp, g.ki, g.kd)
+            if not any(_same(f, q) for q in queue):
+                queue.append(f)
+        self._queue = queue
+        self._x: np.ndarray | None = None  # the incumbent, in log-gains
+        self._best: Evaluated | None = None
+        self._order = [(i, s) for i in range(3) for s in (1.0, -1.0)]
+        self._tried: list[tuple[int, float]] = []  # this poll's directions so far
+        self._pending: tuple[PidGains, np.ndarray | None, tuple[int, float] | None] | None = None
+        self._pattern: np.ndarray | None = None  # the last successful move, to repeat once
+
+    @property
+    def done(self) -> bool:
+        return len(self.trials) >= self.budget or (
+            not self._queue and self._x is not None and self.step < self.min_step
+        )
+
+    @property
+    def best(self) -> Evaluated:
+        if self._best is None:
+            raise RuntimeError("no trial yet")
+        return self._best
+
+    def ask(self) -> PidGains:
+        if self._pending is not None:
+            raise RuntimeError("tell() the last tuning before asking for another")
+        if self._queue:
+            g = self._queue.pop(0)
+            self._pending = (g, None, None)
+            return g
+        assert self._x is not None
+        assert self._best is not None
+        if self._pattern is not None:  # a success: the same move once more
+            x = self._x + self._pattern
+            self._pattern = None
+            g = _gains(x)
+            if not _same(g, self._best.gains):
+                self._pending = (g, _log(g), None)
+                return g
+        while True:
+            untried = [d for d in self._order if d not in self._tried]
+            if not untried:  # a whole poll failed: a finer one
+                self.step /= 2.0
+                self._tried = []
+                continue
+            d = untried[0]
+            self._tried.append(d)
+            x = self._x.copy()
+            x[d[0]] += d[1] * self.step
+            g = _gains(x)
+            if _same(g, self._best.gains):  # clipped onto the incumbent: no information
+                continue
+            self._pending = (g, _log(g), d)
+            return g
+
+    def tell(self, gains: PidGains, iae: float, os_pct: float) -> Evaluated:
+        if self._pending is None or not _same(gains, self._pending[0]):
+            raise RuntimeError("tell() what ask() gave")
+        _, x, d = self._pending
+        self._pending = None
+        ok_iae = iae if math.isfinite(iae) else 1e9
+        ok_os = os_pct if math.isfinite(os_pct) else 1e9
+        phase = "start" if x is None else "search"
+        t = Evaluated(len(self.trials) + 1, gains, ok_iae, ok_os, ok_os <= self.max_os, phase)
+        self.trials.append(t)
+        improved = self._best is None or t.score < self._best.score
+        if improved:
+            old = self._x
+            self._best = t
+            self._x = _log(gains)
+            if old is not None and x is not None:
+                self._pattern = self._x - old
+                self.step = min(self.step * 2.0, self.max_step)
+                if d is not None:  # poll this direction first from now on
+                    self._order.remove(d)
+                    self._order.insert(0, d)
+            self._tried = []
+        return t
+
+
+def model_optimum(
+    *,
+    k: float,
+    tau: float,
+    theta: float,
+    tau2: float = 0.0,
+    max_os: float = 8.0,
+    max_ms: float = 1.6,
+    horizon_s: float = 240.0,
+    dt: float = 1.0,
+) -> PidGains:
+    """The PID with the least IAE of a setpoint step (normalised, over ``horizon_s``) on the
+    model K e^{-theta s} / ((tau s + 1)(tau2 s + 1)) under the PLC's law, with its overshoot
+    at most ``max_os`` and its Ms at most ``max_ms``: the model's own optimum (Nelder-Mead in
+    log-gains from SIMC with Tc = theta, the limits as penalties). ``k`` in % of the PV span
+    per % of output."""
+    if k <= 0 or tau <= 0 or theta < 0 or tau2 < 0:
+        raise ValueError("the model needs K > 0, tau > 0, theta >= 0 and tau2 >= 0")
+    lag = max(theta + tau2, dt)
+    w = frequencies(dt, 800)
+
+    def cost(x: np.ndarray) -> float:
+        kp, ki, kd = (float(v) for v in np.exp(x))
+        y = step_response(kp=kp, ki=ki, kd=kd, k=k, tau=tau, theta=theta, tau2=tau2, dt=dt,
+                          horizon_s=horizon_s)  # fmt: skip
+        if not np.all(np.isfinite(y)) or np.max(np.abs(y)) > 1e4:
+            return 1e9
+        iae = float(np.sum(np.abs(100.0 - y[1:])) / 100.0 * dt)
+        ms = max_sensitivity(kp=kp, ki=ki, kd=kd, k=k, tau=tau, theta=theta, tau2=tau2, dt=dt, w=w)
+        return iae + 50.0 * max(0.0, overshoot_pct(y) - max_os) + 200.0 * max(0.0, ms - max_ms)
+
+    kc = tau / (k * 2.0 * lag)  # SIMC, Tc = theta: the fast end
+    x0 = np.log([kc, kc / min(tau, 8.0 * lag), max(kc * tau2, 0.1 * kc * lag, 1e-2)])
+    res = minimize(cost, x0, method="Nelder-Mead",
+                   options={"xatol": 1e-3, "fatol": 1e-4, "maxfev": 600})  # fmt: skip
+    kp, ki, kd = (float(v) for v in np.exp(res.x))
+    return feasible_gains(kp, ki, kd)
+
+
+def model_starts(
+    *, k: float, tau: float, theta: float, tau2: float = 0.0, max_os: float = 8.0
+) -> list[PidGains]:
+    """The oracle's starts from a fitted model: its optima at Ms 1.6 and 1.5."""
+    return [
+        model_optimum(k=k, tau=tau, theta=theta, tau2=tau2, max_os=max_os, max_ms=ms)
+        for ms in (1.6, 1.5)
+    ]
+
+
+def starts_from_models(
+    fopdt: Fopdt, sopdt: Sopdt | None, *, span: float = 100.0, max_os: float = 8.0
+) -> list[PidGains]:
+    """The oracle's starts from a step test's models (K in PV units per % of output, ``span``
+    the PV's range): the second-lag model's optima (:func:`model_starts`), then SIMC with
+    Tc = theta and Tc = 2 theta."""
+    scale = 100.0 / span
+    out: list[PidGains] = []
+    if sopdt is not None:
+        out += model_starts(
+            k=sopdt.k * scale, tau=sopdt.tau, theta=sopdt.theta, tau2=sopdt.tau2, max_os=max_os
+        )
+    theta = max(fopdt.theta, 1.0)
+    out += [simc_pi(fopdt.k * scale, fopdt.tau, fopdt.theta, tc).gains for tc in (theta, 2 * theta)]
+    return out
