@@ -104,7 +104,11 @@ def careful(tanks: Sequence[Tank], models: Sequence[StepModels]) -> list[tuple[f
 
 def oracles(tanks: Sequence[Tank], models: Sequence[StepModels], budget: int) -> list[Oracle]:
     """One oracle per tank, run in lockstep: each round's asks evaluated in one batch."""
-    os_ = [Oracle(budget=budget, max_os=MAX_OS, starts=starts_from_models(m.fopdt, m.sopdt, span=m.span_cm, max_os=MAX_OS)) for m in models]
+    os_ = [
+        Oracle(budget=budget, max_os=MAX_OS, starts=starts_from_models(
+            m.fopdt, m.sopdt, span=m.span_cm, max_os=MAX_OS, out_pct=t.operating_out_pct))
+        for t, m in zip(tanks, models, strict=True)
+    ]  # fmt: skip
     while not all(o.done for o in os_):
         live = [j for j, o in enumerate(os_) if not o.done]
         asks = [(j, os_[j].ask()) for j in live]
@@ -117,22 +121,31 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.oracle", description=__doc__.split("\n")[0])
     ap.add_argument("--tanks", type=int, default=20, help="held-out tanks (default 20: all)")
     ap.add_argument("--budget", type=int, default=80, help="the oracle's evaluations (default 80)")
+    ap.add_argument("--only", type=int, nargs="+", help="these held-out tanks only (indices)")
+    ap.add_argument(
+        "--careful-from", type=Path, help="take the careful search's results from this --json file"
+    )
     ap.add_argument("--json", type=Path, help="write the table here")
     a = ap.parse_args(argv)
-    tanks = [_quiet(t) for t in family.heldout()[: a.tanks]]
+    picked = a.only if a.only else list(range(a.tanks))
+    tanks = [_quiet(family.heldout()[j]) for j in picked]
     t0 = time.perf_counter()
     models = batch.step_test(tanks)
-    ref = careful(tanks, models)
+    if a.careful_from:
+        old = {r["tank"]: r for r in json.loads(a.careful_from.read_text(encoding="utf-8"))["rows"]}
+        ref = [(old[j]["careful_iae"], PidGains(**old[j]["careful"]), old[j]["careful_evals"])
+               for j in picked]  # fmt: skip
+    else:
+        ref = careful(tanks, models)
     t_careful = time.perf_counter() - t0
     t0 = time.perf_counter()
     orc = oracles(tanks, models, a.budget)
     t_oracle = time.perf_counter() - t0
     rows: list[dict[str, Any]] = []
     print(f"{'tank':<12}{'careful':>9}{'oracle':>9}{'ratio':>8}{'to 3 %':>8}  oracle's tuning (kp, ki, kd)")
-    for j, (o, (iae, g, n_eval)) in enumerate(zip(orc, ref, strict=True)):
+    for j, o, (iae, g, n_eval) in zip(picked, orc, ref, strict=True):
         b = o.best
-        within = next((t.number for t in itertools.accumulate(
-            o.trials, lambda x, y: y if y.score < x.score else x) if t.score <= 1.03 * iae), None)  # fmt: skip
+        within = next((t.number for t in o.trials if t.feasible and t.iae <= 1.03 * iae), None)
         rows.append({"tank": j, "careful_iae": iae, "careful": g.model_dump(), "careful_evals": n_eval,
                      "oracle_iae": b.iae, "oracle": b.gains.model_dump(), "ratio": b.iae / iae,
                      "evals_to_3pct": within, "oracle_evals": len(o.trials)})  # fmt: skip

@@ -20,7 +20,7 @@ features the gains multiply. This module is the law's one owner: the soft-PLC's 
 
 from __future__ import annotations
 
-from typing import NamedTuple, TypeVar
+from typing import Any, NamedTuple, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -103,6 +103,13 @@ def features_of_samples(y: F64, y_sp: F64, u: F64, u_hat: F64, dt: float, tf: fl
     return obs
 
 
+def limit(u: Any, lo: Any, hi: Any) -> Any:
+    """``u`` within lo .. hi: a float, or elementwise for a batch of loops (twotank.batch)."""
+    if isinstance(u, np.ndarray):
+        return np.minimum(np.maximum(u, lo), hi)
+    return lo if u < lo else hi if u > hi else u
+
+
 def step(
     state: PidState,
     y: float,
@@ -118,11 +125,11 @@ def step(
     ``dither`` (%) is added to this sample's increment and stays in the output the next
     increment starts from (an exploration step an agent asked for; 0 for the plain law)."""
     f, dyf = features(state, y, y_sp, dt, gains.tf)
-    u_hat = output(*f, gains.kp, gains.ki, gains.kd, gains.ktau) + dither
-    if isinstance(u_hat, np.ndarray):  # a batch of loops, one a column (twotank.batch)
-        u = np.minimum(np.maximum(u_hat, u_lo), u_hi)
-    else:
-        u = u_lo if u_hat < u_lo else u_hi if u_hat > u_hi else u_hat
+    u_hat = (
+        output(f.de, f.dt_e, f.neg_d2yf, f.dt_eu, f.u_prev, gains.kp, gains.ki, gains.kd, gains.ktau)
+        + dither
+    )
+    u = limit(u_hat, u_lo, u_hi)
     return PidState(y, y_sp - y, dyf, u, u_hat), u
 
 

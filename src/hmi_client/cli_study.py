@@ -302,7 +302,10 @@ async def _oracle_starts(
             fopdt, sopdt = read_models(args.model_file)
             async with TagClient(conn) as plc:
                 lo, hi = plc.map.pv_span("loop1")
-            out += starts_from_models(fopdt, sopdt, span=hi - lo, max_os=args.max_os)
+                rest = (await plc.read("loop1.out"))["loop1.out"]  # the output's room to move
+            out += starts_from_models(
+                fopdt, sopdt, span=hi - lo, max_os=args.max_os, out_pct=rest
+            )
         except (ModelFileError, ValueError) as exc:
             raise TagError(f"--from {args.model_file}: {exc}") from exc
     out += start

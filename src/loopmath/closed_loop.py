@@ -13,8 +13,9 @@ With a second lag (``tau2`` > 0) the plant is K e^{-theta s} / ((tau s + 1)(tau2
 same split of the sample gives x_{k+1} = Phi x_k + e^{A (dt - f)} Gamma(f) u_{k-n-1} +
 Gamma(dt - f) u_{k-n}, with Phi = e^{A dt} and Gamma(h) = int_0^h e^{A s} ds B.
 
-The loop is linear (no output limits), so the response to a 1 % step is every step's shape;
-its overshoot is what the loop's fitted model predicts the rig's would be. Measured against the
+Without output limits (``u_range``) the loop is linear, so the response to a 1 % step is every
+step's shape; its overshoot is what the loop's fitted model predicts the rig's would be. With
+them, the shape is the one of a step of the size they are scaled for. Measured against the
 rig on 13 tunings from the paper's starts to the best PID, with the paper's model: within 2
 points of % OS for 8, within 3.5 for all (high for the ones with derivative). The model a step
 test fits (theta 1.3 s longer) over-predicts more: 15 % for a best PID the rig overshoots by 7.
@@ -45,19 +46,26 @@ def step_response(
     dt: float = 1.0,
     tf: float = 0.1,
     horizon_s: float = 600.0,
+    u_range: float = math.inf,
+    ktau: float = 0.1,
 ) -> F64:
     """PV (% of the step) at each sample for ``horizon_s`` after a setpoint step, the loop at
-    rest before it; sample 0 is the last one before the step."""
-    if dt <= 0 or tau <= 0 or tau2 < 0 or theta < 0 or horizon_s < dt:
-        raise ValueError("dt and tau must be > 0, tau2 and theta >= 0 and horizon_s >= dt")
+    rest before it; sample 0 is the last one before the step. ``u_range`` limits the output's
+    move from rest, in % of output per 100 % of step (a 5 % step with 35 % of output to spare:
+    700), the law's anti-windup gain ``ktau`` taking up the excess, as on the PLC; by default
+    the loop is linear."""
+    if dt <= 0 or tau <= 0 or tau2 < 0 or theta < 0 or horizon_s < dt or not u_range > 0:
+        raise ValueError(
+            "dt, tau and u_range must be > 0, tau2 and theta >= 0 and horizon_s >= dt"
+        )
     n = int(theta // dt)
+    gains = pid_law.LoopGains(kp, ki, kd, ktau, tf)
     if tau2 > 0:
-        return _two_lags(kp=kp, ki=ki, kd=kd, k=k, tau=tau, tau2=tau2, n=n,
-                         f=theta - n * dt, dt=dt, tf=tf, steps=int(horizon_s / dt))  # fmt: skip
+        return _two_lags(gains, k=k, tau=tau, tau2=tau2, n=n, f=theta - n * dt, dt=dt,
+                         steps=int(horizon_s / dt), u_range=u_range)  # fmt: skip
     a = math.exp(-dt / tau)
     af = math.exp(-(theta - n * dt) / tau)
     b0, b1 = k * (1.0 - a / af), k * (a / af - a)
-    gains = pid_law.LoopGains(kp, ki, kd, 0.0, tf)
     steps = int(horizon_s / dt)
     held = [0.0] * (n + 2)  # u_{k-n-1} .. u_k, the output deviations still on their way
     state = pid_law.initial_state(0.0, 0.0, 0.0)
@@ -65,7 +73,7 @@ def step_response(
     y = np.empty(steps + 1)
     y[0] = 0.0
     for i in range(1, steps + 1):
-        state, u = pid_law.step(state, x, 100.0, gains, dt, -math.inf, math.inf)
+        state, u = pid_law.step(state, x, 100.0, gains, dt, -u_range, u_range)
         held.append(u)
         del held[0]
         x = a * x + b0 * held[1] + b1 * held[0]
@@ -74,8 +82,8 @@ def step_response(
 
 
 def _two_lags(
-    *, kp: float, ki: float, kd: float, k: float, tau: float, tau2: float, n: int, f: float,
-    dt: float, tf: float, steps: int,
+    gains: pid_law.LoopGains, *, k: float, tau: float, tau2: float, n: int, f: float, dt: float,
+    steps: int, u_range: float,
 ) -> F64:  # fmt: skip
     """:func:`step_response` with the second lag (see the module docstring)."""
     a_mat = np.array([[-1.0 / tau, 0.0], [1.0 / tau2, -1.0 / tau2]])
@@ -91,14 +99,13 @@ def _two_lags(
     e_rest, g0 = flow(dt - f)
     _, g_f = flow(f)
     g1 = e_rest @ g_f
-    gains = pid_law.LoopGains(kp, ki, kd, 0.0, tf)
     held = [0.0] * (n + 2)
     state = pid_law.initial_state(0.0, 0.0, 0.0)
     x = np.zeros(2)
     y = np.empty(steps + 1)
     y[0] = 0.0
     for i in range(1, steps + 1):
-        state, u = pid_law.step(state, float(x[1]), 100.0, gains, dt, -math.inf, math.inf)
+        state, u = pid_law.step(state, float(x[1]), 100.0, gains, dt, -u_range, u_range)
         held.append(u)
         del held[0]
         x = phi @ x + g0 * held[1] + g1 * held[0]

@@ -46,6 +46,10 @@ KP_RANGE = (0.1, 1000.0)
 KD_RANGE = (0.0, 600.0)  # s; the upper end is kp * 10 min at kp = 1
 KD0_S = 1.0  # the search's kd coordinate is log(kd + KD0_S): kd = 0 is within reach
 _LN2 = math.log(2.0)
+# IAE per % of overshoot over the limit, in the search's merit: large against the IAE's own
+# slope near the limit (a few tenths per %), so the search's optimum is the feasible one.
+OS_PENALTY = 20.0
+MODEL_MS = (1.6, 1.8, 2.0)  # the Ms limits of the model's optima the search starts from
 
 
 def feasible_gains(kp: float, ki: float, kd: float) -> PidGains:
@@ -66,15 +70,25 @@ class Evaluated:
     os_pct: float
     feasible: bool
     phase: str  # "start" or "search"
+    max_os: float = 8.0
 
     @property
     def score(self) -> float:
-        """Feasible tunings by IAE, then the others by overshoot (a failed run is worst)."""
-        return self.iae if self.feasible else 1e6 + self.os_pct
+        """The search's merit: the IAE, plus ``OS_PENALTY`` per % of overshoot over the limit
+        (so that an infeasible tuning still says which way the IAE goes; ``Oracle.best`` is
+        the best feasible one all the same)."""
+        return self.iae + OS_PENALTY * max(0.0, self.os_pct - self.max_os)
 
     def as_dict(self) -> dict[str, float | int | bool | str]:
         return {"trial": self.number, **self.gains.model_dump(), "iae": self.iae,
                 "os_pct": self.os_pct, "feasible": self.feasible, "phase": self.phase}  # fmt: skip
+
+
+def _better(a: Evaluated, b: Evaluated) -> bool:
+    """Is ``a`` a better answer than ``b``: feasible first, then the lower IAE (or merit)."""
+    if a.feasible != b.feasible:
+        return a.feasible
+    return a.iae < b.iae if a.feasible else a.score < b.score
 
 
 def _log(g: PidGains) -> np.ndarray:
@@ -93,7 +107,7 @@ def _same(a: PidGains, b: PidGains) -> bool:
 @dataclass
 class Oracle:
     """Ask for a tuning, tell what it gave (IAE, % OS); ``best`` is the lowest IAE with
-    % OS <= ``max_os`` (the lowest overshoot if none met it)."""
+    % OS <= ``max_os`` (the least merit, ``Evaluated.score``, if none met it)."""
 
     budget: int = 80
     max_os: float = 8.0
@@ -115,7 +129,8 @@ class Oracle:
                 queue.append(f)
         self._queue = queue
         self._x: np.ndarray | None = None  # the incumbent, in log-gains
-        self._best: Evaluated | None = None
+        self._inc: Evaluated | None = None  # the incumbent: the best merit so far
+        self._best: Evaluated | None = None  # the best feasible (the least merit if none)
         self._order = [(i, s) for i in range(3) for s in (1.0, -1.0)]
         self._tried: list[tuple[int, float]] = []  # this poll's directions so far
         self._pending: tuple[PidGains, np.ndarray | None, tuple[int, float] | None] | None = None
@@ -141,12 +156,12 @@ class Oracle:
             self._pending = (g, None, None)
             return g
         assert self._x is not None
-        assert self._best is not None
+        assert self._inc is not None
         if self._pattern is not None:  # a success: the same move once more
             x = self._x + self._pattern
             self._pattern = None
             g = _gains(x)
-            if not _same(g, self._best.gains):
+            if not _same(g, self._inc.gains):
                 self._pending = (g, _log(g), None)
                 return g
         while True:
@@ -160,7 +175,7 @@ class Oracle:
             x = self._x.copy()
             x[d[0]] += d[1] * self.step
             g = _gains(x)
-            if _same(g, self._best.gains):  # clipped onto the incumbent: no information
+            if _same(g, self._inc.gains):  # clipped onto the incumbent: no information
                 continue
             self._pending = (g, _log(g), d)
             return g
@@ -173,12 +188,16 @@ class Oracle:
         ok_iae = iae if math.isfinite(iae) else 1e9
         ok_os = os_pct if math.isfinite(os_pct) else 1e9
         phase = "start" if x is None else "search"
-        t = Evaluated(len(self.trials) + 1, gains, ok_iae, ok_os, ok_os <= self.max_os, phase)
+        t = Evaluated(
+            len(self.trials) + 1, gains, ok_iae, ok_os, ok_os <= self.max_os, phase, self.max_os
+        )
         self.trials.append(t)
-        improved = self._best is None or t.score < self._best.score
+        improved = self._inc is None or t.score < self._inc.score
+        if self._best is None or _better(t, self._best):
+            self._best = t
         if improved:
             old = self._x
-            self._best = t
+            self._inc = t
             self._x = _log(gains)
             if old is not None and x is not None:
                 self._pattern = self._x - old
@@ -200,12 +219,15 @@ def model_optimum(
     max_ms: float = 1.6,
     horizon_s: float = 240.0,
     dt: float = 1.0,
+    u_range: float = math.inf,
 ) -> PidGains:
     """The PID with the least IAE of a setpoint step (normalised, over ``horizon_s``) on the
     model K e^{-theta s} / ((tau s + 1)(tau2 s + 1)) under the PLC's law, with its overshoot
     at most ``max_os`` and its Ms at most ``max_ms``: the model's own optimum (Nelder-Mead in
     log-gains from SIMC with Tc = theta, the limits as penalties). ``k`` in % of the PV span
-    per % of output."""
+    per % of output; ``u_range`` the output's room to move (``closed_loop.step_response``):
+    a linear model's optimum kicks the output as hard as its gain says, which a real output
+    range does not allow (on a slow held-out tank, kp 29 and an IAE 6 times the best)."""
     if k <= 0 or tau <= 0 or theta < 0 or tau2 < 0:
         raise ValueError("the model needs K > 0, tau > 0, theta >= 0 and tau2 >= 0")
     lag = max(theta + tau2, dt)
@@ -214,7 +236,7 @@ def model_optimum(
     def cost(x: np.ndarray) -> float:
         kp, ki, kd = (float(v) for v in np.exp(x))
         y = step_response(kp=kp, ki=ki, kd=kd, k=k, tau=tau, theta=theta, tau2=tau2, dt=dt,
-                          horizon_s=horizon_s)  # fmt: skip
+                          horizon_s=horizon_s, u_range=u_range)  # fmt: skip
         if not np.all(np.isfinite(y)) or np.max(np.abs(y)) > 1e4:
             return 1e9
         iae = float(np.sum(np.abs(100.0 - y[1:])) / 100.0 * dt)
@@ -230,27 +252,37 @@ def model_optimum(
 
 
 def model_starts(
-    *, k: float, tau: float, theta: float, tau2: float = 0.0, max_os: float = 8.0
-) -> list[PidGains]:
-    """The oracle's starts from a fitted model: its optima at Ms 1.6 and 1.5."""
-    return [
-        model_optimum(k=k, tau=tau, theta=theta, tau2=tau2, max_os=max_os, max_ms=ms)
-        for ms in (1.6, 1.5)
-    ]
+    *, k: float, tau: float, theta: float, tau2: float = 0.0, max_os: float = 8.0,
+    u_range: float = math.inf,
+) -> list[PidGains]:  # fmt: skip
+    """The oracle's starts from a fitted model: its optima at Ms 1.6, 1.8 and 2.0 (the rig's
+    best PIDs lie between: 1.6 on the paper's rig, nearer 2 on tanks with a long sample line)."""
+    model = {"k": k, "tau": tau, "theta": theta, "tau2": tau2}
+    return [model_optimum(**model, max_os=max_os, max_ms=ms, u_range=u_range) for ms in MODEL_MS]
 
 
 def starts_from_models(
-    fopdt: Fopdt, sopdt: Sopdt | None, *, span: float = 100.0, max_os: float = 8.0
+    fopdt: Fopdt,
+    sopdt: Sopdt | None,
+    *,
+    span: float = 100.0,
+    max_os: float = 8.0,
+    out_pct: float | None = None,
+    step_pct: float = 5.0,
 ) -> list[PidGains]:
     """The oracle's starts from a step test's models (K in PV units per % of output, ``span``
     the PV's range): the second-lag model's optima (:func:`model_starts`), then SIMC with
-    Tc = theta and Tc = 2 theta."""
+    Tc = theta and Tc = 2 theta. ``out_pct`` is the loop's output at rest (%), whose room to
+    move for a step of ``step_pct`` % of the span (the evaluation's largest) bounds the
+    model's optima; None: unbounded."""
     scale = 100.0 / span
+    room = math.inf if out_pct is None else max(min(out_pct, 100.0 - out_pct), 1.0)
     out: list[PidGains] = []
     if sopdt is not None:
         out += model_starts(
-            k=sopdt.k * scale, tau=sopdt.tau, theta=sopdt.theta, tau2=sopdt.tau2, max_os=max_os
-        )
+            k=sopdt.k * scale, tau=sopdt.tau, theta=sopdt.theta, tau2=sopdt.tau2, max_os=max_os,
+            u_range=room * 100.0 / step_pct,
+        )  # fmt: skip
     theta = max(fopdt.theta, 1.0)
     out += [simc_pi(fopdt.k * scale, fopdt.tau, fopdt.theta, tc).gains for tc in (theta, 2 * theta)]
     return out

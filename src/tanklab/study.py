@@ -399,7 +399,9 @@ class Study:
             out = self.runs_dir / "search" / key
             gs: GainSearch | Oracle
             if key == "best":
-                starts = [*starts_from_models(model, second, max_os=c.max_os), simc20]
+                async with TagClient(conn) as plc:  # the output's room to move, at rest
+                    rest = (await plc.read("loop1.out"))["loop1.out"]
+                starts = [*starts_from_models(model, second, max_os=c.max_os, out_pct=rest), simc20]
                 gs = await find_best(
                     conn, out, starts=starts, budget=budget, max_os=c.max_os,
                     hold_s=c.eval_hold_s, settle_s=c.settle_s, release=False, on_trial=on_trial,

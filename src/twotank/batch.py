@@ -27,18 +27,20 @@ import numpy as np
 import numpy.typing as npt
 
 from hc900 import PidGains, from_hc900, to_hc900
-from hc900.pid_law import LoopGains
+from hc900.pid_law import LoopGains, PidState
 from hc900.registers import f32
 from hc900.tuning import HC900Tuning
 from loopmath.fopdt import Fopdt, Sopdt, StepData, fit, fit_sopdt
 from loopmath.metrics import MetricsError, StepMetrics, average, step_metrics
 from twotank import cascade, plant
 from twotank.cascade import LoopSettings, LoopState, RigSettings, RigState
+from twotank.plant import PlantState
 from twotank.tank import Tank
 
 F64 = npt.NDArray[np.float64]
 
 SCAN_S = 0.1  # the soft-PLC's default scan, s
+_CHUNK = 1000  # scans per call of the compiled path
 LEVEL_DT_S = 1.0  # the level loop's sample time, s
 FLOW_DT_S = 0.1  # the flow loop's
 # The flow controller "as found" on the paper's rig: kp 0.2, ki = kp/3, kd = 0.67 kp, Tf 0.1
@@ -46,6 +48,14 @@ FLOW_DT_S = 0.1  # the flow loop's
 FLOW_GAINS = LoopGains(kp=0.2, ki=0.2 / 3, kd=0.67 * 0.2, ktau=0.1, tf=0.1)
 KTAU = 0.1  # the level loop's anti-windup gain, 1/s (the soft-PLC's default)
 TF = 0.1  # the level loop's derivative filter coefficient
+
+
+try:  # the compiled path is numba's; without it the batch runs on numpy alone
+    import numba  # noqa: F401
+
+    _HAVE_NUMBA = True
+except ImportError:  # pragma: no cover - numba is a dependency; this is for a bare install
+    _HAVE_NUMBA = False
 
 
 def plc_gains(gains: PidGains) -> PidGains:
@@ -117,7 +127,11 @@ class Batch:
         dt: float = SCAN_S,
         ktau: float = KTAU,
         tf: float = TF,
+        engine: str = "jit",
     ) -> None:
+        if engine not in ("jit", "numpy"):
+            raise ValueError(f"engine: 'jit' or 'numpy', not {engine!r}")
+        self.engine = engine if _HAVE_NUMBA or engine == "numpy" else "numpy"
         if not tanks or len(gains) != len(tanks):
             raise ValueError(f"need one tuning per tank: {len(tanks)} tanks, {len(gains)} tunings")
         self.tanks = list(tanks)
@@ -194,37 +208,91 @@ class Batch:
     # ----- running -----------------------------------------------------------------------
     def run(self, seconds: float, *, record: bool = False) -> Samples | None:
         """Advance every tank by ``seconds`` of plant time; with ``record``, what the level
-        loop sampled meanwhile."""
+        loop sampled meanwhile. The compiled path (``twotank.jit``) where numba is installed
+        (``engine``), else numpy's; the two give the same states (tests/twotank/test_batch.py)."""
         scans = round(seconds / self.dt)
-        rows: list[tuple[int, Any, Any, Any]] = []
-        state, settings, c, dt = self.state, self.settings, self.coeffs, self.dt
-        noisy = bool(np.any(self.noise_sd > 0))
-        zeros = np.zeros(self.n)
-        for _ in range(scans):
-            sampled = state.scan % self.every == 0
-            noise = self.rng.normal(0.0, 1.0, self.n) * self.noise_sd if noisy else zeros
-            if record and sampled:
-                seen = state.line.peek(state.plant.meas_cm) + noise
-            state = cascade.scan(state, settings, dt, c, noise)
-            if record and sampled:
-                lv = state.level
-                rows.append((state.scan - 1, seen, lv.wsp, lv.out))
-        self.state = state
+        t0 = self.state.scan
+        if self.engine == "jit":
+            rows = []
+            for done in range(0, scans, _CHUNK):  # noise drawn a chunk at a time: bounded memory
+                rows.append(self._run_jit(min(_CHUNK, scans - done), record))
+            pv, sp, out = (np.vstack([r[k] for r in rows]) if rows else np.empty((0, self.n))
+                           for k in range(3))  # fmt: skip
+        else:
+            pv, sp, out = self._run_numpy(scans, record)
         if not record:
             return None
+        first = -(-t0 // self.every) * self.every  # the first sample scan at or after t0
+        t_s = (first + self.every * np.arange(len(pv), dtype=np.float64)) * self.dt
+        return Samples(t_s=t_s, pv=pv, sp=sp, out=out)
+
+    def _noise(self, scans: int) -> F64:
+        """This run's measurement noise, (scans, N), or (0, N) for none (numpy's stream, one
+        row a scan: the same draws on either path)."""
+        if not np.any(self.noise_sd > 0):
+            return np.empty((0, self.n))
+        return self.rng.normal(0.0, 1.0, (scans, self.n)) * self.noise_sd
+
+    def _run_numpy(self, scans: int, record: bool) -> tuple[F64, F64, F64]:
+        rows: list[tuple[Any, Any, Any]] = []
+        state, settings, c, dt = self.state, self.settings, self.coeffs, self.dt
+        noise = self._noise(scans)
+        zeros = np.zeros(self.n)
+        for s in range(scans):
+            sampled = state.scan % self.every == 0
+            e = noise[s] if len(noise) else zeros
+            if record and sampled:
+                seen = state.line.peek(state.plant.meas_cm) + e
+            state = cascade.scan(state, settings, dt, c, e)
+            if record and sampled:
+                rows.append((seen, state.level.wsp, state.level.out))
+        self.state = state
         if not rows:
-            empty = np.empty((0, self.n))
-            return Samples(np.empty(0), empty, empty, empty)
-        return Samples(
-            t_s=np.array([r[0] for r in rows], dtype=np.float64) * dt,
-            pv=np.array([r[1] for r in rows]),
-            sp=np.array([r[2] for r in rows]),
-            out=np.array([r[3] for r in rows]),
-        )
+            return np.empty((0, self.n)), np.empty((0, self.n)), np.empty((0, self.n))
+        pv, sp, out = (np.array([r[k] for r in rows], dtype=np.float64) for k in range(3))
+        return pv, sp, out
+
+    def _run_jit(self, scans: int, record: bool) -> tuple[F64, F64, F64]:
+        from twotank import jit
+
+        st, se = self.state, self.settings
+        line = st.line
+        assert isinstance(line, RingLine)
+        rows = 0
+        if record:
+            rows = len(range(-(-st.scan // self.every) * self.every, st.scan + scans, self.every))
+        rec = [np.zeros((rows, self.n)) for _ in range(3)]
+        arr = [np.ascontiguousarray(np.column_stack([np.broadcast_to(v, self.n) for v in t]))
+               for t in (st.plant, st.level.pid, (st.level.out, st.level.wsp), st.flow.pid,
+                         (st.flow.out, st.flow.wsp), se.level.gains, self.coeffs)]  # fmt: skip
+        x, lpid, lout, fpid, fout, gains, coeffs = arr
+        jit._run(
+            scans, st.scan, self.dt, self.every, se.flow.every, x, lpid, lout, fpid, fout,
+            gains, np.broadcast_to(se.level.sp, self.n).astype(np.float64), bool(se.level.auto),
+            np.broadcast_to(se.level.manual_out, self.n).astype(np.float64),
+            np.asarray(se.level.pv_hi, dtype=np.float64),
+            np.array([float(v) for v in _first(se.flow.gains)]),
+            np.asarray(se.flow.pv_hi, dtype=np.float64),
+            np.asarray(se.valve_pct, dtype=np.float64), coeffs, line.buf, line.k, line.delays,
+            self._noise(scans), *rec,
+        )  # fmt: skip
+        if line.length > 1:
+            line.k += scans
+        self.state = RigState(
+            plant=PlantState(*x.T.copy()), level=LoopState(PidState(*lpid.T.copy()),
+            _col(lout[:, 0]), _col(lout[:, 1])), flow=LoopState(PidState(*fpid.T.copy()),
+            _col(fout[:, 0]), _col(fout[:, 1])), scan=st.scan + scans, line=line,
+        )  # fmt: skip
+        return rec[0], rec[1], rec[2]
 
     @property
     def level_cm(self) -> F64:
         return np.asarray(self.state.plant.level_cm)
+
+
+def _first(gains: LoopGains) -> LoopGains:
+    """The flow loop's gains (the same on every tank): one tank's."""
+    return LoopGains(*(float(np.asarray(v).reshape(-1)[0]) for v in gains))
 
 
 def _stack_settings(items: Sequence[LoopSettings]) -> LoopSettings:

@@ -159,15 +159,34 @@ def scan(
     ``noise_cm`` is added to the level measurement the level loop sees in this scan, ``dither``
     (%) to the level loop's output increment if it samples in this scan (in automatic).
     """
-    lv, fl = settings.level, settings.flow
-    level, flow, n = state.level, state.flow, state.scan
     x = state.plant
     seen, line = state.line.peek(x.meas_cm), state.line.pushed(x.meas_cm)
+    x, level, flow = advance(
+        x, state.level, state.flow, state.scan, settings, dt, params, seen + noise_cm, dither
+    )
+    return RigState(x, level, flow, state.scan + 1, line)
+
+
+def advance(
+    x: PlantState,
+    level: LoopState,
+    flow: LoopState,
+    n: int,
+    settings: RigSettings,
+    dt: float,
+    params: PlantParams | _Coeffs,
+    level_pv: Any,
+    dither: Any = 0.0,
+) -> tuple[PlantState, LoopState, LoopState]:
+    """Scan ``n`` of the rig, the level transmitter reading ``level_pv`` (cm): the loops due
+    sample, then the plant advances ``dt``. ``scan`` around it keeps the sample line; the
+    batch's compiled path (``twotank.jit``) calls it for each tank with a line of its own."""
+    lv, fl = settings.level, settings.flow
     if n % lv.every == 0:
-        level = _loop_sample(level, lv, seen + noise_cm, lv.sp, lv.every * dt, dither)
+        level = _loop_sample(level, lv, level_pv, lv.sp, lv.every * dt, dither)
     if n % fl.every == 0:
         flow_rsp = flow_sp_from_level_out(level.out, fl)
         flow = _loop_sample(flow, fl, x.inflow_lpm, flow_rsp, fl.every * dt)
     pump_cmd = flow.out if settings.pump_run else 0.0
     x = plant.step(x, PlantInputs(pump_cmd, settings.valve_pct), dt, params)
-    return RigState(x, level, flow, n + 1, line)
+    return x, level, flow

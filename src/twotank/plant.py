@@ -159,21 +159,37 @@ def derivatives(
     )
 
 
+def _coeffs(params: PlantParams | _Coeffs) -> _Coeffs:
+    """The coefficients of ``params``, or ``params`` themselves if already folded."""
+    return params if isinstance(params, _Coeffs) else params.coeffs
+
+
+def _ahead(x: Any, h: float, k: Any) -> tuple[Any, Any, Any, Any, Any]:
+    """x + h k, state by state (an RK4 stage)."""
+    return (x[0] + h * k[0], x[1] + h * k[1], x[2] + h * k[2], x[3] + h * k[3], x[4] + h * k[4])
+
+
 def step(
     state: PlantState, inputs: PlantInputs, dt: float, params: PlantParams | _Coeffs
 ) -> PlantState:
     """Advance the plant by ``dt`` seconds with the inputs held (classical RK4), then apply the
     tank's physical limits. ``params`` may be the coefficients already folded (a batch's)."""
-    c = params if isinstance(params, _Coeffs) else params.coeffs
-    x0 = state
-    k1 = derivatives(x0, inputs, c)
+    c = _coeffs(params)
+    k1 = derivatives(state, inputs, c)
     h = 0.5 * dt
-    k2 = derivatives(tuple(x + h * k for x, k in zip(x0, k1, strict=True)), inputs, c)
-    k3 = derivatives(tuple(x + h * k for x, k in zip(x0, k2, strict=True)), inputs, c)
-    k4 = derivatives(tuple(x + dt * k for x, k in zip(x0, k3, strict=True)), inputs, c)
-    s = dt / 6.0
-    p, f_in, f_out, level, meas = (
-        x + s * (a + 2.0 * b + 2.0 * cc + d)
-        for x, a, b, cc, d in zip(x0, k1, k2, k3, k4, strict=True)
-    )
+    k2 = derivatives(_ahead(state, h, k1), inputs, c)
+    k3 = derivatives(_ahead(state, h, k2), inputs, c)
+    k4 = derivatives(_ahead(state, dt, k3), inputs, c)
+    p, f_in, f_out, level, meas = _ahead(state, dt / 6.0, _weighted(k1, k2, k3, k4))
     return PlantState(p, f_in, f_out, clip(level, 0.0, c.height), meas)
+
+
+def _weighted(a: Any, b: Any, c: Any, d: Any) -> tuple[Any, Any, Any, Any, Any]:
+    """a + 2 b + 2 c + d, state by state (RK4's weights)."""
+    return (
+        a[0] + 2.0 * b[0] + 2.0 * c[0] + d[0],
+        a[1] + 2.0 * b[1] + 2.0 * c[1] + d[1],
+        a[2] + 2.0 * b[2] + 2.0 * c[2] + d[2],
+        a[3] + 2.0 * b[3] + 2.0 * c[3] + d[3],
+        a[4] + 2.0 * b[4] + 2.0 * c[4] + d[4],
+    )

@@ -103,17 +103,18 @@ def test_the_models_optimum_honours_its_limits_and_beats_simc_on_the_model() -> 
 
 
 # The best PID of the paper's rig, noise-free (% OS <= 8): a careful direct search on the
-# batched simulator (python -m bench.oracle: a 14^3 grid and six refinements, ~9,000
-# evaluations) gives IAE 18.31 at (7.25, 0.0171, 33.1).
-CAREFUL_BEST_IAE = 18.31
+# batched simulator (python -m bench.oracle: a 14^3 grid and six refinements, 8,918
+# evaluations) gives IAE 18.30 at (7.26, 0.0169, 33.6).
+CAREFUL_BEST_IAE = 18.30
 
 
 def test_the_oracle_finds_the_best_pid_of_the_papers_rig() -> None:
-    """From the rig's step test, within 3 % of the careful search in 20 evaluations (the
-    study's oracle has 80), at a kd beyond the old bound of 20 s."""
+    """From the rig's step test, within 3 % of the careful search in the oracle's 80
+    evaluations, at a kd beyond the old bound of 20 s."""
     tank = Tank(noise_cm=0.0)
     m = batch.step_test([tank])[0]
-    o = Oracle(budget=20, starts=starts_from_models(m.fopdt, m.sopdt, span=tank.span_cm))
+    starts = starts_from_models(m.fopdt, m.sopdt, span=tank.span_cm, out_pct=tank.operating_out_pct)
+    o = Oracle(budget=80, starts=starts)
 
     def on_rig(g: PidGains) -> tuple[float, float]:
         e = batch.evaluate([tank], [g])[0]

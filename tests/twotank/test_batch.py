@@ -17,7 +17,7 @@ from hmi_client.experiments import evaluate as hmi_evaluate
 from plc_emulator.config import EmulatorConfig
 from plc_emulator.scan import ScanEngine
 from tests.plc_emulator.helpers import write_tag
-from twotank import batch
+from twotank import batch, family
 from twotank.batch import Batch
 from twotank.tank import Tank
 
@@ -65,6 +65,28 @@ def test_one_member_batched_is_the_soft_plcs_scan_to_a_micrometre() -> None:
     assert len(plc) == 1260
     assert np.ptp(plc) > 8.0  # the steps moved the level: 5 % of a 200 cm span is 10 cm
     assert np.max(np.abs(both[:, 1] - plc)) < 1e-6
+
+
+def test_the_compiled_path_is_the_numpy_path_to_the_bit() -> None:
+    """numba's compilation of the same functions, against numpy's run of them: every tank of a
+    family sample, noise on, a setpoint step and a change of gains midway."""
+    tanks = family.sample(12, seed=2)
+    gains = [PidGains(kp=1.0 + 0.5 * i, ki=0.004 * (i + 1), kd=float(i)) for i in range(12)]
+    runs = []
+    for engine in ("numpy", "jit"):
+        b = Batch(tanks, gains, noise=True, seed=11, engine=engine)
+        b.set_setpoint([t.setpoint(5.0) for t in tanks])
+        first = b.run(150.0, record=True)
+        b.set_gains(gains[::-1])
+        second = b.run(150.3, record=True)
+        assert first is not None and second is not None
+        runs.append((first, second, b.state))
+    (a1, a2, sa), (b1, b2, sb) = runs
+    for x, y in ((a1, b1), (a2, b2)):
+        assert np.array_equal(x.t_s, y.t_s)
+        assert np.array_equal(x.pv, y.pv) and np.array_equal(x.out, y.out)
+    assert np.array_equal(sa.plant.level_cm, sb.plant.level_cm)
+    assert sa.scan == sb.scan == 3003
 
 
 def test_the_dead_time_delays_what_the_loop_sees() -> None:

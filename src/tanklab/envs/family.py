@@ -1,0 +1,258 @@
+"""``TankFamily-v0``: PID tuning over the family of tanks, in process (the fast path).
+
+The same task as ``PidTuning-v0`` (the agent is the tuner; one step is one training episode),
+on tanks drawn from the family (``twotank.family``) and simulated by the batched simulator
+(``twotank.batch``: the soft-PLC's own scan, on arrays; tests/twotank/test_batch.py ties it to
+the soft-PLC over Modbus). No socket, no PLC: thousands of episodes a minute, for research that
+wants many tanks and many seeds. The Modbus environments stay the path to a real controller.
+
+    env = gym.make_vec("tanklab.envs:TankFamily-v0", num_envs=64)  # 64 tanks in one batch
+    env = gym.make("tanklab.envs:TankFamily-v0")                    # one tank
+
+Each environment is one tank. ``reset(seed=...)`` draws the tanks (``tanks="train"``: training
+members of the family, seeded; ``"heldout"``: the held-out split in order; or a list of
+:class:`~twotank.tank.Tank`), puts each at rest at its operating level with the starting
+gains (the paper's ``init_kp`` start scaled by 3.44 / K of the tank, K its linearised gain in %
+per %, or ``options={"gains": [(kp, ki, kd), ...]}``) and settles it for ``settle_s``. An action
+is (kp, ki [1/s], kd [s]) per tank within ``BOUNDS``, as a PLC would hold it; the episode then
+holds the tank's next training setpoint (its 65 <-> 60 cm equivalents) for ``hold_s`` plant
+seconds. The observation is that response's normalised metrics and the gains in force, as in
+``PidTuning-v0``; the reward is minus the mean of the cost over the episode, with the error in %
+of the tank's span (on the paper's rig, cm). The tank itself is not observed: an agent has to
+tell tanks apart from their responses. ``info["tank"]`` names each tank's parameters for
+whoever may see them (a critic with privileged information). After ``episodes`` steps every
+tank is truncated and, on the next step, reset (gymnasium's next-step autoreset).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+import numpy.typing as npt
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+
+from hc900 import PidGains, paper_start
+from loopmath.metrics import MetricsError, step_metrics
+from loopmath.oracle import feasible_gains
+from rl_agent.rewards import DU2_WEIGHT
+from tanklab.envs.base import named_cost
+from twotank import family
+from twotank.batch import LEVEL_DT_S, Batch
+from twotank.tank import Tank
+
+F32 = npt.NDArray[np.float32]
+F64 = npt.NDArray[np.float64]
+FEATURES = ("iae", "ise", "tv", "tv_u", "os", "st", "kp", "ki", "kd")
+# Gains any member's PLC may be given: wide enough for every tank of the family's best PID.
+BOUNDS = {"kp": (0.05, 100.0), "ki": (1e-5, 1.0), "kd": (0.0, 300.0)}
+PAPER_K = 3.44  # the paper's FOPDT gain, % per %: its starts are for it
+
+
+def start_gains(tank: Tank, init_kp: float = 4.0) -> PidGains:
+    """The paper's start from ``init_kp`` (ki = kp/60, kd = 0.01 kp), scaled by 3.44 / K."""
+    k_pct = tank.level_gain() * 100.0 / tank.span_cm
+    g = paper_start(init_kp * PAPER_K / k_pct)
+    return feasible_gains(g.kp, g.ki, g.kd)
+
+
+class FamilyTuning:
+    """The task on N tanks at once; both environments below are views of it."""
+
+    def __init__(
+        self,
+        n: int,
+        *,
+        tanks: str | Sequence[Tank] = "train",
+        episodes: int = 15,
+        hold_s: float = 240.0,
+        settle_s: float = 300.0,
+        reward: str = "abs_du2",
+        du2_weight: float = DU2_WEIGHT,
+        init_kp: float = 4.0,
+        noise: bool = True,
+    ) -> None:
+        if n < 1:
+            raise ValueError(f"num_envs: at least 1, not {n}")
+        for name, v, lo in (("episodes", episodes, 1), ("hold_s", hold_s, 1.0)):
+            if not v >= lo:
+                raise ValueError(f"{name}: must be at least {lo:g}, not {v}")
+        if not settle_s >= 0:
+            raise ValueError(f"settle_s: must be >= 0, not {settle_s}")
+        if isinstance(tanks, str) and tanks not in ("train", "heldout"):
+            raise ValueError(f"tanks: 'train', 'heldout' or a list of tanks, not {tanks!r}")
+        if not isinstance(tanks, str) and len(tanks) != n:
+            raise ValueError(f"tanks: {len(tanks)} given for {n} environments")
+        self.n, self.tanks_from = n, tanks
+        self.episodes, self.hold_s, self.settle_s = episodes, hold_s, settle_s
+        self.cost = named_cost(reward, du2_weight)
+        self.init_kp, self.noise = init_kp, noise
+        self.lo = np.array([b[0] for b in BOUNDS.values()], dtype=np.float32)
+        self.hi = np.array([b[1] for b in BOUNDS.values()], dtype=np.float32)
+        self.tanks: list[Tank] = []
+        self.batch: Batch | None = None
+        self.gains: list[PidGains] = []
+        self.i = 0
+
+    def _draw(self, seed: int) -> list[Tank]:
+        if self.tanks_from == "train":
+            return family.sample(self.n, seed)
+        if self.tanks_from == "heldout":
+            held = family.heldout()
+            return [held[k % len(held)] for k in range(self.n)]
+        return list(self.tanks_from)  # type: ignore[arg-type]
+
+    def reset(self, seed: int, gains: Sequence[Sequence[float]] | None) -> F32:
+        self.tanks = self._draw(seed)
+        if gains is None:
+            self.gains = [start_gains(t, self.init_kp) for t in self.tanks]
+        else:
+            if len(gains) != self.n:
+                raise ValueError(f"options['gains']: {len(gains)} tunings for {self.n} tanks")
+            self.gains = [self._held(np.asarray(g, dtype=np.float64)) for g in gains]
+        self.batch = Batch(self.tanks, self.gains, noise=self.noise, seed=seed)
+        self.batch.run(self.settle_s)
+        self.i = 0
+        return self._obs(None)
+
+    def _held(self, a: npt.ArrayLike) -> PidGains:
+        x = np.clip(np.asarray(a, dtype=np.float64).reshape(-1), self.lo, self.hi)
+        return feasible_gains(float(x[0]), float(x[1]), float(x[2]))
+
+    def step(self, actions: npt.ArrayLike) -> tuple[F32, F64, list[dict[str, float]]]:
+        assert self.batch is not None
+        a = np.asarray(actions, dtype=np.float64).reshape(self.n, 3)
+        self.gains = [self._held(row) for row in a]
+        self.batch.set_gains(self.gains)
+        sps = np.array([t.training_setpoints[self.i % 2] for t in self.tanks])
+        last = self.batch.run(LEVEL_DT_S, record=True)  # the sample before the step
+        self.batch.set_setpoint(sps)
+        rec = self.batch.run(self.hold_s, record=True)
+        assert last is not None
+        assert rec is not None
+        y = np.vstack([last.pv[-1:], rec.pv])
+        u = np.vstack([last.out[-1:], rec.out])
+        spans = np.array([t.span_cm for t in self.tanks])
+        e_pct = (sps - y[1:]) * 100.0 / spans
+        costs = np.mean(self.cost(e_pct, np.diff(u, axis=0)), axis=0)
+        metrics = [self._metrics(y[:, k], sps[k], u[:, k]) for k in range(self.n)]
+        self.i += 1
+        return self._obs(metrics), -np.asarray(costs, dtype=np.float64), metrics
+
+    def _metrics(self, y: F64, sp: float, u: F64) -> dict[str, float]:
+        try:
+            m = step_metrics(y, np.full_like(y, sp), u, LEVEL_DT_S)
+        except MetricsError:
+            return dict.fromkeys(FEATURES[:6], 0.0)
+        return {
+            "iae": m.iae, "ise": m.ise, "tv": m.tv,
+            "tv_u": 0.0 if math.isnan(m.tv_u) else m.tv_u,
+            "os": m.os_pct / 100.0,
+            "st": 1.0 if math.isnan(m.st_s) else m.st_s / self.hold_s,
+        }  # fmt: skip
+
+    def _obs(self, metrics: list[dict[str, float]] | None) -> F32:
+        rows = []
+        for k, g in enumerate(self.gains):
+            resp = [metrics[k][f] for f in FEATURES[:6]] if metrics else [0.0] * 6
+            rows.append([*resp, g.kp / self.hi[0], g.ki / self.hi[1], g.kd / self.hi[2]])
+        return np.asarray(rows, dtype=np.float32)
+
+    def info(self, k: int) -> dict[str, Any]:
+        return {"tank": self.tanks[k].model_dump(), "gains": self.gains[k].model_dump(),
+                "episode": self.i}  # fmt: skip
+
+
+def _obs_space() -> spaces.Box[np.float32]:
+    return spaces.Box(0.0, np.inf, shape=(len(FEATURES),), dtype=np.float32)
+
+
+def _act_space(task: FamilyTuning) -> spaces.Box[np.float32]:
+    return spaces.Box(task.lo, task.hi, dtype=np.float32)
+
+
+class TankFamilyEnv(gym.Env[F32, F32]):
+    """One tank of the family (``gym.make``)."""
+
+    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012 - gymnasium's convention
+
+    def __init__(self, **kw: Any) -> None:
+        self.task = FamilyTuning(1, **kw)
+        self.observation_space = _obs_space()
+        self.action_space = _act_space(self.task)
+        self._ready = False
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[F32, dict[str, Any]]:
+        super().reset(seed=seed)
+        draw = int(self.np_random.integers(2**31)) if seed is None else seed
+        g = options.get("gains") if options else None
+        obs = self.task.reset(draw, None if g is None else [g])
+        self._ready = True
+        return obs[0], self.task.info(0)
+
+    def step(self, action: F32) -> tuple[F32, SupportsFloat, bool, bool, dict[str, Any]]:
+        if not self._ready:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        obs, rew, metrics = self.task.step(np.asarray(action).reshape(1, 3))
+        info = {**self.task.info(0), "metrics": metrics[0]}
+        return obs[0], float(rew[0]), False, self.task.i >= self.task.episodes, info
+
+
+class TankFamilyVectorEnv(VectorEnv[F32, F32, Any]):
+    """``num_envs`` tanks of the family in one batch (``gym.make_vec``)."""
+
+    metadata: dict[str, Any] = {"autoreset_mode": AutoresetMode.NEXT_STEP}  # noqa: RUF012
+
+    def __init__(self, num_envs: int = 1, **kw: Any) -> None:
+        self.task = FamilyTuning(num_envs, **kw)
+        self.num_envs = num_envs
+        self.single_observation_space = _obs_space()
+        self.single_action_space = _act_space(self.task)
+        self.observation_space = gym.vector.utils.batch_space(
+            self.single_observation_space, num_envs
+        )
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
+        self._autoreset = False
+        self._ready = False
+        self._seed = 0
+
+    def reset(
+        self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[F32, dict[str, Any]]:
+        if isinstance(seed, list):
+            seed = seed[0]
+        if seed is not None:
+            self._seed = seed
+        else:
+            self._seed += 1
+        g = options.get("gains") if options else None
+        obs = self.task.reset(self._seed, g)
+        self._autoreset, self._ready = False, True
+        return obs, self._infos()
+
+    def step(self, actions: F32) -> tuple[F32, Any, Any, Any, dict[str, Any]]:
+        if not self._ready:
+            raise gym.error.ResetNeeded("call reset() before step()")
+        n = self.num_envs
+        if self._autoreset:  # every tank ended last step: this step is their reset
+            obs, infos = self.reset()
+            return obs, np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n, dtype=bool), infos
+        obs, rew, metrics = self.task.step(actions)
+        done = self.task.i >= self.task.episodes
+        self._autoreset = done
+        infos = self._infos()
+        infos["metrics"] = np.array(metrics, dtype=object)
+        return obs, rew, np.zeros(n, dtype=bool), np.full(n, done), infos
+
+    def _infos(self) -> dict[str, Any]:
+        return {
+            "tank": np.array([self.task.info(k)["tank"] for k in range(self.num_envs)], dtype=object),
+            "gains": np.array([g.model_dump() for g in self.task.gains], dtype=object),
+            "episode": np.full(self.num_envs, self.task.i),
+        }

@@ -1,0 +1,96 @@
+"""``TankFamily-v0``: the tuning task over the family on the batched simulator, as one
+environment (gymnasium's checker) and as a vector environment (``gym.make_vec``)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import tanklab.envs  # noqa: F401 - registers the environments
+from tanklab.envs.family import BOUNDS, TankFamilyVectorEnv, start_gains
+from twotank import family
+from twotank.tank import Tank
+
+SHORT = {"episodes": 3, "hold_s": 60.0, "settle_s": 30.0}
+
+
+def test_one_tank_passes_gymnasiums_checker() -> None:
+    env = gym.make("tanklab.envs:TankFamily-v0", **SHORT)
+    check_env(env.unwrapped, skip_render_check=True)  # incl. same seed -> same steps
+    obs, info = env.reset(seed=3)
+    assert obs.shape == (9,)
+    assert family.in_family(Tank(**info["tank"])) == []
+    for k in range(3):
+        obs, r, term, trunc, info = env.step(env.action_space.sample())
+        assert not term and trunc == (k == 2) and float(r) < 0
+    env.close()
+
+
+def test_make_vec_batches_the_tanks_and_is_seeded() -> None:
+    v = gym.make_vec("tanklab.envs:TankFamily-v0", num_envs=6, **SHORT)
+    assert isinstance(v.unwrapped, TankFamilyVectorEnv)
+    assert v.observation_space.shape == (6, 9) and v.action_space.shape == (6, 3)
+    acts = np.tile(np.array([3.0, 0.02, 2.0], dtype=np.float32), (6, 1))
+
+    def rollout(seed: int) -> tuple[list[dict[str, Any]], np.ndarray]:
+        v.reset(seed=seed)
+        rewards = []
+        for _ in range(3):
+            _obs, r, term, trunc, info = v.step(acts)
+            rewards.append(r)
+        assert trunc.all() and not term.any()
+        return list(info["tank"]), np.array(rewards)
+
+    tanks_a, rew_a = rollout(7)
+    tanks_b, rew_b = rollout(7)
+    tanks_c, _ = rollout(8)
+    assert tanks_a == tanks_b and np.array_equal(rew_a, rew_b)
+    assert tanks_a != tanks_c
+    assert len({str(t) for t in tanks_a}) == 6  # six different tanks
+    held = {str(t.model_dump()) for t in family.heldout()}
+    assert not held & {str(t) for t in tanks_a}
+    # next-step autoreset: the step after the last episode is a reset, with no reward
+    _obs, r, _term, trunc, info = v.step(acts)
+    assert np.array_equal(r, np.zeros(6)) and not trunc.any()
+    assert (info["episode"] == 0).all()
+    v.close()
+
+
+def test_the_heldout_split_and_given_gains() -> None:
+    v = gym.make_vec("tanklab.envs:TankFamily-v0", num_envs=2, tanks="heldout", **SHORT)
+    _obs, info = v.reset(seed=0, options={"gains": [(4.0, 0.05, 1.0), (500.0, 9.0, 999.0)]})
+    assert Tank(**info["tank"][0]) == Tank()  # the paper's rig leads the split
+    assert info["gains"][0] == {"kp": 4.0, "ki": 0.05, "kd": 1.0}
+    g = info["gains"][1]  # clipped into the bounds, as a PLC would hold them
+    assert g["kp"] == BOUNDS["kp"][1] and g["kd"] == BOUNDS["kd"][1]
+    v.close()
+
+
+def test_a_better_tuning_earns_a_better_reward_on_the_papers_rig() -> None:
+    """The paper's start against the best PID, over the same training episodes."""
+    kw = {"episodes": 4, "hold_s": 240.0, "settle_s": 300.0, "noise": False}
+    v = gym.make_vec("tanklab.envs:TankFamily-v0", num_envs=2, tanks=[Tank(), Tank()], **kw)
+    v.reset(seed=0)
+    start = start_gains(Tank())
+    assert (start.kp, start.ki) == pytest.approx((4.0 * 3.44 / (Tank().level_gain()), 4.0 * 3.44 / Tank().level_gain() / 60), rel=1e-9)
+    acts = np.array([[start.kp, start.ki, start.kd], [7.25, 0.0171, 33.1]], dtype=np.float32)
+    total = np.zeros(2)
+    for _ in range(4):
+        _, r, *_ = v.step(acts)
+        total += r
+    assert total[1] > total[0]
+    v.close()
+
+
+@pytest.mark.parametrize(
+    ("kw", "needle"),
+    [({"tanks": "all"}, "tanks"), ({"episodes": 0}, "episodes"), ({"reward": "best"}, "reward"),
+     ({"settle_s": -1.0}, "settle_s"), ({"tanks": [Tank()]}, "tanks: 1 given for 2")],
+)  # fmt: skip
+def test_bad_arguments_are_refused_naming_them(kw: dict[str, Any], needle: str) -> None:
+    with pytest.raises(ValueError, match=needle):
+        gym.make_vec("tanklab.envs:TankFamily-v0", num_envs=2, **kw)
