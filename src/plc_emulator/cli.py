@@ -3,7 +3,7 @@
     plc-emulator serve [--host 127.0.0.1] [--port 5020] [--unit 1] [--scan-ms 100]
                        [--speed 1|N|max] [--seed N] [--float-format FP_B] [--config lab.toml]
                        [--plant TANK.toml]
-    plc-emulator registers [--json | --markdown] [--plant TANK.toml]
+    plc-emulator registers [--json | --markdown | --overlay] [--plant TANK.toml]
     plc-emulator family --describe | --sample N --seed S --out DIR | --heldout --out DIR
 
 Exit codes: 0 after a clean stop (SIGINT/SIGTERM), 2 for a bad flag or configuration,
@@ -18,10 +18,11 @@ import json
 import signal
 import sys
 from pathlib import Path
+from typing import Any
 
 import structlog
 
-from hc900 import FloatFormat, MapError
+from hc900 import FloatFormat, MapError, RegisterMap, builtin_map
 from hc900.docs import render_markdown
 from labcore import config as labconfig
 from labcore import logs, speed
@@ -111,6 +112,11 @@ def _parser() -> argparse.ArgumentParser:
     fmt = r.add_mutually_exclusive_group()
     fmt.add_argument("--json", action="store_true", help="a JSON list of tags")
     fmt.add_argument("--markdown", action="store_true", help="the docs/registers.md page")
+    fmt.add_argument(
+        "--overlay",
+        action="store_true",
+        help="a map file (JSON) of the tags the tank or map changes, for hmi-client --map",
+    )
     r.add_argument("--config", type=Path, help="lab.toml (for a custom map_file)")
     r.add_argument("--map", type=Path, dest="map_file", help="custom register map (TOML or JSON)")
     r.add_argument(
@@ -138,6 +144,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     f.add_argument("--json", action="store_true", help="--describe as one JSON object")
     return p
+
+
+def overlay(base: RegisterMap, regmap: RegisterMap) -> dict[str, Any]:
+    """The map file that turns ``base`` into ``regmap`` (the tags it changes or adds)."""
+    changed = [t.as_json() for t in regmap.tags if t.name not in base or base[t.name] != t]
+    return {"replace": False, "tag": changed}
 
 
 def _config(args: argparse.Namespace) -> EmulatorConfig:
@@ -197,7 +209,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"plc-emulator: error: {exc}", file=sys.stderr)
         return 2
     if args.command == "registers":
-        if args.json:
+        if args.overlay:
+            print(json.dumps(overlay(builtin_map(), regmap), indent=2))
+        elif args.json:
             print(json.dumps(regmap.as_json(), indent=2))
         else:
             print(render_markdown(regmap), end="")

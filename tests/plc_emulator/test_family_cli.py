@@ -130,3 +130,21 @@ def test_the_served_member_is_the_file_and_the_lab_toml_table(
         assert v["loop1.wsp"] == pytest.approx(80.0, abs=1e-4)
         assert v["plant.outflow_valve_pct"] == pytest.approx(80.0)
         assert v["plant.noise_cm"] == 0.0
+
+
+def test_the_overlay_gives_the_hmi_the_tanks_spans(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``registers --overlay`` is a map file that ``hmi-client --map`` (RegisterMap.with_file)
+    reads: the HMI then computes in the same % as the member's PLC."""
+    from hc900 import builtin_map
+
+    path = tmp_path / "tank.toml"
+    path.write_text(Tank(span_cm=50.0, f_max_lpm=40.0, level_pct=50.0).as_toml(), encoding="utf-8")
+    assert main(["registers", "--overlay", "--plant", str(path)]) == 0
+    (tmp_path / "map.json").write_text(capsys.readouterr().out, encoding="utf-8")
+    m = builtin_map().with_file(tmp_path / "map.json")
+    assert m.pv_span("loop1") == (0.0, 50.0)
+    assert m.pv_span("loop2") == (0.0, 20.0)
+    assert main(["registers", "--overlay"]) == 0  # the paper's rig changes nothing
+    assert json.loads(capsys.readouterr().out) == {"replace": False, "tag": []}
