@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from hmi_client.analysis.evaluation import Evaluation
+from rl_agent.config import GainBounds
 from tanklab import paper
 from tanklab.results import StudyResults, Tuning
 
@@ -270,6 +271,22 @@ def report_md(results: StudyResults, out: Path, tab: dict[str, Any], verdict: di
         [(name, src, *(_cell(row[k], k) for k in METRICS), vs_best("nominal", name, src))
          for name, row, src in pairs],
     )  # fmt: skip
+    best = next((t for t in tun.values() if t.family == "best"), None)
+    if best is not None:
+        kd_hi = GainBounds().kd[1]
+        bound = (
+            f"It lies within the agent's bounds ([agent.bounds], kd <= {kd_hi:g} s)."
+            if best.kd <= kd_hi
+            else f"Its kd ({best.kd:.1f} s) is above the agent's bound of {kd_hi:g} s: with "
+            "the rig's sensor noise, derivative action above 20 s buys no IAE, and a bound of "
+            "60 s let the agent climb there and end 1.20 times the best PID in median "
+            "(docs/design-notes.md, variant kd60), so the bound stays."
+        )
+        lines += ["", f"IAE / best is against the best PID found by the oracle "
+                      f"(`loopmath.oracle`: a direct search from the step test's models, "
+                      f"{results.searches['best'].budget if 'best' in results.searches else 0} "
+                      f"evaluations at most): {best.label}, kp {best.kp:.3f}, ki {best.ki:.5f}, "
+                      f"kd {best.kd:.2f} s. {bound}"]  # fmt: skip
     lines += ["", "TV and TV_u beside the paper's: see docs/design-notes.md (\"Sensor noise\") for "
               "why a PI on this loop cannot show both the paper's TV (about 1.5) and its TV_u "
               "(about 9) under the paper's normalisation.", ""]  # fmt: skip

@@ -93,7 +93,8 @@ class SearchResult(_Frozen):
     max_os: float
     best_trial: int
     feasible: bool
-    trials: list[dict[str, float | int | bool]]  # every trial: gains, IAE, %OS, feasible
+    # every trial: gains, IAE, %OS, feasible (and the oracle's phase: start or search)
+    trials: list[dict[str, float | int | bool | str]]
 
 
 class FopdtModel(_Frozen):

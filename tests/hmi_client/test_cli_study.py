@@ -146,7 +146,11 @@ def test_simc_from_a_bad_model_file_exits_naming_it(
 def test_tune_best_starts_from_the_step_test_models_optima(
     plc_process: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
+    import asyncio
+
     from hmi_client.analysis.model_file import read_models, write_models
+    from hmi_client.config import PlcConnection
+    from hmi_client.tags import TagClient
     from loopmath.fopdt import Fopdt, Sopdt
     from loopmath.oracle import starts_from_models
 
@@ -154,9 +158,16 @@ def test_tune_best_starts_from_the_step_test_models_optima(
     write_models(path, Fopdt(3.52, 313.0, 9.78, 0.0, 1.0), Sopdt(3.52, 313.0, 4.39, 5.47, 0.0, 1.0))
     plc = plc_process("--speed", "max", "--start-held", "--seed", "0")
     port = ["--port", str(plc.port), "--hold-s", "120"]
+
+    async def rest() -> float:  # the output's room to move bounds the model's optima
+        async with TagClient(PlcConnection(port=plc.port)) as c:
+            return (await c.read("loop1.out"))["loop1.out"]
+
+    out = asyncio.run(rest())
     r = run_json(capsys, "tune", "best", "--budget", "3", "--from", str(path),
                  "--out", str(tmp_path / "best"), *port)  # fmt: skip
-    want = starts_from_models(*read_models(path))
+    want = starts_from_models(*read_models(path), out_pct=out)
+    assert want != starts_from_models(*read_models(path))
     assert r["starts"] == [g.model_dump() for g in want]
     with open(tmp_path / "best" / "search.csv", encoding="utf-8") as f:
         rows = f.read().splitlines()

@@ -61,10 +61,16 @@ def test_the_study_writes_every_part_of_the_report(study: tuple[Path, dict[str, 
     # under both robustness conditions
     assert list(res["tunings"]) == ["rl_kp4_s0", "rl_kp2_s0", "rl_kp4c_s0", "simc_tc20",
                                     "simc_tc30", "relay_slow", "relay_fast", "bo", "best"]  # fmt: skip
-    # each search ran its budget, SIMC Tc=20 of the fitted model first, and its best is its row
+    # each search ran its budget, and its best is its row; BO tries SIMC Tc=20 of the fitted
+    # model first (a PI: kd at its floor), the oracle the fitted second-lag model's optima
     for key, budget in (("bo", 3), ("best", 4)):
         s = res["searches"][key]
-        assert len(s["trials"]) == budget and s["trials"][0]["kd"] == pytest.approx(1e-3)
+        assert len(s["trials"]) == budget
+        if key == "bo":
+            assert s["trials"][0]["kd"] == pytest.approx(1e-3)
+        else:
+            assert [t["phase"] for t in s["trials"]] == ["start"] * 4
+            assert s["trials"][0]["kd"] > 5.0
         b = s["trials"][s["best_trial"] - 1]
         assert (b["kp"], b["ki"]) == (res["tunings"][key]["kp"], res["tunings"][key]["ki"])
         assert (Path(res["data"]) / "search" / key / "search.csv").exists()
@@ -114,6 +120,9 @@ def test_numbers_agree_between_json_csv_report_and_raw_data(
     assert ratio["best PID (oracle)"] == pytest.approx(1.0)
     assert ratio["SIMC Tc=20"] == pytest.approx(simc["iae"] / per["best"]["nominal"]["iae"])
     assert f"| {ratio['SIMC Tc=20']:.2f} |" in md
+    b = res["tunings"]["best"]
+    assert f"found by the oracle (`loopmath.oracle`: a direct search from the step test's models, 4 evaluations at most): best PID (oracle), kp {b['kp']:.3f}" in md
+    assert ("within the agent's bounds" in md) == (b["kd"] <= 20.0)
     for c in res["verdict"]["checks"]:
         assert f"- {'✓' if c['holds'] else '✗'} {c['check']}: {c['detail']}" in md
     # the fitted model and the paper's, side by side

@@ -3,6 +3,7 @@ closing (a PLC of the environment's own is stopped; one of others is left runnin
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -10,11 +11,31 @@ import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
 
+from loopmath.metrics import MetricsError, step_metrics
 from rl_agent.rewards import COSTS, DU2_WEIGHT, Array
 from tanklab.envs.session import PlcSession
 
 Obs = npt.NDArray[np.float32]
 Act = npt.NDArray[np.float32]
+RESPONSE = ("iae", "ise", "tv", "tv_u", "os", "st")  # what a tuning env observes of an episode
+
+
+def response_features(
+    y: npt.NDArray[np.float64], sp: float, u: npt.NDArray[np.float64], dt: float, hold_s: float
+) -> dict[str, float]:
+    """A training episode's response as a tuning environment observes it: the paper's metrics
+    (``loopmath.metrics``), the overshoot as a fraction and the settling time as a fraction of
+    the hold (1 if it never settled); all 0 if there was no step."""
+    try:
+        m = step_metrics(y, np.full_like(y, sp), u, dt)
+    except MetricsError:  # no step (the level was at the setpoint already)
+        return dict.fromkeys(RESPONSE, 0.0)
+    return {
+        "iae": m.iae, "ise": m.ise, "tv": m.tv,
+        "tv_u": 0.0 if math.isnan(m.tv_u) else m.tv_u,
+        "os": m.os_pct / 100.0,
+        "st": 1.0 if math.isnan(m.st_s) else m.st_s / hold_s,
+    }  # fmt: skip
 
 
 def named_cost(reward: str, du2_weight: float = DU2_WEIGHT) -> Callable[[Array, Array], Array]:

@@ -26,7 +26,6 @@ tank is truncated and, on the next step, reset (gymnasium's next-step autoreset)
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any, SupportsFloat
 
@@ -37,17 +36,16 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
 from hc900 import PidGains, paper_start
-from loopmath.metrics import MetricsError, step_metrics
 from loopmath.oracle import feasible_gains
 from rl_agent.rewards import DU2_WEIGHT
-from tanklab.envs.base import named_cost
+from tanklab.envs.base import RESPONSE, named_cost, response_features
 from twotank import family
 from twotank.batch import LEVEL_DT_S, Batch
 from twotank.tank import Tank
 
 F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
-FEATURES = ("iae", "ise", "tv", "tv_u", "os", "st", "kp", "ki", "kd")
+FEATURES = (*RESPONSE, "kp", "ki", "kd")
 # Gains any member's PLC may be given: wide enough for every tank of the family's best PID.
 BOUNDS = {"kp": (0.05, 100.0), "ki": (1e-5, 1.0), "kd": (0.0, 300.0)}
 PAPER_K = 3.44  # the paper's FOPDT gain, % per %: its starts are for it
@@ -139,26 +137,17 @@ class FamilyTuning:
         spans = np.array([t.span_cm for t in self.tanks])
         e_pct = (sps - y[1:]) * 100.0 / spans
         costs = np.mean(self.cost(e_pct, np.diff(u, axis=0)), axis=0)
-        metrics = [self._metrics(y[:, k], sps[k], u[:, k]) for k in range(self.n)]
+        metrics = [
+            response_features(y[:, k], float(sps[k]), u[:, k], LEVEL_DT_S, self.hold_s)
+            for k in range(self.n)
+        ]
         self.i += 1
         return self._obs(metrics), -np.asarray(costs, dtype=np.float64), metrics
-
-    def _metrics(self, y: F64, sp: float, u: F64) -> dict[str, float]:
-        try:
-            m = step_metrics(y, np.full_like(y, sp), u, LEVEL_DT_S)
-        except MetricsError:
-            return dict.fromkeys(FEATURES[:6], 0.0)
-        return {
-            "iae": m.iae, "ise": m.ise, "tv": m.tv,
-            "tv_u": 0.0 if math.isnan(m.tv_u) else m.tv_u,
-            "os": m.os_pct / 100.0,
-            "st": 1.0 if math.isnan(m.st_s) else m.st_s / self.hold_s,
-        }  # fmt: skip
 
     def _obs(self, metrics: list[dict[str, float]] | None) -> F32:
         rows = []
         for k, g in enumerate(self.gains):
-            resp = [metrics[k][f] for f in FEATURES[:6]] if metrics else [0.0] * 6
+            resp = [metrics[k][f] for f in RESPONSE] if metrics else [0.0] * len(RESPONSE)
             rows.append([*resp, g.kp / self.hi[0], g.ki / self.hi[1], g.kd / self.hi[2]])
         return np.asarray(rows, dtype=np.float32)
 

@@ -15,23 +15,20 @@ writes the starting gains (``options={"gains": (kp, ki, kd)}``, default the pape
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
-import numpy.typing as npt
 from gymnasium import spaces
 
 from hc900 import LEVEL, HC900Tuning, PidGains, from_hc900, paper_start
-from loopmath.metrics import MetricsError, step_metrics
 from rl_agent.config import GainBounds
 from rl_agent.rewards import DU2_WEIGHT
-from tanklab.envs.base import Act, Obs, PlcEnv, named_cost
+from tanklab.envs.base import RESPONSE, Act, Obs, PlcEnv, named_cost, response_features
 
 TRAINING_SETPOINTS = (65.0, 60.0)
-FEATURES = ("iae", "ise", "tv", "tv_u", "os", "st", "kp", "ki", "kd")
+FEATURES = (*RESPONSE, "kp", "ki", "kd")
 
 
 class PidTuningEnv(PlcEnv):
@@ -92,7 +89,7 @@ class PidTuningEnv(PlcEnv):
     def _obs(self, m: dict[str, float] | None) -> Obs:
         g = self._gains
         gains = [g.kp / float(self._hi[0]), g.ki / float(self._hi[1]), g.kd / float(self._hi[2])]
-        resp = [m[k] for k in FEATURES[:6]] if m is not None else [0.0] * 6
+        resp = [m[k] for k in RESPONSE] if m is not None else [0.0] * len(RESPONSE)
         return np.asarray([*resp, *gains], dtype=np.float32)
 
     def reset(
@@ -130,21 +127,8 @@ class PidTuningEnv(PlcEnv):
             us.append(s.out)
         y, u = np.asarray(ys), np.asarray(us)
         cost = float(np.mean(self._cost(sp - y[1:], np.diff(u))))
-        m = self._response(y, np.full_like(y, sp), u)
+        m = response_features(y, sp, u, self.dt, self.hold_s)
         self._i += 1
         info = {"episode": self._i, "setpoint": sp, "gains": self._gains.model_dump(),
                 "cost": cost, "metrics": m}  # fmt: skip
         return self._obs(m), -cost, False, self._i >= self.episodes, info
-
-    def _response(self, y: npt.NDArray[np.float64], sp: npt.NDArray[np.float64],
-                  u: npt.NDArray[np.float64]) -> dict[str, float]:  # fmt: skip
-        try:
-            m = step_metrics(y, sp, u, self.dt)
-        except MetricsError:  # no step (the level was at the setpoint already)
-            return dict.fromkeys(FEATURES[:6], 0.0)
-        return {
-            "iae": m.iae, "ise": m.ise, "tv": m.tv,
-            "tv_u": 0.0 if math.isnan(m.tv_u) else m.tv_u,
-            "os": m.os_pct / 100.0,
-            "st": 1.0 if math.isnan(m.st_s) else m.st_s / self.hold_s,
-        }  # fmt: skip
