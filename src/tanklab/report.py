@@ -277,10 +277,10 @@ def report_md(results: StudyResults, out: Path, tab: dict[str, Any], verdict: di
         bound = (
             f"It lies within the agent's bounds ([agent.bounds], kd <= {kd_hi:g} s)."
             if best.kd <= kd_hi
-            else f"Its kd ({best.kd:.1f} s) is above the agent's bound of {kd_hi:g} s: with "
-            "the rig's sensor noise, derivative action above 20 s buys no IAE, and a bound of "
-            "60 s let the agent climb there and end 1.20 times the best PID in median "
-            "(docs/design-notes.md, variant kd60), so the bound stays."
+            else f"Its kd ({best.kd:.1f} s) is above the agent's bound of {kd_hi:g} s. The "
+            "bound stays: a bound of 60 s let the agent climb to kd 36-56 s, where the sensor "
+            "noise costs more than the derivative gains, and end 1.20 times the best PID in "
+            "median over ten seeds (docs/design-notes.md, variant kd60)."
         )
         lines += ["", f"IAE / best is against the best PID found by the oracle "
                       f"(`loopmath.oracle`: a direct search from the step test's models, "
