@@ -49,6 +49,18 @@ class PlcError(HmiError):
         super().__init__(message)
         self.tags = tags
 
+    def __reduce__(self) -> tuple[object, ...]:
+        # pickled as built (keywords and all): it crosses process boundaries (a benchmark's
+        # worker, a Ray task), where Exception's own pickling would call __init__(message)
+        return (_rebuild, (type(self), self.__dict__, str(self)))
+
+
+def _rebuild(cls: type[PlcError], state: dict[str, object], message: str) -> PlcError:
+    err = cls.__new__(cls)
+    Exception.__init__(err, message)
+    err.__dict__.update(state)
+    return err
+
 
 class PlcUnavailable(PlcError, ConnectionError):
     """No connection to the PLC."""

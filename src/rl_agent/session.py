@@ -29,9 +29,8 @@ def training_schedule(
 ) -> Experiment:
     """The paper's schedule, exactly ``episodes`` episodes long, waiting for gains after each
     (the same as ``hmi-client run train --episodes N --wait-for-gains``); ``setpoints`` for
-    the constrained one's steps (the paper's RL-9: 65, 60)."""
-    if setpoints is not None and not constrained:
-        raise ValueError("setpoints: only the constrained schedule takes them")
+    its steps: another tank's equivalents of 65 <-> 60 cm (``Tank.training_setpoints``), or the
+    constrained one's (the paper's RL-9: 65, 60)."""
     return preset(
         "train-constrained" if constrained else "train",
         episodes=episodes,

@@ -306,3 +306,14 @@ def test_relay_test_finds_a_limit_cycle_and_the_rules_tune_from_it(
     m_slow, m_fast = ev(slow, "slow"), ev(fast, "fast")
     assert m_slow["os_pct"] <= 5.0
     assert m_fast["os_pct"] > 4 * m_slow["os_pct"]
+
+
+def test_the_training_schedule_takes_another_tanks_setpoints() -> None:
+    """A tank of 200 cm at 40 %: its steps are 90 <-> 80 cm, and it settles at 80 first."""
+    from twotank.tank import Tank
+
+    t = Tank(span_cm=200.0, level_pct=40.0)
+    exp = preset("train", episodes=3, setpoints=t.training_setpoints)
+    assert exp.initial_sp == 80.0
+    assert [sp for ph in exp.phases for sp in ph.setpoints * ph.cycles] == [90.0, 80.0, 90.0]
+    assert preset("train").initial_sp == 60.0  # the paper's, as before

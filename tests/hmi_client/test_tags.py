@@ -247,3 +247,17 @@ def test_no_plc_is_a_clear_error() -> None:
 
     with pytest.raises(PlcUnavailable, match=f"127.0.0.1:{port}"):
         run(go())
+
+
+def test_plc_errors_survive_pickling_as_raised() -> None:
+    """A benchmark's worker process or a Ray task sends the error back pickled."""
+    import pickle
+
+    from hmi_client.errors import PlcTimeout, RequestRefused
+
+    err = RequestRefused(3, "writing loop1.wsp = 60", tags=("loop1.wsp",))
+    back = pickle.loads(pickle.dumps(err))
+    assert type(back) is RequestRefused and str(back) == str(err)
+    assert (back.code, back.tags) == (3, ("loop1.wsp",))
+    t = pickle.loads(pickle.dumps(PlcTimeout("no answer", tags=("a",))))
+    assert isinstance(t, TimeoutError) and t.tags == ("a",)

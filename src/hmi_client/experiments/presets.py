@@ -41,9 +41,17 @@ def exactly(phase: Phase, episodes: int) -> list[Phase]:
 
 
 def _train(
-    cycles: int = 8, hold_s: float = 240.0, episodes: int | None = None, **kw: Any
+    cycles: int = 8,
+    hold_s: float = 240.0,
+    episodes: int | None = None,
+    setpoints: list[float] | None = None,
+    **kw: Any,
 ) -> Experiment:
-    ph = Phase(name="60<->65", setpoints=[65.0, 60.0], cycles=cycles, hold_s=hold_s)
+    # another tank's steps: its operating level's equivalents of 65 <-> 60 cm
+    sps = list(setpoints or [65.0, 60.0])
+    name = "60<->65" if setpoints is None else "<->".join(f"{x:g}" for x in sps)
+    ph = Phase(name=name, setpoints=sps, cycles=cycles, hold_s=hold_s)
+    kw.setdefault("initial_sp", sps[-1])  # settled at the schedule's low setpoint first
     return Experiment(
         name="train", phases=[ph] if episodes is None else exactly(ph, episodes), **kw
     )
@@ -66,6 +74,7 @@ def _train_constrained(
         perturb=Perturbation(level_out_hi=out_hi),
     )
     phases = [ph] if episodes is None else exactly(ph, episodes)
+    kw.setdefault("initial_sp", sps[-1])
     return Experiment(name="train-constrained", phases=phases, **kw)
 
 

@@ -122,7 +122,9 @@ class Experiment(BaseModel):
 
     name: str = Field(default="experiment", description="label")
     initial_sp: float = Field(
-        default=60.0, ge=0, le=100, description="setpoint to settle at first, cm"
+        default=60.0,
+        ge=0,
+        description="setpoint to settle at first, PV units (the PLC checks it against its range)",
     )
     settle_s: float = Field(
         default=120.0, ge=0, description="plant s at the initial setpoint first"
