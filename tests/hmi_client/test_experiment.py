@@ -234,7 +234,7 @@ def test_flow_gain_factor(plc_process: Any, tmp_path: Path) -> None:
     ("text", "message"),
     [
         ("name = 'x'\n", "phases"),
-        ("[[phases]]\nsetpoints = [60, 120]\n", "0..100"),
+        ("[[phases]]\nsetpoints = [60, -5]\n", "setpoints must be >= 0"),
         ("[[phases]]\nsetpoints = [60]\nhold_s = -1\n", r"phases\.0\.hold_s"),
         ("[[phases]]\nsetpoints = [60]\n[supervisor]\nband = 1\n", r"supervisor\.band"),
         ("[[phases]]\n", "either setpoints or output_steps"),
@@ -317,3 +317,22 @@ def test_the_training_schedule_takes_another_tanks_setpoints() -> None:
     assert exp.initial_sp == 80.0
     assert [sp for ph in exp.phases for sp in ph.setpoints * ph.cycles] == [90.0, 80.0, 90.0]
     assert preset("train").initial_sp == 60.0  # the paper's, as before
+
+
+def test_a_setpoint_outside_the_maps_range_is_refused_before_anything_is_sent(
+    plc_process: Any, tmp_path: Path
+) -> None:
+    """150 cm on a 0-100 cm transmitter: refused naming it, the loop's setpoint as it was."""
+    from hmi_client.errors import TagError
+
+    plc = plc_process("--speed", "max")
+    exp = preset("train", episodes=2, setpoints=[150.0, 60.0], settle_s=10)
+
+    async def wsp() -> float:
+        async with TagClient(PlcConnection(port=plc.port)) as c:
+            return (await c.read("loop1.wsp"))["loop1.wsp"]
+
+    before = asyncio.run(wsp())
+    with pytest.raises(TagError, match="setpoint 150"):
+        run_exp(plc.port, exp, tmp_path)
+    assert asyncio.run(wsp()) == before == 60.0

@@ -25,10 +25,11 @@ from types import TracebackType
 
 import structlog
 
+from hc900.errors import ValueOutOfRange
 from hc900.sample import LevelSample
 from hmi_client import data, episodes
 from hmi_client.clock import ClockError, SampleClock
-from hmi_client.errors import OutputInUse, PlcError
+from hmi_client.errors import OutputInUse, PlcError, TagError
 from hmi_client.experiments.schema import Experiment, ExperimentError, Perturbation, Phase
 from hmi_client.experiments.supervisor import EpisodeWatch, Settling
 from hmi_client.recorder import SampleLog
@@ -168,6 +169,13 @@ class ExperimentRunner:
 
     async def _begin(self) -> None:
         exp = self.exp
+        # every setpoint within the map's range before anything is sent (TagError naming it)
+        wsp = self.plc.tag("loop1.wsp")
+        for sp in sorted({exp.initial_sp, *(x for ph in exp.phases for x in ph.setpoints)}):
+            try:
+                wsp.check(sp)
+            except ValueOutOfRange as e:
+                raise TagError(f"setpoint {sp:g}: {e}") from e
         try:
             await self.clock.start(exp.lockstep)
         except ClockError as e:

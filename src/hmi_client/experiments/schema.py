@@ -110,8 +110,8 @@ class Phase(BaseModel):
             raise ValueError("a phase has either setpoints or output_steps")
         if self.relay is not None and (len(self.setpoints) != 1 or self.cycles != 1):
             raise ValueError("a relay phase has one setpoint and one cycle")
-        if any(not 0 <= sp <= 100 for sp in self.setpoints):
-            raise ValueError("setpoints must lie in 0..100 cm")
+        if any(not sp >= 0 for sp in self.setpoints):  # the range is the map's: checked at start
+            raise ValueError("setpoints must be >= 0 (PV units)")
         return self
 
 
