@@ -4,9 +4,10 @@ numba compiles the single owners themselves (``twotank.plant``'s equations, ``hc
 ``twotank.cascade.advance``) from their source: ``register_jitable`` makes each callable from
 compiled code without changing it for Python. The three helpers that dispatch on float or
 array (``plant._sqrt_pos``, ``plant.clip``, ``pid_law.limit``, and ``plant._coeffs``) get
-their float form here, as numba overloads. What this module adds is the loop over scans and
-tanks, the tanks' states as array rows, and each tank's sample line (the ring buffer
-``batch.RingLine`` holds for the numpy path, the same arithmetic).
+their float form here, as numba overloads. What this module adds is the loop over tanks and
+scans (tank after tank, each through all its scans), the tanks' states as array rows, and each
+tank's sample line (the ring buffer ``batch.RingLine`` holds for the numpy path, the same
+arithmetic).
 
 Nothing is cached on disk: a cache keyed on this file would not see a change to the equations
 it compiles. The first call in a process compiles (a few seconds); ``tests/twotank/test_batch.py``
@@ -105,42 +106,45 @@ def _run(
     n_tanks = x.shape[0]
     length = buf.shape[0]
     fg = LoopGains(fgains[0], fgains[1], fgains[2], fgains[3], fgains[4])
-    row = 0
-    for s in range(scans):
-        n = scan0 + s
-        k = k0 + s
-        sampled = n % every == 0
-        for i in range(n_tanks):
-            xs = PlantState(x[i, 0], x[i, 1], x[i, 2], x[i, 3], x[i, 4])
-            lv = LoopState(PidState(lpid[i, 0], lpid[i, 1], lpid[i, 2], lpid[i, 3], lpid[i, 4]),
-                           lout[i, 0], lout[i, 1])  # fmt: skip
-            fl = LoopState(PidState(fpid[i, 0], fpid[i, 1], fpid[i, 2], fpid[i, 3], fpid[i, 4]),
-                           fout[i, 0], fout[i, 1])  # fmt: skip
-            settings = RigSettings(
-                LoopSettings(LoopGains(gains[i, 0], gains[i, 1], gains[i, 2], gains[i, 3],
-                                       gains[i, 4]),
-                             every, sp[i], auto, False, manual[i], 0.0, 100.0, 0.0, pv_hi[i]),
-                LoopSettings(fg, flow_every, 0.0, True, True, 0.0, 0.0, 100.0, 0.0, fpv_hi[i]),
-                valve[i], True,
-            )  # fmt: skip
-            c = _Coeffs(coeffs[i, 0], coeffs[i, 1], coeffs[i, 2], coeffs[i, 3], coeffs[i, 4],
-                        coeffs[i, 5], coeffs[i, 6], coeffs[i, 7])  # fmt: skip
-            d = delays[i]
+    noisy = noise.shape[0] > 0
+    recording = rec_pv.shape[0] > 0
+    rows = 0
+    # tank after tank, each through all its scans: a tank's state stays in registers (the tanks
+    # do not interact, so the order is free; the numpy path runs scan after scan)
+    for i in range(n_tanks):
+        xs = PlantState(x[i, 0], x[i, 1], x[i, 2], x[i, 3], x[i, 4])
+        lv = LoopState(PidState(lpid[i, 0], lpid[i, 1], lpid[i, 2], lpid[i, 3], lpid[i, 4]),
+                       lout[i, 0], lout[i, 1])  # fmt: skip
+        fl = LoopState(PidState(fpid[i, 0], fpid[i, 1], fpid[i, 2], fpid[i, 3], fpid[i, 4]),
+                       fout[i, 0], fout[i, 1])  # fmt: skip
+        settings = RigSettings(
+            LoopSettings(LoopGains(gains[i, 0], gains[i, 1], gains[i, 2], gains[i, 3], gains[i, 4]),
+                         every, sp[i], auto, False, manual[i], 0.0, 100.0, 0.0, pv_hi[i]),
+            LoopSettings(fg, flow_every, 0.0, True, True, 0.0, 0.0, 100.0, 0.0, fpv_hi[i]),
+            valve[i], True,
+        )  # fmt: skip
+        c = _Coeffs(coeffs[i, 0], coeffs[i, 1], coeffs[i, 2], coeffs[i, 3], coeffs[i, 4],
+                    coeffs[i, 5], coeffs[i, 6], coeffs[i, 7])  # fmt: skip
+        d = delays[i]
+        row = 0
+        for s in range(scans):
+            n = scan0 + s
+            k = k0 + s
             seen = xs.meas_cm if d == 0 else buf[(k - d) % length, i]
             if length > 1:
                 buf[k % length, i] = xs.meas_cm
-            pv = seen + (noise[s, i] if noise.shape[0] else 0.0)
+            pv = seen + (noise[s, i] if noisy else 0.0)
             xs, lv, fl = cascade.advance(xs, lv, fl, n, settings, dt, c, pv, 0.0)
-            for j in range(5):
-                x[i, j] = xs[j]
-                lpid[i, j] = lv.pid[j]
-                fpid[i, j] = fl.pid[j]
-            lout[i, 0], lout[i, 1] = lv.out, lv.wsp
-            fout[i, 0], fout[i, 1] = fl.out, fl.wsp
-            if sampled and rec_pv.shape[0]:
+            if recording and n % every == 0:
                 rec_pv[row, i] = pv
                 rec_sp[row, i] = lv.wsp
                 rec_out[row, i] = lv.out
-        if sampled and rec_pv.shape[0]:
-            row += 1
-    return row
+                row += 1
+        for j in range(5):
+            x[i, j] = xs[j]
+            lpid[i, j] = lv.pid[j]
+            fpid[i, j] = fl.pid[j]
+        lout[i, 0], lout[i, 1] = lv.out, lv.wsp
+        fout[i, 0], fout[i, 1] = fl.out, fl.wsp
+        rows = row
+    return rows
