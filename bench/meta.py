@@ -40,7 +40,6 @@ from hmi_client.config import PlcConnection
 from labcore import logs
 from loopmath.oracle import feasible_gains
 from loopmath.tuning_rules import simc_pi
-from plc_emulator.cli import overlay
 from plc_emulator.config import EmulatorConfig
 from plc_emulator.scan import load_map
 from rl_agent.config import AgentConfig, PlantModel
@@ -69,8 +68,9 @@ def td3_run(job: dict[str, Any]) -> dict[str, Any]:
         plant = tmp / "tank.toml"
         plant.write_text(tank.as_toml(), encoding="utf-8")
         regmap = load_map(EmulatorConfig(plant=tank))
-        (tmp / "map.json").write_text(json.dumps(overlay(load_map(EmulatorConfig()), regmap)),
-                                      encoding="utf-8")  # fmt: skip
+        (tmp / "map.json").write_text(
+            json.dumps(regmap.overlay_on(load_map(EmulatorConfig()))), encoding="utf-8"
+        )
         port = free_port()
         args = soft_plc(port, "max", "--start-held", "--seed", str(job["seed"]), "--plant", str(plant))
         with process(args, cpu=job["cpu"] + 1):

@@ -234,6 +234,12 @@ class RegisterMap:
             return self
         return RegisterMap([new.get(t.name, t) for t in self.tags], list(self.areas))
 
+    def overlay_on(self, base: RegisterMap) -> dict[str, Any]:
+        """The map file (``with_data``'s form) that turns ``base`` into this map: the tags this
+        one changes or adds (a tank's spans, for ``hmi-client --map``)."""
+        changed = [t.as_json() for t in self.tags if t.name not in base or base[t.name] != t]
+        return {"replace": False, "tag": changed}
+
     def as_json(self) -> list[dict[str, Any]]:
         return [t.as_json() for t in self.tags]
 

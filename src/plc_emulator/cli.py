@@ -18,11 +18,10 @@ import json
 import signal
 import sys
 from pathlib import Path
-from typing import Any
 
 import structlog
 
-from hc900 import FloatFormat, MapError, RegisterMap, builtin_map
+from hc900 import FloatFormat, MapError, builtin_map
 from hc900.docs import render_markdown
 from labcore import config as labconfig
 from labcore import logs, speed
@@ -146,12 +145,6 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def overlay(base: RegisterMap, regmap: RegisterMap) -> dict[str, Any]:
-    """The map file that turns ``base`` into ``regmap`` (the tags it changes or adds)."""
-    changed = [t.as_json() for t in regmap.tags if t.name not in base or base[t.name] != t]
-    return {"replace": False, "tag": changed}
-
-
 def _config(args: argparse.Namespace) -> EmulatorConfig:
     overrides = labconfig.flags(EmulatorConfig, args)
     if args.plant is not None:
@@ -210,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.command == "registers":
         if args.overlay:
-            print(json.dumps(overlay(builtin_map(), regmap), indent=2))
+            print(json.dumps(regmap.overlay_on(builtin_map()), indent=2))
         elif args.json:
             print(json.dumps(regmap.as_json(), indent=2))
         else:
