@@ -31,3 +31,23 @@ def test_a_relay_phase_has_one_setpoint() -> None:
     Phase(setpoints=[60.0], relay=Relay(), training=False)
     with pytest.raises(ValidationError, match="one setpoint and one cycle"):
         Phase(setpoints=[60.0, 65.0], relay=Relay(), training=False)
+
+
+def test_the_limits_left_out_are_fractions_of_the_level_span() -> None:
+    """The paper's 1, 5, 95 and 0.25 cm on its 0-100 cm rig; twice those on a 200 cm tank;
+    a limit given in cm stays as given."""
+    paper = Supervisor().for_span((0.0, 100.0))
+    assert (paper.band_cm, paper.level_lo_cm, paper.level_hi_cm, paper.settle_band_cm) == (
+        1.0, 5.0, 95.0, 0.25,
+    )  # fmt: skip
+    big = Supervisor(band_cm=3.0).for_span((0.0, 200.0))
+    assert (big.band_cm, big.level_lo_cm, big.level_hi_cm, big.settle_band_cm) == (
+        3.0, 10.0, 190.0, 0.5,
+    )  # fmt: skip
+    # a 160 cm level is inside a 200 cm tank's limits, where a fixed 95 cm tripped at once
+    watch = EpisodeWatch(Supervisor().for_span((0.0, 200.0)), sp=160.0)
+    assert watch.observe(sample_row(pv=160.0)) is None
+    with pytest.raises(ValueError, match="for_span"):
+        EpisodeWatch(Supervisor(), sp=60.0)
+    with pytest.raises(ValueError, match="for_span"):
+        Settling(Supervisor(), dt=1.0)

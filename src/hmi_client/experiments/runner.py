@@ -104,6 +104,7 @@ class ExperimentRunner:
             )
         self.plc = plc
         self.exp = exp
+        self.supervisor = exp.supervisor  # its limits in cm once the run starts (_begin)
         self.out_dir = out_dir
         self.samples = SampleLog(out_dir)
         self.events = data.EventLog(out_dir)
@@ -169,6 +170,8 @@ class ExperimentRunner:
 
     async def _begin(self) -> None:
         exp = self.exp
+        # the supervisor's limits left out are fractions of the level span, from the map
+        self.supervisor = exp.supervisor.for_span(self.plc.map.pv_span("loop1"))
         # every setpoint within the map's range before anything is sent (TagError naming it)
         wsp = self.plc.tag("loop1.wsp")
         for sp in sorted({exp.initial_sp, *(x for ph in exp.phases for x in ph.setpoints)}):
@@ -329,7 +332,7 @@ class ExperimentRunner:
 
     async def _episode(self, phase: Phase, sp: float) -> EpisodeResult:
         ep, start_scan = await self._start_episode(phase, {"loop1.wsp": sp}, setpoint=sp)
-        watch = EpisodeWatch(self.exp.supervisor, sp)
+        watch = EpisodeWatch(self.supervisor, sp)
         n = max(1, round(phase.hold_s / self.dt))
         iae = 0.0
         reason: str | None = None
@@ -366,8 +369,8 @@ class ExperimentRunner:
         log.warning("supervisor_fallback", episode=ep, reason=reason)
         await self.plc.write({"lab.episode": 0, "lab.fallback": 1, "loop1.wsp": sp})
         self.events.emit("fallback", episode=ep, reason=reason)
-        settling = Settling(self.exp.supervisor, self.dt)
-        await self.run_for(self.exp.supervisor.settle_timeout_s, settling.observe)
+        settling = Settling(self.supervisor, self.dt)
+        await self.run_for(self.supervisor.settle_timeout_s, settling.observe)
         self.events.emit("settled", episode=ep, ok=settling.settled, scan=self.clock.scan)
 
     # ----- loop 1 in manual: open-loop steps, the relay test ------------------------------

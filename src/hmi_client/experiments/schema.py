@@ -38,27 +38,45 @@ class Perturbation(BaseModel):
 
 
 class Supervisor(BaseModel):
-    """When to fall back to the safe gains, and what 'settled' means afterwards."""
+    """When to fall back to the safe gains, and what 'settled' means afterwards.
+
+    The limits are in cm; each left out is a fraction of the level transmitter's span, taken
+    from the register map when the run starts (:meth:`for_span`): on the paper's 0-100 cm rig
+    the paper's 1, 5, 95 and 0.25 cm, on a 200 cm tank twice those."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     enabled: bool = Field(default=True, description="supervise episodes at all")
-    band_cm: float = Field(
-        default=1.0, gt=0, description="|e| allowed at the end of an episode, cm"
+    band_cm: float | None = Field(
+        default=None, gt=0, description="|e| allowed at the end of an episode, cm (1 % of span)"
     )
-    level_lo_cm: float = Field(
-        default=5.0, ge=0, description="fall back at once below this level, cm"
+    level_lo_cm: float | None = Field(
+        default=None, ge=0, description="fall back at once below this level, cm (5 % of span)"
     )
-    level_hi_cm: float = Field(
-        default=95.0, gt=0, description="fall back at once above this level, cm"
+    level_hi_cm: float | None = Field(
+        default=None, gt=0, description="fall back at once above this level, cm (95 % of span)"
     )
-    settle_band_cm: float = Field(default=0.25, gt=0, description="|e| that counts as settled, cm")
+    settle_band_cm: float | None = Field(
+        default=None, gt=0, description="|e| that counts as settled, cm (0.25 % of span)"
+    )
     settle_hold_s: float = Field(
         default=30.0, ge=0, description="plant s within the band to be settled"
     )
     settle_timeout_s: float = Field(
         default=900.0, gt=0, description="longest settling wait, plant s"
     )
+
+    def for_span(self, span: tuple[float, float]) -> Supervisor:
+        """Every limit in cm: those left out as their fraction of ``span`` (lo, hi)."""
+        lo, hi = span
+        width = hi - lo
+        given = {
+            "band_cm": (self.band_cm, 0.01 * width),
+            "level_lo_cm": (self.level_lo_cm, lo + 0.05 * width),
+            "level_hi_cm": (self.level_hi_cm, lo + 0.95 * width),
+            "settle_band_cm": (self.settle_band_cm, 0.0025 * width),
+        }
+        return self.model_copy(update={k: v if v is not None else d for k, (v, d) in given.items()})
 
 
 class Relay(BaseModel):
