@@ -109,7 +109,7 @@ def _loop_sample(
     if s.auto:
         state, out = pid.step(loop.pid, y, y_sp, s.gains, dt, s.out_lo, s.out_hi, dither)
     else:
-        out = plant.clip(s.manual_out, s.out_lo, s.out_hi)
+        out = pid.limit(s.manual_out, s.out_lo, s.out_hi)
         state = pid.track(loop.pid, y, y_sp, out, dt, s.gains.tf)
     return LoopState(state, out, wsp)
 

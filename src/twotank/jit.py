@@ -3,8 +3,8 @@
 numba compiles the single owners themselves (``twotank.plant``'s equations, ``hc900.pid_law``,
 ``twotank.cascade.advance``) from their source: ``register_jitable`` makes each callable from
 compiled code without changing it for Python. The three helpers that dispatch on float or
-array (``plant._sqrt_pos``, ``plant.clip``, ``pid_law.limit``, and ``plant._coeffs``) get
-their float form here, as numba overloads. What this module adds is the loop over tanks and
+array (``plant._sqrt_pos``, ``pid_law.limit`` and ``plant._coeffs``) get their float form
+here, as numba overloads. What this module adds is the loop over tanks and
 scans (tank after tank, each through all its scans), the tanks' states as array rows, and each
 tank's sample line (the ring buffer ``batch.RingLine`` holds for the numpy path, the same
 arithmetic).
@@ -38,14 +38,6 @@ F64 = npt.NDArray[np.float64]
 def _sqrt_pos_float(x: Any) -> Any:
     def impl(x: Any) -> Any:
         return math.sqrt(x) if x > 0.0 else 0.0
-
-    return impl
-
-
-@overload(plant.clip)
-def _clip_float(x: Any, lo: Any, hi: Any) -> Any:
-    def impl(x: Any, lo: Any, hi: Any) -> Any:
-        return lo if x < lo else (hi if x > hi else x)
 
     return impl
 

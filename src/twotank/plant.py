@@ -15,7 +15,8 @@ is the rig's (``twotank.cascade``), after the measurement lag, so the ODE here h
 
 ``derivatives`` and ``step`` take floats (the soft-PLC: one tank) or numpy arrays of one shape
 (``twotank.batch``: a tank a column, the coefficients arrays of the same shape), with the same
-code: only ``*``, ``+`` and the two helpers below, which dispatch on the type.
+code: only ``*``, ``+``, ``_sqrt_pos`` and ``_coeffs`` below and the PID law's ``limit``, which
+dispatch on the type.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
+
+from hc900.pid_law import limit
 
 G_CM_S2 = 981.0
 _LPM_TO_CM3_S = 1000.0 / 60.0
@@ -120,13 +123,6 @@ def _sqrt_pos(x: Any) -> Any:
     return math.sqrt(x if x > 0.0 else 0.0)
 
 
-def clip(x: Any, lo: Any, hi: Any) -> Any:
-    """x limited to lo .. hi, a float or elementwise."""
-    if isinstance(x, np.ndarray):
-        return np.minimum(np.maximum(x, lo), hi)
-    return lo if x < lo else hi if x > hi else x
-
-
 class PlantState(NamedTuple):
     """The five states, in the order of the equations (floats, or arrays for a batch)."""
 
@@ -181,7 +177,7 @@ def step(
     k3 = derivatives(_ahead(state, h, k2), inputs, c)
     k4 = derivatives(_ahead(state, dt, k3), inputs, c)
     p, f_in, f_out, level, meas = _ahead(state, dt / 6.0, _weighted(k1, k2, k3, k4))
-    return PlantState(p, f_in, f_out, clip(level, 0.0, c.height), meas)
+    return PlantState(p, f_in, f_out, limit(level, 0.0, c.height), meas)
 
 
 def _weighted(a: Any, b: Any, c: Any, d: Any) -> tuple[Any, Any, Any, Any, Any]:
