@@ -10,6 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from hc900 import FloatFormat, paper_start
 from labcore.speed import Speed
 from labcore.tls import TlsSettings
+from twotank.cascade import FLOW_AS_FOUND
 from twotank.tank import NOISE_CM, Tank
 
 __all__ = ["NOISE_CM", "EmulatorConfig", "LoopConfig", "SafeGains"]
@@ -48,8 +49,8 @@ def _level_default() -> LoopConfig:
 
 
 def _flow_default() -> LoopConfig:
-    kp = 0.2  # the paper's flow controller "as found": ki = kp/3, kd = 0.67 kp, Tf = 0.1
-    return LoopConfig(kp=kp, ki=kp / 3, kd=0.67 * kp, tf=0.1, dt_s=0.1)
+    g = FLOW_AS_FOUND  # the paper's flow controller "as found"
+    return LoopConfig(kp=g.kp, ki=g.ki, kd=g.kd, ktau=g.ktau, tf=g.tf, dt_s=0.1)
 
 
 class SafeGains(BaseModel):

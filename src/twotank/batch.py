@@ -43,9 +43,6 @@ SCAN_S = 0.1  # the soft-PLC's default scan, s
 _CHUNK = 1000  # scans per call of the compiled path
 LEVEL_DT_S = 1.0  # the level loop's sample time, s
 FLOW_DT_S = 0.1  # the flow loop's
-# The flow controller "as found" on the paper's rig: kp 0.2, ki = kp/3, kd = 0.67 kp, Tf 0.1
-# (the soft-PLC's default, plc_emulator.config).
-FLOW_GAINS = LoopGains(kp=0.2, ki=0.2 / 3, kd=0.67 * 0.2, ktau=0.1, tf=0.1)
 KTAU = 0.1  # the level loop's anti-windup gain, 1/s (the soft-PLC's default)
 TF = 0.1  # the level loop's derivative filter coefficient
 
@@ -174,7 +171,7 @@ class Batch:
             every=round(LEVEL_DT_S / SCAN_S), sp=sp, auto=True, remote=False, manual_out=0.0,
             out_lo=0.0, out_hi=100.0, pv_lo=0.0, pv_hi=t.span_cm,
         )  # fmt: skip
-        fg = FLOW_GAINS
+        fg = cascade.FLOW_AS_FOUND
         flow = LoopSettings(
             gains=LoopGains(*(f32(v) for v in fg)), every=round(FLOW_DT_S / SCAN_S), sp=0.0,
             auto=True, remote=True, manual_out=0.0, out_lo=0.0, out_hi=100.0, pv_lo=0.0,

@@ -23,6 +23,10 @@ from hc900.pid_law import LoopGains, PidState
 from twotank import plant
 from twotank.plant import PlantInputs, PlantParams, PlantState, _Coeffs
 
+# The flow controller "as found" on the paper's rig: kp 0.2, ki = kp/3, kd = 0.67 kp, Tf 0.1,
+# ktau 0.1 (the soft-PLC's default flow loop, and every batch's).
+FLOW_AS_FOUND = LoopGains(kp=0.2, ki=0.2 / 3, kd=0.67 * 0.2, ktau=0.1, tf=0.1)
+
 
 class LoopSettings(NamedTuple):
     """Operator-visible settings of one loop, in engineering units (for a batch, the gains'
