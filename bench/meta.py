@@ -35,26 +35,20 @@ from typing import Any
 
 from bench.common import free_port, pin, process, soft_plc, wait_port
 from bench.oracle import oracles
-from hc900 import PidGains, paper_start
+from hc900 import PidGains
 from hmi_client.config import PlcConnection
 from labcore import logs
-from loopmath.oracle import feasible_gains
 from loopmath.tuning_rules import simc_pi
 from plc_emulator.config import EmulatorConfig
 from plc_emulator.scan import load_map
 from rl_agent.config import AgentConfig, PlantModel
 from rl_agent.history import EpisodeLog
 from rl_agent.session import train_in_lab
+from tanklab.envs.family import scaled_start
 from twotank import batch, family
 from twotank.tank import Tank
 
-PAPER_K = 3.44
 AT = (1, 3, 10, 15)
-
-
-def scaled_start(kp0: float, k_pct: float) -> PidGains:
-    g = paper_start(kp0 * PAPER_K / k_pct)
-    return feasible_gains(g.kp, g.ki, g.kd)
 
 
 def td3_run(job: dict[str, Any]) -> dict[str, Any]:

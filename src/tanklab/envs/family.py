@@ -51,11 +51,16 @@ BOUNDS = {"kp": (0.05, 100.0), "ki": (1e-5, 1.0), "kd": (0.0, 300.0)}
 PAPER_K = 3.44  # the paper's FOPDT gain, % per %: its starts are for it
 
 
-def start_gains(tank: Tank, init_kp: float = 4.0) -> PidGains:
-    """The paper's start from ``init_kp`` (ki = kp/60, kd = 0.01 kp), scaled by 3.44 / K."""
-    k_pct = tank.level_gain() * 100.0 / tank.span_cm
+def scaled_start(init_kp: float, k_pct: float) -> PidGains:
+    """The paper's start from ``init_kp`` (ki = kp/60, kd = 0.01 kp) scaled by 3.44 / K, for a
+    tank of gain ``k_pct`` (% of the level span per % of output), as an HC900 holds it."""
     g = paper_start(init_kp * PAPER_K / k_pct)
     return feasible_gains(g.kp, g.ki, g.kd)
+
+
+def start_gains(tank: Tank, init_kp: float = 4.0) -> PidGains:
+    """:func:`scaled_start` with the tank's linearised gain."""
+    return scaled_start(init_kp, tank.level_gain() * 100.0 / tank.span_cm)
 
 
 class FamilyTuning:
