@@ -187,16 +187,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "family":
         return family_cli.run(args)
     try:
-        if args.command == "serve":
-            cfg = _config(args)
-        else:
-            plant = {} if args.plant is None else {"plant": Tank.from_file(args.plant).model_dump()}
-            cfg = labconfig.load(
-                EmulatorConfig,
-                section="plc",
-                path=args.config,
-                overrides={"map_file": args.map_file, **plant},
-            )
+        cfg = _config(args)  # `registers` has only --config, --map and --plant of them
         regmap = load_map(cfg)
     except (labconfig.ConfigInvalid, MapError, TankInvalid) as exc:
         print(f"plc-emulator: error: {exc}", file=sys.stderr)
