@@ -128,7 +128,6 @@ class Oracle:
             if not any(_same(f, q) for q in queue):
                 queue.append(f)
         self._queue = queue
-        self._x: np.ndarray | None = None  # the incumbent, in log-gains
         self._inc: Evaluated | None = None  # the incumbent: the best merit so far
         self._best: Evaluated | None = None  # the best feasible (the least merit if none)
         self._order = [(i, s) for i in range(3) for s in (1.0, -1.0)]
@@ -139,7 +138,7 @@ class Oracle:
     @property
     def done(self) -> bool:
         return len(self.trials) >= self.budget or (
-            not self._queue and self._x is not None and self.step < self.min_step
+            not self._queue and self._inc is not None and self.step < self.min_step
         )
 
     @property
@@ -155,10 +154,10 @@ class Oracle:
             g = self._queue.pop(0)
             self._pending = (g, None, None)
             return g
-        assert self._x is not None
         assert self._inc is not None
+        here = _log(self._inc.gains)  # the incumbent, in log-gains
         if self._pattern is not None:  # a success: the same move once more
-            x = self._x + self._pattern
+            x = here + self._pattern
             self._pattern = None
             g = _gains(x)
             if not _same(g, self._inc.gains):
@@ -172,7 +171,7 @@ class Oracle:
                 continue
             d = untried[0]
             self._tried.append(d)
-            x = self._x.copy()
+            x = here.copy()
             x[d[0]] += d[1] * self.step
             g = _gains(x)
             if _same(g, self._inc.gains):  # clipped onto the incumbent: no information
@@ -196,11 +195,10 @@ class Oracle:
         if self._best is None or _better(t, self._best):
             self._best = t
         if improved:
-            old = self._x
+            old = self._inc
             self._inc = t
-            self._x = _log(gains)
             if old is not None and x is not None:
-                self._pattern = self._x - old
+                self._pattern = _log(gains) - _log(old.gains)
                 self.step = min(self.step * 2.0, self.max_step)
                 if d is not None:  # poll this direction first from now on
                     self._order.remove(d)
