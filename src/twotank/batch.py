@@ -11,9 +11,10 @@ Gain/Reset/Rate registers in float32 (``plc_gains``). So a tuning found here is,
 tuning the soft-PLC runs (``tests/twotank/test_batch.py`` ties the two: one tank, the same
 evaluation, within 1e-6 cm).
 
-``evaluate`` runs the paper's evaluation (settled at the tank's 63 %-equivalent, then steps to
-the equivalents of 60, 65, 60, 63 cm) on every tank and gives the metrics the HMI's
-``evaluate`` gives from recorded data.
+``evaluate`` runs the paper's evaluation on every tank as ``hmi-client evaluate`` runs it on a
+soft-PLC just started (from rest at the operating level, settled at the equivalent of 63 cm,
+then steps to those of 60, 65, 60, 63 cm) and gives the metrics the HMI gives from recorded
+data.
 """
 
 from __future__ import annotations
@@ -219,9 +220,12 @@ class Batch:
             pv, sp, out = self._run_numpy(scans, record)
         if not record:
             return None
-        first = -(-t0 // self.every) * self.every  # the first sample scan at or after t0
-        t_s = (first + self.every * np.arange(len(pv), dtype=np.float64)) * self.dt
+        t_s = (self._next_sample(t0) + self.every * np.arange(len(pv), dtype=np.float64)) * self.dt
         return Samples(t_s=t_s, pv=pv, sp=sp, out=out)
+
+    def _next_sample(self, scan: int) -> int:
+        """The first level-loop sample's scan at or after ``scan``."""
+        return -(-scan // self.every) * self.every
 
     def _noise(self, scans: int) -> F64:
         """This run's measurement noise, (scans, N), or (0, N) for none (numpy's stream, one
@@ -257,7 +261,7 @@ class Batch:
         assert isinstance(line, RingLine)
         rows = 0
         if record:
-            rows = len(range(-(-st.scan // self.every) * self.every, st.scan + scans, self.every))
+            rows = len(range(self._next_sample(st.scan), st.scan + scans, self.every))
         rec = [np.zeros((rows, self.n)) for _ in range(3)]
         arr = [np.ascontiguousarray(np.column_stack([np.broadcast_to(v, self.n) for v in t]))
                for t in (st.plant, st.level.pid, (st.level.out, st.level.wsp), st.flow.pid,
