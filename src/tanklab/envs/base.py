@@ -20,6 +20,15 @@ Act = npt.NDArray[np.float32]
 RESPONSE = ("iae", "ise", "tv", "tv_u", "os", "st")  # what a tuning env observes of an episode
 
 
+def check_schedule(episodes: int, hold_s: float, settle_s: float, *, min_hold_s: float) -> None:
+    """A tuning environment's schedule, or ValueError naming the argument."""
+    for name, v, lo in (("episodes", episodes, 1), ("hold_s", hold_s, min_hold_s)):
+        if not v >= lo:
+            raise ValueError(f"{name}: must be at least {lo:g}, not {v}")
+    if not settle_s >= 0:
+        raise ValueError(f"settle_s: must be >= 0, not {settle_s}")
+
+
 def response_features(
     y: npt.NDArray[np.float64], sp: float, u: npt.NDArray[np.float64], dt: float, hold_s: float
 ) -> dict[str, float]:

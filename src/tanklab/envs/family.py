@@ -38,7 +38,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from hc900 import PidGains, paper_start
 from loopmath.oracle import feasible_gains
 from rl_agent.rewards import DU2_WEIGHT
-from tanklab.envs.base import RESPONSE, named_cost, response_features
+from tanklab.envs.base import RESPONSE, check_schedule, named_cost, response_features
 from twotank import family
 from twotank.batch import LEVEL_DT_S, Batch
 from twotank.tank import Tank
@@ -81,11 +81,7 @@ class FamilyTuning:
     ) -> None:
         if n < 1:
             raise ValueError(f"num_envs: at least 1, not {n}")
-        for name, v, lo in (("episodes", episodes, 1), ("hold_s", hold_s, 1.0)):
-            if not v >= lo:
-                raise ValueError(f"{name}: must be at least {lo:g}, not {v}")
-        if not settle_s >= 0:
-            raise ValueError(f"settle_s: must be >= 0, not {settle_s}")
+        check_schedule(episodes, hold_s, settle_s, min_hold_s=1.0)
         if isinstance(tanks, str) and tanks not in ("train", "heldout"):
             raise ValueError(f"tanks: 'train', 'heldout' or a list of tanks, not {tanks!r}")
         if not isinstance(tanks, str) and len(tanks) != n:

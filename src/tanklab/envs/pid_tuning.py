@@ -25,7 +25,15 @@ from gymnasium import spaces
 from hc900 import LEVEL, HC900Tuning, PidGains, from_hc900, paper_start
 from rl_agent.config import GainBounds
 from rl_agent.rewards import DU2_WEIGHT
-from tanklab.envs.base import RESPONSE, Act, Obs, PlcEnv, named_cost, response_features
+from tanklab.envs.base import (
+    RESPONSE,
+    Act,
+    Obs,
+    PlcEnv,
+    check_schedule,
+    named_cost,
+    response_features,
+)
 
 TRAINING_SETPOINTS = (65.0, 60.0)
 FEATURES = (*RESPONSE, "kp", "ki", "kd")
@@ -51,11 +59,7 @@ class PidTuningEnv(PlcEnv):
         timeout_s: float = 5.0,
     ) -> None:
         self._cost = named_cost(reward, du2_weight)
-        for name, v, lo in (("episodes", episodes, 1), ("hold_s", hold_s, 1e-9)):
-            if not v >= lo:
-                raise ValueError(f"{name}: must be at least {lo:g}, not {v}")
-        if not settle_s >= 0:
-            raise ValueError(f"settle_s: must be >= 0, not {settle_s}")
+        check_schedule(episodes, hold_s, settle_s, min_hold_s=1e-9)
         if not setpoints:
             raise ValueError("setpoints: at least one")
         self.episodes, self.hold_s, self.settle_s = episodes, hold_s, settle_s
