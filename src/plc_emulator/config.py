@@ -136,7 +136,7 @@ class EmulatorConfig(TlsSettings):
             tank = plant if isinstance(plant, Tank) else Tank.model_validate(plant)
         except ValidationError:
             return data  # the field's own validation names what is wrong
-        out = dict(data)
+        out = {**data, "plant": tank}  # validated once, here
         for name, value in (
             ("initial_level_cm", tank.level_cm),
             ("valve_pct", tank.valve_pct),
