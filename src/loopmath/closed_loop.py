@@ -24,6 +24,7 @@ test fits (theta 1.3 s longer) over-predicts more: 15 % for a best PID the rig o
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import numpy.typing as npt
@@ -59,58 +60,77 @@ def step_response(
             "dt, tau and u_range must be > 0, tau2 and theta >= 0 and horizon_s >= dt"
         )
     n = int(theta // dt)
-    gains = pid_law.LoopGains(kp, ki, kd, ktau, tf)
-    if tau2 > 0:
-        return _two_lags(gains, k=k, tau=tau, tau2=tau2, n=n, f=theta - n * dt, dt=dt,
-                         steps=int(horizon_s / dt), u_range=u_range)  # fmt: skip
-    a = math.exp(-dt / tau)
-    af = math.exp(-(theta - n * dt) / tau)
-    b0, b1 = k * (1.0 - a / af), k * (a / af - a)
+    f = theta - n * dt
     steps = int(horizon_s / dt)
-    held = [0.0] * (n + 2)  # u_{k-n-1} .. u_k, the output deviations still on their way
-    state = pid_law.initial_state(0.0, 0.0, 0.0)
-    x = 0.0
-    y = np.empty(steps + 1)
-    y[0] = 0.0
-    for i in range(1, steps + 1):
-        state, u = pid_law.step(state, x, 100.0, gains, dt, -u_range, u_range)
-        held.append(u)
-        del held[0]
-        x = a * x + b0 * held[1] + b1 * held[0]
-        y[i] = x
-    return y
+    if tau2 > 0:
+        a_mat = np.array([[-1.0 / tau, 0.0], [1.0 / tau2, -1.0 / tau2]])
+        b_vec = np.array([k / tau, 0.0])
+
+        def flow(h: float) -> tuple[F64, F64]:  # e^{A h} and Gamma(h), from one exponential
+            m = np.zeros((3, 3))
+            m[:2, :2], m[:2, 2] = a_mat * h, b_vec * h
+            e = expm(m)
+            return e[:2, :2], e[:2, 2]
+
+        phi, _ = flow(dt)
+        e_rest, g0 = flow(dt - f)
+        _, g_f = flow(f)
+        g1 = e_rest @ g_f
+    else:  # one lag: the state's second component alone, x_{k+1} = a x_k + b0 u + b1 u'
+        a = math.exp(-dt / tau)
+        af = math.exp(-f / tau)
+        phi = np.array([[0.0, 0.0], [0.0, a]])
+        g0 = np.array([0.0, k * (1.0 - a / af)])
+        g1 = np.array([0.0, k * (a / af - a)])
+    coeffs = np.concatenate([phi.reshape(-1), g0, g1])
+    return _engine()(kp, ki, kd, ktau, tf, coeffs, n, dt, steps, u_range)
 
 
-def _two_lags(
-    gains: pid_law.LoopGains, *, k: float, tau: float, tau2: float, n: int, f: float, dt: float,
+def _loop(
+    kp: float, ki: float, kd: float, ktau: float, tf: float, c: F64, n: int, dt: float,
     steps: int, u_range: float,
 ) -> F64:  # fmt: skip
-    """:func:`step_response` with the second lag (see the module docstring)."""
-    a_mat = np.array([[-1.0 / tau, 0.0], [1.0 / tau2, -1.0 / tau2]])
-    b_vec = np.array([k / tau, 0.0])
-
-    def flow(h: float) -> tuple[F64, F64]:  # e^{A h} and Gamma(h), from one exponential
-        m = np.zeros((3, 3))
-        m[:2, :2], m[:2, 2] = a_mat * h, b_vec * h
-        e = expm(m)
-        return e[:2, :2], e[:2, 2]
-
-    phi, _ = flow(dt)
-    e_rest, g0 = flow(dt - f)
-    _, g_f = flow(f)
-    g1 = e_rest @ g_f
-    held = [0.0] * (n + 2)
+    """The closed loop sample by sample: the PLC's law (``pid_law.step``) on the PV, its output
+    reaching the plant x_{k+1} = Phi x_k + g0 u_{k-n} + g1 u_{k-n-1} (``c``: Phi by rows,
+    g0, g1), the PV the state's second component. Plain arithmetic, so that numba compiles
+    this same function (``loopmath.jit``); ``held`` is a ring of the last n + 2 outputs."""
+    gains = pid_law.LoopGains(kp, ki, kd, ktau, tf)
+    size = n + 2
+    held = np.zeros(size)  # u_j at j % size; the slots of u_j, j <= 0, are still 0
     state = pid_law.initial_state(0.0, 0.0, 0.0)
-    x = np.zeros(2)
+    x0 = 0.0
+    x1 = 0.0
     y = np.empty(steps + 1)
     y[0] = 0.0
     for i in range(1, steps + 1):
-        state, u = pid_law.step(state, float(x[1]), 100.0, gains, dt, -u_range, u_range)
-        held.append(u)
-        del held[0]
-        x = phi @ x + g0 * held[1] + g1 * held[0]
-        y[i] = x[1]
+        state, u = pid_law.step(state, x1, 100.0, gains, dt, -u_range, u_range)
+        held[i % size] = u
+        u_n = held[(i - n) % size]
+        u_n1 = held[(i - n - 1) % size]
+        x0, x1 = (
+            c[0] * x0 + c[1] * x1 + c[4] * u_n + c[6] * u_n1,
+            c[2] * x0 + c[3] * x1 + c[5] * u_n + c[7] * u_n1,
+        )
+        y[i] = x1
     return y
+
+
+_LOOP: list[Callable[..., F64]] = []
+
+
+def _engine() -> Callable[..., F64]:
+    """The loop to run: numba's compile of :func:`_loop` (``loopmath.jit``), the Python
+    function itself without numba. Chosen once per process."""
+    if not _LOOP:
+        compiled: Callable[..., F64] = _loop
+        try:
+            from loopmath import jit
+
+            compiled = jit.closed_loop
+        except ImportError:  # pragma: no cover - numba is a dependency; a bare install
+            pass
+        _LOOP.append(compiled)
+    return _LOOP[0]
 
 
 def overshoot_pct(y: F64) -> float:

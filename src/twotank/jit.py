@@ -1,10 +1,11 @@
 """The batch's compiled path: the rig's own scan, compiled by numba, one tank after another.
 
-numba compiles the single owners themselves (``twotank.plant``'s equations, ``hc900.pid_law``,
-``twotank.cascade.advance``) from their source: ``register_jitable`` makes each callable from
-compiled code without changing it for Python. The three helpers that dispatch on float or
-array (``plant._sqrt_pos``, ``pid_law.limit`` and ``plant._coeffs``) get their float form
-here, as numba overloads. What this module adds is the loop over tanks and
+numba compiles the single owners themselves (``twotank.plant``'s equations and
+``twotank.cascade.advance`` here, ``hc900.pid_law`` in ``loopmath.jit``) from their source:
+``register_jitable`` makes each callable from compiled code without changing it for Python.
+The two helpers that dispatch on float or array (``plant._sqrt_pos`` and ``plant._coeffs``)
+get their float form here, as numba overloads (``pid_law.limit`` gets its own in
+``loopmath.jit``). What this module adds is the loop over tanks and
 scans (tank after tank, each through all its scans), the tanks' states as array rows, and each
 tank's sample line (the ring buffer ``batch.RingLine`` holds for the numpy path, the same
 arithmetic).
@@ -24,8 +25,8 @@ import numpy as np
 import numpy.typing as npt
 from numba.extending import overload, register_jitable
 
-from hc900 import pid_law
 from hc900.pid_law import LoopGains, PidState
+from loopmath import jit as _law  # noqa: F401  (the PID law's compiled form, registered there)
 from twotank import cascade, plant
 from twotank.cascade import LoopSettings, LoopState, RigSettings
 from twotank.plant import PlantState, _Coeffs
@@ -42,14 +43,6 @@ def _sqrt_pos_float(x: Any) -> Any:
     return impl
 
 
-@overload(pid_law.limit)
-def _limit_float(u: Any, lo: Any, hi: Any) -> Any:
-    def impl(u: Any, lo: Any, hi: Any) -> Any:
-        return lo if u < lo else (hi if u > hi else u)
-
-    return impl
-
-
 @overload(plant._coeffs)
 def _coeffs_folded(params: Any) -> Any:
     def impl(params: Any) -> Any:
@@ -60,7 +53,6 @@ def _coeffs_folded(params: Any) -> Any:
 
 for _fn in (
     plant.derivatives, plant._ahead, plant._weighted, plant.step,
-    pid_law.features, pid_law.output, pid_law.step, pid_law.track,
     cascade._pct, cascade._loop_sample, cascade.flow_sp_from_level_out, cascade.advance,
 ):  # fmt: skip
     register_jitable(_fn)

@@ -107,3 +107,22 @@ def test_a_vanishing_second_lag_is_the_fopdt_model() -> None:
     assert y2 == pytest.approx(y1, abs=1e-4)
     with pytest.raises(ValueError, match="tau2"):
         step_response(**g, **MODEL, tau2=-1.0)
+
+
+@pytest.mark.parametrize("tau2", [0.0, 5.77])
+def test_compiled_loop_is_the_python_loop(tau2: float) -> None:
+    """The closed loop numba compiles (loopmath.jit) and the Python function it compiles give
+    the same response, saturation and dead time included."""
+    from loopmath import closed_loop, jit
+
+    kw = {"kp": 7.0, "ki": 0.017, "kd": 26.0, "k": 3.41, "tau": 301.0, "theta": 4.78,
+          "tau2": tau2, "u_range": 300.0}  # fmt: skip
+    compiled = closed_loop.step_response(**kw)
+    assert closed_loop._engine() is jit.closed_loop
+    closed_loop._LOOP[:] = [closed_loop._loop]
+    try:
+        python = closed_loop.step_response(**kw)
+    finally:
+        closed_loop._LOOP.clear()
+    assert np.max(np.abs(compiled - python)) < 1e-9
+    assert 50.0 < compiled[-1] < 100.0  # held back by the output limit: the law ran, saturated
