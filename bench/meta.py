@@ -34,7 +34,6 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import free_port, pin, process, soft_plc, wait_port
-from bench.oracle import oracles
 from hc900 import PidGains
 from hmi_client.config import PlcConnection
 from labcore import logs
@@ -46,6 +45,7 @@ from rl_agent.history import EpisodeLog
 from rl_agent.session import train_in_lab
 from tanklab.envs.family import scaled_start
 from twotank import batch, family
+from twotank.best import oracles
 from twotank.tank import Tank
 
 AT = (1, 3, 10, 15)

@@ -31,27 +31,10 @@ from typing import Any
 import numpy as np
 
 from hc900 import PidGains
-from loopmath.oracle import Oracle, starts_from_models
 from twotank import batch, family
 from twotank.batch import StepModels
+from twotank.best import MAX_OS, evaluate_many, oracles, quiet
 from twotank.tank import Tank
-
-MAX_OS = 8.0
-CHUNK = 1024
-
-
-def _quiet(t: Tank) -> Tank:
-    return t.model_copy(update={"noise_cm": 0.0})
-
-
-def evaluate_many(jobs: Sequence[tuple[int, PidGains]], tanks: Sequence[Tank]) -> list[tuple[float, float]]:
-    """(IAE, % OS) of each (tank index, tuning), CHUNK at a time on the batch."""
-    out: list[tuple[float, float]] = []
-    for i in range(0, len(jobs), CHUNK):
-        part = jobs[i : i + CHUNK]
-        res = batch.evaluate([tanks[j] for j, _ in part], [g for _, g in part])
-        out += [(e.iae, e.os_pct) for e in res]
-    return out
 
 
 def _best(points: list[tuple[int, PidGains]], res: list[tuple[float, float]], n: int) -> list[list[tuple[float, PidGains]]]:
@@ -102,21 +85,6 @@ def careful(tanks: Sequence[Tank], models: Sequence[StepModels]) -> list[tuple[f
     return [(b[0], b[1], c) for b, c in zip(best, count, strict=True)]
 
 
-def oracles(tanks: Sequence[Tank], models: Sequence[StepModels], budget: int) -> list[Oracle]:
-    """One oracle per tank, run in lockstep: each round's asks evaluated in one batch."""
-    os_ = [
-        Oracle(budget=budget, max_os=MAX_OS, starts=starts_from_models(
-            m.fopdt, m.sopdt, span=m.span_cm, max_os=MAX_OS, out_pct=t.operating_out_pct))
-        for t, m in zip(tanks, models, strict=True)
-    ]  # fmt: skip
-    while not all(o.done for o in os_):
-        live = [j for j, o in enumerate(os_) if not o.done]
-        asks = [(j, os_[j].ask()) for j in live]
-        for (j, g), (iae, ovs) in zip(asks, evaluate_many(asks, tanks), strict=True):
-            os_[j].tell(g, iae, ovs)
-    return os_
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.oracle", description=__doc__.split("\n")[0])
     ap.add_argument("--tanks", type=int, default=20, help="held-out tanks (default 20: all)")
@@ -128,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, help="write the table here")
     a = ap.parse_args(argv)
     picked = a.only if a.only else list(range(a.tanks))
-    tanks = [_quiet(family.heldout()[j]) for j in picked]
+    tanks = [quiet(family.heldout()[j]) for j in picked]
     t0 = time.perf_counter()
     models = batch.step_test(tanks)
     if a.careful_from:

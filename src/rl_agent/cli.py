@@ -1,7 +1,8 @@
 """``rl-agent train``: tune the level loop's PID with TD3 from the HMI's process data.
 
     rl-agent train --host 127.0.0.1 --port 5020 --data DIR [--episodes 15] [--init-kp 4.0]
-                   [--reward abs_du2] [--constrained] [--resume] [--seed 0]
+                   [--reward abs_du2] [--constrained] [--resume] [--seed 0] [--pretrained [FILE]]
+    rl-agent pretrain --out FILE [--workers 2] [--address ADDR] [--family FILE] [--resume]
 
 It writes its starting gains, then for every training episode the HMI finishes it learns
 from the episode's data, writes the new gains and acknowledges the episode (start the HMI
@@ -17,7 +18,9 @@ import json
 import signal
 import sys
 from pathlib import Path
+from typing import Any
 
+from pydantic import ValidationError
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -28,10 +31,13 @@ from hmi_client.errors import OutputInUse, PlcError
 from hmi_client.tags import TagClient
 from labcore import config as labconfig
 from labcore import logs
+from rl_agent import meta
 from rl_agent.config import AgentConfig, PlantModel
 from rl_agent.history import EpisodeLog
+from rl_agent.pretrain import PretrainConfig, Pretraining
 from rl_agent.rewards import COSTS, DU2_WEIGHT, PAPER_DU2_WEIGHT
-from rl_agent.trainer import Trainer, summary
+from rl_agent.trainer import Trainer, outside_family, summary
+from twotank import family
 
 
 def parser() -> argparse.ArgumentParser:
@@ -83,9 +89,44 @@ def parser() -> argparse.ArgumentParser:
         help="the stability check's model: a model.json from hmi-client step-test (its second-lag "
         "model; K, tau, theta without one) instead of the configuration's [agent.model]",
     )
+    t.add_argument(
+        "--pretrained",
+        nargs="?",
+        const="shipped",
+        metavar="FILE",
+        help="start from a pretrained context tuner (rl-agent pretrain's file; without FILE, the "
+        "one that ships with tanklab): it proposes the first pretrained_episodes' gains, then "
+        "TD3 goes on",
+    )
     t.add_argument("--resume", action="store_true", help="continue from the checkpoint")
     t.add_argument("--seed", type=int, help=f"seed of the agent (default {d.seed})")
     t.add_argument("--json", action="store_true", help="print the summary as JSON")
+    pc = PretrainConfig()
+    pt = sub.add_parser(
+        "pretrain",
+        help="pretrain the context tuner over the family of tanks (on Ray)",
+        description="Pretrain the context tuner over simulated tanks of the family, against "
+        "each training tank's best PID (the oracle), on a local Ray or a cluster.",
+    )
+    pt.add_argument("--out", type=Path, required=True, help="the model file to write")
+    pt.add_argument(
+        "--workers", type=int, default=2,
+        help="CPUs of the local Ray (default 2; 0: in this process, without Ray)",
+    )  # fmt: skip
+    pt.add_argument("--address", help="a Ray cluster's address (ray start --head prints it)")
+    pt.add_argument(
+        "--family", type=Path,
+        help="another family: a TOML file with a [family] table of field = [lo, hi]",
+    )  # fmt: skip
+    pt.add_argument("--resume", action="store_true", help="continue OUT.work after a stop")
+    for name, field in PretrainConfig.model_fields.items():
+        kind = int if field.annotation is int else float if field.annotation is float else None
+        if kind is not None:
+            pt.add_argument(
+                f"--{name.replace('_', '-')}", type=kind, dest=f"pre_{name}", metavar="N",
+                help=f"{field.description} (default {getattr(pc, name)})",
+            )  # fmt: skip
+    pt.add_argument("--log-level", default="warning", help="log level (default warning)")
     return p
 
 
@@ -108,6 +149,8 @@ def main(argv: list[str] | None = None) -> int:
         args = p.parse_args(argv)
     except SystemExit as exc:
         return int(exc.code or 0)
+    if args.command == "pretrain":
+        return _pretrain(args)
     if args.episodes < 1:
         print("rl-agent: error: --episodes must be >= 1", file=sys.stderr)
         return 2
@@ -128,6 +171,48 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
+def _pretrain(args: argparse.Namespace) -> int:
+    logs.configure(level=args.log_level)
+    given = {k[4:]: v for k, v in vars(args).items() if k.startswith("pre_") and v is not None}
+    try:
+        cfg = PretrainConfig(**given)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        name = str(err["loc"][0]).replace("_", "-")
+        print(f"rl-agent: error: --{name}: {err['msg']}", file=sys.stderr)
+        return 2
+    if args.workers < 0:
+        print("rl-agent: error: --workers must be >= 0", file=sys.stderr)
+        return 2
+    try:
+        ranges = family.load_ranges(args.family) if args.family else family.RANGES
+        job = Pretraining(
+            cfg, args.out, ranges=ranges, family_file=str(args.family) if args.family else None,
+            workers=args.workers, address=args.address, resume=args.resume,
+            say=lambda s: print(s, file=sys.stderr, flush=True),
+        )  # fmt: skip
+    except (ValueError, FileExistsError) as exc:
+        print(f"rl-agent: error: {exc}", file=sys.stderr)
+        return 2
+    card = job.run()
+    h = card["heldout"]
+    print(
+        f"wrote {args.out} and {args.out.with_suffix('.md')}: held-out (in process) median "
+        f"{h['median1']:.3f} / {h['median3']:.3f} / {h['median10']:.3f} x best after 1 / 3 / 10 "
+        f"episodes, worst {h['worst1']:.3f} / {h['worst3']:.3f} / {h['worst10']:.3f}; "
+        f"wall s {card['wall_s']}"
+    )
+    return 0
+
+
+def load_tuner(spec: str) -> tuple[meta.ContextTuner, dict[str, Any]]:
+    """The tuner ``--pretrained`` names (``shipped``: the package's); ConfigInvalid if unusable."""
+    try:
+        return meta.load(None if spec == "shipped" else Path(spec))
+    except meta.ModelFileError as exc:
+        raise labconfig.ConfigInvalid("--pretrained", str(exc)) from exc
+
+
 async def _train(args: argparse.Namespace, conn: PlcConnection, cfg: AgentConfig) -> int:
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
@@ -143,6 +228,17 @@ async def _train(args: argparse.Namespace, conn: PlcConnection, cfg: AgentConfig
         disable=args.json or not sys.stderr.isatty(),
     )
     task = progress.add_task("train", total=args.episodes, detail="waiting for the first episode")
+    tuner = None
+    if args.pretrained is not None:
+        try:
+            tuner, card = load_tuner(args.pretrained)
+        except labconfig.ConfigInvalid as exc:
+            print(f"rl-agent: error: {exc}", file=sys.stderr)  # before anything is written
+            return 2
+        far = outside_family(cfg.model, card)
+        if far:
+            print("rl-agent: warning: this loop's step-test model lies outside the family the "
+                  f"tuner was pretrained on: {'; '.join(far)}", file=sys.stderr)  # fmt: skip
 
     def show(e: EpisodeLog) -> None:
         progress.update(
@@ -161,6 +257,7 @@ async def _train(args: argparse.Namespace, conn: PlcConnection, cfg: AgentConfig
             episodes=args.episodes,
             resume=args.resume,
             on_episode=show,
+            tuner=tuner,
         )
     except OutputInUse as exc:
         print(f"rl-agent: error: {exc}", file=sys.stderr)

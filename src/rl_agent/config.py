@@ -27,6 +27,11 @@ class GainBounds(BaseModel):
     kd: tuple[float, float] = Field(default=(0.0, 20.0), description="kd range, s")
 
 
+# Gains a pretrained agent may write by default: wide enough for the best PID of every member of
+# the family (twotank.family; the held-out best PIDs reach kp 45, ki 1.7 1/s and kd 276 s).
+WIDE_BOUNDS = GainBounds(kp=(0.05, 100.0), ki=(0.0, 5.0), kd=(0.0, 300.0))
+
+
 class PlantModel(BaseModel):
     """The level loop's model K e^{-theta s} / ((tau s + 1)(tau2 s + 1)) (output % of the PV
     span per % of the output), used to check each tuning's stability before it is written.
@@ -316,6 +321,26 @@ class AgentConfig(BaseModel):
         ge=0,
         description="the actor's kd never below this many s (0 = none; the written kd may be "
         "lower, from exploration)",
+    )
+    # --- the pretrained agent (rl-agent train --pretrained; rl_agent.meta, docs/design-notes.md) ---
+    pretrained_episodes: int = Field(
+        default=10,
+        ge=0,
+        description="with --pretrained: episodes whose gains the pretrained tuner proposes; "
+        "then TD3's actor goes on from its last, within the trust region",
+    )
+    pretrained_factor: float = Field(
+        default=4.0,
+        gt=1,
+        le=10,
+        description="with --pretrained: the largest change of a gain per episode, as a factor "
+        "(with the trust region's floors), instead of trust_step; bounds and the Ms check stay",
+    )
+    pretrained_max_ms: float = Field(
+        default=2.0,
+        gt=1,
+        description="with --pretrained: the Ms limit (max_ms) unless max_ms is set; the best PIDs "
+        "of the family's held-out tanks lie at Ms 1.35-2.4 on their step-test models",
     )
     seed: int = Field(default=0, ge=0, description="seed for torch, numpy and random")
 

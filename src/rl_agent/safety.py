@@ -65,6 +65,16 @@ def clip_trust(g: Gains, ref: Gains, step: float, floor: Gains) -> Gains:
     return Gains(*(one(x, r, f) for x, r, f in zip(g, ref, floor, strict=True)))
 
 
+def clip_factor(g: Gains, ref: Gains, factor: float, floor: Gains) -> Gains:
+    """Each gain within ``ref / factor - floor`` .. ``ref * factor + floor`` (not below 0): the
+    pretrained agent's step, a factor per episode where the trust region is a fraction."""
+
+    def one(x: float, r: float, f: float) -> float:
+        return min(max(x, max(r / factor - f, 0.0)), r * factor + f)
+
+    return Gains(*(one(x, r, f) for x, r, f in zip(g, ref, floor, strict=True)))
+
+
 def within_trust(g: Gains, ref: Gains, step: float, floor: Gains, tol: float = 1e-9) -> bool:
     c = clip_trust(g, ref, step, floor)
     return all(abs(a - b) <= tol * max(1.0, abs(b)) for a, b in zip(c, g, strict=True))
@@ -143,7 +153,18 @@ class Limits:
         return max(v, (os_pct - self.os_allow) / max(self.os_allow, 1.0)), m, os_pct
 
 
-def _box(in_force: Gains, cfg: AgentConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _step(g: Gains, in_force: Gains, cfg: AgentConfig, factor: float | None) -> Gains:
+    """``g`` held to the step allowed from ``in_force``: the trust region, or with ``factor``
+    the pretrained agent's step (:func:`clip_factor`), each with the trust region's floors."""
+    floor = Gains(*cfg.trust_floor)
+    if factor is None:
+        return clip_trust(g, in_force, cfg.trust_step, floor)
+    return clip_factor(g, in_force, factor, floor)
+
+
+def _box(
+    in_force: Gains, cfg: AgentConfig, factor: float | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Where :func:`safe_tuning` may put a candidate: the lowest and highest gains its clipping
     to the bounds and the trust region around ``in_force`` lets through, and each gain's
     trust-region half-width, kd's times ``cfg.project_kd_scale`` (the projection's unit of
@@ -151,8 +172,7 @@ def _box(in_force: Gains, cfg: AgentConfig) -> tuple[np.ndarray, np.ndarray, np.
     floor = Gains(*cfg.trust_floor)
 
     def clipped(x: float) -> np.ndarray:
-        g = clip_trust(clip_bounds(Gains(x, x, x), cfg.bounds), in_force, cfg.trust_step, floor)
-        return np.array(g)
+        return np.array(_step(clip_bounds(Gains(x, x, x), cfg.bounds), in_force, cfg, factor))
 
     half = np.array(in_force) * cfg.trust_step + np.array(floor)
     half[2] *= cfg.project_kd_scale
@@ -167,6 +187,7 @@ def project_onto_limits(
     check: Limits,
     *,
     iters: int = 12,
+    factor: float | None = None,
 ) -> tuple[Gains, tuple[float, float, float | None]] | None:
     """The tuning nearest ``cand`` (``judged``: its ``check``; each gain measured in its
     trust-region half-width) that passes ``check``, within the bounds, the trust region and the
@@ -178,7 +199,7 @@ def project_onto_limits(
     keeps the proposal's ki and kd steps, with a little more kd (kd moves the wall: kp 6.3 at
     kd 0, 7.3 at kd 16 s, on the paper's model); the halving back-off, towards the gains in
     force, undid them with the kp step."""
-    lo, hi, unit = _box(in_force, cfg)
+    lo, hi, unit = _box(in_force, cfg, factor)
     target = -1e-3
     g, c = cand, judged
     x = np.array(g, dtype=float)
@@ -214,6 +235,7 @@ def safe_tuning(
     dt: float,
     tf: float,
     halvings: int = 5,
+    factor: float | None = None,
 ) -> Verdict:
     """The proposal clipped to bounds, trust region and the controller's Reset range, then
     checked: Ms <= ``cfg.max_ms`` and, with ``cfg.max_os_pct`` set, a predicted overshoot no
@@ -221,23 +243,22 @@ def safe_tuning(
     above the limit may not rise further above it). A tuning that fails is, with
     ``cfg.stability_repair`` "project", the nearest tuning that passes
     (:func:`project_onto_limits`); with "halve", or if that finds none, backed off towards
-    ``in_force`` until it passes (``in_force`` itself if nothing between does)."""
-    floor = Gains(*cfg.trust_floor)
+    ``in_force`` until it passes (``in_force`` itself if nothing between does). ``factor``:
+    the pretrained agent's step, each gain within that factor of ``in_force`` (with the trust
+    region's floors), instead of the trust region; everything else is the same."""
     os_allow = None
     if cfg.max_os_pct is not None:
         os_allow = max(cfg.max_os_pct, overshoot(in_force, cfg.model, dt=dt, tf=tf))
     check = Limits(cfg, os_allow, dt=dt, tf=tf)
     # the Reset last: a tuning in force that the controller accepted keeps the clipped ki within
     # the trust region (the mediants of the back-off below keep ki / kp in range too)
-    cand = clip_reset(
-        clip_trust(clip_bounds(proposal, cfg.bounds), in_force, cfg.trust_step, floor)
-    )
+    cand = clip_reset(_step(clip_bounds(proposal, cfg.bounds), in_force, cfg, factor))
     clipped = cand != proposal
     c = check(cand)
     if c[0] <= 0.0:
         return Verdict(cand, c[1], 0, clipped, c[2])
     if cfg.stability_repair == "project":
-        near = project_onto_limits(cand, c, in_force, cfg, check)
+        near = project_onto_limits(cand, c, in_force, cfg, check, factor=factor)
         if near is not None:
             return Verdict(near[0], near[1][1], 1, clipped, near[1][2])
     for refused in range(1, halvings + 1):

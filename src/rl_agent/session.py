@@ -17,6 +17,7 @@ from hmi_client.experiments import Experiment, ExperimentRunner, preset
 from hmi_client.tags import TagClient
 from rl_agent.config import AgentConfig
 from rl_agent.history import EpisodeLog
+from rl_agent.meta import ContextTuner
 from rl_agent.trainer import Trainer, TrainState
 
 
@@ -51,8 +52,11 @@ async def train_in_lab(
     on_episode: Callable[[EpisodeLog], None] | None = None,
     release: bool = True,
     setpoints: Sequence[float] | None = None,
+    tuner: ContextTuner | None = None,
 ) -> TrainState:
-    trainer = Trainer(cfg, TagClient(conn), data_dir, episodes=episodes, on_episode=on_episode)
+    trainer = Trainer(
+        cfg, TagClient(conn), data_dir, episodes=episodes, on_episode=on_episode, tuner=tuner
+    )
     exp = training_schedule(
         episodes, constrained=cfg.constrained, hold_s=hold_s, setpoints=setpoints
     )

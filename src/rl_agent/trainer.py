@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import os
 import random
 import time
@@ -31,7 +32,8 @@ from hmi_client.clock import level_loop_law
 from hmi_client.episodes import AgentLink
 from hmi_client.errors import OutputInUse, PlcError
 from hmi_client.tags import TagClient
-from rl_agent.config import AgentConfig
+from rl_agent import context, meta
+from rl_agent.config import WIDE_BOUNDS, AgentConfig, PlantModel
 from rl_agent.history import HISTORY_FILE, EpisodeLog, write_history
 from rl_agent.networks import OBS_DIM, PidActor, TwinCritic
 from rl_agent.replay import FILTER_WARMUP, ReplayBuffer, transitions
@@ -52,6 +54,7 @@ class TrainState:
     in_force: Gains | None = None  # the tuning last written to the PLC
     mean: Gains | None = None  # the actor's gains when it was written (trust-region centre)
     last_z: tuple[float, float, float] | None = None  # the last draw's normals (for mirroring)
+    contexts: list[list[float]] = field(default_factory=list)  # the pretrained tuner's, per episode
 
 
 def seed_everything(seed: int) -> np.random.Generator:
@@ -73,7 +76,11 @@ class Trainer:
         resume: bool = False,
         threads: int = 1,
         on_episode: Callable[[EpisodeLog], None] | None = None,
+        tuner: meta.ContextTuner | None = None,
     ) -> None:
+        self.tuner = tuner
+        if tuner is not None:
+            cfg = for_pretrained(cfg)
         self.cfg = cfg
         self.plc = plc
         self.data_dir = data_dir
@@ -140,6 +147,8 @@ class Trainer:
         for name in ("in_force", "mean", "last_z"):
             if not hasattr(self.state, name):
                 setattr(self.state, name, None)
+        if not hasattr(self.state, "contexts"):
+            self.state.contexts = []
         self.rng.bit_generator.state = blob["rng"]
         torch.set_rng_state(blob["torch_rng"])
         self.td3.generator.set_state(blob["gen"])
@@ -185,6 +194,10 @@ class Trainer:
         )
         ep_rows = [r for r in new if r.episode == episode]
         iae = float(sum(abs(r.sp - r.pv) for r in ep_rows) * self.dt)
+        if self.tuner is not None and ep_rows:
+            lo, hi = self.plc.map.pv_span("loop1")
+            ctx = context.of_rows(rows, episode, span=hi - lo)
+            self.state.contexts.append([float(v) for v in ctx])
         if len(tr) and not self.state.normalised:
             self._normalise(tr.s, tr.u)
         self.replay.add(tr)
@@ -214,6 +227,32 @@ class Trainer:
             **stats,
         )
         return entry
+
+    @property
+    def pretrained_now(self) -> bool:
+        """The pretrained tuner proposes the next gains (its episodes are not over)."""
+        return self.tuner is not None and self.state.episodes_done < self.cfg.pretrained_episodes
+
+    def propose_pretrained(self, entry: EpisodeLog, in_force: Gains) -> None:
+        """The pretrained tuner's gains after ``entry`` (filled into it): its proposal from the
+        contexts of every episode so far, within a factor ``pretrained_factor`` of the gains in
+        force (and the trust region's floors), the bounds and the Ms check, as any write. The
+        actor is set to them, so TD3 goes on from there when the tuner's episodes end."""
+        assert self.tuner is not None
+        t0 = time.process_time()
+        cfg = self.cfg
+        g = self.tuner.propose([np.asarray(c, dtype=np.float32) for c in self.state.contexts])
+        out = safe_tuning(Gains(g.kp, g.ki, g.kd), in_force, cfg, dt=self.dt, tf=self.tf,
+                          factor=cfg.pretrained_factor)  # fmt: skip
+        self.actor.set_gains(*out.gains, entry.ktau)
+        entry.kp, entry.ki, entry.kd = out.gains
+        entry.written_kp, entry.written_ki, entry.written_kd = out.gains
+        entry.ms, entry.explored, entry.refused, entry.clipped = out.ms, False, out.refused, out.clipped
+        self.state.mean = out.gains
+        entry.compute_s += time.process_time() - t0
+        log.info("pretrained_proposal", episode=entry.episode, proposed_kp=g.kp, proposed_ki=g.ki,
+                 proposed_kd=g.kd, kp=entry.kp, ki=entry.ki, kd=entry.kd, ms=out.ms,
+                 refused=out.refused, clipped=out.clipped)  # fmt: skip
 
     def propose(
         self, entry: EpisodeLog, in_force: Gains, *, last: bool, explore_next: bool = True
@@ -255,7 +294,9 @@ class Trainer:
                         written_os_pct=out.os_pct)  # fmt: skip
 
     async def set_exploration(self, on: bool) -> None:
-        """The PLC's exploration steps on u for the next episode (where the PLC has them)."""
+        """The PLC's exploration steps on u for the next episode (where the PLC has them; never
+        in an episode whose gains the pretrained tuner proposed: it reads the plain response)."""
+        on = on and not self.pretrained_now
         if self.cfg.explore_u > 0 and "lab.explore_pct" in self.plc.map:
             await self.plc.write({"lab.explore_pct": self.cfg.explore_u if on else 0.0})
 
@@ -342,12 +383,15 @@ class Trainer:
                 on_policy = (
                     self.cfg.on_policy_last and self.state.episodes_done + 2 >= self.episodes
                 )
-                self.propose(entry, in_force, last=final, explore_next=not on_policy)
+                if self.pretrained_now:
+                    self.propose_pretrained(entry, in_force)
+                else:
+                    self.propose(entry, in_force, last=final, explore_next=not on_policy)
                 entry.written = await self.write_gains(entry)
-                await self.set_exploration(not final)
                 self.state.history.append(entry)
                 self.state.last_episode = ep
                 self.state.episodes_done += 1
+                await self.set_exploration(not final)
                 self.save()
                 self._write_history()
                 await self.link.ack(ep)
@@ -361,6 +405,31 @@ class Trainer:
                 await self.set_exploration(False)
             await self.plc.close()
         return self.state
+
+
+def for_pretrained(cfg: AgentConfig) -> AgentConfig:
+    """The configuration a pretrained agent runs under: the Ms limit ``pretrained_max_ms`` and
+    the bounds ``WIDE_BOUNDS`` (wide enough for every member's best PID), each unless the
+    configuration sets it."""
+    update: dict[str, Any] = {}
+    if "max_ms" not in cfg.model_fields_set:
+        update["max_ms"] = cfg.pretrained_max_ms
+    if "bounds" not in cfg.model_fields_set:
+        update["bounds"] = WIDE_BOUNDS
+    return cfg.model_copy(update=update)
+
+
+def outside_family(model: PlantModel, card: dict[str, Any]) -> list[str]:
+    """What of the loop's step-test ``model`` lies outside the models of the tanks the tuner
+    was pretrained on (the card's ``model_ranges``), as phrases for a warning."""
+    out = []
+    names = {"k": ("K", model.k, "%/%"), "tau_s": ("tau", model.tau_s, "s"),
+             "theta_s": ("theta", model.theta_s, "s"), "tau2_s": ("tau2", model.tau2_s, "s")}  # fmt: skip
+    for key, (label, value, unit) in names.items():
+        lo, hi = card.get("model_ranges", {}).get(key, (-math.inf, math.inf))
+        if not lo <= value <= hi:
+            out.append(f"{label} {value:.4g} {unit} (pretrained on {lo:.4g} .. {hi:.4g})")
+    return out
 
 
 def summary(state: TrainState) -> dict[str, Any]:

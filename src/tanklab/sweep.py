@@ -13,6 +13,7 @@ cluster (``--address``). The driver writes ``sweep.json`` (one entry per run) an
 from __future__ import annotations
 
 import asyncio
+import functools
 import json
 import math
 import os
@@ -31,7 +32,7 @@ from hmi_client.analysis.evaluation import Evaluation
 from hmi_client.config import PlcConnection
 from hmi_client.experiments import CONDITIONS, evaluate
 from hmi_client.tags import TagClient
-from labcore import logs
+from labcore import cluster, logs
 from plc_emulator.config import NOISE_CM
 from rl_agent.config import AgentConfig, PlantModel, RewardName
 from rl_agent.rewards import COSTS
@@ -278,39 +279,27 @@ def run_sweep(
 ) -> list[dict[str, Any]]:
     """Every run as a Ray task; the entries in the order of ``runs``, each given to
     ``on_entry`` and said as it ends."""
-    import ray
+    runs_dir = str(out.resolve() / "runs")  # workers need not share the driver's cwd
+    t0 = time.monotonic()
 
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # offline machines: no prompt, no call
-    kw: dict[str, Any] = {"address": address} if address else {"num_cpus": workers}
-    ray.init(include_dashboard=False, log_to_driver=False, **kw)
-    try:
-        task = ray.remote(num_cpus=1)(run_one)
-        runs_dir = str(out.resolve() / "runs")  # workers need not share the driver's cwd
-        pending = {task.remote(r, runs_dir): i for i, r in enumerate(runs)}
-        results: list[dict[str, Any] | None] = [None] * len(runs)
-        t0 = time.monotonic()
-        while pending:
-            ready, _ = ray.wait(list(pending), num_returns=1)
-            i = pending.pop(ready[0])
-            results[i] = entry = ray.get(ready[0])
-            if on_entry is not None:
-                on_entry(entry)
-            done = len(runs) - len(pending)
-            el = time.monotonic() - t0
-            left = el / done * len(pending)
-            m = entry["metrics"]
-            iae = (m.get("nominal") or next(iter(m.values())))["iae"] if m else None
-            what = (
-                f"IAE {iae:.2f}"
-                if iae is not None
-                else f"{len(entry['history']) - 1} episodes trained"
-            )
-            say(f"tanklab sweep [{done}/{len(runs)}] {entry['key']}: {what} in "
-                f"{entry['wall_s']:.0f} s (elapsed {el / 60:.1f} min, about {left / 60:.1f} min "
-                "left)")  # fmt: skip
-        return [r for r in results if r is not None]
-    finally:
-        ray.shutdown()
+    def said(i: int, entry: dict[str, Any], done: int) -> None:
+        if on_entry is not None:
+            on_entry(entry)
+        el = time.monotonic() - t0
+        left = el / done * (len(runs) - done)
+        m = entry["metrics"]
+        iae = (m.get("nominal") or next(iter(m.values())))["iae"] if m else None
+        what = (
+            f"IAE {iae:.2f}" if iae is not None else f"{len(entry['history']) - 1} episodes trained"
+        )
+        say(f"tanklab sweep [{done}/{len(runs)}] {entry['key']}: {what} in "
+            f"{entry['wall_s']:.0f} s (elapsed {el / 60:.1f} min, about {left / 60:.1f} min "
+            "left)")  # fmt: skip
+
+    with cluster.session(address=address, workers=workers):
+        return cluster.map_tasks(
+            functools.partial(run_one, out_dir=runs_dir), list(runs), on_done=said
+        )
 
 
 # ----- what a sweep writes -----------------------------------------------------------------

@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import hashlib
 import math
+import tomllib
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -88,9 +90,9 @@ def _stream(name: str, seed: int) -> np.random.Generator:
     return np.random.default_rng(int.from_bytes(digest[:8], "little"))
 
 
-def _draw(rng: np.random.Generator) -> Tank:
+def _draw(rng: np.random.Generator, ranges: tuple[Range, ...] = RANGES) -> Tank:
     for _ in range(_MAX_DRAWS):
-        values = {r.field: r.draw(float(rng.random())) for r in RANGES}
+        values = {r.field: r.draw(float(rng.random())) for r in ranges}
         try:
             return Tank.from_data(values, source="family")
         except TankInvalid:
@@ -119,15 +121,63 @@ def _near_heldout(tank: Tank, held: np.ndarray) -> bool:
     return bool(np.min(np.linalg.norm(held - _unit(tank), axis=1)) < HOLDOUT_RADIUS)
 
 
-def sample(n: int, seed: int) -> list[Tank]:
-    """``n`` members for training, seeded; none of them held out or near a held-out member."""
+def sample(n: int, seed: int, ranges: tuple[Range, ...] = RANGES) -> list[Tank]:
+    """``n`` members for training, seeded; none of them held out or near a held-out member.
+    ``ranges``: another family's (:func:`load_ranges`); the held-out split stays this one's."""
     if n < 0:
         raise ValueError(f"n must be >= 0, not {n}")
     rng = _stream("train", seed)
     held = np.array([_unit(t) for t in heldout()])
     out: list[Tank] = []
     while len(out) < n:
-        t = _draw(rng)
+        t = _draw(rng, ranges)
         if not _near_heldout(t, held):
             out.append(t)
     return out
+
+
+def _limits(name: str) -> tuple[float, float]:
+    """The physical bounds ``Tank`` puts on a field (its ge/gt and le/lt)."""
+    lo, hi = -math.inf, math.inf
+    for m in Tank.model_fields[name].metadata:
+        lo = float(getattr(m, "ge", getattr(m, "gt", lo)))
+        hi = float(getattr(m, "le", getattr(m, "lt", hi)))
+    return lo, hi
+
+
+def load_ranges(path: str | Path) -> tuple[Range, ...]:
+    """Another family, from a TOML file's ``[family]`` table: ``field = [lo, hi]`` for any of
+    the ranges' fields (``span_cm``: its choices), the rest as ``RANGES``. ValueError naming the
+    file and the field for an unknown field, a range upside down, or one outside the physical
+    bounds of a tank."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, tomllib.TOMLDecodeError) as e:
+        raise ValueError(f"{path}: {e}") from e
+    table = data.get("family")
+    if not isinstance(table, dict) or set(data) - {"family"}:
+        raise ValueError(f"{path}: expected one [family] table of field = [lo, hi]")
+    by_name = {r.field: r for r in RANGES}
+    out = dict(by_name)
+    for name, value in table.items():
+        if name not in by_name:
+            raise ValueError(f"{path}: family.{name}: unknown field; ranges exist for "
+                             f"{', '.join(by_name)}")  # fmt: skip
+        r = by_name[name]
+        if not (isinstance(value, list) and value and all(isinstance(v, (int, float)) for v in value)):
+            raise ValueError(f"{path}: family.{name}: a list of numbers, [lo, hi], not {value!r}")
+        vals = [float(v) for v in value]
+        lo, hi = _limits(name)
+        bad = [v for v in vals if not lo <= v <= hi]
+        if bad:
+            raise ValueError(f"{path}: family.{name}: {bad[0]:g} is outside a tank's {lo:g} .. {hi:g}")
+        if r.scale == "choice":
+            out[name] = Range(name, min(vals), max(vals), "choice", r.unit, tuple(sorted(vals)))
+            continue
+        if len(vals) != 2 or vals[0] > vals[1]:
+            raise ValueError(f"{path}: family.{name}: [lo, hi] with lo <= hi, not {value!r}")
+        if r.scale == "log" and vals[0] <= 0:
+            raise ValueError(f"{path}: family.{name}: a log range needs lo > 0")
+        out[name] = Range(name, vals[0], vals[1], r.scale, r.unit)
+    return tuple(out[r.field] for r in RANGES)

@@ -1,0 +1,571 @@
+"""Pretraining the context tuner over the family of tanks (``rl-agent pretrain``).
+
+The method (docs/design-notes.md, "The agent that arrives knowing tanks", says why):
+
+1. **A privileged teacher.** Each training tank (``twotank.family.sample``) gets its step test
+   and its best PID, the oracle (``twotank.best``) on its own noise-free simulation. Only
+   pretraining sees these; the tuner never does.
+2. **Rollouts of the HMI's training schedule on the batched simulator** (``twotank.batch``: the
+   soft-PLC's own scan): settled at the low setpoint, then one step per episode, 240 s each,
+   alternating, the noise on. After each episode the gains move by at most ``factor`` per
+   episode (``safety.clip_factor``), within ``BOUNDS``, as on the PLC. Round 0's gains are
+   scripted (from a paper start towards the teacher's gains with random fractions and noise);
+   every later round's are the tuner's own, with exploration noise (DAgger: the tuner learns
+   the teacher's answer in the situations its own proposals lead to).
+3. **Training** the GRU on every round's contexts so far: after each episode, the teacher's
+   log-gains (a Huber loss in log kp, log ki, log(1 + kd)).
+4. **A held-out check** on the split pretraining never sees, in process (``heldout_check``).
+
+Work is done in units, each a Ray task (one chunk of tanks' teacher, or one chunk's rollouts of
+a round) on a local Ray by default or a cluster (``address``); ``workers=0`` runs them in this
+process. Each unit's result and each round's network is written to the work directory as it
+ends (atomically), so ``resume`` after a kill -9 redoes only the unit that was running.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+
+from hc900 import PidGains
+from hmi_client.experiments import Experiment
+from labcore import cluster
+from loopmath.oracle import OS_PENALTY, feasible_gains
+from rl_agent import context, meta
+from rl_agent.config import WIDE_BOUNDS
+from rl_agent.safety import Gains, clip_bounds, clip_factor
+from twotank import batch, best, family
+from twotank.batch import LEVEL_DT_S, Batch
+from twotank.tank import Tank
+
+F32 = npt.NDArray[np.float32]
+F64 = npt.NDArray[np.float64]
+
+# the HMI's training schedule: settled this long at the low setpoint, then one step per episode
+SETTLE_S = float(Experiment.model_fields["settle_s"].default)
+HOLD_S = float(context.HOLD)  # each this long (the training preset's hold)
+PAPER_K = 3.44  # the paper's FOPDT gain, % per %: its starts are for it
+BOUNDS = WIDE_BOUNDS  # the gains the pretrained agent may write
+FLOOR = Gains(0.05, 0.0005, 4.0)  # the trust region's absolute floors (AgentConfig's default)
+LOSS_WEIGHTS = (1.0, 1.0, 0.5)  # log kp, log ki, log(1 + kd)
+
+
+class PretrainConfig(BaseModel):
+    """What ``rl-agent pretrain`` does; the model card records it."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    tanks: int = Field(default=1024, ge=1, description="training tanks drawn from the family")
+    seed: int = Field(default=0, ge=0, description="seed of the draw, the rollouts and torch")
+    budget: int = Field(default=80, ge=1, description="oracle evaluations per training tank")
+    rounds: int = Field(default=4, ge=0, description="DAgger rounds after the scripted one")
+    repeats: int = Field(default=2, ge=1, description="rollouts per tank and round")
+    episodes: int = Field(default=10, ge=2, description="episodes per rollout")
+    chunk: int = Field(default=128, ge=1, description="tanks per unit of work (a Ray task)")
+    hidden: int = Field(default=64, ge=4, description="GRU hidden size")
+    steps: int = Field(default=1500, ge=1, description="gradient steps per round")
+    batch_size: int = Field(default=256, ge=1, description="rollouts per gradient step")
+    lr: float = Field(default=3e-3, gt=0, description="Adam learning rate")
+    explore: float = Field(default=0.15, ge=0, description="rollouts' log-gain noise (DAgger)")
+    factor: float = Field(default=4.0, gt=1, description="largest change of a gain per episode")
+    loss: Literal["cost", "gains"] = Field(
+        default="cost",
+        description="cost: the error priced by each tank's curvature of log(merit) at its best "
+        "PID (the privileged critic); gains: a plain Huber loss in log-gains (cloning)",
+    )
+
+
+def paper_start(kp0: float, k_pct: float) -> PidGains:
+    """The paper's start from ``kp0`` (ki = kp/60, kd = 0.01 kp) scaled by 3.44 / K, for a tank
+    of gain ``k_pct`` (% of the level span per % of output), as an HC900 holds it."""
+    kp = kp0 * PAPER_K / k_pct
+    return feasible_gains(kp, kp / 60.0, 0.01 * kp)
+
+
+def k_pct_of(tank: Tank) -> float:
+    """The tank's linearised gain, % of its span per % of output."""
+    return tank.level_gain() * 100.0 / tank.span_cm
+
+
+def limit(proposed: PidGains, in_force: PidGains, factor: float) -> PidGains:
+    """What the tuner may write after ``in_force``: each gain within ``factor`` of it (with the
+    trust region's floors), within ``BOUNDS``, at a Reset the controller accepts."""
+    g = clip_factor(Gains(proposed.kp, proposed.ki, proposed.kd),
+                    Gains(in_force.kp, in_force.ki, in_force.kd), factor, FLOOR)  # fmt: skip
+    g = clip_bounds(g, BOUNDS)
+    return feasible_gains(max(g.kp, BOUNDS.kp[0]), g.ki, g.kd)
+
+
+Propose = Callable[[int, F32, list[PidGains]], list[PidGains]]
+
+
+def rollout(
+    tanks: Sequence[Tank],
+    starts: Sequence[PidGains],
+    propose: Propose,
+    *,
+    episodes: int,
+    seed: int,
+    noise: bool = True,
+) -> tuple[F32, list[list[PidGains]]]:
+    """The HMI's training schedule on every tank at once: contexts (N, episodes, DIM) and the
+    gains in force in each episode. ``propose(i, contexts so far, gains in force)`` gives the
+    gains for episode i + 2 after episode i + 1 (its result as the PLC will hold it)."""
+    n = len(tanks)
+    b = Batch(tanks, list(starts), noise=noise, seed=seed)
+    b.run(SETTLE_S)
+    spans = [t.span_cm for t in tanks]
+    sp_prev = np.array([t.training_setpoints[-1] for t in tanks])
+    gains = [batch.plc_gains(g) for g in starts]
+    ctx = np.zeros((n, episodes, context.DIM), dtype=np.float32)
+    history: list[list[PidGains]] = []
+    for i in range(episodes):
+        b.set_gains(gains)
+        history.append(list(gains))
+        sps = np.array([t.training_setpoints[i % 2] for t in tanks])
+        last = b.run(LEVEL_DT_S, record=True)
+        b.set_setpoint(sps)
+        rec = b.run(HOLD_S, record=True)
+        assert last is not None
+        assert rec is not None
+        for k in range(n):
+            ctx[k, i] = context.of_samples(
+                rec.pv[:, k], rec.out[:, k], sp=float(sps[k]), sp_before=float(sp_prev[k]),
+                out_before=float(last.out[-1, k]), gains=gains[k], span=spans[k],
+            )  # fmt: skip
+        sp_prev = sps
+        if i + 1 < episodes:
+            gains = [batch.plc_gains(g) for g in propose(i, ctx[:, : i + 1], gains)]
+    return ctx, history
+
+
+def _logs(gs: Sequence[PidGains]) -> F64:
+    return np.array([context.log_gains(g) for g in gs])
+
+
+def scripted(best_x: F64, rng: np.random.Generator, factor: float, sigma: float = 0.3) -> Propose:
+    """Round 0's proposals: a random fraction of the way to the teacher's gains, with noise."""
+
+    def propose(i: int, ctx: F32, gains: list[PidGains]) -> list[PidGains]:
+        x = _logs(gains)
+        a = rng.uniform(0.3, 1.0, size=(len(gains), 1))
+        y = x + a * (best_x - x) + sigma * rng.standard_normal(x.shape)
+        return [limit(context.from_log(v), g, factor) for v, g in zip(y, gains, strict=True)]
+
+    return propose
+
+
+def by_model(
+    model: meta.ContextTuner, rng: np.random.Generator | None, factor: float, sigma: float = 0.0
+) -> Propose:
+    """The tuner's proposals (with ``rng``: half of the tanks' with log-gain noise ``sigma``)."""
+
+    def propose(i: int, ctx: F32, gains: list[PidGains]) -> list[PidGains]:
+        with torch.no_grad():
+            y = model(torch.from_numpy(np.ascontiguousarray(ctx)))[:, -1].numpy().astype(np.float64)
+        if rng is not None and sigma > 0:
+            on = rng.random(len(gains)) < 0.5
+            y = y + sigma * rng.standard_normal(y.shape) * on[:, None]
+        return [limit(context.from_log(v), g, factor) for v, g in zip(y, gains, strict=True)]
+
+    return propose
+
+
+def _starts(tanks: Sequence[Tank], rng: np.random.Generator) -> list[PidGains]:
+    """Training starts: the paper's, from kp0 log-uniform in 1.5 .. 6, scaled by the tank's K
+    (its linearised gain, jittered by 20 %: a step test's K is not exact)."""
+    kp0 = np.exp(rng.uniform(math.log(1.5), math.log(6.0), len(tanks)))
+    jitter = np.exp(0.2 * rng.standard_normal(len(tanks)))
+    return [paper_start(float(a), k_pct_of(t) * float(j)) for a, t, j in zip(kp0, tanks, jitter, strict=True)]
+
+
+# ----- units of work (each runs anywhere: a Ray worker, or this process) -------------------
+CURVATURE_STEP = 0.2  # the critic's finite-difference step, in log-gains (a factor 1.22)
+CURVATURE_FLOOR = 0.02  # its least eigenvalue: every direction costs something
+_PAIRS = ((0, 1), (0, 2), (1, 2))
+
+
+def _probes(x: F64, h: float) -> list[F64]:
+    """The points around ``x`` that :func:`curvature` reads: +-h on each axis, then +h and -h
+    on each pair of axes together."""
+    e = np.eye(3) * h
+    return [x + s * e[i] for i in range(3) for s in (1.0, -1.0)] + [
+        x + s * (e[i] + e[j]) for i, j in _PAIRS for s in (1.0, -1.0)
+    ]
+
+
+def curvature(f0: float, f: Sequence[float], h: float) -> F64:
+    """The Hessian of a function at a point from its values there (``f0``) and at
+    :func:`_probes` (``f``), by central differences, its eigenvalues held at or above
+    ``CURVATURE_FLOOR`` (a minimum's curvature, made positive definite)."""
+    hess = np.zeros((3, 3))
+    for i in range(3):
+        hess[i, i] = (f[2 * i] - 2.0 * f0 + f[2 * i + 1]) / h**2
+    for k, (i, j) in enumerate(_PAIRS):
+        pp, mm = f[6 + 2 * k], f[6 + 2 * k + 1]
+        hess[i, j] = hess[j, i] = (
+            pp + mm - f[2 * i] - f[2 * i + 1] - f[2 * j] - f[2 * j + 1] + 2.0 * f0
+        ) / (2.0 * h**2)
+    w, v = np.linalg.eigh(hess)
+    return np.asarray((v * np.maximum(w, CURVATURE_FLOOR)) @ v.T)
+
+
+def teacher_unit(job: dict[str, Any]) -> dict[str, Any]:
+    """The privileged teacher and critic on one chunk of tanks (noise-free): each tank's best
+    PID (the oracle), as log-gains, and the curvature of log(merit) there (the oracle's merit:
+    IAE plus the overshoot penalty), so that the loss prices each direction of error as the
+    tank's own evaluation would. Also each tank's step-test model (the family's extent)."""
+    torch.set_num_threads(1)
+    tanks = [best.quiet(Tank(**t)) for t in job["tanks"]]
+    models = batch.step_test(tanks)
+    found = [o.best for o in best.oracles(tanks, models, job["budget"])]
+    gs = [feasible_gains(*clip_bounds(Gains(f.gains.kp, f.gains.ki, f.gains.kd), BOUNDS)) for f in found]
+    xs = _logs(gs)
+    h = CURVATURE_STEP
+    probes = [(k, context.from_log([float(v) for v in p])) for k, x in enumerate(xs)
+              for p in [x, *_probes(x, h)]]  # fmt: skip
+    res = best.evaluate_many(probes, tanks)
+    merit = [iae + OS_PENALTY * max(0.0, os_ - best.MAX_OS) for iae, os_ in res]
+    n = 1 + len(_probes(xs[0], h))
+    hess = []
+    for k in range(len(tanks)):
+        f = np.log(np.maximum(merit[k * n : (k + 1) * n], 1e-9))
+        hess.append(curvature(float(f[0]), list(f[1:]), h))
+    fits = [(m.k2_pct, m.sopdt.tau, m.sopdt.theta, m.sopdt.tau2) for m in models]
+    return {"x": xs.tolist(), "iae": [f.iae for f in found], "model": fits,
+            "hess": np.array(hess).tolist()}  # fmt: skip
+
+
+def rollout_unit(job: dict[str, Any]) -> dict[str, Any]:
+    """One chunk's rollouts of one round: contexts and the teacher's targets."""
+    torch.set_num_threads(1)
+    tanks = [Tank(**t) for t in job["tanks"]]
+    best_x = np.asarray(job["best_x"], dtype=np.float64)
+    hess = np.asarray(job["hess"], dtype=np.float32)
+    rng = np.random.default_rng(job["seed"])
+    model = None
+    if job["model"] is not None:
+        model = meta.ContextTuner(hidden=job["hidden"])
+        model.load_state_dict(torch.load(io.BytesIO(job["model"]), weights_only=True))
+        model.eval()
+    ctxs, targets = [], []
+    for r in range(job["repeats"]):
+        starts = _starts(tanks, rng)
+        if model is None:
+            propose = scripted(best_x, rng, job["factor"])
+        else:
+            propose = by_model(model, rng, job["factor"], job["explore"])
+        ctx, _ = rollout(tanks, starts, propose, episodes=job["episodes"], seed=job["seed"] * 31 + r)
+        ctxs.append(ctx)
+        targets.append(best_x)
+    return {"ctx": np.concatenate(ctxs), "y": np.concatenate(targets).astype(np.float32),
+            "h": np.concatenate([hess] * job["repeats"])}  # fmt: skip
+
+
+# ----- training ----------------------------------------------------------------------------
+def train_round(
+    model: meta.ContextTuner,
+    opt: torch.optim.Optimizer,
+    ctx: F32,
+    y: F32,
+    hess: F32 | None,
+    *,
+    steps: int,
+    batch_size: int,
+    seed: int,
+) -> float:
+    """``steps`` Adam steps on (contexts, teacher log-gains); the last 100 steps' mean loss.
+
+    With ``hess`` (each rollout's tank's curvature of log(merit) at its best PID), the loss
+    after each episode is ``d' H d / 2`` for the error ``d`` in log-gains (the predicted
+    log(IAE / best IAE) of the proposal, a quadratic critic that sees the tank), plus a tenth of
+    the Huber loss of ``d`` (far from the best, where the quadratic no longer holds, it keeps
+    the way there); without, the Huber loss alone, weighted by ``LOSS_WEIGHTS``."""
+    gen = torch.Generator().manual_seed(seed)
+    xs, ys = torch.from_numpy(ctx), torch.from_numpy(y)
+    hs = None if hess is None else torch.from_numpy(np.asarray(hess, dtype=np.float32))
+    w = torch.tensor(LOSS_WEIGHTS)
+    losses: list[float] = []
+    model.train()
+    for _ in range(steps):
+        idx = torch.randint(0, len(xs), (min(batch_size, len(xs)),), generator=gen)
+        pred = model(xs[idx])
+        target = ys[idx][:, None, :].expand_as(pred)
+        err = torch.nn.functional.huber_loss(pred, target, reduction="none", delta=0.5)
+        if hs is None:
+            loss = (err * w).mean()
+        else:
+            d = pred - target
+            quad = 0.5 * torch.einsum("bti,bij,btj->bt", d, hs[idx], d)
+            loss = quad.mean() + 0.1 * err.mean()
+        opt.zero_grad()
+        loss.backward()  # type: ignore[no-untyped-call]
+        opt.step()
+        losses.append(float(loss.detach()))
+    model.eval()
+    return float(np.mean(losses[-100:]))
+
+
+# ----- the held-out check ------------------------------------------------------------------
+AT = (1, 3, 10)
+
+
+def heldout_check(
+    model: meta.ContextTuner, *, factor: float, budget: int = 80, seed: int = 0
+) -> dict[str, Any]:
+    """The tuner on the held-out split in process: from the paper's kp = 2 and kp = 4 starts
+    (scaled by the step test's K), the noise on, ten episodes; the gains after 1, 3 and 10
+    judged on each tank's noise-free evaluation against its best PID (the oracle). The Ms
+    check of the real path is not applied here (bench.meta runs the real path)."""
+    held = family.heldout()
+    quiet = [best.quiet(t) for t in held]
+    models = batch.step_test(quiet)
+    bests = [o.best for o in best.oracles(quiet, models, budget)]
+    rows: list[dict[str, Any]] = []
+    for kp0 in (2.0, 4.0):
+        starts = [paper_start(kp0, m.k_pct) for m in models]
+        _, hist = rollout(held, starts, by_model(model, None, factor), episodes=max(AT) + 1,
+                          seed=seed)  # fmt: skip
+        judged = [starts] + [hist[ep] for ep in AT]
+        evs = [batch.evaluate(quiet, gs) for gs in judged]
+        for k in range(len(held)):
+            rows.append({"tank": k, "kp0": kp0, "best": bests[k].iae, "start": evs[0][k].iae,
+                         **{f"at{ep}": evs[j + 1][k].iae for j, ep in enumerate(AT)}})  # fmt: skip
+    out: dict[str, Any] = {"rows": rows}
+    for ep in AT:
+        r = [row[f"at{ep}"] / row["best"] for row in rows]
+        out[f"median{ep}"], out[f"worst{ep}"] = float(np.median(r)), float(np.max(r))
+    out["worse_than_start"] = sum(row[f"at{max(AT)}"] > row["start"] for row in rows)
+    return out
+
+
+# ----- the whole job -----------------------------------------------------------------------
+def _save_npz(path: Path, **arrays: Any) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+    tmp.replace(path)
+
+
+def _model_bytes(model: meta.ContextTuner) -> bytes:
+    buf = io.BytesIO()
+    torch.save(model.state_dict(), buf)
+    return buf.getvalue()
+
+
+class Pretraining:
+    """The job, unit by unit, resumable from its work directory."""
+
+    def __init__(
+        self,
+        cfg: PretrainConfig,
+        out: Path,
+        *,
+        ranges: tuple[family.Range, ...] = family.RANGES,
+        family_file: str | None = None,
+        workers: int = 1,
+        address: str | None = None,
+        resume: bool = False,
+        say: Callable[[str], None] = print,
+    ) -> None:
+        self.cfg, self.out, self.ranges = cfg, out, ranges
+        self.family_file = family_file
+        self.workers, self.address, self.say = workers, address, say
+        self.work = out.with_name(out.name + ".work")
+        if self.work.exists() and not resume:
+            raise FileExistsError(
+                f"{self.work} holds a previous pretraining: --resume continues it, or remove it"
+            )
+        self.work.mkdir(parents=True, exist_ok=True)
+        meta_file = self.work / "job.json"
+        job = {"config": cfg.model_dump(), "family": family_file}
+        if meta_file.exists():
+            before = json.loads(meta_file.read_text(encoding="utf-8"))
+            if before != job:
+                raise ValueError(f"{self.work} was started with other settings: {before}")
+        else:
+            meta_file.write_text(json.dumps(job, indent=1), encoding="utf-8")
+        self.tanks = family.sample(cfg.tanks, cfg.seed, ranges)
+        self.t0 = time.monotonic()
+        self.timing: dict[str, float] = {}
+        self.model_ranges: dict[str, tuple[float, float]] = {}
+
+    def _chunks(self) -> list[list[dict[str, Any]]]:
+        c = self.cfg.chunk
+        return [[t.model_dump() for t in self.tanks[i : i + c]] for i in range(0, len(self.tanks), c)]
+
+    def _map(
+        self, stage: str, fn: Callable[[dict[str, Any]], dict[str, Any]], jobs: list[dict[str, Any]],
+        paths: list[Path], save: Callable[[Path, dict[str, Any]], None],
+    ) -> None:  # fmt: skip
+        todo = [(j, p) for j, p in zip(jobs, paths, strict=True) if not p.exists()]
+        if not todo:
+            return
+        t0 = time.monotonic()
+        done0 = len(jobs) - len(todo)
+
+        def on_done(i: int, result: dict[str, Any], done: int) -> None:
+            save(todo[i][1], result)
+            el = time.monotonic() - t0
+            left = el / done * (len(todo) - done)
+            self.say(f"rl-agent pretrain [{stage} {done0 + done}/{len(jobs)}] "
+                     f"elapsed {el / 60:.1f} min, about {left / 60:.1f} min left in this stage")  # fmt: skip
+
+        cluster.map_tasks(fn, [j for j, _ in todo], on_done=on_done, workers=self.workers)
+        self.timing[stage] = self.timing.get(stage, 0.0) + time.monotonic() - t0
+
+    def run(self) -> dict[str, Any]:
+        cfg = self.cfg
+        with cluster.session(address=self.address, workers=self.workers):
+            return self._run(cfg)
+
+    def _run(self, cfg: PretrainConfig) -> dict[str, Any]:
+        chunks = self._chunks()
+        tpaths = [self.work / f"teacher-{k:03d}.npz" for k in range(len(chunks))]
+        self._map("teacher", teacher_unit, [{"tanks": c, "budget": cfg.budget} for c in chunks],
+                  tpaths, lambda p, r: _save_npz(p, x=np.array(r["x"]), iae=np.array(r["iae"]),
+                                         model=np.array(r["model"]), hess=np.array(r["hess"])))  # fmt: skip
+        best_x = [np.load(p)["x"] for p in tpaths]
+        hess = [np.load(p)["hess"] for p in tpaths]
+        fits = np.concatenate([np.load(p)["model"] for p in tpaths])
+        self.model_ranges = {k: (float(fits[:, j].min()), float(fits[:, j].max()))
+                             for j, k in enumerate(("k", "tau_s", "theta_s", "tau2_s"))}  # fmt: skip
+        torch.manual_seed(cfg.seed)
+        model = meta.ContextTuner(hidden=cfg.hidden)
+        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+        data_c: list[F32] = []
+        data_y: list[F32] = []
+        data_h: list[F32] = []
+        losses: list[float] = []
+        for rnd in range(cfg.rounds + 1):
+            mpath = self.work / f"model-{rnd}.pt"
+            jobs = [{"tanks": c, "best_x": best_x[k].tolist(), "hess": hess[k].tolist(), "seed": cfg.seed * 100_003 + rnd * 1009 + k,
+                     "repeats": cfg.repeats, "episodes": cfg.episodes, "factor": cfg.factor,
+                     "explore": cfg.explore, "hidden": cfg.hidden,
+                     "model": None if rnd == 0 else _model_bytes(model)}
+                    for k, c in enumerate(chunks)]  # fmt: skip
+            rpaths = [self.work / f"round-{rnd}-{k:03d}.npz" for k in range(len(chunks))]
+            if not mpath.exists():
+                self._map(f"round {rnd} rollouts", rollout_unit, jobs, rpaths,
+                          lambda p, r: _save_npz(p, ctx=r["ctx"], y=r["y"], h=r["h"]))  # fmt: skip
+            for p in rpaths:
+                with np.load(p) as z:
+                    data_c.append(z["ctx"])
+                    data_y.append(z["y"])
+                    data_h.append(z["h"])
+            if mpath.exists():
+                blob = torch.load(mpath, weights_only=True)
+                model.load_state_dict(blob["model"])
+                opt.load_state_dict(blob["opt"])
+                losses = list(blob["losses"])
+                continue
+            t0 = time.monotonic()
+            ctx, y, hs = np.concatenate(data_c), np.concatenate(data_y), np.concatenate(data_h)
+            if rnd == 0:
+                model.normalise(torch.from_numpy(ctx))
+            loss = train_round(model, opt, ctx, y, hs if cfg.loss == "cost" else None,
+                               steps=cfg.steps, batch_size=cfg.batch_size, seed=cfg.seed * 7 + rnd)  # fmt: skip
+            losses.append(loss)
+            buf = io.BytesIO()
+            torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "losses": losses}, buf)
+            tmp = mpath.with_name(mpath.name + ".tmp")
+            tmp.write_bytes(buf.getvalue())
+            tmp.replace(mpath)
+            self.timing["training"] = self.timing.get("training", 0.0) + time.monotonic() - t0
+            self.say(f"rl-agent pretrain [round {rnd}/{cfg.rounds}] {len(ctx)} rollouts, "
+                     f"loss {loss:.4f}, elapsed {(time.monotonic() - self.t0) / 60:.1f} min")  # fmt: skip
+        t0 = time.monotonic()
+        check = heldout_check(model, factor=cfg.factor, seed=cfg.seed)
+        self.timing["held-out check"] = time.monotonic() - t0
+        card = self.card(check, losses)
+        meta.save(model, self.out, card)
+        self.out.with_suffix(".md").write_text(model_card_text(card), encoding="utf-8")
+        return card
+
+    def card(self, check: dict[str, Any], losses: list[float]) -> dict[str, Any]:
+        cfg = self.cfg
+        fam = [{"field": r.field, "lo": r.lo, "hi": r.hi, "scale": r.scale, "unit": r.unit,
+                "choices": list(r.choices)} for r in self.ranges]  # fmt: skip
+        return {
+            "command": f"rl-agent pretrain --out {self.out.name} --seed {cfg.seed} --tanks {cfg.tanks}"
+            + (f" --family {self.family_file}" if self.family_file else ""),
+            "config": cfg.model_dump(),
+            "family": fam,
+            "family_file": self.family_file,
+            "heldout_split": family.HELDOUT,
+            "model_ranges": self.model_ranges,
+            "rollouts": (cfg.rounds + 1) * cfg.repeats * cfg.tanks,
+            "gradient_steps": (cfg.rounds + 1) * cfg.steps,
+            "oracle_evaluations": cfg.budget * cfg.tanks,
+            "plant_s": (cfg.rounds + 1) * cfg.repeats * cfg.tanks * (SETTLE_S + cfg.episodes * (HOLD_S + 1)),
+            "losses": losses,
+            "workers": self.workers if not self.address else f"cluster {self.address}",
+            "wall_s": {k: round(v, 1) for k, v in self.timing.items()},
+            "factor": cfg.factor,
+            "bounds": BOUNDS.model_dump(),
+            "heldout": {k: v for k, v in check.items() if k != "rows"},
+            "heldout_rows": check["rows"],
+        }
+
+
+def model_card_text(card: dict[str, Any]) -> str:
+    """The model card as Markdown (written beside the model file)."""
+    cfg = card["config"]
+    h = card["heldout"]
+    lines = [
+        "# Model card: tanklab context tuner",
+        "",
+        "A GRU over the episodes a level loop has run (the HMI's recorded response to each "
+        "training step under the gains in force) that proposes the next PID gains. Pretrained "
+        "over simulated two-tank rigs against a privileged teacher (each training tank's best "
+        "PID by the oracle); it never sees a tank's model.",
+        "",
+        f"Rebuild: `{card['command']}` (seed {cfg['seed']}).",
+        "",
+        "## Family",
+        "",
+        "| field | range | scale |",
+        "|---|---|---|",
+    ]
+    for r in card["family"]:
+        rng = ", ".join(f"{c:g}" for c in r["choices"]) if r["choices"] else f"{r['lo']:g} .. {r['hi']:g}"
+        lines.append(f"| {r['field']} | {rng} {r['unit']} | {r['scale']} |")
+    lines += [
+        "",
+        f"Held-out split `{card['heldout_split']}` (20 tanks, the paper's rig first) is never drawn.",
+        "",
+        "## Training",
+        "",
+        f"- {cfg['tanks']} training tanks, teacher: the oracle with {cfg['budget']} evaluations each "
+        f"({card['oracle_evaluations']:,} evaluations)",
+        f"- {cfg['rounds'] + 1} rounds (1 scripted, {cfg['rounds']} DAgger), {card['rollouts']:,} "
+        f"rollouts of {cfg['episodes']} episodes, {card['plant_s'] / 3600:,.0f} plant hours",
+        f"- {card['gradient_steps']:,} Adam steps (lr {cfg['lr']}, batch {cfg['batch_size']}), "
+        f"final loss {card['losses'][-1]:.4f}",
+        f"- step limit: each gain within x/÷ {cfg['factor']:g} per episode, bounds {card['bounds']}",
+        f"- compute: {card['workers']} worker(s); wall s by stage {card['wall_s']}",
+        "",
+        "## Held-out results (in process, noise on, without the real path's Ms check)",
+        "",
+        "IAE over the tank's best PID, 20 tanks x 2 starts (paper kp = 2, 4 scaled by 3.44 / K):",
+        "",
+        "| after episodes | median | worst |",
+        "|---|---|---|",
+        *[f"| {ep} | {h[f'median{ep}']:.3f} | {h[f'worst{ep}']:.3f} |" for ep in AT],
+        "",
+        f"Runs ending worse than their start: {h['worse_than_start']} of 40.",
+        "The real path's figures (soft-PLC over Modbus, the Ms check on every write) are "
+        "`python -m bench.meta`'s.",
+        "",
+    ]
+    return "\n".join(lines)

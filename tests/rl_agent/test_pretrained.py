@@ -1,0 +1,192 @@
+"""The pretrained agent: its contexts, its model file, and its run through the real path.
+
+The real path is the soft-PLC as its own process at speed max, stepped in lockstep by the HMI's
+training schedule, the trainer over Modbus; the batch is ``rl_agent.pretrain.rollout`` on the
+batched simulator. Pretraining learns from the second and is used through the first, so the
+contexts the two give for the same tank and gains must be the same.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+
+from hc900 import PidGains, paper_start
+from hmi_client.config import PlcConnection
+from hmi_client.tags import TagClient
+from rl_agent import context, meta, pretrain
+from rl_agent.config import AgentConfig
+from rl_agent.session import train_in_lab
+from rl_agent.trainer import Trainer
+from twotank.tank import Tank
+
+# ----- contexts ----------------------------------------------------------------------------
+
+
+def test_a_context_reads_the_step_in_the_pid_units_and_refuses_no_step() -> None:
+    y = np.full(240, 60.0)
+    y[:10] = np.linspace(60.0, 64.0, 10)
+    y[10:] = 65.0
+    u = np.full(240, 40.0)
+    g = PidGains(kp=4.0, ki=0.05, kd=2.0)
+    c = context.of_samples(y, u, sp=65.0, sp_before=60.0, out_before=38.0, gains=g, span=100.0)
+    assert c.shape == (context.DIM,)
+    assert c[0] == pytest.approx(1.0)  # (65 - 60) / 5 at the first sample
+    assert c[context.POINTS - 1] == pytest.approx(0.0)  # settled at the end
+    assert c[context.POINTS] == pytest.approx(np.arcsinh(2.0 / 5.0))  # +2 % of output per 5 %
+    assert list(c[context.GAINS]) == pytest.approx(context.log_gains(g), rel=1e-6)
+    assert c[-1] == 1.0  # a step up
+    # a 200 cm span reads the same step of 10 cm as the same % move: the same error trace
+    c2 = context.of_samples(2 * y, u, sp=130.0, sp_before=120.0, out_before=38.0, gains=g,
+                            span=200.0)  # fmt: skip
+    assert np.allclose(c2, c)
+    with pytest.raises(ValueError, match="no setpoint step"):
+        context.of_samples(y, u, sp=60.0, sp_before=60.0, out_before=38.0, gains=g, span=100.0)
+    short = context.of_samples(y[:5], u[:5], sp=65.0, sp_before=60.0, out_before=38.0, gains=g,
+                               span=100.0)  # fmt: skip
+    assert short[context.POINTS - 1] == pytest.approx((65.0 - y[4]) / 5.0)  # padded with its last
+
+
+def test_log_gains_round_trip() -> None:
+    g = PidGains(kp=7.2, ki=0.0169, kd=33.6)
+    back = context.from_log(context.log_gains(g))
+    assert (back.kp, back.ki, back.kd) == pytest.approx((g.kp, g.ki, g.kd))
+
+
+# ----- the model file ----------------------------------------------------------------------
+
+
+def _tuner(seed: int = 0) -> meta.ContextTuner:
+    torch.manual_seed(seed)
+    m = meta.ContextTuner(hidden=8)
+    with torch.no_grad():
+        for p in m.parameters():
+            p.normal_(0.0, 0.05)
+    return m
+
+
+def test_a_model_file_round_trips_with_its_card(tmp_path: Path) -> None:
+    m = _tuner()
+    path = tmp_path / "t.pt"
+    meta.save(m, path, {"seed": 3})
+    back, card = meta.load(path)
+    assert card == {"seed": 3}
+    x = torch.randn(2, 4, context.DIM)
+    assert torch.equal(back(x), m.eval()(x))
+
+
+def test_a_corrupt_or_foreign_model_file_is_refused_naming_it(tmp_path: Path) -> None:
+    path = tmp_path / "t.pt"
+    meta.save(_tuner(), path, {})
+    raw = path.read_bytes()
+    (tmp_path / "half.pt").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(meta.ModelFileError, match=r"half\.pt: not a readable model file"):
+        meta.load(tmp_path / "half.pt")
+    blob = torch.load(path, weights_only=True)
+    blob["state"]["head.2.bias"] += 1.0  # a flipped weight: still a valid torch file
+    torch.save(blob, tmp_path / "flipped.pt")
+    with pytest.raises(meta.ModelFileError, match="checksum"):
+        meta.load(tmp_path / "flipped.pt")
+    blob = torch.load(path, weights_only=True)
+    blob["version"] = meta.VERSION + 1
+    torch.save(blob, tmp_path / "newer.pt")
+    with pytest.raises(meta.ModelFileError, match="format version 2; this tanklab reads version 1"):
+        meta.load(tmp_path / "newer.pt")
+    torch.save({"weights": 1}, tmp_path / "other.pt")
+    with pytest.raises(meta.ModelFileError, match="not a tanklab pretrained model"):
+        meta.load(tmp_path / "other.pt")
+    with pytest.raises(meta.ModelFileError, match="no such model file"):
+        meta.load(tmp_path / "missing.pt")
+
+
+def test_the_shipped_model_loads_and_has_its_card() -> None:
+    path = meta.shipped_path()
+    assert path.stat().st_size <= 20 * 2**20
+    m, card = meta.load()
+    assert card["heldout_split"] == "heldout-v1"
+    assert card["config"]["seed"] == 0
+    assert path.with_suffix(".md").is_file()  # the model card beside it
+    g = m.propose([np.zeros(context.DIM, dtype=np.float32)])
+    assert g.kp > 0
+
+
+# ----- the real path -----------------------------------------------------------------------
+
+
+@pytest.mark.timeout(300)
+def test_the_real_paths_contexts_are_the_batchs(plc_process: Any, tmp_path: Path) -> None:
+    """An untrained tuner proposes the gains in force, so the PLC runs one tuning all along (one
+    that settles each step, so the HMI's supervisor has no cause to fall back): the contexts
+    the trainer reads from the HMI's files are those the batch computes, noise off."""
+    plc = plc_process("--speed", "max", "--start-held", "--seed", "0", "--noise-cm", "0")
+    conn = PlcConnection(port=plc.port)
+    untrained = meta.ContextTuner(hidden=8)
+    start = PidGains(kp=7.0, ki=0.017, kd=20.0)
+    cfg = AgentConfig(seed=0, init_kp=start.kp, init_ki=start.ki, init_kd=start.kd)
+    state = asyncio.run(asyncio.wait_for(
+        train_in_lab(conn, cfg, tmp_path / "train", episodes=3, tuner=untrained), timeout=280))  # fmt: skip
+    real = np.array(state.contexts, dtype=np.float32)
+    assert real.shape == (3, context.DIM)
+    tank = Tank(noise_cm=0.0)
+    sim, hist = pretrain.rollout([tank], [start], pretrain.by_model(untrained, None, 4.0),
+                                 episodes=3, seed=0, noise=False)  # fmt: skip
+    assert np.max(np.abs(real - sim[0])) < 1e-4
+    # every write was the tuner's proposal after the safety check, and cost well under 2 s
+    assert all(h.written and not h.explored for h in state.history)
+    assert [h.written_gains for h in state.history] == [(h.kp, h.ki, h.kd) for h in state.history]
+    assert max(h.compute_s for h in state.history) < 2.0
+
+
+@pytest.mark.timeout(120)
+def test_a_bad_model_file_writes_nothing_to_the_plc(plc_process: Any, tmp_path: Path) -> None:
+    from rl_agent import cli
+
+    plc = plc_process("--speed", "max")
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a model")
+
+    async def gains() -> tuple[float, ...]:
+        tc = TagClient(PlcConnection(port=plc.port))
+        await tc.connect()
+        try:
+            g = await tc.read_gains()
+            return (g.kp, g.ki, g.kd)
+        finally:
+            await tc.close()
+
+    before = asyncio.run(gains())
+    code = cli.main(["train", "--port", str(plc.port), "--data", str(tmp_path / "d"),
+                     "--episodes", "2", "--init-kp", "9", "--pretrained", str(bad)])  # fmt: skip
+    assert code == 2
+    assert asyncio.run(gains()) == before
+
+
+def test_the_pretrained_agent_runs_under_its_own_limits_unless_set() -> None:
+    from rl_agent.trainer import for_pretrained
+
+    cfg = for_pretrained(AgentConfig())
+    assert cfg.max_ms == 2.0
+    assert cfg.bounds.kd[1] == 300.0
+    cfg = for_pretrained(AgentConfig(max_ms=1.7))
+    assert cfg.max_ms == 1.7
+
+
+def test_a_model_outside_the_family_is_named() -> None:
+    from rl_agent.config import PlantModel
+    from rl_agent.trainer import outside_family
+
+    card = {"model_ranges": {"k": (0.5, 10.0), "tau_s": (50.0, 3000.0), "theta_s": (0.0, 30.0),
+                             "tau2_s": (0.0, 20.0)}}  # fmt: skip
+    assert outside_family(PlantModel(), card) == []
+    far = outside_family(PlantModel(tau_s=9000.0, theta_s=60.0), card)
+    assert far == ["tau 9000 s (pretrained on 50 .. 3000)", "theta 60 s (pretrained on 0 .. 30)"]
+
+
+def test_trainer_refuses_nothing_when_no_tuner(tmp_path: Path) -> None:
+    t = Trainer(AgentConfig(), TagClient(PlcConnection(port=1)), tmp_path)
+    assert not t.pretrained_now
