@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup system-deps lab test lint types unit docs bench clean
+.PHONY: setup system-deps lab test lint types unit docs bench clean pretrained
 
 setup: $(STAMP)
 
@@ -39,3 +39,9 @@ bench: setup
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
+
+# the shipped pretrained agent, rebuilt from its seed (about 8 min on 2 cores; its card beside it)
+pretrained: setup
+	rm -rf src/rl_agent/pretrained/context-tuner.pt.work
+	$(BIN)/rl-agent pretrain --out src/rl_agent/pretrained/context-tuner.pt --workers 2 --seed 0
+	rm -rf src/rl_agent/pretrained/context-tuner.pt.work

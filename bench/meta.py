@@ -2,21 +2,24 @@
 
 The suite is the held-out split (``twotank.family.heldout``: the paper's rig first) and two
 starts per tank, the paper's kp = 2 and kp = 4 (ki = kp/60, kd = 0.01 kp), scaled by 3.44 / K
-of the tank's step test (K in % of the level span per % of output). For each tank:
+of the tank's step test (K in % of the level span per % of output); and the paper's rig from
+both starts with ``--rig-seeds`` seeds each (default 10). For each tank:
 
-- its step test, its best PID (the oracle, ``loopmath.oracle``, 80 evaluations) and SIMC
-  Tc = 20 from the step test, noise-free on the batched simulator (``twotank.batch``, tied to
-  the soft-PLC by tests/twotank/test_batch.py);
-- today's TD3 from scratch, for each start and seed: 15 training episodes through the real path
-  (a soft-PLC serving the tank's member file at speed max, the HMI's schedule with the tank's
-  setpoints and its map's spans, the trainer over Modbus; the agent's stability check on the
-  tank's own second-lag model), the gains after episodes 1, 3, 10 and 15 then judged on the
-  tank's evaluation on the batch, noise-free, as the oracle was.
+- its step test, its best PID (the oracle, ``twotank.best``, 80 evaluations) and SIMC Tc = 20
+  from the step test, noise-free on the batched simulator (``twotank.batch``, tied to the
+  soft-PLC by tests/twotank/test_batch.py);
+- the pretrained agent (``rl-agent train --pretrained``: the shipped model, or ``--model
+  FILE``) for 10 episodes, and with ``--td3`` today's TD3 from scratch for 15, each through the
+  real path: a soft-PLC serving the tank's member file at speed max (its noise on, seeded),
+  the HMI's schedule with the tank's setpoints and its map's spans, the trainer over Modbus;
+  the Ms check on the tank's own step-test model (second lag). The gains after episodes
+  1, 3, 10 (and 15) are then judged on the tank's evaluation on the batch, noise-free, as the
+  oracle was.
 
-The pretrained agent's columns join these when it exists (issue 31's pretraining). Prints the
-table and its medians and worst cases as ratios to each tank's best; ``--json`` keeps it.
+Prints the table, its medians and worst cases as ratios to each tank's best, and the runs
+that ended worse than their start; ``--json`` keeps it.
 
-Usage: python -m bench.meta [--tanks 20] [--only 0 3] [--seeds 1] [--jobs 2] [--json FILE]
+Usage: python -m bench.meta [--only 0 3] [--rig-seeds 10] [--td3] [--jobs 2] [--json FILE]
 """
 
 from __future__ import annotations
@@ -40,23 +43,31 @@ from labcore import logs
 from loopmath.tuning_rules import simc_pi
 from plc_emulator.config import EmulatorConfig
 from plc_emulator.scan import load_map
+from rl_agent import meta
 from rl_agent.config import AgentConfig, PlantModel
 from rl_agent.history import EpisodeLog
 from rl_agent.session import train_in_lab
 from tanklab.envs.family import scaled_start
 from twotank import batch, family
+from twotank import best as best_mod
 from twotank.best import oracles
 from twotank.tank import Tank
 
-AT = (1, 3, 10, 15)
+TD3_AT = (1, 3, 10, 15)
+META_AT = (1, 3, 10)
 
 
-def td3_run(job: dict[str, Any]) -> dict[str, Any]:
-    """One TD3 run from scratch on one tank, through a soft-PLC serving its member file."""
+def agent_run(job: dict[str, Any]) -> dict[str, Any]:
+    """One run on one tank, through a soft-PLC serving its member file: the pretrained agent
+    (``job["model"]``: its file, "shipped" for the package's) or TD3 from scratch."""
     logs.configure(level="error", json=False)
     pin(job["cpu"])
     tank = Tank(**job["tank"])
     start = PidGains(**job["start"])
+    at = META_AT if job["kind"] == "meta" else TD3_AT
+    tuner = None
+    if job["kind"] == "meta":
+        tuner, _ = meta.load(None if job["model"] == "shipped" else Path(job["model"]))
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         plant = tmp / "tank.toml"
@@ -71,78 +82,111 @@ def td3_run(job: dict[str, Any]) -> dict[str, Any]:
             wait_port(port)
             conn = PlcConnection(port=port, map_file=tmp / "map.json")
             cfg = AgentConfig(seed=job["seed"], init_kp=start.kp, init_ki=start.ki,
-                              init_kd=start.kd, model=PlantModel(**job["model"]))  # fmt: skip
+                              init_kd=start.kd, model=PlantModel(**job["model_fit"]))  # fmt: skip
             hist: list[EpisodeLog] = []
             t0 = time.perf_counter()
-            asyncio.run(train_in_lab(conn, cfg, tmp / "train", episodes=max(AT), on_episode=hist.append,
-                                     release=False, setpoints=tank.training_setpoints))  # fmt: skip
+            asyncio.run(train_in_lab(conn, cfg, tmp / "train", episodes=max(at), on_episode=hist.append,
+                                     release=False, setpoints=tank.training_setpoints, tuner=tuner))  # fmt: skip
             wall = time.perf_counter() - t0
-    gains = {h.episode: PidGains(kp=h.kp, ki=h.ki, kd=h.kd) for h in hist if h.episode in AT}
-    quiet = tank.model_copy(update={"noise_cm": 0.0})
+    gains = {h.episode: PidGains(kp=h.kp, ki=h.ki, kd=h.kd) for h in hist if h.episode in at}
+    quiet = best_mod.quiet(tank)
     ev = batch.evaluate([quiet] * len(gains), list(gains.values()))
     return {**job, "iae": {ep: e.iae for ep, e in zip(gains, ev, strict=True)},
             "os": {ep: e.os_pct for ep, e in zip(gains, ev, strict=True)},
             "gains": {ep: g.model_dump() for ep, g in gains.items()}, "wall_s": wall,
-            "compute_s": max(h.compute_s for h in hist)}  # fmt: skip
+            "compute_s": max(h.compute_s for h in hist),
+            "refused": sum(h.refused > 0 for h in hist)}  # fmt: skip
+
+
+def _ratios(rows: list[dict[str, Any]], kind: str, ep: int) -> list[float]:
+    return [r[kind][ep] / r["best"] for r in rows if kind in r]
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m bench.meta", description=__doc__.split("\n")[0])
-    ap.add_argument("--tanks", type=int, default=20, help="held-out tanks (default 20: all)")
     ap.add_argument("--only", type=int, nargs="+", help="these held-out tanks only (indices)")
-    ap.add_argument("--seeds", type=int, default=1, help="TD3 seeds per tank and start (default 1)")
-    ap.add_argument("--jobs", type=int, default=2, help="TD3 runs side by side (default 2)")
+    ap.add_argument("--rig-seeds", type=int, default=10,
+                    help="seeds per start on the paper's rig (default 10; 0: none)")  # fmt: skip
+    ap.add_argument("--model", default="shipped", help="the pretrained model (default: shipped)")
+    ap.add_argument("--td3", action="store_true", help="also today's TD3 from scratch (15 episodes)")
+    ap.add_argument("--jobs", type=int, default=2, help="runs side by side (default 2)")
     ap.add_argument("--json", type=Path, help="write the table here")
     a = ap.parse_args(argv)
-    picked = a.only if a.only else list(range(a.tanks))
+    picked = a.only if a.only else list(range(family.HELDOUT_SIZE))
     held = family.heldout()
-    tanks = [held[j] for j in picked]
-    quiet = [t.model_copy(update={"noise_cm": 0.0}) for t in tanks]
+    quiet = [best_mod.quiet(held[j]) for j in range(len(held))]
     t0 = time.perf_counter()
     models = batch.step_test(quiet)
-    best = [o.best for o in oracles(quiet, models, 80)]
+    bests = [o.best for o in oracles(quiet, models, 80)]
     simc = [simc_pi(m.k_pct, m.fopdt.tau, m.fopdt.theta, 20.0).gains for m in models]
     simc_iae = [e.iae for e in batch.evaluate(quiet, simc)]
+    cases = [(j, kp0, 0, "suite") for j in picked for kp0 in (2.0, 4.0)]
+    cases += [(0, kp0, s, "rig") for kp0 in (2.0, 4.0) for s in range(a.rig_seeds)]
     jobs = []
-    for j, t, m in zip(picked, tanks, models, strict=True):
-        s = m.sopdt
-        model = {"k": m.k2_pct, "tau_s": s.tau, "theta_s": s.theta, "tau2_s": s.tau2}
-        for kp0 in (2.0, 4.0):
-            for seed in range(a.seeds):
-                jobs.append({"tank_index": j, "tank": t.model_dump(), "kp0": kp0, "seed": seed,
-                             "start": scaled_start(kp0, m.k_pct).model_dump(), "model": model,
-                             "cpu": 2 * (len(jobs) % max(a.jobs, 1))})  # fmt: skip
-    starts = batch.evaluate([quiet[picked.index(jb["tank_index"])] for jb in jobs],
-                            [PidGains(**jb["start"]) for jb in jobs])  # fmt: skip
+    kinds = ["meta"] + (["td3"] if a.td3 else [])
+    for j, kp0, seed, group in cases:
+        m = models[j]
+        fit = {"k": m.k2_pct, "tau_s": m.sopdt.tau, "theta_s": m.sopdt.theta, "tau2_s": m.sopdt.tau2}
+        for kind in kinds:
+            if kind == "td3" and group == "rig":
+                continue  # the paper's rig from scratch: bench.agent's ten-seed tables
+            jobs.append({"kind": kind, "group": group, "tank_index": j, "tank": held[j].model_dump(),
+                         "kp0": kp0, "seed": seed, "start": scaled_start(kp0, m.k_pct).model_dump(),
+                         "model_fit": fit, "model": a.model,
+                         "cpu": 2 * (len(jobs) % max(a.jobs, 1))})  # fmt: skip
+    starts = {(j, kp0): e.iae for (j, kp0), e in zip(
+        [(j, kp0) for j in range(len(held)) for kp0 in (2.0, 4.0)],
+        batch.evaluate([quiet[j] for j in range(len(held)) for _ in (2.0, 4.0)],
+                       [scaled_start(kp0, models[j].k_pct) for j in range(len(held)) for kp0 in (2.0, 4.0)]),
+        strict=True)}  # fmt: skip
     # spawned, not forked: a fork of a process that has run numba's compiled code can die
     with ProcessPoolExecutor(max_workers=a.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        runs = list(pool.map(td3_run, jobs))
+        runs = list(pool.map(agent_run, jobs))
     wall = time.perf_counter() - t0
-    rows: list[dict[str, Any]] = []
-    print(f"{'tank':<11}{'start':>6}{'best':>8}{'SIMC20':>8}{'kp0':>5}{'start':>8}"
-          + "".join(f"{f'TD3@{ep}':>9}" for ep in AT) + "  (IAE; ratio to best at 15)")  # fmt: skip
-    for r, st in zip(runs, starts, strict=True):
-        k = picked.index(r["tank_index"])
-        b = best[k].iae
-        row = {"tank": r["tank_index"], "kp0": r["kp0"], "seed": r["seed"], "best": b,
-               "best_gains": best[k].gains.model_dump(), "simc20": simc_iae[k], "start": st.iae,
-               "td3": r["iae"], "td3_gains": r["gains"], "wall_s": r["wall_s"],
-               "compute_s": r["compute_s"]}  # fmt: skip
-        rows.append(row)
-        print(f"heldout-{r['tank_index']:02d}{r['seed']:>6}{b:8.2f}{simc_iae[k]:8.2f}{r['kp0']:5g}"
-              f"{st.iae:8.2f}" + "".join(f"{r['iae'][ep]:9.2f}" for ep in AT)
-              + f"  {r['iae'][15] / b:.3f}")  # fmt: skip
-    for ep in AT:
-        ratios = [row["td3"][ep] / row["best"] for row in rows]
-        worse = sum(row["td3"][ep] > row["start"] for row in rows)
-        print(f"TD3 from scratch after {ep:2d} episodes: median {statistics.median(ratios):.3f} x best, "
-              f"worst {max(ratios):.3f}; {worse}/{len(rows)} runs worse than their start")  # fmt: skip
-    sr = [s / b.iae for s, b in zip(simc_iae, best, strict=True)]
-    print(f"SIMC Tc = 20: median {statistics.median(sr):.3f} x best; wall {wall:.0f} s; "
-          f"compute per episode at most {max(r['compute_s'] for r in rows):.2f} s")  # fmt: skip
+    rows: dict[tuple[str, int, float, int], dict[str, Any]] = {}
+    for r in runs:
+        key = (r["group"], r["tank_index"], r["kp0"], r["seed"])
+        k = r["tank_index"]
+        row = rows.setdefault(key, {"group": r["group"], "tank": k, "kp0": r["kp0"], "seed": r["seed"],
+                                    "best": bests[k].iae, "best_gains": bests[k].gains.model_dump(),
+                                    "simc20": simc_iae[k], "start": starts[(k, r["kp0"])]})  # fmt: skip
+        row[r["kind"]] = r["iae"]
+        row[f"{r['kind']}_gains"] = r["gains"]
+        row[f"{r['kind']}_wall_s"] = r["wall_s"]
+        row[f"{r['kind']}_compute_s"] = r["compute_s"]
+        row[f"{r['kind']}_refused"] = r["refused"]
+    table = list(rows.values())
+    head = (f"{'tank':<11}{'kp0':>4}{'seed':>5}{'best':>8}{'SIMC20':>8}{'start':>8}"
+            + (f"{'TD3@15':>8}" if a.td3 else "") + "".join(f"{f'meta@{ep}':>9}" for ep in META_AT)
+            + "  (IAE; meta@3 / best)")  # fmt: skip
+    print(head)
+    for row in table:
+        print(f"heldout-{row['tank']:02d}{row['kp0']:4g}{row['seed']:5d}{row['best']:8.2f}{row['simc20']:8.2f}"
+              f"{row['start']:8.2f}" + (f"{row['td3'][15]:8.2f}" if "td3" in row else ("" if not a.td3 else f"{'':8}"))
+              + "".join(f"{row['meta'][ep]:9.2f}" for ep in META_AT)
+              + f"  {row['meta'][3] / row['best']:.3f}")  # fmt: skip
+    for group, label in (("suite", "held-out suite"), ("rig", "paper's rig, seeds")):
+        part = [r for r in table if r["group"] == group]
+        if not part:
+            continue
+        for ep in META_AT:
+            rs = _ratios(part, "meta", ep)
+            print(f"{label}: meta after {ep:2d} episodes: median {statistics.median(rs):.3f} x best, "
+                  f"worst {max(rs):.3f} ({len(rs)} runs)")  # fmt: skip
+        worse = sum(r["meta"][10] > r["start"] for r in part)
+        print(f"{label}: {worse}/{len(part)} meta runs end (after 10) worse than their start")
+        if group == "suite" and a.td3:
+            for ep in TD3_AT:
+                rs = _ratios(part, "td3", ep)
+                print(f"{label}: TD3 from scratch after {ep:2d} episodes: median "
+                      f"{statistics.median(rs):.3f} x best, worst {max(rs):.3f}")  # fmt: skip
+    sr = [s / b.iae for s, b in zip([simc_iae[j] for j in picked], [bests[j] for j in picked], strict=True)]
+    comp = max(r["compute_s"] for r in runs if r["kind"] == "meta")
+    print(f"SIMC Tc = 20: median {statistics.median(sr):.3f} x best, worst {max(sr):.3f}; wall {wall:.0f} s "
+          f"with {a.jobs} jobs; meta's compute per episode at most {comp:.2f} s")  # fmt: skip
     if a.json:
         a.json.parent.mkdir(parents=True, exist_ok=True)
-        a.json.write_text(json.dumps({"rows": rows}, indent=1), encoding="utf-8")
+        a.json.write_text(json.dumps({"rows": table, "wall_s": wall}, indent=1), encoding="utf-8")
     return 0
 
 

@@ -78,6 +78,9 @@ class PretrainConfig(BaseModel):
     lr: float = Field(default=3e-3, gt=0, description="Adam learning rate")
     explore: float = Field(default=0.15, ge=0, description="rollouts' log-gain noise (DAgger)")
     factor: float = Field(default=4.0, gt=1, description="largest change of a gain per episode")
+    check_budget: int = Field(
+        default=80, ge=1, description="oracle evaluations per held-out tank in the final check"
+    )
     loss: Literal["cost", "gains"] = Field(
         default="cost",
         description="cost: the error priced by each tank's curvature of log(merit) at its best "
@@ -485,7 +488,7 @@ class Pretraining:
             self.say(f"rl-agent pretrain [round {rnd}/{cfg.rounds}] {len(ctx)} rollouts, "
                      f"loss {loss:.4f}, elapsed {(time.monotonic() - self.t0) / 60:.1f} min")  # fmt: skip
         t0 = time.monotonic()
-        check = heldout_check(model, factor=cfg.factor, seed=cfg.seed)
+        check = heldout_check(model, factor=cfg.factor, budget=cfg.check_budget, seed=cfg.seed)
         self.timing["held-out check"] = time.monotonic() - t0
         card = self.card(check, losses)
         meta.save(model, self.out, card)
@@ -497,8 +500,8 @@ class Pretraining:
         fam = [{"field": r.field, "lo": r.lo, "hi": r.hi, "scale": r.scale, "unit": r.unit,
                 "choices": list(r.choices)} for r in self.ranges]  # fmt: skip
         return {
-            "command": f"rl-agent pretrain --out {self.out.name} --seed {cfg.seed} --tanks {cfg.tanks}"
-            + (f" --family {self.family_file}" if self.family_file else ""),
+            "command": f"rl-agent pretrain --out {self.out} --seed {cfg.seed} --tanks {cfg.tanks}"
+            + f" --workers {self.workers}" + (f" --family {self.family_file}" if self.family_file else ""),
             "config": cfg.model_dump(),
             "family": fam,
             "family_file": self.family_file,

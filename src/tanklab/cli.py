@@ -1,7 +1,7 @@
 """``tanklab``: the whole lab on one machine.
 
     tanklab lab [--speed 50] [--episodes 12] [--out DIR] [--overwrite] [--http-port 8080]
-                [--config lab.toml]
+                [--pretrained [FILE]] [--config lab.toml]
     tanklab reproduce --out DIR [--overwrite] [--speed max] [--seeds N] [--episodes 15]
                 [--config lab.toml]
     tanklab sweep [--init-kp 2 --init-kp 4] [--reward NAME ...] [--constrained] [--seeds N]
@@ -48,6 +48,10 @@ def parser() -> argparse.ArgumentParser:
     lab.add_argument("--http-port", type=int, help="dashboard port (default 8080; 0 = any free)")
     lab.add_argument("--plc-port", type=int, help="emulator's Modbus port (default any free)")
     lab.add_argument("--init-kp", type=float, help="agent's initial kp (default 4.0)")
+    lab.add_argument(
+        "--pretrained", nargs="?", const="shipped", metavar="FILE",
+        help="the agent starts from a pretrained context tuner (without FILE: the shipped one)",
+    )  # fmt: skip
     lab.add_argument("--hold-s", type=float, help="plant seconds per episode (default 240)")
     lab.add_argument(
         "--eval-hold-s", type=float, help="plant seconds per evaluation step (default 240)"
@@ -97,7 +101,15 @@ def parser() -> argparse.ArgumentParser:
     rep.add_argument("--tc", type=float, action="append", dest="tcs",
                      help="SIMC Tc, s (repeatable; default 9.21 15 20 25 30)")  # fmt: skip
     rep.add_argument(
-        "--best-budget", type=int, help="evaluations of the best-PID search (default 40; 0 = none)"
+        "--best-budget", type=int, help="evaluations of the best-PID search (default 80; 0 = none)"
+    )
+    rep.add_argument(
+        "--pretrained", metavar="FILE|shipped|none",
+        help="the pretrained agent of the row 'meta-RL (pretrained)' (default shipped; none: "
+        "leave the row out)",
+    )  # fmt: skip
+    rep.add_argument(
+        "--meta-episodes", type=int, help="episodes of each pretrained run (default 3)"
     )
     rep.add_argument(
         "--bo-budget",
@@ -221,6 +233,8 @@ def reproduce(args: argparse.Namespace) -> int:
           f"{'reproduced' if v['reproduced'] else 'NOT reproduced'}:")  # fmt: skip
     for c in v["checks"]:
         print(f"  {'ok ' if c['holds'] else 'NO '} {c['check']}: {c['detail']}")
+    if v.get("meta"):
+        print(f"  and the pretrained agent: {v['meta']}")
     print(f"  report {full['files']['report']}; numbers {cfg.out / 'results.json'}")
     return 0
 

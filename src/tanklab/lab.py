@@ -57,6 +57,11 @@ class LabConfig(BaseModel):
     init_kp: float = Field(
         default=4.0, gt=0, description="agent's initial kp (ki = kp/60, kd = 0.01 kp)"
     )
+    pretrained: str | None = Field(
+        default=None,
+        description="the agent starts from this pretrained context tuner ('shipped': the one "
+        "in the package; rl-agent train --pretrained); none: the paper's agent from scratch",
+    )
     hold_s: float = Field(default=240.0, gt=0, description="plant seconds per training episode")
     eval_hold_s: float = Field(
         default=240.0, gt=0, description="plant seconds per evaluation step (the paper: 240)"
@@ -169,6 +174,7 @@ class Lab:
             f"{cfg.init_kp:g}",
             "--seed",
             str(cfg.seed),
+            *(("--pretrained", cfg.pretrained) if cfg.pretrained else ()),
             "--json",
             expected_exit=True,
             restart_args=("--resume",),  # from its checkpoint

@@ -60,8 +60,13 @@ def tables(tun: Tunings, evaluations: Evaluations) -> dict[str, Any]:
         nominal[f"RL ({len(rl)} runs)"] = {
             k: mean_std([per[n]["nominal"][k] for n in rl]) for k in METRICS
         }
+    metas = [n for n, t in tun.items() if t.family == "meta"]
+    if metas:
+        nominal[meta_row(tun, metas)] = {
+            k: mean_std([per[n]["nominal"][k] for n in metas]) for k in METRICS
+        }
     for n, t in tun.items():
-        if t.family != "rl":
+        if t.family not in ("rl", "meta"):
             nominal[t.label] = {k: (per[n]["nominal"][k], 0.0) for k in METRICS}
     robustness = {
         t.label: {
@@ -79,6 +84,33 @@ def tables(tun: Tunings, evaluations: Evaluations) -> dict[str, Any]:
         vs_best["robustness"] = {name: row["iae"][0] / b_rob for name, row in robustness.items()}
     return {"conditions": conds, "per_tuning": per, "nominal": nominal, "robustness": robustness,
             "iae_vs_best": vs_best}  # fmt: skip
+
+
+def meta_row(tun: Tunings, metas: list[str]) -> str:
+    """The nominal table's row of the pretrained agent's runs."""
+    eps = sorted({e for n in metas if (e := tun[n].episodes) is not None})
+    ep = "/".join(str(e) for e in eps) or "?"
+    return f"meta-RL (pretrained), {ep} episodes ({len(metas)} runs)"
+
+
+def meta_note(tab: dict[str, Any]) -> str | None:
+    """What the verdict says of the pretrained agent's row: beside RL's (from scratch), SIMC
+    Tc=20's and the best PID's; None without the row. A note, not one of the paper's checks."""
+    nom = tab["nominal"]
+    key = next((k for k in nom if k.startswith("meta-RL (")), None)
+    if key is None:
+        return None
+    m = nom[key]["iae"]
+    parts = [f"{key}: IAE {m[0]:.2f} ± {m[1]:.2f}"]
+    rl_key = next((k for k in nom if k.startswith("RL (")), None)
+    if rl_key is not None:
+        parts.append(f"RL from scratch {nom[rl_key]['iae'][0]:.2f} ± {nom[rl_key]['iae'][1]:.2f}")
+    if "SIMC Tc=20" in nom:
+        parts.append(f"SIMC Tc=20 {nom['SIMC Tc=20']['iae'][0]:.2f}")
+    r = tab.get("iae_vs_best", {}).get("nominal", {}).get(key)
+    if r is not None:
+        parts.append(f"{r:.2f} times the best PID")
+    return "; ".join(parts)
 
 
 def ordering(tab: dict[str, Any], tun: Tunings) -> dict[str, Any]:
@@ -130,7 +162,8 @@ def ordering(tab: dict[str, Any], tun: Tunings) -> dict[str, Any]:
     relay_checks = [c for c in checks if "worst TV_u" in c["check"]]
     core = [c for c in checks if c not in relay_checks]
     reproduced = all(c["holds"] for c in core) and any(c["holds"] for c in relay_checks)
-    return {"reproduced": reproduced, "checks": checks}
+    note = meta_note(tab)
+    return {"reproduced": reproduced, "checks": checks, **({"meta": note} if note else {})}
 
 
 # ----- files ------------------------------------------------------------------------------
@@ -224,6 +257,9 @@ def report_md(results: StudyResults, out: Path, tab: dict[str, Any], verdict: di
     lines += [
         f"- {'✓' if c['holds'] else '✗'} {c['check']}: {c['detail']}" for c in verdict["checks"]
     ]
+    if verdict.get("meta"):
+        lines += ["", "Beside the paper's agent, the pretrained one (`rl-agent train --pretrained`, "
+                  "not part of the paper's ordering): " + verdict["meta"] + "."]  # fmt: skip
     lines += ["", "## The fitted models (step test, flow setpoint -> level)", ""]
     fits: list[tuple[str, ...]] = [("ours (fitted)", f"{model.k:.3f}", f"{model.tau:.2f}", "", f"{model.theta:.2f}",
              f"{model.rms:.4f}", f"{model.r2:.5f}")]  # fmt: skip

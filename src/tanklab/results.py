@@ -15,8 +15,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from hmi_client.analysis.evaluation import Evaluation, Metrics
 
 # rl: the paper's three headline runs (its nominal "RL" row); rl_grid: the appendix's others
-Family = Literal["rl", "rl_grid", "simc", "relay", "bo", "best"]
-FAMILIES: tuple[Family, ...] = ("rl", "rl_grid", "simc", "relay", "bo", "best")  # report order
+Family = Literal["rl", "meta", "rl_grid", "simc", "relay", "bo", "best"]
+FAMILIES: tuple[Family, ...] = ("rl", "meta", "rl_grid", "simc", "relay", "bo", "best")  # report order
 
 
 class _Frozen(BaseModel):
@@ -47,6 +47,7 @@ class Tuning(_Frozen):
     mode: Literal["slow", "fast"] | None = None  # relay: the rule
     experiment: str | None = None  # rl: which of the paper's experiments
     seed: int | None = None  # rl
+    episodes: int | None = None  # meta: the episodes the pretrained agent had
 
 
 class HistoryPoint(_Frozen):

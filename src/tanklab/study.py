@@ -45,6 +45,7 @@ from loopmath.oracle import Oracle, starts_from_models
 from loopmath.relay import RelayError, relay_tuning
 from loopmath.sensitivity import max_sensitivity
 from loopmath.tuning_rules import simc_pi
+from rl_agent import meta
 from rl_agent.config import AgentConfig, PlantModel, RewardName
 from rl_agent.history import EpisodeLog
 from rl_agent.session import train_in_lab, training_schedule
@@ -104,6 +105,19 @@ class StudyConfig(RunTiming):
         default=False,
         description="the appendix's grid as Ray tasks (tanklab.sweep): RL-1 to RL-10, SIMC, relay",
     )
+    pretrained: str | None = Field(
+        default="shipped",
+        description="the pretrained context tuner of the row 'meta-RL (pretrained)' (shipped: "
+        "the package's; a file; none: leave the row out); from kp = 4 and 2, each seed",
+    )
+    meta_episodes: int = Field(
+        default=3, ge=1, le=100, description="training episodes of each pretrained run"
+    )
+
+    @field_validator("pretrained")
+    @classmethod
+    def _none(cls, v: str | None) -> str | None:
+        return None if v in (None, "", "none") else v
     address: str | None = Field(default=None, description="Ray cluster (appendix); none: local")
     workers: int | None = Field(default=None, ge=1, description="CPUs of a local Ray (appendix)")
 
@@ -127,6 +141,11 @@ class RlExperiment:
     headline: bool = True  # one of the paper's three RL runs (its nominal "RL" row)
 
 
+# the pretrained agent's runs (the row "meta-RL (pretrained)"), from the paper's two starts
+META_EXPERIMENTS = (
+    RlExperiment("meta_kp4", "meta-RL kp=4", 4.0, False, ""),
+    RlExperiment("meta_kp2", "meta-RL kp=2", 2.0, False, ""),
+)
 RL_EXPERIMENTS = (
     RlExperiment("rl_kp4", "RL kp=4", 4.0, False, "RL-2 (kp=4, |e|+0.1du^2)"),
     RlExperiment("rl_kp2", "RL kp=2", 2.0, False, "RL-3 (kp=2, |e|+0.1du^2)"),
@@ -282,8 +301,13 @@ class Study:
         )
         return plant_s / pace + episodes * AGENT_S
 
+    @property
+    def meta_experiments(self) -> tuple[RlExperiment, ...]:
+        return META_EXPERIMENTS if self.cfg.pretrained else ()
+
     def tuning_names(self) -> list[str]:
-        rl = [f"{e.key}_s{s}" for e in self.experiments for s in self._seeds()]
+        rl = [f"{e.key}_s{s}" for e in (*self.experiments, *self.meta_experiments)
+              for s in self._seeds()]  # fmt: skip
         searches = [n for n, b in (("best", self.cfg.best_budget), ("bo", self.cfg.bo_budget)) if b]
         return [*rl, *(_tc_name(tc) for tc in self.cfg.tcs), "relay_slow", "relay_fast", *searches]
 
@@ -312,8 +336,12 @@ class Study:
             return 3 + n_search + n_rl + n_fixed + n_search * len(CONDITIONS), work
         curve = (c.episodes + 1) * self._eval_plant_s() if c.curve else 0.0  # and the start
         rl = self._work(c.episodes * c.hold_s + curve, c.episodes)
-        work = ident + searches + n_rl * rl + self._work(evals) * len(self.tuning_names())
-        return 2 + n_search + n_rl + len(self.tuning_names()) * len(CONDITIONS), work
+        n_meta = len(self.meta_experiments) * c.seeds
+        m_curve = (c.meta_episodes + 1) * self._eval_plant_s() if c.curve else 0.0
+        meta = self._work(c.meta_episodes * c.hold_s + m_curve, c.meta_episodes)
+        work = ident + searches + n_rl * rl + n_meta * meta
+        work += self._work(evals) * len(self.tuning_names())
+        return 2 + n_search + n_rl + n_meta + len(self.tuning_names()) * len(CONDITIONS), work
 
     # ----- running -------------------------------------------------------------------------
     def run(self, on_progress: Callable[[StudyProgress], None] | None = None) -> StudyResults:
@@ -429,6 +457,25 @@ class Study:
                 name = f"{exp.key}_s{seed}"
                 progress.start(f"{exp.label}, seed {seed}: {c.episodes} episodes")
                 training[name] = await self._train(exp, seed, progress)
+        tuner = None
+        if self.meta_experiments:
+            assert c.pretrained is not None
+            tuner, _ = meta.load(None if c.pretrained == "shipped" else Path(c.pretrained))
+        for exp in self.meta_experiments:
+            assert tuner is not None
+            for seed in self._seeds():
+                self._check_plc()
+                name = f"{exp.key}_s{seed}"
+                progress.start(f"{exp.label} (pretrained), seed {seed}: {c.meta_episodes} episodes")
+                run = await self._train(exp, seed, progress, tuner=tuner, episodes=c.meta_episodes)
+                training[name] = run
+                last = run.history[-1]
+                tunings[name] = self._tuning(
+                    PidGains(kp=last.kp, ki=last.ki, kd=last.kd), ktau=last.ktau,
+                    label=f"meta-RL (pretrained), {c.meta_episodes} episodes, kp={exp.init_kp:g} "
+                    f"(seed {seed})", family="meta", experiment=exp.key, seed=seed,
+                    episodes=c.meta_episodes,
+                )  # fmt: skip
         for exp in self.experiments:
             for seed in self._seeds():
                 last = training[f"{exp.key}_s{seed}"].history[-1]
@@ -479,8 +526,12 @@ class Study:
         return Tuning(**g.model_dump(), ktau=ktau, **to_hc900(g).model_dump(), ms=ms,
                       ms_check=ms_check, **about)  # fmt: skip
 
-    async def _train(self, exp: RlExperiment, seed: int, progress: StudyProgress) -> TrainingRun:
+    async def _train(
+        self, exp: RlExperiment, seed: int, progress: StudyProgress, *,
+        tuner: meta.ContextTuner | None = None, episodes: int | None = None,
+    ) -> TrainingRun:  # fmt: skip
         c = self.cfg
+        n_ep = c.episodes if episodes is None else episodes
         d = self.runs_dir / "training" / f"{exp.key}_s{seed}"
         m = self.check_model
         assert m is not None, "the step test runs first"
@@ -488,7 +539,7 @@ class Study:
         logs: list[EpisodeLog] = []
         assert self.timing is not None, "the loop's timing is read after the step test"
         kp0, ki0, kd0, ktau0 = cfg.initial_gains
-        rest = training_schedule(c.episodes, constrained=exp.constrained).initial_sp
+        rest = training_schedule(n_ep, constrained=exp.constrained).initial_sp
         await fresh_rig(self.conn, seed=seed, every=self.timing.every, sp=rest,
                         gains=PidGains(kp=kp0, ki=ki0, kd=kd0), ktau=ktau0)  # fmt: skip
 
@@ -496,8 +547,8 @@ class Study:
             logs.append(h)
             progress.advance(self._work(c.hold_s, 1))
 
-        await train_in_lab(conn=self.conn, cfg=cfg, data_dir=d / "data", episodes=c.episodes,
-                           hold_s=c.hold_s, on_episode=on_episode, release=False)  # fmt: skip
+        await train_in_lab(conn=self.conn, cfg=cfg, data_dir=d / "data", episodes=n_ep,
+                           hold_s=c.hold_s, on_episode=on_episode, release=False, tuner=tuner)  # fmt: skip
         history = [HistoryPoint(episode=0, kp=kp0, ki=ki0, kd=kd0, ktau=ktau0)]
         history += [
             HistoryPoint(episode=h.episode, kp=h.kp, ki=h.ki, kd=h.kd, ktau=h.ktau, ret=h.ret,

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import torch
 
-from hc900 import PidGains, paper_start
+from hc900 import PidGains
 from hmi_client.config import PlcConnection
 from hmi_client.tags import TagClient
 from rl_agent import context, meta, pretrain
@@ -133,7 +133,7 @@ def test_the_real_paths_contexts_are_the_batchs(plc_process: Any, tmp_path: Path
     real = np.array(state.contexts, dtype=np.float32)
     assert real.shape == (3, context.DIM)
     tank = Tank(noise_cm=0.0)
-    sim, hist = pretrain.rollout([tank], [start], pretrain.by_model(untrained, None, 4.0),
+    sim, _ = pretrain.rollout([tank], [start], pretrain.by_model(untrained, None, 4.0),
                                  episodes=3, seed=0, noise=False)  # fmt: skip
     assert np.max(np.abs(real - sim[0])) < 1e-4
     # every write was the tuner's proposal after the safety check, and cost well under 2 s
