@@ -9,9 +9,10 @@ both starts with ``--rig-seeds`` seeds each (default 10). For each tank:
   from the step test, noise-free on the batched simulator (``twotank.batch``, tied to the
   soft-PLC by tests/twotank/test_batch.py);
 - the pretrained agent (``rl-agent train --pretrained``: the shipped model, or ``--model
-  FILE``) for 10 episodes, and with ``--td3`` today's TD3 from scratch for 15, each through the
+  FILE``) for 10 episodes, and with ``--agents td3`` today's TD3 from scratch for 15, each through the
   real path: a soft-PLC serving the tank's member file at speed max (its noise on, seeded),
-  the HMI's schedule with the tank's setpoints and its map's spans, the trainer over Modbus;
+  the HMI's schedule with the tank's setpoints and its map's spans and, as its supervisor's
+  safe gains, SIMC Tc = 2 theta from the step test; the trainer over Modbus;
   the Ms check on the tank's own step-test model (second lag). The gains after episodes
   1, 3, 10 (and 15) are then judged on the tank's evaluation on the batch, noise-free, as the
   oracle was.
@@ -19,7 +20,8 @@ both starts with ``--rig-seeds`` seeds each (default 10). For each tank:
 Prints the table, its medians and worst cases as ratios to each tank's best, and the runs
 that ended worse than their start; ``--json`` keeps it.
 
-Usage: python -m bench.meta [--only 0 3] [--rig-seeds 10] [--td3] [--jobs 2] [--json FILE]
+Usage: python -m bench.meta [--only 0 3] [--rig-seeds 10] [--agents meta td3] [--jobs 2]
+                           [--json FILE]
 """
 
 from __future__ import annotations
@@ -86,7 +88,8 @@ def agent_run(job: dict[str, Any]) -> dict[str, Any]:
             hist: list[EpisodeLog] = []
             t0 = time.perf_counter()
             asyncio.run(train_in_lab(conn, cfg, tmp / "train", episodes=max(at), on_episode=hist.append,
-                                     release=False, setpoints=tank.training_setpoints, tuner=tuner))  # fmt: skip
+                                     release=False, setpoints=tank.training_setpoints, tuner=tuner,
+                                     safe_gains=PidGains(**job["safe"])))  # fmt: skip
             wall = time.perf_counter() - t0
     gains = {h.episode: PidGains(kp=h.kp, ki=h.ki, kd=h.kd) for h in hist if h.episode in at}
     quiet = best_mod.quiet(tank)
@@ -108,7 +111,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rig-seeds", type=int, default=10,
                     help="seeds per start on the paper's rig (default 10; 0: none)")  # fmt: skip
     ap.add_argument("--model", default="shipped", help="the pretrained model (default: shipped)")
-    ap.add_argument("--td3", action="store_true", help="also today's TD3 from scratch (15 episodes)")
+    ap.add_argument("--agents", nargs="+", choices=("meta", "td3"), default=["meta"],
+                    help="meta: the pretrained agent (10 episodes); td3: today's TD3 from scratch "
+                    "(15 episodes, the suite only); default meta")  # fmt: skip
     ap.add_argument("--jobs", type=int, default=2, help="runs side by side (default 2)")
     ap.add_argument("--json", type=Path, help="write the table here")
     a = ap.parse_args(argv)
@@ -120,10 +125,16 @@ def main(argv: list[str] | None = None) -> int:
     bests = [o.best for o in oracles(quiet, models, 80)]
     simc = [simc_pi(m.k_pct, m.fopdt.tau, m.fopdt.theta, 20.0).gains for m in models]
     simc_iae = [e.iae for e in batch.evaluate(quiet, simc)]
+    # the supervisor's safe gains, as the engineer with a step test would set them: SIMC with
+    # Tc = 2 theta (robust: the PLC's own, the paper's kp = 4 start, is unstable on a tank with
+    # a long sample line, and a fallback to it wrecks the runs that follow)
+    safe = [simc_pi(m.k_pct, m.fopdt.tau, m.fopdt.theta, 2.0 * max(m.fopdt.theta, 1.0)).gains
+            for m in models]  # fmt: skip
     cases = [(j, kp0, 0, "suite") for j in picked for kp0 in (2.0, 4.0)]
     cases += [(0, kp0, s, "rig") for kp0 in (2.0, 4.0) for s in range(a.rig_seeds)]
     jobs = []
-    kinds = ["meta"] + (["td3"] if a.td3 else [])
+    kinds = list(a.agents)
+    a.td3 = "td3" in kinds
     for j, kp0, seed, group in cases:
         m = models[j]
         fit = {"k": m.k2_pct, "tau_s": m.sopdt.tau, "theta_s": m.sopdt.theta, "tau2_s": m.sopdt.tau2}
@@ -132,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
                 continue  # the paper's rig from scratch: bench.agent's ten-seed tables
             jobs.append({"kind": kind, "group": group, "tank_index": j, "tank": held[j].model_dump(),
                          "kp0": kp0, "seed": seed, "start": scaled_start(kp0, m.k_pct).model_dump(),
-                         "model_fit": fit, "model": a.model,
+                         "model_fit": fit, "model": a.model, "safe": safe[j].model_dump(),
                          "cpu": 2 * (len(jobs) % max(a.jobs, 1))})  # fmt: skip
     starts = {(j, kp0): e.iae for (j, kp0), e in zip(
         [(j, kp0) for j in range(len(held)) for kp0 in (2.0, 4.0)],
@@ -163,27 +174,29 @@ def main(argv: list[str] | None = None) -> int:
     for row in table:
         print(f"heldout-{row['tank']:02d}{row['kp0']:4g}{row['seed']:5d}{row['best']:8.2f}{row['simc20']:8.2f}"
               f"{row['start']:8.2f}" + (f"{row['td3'][15]:8.2f}" if "td3" in row else ("" if not a.td3 else f"{'':8}"))
-              + "".join(f"{row['meta'][ep]:9.2f}" for ep in META_AT)
-              + f"  {row['meta'][3] / row['best']:.3f}")  # fmt: skip
+              + "".join(f"{row['meta'][ep]:9.2f}" if "meta" in row else f"{'':9}" for ep in META_AT)
+              + (f"  {row['meta'][3] / row['best']:.3f}" if "meta" in row else ""))  # fmt: skip
     for group, label in (("suite", "held-out suite"), ("rig", "paper's rig, seeds")):
         part = [r for r in table if r["group"] == group]
         if not part:
             continue
-        for ep in META_AT:
-            rs = _ratios(part, "meta", ep)
-            print(f"{label}: meta after {ep:2d} episodes: median {statistics.median(rs):.3f} x best, "
-                  f"worst {max(rs):.3f} ({len(rs)} runs)")  # fmt: skip
-        worse = sum(r["meta"][10] > r["start"] for r in part)
-        print(f"{label}: {worse}/{len(part)} meta runs end (after 10) worse than their start")
+        if "meta" in kinds:
+            for ep in META_AT:
+                rs = _ratios(part, "meta", ep)
+                print(f"{label}: meta after {ep:2d} episodes: median {statistics.median(rs):.3f} x "
+                      f"best, worst {max(rs):.3f} ({len(rs)} runs)")  # fmt: skip
+            worse = sum(r["meta"][ep] > r["start"] for r in part for ep in META_AT)
+            print(f"{label}: {worse} of {len(part) * len(META_AT)} meta tunings (after 1, 3 and "
+                  "10 episodes) worse than their start")  # fmt: skip
         if group == "suite" and a.td3:
             for ep in TD3_AT:
                 rs = _ratios(part, "td3", ep)
                 print(f"{label}: TD3 from scratch after {ep:2d} episodes: median "
                       f"{statistics.median(rs):.3f} x best, worst {max(rs):.3f}")  # fmt: skip
     sr = [s / b.iae for s, b in zip([simc_iae[j] for j in picked], [bests[j] for j in picked], strict=True)]
-    comp = max(r["compute_s"] for r in runs if r["kind"] == "meta")
+    comp = {k: max(r["compute_s"] for r in runs if r["kind"] == k) for k in kinds}
     print(f"SIMC Tc = 20: median {statistics.median(sr):.3f} x best, worst {max(sr):.3f}; wall {wall:.0f} s "
-          f"with {a.jobs} jobs; meta's compute per episode at most {comp:.2f} s")  # fmt: skip
+          f"with {a.jobs} jobs; compute per episode at most {comp} s")  # fmt: skip
     if a.json:
         a.json.parent.mkdir(parents=True, exist_ok=True)
         a.json.write_text(json.dumps({"rows": table, "wall_s": wall}, indent=1), encoding="utf-8")

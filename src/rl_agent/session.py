@@ -12,6 +12,7 @@ import contextlib
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from hc900 import PidGains
 from hmi_client.config import PlcConnection
 from hmi_client.experiments import Experiment, ExperimentRunner, preset
 from hmi_client.tags import TagClient
@@ -27,11 +28,13 @@ def training_schedule(
     constrained: bool = False,
     hold_s: float = 240.0,
     setpoints: Sequence[float] | None = None,
+    safe_gains: PidGains | None = None,
 ) -> Experiment:
     """The paper's schedule, exactly ``episodes`` episodes long, waiting for gains after each
     (the same as ``hmi-client run train --episodes N --wait-for-gains``); ``setpoints`` for
     its steps: another tank's equivalents of 65 <-> 60 cm (``Tank.training_setpoints``), or the
-    constrained one's (the paper's RL-9: 65, 60)."""
+    constrained one's (the paper's RL-9: 65, 60); ``safe_gains`` for the supervisor's fallback
+    (written to the PLC's safe-gain registers first; default: the PLC's own)."""
     return preset(
         "train-constrained" if constrained else "train",
         episodes=episodes,
@@ -39,6 +42,7 @@ def training_schedule(
         wait_for_gains=True,
         gains_timeout_s=600.0,
         **({"setpoints": list(setpoints)} if setpoints is not None else {}),
+        **({"safe_gains": safe_gains} if safe_gains is not None else {}),
     )
 
 
@@ -53,13 +57,15 @@ async def train_in_lab(
     release: bool = True,
     setpoints: Sequence[float] | None = None,
     tuner: ContextTuner | None = None,
+    safe_gains: PidGains | None = None,
 ) -> TrainState:
     trainer = Trainer(
         cfg, TagClient(conn), data_dir, episodes=episodes, on_episode=on_episode, tuner=tuner
     )
     exp = training_schedule(
-        episodes, constrained=cfg.constrained, hold_s=hold_s, setpoints=setpoints
-    )
+        episodes, constrained=cfg.constrained, hold_s=hold_s, setpoints=setpoints,
+        safe_gains=safe_gains,
+    )  # fmt: skip
     exp = exp.model_copy(update={"release": release})
     stop = asyncio.Event()
     # no start-up order: the schedule's handshake (hmi_client.episodes) waits for the agent

@@ -291,3 +291,27 @@ def test_a_part_runs_on_the_cpus_it_is_given(tmp_path: Path) -> None:
     finally:
         pinned.stop()
         free.stop()
+
+
+def test_the_lab_with_the_pretrained_agent_moves_far_in_three_episodes(tmp_path: Path) -> None:
+    """``--pretrained``: the shipped tuner proposes the gains (a factor 4 a step), the Ms check
+    passes them, and the evaluated tuning beats the start and SIMC Tc = 20."""
+    out = tmp_path / "lab"
+    r = run_lab("--speed", "max", "--episodes", "3", "--eval-hold-s", "240", "--out", str(out),
+                "--http-port", "0", "--pretrained", timeout=600)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["episodes"] == 3
+    assert s["tuned"]["kd"] > 10 * s["initial"]["kd"] + 5.0  # past what a 0.25 trust region allows
+    m = s["metrics"]
+    assert m["tuned"]["iae"] < m["initial"]["iae"]
+    assert m["tuned"]["iae"] < m["simc_tc20"]["iae"]
+
+
+def test_the_lab_refuses_a_bad_pretrained_file_naming_it(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"garbage")
+    r = run_lab("--speed", "max", "--episodes", "2", "--out", str(tmp_path / "lab"),
+                "--http-port", "0", "--pretrained", str(bad), timeout=120)  # fmt: skip
+    assert r.returncode == 1
+    assert "agent" in r.stderr and "bad.pt: not a readable model file" in r.stderr
