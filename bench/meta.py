@@ -116,6 +116,9 @@ def main(argv: list[str] | None = None) -> int:
                     "(15 episodes, the suite only); default meta")  # fmt: skip
     ap.add_argument("--jobs", type=int, default=2, help="runs side by side (default 2)")
     ap.add_argument("--json", type=Path, help="write the table here")
+    ap.add_argument("--card", type=Path,
+                    help="write the pretrained agent's summary into this model card (its section "
+                    "'Held-out results through the real path')")  # fmt: skip
     a = ap.parse_args(argv)
     picked = a.only if a.only else list(range(family.HELDOUT_SIZE))
     held = family.heldout()
@@ -200,7 +203,34 @@ def main(argv: list[str] | None = None) -> int:
     if a.json:
         a.json.parent.mkdir(parents=True, exist_ok=True)
         a.json.write_text(json.dumps({"rows": table, "wall_s": wall}, indent=1), encoding="utf-8")
+    if a.card and "meta" in kinds:
+        write_card(a.card, table, wall, comp["meta"])
     return 0
+
+
+CARD_SECTION = "## Held-out results through the real path"
+
+
+def write_card(path: Path, table: list[dict[str, Any]], wall: float, compute: float) -> None:
+    """The pretrained agent's bench figures as the model card's section (replaced if there)."""
+    lines = [CARD_SECTION, "",
+             "`python -m bench.meta`: each run through a soft-PLC over Modbus (its noise on), the "
+             "HMI's schedule and supervisor (safe gains SIMC Tc = 2 theta), the Ms check (<= 2.0) "
+             "on the tank's step-test model; the gains after 1, 3 and 10 episodes judged on the "
+             "tank's noise-free evaluation against its best PID (the oracle, 80 evaluations).", "",
+             "| runs | after | median | worst | worse than start |", "|---|---|---|---|---|"]  # fmt: skip
+    for group, label in (("suite", "20 held-out tanks x kp0 2, 4"), ("rig", "paper's rig x kp0 2, 4 x 10 seeds")):
+        part = [r for r in table if r["group"] == group and "meta" in r]
+        for ep in META_AT:
+            rs = _ratios(part, "meta", ep)
+            worse = sum(r["meta"][ep] > r["start"] for r in part)
+            lines.append(f"| {label} | {ep} | {statistics.median(rs):.3f} | {max(rs):.3f} | "
+                         f"{worse} of {len(part)} |")  # fmt: skip
+    lines += ["", f"Wall time {wall / 60:.0f} min on 2 cores (2 runs side by side); the agent's "
+              f"compute per episode at most {compute:.2f} s.", ""]  # fmt: skip
+    text = path.read_text(encoding="utf-8")
+    head = text.split(CARD_SECTION)[0].rstrip() + "\n\n"
+    path.write_text(head + "\n".join(lines), encoding="utf-8")
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """The PLC's PID law, compiled: numba's form of ``hc900.pid_law``, and of the closed-loop step.
 
 numba compiles the single owners from their source (``register_jitable`` leaves each callable
-from Python as it was): the law's functions, and ``loopmath.closed_loop._loop``, the loop the
+from Python as it was): the law's functions, and ``loopmath.sampled.closed_loop``, the loop the
 model-based checks and searches run hundreds of times per tuning (Ms's companion, the
 overshoot, the oracle's model optima). ``pid_law.limit`` dispatches on float or array; its
 float form is here, as a numba overload. ``twotank.jit`` compiles the rig's scan on top of
@@ -20,7 +20,7 @@ import numba
 from numba.extending import overload, register_jitable
 
 from hc900 import pid_law
-from loopmath import closed_loop as _python
+from loopmath import sampled
 
 
 # numba compares an overload's signature with its implementation's, annotations and all.
@@ -35,4 +35,4 @@ def _limit_float(u: Any, lo: Any, hi: Any) -> Any:
 for _fn in (pid_law.initial_state, pid_law.features, pid_law.output, pid_law.step, pid_law.track):
     register_jitable(_fn)
 
-closed_loop = numba.njit(cache=False)(_python._loop)
+closed_loop = numba.njit(cache=False)(sampled.closed_loop)

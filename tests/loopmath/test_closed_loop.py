@@ -113,13 +113,13 @@ def test_a_vanishing_second_lag_is_the_fopdt_model() -> None:
 def test_compiled_loop_is_the_python_loop(tau2: float) -> None:
     """The closed loop numba compiles (loopmath.jit) and the Python function it compiles give
     the same response, saturation and dead time included."""
-    from loopmath import closed_loop, jit
+    from loopmath import closed_loop, jit, sampled
 
     kw = {"kp": 7.0, "ki": 0.017, "kd": 26.0, "k": 3.41, "tau": 301.0, "theta": 4.78,
           "tau2": tau2, "u_range": 300.0}  # fmt: skip
     compiled = closed_loop.step_response(**kw)
     assert closed_loop._engine() is jit.closed_loop
-    closed_loop._LOOP[:] = [closed_loop._loop]
+    closed_loop._LOOP[:] = [sampled.closed_loop]
     try:
         python = closed_loop.step_response(**kw)
     finally:

@@ -57,10 +57,19 @@ def test_the_study_writes_every_part_of_the_report(study: tuple[Path, dict[str, 
     for name in ("tunings", "metrics", "nominal", "robustness", "learning_curve"):
         assert Path(res["files"][name]).exists(), name
     # the grid of the paper: 3 RL experiments, the SIMC Tc asked for, relay slow and fast;
-    # then the peers: BO with its budget and the best-PID search; each evaluated nominally and
-    # under both robustness conditions
-    assert list(res["tunings"]) == ["rl_kp4_s0", "rl_kp2_s0", "rl_kp4c_s0", "simc_tc20",
-                                    "simc_tc30", "relay_slow", "relay_fast", "bo", "best"]  # fmt: skip
+    # then the peers: the pretrained agent from both starts, BO with its budget and the
+    # best-PID search; each evaluated nominally and under both robustness conditions
+    assert list(res["tunings"]) == ["rl_kp4_s0", "rl_kp2_s0", "rl_kp4c_s0", "meta_kp4_s0",
+                                    "meta_kp2_s0", "simc_tc20", "simc_tc30", "relay_slow",
+                                    "relay_fast", "bo", "best"]  # fmt: skip
+    # the pretrained agent: 3 episodes (the default), its first write past the trust region
+    for key in ("meta_kp4_s0", "meta_kp2_s0"):
+        hist = res["training"][key]["history"]
+        assert [h["episode"] for h in hist] == [0, 1, 2, 3]
+        assert max(hist[1][g] / hist[0][g] for g in ("kp", "ki", "kd")) > 1.25
+    assert "meta-RL (pretrained), 3 episodes (2 runs)" in res["tables"]["nominal"]
+    assert res["verdict"]["meta"].startswith("meta-RL (pretrained), 3 episodes (2 runs): IAE")
+    assert "and the pretrained agent: meta-RL (pretrained)" in text
     # each search ran its budget, and its best is its row; BO tries SIMC Tc=20 of the fitted
     # model first (a PI: kd at its floor), the oracle the fitted second-lag model's optima
     for key, budget in (("bo", 3), ("best", 4)):
