@@ -208,17 +208,23 @@ def _claim(out: Path, entries: tuple[str, ...], *, overwrite: bool) -> bool:
 
 
 def reproduce(args: argparse.Namespace) -> int:
+    from rl_agent.meta import ModelFileError
     from tanklab import report
     from tanklab.study import Study, StudyConfig
 
     cfg = _config(StudyConfig, "reproduce", args)
     if cfg is None or (cfg.appendix and not _has_ray()):
         return 2
+    try:
+        study = Study(cfg)  # loads the pretrained agent: a bad file is refused before anything
+    except ModelFileError as exc:
+        print(f"tanklab: error: reproduce.pretrained: {exc}", file=sys.stderr)
+        return 2
     if not _claim(cfg.out, outdir.STUDY, overwrite=cfg.overwrite):
         return 2
     logs.configure(level="error", json=False)
     try:
-        results = Study(cfg).run()
+        results = study.run()
         full = report.write(results, cfg.out)
     except KeyboardInterrupt:
         print(

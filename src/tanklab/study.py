@@ -283,6 +283,10 @@ class Study:
         self.model: Fopdt | None = None  # the step test's, once it has run
         self.check_model: PlantModel | None = None  # its second-lag model: the agent's check
         self.timing: LoopTiming | None = None  # the level loop's, read after the step test
+        self.tuner: meta.ContextTuner | None = None  # the pretrained agent's (ModelFileError now)
+        if self.meta_experiments:
+            assert cfg.pretrained is not None
+            self.tuner, _ = meta.load(None if cfg.pretrained == "shipped" else Path(cfg.pretrained))
         self.plc = held_plc(
             self.port, self.out / "logs" / "plc.log", speed=speed.text(cfg.speed), seed=cfg.seed,
             noise_cm=cfg.noise_cm, extra=python_args or (),
@@ -303,7 +307,8 @@ class Study:
 
     @property
     def meta_experiments(self) -> tuple[RlExperiment, ...]:
-        return META_EXPERIMENTS if self.cfg.pretrained else ()
+        """The pretrained agent's runs (not in the appendix: that is the paper's grid)."""
+        return META_EXPERIMENTS if self.cfg.pretrained and not self.cfg.appendix else ()
 
     def tuning_names(self) -> list[str]:
         rl = [f"{e.key}_s{s}" for e in (*self.experiments, *self.meta_experiments)
@@ -457,10 +462,7 @@ class Study:
                 name = f"{exp.key}_s{seed}"
                 progress.start(f"{exp.label}, seed {seed}: {c.episodes} episodes")
                 training[name] = await self._train(exp, seed, progress)
-        tuner = None
-        if self.meta_experiments:
-            assert c.pretrained is not None
-            tuner, _ = meta.load(None if c.pretrained == "shipped" else Path(c.pretrained))
+        tuner = self.tuner
         for exp in self.meta_experiments:
             assert tuner is not None
             for seed in self._seeds():

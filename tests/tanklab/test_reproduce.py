@@ -155,7 +155,11 @@ def test_numbers_agree_between_json_csv_report_and_raw_data(
     # the learning curve has the initial gains and one point per episode for every run
     with open(out / "learning_curve.csv", encoding="utf-8") as f:
         curve = list(csv.DictReader(f))
-    assert len(curve) == 3 * 3 and {r["episode"] for r in curve} == {"0", "1", "2"}
+    # (the 3 RL runs' 2 episodes, the 2 pretrained runs' 3)
+    rl_curve = [r for r in curve if r["run"].startswith("rl_")]
+    assert len(rl_curve) == 3 * 3 and {r["episode"] for r in rl_curve} == {"0", "1", "2"}
+    meta_curve = [r for r in curve if r["run"].startswith("meta_")]
+    assert len(meta_curve) == 2 * 4 and {r["episode"] for r in meta_curve} == {"0", "1", "2", "3"}
 
 
 def test_a_study_is_repeatable_bit_for_bit(
@@ -373,3 +377,13 @@ def test_the_appendix_grid_runs_on_ray_beside_the_papers_table(tmp_path: Path) -
     sweep = json.loads((out / "runs" / "appendix" / "sweep.json").read_text(encoding="utf-8"))
     simc = next(e for e in sweep["runs"] if e["key"] == "simc_tc20_s0")
     assert simc["config"]["kind"] == "fixed" and len(simc["history"]) == 1
+
+
+def test_a_bad_pretrained_file_is_refused_before_anything_starts(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"\x00" * 64)
+    out = tmp_path / "never"
+    r = run("--out", str(out), "--pretrained", str(bad), timeout=60)
+    assert r.returncode == 2
+    assert "reproduce.pretrained:" in r.stderr and "bad.pt: not a readable model file" in r.stderr
+    assert not out.exists()
