@@ -150,7 +150,9 @@ def ordering(tab: dict[str, Any], tun: Tunings) -> dict[str, Any]:
     # the rows of the nominal table, as the paper's table compares them: RL as the mean of its
     # runs (as the IAE and ISE checks take it), not each run against the relay
     relay = {t.label for t in tun.values() if t.family == "relay"}
-    others = {label: row["tv_u"][0] for label, row in nom.items() if label not in relay}
+    # the paper's rows only: the pretrained agent's is a note beside the ordering, not in it
+    others = {label: row["tv_u"][0] for label, row in nom.items()
+              if label not in relay and not label.startswith("meta-RL (")}  # fmt: skip
     top = max(others, key=lambda k: others[k]) if others else "none"
     worst_other = others.get(top, float("nan"))
     for t in tun.values():
