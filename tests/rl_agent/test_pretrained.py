@@ -190,3 +190,40 @@ def test_a_model_outside_the_family_is_named() -> None:
 def test_trainer_refuses_nothing_when_no_tuner(tmp_path: Path) -> None:
     t = Trainer(AgentConfig(), TagClient(PlcConnection(port=1)), tmp_path)
     assert not t.pretrained_now
+
+
+@pytest.mark.timeout(120)
+def test_a_loop_outside_the_family_is_warned_of_by_the_cli(plc_process: Any, tmp_path: Path) -> None:
+    """``rl-agent train --pretrained`` with a step-test model far outside the family: a warning
+    naming what lies outside, then it trains as asked (stopped here by SIGTERM, waiting for the
+    HMI's first episode)."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    plc = plc_process("--speed", "max")
+    far = tmp_path / "model.json"
+    far.write_text(json.dumps({"K": 3.4, "tau": 9000.0, "theta": 60.0}), encoding="utf-8")
+    err = tmp_path / "stderr.txt"
+    with open(err, "w", encoding="utf-8") as f:
+        p = subprocess.Popen(
+            [sys.executable, "-m", "rl_agent.cli", "train", "--port", str(plc.port), "--data",
+             str(tmp_path / "d"), "--episodes", "1", "--pretrained", "--model", str(far)],
+            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=f,
+        )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 90
+        while "outside the family" not in err.read_text(encoding="utf-8"):
+            assert p.poll() is None, err.read_text(encoding="utf-8")
+            assert time.monotonic() < deadline, "no warning in 90 s"
+            time.sleep(0.1)
+        time.sleep(1.0)  # it goes on: connects and writes its start
+        assert p.poll() is None
+    finally:
+        p.send_signal(signal.SIGTERM)
+        code = p.wait(timeout=30)
+    text = err.read_text(encoding="utf-8")
+    assert "tau 9000 s (pretrained on" in text and "theta 60 s (pretrained on" in text
+    assert code == 0
