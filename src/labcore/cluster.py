@@ -49,7 +49,6 @@ def map_tasks(
     jobs: Sequence[T],
     *,
     on_done: Callable[[int, R, int], None] | None = None,
-    workers: int | None = None,
 ) -> list[R]:
     """``fn`` of every job, as Ray tasks of one CPU each inside a :func:`session` (else in this
     process); the results in the order of ``jobs``. ``on_done(index, result, done so far)``

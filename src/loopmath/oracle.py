@@ -34,7 +34,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from hc900 import PidGains
-from hc900.tuning import HC900_RESET_RANGE
+from hc900.tuning import ki_range
 from loopmath.closed_loop import overshoot_pct, step_response
 from loopmath.fopdt import Fopdt, Sopdt
 from loopmath.sensitivity import frequencies, max_sensitivity
@@ -52,12 +52,19 @@ OS_PENALTY = 20.0
 MODEL_MS = (1.6, 1.8, 2.0)  # the Ms limits of the model's optima the search starts from
 
 
+def merit(iae: float, os_pct: float, max_os: float) -> float:
+    """The search's merit: the IAE, plus ``OS_PENALTY`` per % of overshoot over the limit
+    (so that an infeasible tuning still says which way the IAE goes; ``Oracle.best`` is the
+    best feasible one all the same)."""
+    return iae + OS_PENALTY * max(0.0, os_pct - max_os)
+
+
 def feasible_gains(kp: float, ki: float, kd: float) -> PidGains:
     """The nearest tuning an HC900 holds (ki within its Reset range for this kp, Rate within
     10 min)."""
     kp = min(max(kp, KP_RANGE[0]), KP_RANGE[1])
-    lo, hi = HC900_RESET_RANGE
-    ki = min(max(ki, kp * lo * (1 + 1e-6) / 60.0), kp * hi * (1 - 1e-6) / 60.0)
+    lo, hi = ki_range(kp)
+    ki = min(max(ki, lo), hi)
     kd = min(max(kd, KD_RANGE[0]), kp * 600.0 * (1 - 1e-6), KD_RANGE[1])
     return PidGains(kp=kp, ki=ki, kd=kd)
 
@@ -74,10 +81,8 @@ class Evaluated:
 
     @property
     def score(self) -> float:
-        """The search's merit: the IAE, plus ``OS_PENALTY`` per % of overshoot over the limit
-        (so that an infeasible tuning still says which way the IAE goes; ``Oracle.best`` is
-        the best feasible one all the same)."""
-        return self.iae + OS_PENALTY * max(0.0, self.os_pct - self.max_os)
+        """The search's merit (:func:`merit`)."""
+        return merit(self.iae, self.os_pct, self.max_os)
 
     def as_dict(self) -> dict[str, float | int | bool | str]:
         return {"trial": self.number, **self.gains.model_dump(), "iae": self.iae,

@@ -20,12 +20,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
 
 from hc900 import PidGains
+from hmi_client.data import Row
 
 F64 = npt.NDArray[np.float64]
 F32 = npt.NDArray[np.float32]
@@ -85,25 +85,8 @@ def of_samples(
     return v.astype(np.float32)
 
 
-class _Row(Protocol):
-    @property
-    def pv(self) -> float: ...
-    @property
-    def sp(self) -> float: ...
-    @property
-    def out(self) -> float: ...
-    @property
-    def kp(self) -> float: ...
-    @property
-    def ki(self) -> float: ...
-    @property
-    def kd(self) -> float: ...
-    @property
-    def episode(self) -> int: ...
-
-
-def of_rows(rows: Sequence[_Row], episode: int, *, span: float) -> F32:
-    """The context of ``episode`` from the HMI's recorded rows (``hmi_client.data.Row``), which
+def of_rows(rows: Sequence[Row], episode: int, *, span: float) -> F32:
+    """The context of ``episode`` from the HMI's recorded rows, which
     must hold the sample before its first (the episode's lead) and its own samples; the gains
     in force are those its first sample carries, as the PLC held them."""
     idx = [i for i, r in enumerate(rows) if r.episode == episode]

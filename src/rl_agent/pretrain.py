@@ -40,12 +40,13 @@ from pydantic import BaseModel, ConfigDict, Field
 from hc900 import PidGains
 from hmi_client.experiments import Experiment
 from labcore import cluster
-from loopmath.oracle import OS_PENALTY, feasible_gains
+from loopmath.oracle import feasible_gains, merit
 from rl_agent import context, meta
-from rl_agent.config import WIDE_BOUNDS
+from rl_agent.config import WIDE_BOUNDS, AgentConfig
 from rl_agent.safety import Gains, clip_bounds, clip_factor
 from twotank import batch, best, family
 from twotank.batch import LEVEL_DT_S, Batch
+from twotank.family import scaled_start
 from twotank.tank import Tank
 
 F32 = npt.NDArray[np.float32]
@@ -54,9 +55,8 @@ F64 = npt.NDArray[np.float64]
 # the HMI's training schedule: settled this long at the low setpoint, then one step per episode
 SETTLE_S = float(Experiment.model_fields["settle_s"].default)
 HOLD_S = float(context.HOLD)  # each this long (the training preset's hold)
-PAPER_K = 3.44  # the paper's FOPDT gain, % per %: its starts are for it
 BOUNDS = WIDE_BOUNDS  # the gains the pretrained agent may write
-FLOOR = Gains(0.05, 0.0005, 4.0)  # the trust region's absolute floors (AgentConfig's default)
+FLOOR = Gains(*AgentConfig.model_fields["trust_floor"].default)  # the trust region's floors
 LOSS_WEIGHTS = (1.0, 1.0, 0.5)  # log kp, log ki, log(1 + kd)
 
 
@@ -86,18 +86,6 @@ class PretrainConfig(BaseModel):
         description="cost: the error priced by each tank's curvature of log(merit) at its best "
         "PID (the privileged critic); gains: a plain Huber loss in log-gains (cloning)",
     )
-
-
-def paper_start(kp0: float, k_pct: float) -> PidGains:
-    """The paper's start from ``kp0`` (ki = kp/60, kd = 0.01 kp) scaled by 3.44 / K, for a tank
-    of gain ``k_pct`` (% of the level span per % of output), as an HC900 holds it."""
-    kp = kp0 * PAPER_K / k_pct
-    return feasible_gains(kp, kp / 60.0, 0.01 * kp)
-
-
-def k_pct_of(tank: Tank) -> float:
-    """The tank's linearised gain, % of its span per % of output."""
-    return tank.level_gain() * 100.0 / tank.span_cm
 
 
 def limit(proposed: PidGains, in_force: PidGains, factor: float) -> PidGains:
@@ -189,7 +177,8 @@ def _starts(tanks: Sequence[Tank], rng: np.random.Generator) -> list[PidGains]:
     (its linearised gain, jittered by 20 %: a step test's K is not exact)."""
     kp0 = np.exp(rng.uniform(math.log(1.5), math.log(6.0), len(tanks)))
     jitter = np.exp(0.2 * rng.standard_normal(len(tanks)))
-    return [paper_start(float(a), k_pct_of(t) * float(j)) for a, t, j in zip(kp0, tanks, jitter, strict=True)]
+    return [scaled_start(float(a), t.level_gain_pct() * float(j))
+            for a, t, j in zip(kp0, tanks, jitter, strict=True)]  # fmt: skip
 
 
 # ----- units of work (each runs anywhere: a Ray worker, or this process) -------------------
@@ -238,11 +227,11 @@ def teacher_unit(job: dict[str, Any]) -> dict[str, Any]:
     probes = [(k, context.from_log([float(v) for v in p])) for k, x in enumerate(xs)
               for p in [x, *_probes(x, h)]]  # fmt: skip
     res = best.evaluate_many(probes, tanks)
-    merit = [iae + OS_PENALTY * max(0.0, os_ - best.MAX_OS) for iae, os_ in res]
+    merits = [merit(iae, os_, best.MAX_OS) for iae, os_ in res]
     n = 1 + len(_probes(xs[0], h))
     hess = []
     for k in range(len(tanks)):
-        f = np.log(np.maximum(merit[k * n : (k + 1) * n], 1e-9))
+        f = np.log(np.maximum(merits[k * n : (k + 1) * n], 1e-9))
         hess.append(curvature(float(f[0]), list(f[1:]), h))
     fits = [(m.k2_pct, m.sopdt.tau, m.sopdt.theta, m.sopdt.tau2) for m in models]
     return {"x": xs.tolist(), "iae": [f.iae for f in found], "model": fits,
@@ -336,7 +325,7 @@ def heldout_check(
     bests = [o.best for o in best.oracles(quiet, models, budget)]
     rows: list[dict[str, Any]] = []
     for kp0 in (2.0, 4.0):
-        starts = [paper_start(kp0, m.k_pct) for m in models]
+        starts = [scaled_start(kp0, m.k_pct) for m in models]
         _, hist = rollout(held, starts, by_model(model, None, factor), episodes=max(AT) + 1,
                           seed=seed)  # fmt: skip
         judged = [starts] + [hist[ep] for ep in AT]
@@ -424,7 +413,7 @@ class Pretraining:
             self.say(f"rl-agent pretrain [{stage} {done0 + done}/{len(jobs)}] "
                      f"elapsed {el / 60:.1f} min, about {left / 60:.1f} min left in this stage")  # fmt: skip
 
-        cluster.map_tasks(fn, [j for j, _ in todo], on_done=on_done, workers=self.workers)
+        cluster.map_tasks(fn, [j for j, _ in todo], on_done=on_done)
         self.timing[stage] = self.timing.get(stage, 0.0) + time.monotonic() - t0
 
     def run(self) -> dict[str, Any]:

@@ -26,6 +26,8 @@ from typing import Literal
 
 import numpy as np
 
+from hc900 import PidGains, paper_start
+from loopmath.oracle import feasible_gains
 from twotank.tank import Tank, TankInvalid
 
 Scale = Literal["log", "linear", "choice"]
@@ -79,6 +81,16 @@ RANGES: tuple[Range, ...] = (
     Range("span_cm", 50.0, 200.0, "choice", "cm", (50.0, 100.0, 200.0)),
     Range("level_pct", 30.0, 80.0, "linear", "% of span"),
 )
+PAPER_K = 3.44  # the paper's FOPDT gain, % per %: its starts are for it
+
+
+def scaled_start(init_kp: float, k_pct: float) -> PidGains:
+    """The paper's start from ``init_kp`` (ki = kp/60, kd = 0.01 kp) scaled by 3.44 / K, for a
+    tank of gain ``k_pct`` (% of the level span per % of output), as an HC900 holds it."""
+    g = paper_start(init_kp * PAPER_K / k_pct)
+    return feasible_gains(g.kp, g.ki, g.kd)
+
+
 HELDOUT = "heldout-v1"
 HELDOUT_SIZE = 20
 HOLDOUT_RADIUS = 0.05  # in the unit cube of the ranges (Euclidean, continuous ranges only)

@@ -129,6 +129,10 @@ class Tank(PlantParams):
         # at rest q = k sqrt(l): dl/dq = 2 l / q, and 1 % of the flow span is span / 100 L/min
         return 2.0 * self.level_cm / x.outflow_lpm * self.flow_span_lpm / 100.0
 
+    def level_gain_pct(self) -> float:
+        """:meth:`level_gain` in the PID's units: % of the level span per % of output."""
+        return self.level_gain() * 100.0 / self.span_cm
+
     def as_toml(self, comment: str = "") -> str:
         """This tank as a member file that ``Tank.from_file`` reads back exactly."""
         head = "".join(f"# {line}\n" for line in comment.splitlines())

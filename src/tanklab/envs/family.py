@@ -35,12 +35,13 @@ import numpy.typing as npt
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from hc900 import PidGains, paper_start
+from hc900 import PidGains
 from loopmath.oracle import feasible_gains
 from rl_agent.rewards import DU2_WEIGHT
 from tanklab.envs.base import RESPONSE, check_schedule, named_cost, response_features
 from twotank import family
 from twotank.batch import LEVEL_DT_S, Batch
+from twotank.family import scaled_start
 from twotank.tank import Tank
 
 F32 = npt.NDArray[np.float32]
@@ -48,19 +49,9 @@ F64 = npt.NDArray[np.float64]
 FEATURES = (*RESPONSE, "kp", "ki", "kd")
 # Gains any member's PLC may be given: wide enough for every tank of the family's best PID.
 BOUNDS = {"kp": (0.05, 100.0), "ki": (1e-5, 1.0), "kd": (0.0, 300.0)}
-PAPER_K = 3.44  # the paper's FOPDT gain, % per %: its starts are for it
-
-
-def scaled_start(init_kp: float, k_pct: float) -> PidGains:
-    """The paper's start from ``init_kp`` (ki = kp/60, kd = 0.01 kp) scaled by 3.44 / K, for a
-    tank of gain ``k_pct`` (% of the level span per % of output), as an HC900 holds it."""
-    g = paper_start(init_kp * PAPER_K / k_pct)
-    return feasible_gains(g.kp, g.ki, g.kd)
-
-
 def start_gains(tank: Tank, init_kp: float = 4.0) -> PidGains:
-    """:func:`scaled_start` with the tank's linearised gain."""
-    return scaled_start(init_kp, tank.level_gain() * 100.0 / tank.span_cm)
+    """:func:`~twotank.family.scaled_start` with the tank's linearised gain."""
+    return scaled_start(init_kp, tank.level_gain_pct())
 
 
 class FamilyTuning:
