@@ -3,7 +3,7 @@
     hmi-client read TAG... [--json]
     hmi-client write TAG=VALUE...           (loop1.kp=, loop1.ki=, loop1.kd= convert to Gain/Reset/Rate)
     hmi-client record --out DIR [--rate-hz 20]
-    hmi-client run EXPERIMENT.toml|PRESET [--out DIR]
+    hmi-client run EXPERIMENT.toml|PRESET [--out DIR]   (operations --hours 8 --seed 0 [--retunes 2])
     hmi-client dashboard [--http-port 8080]
     hmi-client step-test --out DIR | tune simc --tc 20 --model K,tau,theta | tune relay --mode slow
     hmi-client tune best|bo --out DIR [--budget N] [--max-os 8] [--start kp,ki,kd] [--apply]
@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import math
 import signal
 import sys
 from collections.abc import Callable, Coroutine
@@ -127,8 +128,16 @@ def parser() -> argparse.ArgumentParser:
     r = sub.add_parser("read", parents=[common], help="read tags")
     r.add_argument("tags", nargs="+", metavar="TAG")
     r.add_argument("--json", action="store_true", help="one JSON object")
-    w = sub.add_parser("write", parents=[common], help="write tags: TAG=VALUE ...")
-    w.add_argument("assignments", nargs="+", metavar="TAG=VALUE")
+    w = sub.add_parser(
+        "write", parents=[common], help="write tags: TAG=VALUE ..., or an offline proposal",
+        description="Write tags (TAG=VALUE ...), or apply rl-agent offline's proposal "
+        "(--from proposal.json): it shows the change and asks before it writes (--yes: it does "
+        "not ask). Refused under --read-only.",
+    )  # fmt: skip
+    w.add_argument("assignments", nargs="*", metavar="TAG=VALUE")
+    w.add_argument("--from", type=Path, dest="from_file", metavar="PROPOSAL.json",
+                   help="apply the level loop gains of an offline proposal")  # fmt: skip
+    w.add_argument("--yes", action="store_true", help="--from: write without asking")
     rec = sub.add_parser("record", parents=[common], help="record process data until Ctrl-C")
     rec.add_argument("--out", type=Path, required=True, help="data directory")
     rec.add_argument(
@@ -143,6 +152,19 @@ def parser() -> argparse.ArgumentParser:
         "--episodes", type=int, help="train presets: exactly this many episodes (not --cycles)"
     )
     run.add_argument("--hold-s", type=_positive, help="preset: plant seconds per episode")
+    run.add_argument("--hours", type=_positive, help="operations: plant hours to run (default 8)")
+    run.add_argument("--seed", type=int, help="operations: seed of its moves (default 0)")
+    run.add_argument(
+        "--retunes", type=int, help="operations: retunes by hand within the run (default 0)"
+    )
+    run.add_argument(
+        "--band", type=pair, metavar="LO,HI",
+        help="operations: the operator's setpoint band, PV units (default 55,65)",
+    )  # fmt: skip
+    run.add_argument(
+        "--gains", type=gains_arg, metavar="KP,KI,KD",
+        help="level loop gains to start with (kp %%/%%, ki 1/s, kd s)",
+    )  # fmt: skip
     run.add_argument(
         "--wait-for-gains",
         action="store_true",
@@ -185,6 +207,22 @@ def parser() -> argparse.ArgumentParser:
         help="another origin that may write, e.g. a proxy's https://hmi.plant (repeatable)",
     )  # fmt: skip
     return p
+
+
+def pair(text: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not LO,HI") from None
+    return lo, hi
+
+
+def gains_arg(text: str) -> PidGains:
+    try:
+        kp, ki, kd = (float(x) for x in text.split(","))
+        return PidGains(kp=kp, ki=ki, kd=kd)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r} is not KP,KI,KD with kp > 0, ki and kd >= 0") from exc
 
 
 def _positive(text: str) -> float:
@@ -273,6 +311,12 @@ async def resolve_gain_pseudo_tags(plc: TagClient, values: dict[str, float]) -> 
 
 @command("write")
 async def _write(args: argparse.Namespace, conn: PlcConnection) -> int:
+    if args.from_file is not None:
+        if args.assignments:
+            raise TagError("--from and TAG=VALUE: give one of them")
+        return await _write_proposal(args, conn)
+    if not args.assignments:
+        raise TagError("nothing to write: give TAG=VALUE ... or --from proposal.json")
     values = parse_assignments(args.assignments)
     plc = TagClient(conn)
     plain = {k: v for k, v in values.items() if k.split(".")[-1] not in GAIN_PSEUDO}
@@ -290,6 +334,54 @@ async def _write(args: argparse.Namespace, conn: PlcConnection) -> int:
     return 0
 
 
+async def _write_proposal(args: argparse.Namespace, conn: PlcConnection) -> int:
+    """Apply an offline proposal's gains to loop 1, after showing the change and asking."""
+    from hmi_client import proposal
+
+    if conn.read_only:
+        raise TagError("--read-only: a proposal is not written")
+    try:
+        doc = proposal.read(args.from_file)
+    except proposal.ProposalFileError as exc:
+        raise TagError(str(exc)) from None
+    new = proposal.proposed_gains(doc)
+    if new is None:
+        raise TagError(f"{args.from_file} holds no proposal: {doc.get('reason')}")
+    plc = TagClient(conn)
+    tags = LoopTags.named("loop1")
+    async with plc:
+        now = from_hc900(tags.read_tuning(await plc.read(*tags.tuning)))
+        hc = plc.tuning_for(new)
+        values = tags.tuning_values(hc)
+        plc.check_write(values)
+        made = doc.get("in_force", {})
+        print(f"loop1 tuning, from {args.from_file} ({doc.get('method')}, {doc.get('created')}):")
+        for k in ("kp", "ki", "kd"):
+            print(f"  {k}: {getattr(now, k):10.5g} -> {getattr(new, k):10.5g}")
+        change = doc.get("predicted_change_pct") or {}
+        if change:
+            print(f"  predicted change in the evaluation's IAE {change['nominal']:+.1f} % "
+                  f"(bootstrap {change['p10']:+.1f} .. {change['p90']:+.1f} %), Ms "
+                  f"{doc['proposed'].get('ms', float('nan')):.2f} on the identified model")  # fmt: skip
+        differs = [k for k in ("kp", "ki", "kd") if k in made and not math.isclose(
+            getattr(now, k), float(made[k]), rel_tol=0.01, abs_tol=1e-6)]  # fmt: skip
+        if differs:
+            print(f"  note: the tuning in force is not the one the proposal was made for "
+                  f"({', '.join(f'{k} {float(made[k]):.5g}' for k in differs)} then)")  # fmt: skip
+        if not args.yes:
+            if not sys.stdin.isatty():
+                raise TagError("no confirmation (standard input is not a terminal): give --yes")
+            answer = await asyncio.to_thread(input, "write these gains to loop1? [y/N] ")
+            answer = answer.strip().lower()
+            if answer not in ("y", "yes"):
+                print("not written")
+                return 1
+        await plc.write(values)
+    print(f"written: kp {new.kp:.5g}, ki {new.ki:.5g}, kd {new.kd:.5g} "
+          f"(Gain {hc.gain:.5g}, Reset {hc.reset:.5g}, Rate {hc.rate:.5g})")  # fmt: skip
+    return 0
+
+
 def experiment_from_args(args: argparse.Namespace) -> Experiment:
     path = Path(args.experiment)
     if path.suffix == ".toml" or path.exists():
@@ -304,6 +396,9 @@ def experiment_from_args(args: argparse.Namespace) -> Experiment:
             kw["episodes"] = args.episodes
         if args.hold_s is not None:
             kw["hold_s"] = args.hold_s
+        for name in ("hours", "seed", "retunes", "band"):
+            if getattr(args, name) is not None:
+                kw[name] = getattr(args, name)
         try:
             exp = preset(args.experiment, **kw)
         except TypeError as exc:
@@ -313,6 +408,8 @@ def experiment_from_args(args: argparse.Namespace) -> Experiment:
         updates["wait_for_gains"] = True
     if args.no_lockstep:
         updates["lockstep"] = False
+    if args.gains is not None:
+        updates["gains"] = args.gains
     return exp.model_copy(update=updates)
 
 

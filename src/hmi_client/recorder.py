@@ -190,6 +190,9 @@ class Recorder:
                         await self._configure()
                         if self.log.last_scan is not None or self.stats.reconnects:
                             self._events.emit("plc_back", path=self.path.name)
+                        else:
+                            self._events.emit("recording_start", path=self.path.name,
+                                              pv_span=list(self.plc.map.pv_span("loop1")))  # fmt: skip
                         connected = True
                         delay = self.plc.conn.backoff_s
                     if self._sampled:

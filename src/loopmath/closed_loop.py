@@ -59,19 +59,21 @@ def step_response(
         raise ValueError(
             "dt, tau and u_range must be > 0, tau2 and theta >= 0 and horizon_s >= dt"
         )
+    phi, g0, g1, n = plant_coeffs(k=k, tau=tau, theta=theta, tau2=tau2, dt=dt)
+    steps = int(horizon_s / dt)
+    coeffs = np.concatenate([phi.reshape(-1), g0, g1])
+    return _engine()(kp, ki, kd, ktau, tf, coeffs, n, dt, steps, u_range)
+
+
+def plant_coeffs(
+    *, k: float, tau: float, theta: float, tau2: float, dt: float
+) -> tuple[F64, F64, F64, int]:
+    """The sampled plant behind the zero-order hold: (Phi, g0, g1, n) of
+    x_{k+1} = Phi x_k + g0 u_{k-n} + g1 u_{k-n-1}, its output the state's second component."""
     n = int(theta // dt)
     f = theta - n * dt
-    steps = int(horizon_s / dt)
     if tau2 > 0:
-        a_mat = np.array([[-1.0 / tau, 0.0], [1.0 / tau2, -1.0 / tau2]])
-        b_vec = np.array([k / tau, 0.0])
-
-        def flow(h: float) -> tuple[F64, F64]:  # e^{A h} and Gamma(h), from one exponential
-            m = np.zeros((3, 3))
-            m[:2, :2], m[:2, 2] = a_mat * h, b_vec * h
-            e = expm(m)
-            return e[:2, :2], e[:2, 2]
-
+        flow = _two_lags(k, tau, tau2)
         phi, _ = flow(dt)
         e_rest, g0 = flow(dt - f)
         _, g_f = flow(f)
@@ -82,8 +84,33 @@ def step_response(
         phi = np.array([[0.0, 0.0], [0.0, a]])
         g0 = np.array([0.0, k * (1.0 - a / af)])
         g1 = np.array([0.0, k * (a / af - a)])
-    coeffs = np.concatenate([phi.reshape(-1), g0, g1])
-    return _engine()(kp, ki, kd, ktau, tf, coeffs, n, dt, steps, u_range)
+    return phi, g0, g1, n
+
+
+def _two_lags(k: float, tau: float, tau2: float) -> Callable[[float], tuple[F64, F64]]:
+    """h -> (e^{A h}, Gamma(h)) of the two lags in series, x1' = (K u - x1) / tau,
+    x2' = (x1 - x2) / tau2: in closed form (the matrix exponential of a triangular 2x2), or by
+    ``expm`` where the two time constants all but coincide."""
+    if abs(tau - tau2) < 1e-6 * tau:
+        a_mat = np.array([[-1.0 / tau, 0.0], [1.0 / tau2, -1.0 / tau2]])
+        b_vec = np.array([k / tau, 0.0])
+
+        def by_expm(h: float) -> tuple[F64, F64]:
+            m = np.zeros((3, 3))
+            m[:2, :2], m[:2, 2] = a_mat * h, b_vec * h
+            e = expm(m)
+            return e[:2, :2], e[:2, 2]
+
+        return by_expm
+    r = tau / (tau - tau2)
+
+    def closed(h: float) -> tuple[F64, F64]:
+        e1, e2 = math.exp(-h / tau), math.exp(-h / tau2)
+        phi = np.array([[e1, 0.0], [r * (e1 - e2), e2]])
+        gamma = np.array([k * (1.0 - e1), k * (1.0 - (tau * e1 - tau2 * e2) / (tau - tau2))])
+        return phi, gamma
+
+    return closed
 
 
 _LOOP: list[Callable[..., F64]] = []

@@ -3,6 +3,7 @@
     rl-agent train --host 127.0.0.1 --port 5020 --data DIR [--episodes 15] [--init-kp 4.0]
                    [--reward abs_du2] [--constrained] [--resume] [--seed 0] [--pretrained [FILE]]
     rl-agent pretrain --out FILE [--workers 2] [--address ADDR] [--family FILE] [--resume]
+    rl-agent offline --data DIR|FILE.csv --out proposal.json [--method model|context|simc]
 
 It writes its starting gains, then for every training episode the HMI finishes it learns
 from the episode's data, writes the new gains and acknowledges the episode (start the HMI
@@ -25,17 +26,19 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from hmi_client import cli as hmi_cli
+from hmi_client import historian, proposal
 from hmi_client.analysis.model_file import read_models
 from hmi_client.config import PlcConnection
 from hmi_client.errors import OutputInUse, PlcError
 from hmi_client.tags import TagClient
 from labcore import config as labconfig
 from labcore import logs
-from rl_agent import meta
+from rl_agent import meta, offline
 from rl_agent.config import AgentConfig, PlantModel
 from rl_agent.history import EpisodeLog
 from rl_agent.pretrain import PretrainConfig, Pretraining
 from rl_agent.rewards import COSTS, DU2_WEIGHT, PAPER_DU2_WEIGHT
+from rl_agent.safety import Gains
 from rl_agent.trainer import Trainer, outside_family, summary
 from twotank import family
 
@@ -127,7 +130,45 @@ def parser() -> argparse.ArgumentParser:
                 help=f"{field.description} (default {getattr(pc, name)})",
             )  # fmt: skip
     pt.add_argument("--log-level", default="warning", help="log level (default warning)")
+    add_offline_parser(sub)
     return p
+
+
+def add_offline_parser(sub: Any) -> None:
+    o = sub.add_parser(
+        "offline",
+        help="propose gains from recorded plant data alone (writes nothing to any PLC)",
+        description="Propose kp, ki, kd from a plant's history: the HMI's recording (a "
+        "directory), a historian's CSV export (a file, with --columns and --sample-s) or a "
+        "Minari dataset (--minari). It identifies the loop's model from the same data, checks "
+        "the proposal against the bounds and the Ms limit, and writes proposal.json; "
+        "hmi-client write --from proposal.json applies it. Exit codes: 0 a proposal, 1 none "
+        "(the reason is in the file), 2 data refused or a bad flag (nothing written).",
+    )
+    src = o.add_mutually_exclusive_group(required=True)
+    src.add_argument("--data", type=Path, help="an HMI data directory, or a historian's CSV file")
+    src.add_argument("--minari", metavar="NAME", help="a Minari dataset (tanklab dataset export)")
+    o.add_argument("--out", type=Path, required=True, help="the proposal to write (JSON)")
+    o.add_argument("--method", choices=offline.METHODS, default="model",
+                   help="model: the identified model's optimum (default); context: the "
+                        "pretrained agent reading the history; simc: SIMC on the model")  # fmt: skip
+    o.add_argument("--columns", help="CSV: KEY=COLUMN,... for time, pv, sp, out (required), "
+                                     "mode, and kp,ki,kd or gain,reset,rate")  # fmt: skip
+    o.add_argument("--sample-s", type=float, help="CSV: the sample time its rows were taken at, s")
+    o.add_argument("--time-unit", default="iso", choices=("iso", "s", "ms", "min"),
+                   help="CSV: how the time column reads (default iso: ISO 8601)")  # fmt: skip
+    o.add_argument("--pv-range", type=hmi_cli.pair, metavar="LO,HI",
+                   help="the PV's range, its units (default: as the HMI logged it; CSV 0,100)")  # fmt: skip
+    o.add_argument("--out-range", type=hmi_cli.pair, metavar="LO,HI", default=(0.0, 100.0),
+                   help="CSV: the output column's range (default 0,100: %%)")  # fmt: skip
+    o.add_argument("--in-force", type=hmi_cli.gains_arg, metavar="KP,KI,KD",
+                   help="the tuning in force, where the data carry no gains")  # fmt: skip
+    o.add_argument("--pretrained", default="shipped", metavar="FILE",
+                   help="--method context: the pretrained model (default: the shipped one)")  # fmt: skip
+    o.add_argument("--bootstrap", type=int, default=offline.BOOTSTRAP,
+                   help=f"bootstrap refits of the model (default {offline.BOOTSTRAP})")  # fmt: skip
+    o.add_argument("--seed", type=int, default=0, help="seed of the bootstrap (default 0)")
+    o.add_argument("--json", action="store_true", help="print the proposal document")
 
 
 def load_model(path: Path) -> PlantModel:
@@ -151,6 +192,8 @@ def main(argv: list[str] | None = None) -> int:
         return int(exc.code or 0)
     if args.command == "pretrain":
         return _pretrain(args)
+    if args.command == "offline":
+        return _offline(args)
     if args.episodes < 1:
         print("rl-agent: error: --episodes must be >= 1", file=sys.stderr)
         return 2
@@ -203,6 +246,59 @@ def _pretrain(args: argparse.Namespace) -> int:
         f"wall s {card['wall_s']}"
     )
     return 0
+
+
+def read_history(args: argparse.Namespace) -> historian.History:
+    """The history ``rl-agent offline`` was pointed at (HistoryError naming what is wrong)."""
+    if args.minari is not None:
+        from rl_agent import dataset
+
+        return dataset.load_history(args.minari)
+    path: Path = args.data
+    if path.is_dir():
+        return historian.read_recorded(path, span=args.pv_range)
+    if not path.exists():
+        raise historian.HistoryError(f"--data {path}: no such file or directory")
+    if args.columns is None or args.sample_s is None:
+        raise historian.HistoryError(
+            f"--data {path}: a CSV export needs --columns (time=...,pv=...,sp=...,out=...) and "
+            "--sample-s"
+        )
+    return historian.read_export(
+        path, historian.parse_columns(args.columns), sample_s=args.sample_s,
+        span=args.pv_range or (0.0, 100.0), time_unit=args.time_unit, out_span=args.out_range,
+    )  # fmt: skip
+
+
+def _offline(args: argparse.Namespace) -> int:
+    logs.configure(level="warning")
+    if args.bootstrap < 0 or args.bootstrap > 100:
+        print("rl-agent: error: --bootstrap must be 0 .. 100", file=sys.stderr)
+        return 2
+    tuner = None if args.pretrained == "shipped" else Path(args.pretrained)
+    try:
+        if args.method == "context":
+            load_tuner(args.pretrained)  # a bad model file is refused before the data are read
+        h = read_history(args)
+        g = args.in_force
+        doc = offline.propose(
+            h, method=args.method, bootstrap=args.bootstrap, seed=args.seed, tuner_path=tuner,
+            in_force=None if g is None else Gains(g.kp, g.ki, g.kd),
+        )  # fmt: skip
+    except historian.HistoryRefused as exc:
+        print("rl-agent: the data were refused:\n" + "\n".join(f"  - {r}" for r in exc.reasons),
+              file=sys.stderr)  # fmt: skip
+        return 2
+    except (historian.HistoryError, offline.ProposalError, labconfig.ConfigInvalid) as exc:
+        print(f"rl-agent: error: {exc}", file=sys.stderr)
+        return 2
+    proposal.write(doc, args.out)
+    if args.json:
+        print(json.dumps(doc, indent=2))
+    else:
+        print(offline.describe(doc))
+        print(f"wrote {args.out}")
+    return 0 if doc["proposed"] is not None else 1
 
 
 def load_tuner(spec: str) -> tuple[meta.ContextTuner, dict[str, Any]]:

@@ -67,7 +67,11 @@ def clip_trust(g: Gains, ref: Gains, step: float, floor: Gains) -> Gains:
 
 def clip_factor(g: Gains, ref: Gains, factor: float, floor: Gains) -> Gains:
     """Each gain within ``ref / factor - floor`` .. ``ref * factor + floor`` (not below 0): the
-    pretrained agent's step, a factor per episode where the trust region is a fraction."""
+    pretrained agent's step, a factor per episode where the trust region is a fraction. An
+    infinite ``factor`` holds no gain (an offline proposal: one change, which an operator
+    confirms)."""
+    if math.isinf(factor):
+        return Gains(*(max(x, 0.0) for x in g))
 
     def one(x: float, r: float, f: float) -> float:
         return min(max(x, max(r / factor - f, 0.0)), r * factor + f)

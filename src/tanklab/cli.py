@@ -155,7 +155,33 @@ def parser() -> argparse.ArgumentParser:
     sw.add_argument("--address", help="a Ray cluster (ray start --head); default: a local Ray")
     sw.add_argument("--workers", type=int, help="CPUs of the local Ray (default: all)")
     sw.add_argument("--config", type=Path, help=config_help("sweep"))
+    ds = sub.add_parser("dataset", help="share recorded data as a standard offline-RL dataset")
+    dsub = ds.add_subparsers(dest="dataset_command", required=True)
+    ex = dsub.add_parser(
+        "export", help="write an HMI data directory's episodes as a Minari dataset",
+        description="Write the episodes an HMI recorded in DIR (hmi-client record or run) as "
+        "the Minari dataset NAME (namespace/name-v0), under MINARI_DATASETS_PATH or "
+        "~/.minari/datasets: observations PV, SP, error, output before and mode; actions the "
+        "gains in force and the output; rewards minus the paper's cost. minari.load_dataset(NAME) "
+        "reads it; so does rl-agent offline --minari NAME.",
+    )  # fmt: skip
+    ex.add_argument("directory", type=Path, metavar="DIR", help="the HMI's data directory")
+    ex.add_argument("--minari", required=True, metavar="NAME", help="the dataset's id")
     return p
+
+
+def dataset_export(args: argparse.Namespace) -> int:
+    from hmi_client.historian import HistoryError
+    from rl_agent import dataset
+
+    try:
+        ds = dataset.export(args.directory, args.minari)
+    except HistoryError as exc:
+        print(f"tanklab: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"tanklab dataset: {args.minari}: {ds.total_episodes} episodes, {ds.total_steps} steps "
+          f"(minari.load_dataset({args.minari!r}))")  # fmt: skip
+    return 0
 
 
 def _timing_flags(p: argparse.ArgumentParser) -> None:
@@ -282,6 +308,8 @@ def main(argv: list[str] | None = None) -> int:
         return reproduce(args)
     if args.command == "sweep":
         return sweep(args)
+    if args.command == "dataset":
+        return dataset_export(args)
     lab = _config(LabConfig, "lab", args)
     if lab is None or not _claim(lab.out, outdir.LAB, overwrite=lab.overwrite):
         return 2

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 from typing import Any
 
@@ -142,6 +143,85 @@ def relay(
     )
 
 
+# A day of operation (``hmi-client run operations``): what a plant's history holds.
+OPS_MOVE_S = (900.0, 3600.0)  # plant s between an operator's setpoint moves (uniform)
+OPS_MIN_MOVE = 0.1  # the smallest move, as a fraction of the band's width
+OPS_DISTURBANCE_EVERY_S = 3 * 3600.0  # one valve disturbance per this much plant time
+OPS_DISTURBANCE_S = (600.0, 2400.0)  # how long the valve stays moved (uniform)
+OPS_VALVE_FACTOR = (0.75, 0.92)  # what it is moved to, times its opening (uniform)
+OPS_RETUNE_FACTOR = (0.6, 1.7)  # a retune's factor on kp and on ki, each (log-uniform)
+OPS_MIN_PHASE_S = 30.0  # events closer than this fall together
+
+
+def operations(
+    hours: float = 8.0,
+    seed: int = 0,
+    retunes: int = 0,
+    band: tuple[float, float] = (55.0, 65.0),
+    disturbances: int | None = None,
+    **kw: Any,
+) -> Experiment:
+    """``hours`` of plant operation, drawn from ``seed``: an operator moves the level setpoint
+    at random times (every 15 to 60 min) to random levels within ``band`` (PV units); the
+    outflow valve is closed part-way for 10 to 40 min once every 3 h (``disturbances``: how
+    many in all); ``retunes`` times, at random, the operator retunes by hand (kp and ki each
+    times a factor 0.6 to 1.7). One episode per stretch of constant conditions; no fallback
+    (a plant runs on its own tuning), nothing for an agent to train on."""
+    import numpy as np
+
+    lo, hi = band
+    if not 0 < hours <= 24 * 14:
+        raise ExperimentError(f"hours must be > 0 and at most two weeks, not {hours:g}")
+    if not lo < hi:
+        raise ExperimentError(f"band {lo:g},{hi:g}: the low end must be below the high end")
+    if retunes < 0 or (disturbances is not None and disturbances < 0):
+        raise ExperimentError("retunes and disturbances must be >= 0")
+    rng = np.random.default_rng(seed)
+    total = hours * 3600.0
+    width = hi - lo
+    first = sp = round(float(rng.uniform(lo, hi)), 2)
+    moves: dict[int, float] = {}  # plant s -> the new setpoint
+    t = float(rng.uniform(*OPS_MOVE_S))
+    while t < total - OPS_MIN_PHASE_S:
+        nxt = sp
+        while abs(nxt - sp) < OPS_MIN_MOVE * width:
+            nxt = round(float(rng.uniform(lo, hi)), 2)
+        moves[round(t)] = sp = nxt
+        t += float(rng.uniform(*OPS_MOVE_S))
+    n_dist = int(total // OPS_DISTURBANCE_EVERY_S) if disturbances is None else disturbances
+    windows: list[tuple[int, int, float]] = []
+    for _ in range(n_dist):
+        length = min(float(rng.uniform(*OPS_DISTURBANCE_S)), 0.5 * total)
+        w0 = round(float(rng.uniform(0.0, total - length)))
+        windows.append((w0, w0 + round(length), round(float(rng.uniform(*OPS_VALVE_FACTOR)), 3)))
+    log_f = np.log(OPS_RETUNE_FACTOR)
+    retune_at: dict[int, tuple[float, float, float]] = {}
+    for _ in range(retunes):
+        at = round(float(rng.uniform(0.15, 0.85)) * total)
+        retune_at[at] = (round(float(np.exp(rng.uniform(*log_f))), 3),
+                         round(float(np.exp(rng.uniform(*log_f))), 3), 1.0)  # fmt: skip
+    cuts = sorted({0.0, *moves, *retune_at, *(x for w in windows for x in w[:2] if 0 < x < total)})
+    edges: list[float] = [0.0]
+    for c in cuts[1:]:
+        if c - edges[-1] >= OPS_MIN_PHASE_S and total - c >= OPS_MIN_PHASE_S:
+            edges.append(c)
+    edges.append(total)
+    phases = []
+    for start, end in itertools.pairwise(edges):
+        sp = max([(float(at), v) for at, v in moves.items() if at <= start], default=(0.0, first))[1]
+        valve = next((f for a, b, f in windows if a <= start < b), None)
+        retune = next((f for at, f in retune_at.items() if start <= at < end), None)
+        what = [f"sp {sp:g}"] + ([f"valve x{valve:g}"] if valve else [])
+        what += [f"retune kp x{retune[0]:g} ki x{retune[1]:g}"] if retune else []
+        phases.append(Phase(
+            name=", ".join(what), setpoints=[sp], hold_s=end - start, training=False,
+            perturb=Perturbation(valve_factor=valve), retune=retune,
+        ))  # fmt: skip
+    kw.setdefault("supervisor", Supervisor(enabled=False))
+    kw.setdefault("settle_s", 300.0)
+    return Experiment(name="operations", initial_sp=first, phases=phases, **kw)
+
+
 CONDITIONS = {"nominal": "evaluate", "valve50": "robust-valve50", "flowkp50": "robust-flowkp50"}
 
 PRESETS: dict[str, Callable[..., Experiment]] = {
@@ -156,4 +236,5 @@ PRESETS: dict[str, Callable[..., Experiment]] = {
     ),
     "step-test": _step_test,
     "relay": relay,
+    "operations": operations,
 }

@@ -25,6 +25,7 @@ from types import TracebackType
 
 import structlog
 
+from hc900 import LoopTags, from_hc900
 from hc900.errors import ValueOutOfRange
 from hc900.sample import LevelSample
 from hmi_client import data, episodes
@@ -34,6 +35,7 @@ from hmi_client.experiments.schema import Experiment, ExperimentError, Perturbat
 from hmi_client.experiments.supervisor import EpisodeWatch, Settling
 from hmi_client.recorder import SampleLog
 from hmi_client.tags import TagClient
+from loopmath.oracle import feasible_gains
 from loopmath.relay import LimitCycle, RelayError, limit_cycle
 
 log = structlog.get_logger("hmi_client")
@@ -203,6 +205,7 @@ class ExperimentRunner:
             lockstep=self.lockstep,
             episodes=self.total,
             data_file=self.samples.path.name,
+            pv_span=list(self.plc.map.pv_span("loop1")),
             resumed=start is not None,
             done=0 if start is None else start.done,
         )
@@ -275,6 +278,9 @@ class ExperimentRunner:
         if p.flow_gain_factor is not None:
             gain = (await self.plc.read("loop2.gain"))["loop2.gain"]
             want["loop2.gain"] = gain * p.flow_gain_factor
+        if p.valve_factor is not None:
+            valve = (await self.plc.read("plant.outflow_valve_pct"))["plant.outflow_valve_pct"]
+            want["plant.outflow_valve_pct"] = min(100.0, valve * p.valve_factor)
         if not want:
             return {}
         before = await self.plc.read(*want)
@@ -288,6 +294,8 @@ class ExperimentRunner:
             self._skip -= n
             return
         restore = await self._apply(phase.perturb)
+        if phase.retune is not None:
+            await self._retune(phase.retune)
         self.events.emit("phase_start", phase=phase.name)
         try:
             if phase.settle_s > 0:
@@ -307,6 +315,16 @@ class ExperimentRunner:
                 with contextlib.suppress(PlcError):
                     await self.plc.write(restore)
                     self.events.emit("perturbation_undone", **restore)
+
+    async def _retune(self, factors: tuple[float, float, float]) -> None:
+        """An operator's retune: the gains in force times ``factors``, as the HC900 holds them."""
+        tags = LoopTags.named("loop1")
+        now = from_hc900(tags.read_tuning(await self.plc.read(*tags.tuning)))
+        kp, ki, kd = (g * f for g, f in zip((now.kp, now.ki, now.kd), factors, strict=True))
+        new = feasible_gains(kp, ki, kd)
+        await self.plc.write_gains(new)
+        self.events.emit("retune", **{f"{k}_before": v for k, v in now.model_dump().items()},
+                         **new.model_dump())  # fmt: skip
 
     def _progress(self, phase: str, sp: float | None, left_s: float, iae: float) -> None:
         if self.on_progress is not None:

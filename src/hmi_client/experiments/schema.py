@@ -26,6 +26,10 @@ class Perturbation(BaseModel):
     valve_pct: float | None = Field(
         default=None, ge=0, le=100, description="outflow valve opening, %"
     )
+    valve_factor: float | None = Field(
+        default=None, gt=0, le=2, description="multiplies the outflow valve's opening (a load "
+        "change on any tank, whatever its calibrated opening)"
+    )
     flow_gain_factor: float | None = Field(
         default=None, gt=0, le=10, description="multiplies the flow loop's Gain"
     )
@@ -35,6 +39,12 @@ class Perturbation(BaseModel):
     level_out_hi: float | None = Field(
         default=None, ge=0, le=100, description="level loop output high limit, %"
     )
+
+    @model_validator(mode="after")
+    def _one_valve(self) -> Perturbation:
+        if self.valve_pct is not None and self.valve_factor is not None:
+            raise ValueError("valve_pct and valve_factor: give one of them")
+        return self
 
 
 class Supervisor(BaseModel):
@@ -121,6 +131,11 @@ class Phase(BaseModel):
     relay: Relay | None = Field(
         default=None, description="a relay test about the phase's one setpoint (episodes: 1)"
     )
+    retune: tuple[float, float, float] | None = Field(
+        default=None,
+        description="multiplies the level loop's kp, ki and kd as the phase starts, left in "
+        "force after it (an operator's retune by hand)",
+    )
 
     @model_validator(mode="after")
     def _one_kind(self) -> Phase:
@@ -130,6 +145,8 @@ class Phase(BaseModel):
             raise ValueError("a relay phase has one setpoint and one cycle")
         if any(not sp >= 0 for sp in self.setpoints):  # the range is the map's: checked at start
             raise ValueError("setpoints must be >= 0 (PV units)")
+        if self.retune is not None and not all(0 < f <= 10 for f in self.retune):
+            raise ValueError("retune factors must be > 0 and <= 10")
         return self
 
 

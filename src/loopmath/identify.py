@@ -1,0 +1,235 @@
+"""The loop's model from closed-loop operating data: no step test, only what the loop did.
+
+The level loop's output ``u`` (%) is recorded, so the plant K e^{-theta s} / ((tau s + 1)
+(tau2 s + 1)) (the second-lag model of :mod:`loopmath.fopdt`, K in % of the PV span per %) is
+fitted directly from ``u`` to the PV (% of span), the output error minimised over the data cut
+into windows of ``window_s``. Each window is free to start anywhere: its own offset and the
+free response of the model's two modes (``1``, ``a1^j``, ``a2^j``) are solved for in closed form
+at each trial of the model (variable projection), so that a window need not start at rest and a
+load change before it costs nothing. A window whose residual stands out (a valve moved within
+it: a change the output does not explain) is left out and the fit repeated; what was left out
+is reported. The first ``BURN_S`` of each window are not scored (the model's input before the
+window is not known there).
+
+The closed loop's own feedback is the classical objection to the direct method (the noise the
+PID feeds back correlates with the input); with the level's noise a few hundredths of a % of
+span and the operators' setpoint moves the dominant excitation, its bias is small against the
+other errors (tested against the step-test fit on members of the family).
+
+``bootstrap`` refits on windows drawn with replacement: the spread of the models says how well
+the data pin the model down, and carries into the spread of every prediction made on it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+from scipy.optimize import least_squares
+from scipy.signal import lfilter, ss2tf
+
+from loopmath.closed_loop import plant_coeffs, step_response
+
+F64 = npt.NDArray[np.float64]
+
+WINDOW_S = 1200.0
+BURN_S = 40.0
+THETA_GRID_S = (0.0, 4.0, 8.0, 12.0, 18.0, 26.0, 36.0)  # the dead time's starts, s
+TAU2_FLOOR_S = 0.2
+# A window is left out whose RMS residual is OUTLIER times the median window's and more than
+# UNEXPLAINED of its own PV's standard deviation (a quiet window sits at the noise: it stays).
+OUTLIER = 3.0
+UNEXPLAINED = 0.2
+F_SCALE_PCT = 0.05  # the robust loss's scale, % of span: a residual beyond it counts less
+BOUNDS = ((0.01, 100.0), (5.0, 20_000.0), (TAU2_FLOOR_S, 300.0), (0.0, 120.0))  # K tau tau2 theta
+
+
+class IdentificationError(ValueError):
+    """Data from which no model can be identified (too few windows, no input movement)."""
+
+
+@dataclass(frozen=True)
+class Model:
+    """K e^{-theta s} / ((tau s + 1)(tau2 s + 1)), K in % of span per % of output."""
+
+    k: float
+    tau: float
+    tau2: float
+    theta: float
+
+    def as_dict(self) -> dict[str, float]:
+        return {"k_pct_per_pct": self.k, "tau_s": self.tau, "tau2_s": self.tau2,
+                "theta_s": self.theta}  # fmt: skip
+
+
+@dataclass
+class Fit:
+    """The identified model, how well it explains the data, and its bootstrap replicates."""
+
+    model: Model
+    r2: float  # of the PV's variation within the windows scored, after each window's offset
+    rms_pct: float  # residual RMS, % of span
+    windows: int  # scored
+    dropped: int  # left out as outliers
+    boot: list[Model] = field(default_factory=list)
+
+    def spread(self) -> dict[str, list[float]]:
+        """Each parameter's 10th and 90th percentile over the bootstrap."""
+        if not self.boot:
+            return {}
+        arr = np.array([[m.k, m.tau, m.tau2, m.theta] for m in self.boot])
+        lo, hi = np.percentile(arr, [10, 90], axis=0)
+        names = ("k_pct_per_pct", "tau_s", "tau2_s", "theta_s")
+        return {n: [float(a), float(b)] for n, a, b in zip(names, lo, hi, strict=True)}
+
+
+def windows(
+    u: F64, y: F64, segments: Sequence[tuple[int, int]], *, dt: float, window_s: float = WINDOW_S
+) -> list[tuple[F64, F64]]:
+    """The (u, y) windows of each segment [start, stop): whole windows of ``window_s``, the
+    remainder joined to the last (or its own, if the segment is shorter)."""
+    n = max(2, round(window_s / dt))
+    out: list[tuple[F64, F64]] = []
+    for a, b in segments:
+        cuts = list(range(a, b, n))
+        if len(cuts) > 1 and b - cuts[-1] < n // 2:
+            cuts.pop()
+        for s, e in zip(cuts, [*cuts[1:], b], strict=True):
+            out.append((np.asarray(u[s:e], dtype=np.float64), np.asarray(y[s:e], dtype=np.float64)))
+    return out
+
+
+def _filters(m: Model, dt: float) -> list[tuple[F64, F64, int]]:
+    """(num, den, lag) of the model's two input paths: y from u_{k-n-1} and u_{k-n-2}."""
+    phi, g0, g1, n = plant_coeffs(k=m.k, tau=m.tau, theta=m.theta, tau2=m.tau2, dt=dt)
+    c = np.array([[0.0, 1.0]])
+    out = []
+    for g, lag in ((g0, n + 1), (g1, n + 2)):
+        num, den = ss2tf(phi, g.reshape(2, 1), c, np.zeros((1, 1)))
+        out.append((np.asarray(num[0], dtype=np.float64), np.asarray(den, dtype=np.float64), lag))
+    return out
+
+
+def simulate(u: F64, m: Model, dt: float, filters: list[tuple[F64, F64, int]] | None = None) -> F64:
+    """The model's response to ``u`` (deviation from ``u[0]``, held before it), from rest."""
+    du = np.asarray(u, dtype=np.float64) - float(u[0])
+    y = np.zeros(len(du))
+    for num, den, lag in filters or _filters(m, dt):
+        if lag < len(du):
+            y[lag:] += lfilter(num, den, du[: len(du) - lag])
+    return y
+
+
+class _Problem:
+    def __init__(self, wins: list[tuple[F64, F64]], dt: float) -> None:
+        self.wins, self.dt = wins, dt
+        self.burn = min(round(BURN_S / dt), 10_000)
+
+    def residuals(self, m: Model) -> list[F64]:
+        """Each window's residual after its best offset and free response."""
+        a1, a2 = math.exp(-self.dt / m.tau), math.exp(-self.dt / m.tau2)
+        filters = _filters(m, self.dt)
+        out = []
+        for u, y in self.wins:
+            f = simulate(u, m, self.dt, filters)
+            j = np.arange(len(y), dtype=np.float64)
+            basis = np.column_stack([np.ones(len(y)), a1**j, a2**j])[self.burn :]
+            r = (y - f)[self.burn :]
+            coef, *_ = np.linalg.lstsq(basis, r, rcond=None)
+            out.append(r - basis @ coef)
+        return out
+
+    def vector(self, m: Model) -> F64:
+        return np.concatenate(self.residuals(m))
+
+
+def _model(q: F64, theta: float | None = None) -> Model:
+    k, tau, tau2 = (float(v) for v in np.exp(q[:3]))
+    th = float(q[3]) if theta is None else theta
+    return Model(k, max(tau, tau2), min(tau, tau2), th)
+
+
+def _solve(p: _Problem, q0: F64, theta: float | None) -> tuple[F64, float]:
+    lo = np.log([BOUNDS[0][0], BOUNDS[1][0], BOUNDS[2][0]])
+    hi = np.log([BOUNDS[0][1], BOUNDS[1][1], BOUNDS[2][1]])
+    if theta is None:
+        lo, hi = np.append(lo, BOUNDS[3][0]), np.append(hi, BOUNDS[3][1])
+    x0 = np.clip(q0 if theta is None else q0[:3], lo + 1e-9, hi - 1e-9)
+    res = least_squares(lambda x: p.vector(_model(x, theta)), x0, bounds=(lo, hi),
+                        x_scale="jac", max_nfev=200, loss="soft_l1", f_scale=F_SCALE_PCT)  # fmt: skip
+    x = res.x if theta is None else np.append(res.x, theta)
+    return x, float(res.cost)
+
+
+def _fit(p: _Problem, q0: F64 | None) -> F64:
+    if q0 is not None:
+        return _solve(p, q0, None)[0]
+    best: tuple[F64, float] | None = None
+    for th in THETA_GRID_S:  # the dead time from a grid, the rest by least squares each
+        cand = _solve(p, np.log([1.0, 300.0, 5.0]), th)
+        if best is None or cand[1] < best[1]:
+            best = cand
+    assert best is not None
+    return _solve(p, best[0], None)[0]
+
+
+def fit(
+    wins: list[tuple[F64, F64]], *, dt: float, bootstrap: int = 0, seed: int = 0
+) -> Fit:
+    """The second-lag model from closed-loop windows (u in %, y in % of span); windows whose
+    residual stands out are left out (twice at most) and the fit repeated; ``bootstrap``
+    refits on windows drawn with replacement."""
+    if len(wins) < 2:
+        raise IdentificationError(f"{len(wins)} window(s) of data: at least 2 are needed")
+    if max(float(np.ptp(u)) for u, _ in wins) < 0.1:
+        raise IdentificationError("the output never moved by 0.1 %: nothing to identify from")
+    keep = list(range(len(wins)))
+    q = _fit(_Problem(wins, dt), None)
+    for _ in range(2):
+        res = _Problem([wins[i] for i in keep], dt).residuals(_model(q))
+        rms = np.array([float(np.sqrt(np.mean(r**2))) for r in res])
+        floor = max(float(np.median(rms)), 1e-3)
+        spread = [float(np.std(wins[i][1])) for i in keep]
+        stay = [i for i, v, sd in zip(keep, rms, spread, strict=True)
+                if v <= OUTLIER * floor or v <= UNEXPLAINED * sd]  # fmt: skip
+        if len(stay) == len(keep) or len(stay) < 2:
+            break
+        keep = stay
+        q = _fit(_Problem([wins[i] for i in keep], dt), q)
+    used = [wins[i] for i in keep]
+    p = _Problem(used, dt)
+    res = p.residuals(_model(q))
+    r = np.concatenate(res)
+    centred = np.concatenate([(y - y.mean())[p.burn :] for _, y in used])
+    r2 = 1.0 - float(r @ r) / max(float(centred @ centred), 1e-12)
+    rng = np.random.default_rng(seed)
+    boot = []
+    for _ in range(bootstrap):
+        pick = rng.integers(0, len(used), len(used))
+        boot.append(_model(_fit(_Problem([used[i] for i in pick], dt), q)))
+    return Fit(_model(q), r2, float(np.sqrt(np.mean(r**2))), len(used), len(wins) - len(used), boot)
+
+
+# ----- what a tuning would do on the model -------------------------------------------------
+EVALUATION_STEPS_PCT = (3.0, 5.0, 5.0, 3.0)  # the paper's evaluation: 63 -> 60, 65, 60, 63 cm
+
+
+def predicted_iae(
+    kp: float, ki: float, kd: float, m: Model, *, out_pct: float, dt: float = 1.0,
+    hold_s: float = 240.0,
+) -> float:  # fmt: skip
+    """The paper's evaluation IAE (s: of the error over the step size, the average over its
+    four steps) the model predicts for a tuning, each step from rest, with the output's room
+    to move from ``out_pct``, its operating point."""
+    room = max(min(out_pct, 100.0 - out_pct), 1.0)
+    total = 0.0
+    for step in EVALUATION_STEPS_PCT:
+        y = step_response(kp=kp, ki=ki, kd=kd, k=m.k, tau=m.tau, theta=m.theta, tau2=m.tau2,
+                          dt=dt, horizon_s=hold_s, u_range=room * 100.0 / step)  # fmt: skip
+        if not np.all(np.isfinite(y)) or np.max(np.abs(y)) > 1e4:
+            return math.inf
+        total += float(np.sum(np.abs(100.0 - y[1:])) / 100.0 * dt)
+    return total / len(EVALUATION_STEPS_PCT)

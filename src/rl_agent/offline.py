@@ -1,0 +1,316 @@
+"""Tuning from the historian: a proposal from recorded plant data alone, nothing written.
+
+``rl-agent offline --data DIR --out proposal.json`` reads a plant's history
+(:mod:`hmi_client.historian`: the HMI's own recordings, a historian's CSV export, or a Minari
+dataset), screens it, identifies the loop's model from the same closed-loop data
+(:mod:`loopmath.identify`) and proposes a tuning by one of three methods:
+
+- ``model`` (the default): the model's own optimum (:func:`loopmath.oracle.model_optimum`,
+  the least evaluation IAE under the overshoot limit and an Ms target, the output's room to
+  move from where the loop runs), at Ms ``TARGET_MS`` first, then the more cautious ones;
+- ``context``: the pretrained context agent (:mod:`rl_agent.meta`) reading the history's
+  setpoint moves as its context, one move at a time; the proposal is the median of its
+  answers in log-gains, their spread its uncertainty;
+- ``simc``: the classical peer, SIMC PI (Tc = theta) on the identified model's half-rule
+  FOPDT: a step test's rule, from data that held no step test.
+
+Whatever the method, the proposal passes the rules an online write passes
+(:func:`rl_agent.safety.safe_tuning`: the bounds, the controller's Reset range, and Ms on the
+identified model; not the per-episode step, as this is one change an operator confirms),
+unchanged: a candidate the rules would change is not proposed, and the reason is recorded. And
+it must be predicted better than the tuning in force on the identified model and on every
+bootstrap replicate of it; if none is, no proposal is made, and the document says why.
+
+The document (``proposal.json``, :data:`FORMAT`) says the tuning in force, the proposed one, the
+predicted change in the evaluation's IAE with its spread over the bootstrap, the model and the
+proposal's Ms on it, and how much of the data was used and why the rest was not.
+``hmi-client write --from proposal.json`` applies it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from hc900 import PidGains
+from hmi_client.historian import History, HistoryRefused, Screened, check_excitation, screen
+from hmi_client.proposal import FORMAT, VERSION
+from loopmath import identify
+from loopmath.identify import Fit, IdentificationError, Model
+from loopmath.oracle import model_optimum
+from loopmath.tuning_rules import simc_pi
+from rl_agent import context
+from rl_agent.config import WIDE_BOUNDS, AgentConfig, PlantModel
+from rl_agent.safety import Gains, safe_tuning
+
+Method = Literal["model", "context", "simc"]
+METHODS: tuple[Method, ...] = ("model", "context", "simc")
+TARGET_MS = (1.8, 1.6)  # the model optimum's Ms targets, in order (bench.offline)
+MAX_MS = 2.0  # the Ms limit a proposal is checked against on the identified model
+MAX_OS = 8.0  # % overshoot the model optimum may predict
+MIN_R2 = 0.9  # below this the output does not explain the PV: not a closed level loop
+BOOTSTRAP = 8
+TF = 0.1  # the level loop's derivative filter (the soft-PLC's default)
+
+
+class ProposalError(ValueError):
+    """The history cannot give a proposal (refused data, an unknown tuning in force)."""
+
+
+@dataclass(frozen=True)
+class Candidate:
+    method: str
+    gains: Gains
+    note: str
+
+
+def in_force_of(h: History, scr: Screened) -> Gains:
+    """The tuning in force at the end of the record (the last sample's gains)."""
+    g = Gains(float(h.kp[-1]), float(h.ki[-1]), float(h.kd[-1]))
+    if not all(math.isfinite(x) for x in g):
+        raise ProposalError("the tuning in force is unknown (the data carry no gains): give "
+                            "--in-force KP,KI,KD")  # fmt: skip
+    return g
+
+
+def identify_loop(h: History, scr: Screened, *, bootstrap: int, seed: int) -> Fit:
+    """The model from the screened segments; refused (HistoryRefused) when the output does not
+    explain the PV, which is not then a closed level loop."""
+    wins = identify.windows(h.out, h.pct(h.pv), [(s.start, s.stop) for s in scr.segments],
+                            dt=h.dt_s)  # fmt: skip
+    try:
+        fit = identify.fit(wins, dt=h.dt_s, bootstrap=bootstrap, seed=seed)
+    except IdentificationError as e:
+        raise HistoryRefused([f"no model can be identified: {e}"]) from e
+    if fit.r2 < MIN_R2:
+        raise HistoryRefused([
+            f"not a closed level loop: the output does not explain the PV (the model's R2 "
+            f"{fit.r2:.2f} over {fit.windows} windows, below {MIN_R2:g})"])  # fmt: skip
+    return fit
+
+
+def operating_out(h: History, scr: Screened) -> float:
+    """The output where the loop runs (the median over the last usable segment), %."""
+    last = scr.segments[-1]
+    return float(np.median(h.out[last.start : last.stop]))
+
+
+def _model_candidates(m: Model, out_pct: float) -> list[Candidate]:
+    room = max(min(out_pct, 100.0 - out_pct), 1.0)
+    out = []
+    for ms_ in TARGET_MS:
+        g = model_optimum(k=m.k, tau=m.tau, theta=m.theta, tau2=m.tau2, max_os=MAX_OS,
+                          max_ms=ms_, u_range=room * 100.0 / 5.0)  # fmt: skip
+        out.append(Candidate("model", Gains(g.kp, g.ki, g.kd), f"model optimum at Ms <= {ms_:g}"))
+    return out
+
+
+def simc_candidates(m: Model) -> list[Candidate]:
+    """SIMC PI on the half-rule FOPDT of the identified model: Tc = theta (Skogestad's tight
+    control), then Tc = 2 theta."""
+    theta = m.theta + m.tau2 / 2.0
+    tau = m.tau + m.tau2 / 2.0
+    out = []
+    for tc in (max(theta, 1.0), max(2.0 * theta, 2.0)):
+        r = simc_pi(m.k, tau, theta, tc)
+        out.append(Candidate("simc", Gains(r.gains.kp, r.gains.ki, r.gains.kd),
+                             f"SIMC PI, Tc = {tc:.3g} s, on K {m.k:.3g}, tau {tau:.4g} s, "
+                             f"theta {theta:.3g} s (half rule)"))  # fmt: skip
+    return out
+
+
+def move_contexts(h: History, scr: Screened) -> list[np.ndarray]:
+    """The context (``rl_agent.context``) of every setpoint move in the usable segments that
+    is followed by ``context.HOLD`` samples at that setpoint."""
+    out = []
+    width = h.width
+    for s in scr.segments:
+        sp = h.sp[s.start : s.stop]
+        moves = np.flatnonzero(np.abs(np.diff(sp)) >= 0.005 * width) + 1
+        for j in moves:
+            i = s.start + int(j)
+            if i + context.HOLD > s.stop or np.any(np.abs(np.diff(h.sp[i : i + context.HOLD])) > 0):
+                continue
+            g = PidGains(kp=float(h.kp[i]), ki=float(h.ki[i]), kd=float(h.kd[i]))
+            out.append(context.of_samples(
+                h.pv[i : i + context.HOLD] - h.span[0], h.out[i : i + context.HOLD],
+                sp=float(h.sp[i]) - h.span[0], sp_before=float(h.sp[i - 1]) - h.span[0],
+                out_before=float(h.out[i - 1]), gains=g, span=width))  # fmt: skip
+    return out
+
+
+def context_candidate(h: History, scr: Screened, tuner_path: Path | None) -> tuple[Candidate, dict[str, Any]]:
+    """The pretrained agent's answer to each setpoint move, one move a context; their median
+    in log-gains, and their spread (10th-90th percentile)."""
+    from rl_agent import meta
+
+    ctxs = move_contexts(h, scr)
+    if not ctxs:
+        raise ProposalError(f"the context method needs setpoint moves held {context.HOLD} s; "
+                            "the usable data hold none")  # fmt: skip
+    tuner, _card = meta.load(tuner_path)
+    logs = np.array([context.log_gains(tuner.propose([c])) for c in ctxs])
+    med = np.median(logs, axis=0)
+    g = context.from_log([float(v) for v in med])
+    lo, hi = np.percentile(logs, [10, 90], axis=0)
+    glo, ghi = context.from_log([float(v) for v in lo]), context.from_log([float(v) for v in hi])
+    spread = {k: [getattr(glo, k), getattr(ghi, k)] for k in ("kp", "ki", "kd")}
+    return Candidate("context", Gains(g.kp, g.ki, g.kd),
+                     f"median of the pretrained agent's answers to {len(ctxs)} moves"), {
+        "moves_read": len(ctxs), "spread": spread}  # fmt: skip
+
+
+def _plant_model(m: Model) -> PlantModel:
+    return PlantModel(k=m.k, tau_s=m.tau, theta_s=m.theta, tau2_s=m.tau2)
+
+
+def _judge(c: Candidate, in_force: Gains, cfg: AgentConfig, dt: float) -> str | None:
+    """Why the safety rules would not let ``c`` through unchanged (None: they do)."""
+    v = safe_tuning(c.gains, in_force, cfg, dt=dt, tf=TF, factor=math.inf)
+    if v.refused == 0 and not v.clipped:
+        return None
+    b = cfg.bounds
+    g = c.gains
+    if not (b.kp[0] <= g.kp <= b.kp[1] and b.ki[0] <= g.ki <= b.ki[1] and b.kd[0] <= g.kd <= b.kd[1]):
+        return (f"{c.note}: kp {g.kp:.4g}, ki {g.ki:.4g}, kd {g.kd:.4g} outside the bounds "
+                f"(kp {b.kp}, ki {b.ki}, kd {b.kd})")  # fmt: skip
+    if v.clipped:
+        return f"{c.note}: a Reset (ki / kp) the controller does not hold"
+    from rl_agent.safety import ms
+
+    m = ms(c.gains, cfg.model, dt=dt, tf=TF)
+    return f"{c.note}: Ms {m:.2f} on the identified model, above {cfg.max_ms:g}"
+
+
+def offline_config(cfg: AgentConfig, m: Model) -> AgentConfig:
+    """The rules a proposal is held to: ``cfg``'s, with the identified model for the Ms check,
+    its Ms limit ``MAX_MS`` and the wide bounds unless set."""
+    update: dict[str, Any] = {"model": _plant_model(m)}
+    if "max_ms" not in cfg.model_fields_set:
+        update["max_ms"] = MAX_MS
+    if "bounds" not in cfg.model_fields_set:
+        update["bounds"] = WIDE_BOUNDS
+    return cfg.model_copy(update=update)
+
+
+def _iae_all(g: Gains, fit: Fit, out_pct: float, dt: float) -> list[float]:
+    return [identify.predicted_iae(*g, m, out_pct=out_pct, dt=dt) for m in [fit.model, *fit.boot]]
+
+
+def propose(
+    h: History,
+    *,
+    method: Method = "model",
+    cfg: AgentConfig | None = None,
+    in_force: Gains | None = None,
+    bootstrap: int = BOOTSTRAP,
+    seed: int = 0,
+    tuner_path: Path | None = None,
+) -> dict[str, Any]:
+    """The proposal document for history ``h`` (see the module docstring). HistoryRefused for
+    data with too little in them; ProposalError for a history it cannot read a tuning from."""
+    if method not in METHODS:
+        raise ProposalError(f"method {method!r}: one of {', '.join(METHODS)}")
+    scr = screen(h)
+    check_excitation(scr)
+    now = in_force if in_force is not None else in_force_of(h, scr)
+    fit = identify_loop(h, scr, bootstrap=bootstrap, seed=seed)
+    out_pct = operating_out(h, scr)
+    rules = offline_config(cfg or AgentConfig(), fit.model)
+    extra: dict[str, Any] = {}
+    if method == "model":
+        cands = _model_candidates(fit.model, out_pct)
+    elif method == "simc":
+        cands = simc_candidates(fit.model)
+    else:
+        c, extra = context_candidate(h, scr, tuner_path)
+        cands = [c]
+    base = _iae_all(now, fit, out_pct, h.dt_s)
+    refused: list[str] = []
+    chosen: tuple[Candidate, list[float]] | None = None
+    for c in cands:
+        why = _judge(c, now, rules, h.dt_s)
+        if why is not None:
+            refused.append(why)
+            continue
+        pred = _iae_all(c.gains, fit, out_pct, h.dt_s)
+        change = [(p - b) / b for p, b in zip(pred, base, strict=True)]
+        if max(change) >= 0.0:
+            refused.append(f"{c.note}: not predicted better than the tuning in force on every "
+                           f"model (change {100 * change[0]:+.1f} %, worst {100 * max(change):+.1f} %)")  # fmt: skip
+            continue
+        chosen = (c, pred)
+        break
+    from rl_agent.safety import ms
+
+    doc: dict[str, Any] = {
+        "format": FORMAT, "version": VERSION,
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        "method": method,
+        "data": scr.report(),
+        "model": {**fit.model.as_dict(), "r2": round(fit.r2, 6), "rms_pct": fit.rms_pct,
+                  "windows_used": fit.windows, "windows_left_out": fit.dropped,
+                  "left_out_why": "residual far above the others' (a load change, or something "
+                                  "else the output does not explain)" if fit.dropped else None,
+                  "bootstrap": len(fit.boot), "spread_p10_p90": fit.spread(),
+                  "operating_out_pct": out_pct},
+        "in_force": {"kp": now.kp, "ki": now.ki, "kd": now.kd,
+                     "ms": ms(now, rules.model, dt=h.dt_s, tf=TF), "predicted_iae_s": base[0]},
+        "rules": {"max_ms": rules.max_ms, "bounds": rules.bounds.model_dump()},
+        "candidates_refused": refused,
+        **({"context": extra} if extra else {}),
+    }  # fmt: skip
+    if chosen is None:
+        doc.update(proposed=None, predicted_change_pct=None,
+                   reason="no candidate passes the rules and is predicted better than the tuning "
+                          "in force: " + "; ".join(refused))  # fmt: skip
+        return doc
+    c, pred = chosen
+    pct = np.array([100.0 * (p - b) / b for p, b in zip(pred, base, strict=True)])
+    doc.update(
+        proposed={"kp": c.gains.kp, "ki": c.gains.ki, "kd": c.gains.kd,
+                  "ms": ms(c.gains, rules.model, dt=h.dt_s, tf=TF),
+                  "ms_bootstrap_max": max(ms(c.gains, _plant_model(m), dt=h.dt_s, tf=TF)
+                                          for m in [fit.model, *fit.boot]),
+                  "predicted_iae_s": pred[0], "how": c.note},
+        predicted_change_pct={"nominal": float(pct[0]),
+                              "p10": float(np.percentile(pct, 10)),
+                              "p90": float(np.percentile(pct, 90)),
+                              "worst": float(pct.max())},
+        reason=None,
+    )  # fmt: skip
+    return doc
+
+
+def describe(doc: dict[str, Any]) -> str:
+    """The proposal document in a few lines, for the terminal."""
+    d, m, now = doc["data"], doc["model"], doc["in_force"]
+    lines = [
+        f"data: {d['hours']:.2f} h from {d['source']}; used {d['used_hours']:.2f} h "
+        f"({100 * d['used_fraction']:.0f} %), {d['setpoint_moves']} setpoint moves, "
+        f"{d['upsets']} upsets, {d['tunings']} tuning(s)",
+    ]
+    for why, s in d["not_used_s"].items():
+        lines.append(f"  not used: {why}, {s / 3600.0:.2f} h")
+    lines.append(
+        f"model (from the same data): K {m['k_pct_per_pct']:.4g} %/%, tau {m['tau_s']:.4g} s, "
+        f"tau2 {m['tau2_s']:.3g} s, theta {m['theta_s']:.3g} s; R2 {m['r2']:.4f}, "
+        f"{m['windows_used']} windows ({m['windows_left_out']} left out)"
+    )
+    lines.append(f"in force: kp {now['kp']:.4g}, ki {now['ki']:.4g} 1/s, kd {now['kd']:.4g} s "
+                 f"(Ms {now['ms']:.2f}, predicted IAE {now['predicted_iae_s']:.1f} s)")  # fmt: skip
+    p = doc["proposed"]
+    if p is None:
+        lines.append(f"no proposal: {doc['reason']}")
+        return "\n".join(lines)
+    c = doc["predicted_change_pct"]
+    lines.append(f"proposed: kp {p['kp']:.4g}, ki {p['ki']:.4g} 1/s, kd {p['kd']:.4g} s "
+                 f"(Ms {p['ms']:.2f}; {p['how']})")  # fmt: skip
+    lines.append(f"predicted change in the evaluation's IAE: {c['nominal']:+.1f} % "
+                 f"(bootstrap {c['p10']:+.1f} .. {c['p90']:+.1f} %, worst {c['worst']:+.1f} %)")  # fmt: skip
+    return "\n".join(lines)
