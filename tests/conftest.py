@@ -189,3 +189,31 @@ def _quiet_logs() -> None:
     from labcore import logs
 
     logs.configure(level="warning", json=False)
+
+
+@pytest.fixture(scope="session")
+def operations_record(tmp_path_factory: Any) -> Any:
+    """A day of operation in miniature, recorded once for the session through a real soft-PLC
+    process: ``hmi-client run operations`` for 3 plant hours at SIMC Tc = 20 on the paper's
+    rig, one valve disturbance and one retune by hand. The directory; tests copy what they
+    change."""
+    import subprocess
+    import sys
+
+    tmp = tmp_path_factory.mktemp("operations")
+    plc = PlcProcess(["--speed", "max", "--seed", "3"], tmp / "plc.log")
+    try:
+        r = subprocess.run(
+            [sys.executable, "-m", "hmi_client.cli", "--port", str(plc.port), "run", "operations",
+             "--hours", "3", "--seed", "3", "--retunes", "1", "--disturbances", "1",
+             "--gains", f"{OPS_GAINS[0]},{OPS_GAINS[1]},{OPS_GAINS[2]}", "--out", str(tmp / "ops"),
+             "--json"],
+            capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL, check=False,
+        )  # fmt: skip
+    finally:
+        plc.stop()
+    assert r.returncode == 0, r.stderr
+    return tmp / "ops"
+
+
+OPS_GAINS = (2.997, 0.02565, 0.0)  # SIMC Tc = 20 on the paper's FOPDT model

@@ -158,6 +158,10 @@ def parser() -> argparse.ArgumentParser:
         "--retunes", type=int, help="operations: retunes by hand within the run (default 0)"
     )
     run.add_argument(
+        "--disturbances", type=int,
+        help="operations: valve disturbances within the run (default one per 3 plant hours)",
+    )  # fmt: skip
+    run.add_argument(
         "--band", type=pair, metavar="LO,HI",
         help="operations: the operator's setpoint band, PV units (default 55,65)",
     )  # fmt: skip
@@ -353,6 +357,9 @@ async def _write_proposal(args: argparse.Namespace, conn: PlcConnection) -> int:
         now = from_hc900(tags.read_tuning(await plc.read(*tags.tuning)))
         hc = plc.tuning_for(new)
         values = tags.tuning_values(hc)
+        ktau = doc["proposed"].get("ktau")
+        if isinstance(ktau, (int, float)) and "loop1.ktau" in plc.map:
+            values["loop1.ktau"] = float(ktau)
         plc.check_write(values)
         made = doc.get("in_force", {})
         print(f"loop1 tuning, from {args.from_file} ({doc.get('method')}, {doc.get('created')}):")
@@ -396,7 +403,7 @@ def experiment_from_args(args: argparse.Namespace) -> Experiment:
             kw["episodes"] = args.episodes
         if args.hold_s is not None:
             kw["hold_s"] = args.hold_s
-        for name in ("hours", "seed", "retunes", "band"):
+        for name in ("hours", "seed", "retunes", "band", "disturbances"):
             if getattr(args, name) is not None:
                 kw[name] = getattr(args, name)
         try:

@@ -2,14 +2,21 @@
 
 The level loop's output ``u`` (%) is recorded, so the plant K e^{-theta s} / ((tau s + 1)
 (tau2 s + 1)) (the second-lag model of :mod:`loopmath.fopdt`, K in % of the PV span per %) is
-fitted directly from ``u`` to the PV (% of span), the output error minimised over the data cut
-into windows of ``window_s``. Each window is free to start anywhere: its own offset and the
-free response of the model's two modes (``1``, ``a1^j``, ``a2^j``) are solved for in closed form
-at each trial of the model (variable projection), so that a window need not start at rest and a
-load change before it costs nothing. A window whose residual stands out (a valve moved within
-it: a change the output does not explain) is left out and the fit repeated; what was left out
-is reported. The first ``BURN_S`` of each window are not scored (the model's input before the
-window is not known there).
+fitted directly from ``u`` to the PV (% of span), the output error minimised over windows of
+the data (the caller's: ``rl_agent.offline`` takes one around each setpoint move; or
+:func:`windows`, the data cut every ``window_s``). Each window is free to start anywhere: its
+own offset and the free response of the model's two modes (``1``, ``a1^j``, ``a2^j``) are
+solved for in closed form at each trial of the model (variable projection), so that a window
+need not start at rest and a load change before it costs nothing. The first ``BURN_S`` of each
+window are not scored (the model's input before the window is not known there).
+
+A load change within a window (a valve moved: a change the output does not explain) costs that
+window a residual far above the others', which would outweigh every other window's evidence
+(on an 8-hour record, two such windows pulled a plain fit to K 0.01 and tau 3500 s). So the
+fit starts robustly: each window is fitted alone from the equation error's start
+(:func:`arx_start`), the median of those models is the start of the whole fit, and the windows
+the median leaves unexplained are out of it from the outset; the fit then leaves out, twice at
+most, what it still does not explain, and reports how many.
 
 The closed loop's own feedback is the classical objection to the direct method (the noise the
 PID feeds back correlates with the input); with the level's noise a few hundredths of a % of
@@ -39,6 +46,7 @@ WINDOW_S = 1200.0
 BURN_S = 40.0
 THETA_GRID_S = (0.0, 4.0, 8.0, 12.0, 18.0, 26.0, 36.0)  # the dead time's starts, s
 TAU2_FLOOR_S = 0.2
+ARX_DT_S = 5.0  # the equation-error start's sample time
 # A window is left out whose RMS residual is OUTLIER times the median window's and more than
 # UNEXPLAINED of its own PV's standard deviation (a quiet window sits at the noise: it stays).
 OUTLIER = 3.0
@@ -164,16 +172,71 @@ def _solve(p: _Problem, q0: F64, theta: float | None) -> tuple[F64, float]:
     return x, float(res.cost)
 
 
+def arx_start(wins: list[tuple[F64, F64]], dt: float) -> F64:
+    """A start for the output-error fit from the equation error (ARX(2, 2), each window its
+    own offset), the delay from a grid: linear least squares, so no start of its own is
+    needed, and a load change costs it only the samples of its transient (the output error
+    carries it on to the window's end). log K, log tau, log tau2, theta."""
+    best: tuple[float, F64] | None = None
+    m = max(1, round(ARX_DT_S / dt))  # at the loop's own rate the equation error is the noise's
+    wins = [(u[: len(u) // m * m].reshape(-1, m).mean(axis=1), y[m - 1 :: m][: len(u) // m])
+            for u, y in wins]  # fmt: skip
+    dt = dt * m
+    for n in range(0, int(40.0 / dt) + 1):  # delays up to 40 s
+        rows_, rhs = [], []
+        for j, (u, y) in enumerate(wins):
+            k0 = n + 3
+            if len(y) <= k0 + 10:
+                continue
+            k = np.arange(k0, len(y))
+            cols = [y[k - 1], y[k - 2], u[k - n - 1], u[k - n - 2]]
+            off = np.zeros((len(k), len(wins)))
+            off[:, j] = 1.0
+            rows_.append(np.column_stack([*cols, off]))
+            rhs.append(y[k])
+        if not rows_:
+            continue
+        a = np.vstack(rows_)
+        b = np.concatenate(rhs)
+        coef, *_ = np.linalg.lstsq(a, b, rcond=None)
+        cost = float(np.sum((a @ coef - b) ** 2))
+        if best is None or cost < best[0]:
+            a1, a2, b1, b2 = (float(c) for c in coef[:4])
+            roots = np.roots([1.0, -a1, -a2])
+            if np.all(np.isreal(roots)) and np.all((roots.real > 0) & (roots.real < 1)):
+                taus = sorted(-dt / np.log(roots.real))
+                gain = (b1 + b2) / max(1.0 - a1 - a2, 1e-9)
+                if gain > 0:
+                    x = np.array([math.log(gain), math.log(max(taus[1], BOUNDS[1][0])),
+                                  math.log(max(taus[0], TAU2_FLOOR_S)), n * dt])  # fmt: skip
+                    best = (cost, x)
+    if best is None:
+        return np.array([0.0, math.log(300.0), math.log(5.0), 5.0])
+    return best[1]
+
+
 def _fit(p: _Problem, q0: F64 | None) -> F64:
     if q0 is not None:
         return _solve(p, q0, None)[0]
-    best: tuple[F64, float] | None = None
-    for th in THETA_GRID_S:  # the dead time from a grid, the rest by least squares each
-        cand = _solve(p, np.log([1.0, 300.0, 5.0]), th)
-        if best is None or cand[1] < best[1]:
-            best = cand
-    assert best is not None
-    return _solve(p, best[0], None)[0]
+    start = arx_start(p.wins, p.dt)
+    best = _solve(p, start, None)
+    for th in THETA_GRID_S:  # the dead time from a grid too: the equation error's is biased
+        cand = _solve(p, start, th)
+        if cand[1] < best[1]:
+            best = _solve(p, cand[0], None)
+    return best[0]
+
+
+def _explained(wins: list[tuple[F64, F64]], keep: list[int], q: F64, dt: float) -> list[int]:
+    """The windows of ``keep`` the model ``q`` explains: residual RMS within ``OUTLIER`` times
+    the median window's, or within ``UNEXPLAINED`` of the window's own PV spread."""
+    res = _Problem([wins[i] for i in keep], dt).residuals(_model(q))
+    rms = np.array([float(np.sqrt(np.mean(r**2))) for r in res])
+    floor = max(float(np.median(rms)), 1e-3)
+    spread = [float(np.std(wins[i][1])) for i in keep]
+    stay = [i for i, v, sd in zip(keep, rms, spread, strict=True)
+            if v <= OUTLIER * floor or v <= UNEXPLAINED * sd]  # fmt: skip
+    return stay if len(stay) >= 2 else keep
 
 
 def fit(
@@ -187,19 +250,18 @@ def fit(
     if max(float(np.ptp(u)) for u, _ in wins) < 0.1:
         raise IdentificationError("the output never moved by 0.1 %: nothing to identify from")
     keep = list(range(len(wins)))
-    q = _fit(_Problem(wins, dt), None)
-    for _ in range(2):
-        res = _Problem([wins[i] for i in keep], dt).residuals(_model(q))
-        rms = np.array([float(np.sqrt(np.mean(r**2))) for r in res])
-        floor = max(float(np.median(rms)), 1e-3)
-        spread = [float(np.std(wins[i][1])) for i in keep]
-        stay = [i for i, v, sd in zip(keep, rms, spread, strict=True)
-                if v <= OUTLIER * floor or v <= UNEXPLAINED * sd]  # fmt: skip
-        if len(stay) == len(keep) or len(stay) < 2:
-            break
-        keep = stay
+    if len(wins) >= 3:
+        # each window alone first, from the equation error's start; their median is the start
+        # of the whole fit, and the windows it does not explain are left out of it from the
+        # outset (a load change in one window outweighs every other window's evidence)
+        start = arx_start(wins, dt)
+        singles = np.array([_solve(_Problem([w], dt), start, None)[0] for w in wins])
+        q = np.median(singles, axis=0)
+        keep = _explained(wins, keep, q, dt)
         q = _fit(_Problem([wins[i] for i in keep], dt), q)
-    used = [wins[i] for i in keep]
+    else:
+        q = _fit(_Problem(wins, dt), None)
+    for _ in range(2):    used = [wins[i] for i in keep]
     p = _Problem(used, dt)
     res = p.residuals(_model(q))
     r = np.concatenate(res)

@@ -21,6 +21,7 @@ from: the project's own offline training reads the same dataset it shares.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -95,13 +96,16 @@ def export(directory: Path, name: str, *, description: str | None = None) -> Any
     where = get_dataset_path(name)
     existed = where.exists()
     try:
-        return minari.create_dataset_from_buffers(
-            dataset_id=name, buffer=buffers, observation_space=obs, action_space=act,
-            algorithm_name="the level loop's PID (the gains in force)", author="tanklab",
-            description=description or f"{len(buffers)} episodes recorded by the tanklab HMI "
-            f"({h.source}; sample {h.dt_s:g} s; PV span {h.span[0]:g}..{h.span[1]:g})",
+        with warnings.catch_warnings():
+            # no environment made these data (a plant did), and the author is the project
+            warnings.filterwarnings("ignore", message=".*(env_spec|eval_env|author_email).*")
+            return minari.create_dataset_from_buffers(
+                dataset_id=name, buffer=buffers, observation_space=obs, action_space=act,
+                algorithm_name="the level loop's PID (the gains in force)", author="tanklab",
+                description=description or f"{len(buffers)} episodes recorded by the tanklab "
+                f"HMI ({h.source}; sample {h.dt_s:g} s; PV span {h.span[0]:g}..{h.span[1]:g})",
             data_format="hdf5",
-        )  # fmt: skip
+            )  # fmt: skip
     except ValueError as e:  # a name Minari refuses, or one that exists
         raise historian.HistoryError(f"--minari {name}: {e}") from e
     except BaseException:

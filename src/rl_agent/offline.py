@@ -21,7 +21,9 @@ unchanged: a candidate the rules would change is not proposed, and the reason is
 it must be predicted better than the tuning in force on the identified model and on every
 bootstrap replicate of it; if none is, no proposal is made, and the document says why.
 
-The document (``proposal.json``, :data:`FORMAT`) says the tuning in force, the proposed one, the
+The anti-windup gain ``ktau`` is kept as it is in force (the evaluation it is judged on does
+not reach the output's limits on a tuning the Ms check passes; None where the data do not
+carry it). The document (``proposal.json``, ``hmi_client.proposal``) says the tuning in force, the proposed one, the
 predicted change in the evaluation's IAE with its spread over the bootstrap, the model and the
 proposal's Ms on it, and how much of the data was used and why the rest was not.
 ``hmi-client write --from proposal.json`` applies it.
@@ -78,11 +80,47 @@ def in_force_of(h: History, scr: Screened) -> Gains:
     return g
 
 
+LEAD_S = 1200.0  # a move's window starts at most this long before it
+AFTER_PREVIOUS_S = 300.0  # and no sooner than this after the move before it
+MOVE_WINDOW_S = 2400.0  # and runs at most this long after it (or to the next move)
+MIN_WINDOW_S = 300.0
+
+
+def move_windows(h: History, scr: Screened) -> list[tuple[int, int]]:
+    """The stretches the model is identified from: each setpoint move in a usable segment,
+    with what came before it back to ``AFTER_PREVIOUS_S`` after the move before (at most
+    ``LEAD_S``), and after it to the next move (at most ``MOVE_WINDOW_S``). There the output
+    moves because the setpoint did, which is known; elsewhere it moves against loads, which are
+    not, and which a fit would take for the plant (the closed loop's classic bias). The stretch
+    before the move is what pins the gain down: each window's free response (its state at the
+    start, :mod:`loopmath.identify`) could otherwise take up a step response that began with
+    the window."""
+    out = []
+    lead, after, most, least = (round(x / h.dt_s) for x in (LEAD_S, AFTER_PREVIOUS_S,
+                                                            MOVE_WINDOW_S, MIN_WINDOW_S))  # fmt: skip
+    for s in scr.segments:
+        sp = h.sp[s.start : s.stop]
+        moves = (np.flatnonzero(np.abs(np.diff(sp)) >= 0.005 * h.width) + 1 + s.start).tolist()
+        prev = [s.start - after, *moves[:-1]]
+        for p_, i, nxt in zip(prev, moves, [*moves[1:], s.stop], strict=True):
+            a = max(s.start, i - lead, min(p_ + after, i - 1))
+            b = min(nxt, i + most, s.stop)
+            if b - a >= least:
+                out.append((a, b))
+    return out
+
+
 def identify_loop(h: History, scr: Screened, *, bootstrap: int, seed: int) -> Fit:
-    """The model from the screened segments; refused (HistoryRefused) when the output does not
-    explain the PV, which is not then a closed level loop."""
-    wins = identify.windows(h.out, h.pct(h.pv), [(s.start, s.stop) for s in scr.segments],
-                            dt=h.dt_s)  # fmt: skip
+    """The model from the setpoint moves in the screened segments (:func:`move_windows`), or,
+    without any, from all of them; refused (HistoryRefused) when the output does not explain
+    the PV, which is not then a closed level loop."""
+    spans = move_windows(h, scr)
+    if len(spans) >= 2:
+        u, y = h.out, h.pct(h.pv)
+        wins = [(u[a:b], y[a:b]) for a, b in spans]
+    else:
+        wins = identify.windows(h.out, h.pct(h.pv), [(s.start, s.stop) for s in scr.segments],
+                                dt=h.dt_s)  # fmt: skip
     try:
         fit = identify.fit(wins, dt=h.dt_s, bootstrap=bootstrap, seed=seed)
     except IdentificationError as e:
@@ -231,6 +269,8 @@ def propose(
         c, extra = context_candidate(h, scr, tuner_path)
         cands = [c]
     base = _iae_all(now, fit, out_pct, h.dt_s)
+    finite = h.ktau[np.isfinite(h.ktau)]
+    ktau = float(finite[-1]) if len(finite) else None  # the anti-windup gain: kept as it is
     refused: list[str] = []
     chosen: tuple[Candidate, list[float]] | None = None
     for c in cands:
@@ -259,9 +299,9 @@ def propose(
                                   "else the output does not explain)" if fit.dropped else None,
                   "bootstrap": len(fit.boot), "spread_p10_p90": fit.spread(),
                   "operating_out_pct": out_pct},
-        "in_force": {"kp": now.kp, "ki": now.ki, "kd": now.kd,
+        "in_force": {"kp": now.kp, "ki": now.ki, "kd": now.kd, "ktau": ktau,
                      "ms": ms(now, rules.model, dt=h.dt_s, tf=TF), "predicted_iae_s": base[0]},
-        "rules": {"max_ms": rules.max_ms, "bounds": rules.bounds.model_dump()},
+        "rules": {"max_ms": rules.max_ms, "bounds": rules.bounds.model_dump(mode="json")},
         "candidates_refused": refused,
         **({"context": extra} if extra else {}),
     }  # fmt: skip
@@ -273,7 +313,7 @@ def propose(
     c, pred = chosen
     pct = np.array([100.0 * (p - b) / b for p, b in zip(pred, base, strict=True)])
     doc.update(
-        proposed={"kp": c.gains.kp, "ki": c.gains.ki, "kd": c.gains.kd,
+        proposed={"kp": c.gains.kp, "ki": c.gains.ki, "kd": c.gains.kd, "ktau": ktau,
                   "ms": ms(c.gains, rules.model, dt=h.dt_s, tf=TF),
                   "ms_bootstrap_max": max(ms(c.gains, _plant_model(m), dt=h.dt_s, tf=TF)
                                           for m in [fit.model, *fit.boot]),
