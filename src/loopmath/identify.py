@@ -182,7 +182,7 @@ def arx_start(wins: list[tuple[F64, F64]], dt: float) -> F64:
     wins = [(u[: len(u) // m * m].reshape(-1, m).mean(axis=1), y[m - 1 :: m][: len(u) // m])
             for u, y in wins]  # fmt: skip
     dt = dt * m
-    for n in range(0, int(40.0 / dt) + 1):  # delays up to 40 s
+    for n in range(int(40.0 / dt) + 1):  # delays up to 40 s
         rows_, rhs = [], []
         for j, (u, y) in enumerate(wins):
             k0 = n + 3
@@ -261,7 +261,13 @@ def fit(
         q = _fit(_Problem([wins[i] for i in keep], dt), q)
     else:
         q = _fit(_Problem(wins, dt), None)
-    for _ in range(2):    used = [wins[i] for i in keep]
+    for _ in range(2):  # what the fit still leaves unexplained is left out, and it is redone
+        stay = _explained(wins, keep, q, dt)
+        if len(stay) == len(keep):
+            break
+        keep = stay
+        q = _fit(_Problem([wins[i] for i in keep], dt), q)
+    used = [wins[i] for i in keep]
     p = _Problem(used, dt)
     res = p.residuals(_model(q))
     r = np.concatenate(res)
@@ -279,19 +285,29 @@ def fit(
 EVALUATION_STEPS_PCT = (3.0, 5.0, 5.0, 3.0)  # the paper's evaluation: 63 -> 60, 65, 60, 63 cm
 
 
-def predicted_iae(
+def predicted_evaluation(
     kp: float, ki: float, kd: float, m: Model, *, out_pct: float, dt: float = 1.0,
     hold_s: float = 240.0,
-) -> float:  # fmt: skip
-    """The paper's evaluation IAE (s: of the error over the step size, the average over its
-    four steps) the model predicts for a tuning, each step from rest, with the output's room
-    to move from ``out_pct``, its operating point."""
+) -> tuple[float, float]:  # fmt: skip
+    """The paper's evaluation as the model predicts it for a tuning: (IAE, % OS), each the
+    average over its four steps (IAE in s, of the error over the step size), each step from
+    rest, with the output's room to move from ``out_pct``, its operating point."""
     room = max(min(out_pct, 100.0 - out_pct), 1.0)
-    total = 0.0
+    iae = os_ = 0.0
     for step in EVALUATION_STEPS_PCT:
         y = step_response(kp=kp, ki=ki, kd=kd, k=m.k, tau=m.tau, theta=m.theta, tau2=m.tau2,
                           dt=dt, horizon_s=hold_s, u_range=room * 100.0 / step)  # fmt: skip
         if not np.all(np.isfinite(y)) or np.max(np.abs(y)) > 1e4:
-            return math.inf
-        total += float(np.sum(np.abs(100.0 - y[1:])) / 100.0 * dt)
-    return total / len(EVALUATION_STEPS_PCT)
+            return math.inf, math.inf
+        iae += float(np.sum(np.abs(100.0 - y[1:])) / 100.0 * dt)
+        os_ += max(0.0, float(np.max(y)) - 100.0)
+    n = len(EVALUATION_STEPS_PCT)
+    return iae / n, os_ / n
+
+
+def predicted_iae(
+    kp: float, ki: float, kd: float, m: Model, *, out_pct: float, dt: float = 1.0,
+    hold_s: float = 240.0,
+) -> float:  # fmt: skip
+    """The evaluation IAE of :func:`predicted_evaluation`."""
+    return predicted_evaluation(kp, ki, kd, m, out_pct=out_pct, dt=dt, hold_s=hold_s)[0]

@@ -5,9 +5,9 @@
 dataset), screens it, identifies the loop's model from the same closed-loop data
 (:mod:`loopmath.identify`) and proposes a tuning by one of three methods:
 
-- ``model`` (the default): the model's own optimum (:func:`loopmath.oracle.model_optimum`,
-  the least evaluation IAE under the overshoot limit and an Ms target, the output's room to
-  move from where the loop runs), at Ms ``TARGET_MS`` first, then the more cautious ones;
+- ``model`` (the default): the model's best tuning (:func:`model_search`: the least
+  evaluation IAE the model predicts, under an overshoot limit and an Ms limit, the output's
+  room to move from where the loop runs), at Ms ``TARGET_MS`` first, then the more cautious;
 - ``context``: the pretrained context agent (:mod:`rl_agent.meta`) reading the history's
   setpoint moves as its context, one move at a time; the proposal is the median of its
   answers in log-gains, their spread its uncertainty;
@@ -18,8 +18,9 @@ Whatever the method, the proposal passes the rules an online write passes
 (:func:`rl_agent.safety.safe_tuning`: the bounds, the controller's Reset range, and Ms on the
 identified model; not the per-episode step, as this is one change an operator confirms),
 unchanged: a candidate the rules would change is not proposed, and the reason is recorded. And
-it must be predicted better than the tuning in force on the identified model and on every
-bootstrap replicate of it; if none is, no proposal is made, and the document says why.
+it must be predicted better than the tuning in force, by ``MIN_GAIN_PCT``, on the identified
+model and on every bootstrap replicate of it; if none is, no proposal is made, and the
+document says why.
 
 The anti-windup gain ``ktau`` is kept as it is in force (the evaluation it is judged on does
 not reach the output's limits on a tuning the Ms check passes; None where the data do not
@@ -44,17 +45,25 @@ from hmi_client.historian import History, HistoryRefused, Screened, check_excita
 from hmi_client.proposal import FORMAT, VERSION
 from loopmath import identify
 from loopmath.identify import Fit, IdentificationError, Model
-from loopmath.oracle import model_optimum
+from loopmath.oracle import Oracle, model_starts
 from loopmath.tuning_rules import simc_pi
 from rl_agent import context
 from rl_agent.config import WIDE_BOUNDS, AgentConfig, PlantModel
-from rl_agent.safety import Gains, safe_tuning
+from rl_agent.safety import Gains, ms, safe_tuning
 
 Method = Literal["model", "context", "simc"]
 METHODS: tuple[Method, ...] = ("model", "context", "simc")
-TARGET_MS = (1.8, 1.6)  # the model optimum's Ms targets, in order (bench.offline)
+TARGET_MS = (1.8, 1.6)  # the model search's Ms limits, in order (bench.offline)
 MAX_MS = 2.0  # the Ms limit a proposal is checked against on the identified model
-MAX_OS = 8.0  # % overshoot the model optimum may predict
+# % overshoot the model search may predict: the model, without the rig's fast lags, predicts
+# 1 to 7 points less than the rig shows (bench.offline), and the best PIDs' limit is 8 on the rig
+MODEL_MAX_OS = 5.0
+SEARCH_BUDGET = 100  # model evaluations of the search (0.3 s)
+MS_PENALTY = 200.0  # IAE per unit of Ms over the limit, in the search's merit
+# A proposal must be predicted this much better (%) than the tuning in force on every model
+# (the nominal and each bootstrap one): the bootstrap's spread is the data's, while the model's
+# structure errs by more (predicted gains 2-12 points above the rig's, bench.offline)
+MIN_GAIN_PCT = 5.0
 MIN_R2 = 0.9  # below this the output does not explain the PV: not a closed level loop
 BOOTSTRAP = 8
 TF = 0.1  # the level loop's derivative filter (the soft-PLC's default)
@@ -69,6 +78,10 @@ class Candidate:
     method: str
     gains: Gains
     note: str
+
+    @property
+    def gains_hc(self) -> PidGains:
+        return PidGains(kp=self.gains.kp, ki=self.gains.ki, kd=self.gains.kd)
 
 
 def in_force_of(h: History, scr: Screened) -> Gains:
@@ -138,13 +151,36 @@ def operating_out(h: History, scr: Screened) -> float:
     return float(np.median(h.out[last.start : last.stop]))
 
 
-def _model_candidates(m: Model, out_pct: float) -> list[Candidate]:
+def model_search(m: Model, out_pct: float, *, max_ms: float, max_os: float = MODEL_MAX_OS,
+                 budget: int = SEARCH_BUDGET) -> PidGains:  # fmt: skip
+    """The tuning with the least evaluation IAE the model predicts
+    (:func:`loopmath.identify.predicted_evaluation`), with its predicted % OS at most
+    ``max_os`` and its Ms on the model at most ``max_ms``: the oracle's compass search
+    (:class:`loopmath.oracle.Oracle`) run against the model, from the model's own optima and
+    SIMC. (Nelder-Mead alone, ``model_optimum``, stalled at 25-38 % OS on three of eighteen
+    identified models: bench.offline, docs/design-notes.md.)"""
     room = max(min(out_pct, 100.0 - out_pct), 1.0)
+    starts = model_starts(k=m.k, tau=m.tau, theta=m.theta, tau2=m.tau2, max_os=max_os,
+                          u_range=room * 100.0 / 5.0)  # fmt: skip
+    starts += [c.gains_hc for c in simc_candidates(m)]
+    o = Oracle(budget=budget, max_os=max_os, starts=starts)
+    pm = _plant_model(m)
+    while not o.done:
+        g = o.ask()
+        iae, os_ = identify.predicted_evaluation(g.kp, g.ki, g.kd, m, out_pct=out_pct)
+        v = ms(Gains(g.kp, g.ki, g.kd), pm, dt=1.0, tf=TF)
+        if v > max_ms:  # infeasible, and the merit still says which way is back
+            iae, os_ = iae + MS_PENALTY * (v - max_ms), max(os_, 1e3)
+        o.tell(g, iae, os_)
+    return o.best.gains
+
+
+def _model_candidates(m: Model, out_pct: float) -> list[Candidate]:
     out = []
     for ms_ in TARGET_MS:
-        g = model_optimum(k=m.k, tau=m.tau, theta=m.theta, tau2=m.tau2, max_os=MAX_OS,
-                          max_ms=ms_, u_range=room * 100.0 / 5.0)  # fmt: skip
-        out.append(Candidate("model", Gains(g.kp, g.ki, g.kd), f"model optimum at Ms <= {ms_:g}"))
+        g = model_search(m, out_pct, max_ms=ms_)
+        out.append(Candidate("model", Gains(g.kp, g.ki, g.kd),
+                             f"the model's best at Ms <= {ms_:g}, % OS <= {MODEL_MAX_OS:g}"))  # fmt: skip
     return out
 
 
@@ -219,8 +255,6 @@ def _judge(c: Candidate, in_force: Gains, cfg: AgentConfig, dt: float) -> str | 
                 f"(kp {b.kp}, ki {b.ki}, kd {b.kd})")  # fmt: skip
     if v.clipped:
         return f"{c.note}: a Reset (ki / kp) the controller does not hold"
-    from rl_agent.safety import ms
-
     m = ms(c.gains, cfg.model, dt=dt, tf=TF)
     return f"{c.note}: Ms {m:.2f} on the identified model, above {cfg.max_ms:g}"
 
@@ -280,13 +314,13 @@ def propose(
             continue
         pred = _iae_all(c.gains, fit, out_pct, h.dt_s)
         change = [(p - b) / b for p, b in zip(pred, base, strict=True)]
-        if max(change) >= 0.0:
-            refused.append(f"{c.note}: not predicted better than the tuning in force on every "
-                           f"model (change {100 * change[0]:+.1f} %, worst {100 * max(change):+.1f} %)")  # fmt: skip
+        if 100.0 * max(change) > -MIN_GAIN_PCT:
+            refused.append(f"{c.note}: not predicted better than the tuning in force by "
+                           f"{MIN_GAIN_PCT:g} % on every model (change {100 * change[0]:+.1f} %, "
+                           f"worst {100 * max(change):+.1f} %)")  # fmt: skip
             continue
         chosen = (c, pred)
         break
-    from rl_agent.safety import ms
 
     doc: dict[str, Any] = {
         "format": FORMAT, "version": VERSION,
