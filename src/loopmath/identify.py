@@ -14,9 +14,10 @@ A load change within a window (a valve moved: a change the output does not expla
 window a residual far above the others', which would outweigh every other window's evidence
 (on an 8-hour record, two such windows pulled a plain fit to K 0.01 and tau 3500 s). So the
 fit starts robustly: each window is fitted alone from the equation error's start
-(:func:`arx_start`), the median of those models is the start of the whole fit, and the windows
-the median leaves unexplained are out of it from the outset; the fit then leaves out, twice at
-most, what it still does not explain, and reports how many.
+(:func:`arx_start`), the one of those models that explains the most windows (a consensus, as
+RANSAC takes it) is the start of the whole fit, and the windows it leaves unexplained are out
+of it from the outset; the fit then leaves out, twice at most, what it still does not explain,
+and reports how many.
 
 The closed loop's own feedback is the classical objection to the direct method (the noise the
 PID feeds back correlates with the input); with the level's noise a few hundredths of a % of
@@ -51,6 +52,7 @@ ARX_DT_S = 5.0  # the equation-error start's sample time
 # UNEXPLAINED of its own PV's standard deviation (a quiet window sits at the noise: it stays).
 OUTLIER = 3.0
 UNEXPLAINED = 0.2
+INLIER = 0.1  # a window a start explains: residual RMS within this of its PV's spread
 F_SCALE_PCT = 0.05  # the robust loss's scale, % of span: a residual beyond it counts less
 BOUNDS = ((0.01, 100.0), (5.0, 20_000.0), (TAU2_FLOOR_S, 300.0), (0.0, 120.0))  # K tau tau2 theta
 
@@ -227,6 +229,28 @@ def _fit(p: _Problem, q0: F64 | None) -> F64:
     return best[0]
 
 
+def _noise(y: F64) -> float:
+    """The PV's white noise in a window, from its second differences (model-free)."""
+    return float(np.std(np.diff(y, 2))) / math.sqrt(6.0) if len(y) > 3 else 0.0
+
+
+def _ratio(wins: list[tuple[F64, F64]], q: F64, dt: float) -> list[float]:
+    """Each window's residual RMS under ``q`` over what it may be and count as explained:
+    ``INLIER`` of its own PV's spread, or ``OUTLIER`` times its noise (a quiet window is
+    explained by its noise). <= 1: explained."""
+    res = _Problem(wins, dt).residuals(_model(q))
+    return [float(np.sqrt(np.mean(r**2))) / max(INLIER * float(np.std(y)), OUTLIER * _noise(y), 1e-6)
+            for r, (_, y) in zip(res, wins, strict=True)]  # fmt: skip
+
+
+def _consensus(wins: list[tuple[F64, F64]], q: F64, dt: float) -> tuple[int, float]:
+    """How many windows ``q`` explains (:func:`_ratio`), then minus its mean ratio on them:
+    the start the most windows agree on."""
+    r = _ratio(wins, q, dt)
+    good = [x for x in r if x <= 1.0]
+    return len(good), -float(np.mean(good)) if good else -math.inf
+
+
 def _explained(wins: list[tuple[F64, F64]], keep: list[int], q: F64, dt: float) -> list[int]:
     """The windows of ``keep`` the model ``q`` explains: residual RMS within ``OUTLIER`` times
     the median window's, or within ``UNEXPLAINED`` of the window's own PV spread."""
@@ -251,13 +275,15 @@ def fit(
         raise IdentificationError("the output never moved by 0.1 %: nothing to identify from")
     keep = list(range(len(wins)))
     if len(wins) >= 3:
-        # each window alone first, from the equation error's start; their median is the start
-        # of the whole fit, and the windows it does not explain are left out of it from the
-        # outset (a load change in one window outweighs every other window's evidence)
+        # each window alone first, from the equation error's start; the one of those models
+        # (or their median) that explains the most windows starts the whole fit, and the
+        # windows it does not explain are out of it from the outset (a load change in one
+        # window outweighs every other window's evidence; in a short record it may reach most)
         start = arx_start(wins, dt)
-        singles = np.array([_solve(_Problem([w], dt), start, None)[0] for w in wins])
-        q = np.median(singles, axis=0)
-        keep = _explained(wins, keep, q, dt)
+        singles = [_solve(_Problem([w], dt), start, None)[0] for w in wins]
+        cands = [*singles, np.median(np.array(singles), axis=0)]
+        q = max(cands, key=lambda c: _consensus(wins, c, dt))
+        keep = [j for j, x in enumerate(_ratio(wins, q, dt)) if x <= 1.0] or keep
         q = _fit(_Problem([wins[i] for i in keep], dt), q)
     else:
         q = _fit(_Problem(wins, dt), None)

@@ -114,6 +114,8 @@ def move_windows(h: History, scr: Screened) -> list[tuple[int, int]]:
     for s in scr.segments:
         sp = h.sp[s.start : s.stop]
         moves = (np.flatnonzero(np.abs(np.diff(sp)) >= 0.005 * h.width) + 1 + s.start).tolist()
+        if not moves:
+            continue
         prev = [s.start - after, *moves[:-1]]
         for p_, i, nxt in zip(prev, moves, [*moves[1:], s.stop], strict=True):
             a = max(s.start, i - lead, min(p_ + after, i - 1))
