@@ -11,6 +11,7 @@ import sys
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -88,3 +89,19 @@ def process(args: list[str], *, cpu: int | None = None) -> Iterator[subprocess.P
         except subprocess.TimeoutExpired:
             p.kill()
             p.wait()
+
+
+def member_files(tank: Any, tmp: Path) -> tuple[Path, Path]:
+    """A member tank's files for a soft-PLC and the HMI in ``tmp``: its plant file (for
+    ``--plant``) and the register map with its ranges (for ``--map``)."""
+    import json
+
+    from plc_emulator.config import EmulatorConfig
+    from plc_emulator.scan import load_map
+
+    plant = tmp / "tank.toml"
+    plant.write_text(tank.as_toml(), encoding="utf-8")
+    regmap = load_map(EmulatorConfig(plant=tank))
+    path = tmp / "map.json"
+    path.write_text(json.dumps(regmap.overlay_on(load_map(EmulatorConfig()))), encoding="utf-8")
+    return plant, path

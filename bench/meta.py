@@ -38,13 +38,11 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from bench.common import free_port, pin, process, soft_plc, wait_port
+from bench.common import free_port, member_files, pin, process, soft_plc, wait_port
 from hc900 import PidGains
 from hmi_client.config import PlcConnection
 from labcore import logs
 from loopmath.tuning_rules import simc_pi
-from plc_emulator.config import EmulatorConfig
-from plc_emulator.scan import load_map
 from rl_agent import meta
 from rl_agent.config import AgentConfig, PlantModel
 from rl_agent.history import EpisodeLog
@@ -72,17 +70,12 @@ def agent_run(job: dict[str, Any]) -> dict[str, Any]:
         tuner, _ = meta.load(None if job["model"] == "shipped" else Path(job["model"]))
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        plant = tmp / "tank.toml"
-        plant.write_text(tank.as_toml(), encoding="utf-8")
-        regmap = load_map(EmulatorConfig(plant=tank))
-        (tmp / "map.json").write_text(
-            json.dumps(regmap.overlay_on(load_map(EmulatorConfig()))), encoding="utf-8"
-        )
+        plant, regmap_file = member_files(tank, tmp)
         port = free_port()
         args = soft_plc(port, "max", "--start-held", "--seed", str(job["seed"]), "--plant", str(plant))
         with process(args, cpu=job["cpu"] + 1):
             wait_port(port)
-            conn = PlcConnection(port=port, map_file=tmp / "map.json")
+            conn = PlcConnection(port=port, map_file=regmap_file)
             cfg = AgentConfig(seed=job["seed"], init_kp=start.kp, init_ki=start.ki,
                               init_kd=start.kd, model=PlantModel(**job["model_fit"]))  # fmt: skip
             hist: list[EpisodeLog] = []

@@ -33,11 +33,9 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
-from bench.common import ROOT, free_port, process, soft_plc, wait_port
+from bench.common import ROOT, free_port, member_files, process, soft_plc, wait_port
 from hc900 import PidGains
 from loopmath.tuning_rules import simc_pi
-from plc_emulator.config import EmulatorConfig
-from plc_emulator.scan import load_map
 from twotank import batch, family
 from twotank import best as best_mod
 from twotank.best import oracles
@@ -64,12 +62,7 @@ def record_and_propose(job: dict[str, Any]) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         ops = Path(job["keep"]) / f"heldout-{job['tank_index']:02d}-{job['scenario']}" if job["keep"] else tmp / "ops"
-        plant = tmp / "tank.toml"
-        plant.write_text(tank.as_toml(), encoding="utf-8")
-        regmap = load_map(EmulatorConfig(plant=tank))
-        (tmp / "map.json").write_text(
-            json.dumps(regmap.overlay_on(load_map(EmulatorConfig()))), encoding="utf-8"
-        )
+        plant, regmap_file = member_files(tank, tmp)
         port = free_port()
         g = job["in_force"]
         band = f"{tank.setpoint(-5.0):.3f},{tank.setpoint(5.0):.3f}"
@@ -82,7 +75,7 @@ def record_and_propose(job: dict[str, Any]) -> dict[str, Any]:
             flags = ["--retunes", str(job["retunes"])]
             if job["disturbances"] is not None:
                 flags += ["--disturbances", str(job["disturbances"])]
-            cmd = ["-m", "hmi_client.cli", "--port", str(port), "--map", str(tmp / "map.json"),
+            cmd = ["-m", "hmi_client.cli", "--port", str(port), "--map", str(regmap_file),
                    "run", "operations", "--hours", str(job["hours"]), "--seed", str(job["seed"]),
                    "--band", band, "--gains", f"{g['kp']},{g['ki']},{g['kd']}",
                    "--out", str(ops), "--json", *flags]  # fmt: skip

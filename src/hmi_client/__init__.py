@@ -7,6 +7,8 @@ unit id, float format, or a custom map file). pymodbus is imported in ``modbus_c
     tags, modbus_client   the tag client (typed reads and writes) over one pymodbus adapter
     clock                 the PLC's level-loop samples as a clock (pace, lockstep, heartbeat)
     recorder, data        process data: the sample log, append-only CSV, events.jsonl
+    historian             a plant's history (recordings, historians' CSV exports), screened
+    proposal              the offline proposal document (rl-agent offline; write --from)
     experiments/          schema, presets, supervisor (pure), runner (one session), procedures
     episodes              the episode protocol with an agent (hello/ready, episode_end, ack)
     analysis/             FOPDT fit, SIMC, relay rules, metrics, sensitivity, gain search

@@ -9,5 +9,8 @@ is a set of gains a PLC can run.
     td3        losses and the update as pure functions over a batch
     replay     (s, u, r, s') from process data; a ring buffer
     trainer    the loop through the lab: wait for an episode, update, write gains, checkpoint
-    cli        ``rl-agent train``
+    context, meta, pretrain   the pretrained context agent (issue 31)
+    offline    a tuning proposed from the plant's history alone (``rl-agent offline``)
+    dataset    recorded episodes as a Minari dataset, and back
+    cli        ``rl-agent train``, ``pretrain``, ``offline``
 """

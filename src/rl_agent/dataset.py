@@ -102,6 +102,7 @@ def export(directory: Path, name: str, *, description: str | None = None) -> Any
             return minari.create_dataset_from_buffers(
                 dataset_id=name, buffer=buffers, observation_space=obs, action_space=act,
                 algorithm_name="the level loop's PID (the gains in force)", author="tanklab",
+                code_permalink=f"tanklab {_version()}: rl_agent/dataset.py",
                 description=description or f"{len(buffers)} episodes recorded by the tanklab "
                 f"HMI ({h.source}; sample {h.dt_s:g} s; PV span {h.span[0]:g}..{h.span[1]:g})",
             data_format="hdf5",
@@ -114,6 +115,15 @@ def export(directory: Path, name: str, *, description: str | None = None) -> Any
 
             shutil.rmtree(where, ignore_errors=True)
         raise
+
+
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("tanklab")
+    except metadata.PackageNotFoundError:  # pragma: no cover - run from a source tree
+        return "(source tree)"
 
 
 def _align(ids: np.ndarray, directory: Path, n: int) -> np.ndarray:
