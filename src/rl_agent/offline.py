@@ -159,8 +159,8 @@ def model_search(m: Model, out_pct: float, *, max_ms: float, max_os: float = MOD
     (:func:`loopmath.identify.predicted_evaluation`), with its predicted % OS at most
     ``max_os`` and its Ms on the model at most ``max_ms``: the oracle's compass search
     (:class:`loopmath.oracle.Oracle`) run against the model, from the model's own optima and
-    SIMC. (Nelder-Mead alone, ``model_optimum``, stalled at 25-38 % OS on three of eighteen
-    identified models: bench.offline, docs/design-notes.md.)"""
+    SIMC. (Nelder-Mead alone, ``model_optimum``, went wrong on three of eighteen identified
+    models, 1.27-1.48 times the best PID: bench.offline, docs/design-notes.md.)"""
     room = max(min(out_pct, 100.0 - out_pct), 1.0)
     starts = model_starts(k=m.k, tau=m.tau, theta=m.theta, tau2=m.tau2, max_os=max_os,
                           u_range=room * 100.0 / 5.0)  # fmt: skip
