@@ -48,8 +48,9 @@ def test_recorder_survives_a_plc_restart(plc_process: Any, tmp_path: Path) -> No
         scans = [r.scan for r in run_rows]
         assert scans == sorted(scans)
         assert all(s % 10 == 0 for s in scans)  # level-loop samples only
-    events = [e["event"] for e in data.read_events(tmp_path)]
-    assert events == ["plc_lost", "plc_back"]
+    events = data.read_events(tmp_path)
+    assert [e["event"] for e in events] == ["recording_start", "plc_lost", "plc_back"]
+    assert events[0]["pv_span"] == [0.0, 100.0]  # what a history reader takes the PV's span from
     assert rec.stats.reconnects == 1 and rec.stats.restarts == 1
 
 
