@@ -66,7 +66,8 @@ class History:
     sample; PV and SP in PV units over ``span`` (lo, hi); the output in %; ``auto`` the loop's
     mode; the gains in force (kp %/%, ki 1/s, kd s; NaN where the source has none); ``cut`` a
     sample after which the record does not continue (a restart, a lost connection, a fallback,
-    a gap), ``repeated`` the rows dropped for a repeated stamp."""
+    a gap), ``repeated`` the rows dropped for a repeated stamp; ``episode`` the HMI's episode id
+    of each sample, where the source is the HMI's own recording (None otherwise)."""
 
     t_s: F64
     pv: F64
@@ -83,6 +84,7 @@ class History:
     source: str
     repeated: int = 0
     notes: tuple[str, ...] = ()
+    episode: npt.NDArray[np.int64] | None = None
 
     def __len__(self) -> int:
         return len(self.t_s)
@@ -196,6 +198,7 @@ def read_recorded(directory: Path, *, span: tuple[float, float] | None = None) -
         t_s=t - t[0], pv=col("pv"), sp=col("sp"), out=col("out"),
         auto=col("auto") > 0.5, kp=col("kp"), ki=col("ki"), kd=col("kd"), ktau=col("ktau"),
         cut=cut, dt_s=dt, span=span, source=str(directory), repeated=repeated, notes=tuple(notes),
+        episode=np.array([r.episode for r in rows], dtype=np.int64),
     )  # fmt: skip
 
 
@@ -337,7 +340,7 @@ def screen(h: History, *, min_segment_s: float = MIN_SEGMENT_S) -> Screened:
     broken = np.zeros(n, dtype=bool)
     for i in np.flatnonzero(h.cut):
         broken[i : min(n, i + after)] = True
-    bad_gain = ~(np.isfinite(h.kp) & (h.kp > 0)) & np.isfinite(h.kp)
+    bad_gain = np.isfinite(h.kp) & (h.kp <= 0)
     ok = np.ones(n, dtype=bool)
     for reason, mask in (("manual", manual), ("output saturated", sat_wide & ~manual),
                          ("after a gap, restart or fallback", broken & ~manual & ~sat_wide),

@@ -83,11 +83,8 @@ def export(directory: Path, name: str, *, description: str | None = None) -> Any
     from minari.data_collector import EpisodeBuffer
 
     h = historian.read_recorded(directory)
-    from hmi_client import data
-
-    ids = np.array([r.episode for r in data.read_rows(directory)])
-    ids = _align(ids, directory, len(h))
-    buffers = [EpisodeBuffer(**b) for b in episodes_of(h, ids)]
+    assert h.episode is not None  # the HMI's own recording carries its episode ids
+    buffers = [EpisodeBuffer(**b) for b in episodes_of(h, h.episode)]
     if not buffers:
         raise historian.HistoryError(f"{directory}: no recorded episodes of {MIN_STEPS + 1} samples or more")
     obs, act = _spaces()
@@ -124,20 +121,6 @@ def _version() -> str:
         return metadata.version("tanklab")
     except metadata.PackageNotFoundError:  # pragma: no cover - run from a source tree
         return "(source tree)"
-
-
-def _align(ids: np.ndarray, directory: Path, n: int) -> np.ndarray:
-    """The episode ids of the rows ``read_recorded`` kept (it drops repeated stamps)."""
-    if len(ids) == n:
-        return ids
-    from hmi_client import data
-
-    rows = data.read_rows(directory)
-    t = np.array([r.plant_time_s for r in rows])
-    run = np.array([r.plc_run for r in rows])
-    keep = np.ones(len(rows), dtype=bool)
-    keep[1:] = ~((np.diff(t) == 0) & (run[1:] == run[:-1]))
-    return ids[keep]
 
 
 def load_history(name: str) -> History:
