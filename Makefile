@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup system-deps lab test lint types unit docs bench clean pretrained
+.PHONY: setup system-deps lab test lint types unit docs pictures bench clean pretrained
 
 setup: $(STAMP)
 
@@ -31,8 +31,14 @@ unit: setup system-deps
 
 test: lint types unit
 
+# the manual: the reference pages regenerated from the code, then the site built into site/
 docs: setup
-	$(BIN)/plc-emulator registers --markdown > docs/registers.md
+	$(BIN)/python -m tanklab.manual docs/reference
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict
+
+# the manual's pictures and shown output, from real runs: the lab, the study (about 25 min), the site
+pictures: setup system-deps
+	$(BIN)/python scripts/docs_pictures.py
 
 bench: setup
 	$(BIN)/python -m bench.run_all

@@ -21,7 +21,7 @@ def sub(p: argparse.ArgumentParser, name: str) -> argparse.ArgumentParser:
 
 
 COMMANDS = {
-    "plc-emulator serve": sub(plc_cli._parser(), "serve"),
+    "plc-emulator serve": sub(plc_cli.parser(), "serve"),
     "hmi-client read": sub(hmi_cli.parser(), "read"),
     "rl-agent train": sub(agent_cli.parser(), "train"),
     "tanklab lab": sub(tanklab_cli.parser(), "lab"),

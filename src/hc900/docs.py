@@ -1,4 +1,4 @@
-"""The register map as a Markdown page (docs/registers.md is generated from this)."""
+"""The register map as a Markdown page (docs/reference/registers.md is generated from this)."""
 
 from __future__ import annotations
 

@@ -115,6 +115,7 @@ def common_flags(*, suppress: bool = False, sections: str = "hmi") -> argparse.A
         "--log-level",
         default=argparse.SUPPRESS if suppress else "warning",
         choices=["debug", "info", "warning", "error"],
+        help="log level (default warning)",
     )
     return p
 

@@ -34,7 +34,7 @@ from twotank.tank import Tank, TankInvalid
 log = structlog.get_logger("plc_emulator")
 
 
-def _parser() -> argparse.ArgumentParser:
+def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="plc-emulator", description="HC900 soft-PLC for the two-tank lab"
     )
@@ -103,14 +103,15 @@ def _parser() -> argparse.ArgumentParser:
     tls.add_argument("--tls-cert", type=Path, help="the PLC's certificate (PEM)")
     tls.add_argument("--tls-key", type=Path, help="its private key (PEM)")
     tls.add_argument("--tls-ca", type=Path, help="the CA of the clients' certificates (PEM)")
-    s.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    s.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"],
+                   help="log level (default info)")  # fmt: skip
     s.add_argument(
         "--log-json", action="store_true", default=None, help="JSON logs even on a terminal"
     )
     r = sub.add_parser("registers", help="print the register map")
     fmt = r.add_mutually_exclusive_group()
     fmt.add_argument("--json", action="store_true", help="a JSON list of tags")
-    fmt.add_argument("--markdown", action="store_true", help="the docs/registers.md page")
+    fmt.add_argument("--markdown", action="store_true", help="the docs/reference/registers.md page")
     fmt.add_argument(
         "--overlay",
         action="store_true",
@@ -179,9 +180,9 @@ async def _serve(cfg: EmulatorConfig) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = _parser()
+    p = parser()
     try:
-        args = parser.parse_args(argv)
+        args = p.parse_args(argv)
     except SystemExit as exc:  # argparse has printed the message naming the flag
         return int(exc.code or 0)
     if args.command == "family":

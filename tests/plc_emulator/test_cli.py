@@ -35,7 +35,7 @@ def test_registers_json_lists_every_tag(capsys: pytest.CaptureFixture[str]) -> N
 
 def test_registers_markdown_is_the_docs_page(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["registers", "--markdown"]) == 0
-    doc = Path(__file__).resolve().parents[2] / "docs" / "registers.md"
+    doc = Path(__file__).resolve().parents[2] / "docs" / "reference" / "registers.md"
     assert capsys.readouterr().out == doc.read_text(encoding="utf-8")
 
 
