@@ -71,4 +71,5 @@ nav:
       - Architecture: explanation/architecture.md
       - The agent's design: explanation/agent.md
       - Deviations from a real HC900: explanation/hc900.md
+      - Benchmarks: explanation/benchmarks.md
       - Lab notebook (design notes): design-notes.md

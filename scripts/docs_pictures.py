@@ -8,10 +8,12 @@ Each step runs the real thing and writes what the manual shows:
 - ``study``: ``tanklab reproduce`` (about 18 min on 2 cores; ``--study DIR`` takes a run that
   already finished instead): its evaluation, step-test and learning-curve figures in
   ``docs/images/``, its verdict in ``docs/snippets/verdict.md``;
+- ``outputs``: every page's run blocks run as the docs test runs them
+  (``tanklab.docblocks``), and the output shown after each block rewritten from that run;
 - ``site``: ``mkdocs build --strict`` and the built home page opened in Chromium:
   ``out/docs/site-home.png``.
 
-    .venv/bin/python scripts/docs_pictures.py                 # all three
+    .venv/bin/python scripts/docs_pictures.py                 # all four
     .venv/bin/python scripts/docs_pictures.py lab site
     .venv/bin/python scripts/docs_pictures.py study --study out/reproduce
 """
@@ -136,6 +138,23 @@ def study(run: Path | None) -> None:
     print(f"docs_pictures: wrote the study's figures and {SNIPPETS / 'verdict.md'}", flush=True)
 
 
+def outputs(pages: list[Path]) -> None:
+    import tempfile
+
+    from tanklab import docblocks
+
+    for page in pages or sorted((ROOT / "docs").rglob("*.md")):
+        page = page.resolve()
+        if "snippets" in page.parts:
+            continue
+        with tempfile.TemporaryDirectory(prefix="tanklab-docs-") as work:
+            shown = {b.line: out for b, out in docblocks.run_page(page, ROOT, Path(work), BIN)
+                     if b.output is not None}  # fmt: skip
+        if shown and docblocks.refresh(page, shown):
+            print(f"docs_pictures: refreshed {len(shown)} outputs in {page.relative_to(ROOT)}",
+                  flush=True)  # fmt: skip
+
+
 def site() -> None:
     from playwright.sync_api import sync_playwright
 
@@ -156,15 +175,19 @@ def site() -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("steps", nargs="*", choices=["lab", "study", "site"], default=[])
+    ap.add_argument("steps", nargs="*", choices=["lab", "study", "outputs", "site"], default=[])
     ap.add_argument("--study", type=Path, help="a finished tanklab reproduce run to take")
+    ap.add_argument("--page", type=Path, action="append", default=[],
+                    help="outputs: only this page (repeatable; default every page)")  # fmt: skip
     args = ap.parse_args()
     t0 = time.monotonic()
-    for step in args.steps or ["lab", "study", "site"]:
+    for step in args.steps or ["lab", "study", "outputs", "site"]:
         if step == "lab":
             lab()
         elif step == "study":
             study(args.study)
+        elif step == "outputs":
+            outputs(args.page)
         else:
             site()
     print(f"docs_pictures: done in {time.monotonic() - t0:.0f} s", flush=True)

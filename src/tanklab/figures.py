@@ -44,7 +44,7 @@ def evaluation(panels: Mapping[str, Evaluation], path: Path) -> str:
     ncol = 3
     nrow = math.ceil(len(names) / ncol)
     fig, axes = plt.subplots(nrow, ncol, figsize=(5.0 * ncol, 2.6 * nrow), sharex=True, sharey=True,
-                             squeeze=False)  # fmt: skip
+                             squeeze=False, layout="constrained")  # the title keeps its room  # fmt: skip
     for ax, name in zip(axes.flat, names, strict=False):
         rows = [r for r in data.read_rows(Path(panels[name].data_file)) if r.episode > 0]
         if not rows:  # e.g. run on a cluster's worker, whose disk holds it
@@ -70,7 +70,6 @@ def evaluation(panels: Mapping[str, Evaluation], path: Path) -> str:
         ax.set_ylabel("level (cm)", fontsize=8)
     axes.flat[0].legend(fontsize=7, loc="lower right")
     fig.suptitle("Nominal evaluation (60, 65, 60, 63 cm); grey: level loop output, % (right axis)")
-    fig.tight_layout()
     return _save(fig, path)
 
 
