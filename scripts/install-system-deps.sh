@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Debian packages the test suite needs: mbpoll (a real libmodbus master for interop tests),
 # chromium (the dashboard's end-to-end test drives it headless through playwright),
-# docker-compose (offline validation of docker-compose.yml). Idempotent; needs root or sudo.
+# docker-compose (offline validation of docker-compose.yml), openssl (the security tutorial
+# makes its certificates with it; the docs test runs it). Idempotent; needs root or sudo.
 set -euo pipefail
-pkgs=(mbpoll chromium docker-compose)
+pkgs=(mbpoll chromium docker-compose openssl)
 missing=()
 for p in "${pkgs[@]}"; do
   command -v "$p" >/dev/null 2>&1 || missing+=("$p")
