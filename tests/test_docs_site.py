@@ -44,3 +44,15 @@ def test_a_broken_link_fails_the_build(tmp_path: Path) -> None:
                        text=True, timeout=300, env={**os.environ, "NO_MKDOCS_2_WARNING": "1"})  # fmt: skip
     assert r.returncode != 0
     assert "nowhere.md" in r.stderr
+
+
+def test_the_readmes_links_and_pictures_exist() -> None:
+    import re
+
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    targets = re.findall(r"\]\(([^)#]+)(?:#[^)]*)?\)", text)
+    local = [t for t in targets if not t.startswith(("http://", "https://"))]
+    assert len(local) > 20
+    missing = [t for t in local if not (ROOT / t).exists()]
+    assert missing == [], missing
+    assert len(text.splitlines()) <= 150
