@@ -25,7 +25,6 @@ import os
 import re
 import secrets
 import shutil
-import socket
 import subprocess
 import sys
 import threading
@@ -50,12 +49,6 @@ def chromium() -> str:
     return path
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def trim(lines: list[str], head: int, tail: int) -> list[str]:
     """The first ``head`` and last ``tail`` lines, with a marker where lines were left out."""
     if len(lines) <= head + tail + 1:
@@ -65,6 +58,8 @@ def trim(lines: list[str], head: int, tail: int) -> list[str]:
 
 def lab() -> None:
     from playwright.sync_api import expect, sync_playwright
+
+    from tanklab.parts import free_port
 
     out = OUT / "lab"
     token = secrets.token_urlsafe(16)

@@ -34,6 +34,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from tanklab.parts import free_port
+
 __all__ = ["Block", "BlockFailed", "blocks", "commands", "ours", "refresh", "run_page"]
 
 MARKER = re.compile(r"^<!-- (run(?:: exit (\d+))?|serve(?:: instead)?|not run: (.+?)) -->$")
@@ -163,12 +165,6 @@ def ours(cmd: list[str]) -> tuple[str, list[str]] | None:
     return None
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _listening(port: int) -> bool:
     with socket.socket() as s:
         s.settimeout(0.5)
@@ -195,7 +191,7 @@ def run_page(
     """Run the page's run and serve blocks in order, in ``workdir``, with ``bin_dir`` first on
     PATH; yield each run block with its output (stdout, then stderr; the usual ports put back).
     Raises :class:`BlockFailed` at the first block that fails."""
-    ports = {name: _free_port() for name in PORTS.values()}
+    ports = {name: free_port() for name in PORTS.values()}
     env = {
         **os.environ,
         "PATH": f"{bin_dir}{os.pathsep}{os.environ.get('PATH', '')}",

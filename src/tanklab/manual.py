@@ -131,8 +131,8 @@ def cli_page() -> str:
                     subs = _summaries(p)
                     out += ["| command | what it does |", "|---|---|"]
                     for sub, q in _subparsers(p).items():
-                        for full, _, s in _commands(f"{name} {sub}", q, subs.get(sub, "")):
-                            if not _subparsers(_subcommand(build(), full)):
+                        for full, leaf, s in _commands(f"{name} {sub}", q, subs.get(sub, "")):
+                            if not _subparsers(leaf):
                                 anchor = full.replace(" ", "-")
                                 out.append(f"| [`{full}`](#{anchor}) | {_cell(s)} |")
                     out.append("")
@@ -155,12 +155,6 @@ def cli_page() -> str:
             os.environ.pop("COLUMNS", None)
         else:
             os.environ["COLUMNS"] = old
-
-
-def _subcommand(p: argparse.ArgumentParser, full: str) -> argparse.ArgumentParser:
-    for word in full.split()[1:]:
-        p = _subparsers(p)[word]
-    return p
 
 
 def _type(annotation: Any) -> str:
@@ -211,9 +205,7 @@ def _value(v: Any) -> str:
         return f'"{v.value}"'
     if isinstance(v, bool):
         return str(v).lower()
-    if isinstance(v, str):
-        return f'"{v}"'
-    if isinstance(v, Path):
+    if isinstance(v, str | Path):
         return f'"{v}"'
     if isinstance(v, float):
         return f"{v:g}"
