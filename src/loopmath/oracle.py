@@ -56,7 +56,13 @@ def merit(iae: float, os_pct: float, max_os: float) -> float:
     """The search's merit: the IAE, plus ``OS_PENALTY`` per % of overshoot over the limit
     (so that an infeasible tuning still says which way the IAE goes; ``Oracle.best`` is the
     best feasible one all the same)."""
-    return iae + OS_PENALTY * max(0.0, os_pct - max_os)
+    return penalised(iae, max(0.0, os_pct - max_os))
+
+
+def penalised(iae: float, excess: float) -> float:
+    """The IAE plus ``OS_PENALTY`` per % of ``excess`` over the constraints (overshoot over its
+    limit, or a robust score's ``loopmath.robust.RobustScore.excess``)."""
+    return iae + OS_PENALTY * max(0.0, excess)
 
 
 def feasible_gains(kp: float, ki: float, kd: float) -> PidGains:
@@ -78,15 +84,17 @@ class Evaluated:
     feasible: bool
     phase: str  # "start" or "search"
     max_os: float = 8.0
+    excess: float = 0.0  # how far over the constraints, % (0: feasible)
 
     @property
     def score(self) -> float:
-        """The search's merit (:func:`merit`)."""
-        return merit(self.iae, self.os_pct, self.max_os)
+        """The search's merit (:func:`penalised`)."""
+        return penalised(self.iae, self.excess)
 
     def as_dict(self) -> dict[str, float | int | bool | str]:
         return {"trial": self.number, **self.gains.model_dump(), "iae": self.iae,
-                "os_pct": self.os_pct, "feasible": self.feasible, "phase": self.phase}  # fmt: skip
+                "os_pct": self.os_pct, "feasible": self.feasible, "phase": self.phase,
+                "excess": self.excess}  # fmt: skip
 
 
 def _better(a: Evaluated, b: Evaluated) -> bool:
@@ -120,6 +128,11 @@ class Oracle:
     step: float = 0.25  # first compass step, in log-gain (a factor 1.28)
     max_step: float = 2 * _LN2
     min_step: float = 0.01
+    # Compass searches after the first, each from the best start not yet searched from, once
+    # the last has converged: a robust merit's landscape has several basins (its constraints
+    # bind along curved edges that a compass follows poorly), and one search from the best
+    # start ends in the nearest of them.
+    restarts: int = 0
     trials: list[Evaluated] = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -139,12 +152,24 @@ class Oracle:
         self._tried: list[tuple[int, float]] = []  # this poll's directions so far
         self._pending: tuple[PidGains, np.ndarray | None, tuple[int, float] | None] | None = None
         self._pattern: np.ndarray | None = None  # the last successful move, to repeat once
+        self._first_step = self.step
+        self._centres: list[PidGains] = []  # the starts a compass search has run from
+        self._restarts_left = self.restarts
+
+    def _next_centre(self) -> Evaluated | None:
+        """The best start not yet searched from (None: no restart left)."""
+        if self._restarts_left <= 0:
+            return None
+        fresh = [
+            t for t in self.trials
+            if t.phase == "start" and not any(_same(t.gains, c) for c in self._centres)
+        ]  # fmt: skip
+        return min(fresh, key=lambda t: t.score, default=None)
 
     @property
     def done(self) -> bool:
-        return len(self.trials) >= self.budget or (
-            not self._queue and self._inc is not None and self.step < self.min_step
-        )
+        converged = not self._queue and self._inc is not None and self.step < self.min_step
+        return len(self.trials) >= self.budget or (converged and self._next_centre() is None)
 
     @property
     def best(self) -> Evaluated:
@@ -160,6 +185,15 @@ class Oracle:
             self._pending = (g, None, None)
             return g
         assert self._inc is not None
+        if self.step < self.min_step:  # converged: the next start's search
+            centre = self._next_centre()
+            if centre is None:
+                raise RuntimeError("the search is done")
+            self._restarts_left -= 1
+            self._inc, self.step, self._pattern, self._tried = centre, self._first_step, None, []
+            self._centres.append(centre.gains)
+        if not self._centres:  # the first search: from the best start
+            self._centres.append(self._inc.gains)
         here = _log(self._inc.gains)  # the incumbent, in log-gains
         if self._pattern is not None:  # a success: the same move once more
             x = here + self._pattern
@@ -184,16 +218,23 @@ class Oracle:
             self._pending = (g, _log(g), d)
             return g
 
-    def tell(self, gains: PidGains, iae: float, os_pct: float) -> Evaluated:
+    def tell(
+        self, gains: PidGains, iae: float, os_pct: float, *, excess: float | None = None
+    ) -> Evaluated:
+        """What ``gains`` (the last ask) gave: its IAE and % OS, and how far over the
+        constraints it is (``excess``, % units; default: its % OS over ``max_os``; a robust
+        search passes ``RobustScore.excess``, its IAE the robust merit)."""
         if self._pending is None or not _same(gains, self._pending[0]):
             raise RuntimeError("tell() what ask() gave")
         _, x, d = self._pending
         self._pending = None
         ok_iae = iae if math.isfinite(iae) else 1e9
         ok_os = os_pct if math.isfinite(os_pct) else 1e9
+        over = max(0.0, ok_os - self.max_os) if excess is None else excess
+        over = over if math.isfinite(over) else 1e9
         phase = "start" if x is None else "search"
         t = Evaluated(
-            len(self.trials) + 1, gains, ok_iae, ok_os, ok_os <= self.max_os, phase, self.max_os
+            len(self.trials) + 1, gains, ok_iae, ok_os, over <= 0.0, phase, self.max_os, over
         )
         self.trials.append(t)
         improved = self._inc is None or t.score < self._inc.score
@@ -289,3 +330,18 @@ def starts_from_models(
     theta = max(fopdt.theta, 1.0)
     out += [simc_pi(fopdt.k * scale, fopdt.tau, fopdt.theta, tc).gains for tc in (theta, 2 * theta)]
     return out
+
+
+def box_starts(reference: PidGains, theta_s: float, n: int, *, seed: int = 0) -> list[PidGains]:
+    """``n`` tunings spread over the region a robust best lies in, around ``reference`` (a
+    SIMC PI of the loop): kp from a quarter of its to 8 times, ki from a quarter to 4 times,
+    kd from 0 to 4 theta times its kp (a scrambled Sobol sequence in log-gains, seeded)."""
+    from scipy.stats import qmc
+
+    if n <= 0:
+        return []
+    lo = np.log([reference.kp / 4.0, max(reference.ki, 1e-9) / 4.0, KD0_S])
+    hi = np.log([reference.kp * 8.0, max(reference.ki, 1e-9) * 4.0,
+                 reference.kp * 4.0 * max(theta_s, 1.0) + KD0_S])  # fmt: skip
+    x = qmc.scale(qmc.Sobol(3, seed=seed).random(n), lo, hi)
+    return [_gains(row) for row in x]

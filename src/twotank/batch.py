@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -194,6 +194,23 @@ class Batch:
         else:
             lv = lv._replace(auto=False, manual_out=_col(out_pct))
         self.settings = self.settings._replace(level=lv)
+
+    def set_valve(self, valve_pct: float | Sequence[float] | F64) -> None:
+        """Open every outflow valve to ``valve_pct`` % (one value, or one a tank), as a write of
+        ``plant.outflow_valve_pct`` does on the soft-PLC."""
+        opening: Any = np.broadcast_to(_col(valve_pct), (self.n,)).copy()
+        self.settings = self.settings._replace(valve_pct=opening)
+
+    def set_flow_gain_factor(self, factor: float) -> None:
+        """The flow loop's Gain times ``factor`` (Reset and Rate as they are), as the HMI's
+        robustness condition writes it: ``loop2.gain`` read, multiplied, written in float32."""
+        fg = cascade.FLOW_AS_FOUND
+        hc = to_hc900(PidGains(kp=fg.kp, ki=fg.ki, kd=fg.kd))
+        g = from_hc900(
+            HC900Tuning(gain=f32(f32(hc.gain) * factor), reset=f32(hc.reset), rate=f32(hc.rate))
+        )
+        gains = LoopGains(g.kp, g.ki, g.kd, f32(fg.ktau), f32(fg.tf))
+        self.settings = self.settings._replace(flow=self.settings.flow._replace(gains=gains))
 
     def set_gains(self, gains: Sequence[PidGains]) -> None:
         g = [plc_gains(x) for x in gains]
@@ -375,23 +392,63 @@ def level_time_constant_s(tank: Tank) -> float:
     return 2.0 * area * tank.level_cm / (x.outflow_lpm * 1000.0 / 60.0)
 
 
+class Condition(NamedTuple):
+    """A changed plant a tuning is judged under: the paper's robustness conditions, as the
+    HMI's ``robust-*`` experiments write them to a PLC."""
+
+    name: str
+    valve_pct: float | None = None  # the outflow valve's opening, %; None: the tank's own
+    flow_gain_factor: float = 1.0  # the flow loop's Gain times this (Reset, Rate as found)
+
+    def apply(self, b: Batch) -> None:
+        if self.valve_pct is not None:
+            b.set_valve(self.valve_pct)
+        if self.flow_gain_factor != 1.0:
+            b.set_flow_gain_factor(self.flow_gain_factor)
+
+
+# the names are loopmath.robust.CONDITIONS's and hmi_client's ``evaluate --condition``'s
+CONDITIONS = {
+    "nominal": Condition("nominal"),
+    "valve50": Condition("valve50", valve_pct=50.0),
+    "flowkp50": Condition("flowkp50", flow_gain_factor=0.5),
+}
+PERTURBED_SETTLE_S = 900.0  # the HMI's: a changed plant settles this long before the steps
+LOAD_VALVE_FACTOR = 0.7  # the load step: the outflow valve to 0.7 of its opening, then back
+LOAD_HOLD_S = 1200.0  # plant s at each valve opening, at least (a few integral times)
+
+
 def evaluate(
     tanks: Sequence[Tank],
     gains: Sequence[PidGains],
     *,
+    condition: str = "nominal",
     hold_s: float = 240.0,
     settle_s: float = 300.0,
+    perturbed_settle_s: float = PERTURBED_SETTLE_S,
     noise: bool = False,
     seed: int = 0,
 ) -> list[Evaluated]:
     """The paper's evaluation of ``gains[i]`` on ``tanks[i]``, every tank at once, as
-    ``hmi-client evaluate`` runs it on a soft-PLC just started: from rest at the operating
-    level, ``settle_s`` at the last setpoint, then ``hold_s`` at each; the metrics of each step
-    as the HMI takes them (from the sample before the step, with the step's setpoint)."""
+    ``hmi-client evaluate --condition`` runs it on a soft-PLC just started: from rest at the
+    operating level, ``settle_s`` at the last setpoint, then (a robustness condition) the plant
+    changed and ``perturbed_settle_s`` more, then ``hold_s`` at each setpoint; the metrics of
+    each step as the HMI takes them (from the sample before the step, with its setpoint)."""
+    if condition not in CONDITIONS:
+        raise ValueError(f"condition: one of {', '.join(CONDITIONS)}, not {condition!r}")
     sps = np.array([t.evaluation_setpoints for t in tanks])  # (N, 4)
     b = Batch(tanks, gains, noise=noise, seed=seed)
     b.set_setpoint(sps[:, -1])
-    rec = b.run(settle_s, record=True)
+    if condition == "nominal":
+        rec = b.run(settle_s, record=True)
+    else:
+        # the HMI writes the change as soon as it has read the settle's last sample: one scan
+        # after that sample, which a plant change acts on at once (a setpoint waits for the
+        # level loop's next sample)
+        early = LEVEL_DT_S - b.dt
+        b.run(settle_s - early)
+        CONDITIONS[condition].apply(b)
+        rec = b.run(perturbed_settle_s + early, record=True)
     per_tank: list[list[StepMetrics]] = [[] for _ in tanks]
     for k in range(sps.shape[1]):
         assert rec is not None
@@ -407,3 +464,35 @@ def evaluate(
             except MetricsError:
                 continue
     return [Evaluated(average(m), m) for m in per_tank]
+
+
+def load_hold_s(tanks: Sequence[Tank]) -> float:
+    """How long the load step holds each valve opening: ``LOAD_HOLD_S``, or four of the
+    slowest tank's level time constants if longer."""
+    return max(LOAD_HOLD_S, 4.0 * max(level_time_constant_s(t) for t in tanks))
+
+
+def load_step(
+    tanks: Sequence[Tank],
+    gains: Sequence[PidGains],
+    *,
+    hold_s: float | None = None,
+    noise: bool = False,
+    seed: int = 0,
+) -> list[float]:
+    """The IAE (PV units x s: cm s) of a load step at a fixed setpoint, every tank at once:
+    at rest at the evaluation's last setpoint (63 cm on the paper's rig), the outflow valve
+    to ``LOAD_VALVE_FACTOR`` of its opening (100 -> 70 %) for ``hold_s``, then back for as
+    long (default :func:`load_hold_s`); the error integrated over both."""
+    sp = np.array([t.evaluation_setpoints[-1] for t in tanks])
+    b = Batch(tanks, gains, start_level_cm=list(sp), noise=noise, seed=seed)
+    b.set_setpoint(sp)
+    hold = load_hold_s(tanks) if hold_s is None else hold_s
+    valve = np.array([t.valve_pct for t in tanks])
+    iae = np.zeros(len(tanks))
+    for opening in (valve * LOAD_VALVE_FACTOR, valve):
+        b.set_valve(opening)
+        rec = b.run(hold, record=True)
+        assert rec is not None
+        iae += np.sum(np.abs(rec.sp - rec.pv), axis=0) * LEVEL_DT_S
+    return [float(v) for v in iae]

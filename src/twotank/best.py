@@ -5,6 +5,10 @@ evaluated in one batch (``batch.evaluate``, noise-free, the paper's evaluation),
 thousand tanks cost little more wall time per round than one. The oracle starts from the
 tank's step-test models (``starts_from_models``). Serves ``bench.oracle``, ``bench.meta`` and
 the pretraining's privileged teacher (``rl_agent.pretrain``).
+
+``robust_oracles`` runs the same search on the robust merit (``loopmath.robust``): the mean IAE
+over the paper's three conditions, with the overshoot limits and a load step no worse than the
+reference SIMC tuning's (Tc = 2 theta from the tank's own step test, or as given).
 """
 
 from __future__ import annotations
@@ -12,13 +16,21 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from hc900 import PidGains
-from loopmath.oracle import Oracle, starts_from_models
+from loopmath.oracle import Oracle, box_starts, feasible_gains, starts_from_models
+from loopmath.robust import CONDITIONS, MAX_OS_PCT, Outcome, RobustScore
+from loopmath.tuning_rules import amigo_pid, simc_pi
 from twotank import batch
 from twotank.batch import StepModels
 from twotank.tank import Tank
 
 MAX_OS = 8.0  # % overshoot the best PID may have on the evaluation
 CHUNK = 1024  # evaluations per batch
+# The robust search on the batch: on the paper's rig 128 spread starts and four compass
+# searches find the best that 512 starts and eight searches find (31.74), where one search
+# from the model's starts stops 7 % above it.
+ROBUST_SCREEN = 128
+ROBUST_RESTARTS = 3
+ROBUST_BUDGET = 600
 
 
 def quiet(t: Tank) -> Tank:
@@ -27,17 +39,95 @@ def quiet(t: Tank) -> Tank:
 
 
 def evaluate_many(
-    jobs: Sequence[tuple[int, PidGains]], tanks: Sequence[Tank]
+    jobs: Sequence[tuple[int, PidGains]], tanks: Sequence[Tank], *, condition: str = "nominal"
 ) -> list[tuple[float, float]]:
-    """(IAE, % OS) of each (tank index, tuning), CHUNK at a time on the batch."""
+    """(IAE, % OS) of each (tank index, tuning) under ``condition``, CHUNK at a time."""
     out: list[tuple[float, float]] = []
     for i in range(0, len(jobs), CHUNK):
         part = jobs[i : i + CHUNK]
-        res = batch.evaluate([tanks[j] for j, _ in part], [g for _, g in part])
+        res = batch.evaluate([tanks[j] for j, _ in part], [g for _, g in part], condition=condition)
         out += [(e.iae, e.os_pct) for e in res]
     return out
 
 
+def reference_gains(
+    models: Sequence[StepModels], tc_s: Sequence[float] | None = None
+) -> list[PidGains]:
+    """The load step's reference on each tank: SIMC PI from its FOPDT model with Tc =
+    ``tc_s[i]`` (default 2 theta; the paper's Tc = 20 s on its rig)."""
+    tcs = [2.0 * max(m.fopdt.theta, 1.0) for m in models] if tc_s is None else list(tc_s)
+    return [
+        simc_pi(m.k_pct, m.fopdt.tau, m.fopdt.theta, tc).gains
+        for m, tc in zip(models, tcs, strict=True)
+    ]
+
+
+def robust_scores(
+    jobs: Sequence[tuple[int, PidGains]],
+    tanks: Sequence[Tank],
+    load_limits: Sequence[float],
+    *,
+    load_hold_s: float | None = None,
+) -> list[RobustScore]:
+    """The robust score of each (tank index, tuning): the evaluation under each condition and
+    the load step (held ``load_hold_s``, default ``batch.load_hold_s`` of all ``tanks``),
+    against ``load_limits[tank index]``."""
+    hold = batch.load_hold_s(tanks) if load_hold_s is None else load_hold_s
+    by = {c: evaluate_many(jobs, tanks, condition=c) for c in CONDITIONS}
+    loads: list[float] = []
+    for i in range(0, len(jobs), CHUNK):
+        part = jobs[i : i + CHUNK]
+        loads += batch.load_step([tanks[j] for j, _ in part], [g for _, g in part], hold_s=hold)
+    return [
+        RobustScore({c: Outcome(*by[c][n]) for c in CONDITIONS}, loads[n], load_limits[j])
+        for n, (j, _) in enumerate(jobs)
+    ]
+
+
+def robust_starts(model: StepModels, tank: Tank, reference: PidGains) -> list[PidGains]:
+    """The robust search's starts: AMIGO and the reference SIMC (tunings with the integral
+    action a load needs), then the nominal search's (the model's optima, SIMC Tc = theta)."""
+    f = model.fopdt
+    out = [reference]
+    if f.theta > 0:
+        a = amigo_pid(model.k_pct, f.tau, f.theta)
+        out.insert(0, feasible_gains(a.kp, a.ki, a.kd))
+    return out + starts_from_models(
+        f, model.sopdt, span=model.span_cm, max_os=MAX_OS_PCT["nominal"],
+        out_pct=tank.operating_out_pct,
+    )  # fmt: skip
+
+
+def robust_oracles(
+    tanks: Sequence[Tank],
+    models: Sequence[StepModels],
+    budget: int = ROBUST_BUDGET,
+    *,
+    reference_tc_s: Sequence[float] | None = None,
+    screen: int = ROBUST_SCREEN,
+    restarts: int = ROBUST_RESTARTS,
+) -> tuple[list[Oracle], list[float]]:
+    """One robust oracle per tank (noise-free: pass quiet tanks) in lockstep to its budget:
+    each trial's IAE is the robust merit, its % OS the worst condition's, its excess the
+    robust score's. Its starts are ``robust_starts`` and ``screen`` tunings spread around the
+    reference (``box_starts``); after the first compass search, ``restarts`` more from the
+    next-best starts. Returns the oracles and each tank's reference load IAE (cm s)."""
+    refs = reference_gains(models, reference_tc_s)
+    hold = batch.load_hold_s(tanks)
+    limits = batch.load_step(tanks, refs, hold_s=hold)
+    os_ = [
+        Oracle(
+            budget=budget, max_os=MAX_OS_PCT["nominal"], restarts=restarts,
+            starts=robust_starts(m, t, r) + box_starts(r, m.fopdt.theta, screen),
+        )
+        for t, m, r in zip(tanks, models, refs, strict=True)
+    ]  # fmt: skip
+    while not all(o.done for o in os_):
+        asks = [(j, os_[j].ask()) for j, o in enumerate(os_) if not o.done]
+        scores = robust_scores(asks, tanks, limits, load_hold_s=hold)
+        for (j, g), sc in zip(asks, scores, strict=True):
+            os_[j].tell(g, sc.merit, sc.worst_os_pct, excess=sc.excess)
+    return os_, limits
 def oracles(
     tanks: Sequence[Tank], models: Sequence[StepModels], budget: int, *, max_os: float = MAX_OS
 ) -> list[Oracle]:

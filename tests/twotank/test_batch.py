@@ -137,3 +137,48 @@ def test_the_batched_evaluation_is_hmi_client_evaluate_on_a_fresh_soft_plc(
         assert got.iae == pytest.approx(want.iae, rel=1e-5)
         assert got.os_pct == pytest.approx(want.os_pct, abs=1e-3)
     assert mine.iae == pytest.approx(ev.average.iae, rel=1e-5)
+
+
+@pytest.mark.parametrize("condition", ["valve50", "flowkp50"])
+def test_a_robustness_condition_batched_is_hmi_client_evaluate_under_it(
+    plc_process: Any, tmp_path: Path, condition: str
+) -> None:
+    """``hmi-client evaluate --condition`` over Modbus (the valve written, or the flow loop's
+    Gain read, halved and written back) and the batch's condition: the same metrics."""
+    plc = plc_process("--speed", "max", "--start-held", "--noise-cm", "0")
+    conn = PlcConnection(port=plc.port, timeout_s=5.0)
+    run = hmi_evaluate(conn, GAINS, tmp_path / "ev", condition=condition)
+    ev = asyncio.run(asyncio.wait_for(run, timeout=180))
+    mine = batch.evaluate([Tank(noise_cm=0.0)], [GAINS], condition=condition)[0]
+    for got, want in zip(mine.steps, ev.steps.values(), strict=True):
+        assert got.iae == pytest.approx(want.iae, rel=1e-4)
+        assert got.os_pct == pytest.approx(want.os_pct, abs=1e-2)
+    nominal = batch.evaluate([Tank(noise_cm=0.0)], [GAINS])[0]
+    assert mine.iae != pytest.approx(nominal.iae, rel=0.01)  # the condition changed the plant
+
+
+def test_an_unknown_condition_is_refused() -> None:
+    with pytest.raises(ValueError, match="condition: one of nominal, valve50, flowkp50"):
+        batch.evaluate([Tank()], [GAINS], condition="valve30")
+
+
+def test_the_load_steps_integrated_error_is_the_output_move_over_ki() -> None:
+    """For a PI loop the integrated error of a load equals the output's move over ki (% of
+    the span; 1 cm is 1 % on the paper's rig), and without overshoot the IAE is its size: the
+    load step's two halves are the valve's close and its reopening."""
+    rig = Tank(noise_cm=0.0)
+    slow = PidGains(kp=1.0, ki=0.004, kd=0.0)
+    sp = rig.evaluation_setpoints[-1]
+    b = Batch([rig], [slow], start_level_cm=[sp])
+    u_before = float(np.ravel(b.state.level.out)[0])
+    b.set_setpoint([sp])
+    b.set_valve(rig.valve_pct * batch.LOAD_VALVE_FACTOR)
+    hold = 4000.0  # settled: many of this slow tuning's closed-loop time constants
+    rec = b.run(hold, record=True)
+    assert rec is not None
+    ie = float(np.sum(rec.sp - rec.pv)) * batch.LEVEL_DT_S
+    u_after = float(rec.out[-1, 0])
+    assert u_after < u_before - 5.0  # the valve closed: less inflow holds the level
+    assert ie * slow.ki == pytest.approx(u_after - u_before, rel=1e-3)
+    (iae,) = batch.load_step([rig], [slow], hold_s=hold)
+    assert iae == pytest.approx(2 * abs(ie), rel=0.01)

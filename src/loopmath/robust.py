@@ -1,0 +1,97 @@
+"""A tuning's robust merit: its evaluation over the conditions the plant drifts to, and its
+rejection of a load.
+
+The paper judges a tuning on its nominal setpoint steps and then, apart, under two changed
+plants (the outflow valve at 50 %, the flow loop's Gain halved). A tuning chosen on the nominal
+steps alone buys its speed with a slow mode (too little integral action) that the nominal plant
+hides and a changed plant exposes: on the paper's rig the nominal best PID's IAE rises 3.5 times
+with the valve at 50 %. So the merit here is the mean evaluation IAE over the three conditions,
+under two constraints:
+
+- **overshoot**: % OS at most ``MAX_OS_PCT[condition]`` (10 nominal, 20 perturbed: at the
+  halved flow Gain every tuning studied overshoots more than 10 %);
+- **load rejection**: the integrated absolute error of a load step at a fixed setpoint (the
+  outflow valve 100 -> 70 % and back) no worse than a reference tuning's on the same plant
+  (SIMC with Tc = 20 s on the paper's rig, Tc = 2 theta elsewhere). For a unit load at the
+  process input the integrated error of a PI loop is 1/ki, which is why a small ki fails here
+  whatever the setpoint steps say.
+
+:class:`RobustScore` holds one tuning's outcomes; its ``excess`` (how far over the constraints,
+in % units) is what ``loopmath.oracle.Oracle.tell`` takes as the constraint to meet.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+CONDITIONS: tuple[str, ...] = ("nominal", "valve50", "flowkp50")
+MAX_OS_PCT: Mapping[str, float] = {"nominal": 10.0, "valve50": 20.0, "flowkp50": 20.0}
+# One % of load IAE over the reference's weighs as much as one % of overshoot over its limit.
+LOAD_EXCESS_PER_PCT = 1.0
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """One condition's evaluation: the mean normalised IAE (s) and % OS of its four steps."""
+
+    iae: float
+    os_pct: float
+
+
+@dataclass(frozen=True)
+class RobustScore:
+    """A tuning's outcomes under ``CONDITIONS`` and on the load step.
+
+    ``load_iae`` and ``load_limit`` are in PV units times s (cm s on the rig); ``load_limit``
+    is the reference tuning's load IAE (``math.inf``: no load constraint)."""
+
+    outcomes: Mapping[str, Outcome]
+    load_iae: float
+    load_limit: float = math.inf
+
+    def __post_init__(self) -> None:
+        missing = [c for c in CONDITIONS if c not in self.outcomes]
+        if missing:
+            raise ValueError(f"a robust score needs every condition; missing {missing}")
+
+    @property
+    def merit(self) -> float:
+        """The mean IAE over the conditions (what the robust oracle minimises)."""
+        return sum(_finite(self.outcomes[c].iae) for c in CONDITIONS) / len(CONDITIONS)
+
+    @property
+    def worst_os_pct(self) -> float:
+        return max(_finite(self.outcomes[c].os_pct) for c in CONDITIONS)
+
+    @property
+    def load_ratio(self) -> float:
+        """Load IAE over the reference's (<= 1: at least as good)."""
+        if not math.isfinite(self.load_limit):
+            return 0.0
+        return _finite(self.load_iae) / self.load_limit
+
+    @property
+    def excess(self) -> float:
+        """How far over the constraints, in % (0: feasible): each condition's % OS over its
+        limit, plus the load IAE's % over the reference's."""
+        over = sum(max(0.0, _finite(self.outcomes[c].os_pct) - MAX_OS_PCT[c]) for c in CONDITIONS)
+        return over + LOAD_EXCESS_PER_PCT * max(0.0, 100.0 * (self.load_ratio - 1.0))
+
+    @property
+    def feasible(self) -> bool:
+        return self.excess <= 0.0
+
+    def as_dict(self) -> dict[str, float]:
+        out: dict[str, float] = {"merit": self.merit}
+        for c in CONDITIONS:
+            out[f"iae_{c}"] = self.outcomes[c].iae
+            out[f"os_{c}"] = self.outcomes[c].os_pct
+        out |= {"load_iae": self.load_iae, "load_limit": self.load_limit, "excess": self.excess}
+        return out
+
+
+def _finite(x: float) -> float:
+    """A diverged loop's NaN or inf as a large finite number, so that it ranks last."""
+    return x if math.isfinite(x) else 1e9

@@ -1,0 +1,99 @@
+"""The robust merit's arithmetic, the AMIGO rule against its closed form, and the oracle's
+restarts: a second basin the first search cannot see is found from the next start."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from hc900 import PidGains
+from loopmath.oracle import Oracle, box_starts
+from loopmath.robust import CONDITIONS, MAX_OS_PCT, Outcome, RobustScore
+from loopmath.tuning_rules import amigo_pid
+
+
+def _score(iaes: tuple[float, float, float], oss: tuple[float, float, float], load: float,
+           limit: float = 100.0) -> RobustScore:  # fmt: skip
+    return RobustScore({c: Outcome(i, o) for c, i, o in zip(CONDITIONS, iaes, oss, strict=True)},
+                       load, limit)  # fmt: skip
+
+
+def test_the_merit_is_the_mean_iae_and_a_tuning_within_every_limit_is_feasible() -> None:
+    s = _score((18.0, 60.0, 27.0), (4.0, 14.0, 16.0), 99.0)
+    assert s.merit == pytest.approx(35.0)
+    assert s.feasible and s.excess == 0.0 and s.worst_os_pct == 16.0
+    assert MAX_OS_PCT == {"nominal": 10.0, "valve50": 20.0, "flowkp50": 20.0}
+
+
+def test_the_excess_adds_each_overshoot_over_its_limit_and_the_loads_percent_over() -> None:
+    # 2 % over nominally, 5 % under the valve, the load 30 % worse than the reference's
+    s = _score((18.0, 60.0, 27.0), (12.0, 25.0, 20.0), 130.0)
+    assert s.excess == pytest.approx(2.0 + 5.0 + 30.0)
+    assert not s.feasible and s.load_ratio == pytest.approx(1.3)
+
+
+def test_a_diverged_condition_ranks_last_and_a_missing_one_is_refused() -> None:
+    s = _score((18.0, math.nan, 27.0), (4.0, math.inf, 16.0), 50.0)
+    assert s.merit > 1e8 and not s.feasible
+    with pytest.raises(ValueError, match="missing"):
+        RobustScore({"nominal": Outcome(1.0, 0.0)}, 1.0)
+
+
+def test_amigo_is_its_closed_form_on_the_papers_model() -> None:
+    k, tau, theta = 3.44, 301.19, 9.21
+    g = amigo_pid(k, tau, theta)
+    kp = (0.2 + 0.45 * tau / theta) / k
+    ti = theta * (0.4 * theta + 0.8 * tau) / (theta + 0.1 * tau)
+    td = 0.5 * theta * tau / (0.3 * theta + tau)
+    assert (g.kp, g.ki, g.kd) == pytest.approx((kp, kp / ti, kp * td))
+    assert g.kp == pytest.approx(4.34, abs=0.01) and kp / g.ki == pytest.approx(57.2, abs=0.1)
+    with pytest.raises(ValueError, match="theta > 0"):
+        amigo_pid(k, tau, 0.0)
+
+
+WIDE = PidGains(kp=2.0, ki=0.01, kd=0.0)  # the wide basin's floor: IAE 30
+NARROW = PidGains(kp=8.0, ki=0.08, kd=40.0)  # the narrow one's: IAE 25
+
+
+def two_basins(g: PidGains) -> tuple[float, float]:
+    def d2(c: PidGains) -> float:
+        return (math.log(g.kp / c.kp) ** 2 + math.log(g.ki / c.ki) ** 2
+                + math.log((g.kd + 1) / (c.kd + 1)) ** 2)  # fmt: skip
+
+    return min(30.0 + 4 * d2(WIDE), 25.0 + 40 * d2(NARROW)), 0.0
+
+
+def _run(o: Oracle) -> Oracle:
+    while not o.done:
+        g = o.ask()
+        o.tell(g, *two_basins(g))
+    return o
+
+
+def test_a_restart_from_the_next_start_finds_the_basin_the_first_search_missed() -> None:
+    near_wide = PidGains(kp=2.5, ki=0.012, kd=0.5)  # the better start: in the wide basin
+    near_narrow = PidGains(kp=6.0, ki=0.05, kd=25.0)
+    assert two_basins(near_wide)[0] < two_basins(near_narrow)[0]
+    once = _run(Oracle(budget=300, starts=[near_wide, near_narrow]))
+    again = _run(Oracle(budget=300, starts=[near_wide, near_narrow], restarts=1))
+    assert once.best.iae == pytest.approx(30.0, abs=0.05)
+    assert again.best.iae == pytest.approx(25.0, abs=0.05)
+    assert len(again.trials) < 300  # both searches converged within the budget
+
+
+def test_the_excess_told_decides_feasibility() -> None:
+    o = Oracle(budget=2, starts=[WIDE, NARROW])
+    a = o.tell(o.ask(), 30.0, 50.0, excess=0.0)  # overshoot over max_os, but told feasible
+    b = o.tell(o.ask(), 25.0, 0.0, excess=3.0)
+    assert a.feasible and not b.feasible and b.score == pytest.approx(25.0 + 20.0 * 3.0)
+    assert o.best is a
+
+
+def test_the_box_starts_are_spread_around_the_reference_and_seeded() -> None:
+    ref = PidGains(kp=2.9, ki=0.024, kd=0.0)
+    pts = box_starts(ref, 10.0, 64, seed=3)
+    assert pts == box_starts(ref, 10.0, 64, seed=3) and len(pts) == 64
+    assert all(ref.kp / 4 <= g.kp <= ref.kp * 8 and ref.ki / 4 <= g.ki <= ref.ki * 4 for g in pts)
+    assert max(g.kd for g in pts) > ref.kp * 10.0 and min(g.kd for g in pts) < 1.0
+    assert box_starts(ref, 10.0, 0) == []
