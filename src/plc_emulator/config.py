@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from hc900 import FloatFormat, paper_start
+from hc900 import FloatFormat, PidGains, paper_start
 from labcore.speed import Speed
 from labcore.tls import TlsSettings
+from twotank.best import safe_start
 from twotank.cascade import FLOW_AS_FOUND
 from twotank.tank import NOISE_CM, Tank
 
@@ -54,13 +56,27 @@ def _flow_default() -> LoopConfig:
 
 
 class SafeGains(BaseModel):
-    """Known-stabilising level-loop gains the PLC falls back to (default: the start-up ones)."""
+    """Known-stabilising level-loop gains the PLC falls back to (default: the start-up ones:
+    the paper's kp = 4 on its rig; on any other tank SIMC Tc = 2 theta from its own step test,
+    ``twotank.best.safe_start``)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     kp: float = Field(default=_START.kp, gt=0, description="proportional gain")
     ki: float = Field(default=_START.ki, ge=0, description="integral gain, 1/s")
     kd: float = Field(default=_START.kd, ge=0, description="derivative gain, s")
+
+
+@functools.lru_cache(maxsize=64)
+def _member_start(tank_json: str) -> PidGains:
+    """``twotank.best.safe_start`` of a tank (a step test on the batch: once per tank)."""
+    return safe_start(Tank.model_validate_json(tank_json))
+
+
+def _is_the_papers_rig(tank: Tank) -> bool:
+    """Is ``tank`` the paper's rig (its plant; the operating point, valve and noise aside)?"""
+    skip = {"valve_pct", "noise_cm"}
+    return tank.model_dump(exclude=skip) == Tank().model_dump(exclude=skip)
 
 
 class EmulatorConfig(TlsSettings):
@@ -137,6 +153,11 @@ class EmulatorConfig(TlsSettings):
         except ValidationError:
             return data  # the field's own validation names what is wrong
         out = {**data, "plant": tank}  # validated once, here
+        if not _is_the_papers_rig(tank) and "level" not in data and "safe" not in data:
+            # a member starts on, and falls back to, a tuning from its own step test
+            g = _member_start(tank.model_dump_json(exclude={"noise_cm"}))
+            out["level"] = LoopConfig(kp=g.kp, ki=g.ki, kd=g.kd, dt_s=1.0)
+            out["safe"] = SafeGains(kp=g.kp, ki=g.ki, kd=g.kd)
         for name, value in (
             ("initial_level_cm", tank.level_cm),
             ("valve_pct", tank.valve_pct),

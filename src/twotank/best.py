@@ -143,3 +143,11 @@ def oracles(
         for (j, g), (iae, ovs) in zip(asks, evaluate_many(asks, tanks), strict=True):
             os_[j].tell(g, iae, ovs)
     return os_
+
+
+def safe_start(tank: Tank) -> PidGains:
+    """A tuning that settles on ``tank``, from its own step test (noise-free, on the batch):
+    SIMC PI with Tc = 2 theta, the load step's reference. What the soft-PLC starts a family
+    member on and falls back to (the paper's kp = 4 does not settle on every member: on one
+    with 14 s of transport delay it still sat 9.5 cm off its setpoint after ten plant hours)."""
+    return reference_gains(batch.step_test([quiet(tank)]))[0]
