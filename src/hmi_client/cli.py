@@ -352,6 +352,11 @@ async def _write_proposal(args: argparse.Namespace, conn: PlcConnection) -> int:
     new = proposal.proposed_gains(doc)
     if new is None:
         raise TagError(f"{args.from_file} holds no proposal: {doc.get('reason')}")
+    hand = proposal.edited(doc)
+    broken = proposal.violations(doc)
+    if broken:
+        how = "edited since rl-agent offline wrote it, and " if hand else ""
+        raise TagError(f"{args.from_file}: {how}refused: " + "; ".join(broken))
     plc = TagClient(conn)
     tags = LoopTags.named("loop1")
     async with plc:
@@ -364,6 +369,9 @@ async def _write_proposal(args: argparse.Namespace, conn: PlcConnection) -> int:
         plc.check_write(values)
         made = doc.get("in_force", {})
         print(f"loop1 tuning, from {args.from_file} ({doc.get('method')}, {doc.get('created')}):")
+        if hand:
+            print("  note: the file was changed after rl-agent offline wrote it (its digest is "
+                  "not its content's); its tuning is within the rules it carries")  # fmt: skip
         for k in ("kp", "ki", "kd"):
             print(f"  {k}: {getattr(now, k):10.5g} -> {getattr(new, k):10.5g}")
         change = doc.get("predicted_change_pct") or {}

@@ -337,7 +337,8 @@ def propose(
                   "operating_out_pct": out_pct},
         "in_force": {"kp": now.kp, "ki": now.ki, "kd": now.kd, "ktau": ktau,
                      "ms": ms(now, rules.model, dt=h.dt_s, tf=TF), "predicted_iae_s": base[0]},
-        "rules": {"max_ms": rules.max_ms, "bounds": rules.bounds.model_dump(mode="json")},
+        "rules": {"max_ms": rules.max_ms, "bounds": rules.bounds.model_dump(mode="json"),
+                  "dt_s": h.dt_s, "tf": TF},
         "candidates_refused": refused,
         **({"context": extra} if extra else {}),
     }  # fmt: skip

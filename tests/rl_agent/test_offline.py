@@ -212,3 +212,35 @@ def test_minari_export_loads_and_trains_the_same(
     assert tanklab_main(["dataset", "export", str(operations_record), "--minari", "tanklab/ops-v0"]) == 2
     assert minari.load_dataset("tanklab/ops-v0").total_steps == ds.total_steps
     shutil.rmtree(tmp_path / "datasets")
+
+
+def test_write_from_checks_the_tuning_again_and_refuses_one_edited_beyond_the_rules(
+    start_plc: Any, history: historian.History, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The issue's edit: kp and ki times 8 in an editor. Refused (its Ms on the model the file
+    carries, computed afresh), nothing written; an edit within the rules is written, and
+    said to be an edit."""
+    plc = start_plc()
+    port = ["--port", str(plc.port)]
+    path = _proposal_file(tmp_path, history)
+    doc = json.loads(path.read_text())
+    assert not proposal.edited(doc) and proposal.violations(doc) == []
+    p = doc["proposed"]
+    hot = tmp_path / "hot.json"
+    hot.write_text(json.dumps({**doc, "proposed": {**p, "kp": 8 * p["kp"], "ki": 8 * p["ki"]}}))
+    assert hmi_main([*port, "write", "--from", str(hot), "--yes"]) == 2
+    err = capsys.readouterr().err
+    assert "edited since rl-agent offline wrote it" in err and "Ms " in err and "above" in err
+    # the Ms stated in the file is not what is checked: an edit of it changes nothing
+    lie = {**doc, "proposed": {**p, "kp": 8 * p["kp"], "ki": 8 * p["ki"], "ms": 1.2}}
+    hot.write_text(json.dumps(lie))
+    assert hmi_main([*port, "write", "--from", str(hot), "--yes"]) == 2
+    wide = {**doc, "proposed": {**p, "kd": 1e4}}
+    hot.write_text(json.dumps(wide))
+    assert hmi_main([*port, "write", "--from", str(hot), "--yes"]) == 2
+    assert "proposed.kd" in capsys.readouterr().err and plc.value("loop1.gain") == 4.0
+    mild = {**doc, "proposed": {**p, "kp": 0.95 * p["kp"]}}
+    hot.write_text(json.dumps(mild))
+    assert hmi_main([*port, "write", "--from", str(hot), "--yes"]) == 0
+    assert "changed after rl-agent offline wrote it" in capsys.readouterr().out
+    assert plc.value("loop1.gain") == pytest.approx(0.95 * p["kp"], rel=1e-6)
