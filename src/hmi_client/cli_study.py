@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -81,7 +82,8 @@ def add_parsers(sub: Any, common: argparse.ArgumentParser) -> None:
             "best",
             80,
             "the best PID this loop allows (the oracle): a direct search in log-gains from the "
-            "step-test model's optima and SIMC (--from), or from --start / the gains in force",
+            "step-test model's optima and SIMC (--from; with neither --from nor --start the "
+            "step test runs first), and --start",
         ),
         ("bo", 15, "Bayesian optimisation with the agent's experiment budget (15 evaluations)"),
     ):
@@ -295,8 +297,20 @@ async def tune_search(args: argparse.Namespace, conn: PlcConnection) -> int:
 async def _oracle_starts(
     args: argparse.Namespace, conn: PlcConnection, start: list[PidGains]
 ) -> list[PidGains]:
-    """The model's optima and SIMC (with --from), then --start, else the gains in force."""
+    """The model's optima and SIMC (with --from), then --start. With neither, the step test
+    runs first (its model in OUT/step-test/model.json): from the gains in force alone the
+    search stops at the nearest optimum (1.19 times the best on the paper's rig)."""
     out: list[PidGains] = []
+    if args.model_file is None and not start:
+        where = args.out / "step-test"
+        print(f"tune best: no --from model and no --start: running the step test first "
+              f"({where})", file=sys.stderr)  # fmt: skip
+        try:
+            tested = await run_step_test(conn, where)
+        except FitError as exc:
+            raise ProcedureError(f"step test: {exc}") from exc
+        args.model_file = where / "model.json"
+        write_models(args.model_file, tested.fopdt, tested.sopdt)
     if args.model_file is not None:
         try:
             fopdt, sopdt = read_models(args.model_file)
@@ -308,11 +322,7 @@ async def _oracle_starts(
             )
         except (ModelFileError, ValueError) as exc:
             raise TagError(f"--from {args.model_file}: {exc}") from exc
-    out += start
-    if not out:
-        async with TagClient(conn) as plc:
-            out.append(await plc.read_gains())
-    return out
+    return out + start
 
 
 async def run_evaluate(args: argparse.Namespace, conn: PlcConnection) -> int:

@@ -98,6 +98,13 @@ def test_tune_best_and_bo_search_through_the_evaluation(
     best = run_json(capsys, "tune", "best", "--budget", "4", "--apply", "--out",
                     str(tmp_path / "best"), *port)  # fmt: skip
     g = best["best"]
+    # no --from and no --start: the step test ran first, and its model's optima are the starts
+    from hmi_client.analysis.model_file import read_models
+    from loopmath.oracle import starts_from_models
+
+    assert (tmp_path / "best" / "step-test" / "model.json").exists()
+    assert len(best["starts"]) == len(starts_from_models(
+        *read_models(tmp_path / "best" / "step-test" / "model.json")))  # fmt: skip
     import asyncio
 
     from hmi_client.config import PlcConnection
@@ -176,3 +183,4 @@ def test_tune_best_starts_from_the_step_test_models_optima(
     assert main(["tune", "best", "--from", str(tmp_path / "none.json"),
                  "--out", str(tmp_path / "x"), *port]) == 2  # fmt: skip
     assert "--from" in capsys.readouterr().err
+
