@@ -30,6 +30,8 @@ CONDITIONS: tuple[str, ...] = ("nominal", "valve50", "flowkp50")
 MAX_OS_PCT: Mapping[str, float] = {"nominal": 10.0, "valve50": 20.0, "flowkp50": 20.0}
 # One % of load IAE over the reference's weighs as much as one % of overshoot over its limit.
 LOAD_EXCESS_PER_PCT = 1.0
+# The reference itself, run in another batch, differs from its limit in the last bits.
+LOAD_RTOL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -77,7 +79,8 @@ class RobustScore:
         """How far over the constraints, in % (0: feasible): each condition's % OS over its
         limit, plus the load IAE's % over the reference's."""
         over = sum(max(0.0, _finite(self.outcomes[c].os_pct) - MAX_OS_PCT[c]) for c in CONDITIONS)
-        return over + LOAD_EXCESS_PER_PCT * max(0.0, 100.0 * (self.load_ratio - 1.0))
+        load_over = self.load_ratio - 1.0 if self.load_ratio > 1.0 + LOAD_RTOL else 0.0
+        return over + LOAD_EXCESS_PER_PCT * 100.0 * load_over
 
     @property
     def feasible(self) -> bool:

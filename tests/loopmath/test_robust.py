@@ -97,3 +97,9 @@ def test_the_box_starts_are_spread_around_the_reference_and_seeded() -> None:
     assert all(ref.kp / 4 <= g.kp <= ref.kp * 8 and ref.ki / 4 <= g.ki <= ref.ki * 4 for g in pts)
     assert max(g.kd for g in pts) > ref.kp * 10.0 and min(g.kd for g in pts) < 1.0
     assert box_starts(ref, 10.0, 0) == []
+
+
+def test_the_reference_meets_its_own_load_limit_to_the_last_bits() -> None:
+    s = _score((18.0, 60.0, 27.0), (4.0, 14.0, 16.0), 891.7606703982137, 891.760670398213)
+    assert s.feasible
+    assert not _score((18.0, 60.0, 27.0), (4.0, 14.0, 16.0), 892.0, 891.76).feasible
