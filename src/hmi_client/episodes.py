@@ -19,7 +19,9 @@ Both sides own only their half; this module owns the whole, so that the two halv
    skips the episodes its schedule already finished, numbers new episodes after every id the
    log has seen (an episode cut off mid-way is never confused with its re-run), marks each cut
    episode ``episode_discarded``, says hello, and waits for the agent's answer to the last
-   finished training episode before the next one. A cut episode has no ``episode_end``, so
+   finished training episode before the next one. A resumed schedule with nothing left to run
+   ends at once when that episode is answered already: an agent that has answered every episode
+   may have exited (compose's does), and there is nothing to say hello for. A cut episode has no ``episode_end``, so
    no agent learns from it and no count includes it; the schedule runs it again under a new id.
 4. **A PLC restart cuts what is running.** The HMI's sample clock sees the scan counter go back
    (``PlcRestarted``), also while it waits for the agent; the run stops there, and the resumed
@@ -185,10 +187,12 @@ class HmiLink:
     ) -> bool:
         """True once the agent has answered ``episode`` (``lab.agent_ack >= episode``)."""
 
-        async def acked() -> bool:
-            return int((await self.plc.read(ACK))[ACK]) >= episode
+        return await _until(lambda: self.answered(episode), timeout_s, stop, guard=self.guard)
 
-        return await _until(acked, timeout_s, stop, guard=self.guard)
+    async def answered(self, episode: int) -> bool:
+        """Whether an agent has answered ``episode`` on this PLC (``lab.agent_ack >= episode``;
+        episode ids are unique within a data directory, and a restarted PLC holds 0)."""
+        return int((await self.plc.read(ACK))[ACK]) >= episode
 
 
 class AgentLink:

@@ -147,6 +147,50 @@ def test_waits_for_the_agents_gains(plc_process: Any, tmp_path: Path) -> None:
     assert all(r.kp == pytest.approx(3.0) for r in ep2)
 
 
+def test_a_resumed_schedule_with_nothing_left_ends_without_its_agent(
+    plc_process: Any, tmp_path: Path
+) -> None:
+    """An HMI killed after its last episode and brought back (compose's restart) finds its
+    agent gone: with the last episode answered it ends at once; unanswered, it still waits."""
+    plc = plc_process("--speed", "max")
+
+    async def agent(port: int) -> None:  # answers the hello and every episode, then the HMI ends
+        async with TagClient(PlcConnection(port=port)) as c:
+            link, acked = episodes.AgentLink(c, tmp_path), 0
+            while True:
+                await asyncio.sleep(0.02)
+                if (hello := await link.hello_to_answer()) is not None:
+                    await link.answer_hello(hello, acked)
+                for f in link.finished_after(acked):
+                    await link.ack(f.episode)
+                    acked = f.episode
+
+    exp = preset("train", cycles=1, hold_s=30, settle_s=5).model_copy(
+        update={"wait_for_gains": True, "gains_timeout_s": 5.0}
+    )
+    assert len(run_exp(plc.port, exp, tmp_path, agent).episodes) == 2
+
+    async def resumed() -> RunSummary:
+        runner = ExperimentRunner(
+            TagClient(PlcConnection(port=plc.port)), exp, tmp_path, resume=True
+        )
+        return await runner.run()
+
+    summary = asyncio.run(asyncio.wait_for(resumed(), timeout=60))
+    assert summary.episodes == [] and summary.wall_s < 4.0  # not the 5 s wait for an agent
+    assert [e["event"] for e in data.read_events(tmp_path)][-2:] == [
+        "schedule_done", "experiment_end"
+    ]
+
+    async def unanswer() -> None:  # as on a PLC restarted since: the last answer is not there
+        async with TagClient(PlcConnection(port=plc.port)) as c:
+            await c.write({"lab.agent_ack": 0})
+
+    asyncio.run(unanswer())
+    with pytest.raises(ExperimentError, match="no agent answered within 5 s"):
+        asyncio.run(asyncio.wait_for(resumed(), timeout=60))
+
+
 def test_a_schedule_that_waits_for_an_agent_stops_when_none_answers(
     plc_process: Any, tmp_path: Path
 ) -> None:

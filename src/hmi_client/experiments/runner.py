@@ -247,6 +247,14 @@ class ExperimentRunner:
 
     async def _schedule(self) -> None:
         exp = self.exp
+        if self.resumed_done and self._skip >= self.total:
+            last = self._resumed_after
+            if not (exp.wait_for_gains and last and not await self.link.answered(last)):
+                # killed after its last episode (and, if it waits for one, the agent's answer):
+                # nothing to run, and no agent to meet (compose's has exited by now)
+                self.events.emit("schedule_done", done=self.resumed_done)
+                log.info("schedule_done", done=self.resumed_done)
+                return
         if exp.safe_gains is not None:
             hc = self.plc.tuning_for(exp.safe_gains)
             await self.plc.write(
