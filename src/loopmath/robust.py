@@ -26,12 +26,19 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+from hc900 import PidGains
+from loopmath.fopdt import Fopdt, Sopdt
+from loopmath.oracle import box_starts, feasible_gains, starts_from_models
+from loopmath.tuning_rules import amigo_pid, simc_pi
+
 CONDITIONS: tuple[str, ...] = ("nominal", "valve50", "flowkp50")
 MAX_OS_PCT: Mapping[str, float] = {"nominal": 10.0, "valve50": 20.0, "flowkp50": 20.0}
 # One % of load IAE over the reference's weighs as much as one % of overshoot over its limit.
 LOAD_EXCESS_PER_PCT = 1.0
 # The reference itself, run in another batch, differs from its limit in the last bits.
 LOAD_RTOL = 1e-9
+# A measured run (the HMI's, through the PLC, with the level's noise) repeats to about this.
+MEASURED_LOAD_RTOL = 0.01
 
 
 @dataclass(frozen=True)
@@ -52,6 +59,7 @@ class RobustScore:
     outcomes: Mapping[str, Outcome]
     load_iae: float
     load_limit: float = math.inf
+    load_rtol: float = LOAD_RTOL  # how far over the limit still counts as meeting it
 
     def __post_init__(self) -> None:
         missing = [c for c in CONDITIONS if c not in self.outcomes]
@@ -79,7 +87,7 @@ class RobustScore:
         """How far over the constraints, in % (0: feasible): each condition's % OS over its
         limit, plus the load IAE's % over the reference's."""
         over = sum(max(0.0, _finite(self.outcomes[c].os_pct) - MAX_OS_PCT[c]) for c in CONDITIONS)
-        load_over = self.load_ratio - 1.0 if self.load_ratio > 1.0 + LOAD_RTOL else 0.0
+        load_over = self.load_ratio - 1.0 if self.load_ratio > 1.0 + self.load_rtol else 0.0
         return over + LOAD_EXCESS_PER_PCT * 100.0 * load_over
 
     @property
@@ -93,6 +101,38 @@ class RobustScore:
             out[f"os_{c}"] = self.outcomes[c].os_pct
         out |= {"load_iae": self.load_iae, "load_limit": self.load_limit, "excess": self.excess}
         return out
+
+
+def reference_pi(fopdt: Fopdt, *, span: float = 100.0, tc_s: float | None = None) -> PidGains:
+    """The load step's reference: SIMC PI from the FOPDT model (K in PV units per % of output,
+    ``span`` the PV's range) with Tc = ``tc_s`` (default 2 theta, at least 2 s: the paper's
+    Tc = 20 s on its rig)."""
+    tc = 2.0 * max(fopdt.theta, 1.0) if tc_s is None else tc_s
+    return simc_pi(fopdt.k * 100.0 / span, fopdt.tau, fopdt.theta, tc).gains
+
+
+def robust_starts(
+    fopdt: Fopdt,
+    sopdt: Sopdt | None,
+    reference: PidGains,
+    *,
+    span: float = 100.0,
+    out_pct: float | None = None,
+    screen: int = 0,
+    seed: int = 0,
+) -> list[PidGains]:
+    """The robust search's starts: AMIGO and the reference SIMC (tunings with the integral
+    action a load needs), the nominal search's (the second-lag model's optima, SIMC Tc = theta
+    and 2 theta: ``starts_from_models``), then ``screen`` tunings spread around the reference
+    (``box_starts``)."""
+    out = [reference]
+    if fopdt.theta > 0:
+        a = amigo_pid(fopdt.k * 100.0 / span, fopdt.tau, fopdt.theta)
+        out.insert(0, feasible_gains(a.kp, a.ki, a.kd))
+    out += starts_from_models(
+        fopdt, sopdt, span=span, max_os=MAX_OS_PCT["nominal"], out_pct=out_pct
+    )
+    return out + box_starts(reference, fopdt.theta, screen, seed=seed)
 
 
 def _finite(x: float) -> float:

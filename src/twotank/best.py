@@ -16,9 +16,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from hc900 import PidGains
-from loopmath.oracle import Oracle, box_starts, feasible_gains, starts_from_models
-from loopmath.robust import CONDITIONS, MAX_OS_PCT, Outcome, RobustScore
-from loopmath.tuning_rules import amigo_pid, simc_pi
+from loopmath.oracle import Oracle, starts_from_models
+from loopmath.robust import CONDITIONS, MAX_OS_PCT, Outcome, RobustScore, reference_pi
+from loopmath.robust import robust_starts as starts
 from twotank import batch
 from twotank.batch import StepModels
 from twotank.tank import Tank
@@ -55,10 +55,9 @@ def reference_gains(
 ) -> list[PidGains]:
     """The load step's reference on each tank: SIMC PI from its FOPDT model with Tc =
     ``tc_s[i]`` (default 2 theta; the paper's Tc = 20 s on its rig)."""
-    tcs = [2.0 * max(m.fopdt.theta, 1.0) for m in models] if tc_s is None else list(tc_s)
+    tcs: Sequence[float | None] = [None] * len(models) if tc_s is None else tc_s
     return [
-        simc_pi(m.k_pct, m.fopdt.tau, m.fopdt.theta, tc).gains
-        for m, tc in zip(models, tcs, strict=True)
+        reference_pi(m.fopdt, span=m.span_cm, tc_s=tc) for m, tc in zip(models, tcs, strict=True)
     ]
 
 
@@ -84,17 +83,13 @@ def robust_scores(
     ]
 
 
-def robust_starts(model: StepModels, tank: Tank, reference: PidGains) -> list[PidGains]:
-    """The robust search's starts: AMIGO and the reference SIMC (tunings with the integral
-    action a load needs), then the nominal search's (the model's optima, SIMC Tc = theta)."""
-    f = model.fopdt
-    out = [reference]
-    if f.theta > 0:
-        a = amigo_pid(model.k_pct, f.tau, f.theta)
-        out.insert(0, feasible_gains(a.kp, a.ki, a.kd))
-    return out + starts_from_models(
-        f, model.sopdt, span=model.span_cm, max_os=MAX_OS_PCT["nominal"],
-        out_pct=tank.operating_out_pct,
+def robust_starts(
+    model: StepModels, tank: Tank, reference: PidGains, screen: int = 0
+) -> list[PidGains]:
+    """The robust search's starts on ``tank`` (``loopmath.robust.robust_starts``)."""
+    return starts(
+        model.fopdt, model.sopdt, reference, span=model.span_cm, out_pct=tank.operating_out_pct,
+        screen=screen,
     )  # fmt: skip
 
 
@@ -118,7 +113,7 @@ def robust_oracles(
     os_ = [
         Oracle(
             budget=budget, max_os=MAX_OS_PCT["nominal"], restarts=restarts,
-            starts=robust_starts(m, t, r) + box_starts(r, m.fopdt.theta, screen),
+            starts=robust_starts(m, t, r, screen),
         )
         for t, m, r in zip(tanks, models, refs, strict=True)
     ]  # fmt: skip
