@@ -24,15 +24,17 @@ from hmi_client.experiments import (
     CONDITIONS,
     evaluate,
     find_best,
+    find_best_robust,
     relay_test,
     run_step_test,
     search_gains,
 )
 from hmi_client.tags import TagClient
-from loopmath.fopdt import FitError, Fopdt
+from loopmath.fopdt import FitError, Fopdt, Sopdt
 from loopmath.metrics import average
 from loopmath.oracle import starts_from_models
 from loopmath.relay import RelayError, relay_tuning
+from loopmath.robust import MAX_OS_PCT, reference_pi, robust_starts
 from loopmath.tuning_rules import simc_pi
 
 METRIC_KEYS = ("iae", "ise", "tv", "tv_u", "os_pct", "st_s")
@@ -88,16 +90,40 @@ def add_parsers(sub: Any, common: argparse.ArgumentParser) -> None:
         ("bo", 15, "Bayesian optimisation with the agent's experiment budget (15 evaluations)"),
     ):
         se = tsub.add_parser(name, parents=[common], help=what + ", over the evaluation sequence")
+        more = "; 40 with --robust, each four schedules" if name == "best" else ""
         se.add_argument(
-            "--budget", type=int, default=budget, help=f"evaluations (default {budget})"
+            "--budget", type=int, default=None, help=f"evaluations (default {budget}{more})"
         )
-        se.add_argument("--max-os", type=float, default=8.0, help="overshoot limit, %% (default 8)")
+        se.add_argument(
+            "--max-os", type=float, default=None,
+            help="overshoot limit, %% (default 8; --robust has its own: 10 nominal, 20 perturbed)",
+        )  # fmt: skip
         if name == "bo":
             se.add_argument("--seed", type=int, default=0, help="the search's seed (default 0)")
         else:
             se.add_argument(
                 "--from", dest="model_file", type=Path,
                 help="model JSON from step-test: start from its optima and SIMC",
+            )  # fmt: skip
+            se.add_argument(
+                "--robust", action="store_true",
+                help="optimise the robust merit: the mean IAE over nominal, outflow valve 50 %% "
+                     "and flow Gain halved, with %%OS <= 10/20 and a load step (valve x0.7 and "
+                     "back) no worse than the reference SIMC's; needs a model (--from, or the "
+                     "step test runs first)",
+            )  # fmt: skip
+            se.add_argument(
+                "--reference-tc", type=float, default=None, metavar="S",
+                help="--robust: the reference SIMC's Tc, s (default 2 theta of the model)",
+            )  # fmt: skip
+            se.add_argument(
+                "--screen", type=int, default=8, metavar="N",
+                help="--robust: tunings spread around the reference, tried first (default 8)",
+            )  # fmt: skip
+            se.add_argument(
+                "--load-hold-s", type=float, default=1200.0, metavar="S",
+                help="--robust: plant seconds at each valve opening of the load step "
+                     "(default 1200)",
             )  # fmt: skip
         se.add_argument(
             "--hold-s", type=float, default=240.0, help="plant seconds per step (default 240)"
@@ -252,10 +278,26 @@ def _gains(text: str, what: str) -> PidGains:
 
 
 async def tune_search(args: argparse.Namespace, conn: PlcConnection) -> int:
+    robust = getattr(args, "robust", False)
+    if robust and args.max_os is not None:
+        raise TagError("--max-os: --robust has its own limits (10 % nominal, 20 % perturbed)")
+    if args.budget is None:
+        args.budget = 40 if robust else 80 if args.rule == "best" else 15
     if args.budget < 1:
         raise TagError("--budget: must be at least 1 evaluation")
+    if args.max_os is None:
+        args.max_os = 8.0
+    if robust:
+        if args.screen < 0:
+            raise TagError("--screen: must be 0 or more")
+        if args.load_hold_s <= 0:
+            raise TagError("--load-hold-s: must be more than 0 s")
+        if args.reference_tc is not None and args.reference_tc <= 0:
+            raise TagError("--reference-tc: must be more than 0 s")
     start = [_gains(g, "--start") for g in args.start]
     sps = _numbers(args.setpoints, 4, "--setpoints") if args.setpoints else None
+    if robust:
+        return await _tune_robust(args, conn, start, sps)
     trials: list[Any]
     if args.rule == "best":
         starts = await _oracle_starts(args, conn, start)
@@ -294,35 +336,93 @@ async def tune_search(args: argparse.Namespace, conn: PlcConnection) -> int:
     return _emit(args, result, text)
 
 
-async def _oracle_starts(
-    args: argparse.Namespace, conn: PlcConnection, start: list[PidGains]
-) -> list[PidGains]:
-    """The model's optima and SIMC (with --from), then --start. With neither, the step test
-    runs first (its model in OUT/step-test/model.json): from the gains in force alone the
-    search stops at the nearest optimum (1.19 times the best on the paper's rig)."""
-    out: list[PidGains] = []
-    if args.model_file is None and not start:
+async def _tune_robust(
+    args: argparse.Namespace, conn: PlcConnection, start: list[PidGains], sps: list[float] | None
+) -> int:
+    """``tune best --robust``: the robust oracle from the model's robust starts and --start."""
+    fopdt, sopdt, span, rest = await _model_and_loop(args, conn)
+    try:
+        reference = reference_pi(fopdt, span=span, tc_s=args.reference_tc)
+        starts = robust_starts(fopdt, sopdt, reference, span=span, out_pct=rest,
+                               screen=args.screen) + start  # fmt: skip
+    except ValueError as exc:
+        raise TagError(f"--from {args.model_file}: {exc}") from exc
+    found = await find_best_robust(
+        conn, args.out, reference=reference, starts=starts, budget=args.budget,
+        hold_s=args.hold_s, load_hold_s=args.load_hold_s, setpoints=sps,
+    )  # fmt: skip
+    best = found.oracle.best
+    score = found.scores[best.number]
+    result = {
+        "method": "best", "robust": True, "budget": args.budget,
+        "max_os": dict(MAX_OS_PCT), "reference": reference.model_dump(),
+        "load_limit": found.load_limit, "starts": [g.model_dump() for g in starts],
+        "best": best.as_dict(), "score": score.as_dict(),
+        "history": str(args.out / "search.csv"),
+    }  # fmt: skip
+    (args.out / "best.json").write_text(json.dumps(result, indent=2), encoding="utf-8")
+    applied = ""
+    if args.apply:
+        async with TagClient(conn) as plc:
+            hc = await plc.write_gains(best.gains)
+        applied = (
+            f"\nwritten to the loop (Gain {hc.gain:.3f}, Reset {hc.reset:.4f}, Rate {hc.rate:.5f})"
+        )
+    g, r = best.gains, reference
+    per = ", ".join(
+        f"{c} {score.outcomes[c].iae:.2f} ({score.outcomes[c].os_pct:.1f} %OS)"
+        for c in CONDITIONS
+    )
+    text = (
+        f"best --robust: best of {len(found.oracle.trials)} evaluations (trial {best.number}): "
+        f"kp {g.kp:.4f}, ki {g.ki:.5f} 1/s, kd {g.kd:.4f} s: robust merit {score.merit:.2f}"
+        f"{'' if score.feasible else f' (no trial met the constraints; excess {score.excess:.2f})'}"
+        f"\n  IAE (%OS): {per}\n  load step IAE {score.load_iae:.1f} against the reference "
+        f"SIMC's {found.load_limit:.1f} (kp {r.kp:.4f}, ki {r.ki:.5f} 1/s)"
+        f"\nhistory in {args.out / 'search.csv'}{applied}"
+    )
+    return _emit(args, result, text)
+
+
+async def _model_and_loop(
+    args: argparse.Namespace, conn: PlcConnection
+) -> tuple[Fopdt, Sopdt | None, float, float]:
+    """The step-test models (--from, else the step test runs first: its model in
+    OUT/step-test/model.json), the PV's span and the loop's output at rest."""
+    if args.model_file is None:
         where = args.out / "step-test"
-        print(f"tune best: no --from model and no --start: running the step test first "
-              f"({where})", file=sys.stderr)  # fmt: skip
+        print(f"tune best: no --from model: running the step test first ({where})",
+              file=sys.stderr)  # fmt: skip
         try:
             tested = await run_step_test(conn, where)
         except FitError as exc:
             raise ProcedureError(f"step test: {exc}") from exc
         args.model_file = where / "model.json"
         write_models(args.model_file, tested.fopdt, tested.sopdt)
-    if args.model_file is not None:
-        try:
-            fopdt, sopdt = read_models(args.model_file)
-            async with TagClient(conn) as plc:
-                lo, hi = plc.map.pv_span("loop1")
-                rest = (await plc.read("loop1.out"))["loop1.out"]  # the output's room to move
-            out += starts_from_models(
-                fopdt, sopdt, span=hi - lo, max_os=args.max_os, out_pct=rest
-            )
-        except (ModelFileError, ValueError) as exc:
-            raise TagError(f"--from {args.model_file}: {exc}") from exc
-    return out + start
+    try:
+        fopdt, sopdt = read_models(args.model_file)
+    except ModelFileError as exc:
+        raise TagError(f"--from {args.model_file}: {exc}") from exc
+    async with TagClient(conn) as plc:
+        lo, hi = plc.map.pv_span("loop1")
+        rest = (await plc.read("loop1.out"))["loop1.out"]  # the output's room to move
+    return fopdt, sopdt, hi - lo, rest
+
+
+async def _oracle_starts(
+    args: argparse.Namespace, conn: PlcConnection, start: list[PidGains]
+) -> list[PidGains]:
+    """The model's optima and SIMC (with --from), then --start. With neither, the step test
+    runs first (its model in OUT/step-test/model.json): from the gains in force alone the
+    search stops at the nearest optimum (1.19 times the best on the paper's rig)."""
+    if args.model_file is None and start:
+        return start
+    fopdt, sopdt, span, rest = await _model_and_loop(args, conn)
+    try:
+        models = starts_from_models(fopdt, sopdt, span=span, max_os=args.max_os, out_pct=rest)
+    except ValueError as exc:
+        raise TagError(f"--from {args.model_file}: {exc}") from exc
+    return models + start
 
 
 async def run_evaluate(args: argparse.Namespace, conn: PlcConnection) -> int:

@@ -184,3 +184,59 @@ def test_tune_best_starts_from_the_step_test_models_optima(
                  "--out", str(tmp_path / "x"), *port]) == 2  # fmt: skip
     assert "--from" in capsys.readouterr().err
 
+
+
+def test_tune_best_robust_judges_each_trial_on_the_three_conditions_and_the_load(
+    plc_process: Any, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import asyncio
+
+    from hmi_client import data
+    from hmi_client.analysis.model_file import read_models, write_models
+    from hmi_client.config import PlcConnection
+    from hmi_client.tags import TagClient
+    from loopmath.fopdt import Fopdt, Sopdt
+    from loopmath.oracle import penalised
+    from loopmath.robust import reference_pi, robust_starts
+
+    path = tmp_path / "model.json"
+    write_models(path, Fopdt(3.52, 313.0, 9.78, 0.0, 1.0), Sopdt(3.52, 313.0, 4.39, 5.47, 0.0, 1.0))
+    plc = plc_process("--speed", "max", "--start-held", "--seed", "0")
+    port = ["--port", str(plc.port), "--hold-s", "120"]
+
+    async def rest() -> float:
+        async with TagClient(PlcConnection(port=plc.port)) as c:
+            return (await c.read("loop1.out"))["loop1.out"]
+
+    out = asyncio.run(rest())
+    for bad, field in (("--max-os=5", "--max-os"), ("--screen=-1", "--screen"),
+                       ("--load-hold-s=0", "--load-hold-s")):  # fmt: skip
+        assert main(["tune", "best", "--robust", bad, "--from", str(path),
+                     "--out", str(tmp_path / "bad"), *port]) == 2  # fmt: skip
+        assert field in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()  # refused before anything ran
+    where = tmp_path / "robust"
+    r = run_json(capsys, "tune", "best", "--robust", "--budget", "3", "--screen", "2",
+                 "--load-hold-s", "300", "--from", str(path), "--out", str(where),
+                 *port)  # fmt: skip
+    fopdt, sopdt = read_models(path)
+    ref = reference_pi(fopdt)  # SIMC Tc = 2 theta
+    assert r["reference"] == ref.model_dump()
+    want = robust_starts(fopdt, sopdt, ref, out_pct=out, screen=2)
+    assert r["starts"] == [g.model_dump() for g in want] and len(want) >= 6
+    # the load limit is the reference's own load step, as recorded: the error summed over it
+    rows = [x for x in data.read_rows(where / "reference-load") if x.episode > 0]
+    assert len(rows) == 600 and {x.valve_pct for x in rows} == {70.0, 100.0}
+    assert r["load_limit"] == pytest.approx(sum(abs(x.sp - x.pv) for x in rows), rel=1e-9)
+    scores = [json.loads((where / f"trial-{n:03d}" / "score.json").read_text()) for n in (1, 2, 3)]
+    assert [s["gains"] for s in scores] == r["starts"][:3]
+    for s in scores:
+        iaes = [s[f"iae_{c}"] for c in ("nominal", "valve50", "flowkp50")]
+        assert s["merit"] == pytest.approx(sum(iaes) / 3) and s["load_limit"] == r["load_limit"]
+    # each condition's IAE is that trial's own evaluation under it
+    ev = run_json(capsys, "metrics", str(where / "trial-002" / "valve50"))
+    assert ev["average"]["iae"] == pytest.approx(scores[1]["iae_valve50"], rel=1e-6)
+    # the best: feasible first, then the lower merit (infeasible: the merit plus its penalty)
+    best = min(scores, key=lambda s: (s["excess"] > 0, penalised(s["merit"], s["excess"])))
+    assert {"gains": {k: r["best"][k] for k in ("kd", "ki", "kp")}, **r["score"]} == best
+    assert r["best"]["trial"] == scores.index(best) + 1

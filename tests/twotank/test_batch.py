@@ -14,6 +14,7 @@ from hc900 import LoopTags, PidGains, to_hc900
 from hmi_client.config import PlcConnection
 from hmi_client.data import read_rows
 from hmi_client.experiments import evaluate as hmi_evaluate
+from hmi_client.experiments import load_step as hmi_load_step
 from plc_emulator.config import EmulatorConfig
 from plc_emulator.scan import ScanEngine
 from tests.plc_emulator.helpers import write_tag
@@ -182,3 +183,17 @@ def test_the_load_steps_integrated_error_is_the_output_move_over_ki() -> None:
     assert ie * slow.ki == pytest.approx(u_after - u_before, rel=1e-3)
     (iae,) = batch.load_step([rig], [slow], hold_s=hold)
     assert iae == pytest.approx(2 * abs(ie), rel=0.01)
+
+
+def test_the_load_step_batched_is_the_hmis_over_modbus(plc_process: Any, tmp_path: Path) -> None:
+    """The HMI's load-step schedule (the valve read, written to 0.7 of itself, then back) and
+    the batch's: the same integrated error, from rest at 63 cm."""
+    plc = plc_process("--speed", "max", "--start-held", "--noise-cm", "0")
+    conn = PlcConnection(port=plc.port, timeout_s=5.0)
+    g = PidGains(kp=3.0, ki=0.03, kd=6.0)
+    run = hmi_load_step(conn, g, tmp_path / "load", hold_s=600.0, settle_s=3000.0)
+    iae = asyncio.run(asyncio.wait_for(run, timeout=180))
+    (mine,) = batch.load_step([Tank(noise_cm=0.0)], [g], hold_s=600.0)
+    assert iae == pytest.approx(mine, rel=1e-4)
+    rows = [r for r in read_rows(tmp_path / "load") if r.episode > 0]
+    assert [r.valve_pct for r in (rows[0], rows[599], rows[600], rows[-1])] == [70, 70, 100, 100]

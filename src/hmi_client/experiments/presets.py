@@ -108,6 +108,33 @@ def _evaluate(
     )
 
 
+LOAD_VALVE_FACTOR = 0.7  # the load step: the outflow valve to 0.7 of its opening, then back
+LOAD_HOLD_S = 1200.0  # plant s at each opening (a few integral times of the slowest tunings)
+
+
+def _load_step(
+    hold_s: float = LOAD_HOLD_S,
+    setpoint: float = EVALUATION[-1],
+    factor: float = LOAD_VALVE_FACTOR,
+    **kw: Any,
+) -> Experiment:
+    # A load at a fixed setpoint (the evaluation's last, 63 cm on the rig): settled there, the
+    # outflow valve to ``factor`` of its opening for ``hold_s``, then back for as long. Each
+    # half is an episode; the load IAE is the error integrated over both.
+    if not 0.0 < factor < 1.0:
+        raise ExperimentError(f"factor: the valve's share of its opening, in (0, 1), not {factor:g}")
+    down = Phase(
+        name=f"valve x{factor:g}", setpoints=[setpoint], hold_s=hold_s, training=False,
+        perturb=Perturbation(valve_factor=factor),
+    )  # fmt: skip
+    back = Phase(name="valve back", setpoints=[setpoint], hold_s=hold_s, training=False)
+    kw.setdefault("supervisor", Supervisor(enabled=False))
+    return Experiment(
+        name="load-step", initial_sp=setpoint, settle_s=kw.pop("settle_s", 300.0),
+        phases=[down, back], **kw,
+    )  # fmt: skip
+
+
 def _step_test(du: float = 2.0, hold_s: float = 1200.0, **kw: Any) -> Experiment:
     ph = Phase(
         name="open-loop flow setpoint steps",
@@ -234,6 +261,7 @@ PRESETS: dict[str, Callable[..., Experiment]] = {
     "robust-flowkp50": lambda **kw: _evaluate(
         Perturbation(flow_gain_factor=0.5), name="robust-flowkp50", **kw
     ),
+    "load-step": _load_step,
     "step-test": _step_test,
     "relay": relay,
     "operations": operations,

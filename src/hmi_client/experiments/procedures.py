@@ -1,12 +1,16 @@
 """The study's procedures on the PLC, each one schedule in one runner session: the paper's
-evaluation (nominal or under a robustness condition), the searches for gains (the oracle and
-Bayesian optimisation), the open-loop step test with its FOPDT fit, and the relay test."""
+evaluation (nominal or under a robustness condition), the load step, the searches for gains
+(the oracle, nominal or robust, and Bayesian optimisation), the open-loop step test with its
+FOPDT fit, and the relay test."""
 
 from __future__ import annotations
 
+import json
 from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any, NamedTuple, TypeVar
+
+import numpy as np
 
 from hc900 import PidGains
 from hmi_client import data
@@ -18,7 +22,12 @@ from hmi_client.analysis.evaluation import (
 )
 from hmi_client.analysis.step_data import steps_from_rows
 from hmi_client.config import PlcConnection
-from hmi_client.experiments.presets import CONDITIONS, PERTURBED_SETTLE_S, preset
+from hmi_client.experiments.presets import (
+    CONDITIONS,
+    LOAD_HOLD_S,
+    PERTURBED_SETTLE_S,
+    preset,
+)
 from hmi_client.experiments.runner import ExperimentRunner, RunSummary
 from hmi_client.experiments.schema import Experiment, ExperimentError
 from hmi_client.tags import TagClient
@@ -27,6 +36,7 @@ from loopmath.gain_search import GainSearch, Trial, search
 from loopmath.metrics import average
 from loopmath.oracle import Evaluated, Oracle
 from loopmath.relay import LimitCycle
+from loopmath.robust import MAX_OS_PCT, MEASURED_LOAD_RTOL, Outcome, RobustScore
 
 T = TypeVar("T", Trial, Evaluated)  # a search's trial: a row of its search.csv
 
@@ -161,6 +171,116 @@ async def find_best(
         iae, os_pct = await objective(g)
         record(oracle.tell(g, iae, os_pct))
     return oracle
+
+
+async def load_step(
+    conn: PlcConnection,
+    gains: PidGains | None,
+    out_dir: Path,
+    *,
+    hold_s: float = LOAD_HOLD_S,
+    settle_s: float = PERTURBED_SETTLE_S,
+    setpoint: float | None = None,
+    release: bool = True,
+) -> float:
+    """The load step with ``gains`` (None: those in force), recorded in ``out_dir``: settled
+    at ``setpoint`` (default the evaluation's last, 63 cm) for ``settle_s`` (a slow tuning's
+    few integral times: the load meets a loop at rest), the outflow valve to 0.7 of its
+    opening for ``hold_s``, then back for as long. Returns the IAE over both (PV units x s)."""
+    kw: dict[str, Any] = {} if setpoint is None else {"setpoint": setpoint}
+    exp = preset("load-step", hold_s=hold_s, settle_s=settle_s, release=release, **kw)
+    if gains is not None:
+        exp = exp.model_copy(update={"gains": gains})
+    summary = await run_schedule(conn, exp, out_dir)
+    rows = [r for r in data.read_rows(summary.data_file) if r.episode > 0]
+    if len(rows) < 2:
+        raise ExperimentError(f"the load step recorded {len(rows)} samples in {out_dir}")
+    dt = float(np.median(np.diff([r.plant_time_s for r in rows])))
+    return float(sum(abs(r.sp - r.pv) for r in rows) * dt)
+
+
+async def robust_score(
+    conn: PlcConnection,
+    gains: PidGains,
+    out_dir: Path,
+    *,
+    load_limit: float,
+    hold_s: float = 240.0,
+    settle_s: float = 300.0,
+    perturbed_settle_s: float = PERTURBED_SETTLE_S,
+    load_hold_s: float = LOAD_HOLD_S,
+    release: bool = True,
+    setpoints: list[float] | None = None,
+) -> RobustScore:
+    """``gains``' robust score on the PLC (``loopmath.robust``): the evaluation under each
+    condition (``out_dir/CONDITION``) and the load step (``out_dir/load``), against the
+    reference's load IAE ``load_limit``; ``out_dir/score.json`` holds it."""
+    outcomes: dict[str, Outcome] = {}
+    for c in CONDITIONS:
+        r = await evaluate(
+            conn, gains, out_dir / c, condition=c, hold_s=hold_s, settle_s=settle_s,
+            perturbed_settle_s=perturbed_settle_s, release=release, setpoints=setpoints,
+        )  # fmt: skip
+        outcomes[c] = Outcome(r.average.iae, r.average.os_pct)
+    sp = None if setpoints is None else setpoints[-1]
+    load = await load_step(conn, gains, out_dir / "load", hold_s=load_hold_s,
+                           settle_s=perturbed_settle_s, setpoint=sp, release=release)  # fmt: skip
+    score = RobustScore(outcomes, load, load_limit, load_rtol=MEASURED_LOAD_RTOL)
+    (out_dir / "score.json").write_text(
+        json.dumps({"gains": gains.model_dump(), **score.as_dict()}, indent=2), encoding="utf-8"
+    )
+    return score
+
+
+class RobustBest(NamedTuple):
+    """The robust oracle's search on the PLC, with what it was judged against."""
+
+    oracle: Oracle
+    reference: PidGains  # the load step's reference tuning (SIMC)
+    load_limit: float  # its load IAE, PV units x s
+    scores: dict[int, RobustScore]  # each trial's, by trial number
+
+
+async def find_best_robust(
+    conn: PlcConnection,
+    out_dir: Path,
+    *,
+    reference: PidGains,
+    starts: list[PidGains],
+    budget: int = 40,
+    restarts: int = 1,
+    hold_s: float = 240.0,
+    settle_s: float = 300.0,
+    perturbed_settle_s: float = PERTURBED_SETTLE_S,
+    load_hold_s: float = LOAD_HOLD_S,
+    release: bool = True,
+    on_trial: Callable[[Evaluated], None] | None = None,
+    setpoints: list[float] | None = None,
+) -> RobustBest:
+    """The oracle on the robust merit, on the PLC: each trial is the evaluation under the
+    three conditions and the load step (``robust_score``, in ``out_dir/trial-NNN``), its IAE
+    the mean over the conditions, its constraint the overshoot limits and a load IAE no worse
+    than ``reference``'s (run first, in ``out_dir/reference-load``). ``starts`` first
+    (``loopmath.robust.robust_starts``), then compass searches (``restarts`` more from the
+    next-best starts) to ``budget`` trials; the history in ``out_dir/search.csv``."""
+    sp = None if setpoints is None else setpoints[-1]
+    limit = await load_step(conn, reference, out_dir / "reference-load", hold_s=load_hold_s,
+                            settle_s=perturbed_settle_s, setpoint=sp, release=release)  # fmt: skip
+    record = _history(out_dir, on_trial)
+    oracle = Oracle(budget=budget, max_os=MAX_OS_PCT["nominal"], starts=starts, restarts=restarts)
+    scores: dict[int, RobustScore] = {}
+    while not oracle.done:
+        g = oracle.ask()
+        n = len(oracle.trials) + 1
+        sc = await robust_score(
+            conn, g, out_dir / f"trial-{n:03d}", load_limit=limit, hold_s=hold_s,
+            settle_s=settle_s, perturbed_settle_s=perturbed_settle_s, load_hold_s=load_hold_s,
+            release=release, setpoints=setpoints,
+        )  # fmt: skip
+        t = oracle.tell(g, sc.merit, sc.worst_os_pct, excess=sc.excess)
+        scores[t.number] = sc
+        record(t)
+    return RobustBest(oracle, reference, limit, scores)
 
 
 class StepModels(NamedTuple):
