@@ -104,6 +104,11 @@ def parser() -> argparse.ArgumentParser:
         "--best-budget", type=int, help="evaluations of the best-PID search (default 80; 0 = none)"
     )
     rep.add_argument(
+        "--robust-budget", type=int,
+        help="evaluations of the robust best-PID search, on the batched rig (default 600; "
+        "0 = none)",
+    )  # fmt: skip
+    rep.add_argument(
         "--pretrained", metavar="FILE|shipped|none",
         help="the pretrained agent of the row 'meta-RL (pretrained)' (default shipped; none: "
         "leave the row out)",

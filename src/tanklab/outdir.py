@@ -18,7 +18,7 @@ from hmi_client.errors import OutputInUse
 LAB = ("data", "logs", "evaluation", "figures", "parts.json", "summary.json")
 STUDY = (
     "runs", "logs", "figures", "report.md", "results.json", "tunings.csv", "metrics.csv",
-    "nominal.csv", "robustness.csv", "learning_curve.csv",
+    "nominal.csv", "robustness.csv", "robust.csv", "learning_curve.csv",
 )  # fmt: skip
 SWEEP = ("runs", "figures", "sweep.json", "report.md")
 

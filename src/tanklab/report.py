@@ -18,6 +18,8 @@ from typing import Any
 import numpy as np
 
 from hmi_client.analysis.evaluation import Evaluation
+from loopmath.robust import CONDITIONS as ROBUST_CONDITIONS
+from loopmath.robust import MEASURED_LOAD_RTOL, Outcome, RobustScore
 from rl_agent.config import GainBounds
 from tanklab import paper
 from tanklab.results import StudyResults, Tuning
@@ -49,9 +51,46 @@ def _metrics(tun: Tunings, evaluations: Evaluations, name: str, cond: str) -> di
     return {**{k: float(avg[k]) for k in EVAL_METRICS}, "ms": float(tun[name].ms)}
 
 
-def tables(tun: Tunings, evaluations: Evaluations) -> dict[str, Any]:
-    """The nominal table (RL mean +- std over its runs, the baselines) and the robustness table
-    (each tuning, mean +- std over nominal and the two robustness conditions)."""
+def robust_rows(
+    tun: Tunings,
+    evaluations: Evaluations,
+    load: Mapping[str, float],
+    load_limit: float | None,
+    tau_s: float | None,
+) -> dict[str, dict[str, Any]]:
+    """Each tuning's robust score (``loopmath.robust``): IAE and % OS under each condition
+    (measured over Modbus), their mean (the merit), the load step's IAE (on the batch) against
+    the reference's, the integral time over the identified time constant, and whether it
+    meets the constraints (% OS <= 10/20, load no worse than the reference's within 1 %)."""
+    out: dict[str, dict[str, Any]] = {}
+    for n, t in tun.items():
+        ev = evaluations[n]
+        if not all(c in ev for c in ROBUST_CONDITIONS):
+            continue
+        outcomes = {c: Outcome(float(ev[c].average.iae), float(ev[c].average.os_pct))
+                    for c in ROBUST_CONDITIONS}  # fmt: skip
+        limit = math.inf if load_limit is None else load_limit
+        score = RobustScore(outcomes, load.get(n, math.nan), limit, load_rtol=MEASURED_LOAD_RTOL)
+        row: dict[str, Any] = score.as_dict()
+        row["load_ratio"] = score.load_ratio if n in load and load_limit else math.nan
+        row["ti_over_tau"] = t.kp / t.ki / tau_s if tau_s and t.ki > 0 else math.nan
+        row["feasible"] = score.feasible if n in load and load_limit else None
+        out[t.label] = row
+    return out
+
+
+def tables(
+    tun: Tunings,
+    evaluations: Evaluations,
+    load: Mapping[str, float] | None = None,
+    load_limit: float | None = None,
+    tau_s: float | None = None,
+) -> dict[str, Any]:
+    """The nominal table (RL mean +- std over its runs, the baselines), the robustness table
+    (each tuning, mean +- std over nominal and the two robustness conditions) and the robust
+    table (``robust_rows``). "IAE / best" is against the robust best where the study found
+    one (else the nominal best); ``cost`` is the robust best's nominal IAE over the nominal
+    best's (what robustness costs)."""
     conds = list(next(iter(evaluations.values())))
     per = {n: {c: _metrics(tun, evaluations, n, c) for c in conds} for n in tun}
     rl = [n for n, t in tun.items() if t.family == "rl"]
@@ -75,15 +114,22 @@ def tables(tun: Tunings, evaluations: Evaluations) -> dict[str, Any]:
         }
         for n, t in tun.items()
     }
-    best = next((n for n, t in tun.items() if t.family == "best"), None)
-    vs_best: dict[str, dict[str, float]] = {"nominal": {}, "robustness": {}}
+    nominal_best = next((n for n, t in tun.items() if t.family == "best"), None)
+    robust_best = next((n for n, t in tun.items() if t.family == "robust_best"), None)
+    best = robust_best or nominal_best
+    vs_best: dict[str, Any] = {"nominal": {}, "robustness": {}, "against": None}
     if best is not None:
         b_nom = per[best]["nominal"]["iae"]
         b_rob = robustness[tun[best].label]["iae"][0]
+        vs_best["against"] = tun[best].label
         vs_best["nominal"] = {name: row["iae"][0] / b_nom for name, row in nominal.items()}
         vs_best["robustness"] = {name: row["iae"][0] / b_rob for name, row in robustness.items()}
+    cost = None
+    if robust_best is not None and nominal_best is not None:
+        cost = per[robust_best]["nominal"]["iae"] / per[nominal_best]["nominal"]["iae"]
+    robust = robust_rows(tun, evaluations, load or {}, load_limit, tau_s)
     return {"conditions": conds, "per_tuning": per, "nominal": nominal, "robustness": robustness,
-            "iae_vs_best": vs_best}  # fmt: skip
+            "robust": robust, "iae_vs_best": vs_best, "robustness_cost": cost}  # fmt: skip
 
 
 def meta_row(tun: Tunings, metas: list[str]) -> str:
@@ -109,7 +155,8 @@ def meta_note(tab: dict[str, Any]) -> str | None:
         parts.append(f"SIMC Tc=20 {nom['SIMC Tc=20']['iae'][0]:.2f}")
     r = tab.get("iae_vs_best", {}).get("nominal", {}).get(key)
     if r is not None:
-        parts.append(f"{r:.2f} times the best PID")
+        against = tab["iae_vs_best"].get("against") or "the best PID"
+        parts.append(f"{r:.2f} times {against}'s nominal IAE")
     return "; ".join(parts)
 
 
@@ -151,8 +198,9 @@ def ordering(tab: dict[str, Any], tun: Tunings) -> dict[str, Any]:
     # runs (as the IAE and ISE checks take it), not each run against the relay
     relay = {t.label for t in tun.values() if t.family == "relay"}
     # the paper's rows only: the pretrained agent's is a note beside the ordering, not in it
+    peers = {t.label for t in tun.values() if t.family == "robust_best"}
     others = {label: row["tv_u"][0] for label, row in nom.items()
-              if label not in relay and not label.startswith("meta-RL (")}  # fmt: skip
+              if label not in relay | peers and not label.startswith("meta-RL (")}  # fmt: skip
     top = max(others, key=lambda k: others[k]) if others else "none"
     worst_other = others.get(top, float("nan"))
     for t in tun.values():
@@ -218,6 +266,12 @@ def write_csvs(results: StudyResults, tab: dict[str, Any], out: Path) -> dict[st
         _write_csv(p, head, [(name, *(v for k in METRICS for v in row[k]), vb.get(name, ""))
                              for name, row in tab[key].items()])  # fmt: skip
         files[key] = str(p)
+    if tab.get("robust"):
+        p = out / "robust.csv"
+        keys = list(next(iter(tab["robust"].values())))
+        _write_csv(p, ("method", *keys),
+                   [(name, *(_blank(r[k]) for k in keys)) for name, r in tab["robust"].items()])  # fmt: skip
+        files["robust"] = str(p)
     p = out / "learning_curve.csv"
     rows = []
     for run, tr in results.training.items():
@@ -320,11 +374,20 @@ def report_md(results: StudyResults, out: Path, tab: dict[str, Any], verdict: di
             "noise costs more than the derivative gains, and end 1.20 times the best PID in "
             "median over ten seeds (docs/design-notes.md, variant kd60)."
         )
-        lines += ["", f"IAE / best is against the best PID found by the oracle "
+        lines += ["", f"The nominal best PID was found by the oracle "
                       f"(`loopmath.oracle`: a direct search from the step test's models, "
                       f"{results.searches['best'].budget if 'best' in results.searches else 0} "
                       f"evaluations at most): {best.label}, kp {best.kp:.3f}, ki {best.ki:.5f}, "
                       f"kd {best.kd:.2f} s. {bound}"]  # fmt: skip
+    rbest = next((t for t in tun.values() if t.family == "robust_best"), None)
+    if rbest is not None:
+        n = results.searches["robust_best"].budget if "robust_best" in results.searches else 0
+        lines += ["", f"IAE / best is against the robust best PID: the oracle on the robust "
+                      f"merit (`hmi-client tune best --robust`, here on the batched rig without "
+                      f"noise, {n} evaluations at most): kp {rbest.kp:.3f}, ki {rbest.ki:.5f}, "
+                      f"kd {rbest.kd:.2f} s. See \"Robust performance\" below."]  # fmt: skip
+    elif best is not None:
+        lines += ["", "IAE / best is against the nominal best PID."]
     lines += ["", "TV and TV_u beside the paper's: see docs/design-notes.md (\"Sensor noise\") for "
               "why a PI on this loop cannot show both the paper's TV (about 1.5) and its TV_u "
               "(about 9) under the paper's normalisation.", ""]  # fmt: skip
@@ -338,15 +401,57 @@ def report_md(results: StudyResults, out: Path, tab: dict[str, Any], verdict: di
         if pr and pr in paper.ROBUSTNESS:
             rows.append((pr, "paper", *(_cell(paper.ROBUSTNESS[pr][k], k) for k in METRICS), ""))
     lines += _md_table(("method", "source", *(HEADERS[k] for k in METRICS), "IAE / best"), rows)
+    lines += robust_md(results, tab)
     lines += ["", "## Figures", ""]
     lines += [f"![{k}]({Path(v).relative_to(out)})" for k, v in figures.items()]
     lines += ["", "## Files", "",
               "- `results.json`: every number above, the tables and the verdict",
-              "- `tunings.csv`, `metrics.csv` (every tuning × condition), `nominal.csv`, "
+              "- `tunings.csv`, `metrics.csv` (every tuning × condition), `nominal.csv`, `robust.csv`, "
               "`robustness.csv`, `learning_curve.csv`",
               f"- raw process data of every run (HMI recorder CSV + events): `{results.data}`",
               "- logs of the emulator: `logs/plc.log`", ""]  # fmt: skip
     return "\n".join(lines)
+
+
+def robust_md(results: StudyResults, tab: dict[str, Any]) -> list[str]:
+    """The robust-performance section: each tuning's IAE (% OS) under each condition, the
+    merit, the load step, Ti/tau and the constraints, and what robustness costs."""
+    rob = tab.get("robust") or {}
+    if not rob:
+        return []
+    limit = results.load_limit
+    lines = ["", "## Robust performance (the merit the tuners aim at: `loopmath.robust`)", "",
+             "IAE (% OS) under each condition, over Modbus as above; the merit is their mean. "
+             "The load step (outflow valve 100 -> 70 % and back at 63 cm, 1,200 s each) is "
+             "run on the batched rig without noise"
+             + (f", against SIMC Tc = 20's {limit:.0f} cm s" if limit else "")
+             + f". Ti / tau is kp/ki over the step test's tau ({results.model.tau:.1f} s). A "
+             "tuning meets the constraints with % OS <= 10 nominal and <= 20 perturbed and a "
+             "load IAE no worse than the reference's (within 1 %).", ""]  # fmt: skip
+    vb = tab.get("iae_vs_best", {}).get("robustness", {})
+
+    def cell(r: dict[str, Any], c: str) -> str:
+        return f"{_fmt(r[f'iae_{c}'], 'iae')} ({_fmt(r[f'os_{c}'], 'os_pct')})"
+
+    rows = []
+    for name, r in rob.items():
+        ok = r["feasible"]
+        rows.append((
+            name, cell(r, "nominal"), cell(r, "valve50"), cell(r, "flowkp50"),
+            _fmt(r["merit"], "iae"), "n/a" if math.isnan(r["load_iae"]) else f"{r['load_iae']:.0f}",
+            _fmt(r["load_ratio"], "iae"), _fmt(r["ti_over_tau"], "iae"),
+            "n/a" if ok is None else "yes" if ok else "no",
+            "" if name not in vb else f"{vb[name]:.2f}",
+        ))  # fmt: skip
+    lines += _md_table(
+        ("tuning", "nominal", "valve 50 %", "flow Gain / 2", "merit", "load IAE (cm s)",
+         "load / SIMC Tc=20", "Ti / tau", "meets", "IAE / best"), rows,
+    )  # fmt: skip
+    cost = tab.get("robustness_cost")
+    if cost is not None:
+        lines += ["", f"What robustness costs: the robust best's nominal IAE is {cost:.2f} times "
+                      "the nominal best's."]  # fmt: skip
+    return lines
 
 
 def write(results: StudyResults, out: Path) -> dict[str, Any]:
@@ -355,7 +460,8 @@ def write(results: StudyResults, out: Path) -> dict[str, Any]:
     from tanklab import figures as figs
 
     out.mkdir(parents=True, exist_ok=True)
-    tab = tables(results.tunings, results.evaluations)
+    tab = tables(results.tunings, results.evaluations, results.load, results.load_limit,
+                 results.model.tau)  # fmt: skip
     verdict = ordering(tab, results.tunings)
     files = write_csvs(results, tab, out)
     fig_paths = figs.all_figures(results, out / "figures")
@@ -363,7 +469,9 @@ def write(results: StudyResults, out: Path) -> dict[str, Any]:
         **results.as_json(),
         "out": str(out),
         "tables": {
-            k: tab[k] for k in ("conditions", "per_tuning", "nominal", "robustness", "iae_vs_best")
+            k: tab[k]
+            for k in ("conditions", "per_tuning", "nominal", "robustness", "robust",
+                      "iae_vs_best", "robustness_cost")
         },
         "verdict": verdict,
         "paper": {"model": paper.MODEL, "nominal": paper.NOMINAL, "robustness": paper.ROBUSTNESS},

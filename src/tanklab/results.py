@@ -15,8 +15,11 @@ from pydantic import BaseModel, ConfigDict, Field
 from hmi_client.analysis.evaluation import Evaluation, Metrics
 
 # rl: the paper's three headline runs (its nominal "RL" row); rl_grid: the appendix's others
-Family = Literal["rl", "meta", "rl_grid", "simc", "relay", "bo", "best"]
-FAMILIES: tuple[Family, ...] = ("rl", "meta", "rl_grid", "simc", "relay", "bo", "best")  # report order
+# best: the oracle on the nominal evaluation; robust_best: on the robust merit (loopmath.robust)
+Family = Literal["rl", "meta", "rl_grid", "simc", "relay", "bo", "best", "robust_best"]
+FAMILIES: tuple[Family, ...] = (
+    "rl", "meta", "rl_grid", "simc", "relay", "bo", "best", "robust_best"
+)  # report order  # fmt: skip
 
 
 class _Frozen(BaseModel):
@@ -128,6 +131,11 @@ class StudyResults(_Frozen):
     tunings: dict[str, Tuning]  # in the report's order
     evaluations: dict[str, dict[str, Evaluation]]  # tuning -> condition -> evaluation
     training: dict[str, TrainingRun]
+    # each tuning's load step (outflow valve 100 -> 70 % and back at 63 cm, 1,200 s each), IAE
+    # in cm s, on the batched rig without noise (equal to the HMI's load-step schedule over
+    # Modbus to 1e-4: tests/twotank/test_batch.py); empty in results from before it was run
+    load: dict[str, float] = Field(default_factory=dict)
+    load_limit: float | None = None  # the robust merit's: SIMC Tc = 20's load IAE on the batch
     data: str  # the runs' process data
     started: str = ""
     wall_s: float = 0.0

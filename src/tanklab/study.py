@@ -43,6 +43,7 @@ from loopmath.fopdt import Fopdt
 from loopmath.gain_search import GainSearch
 from loopmath.oracle import Oracle, starts_from_models
 from loopmath.relay import RelayError, relay_tuning
+from loopmath.robust import MAX_OS_PCT
 from loopmath.sensitivity import max_sensitivity
 from loopmath.tuning_rules import simc_pi
 from rl_agent import meta
@@ -93,6 +94,11 @@ class StudyConfig(RunTiming):
     bo_budget: int = Field(
         default=15, ge=0, le=500,
         description="evaluations of the Bayesian-optimisation peer (0 = leave it out)",
+    )  # fmt: skip
+    robust_budget: int = Field(
+        default=600, ge=0, le=5000,
+        description="evaluations of the robust best-PID search (the oracle on the robust merit, "
+        "loopmath.robust, on the batched rig: about 10 s; 0 = leave it out)",
     )  # fmt: skip
     max_os: float = Field(
         default=8.0, gt=0, description="overshoot limit of both searches, % of the step"
@@ -179,6 +185,44 @@ DEFAULT_KTAU = 0.1  # the emulator's anti-windup gain, for tunings that do not s
 # the phases differ.
 LOCKSTEP_PACE, AGENT_S, RELAY_PLANT_S, SEARCH_S = 560.0, 1.5, 600.0, 0.5
 RUN_START_S = 10.0  # a Ray task's start-up: its worker, its soft-PLC's process
+
+
+ROBUST_SEARCH_S = 12.0  # the robust oracle's 600 evaluations on the batch (9 s measured)
+REFERENCE_TC_S = 20.0  # the robust merit's load reference on the rig: SIMC Tc = 20 s
+
+
+def robust_best_on_batch(budget: int, timing: dict[str, float]) -> tuple[Oracle, float]:
+    """The robust oracle (``twotank.best.robust_oracles``) on the batched rig, noise-free, with
+    the study's evaluation ``timing``: the privileged reference, as the nominal oracle is over
+    Modbus. Its step test is the batch's own; the load reference is SIMC Tc = 20 s. Returns
+    the search and the load limit (cm s)."""
+    from twotank import batch
+    from twotank.best import quiet, robust_oracles
+    from twotank.tank import Tank
+
+    rig = quiet(Tank())
+    found, limits = robust_oracles(
+        [rig], batch.step_test([rig]), budget, reference_tc_s=[REFERENCE_TC_S], timing=timing
+    )
+    return found[0], limits[0]
+
+
+def load_steps_on_batch(tunings: dict[str, Tuning]) -> dict[str, float]:
+    """Each tuning's load-step IAE (cm s) on the batched rig, noise-free, with its own ktau."""
+    from twotank import batch
+    from twotank.best import quiet
+    from twotank.tank import Tank
+
+    rig = quiet(Tank())
+    out: dict[str, float] = {}
+    by_ktau: dict[float, list[str]] = {}
+    for name, t in tunings.items():
+        by_ktau.setdefault(DEFAULT_KTAU if t.ktau is None else t.ktau, []).append(name)
+    for ktau, names in by_ktau.items():
+        gains = [PidGains(kp=tunings[n].kp, ki=tunings[n].ki, kd=tunings[n].kd) for n in names]
+        iaes = batch.load_step([rig] * len(names), gains, ktau=ktau)
+        out |= dict(zip(names, iaes, strict=True))
+    return {n: out[n] for n in tunings}
 
 
 def _tc_name(tc: float) -> str:
@@ -313,7 +357,8 @@ class Study:
     def tuning_names(self) -> list[str]:
         rl = [f"{e.key}_s{s}" for e in (*self.experiments, *self.meta_experiments)
               for s in self._seeds()]  # fmt: skip
-        searches = [n for n, b in (("best", self.cfg.best_budget), ("bo", self.cfg.bo_budget)) if b]
+        searches = [n for n, b in (("best", self.cfg.best_budget), ("bo", self.cfg.bo_budget),
+                                   ("robust_best", self.cfg.robust_budget)) if b]  # fmt: skip
         return [*rl, *(_tc_name(tc) for tc in self.cfg.tcs), "relay_slow", "relay_fast", *searches]
 
     @property
@@ -332,6 +377,9 @@ class Study:
         n_search = int(c.best_budget > 0) + int(c.bo_budget > 0)
         budget = c.best_budget + c.bo_budget
         searches = self._work(budget * self._eval_plant_s()) + SEARCH_S * budget
+        if c.robust_budget:
+            n_search += 1
+            searches += ROBUST_SEARCH_S
         ident = self._work(c.settle_s + 4 * c.step_hold_s) + self._work(c.settle_s + RELAY_PLANT_S)
         if c.appendix:  # the grid in parallel, each run with its own start-up; then the searches'
             workers = c.workers or os.cpu_count() or 1
@@ -451,6 +499,25 @@ class Study:
                 b.gains, label=label, family="best" if key == "best" else "bo"
             )
 
+        load_limit: float | None = None
+        if c.robust_budget:
+            progress.start(f"robust best PID (oracle --robust, on the batched rig): "
+                           f"{c.robust_budget} evaluations")  # fmt: skip
+            timing = {"hold_s": c.eval_hold_s, "settle_s": c.settle_s,
+                      "perturbed_settle_s": c.perturbed_settle_s}  # fmt: skip
+            found, load_limit = await asyncio.to_thread(
+                robust_best_on_batch, c.robust_budget, timing
+            )
+            b = found.best
+            searches["robust_best"] = SearchResult(
+                budget=c.robust_budget, max_os=MAX_OS_PCT["nominal"], best_trial=b.number,
+                feasible=b.feasible, trials=[t.as_dict() for t in found.trials],
+            )  # fmt: skip
+            tunings["robust_best"] = self._tuning(
+                b.gains, label="robust best PID (oracle --robust)", family="robust_best"
+            )
+            progress.advance(ROBUST_SEARCH_S)
+
         training: dict[str, TrainingRun] = {}
         evaluations: dict[str, dict[str, Evaluation]] = {}
         if c.appendix:  # the grid on Ray; the searches stay on this PLC
@@ -498,6 +565,7 @@ class Study:
                 progress.advance(self._work(self._eval_plant_s(cond)))
         # the paper's order, then the peers
         tunings = dict(sorted(tunings.items(), key=lambda kv: FAMILIES.index(kv[1].family)))
+        load = await asyncio.to_thread(load_steps_on_batch, tunings)
         return StudyResults(
             config=c.model_dump(mode="json"),
             model=FopdtModel.model_validate(model.as_dict()),
@@ -507,6 +575,8 @@ class Study:
             tunings=tunings,
             evaluations={n: evaluations[n] for n in tunings},
             training=training,
+            load=load,
+            load_limit=load_limit,
             data=str(self.runs_dir),
         )
 

@@ -479,13 +479,15 @@ def load_step(
     hold_s: float | None = None,
     noise: bool = False,
     seed: int = 0,
+    ktau: float = KTAU,
 ) -> list[float]:
     """The IAE (PV units x s: cm s) of a load step at a fixed setpoint, every tank at once:
     at rest at the evaluation's last setpoint (63 cm on the paper's rig), the outflow valve
     to ``LOAD_VALVE_FACTOR`` of its opening (100 -> 70 %) for ``hold_s``, then back for as
-    long (default :func:`load_hold_s`); the error integrated over both."""
+    long (default :func:`load_hold_s`); the error integrated over both. ``ktau``: the level
+    loop's anti-windup gain, 1/s."""
     sp = np.array([t.evaluation_setpoints[-1] for t in tanks])
-    b = Batch(tanks, gains, start_level_cm=list(sp), noise=noise, seed=seed)
+    b = Batch(tanks, gains, start_level_cm=list(sp), noise=noise, seed=seed, ktau=ktau)
     b.set_setpoint(sp)
     hold = load_hold_s(tanks) if hold_s is None else hold_s
     valve = np.array([t.valve_pct for t in tanks])

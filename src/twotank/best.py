@@ -13,7 +13,8 @@ reference SIMC tuning's (Tc = 2 theta from the tank's own step test, or as given
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 from hc900 import PidGains
 from loopmath.oracle import Oracle, starts_from_models
@@ -39,13 +40,20 @@ def quiet(t: Tank) -> Tank:
 
 
 def evaluate_many(
-    jobs: Sequence[tuple[int, PidGains]], tanks: Sequence[Tank], *, condition: str = "nominal"
+    jobs: Sequence[tuple[int, PidGains]],
+    tanks: Sequence[Tank],
+    *,
+    condition: str = "nominal",
+    timing: Mapping[str, float] | None = None,
 ) -> list[tuple[float, float]]:
-    """(IAE, % OS) of each (tank index, tuning) under ``condition``, CHUNK at a time."""
+    """(IAE, % OS) of each (tank index, tuning) under ``condition``, CHUNK at a time;
+    ``timing``: the evaluation's hold_s, settle_s, perturbed_settle_s (``batch.evaluate``)."""
     out: list[tuple[float, float]] = []
+    kw: dict[str, Any] = dict(timing or {})
     for i in range(0, len(jobs), CHUNK):
         part = jobs[i : i + CHUNK]
-        res = batch.evaluate([tanks[j] for j, _ in part], [g for _, g in part], condition=condition)
+        res = batch.evaluate([tanks[j] for j, _ in part], [g for _, g in part],
+                             condition=condition, **kw)  # fmt: skip
         out += [(e.iae, e.os_pct) for e in res]
     return out
 
@@ -67,12 +75,13 @@ def robust_scores(
     load_limits: Sequence[float],
     *,
     load_hold_s: float | None = None,
+    timing: Mapping[str, float] | None = None,
 ) -> list[RobustScore]:
-    """The robust score of each (tank index, tuning): the evaluation under each condition and
-    the load step (held ``load_hold_s``, default ``batch.load_hold_s`` of all ``tanks``),
-    against ``load_limits[tank index]``."""
+    """The robust score of each (tank index, tuning): the evaluation under each condition (its
+    ``timing``, as ``evaluate_many``) and the load step (held ``load_hold_s``, default
+    ``batch.load_hold_s`` of all ``tanks``), against ``load_limits[tank index]``."""
     hold = batch.load_hold_s(tanks) if load_hold_s is None else load_hold_s
-    by = {c: evaluate_many(jobs, tanks, condition=c) for c in CONDITIONS}
+    by = {c: evaluate_many(jobs, tanks, condition=c, timing=timing) for c in CONDITIONS}
     loads: list[float] = []
     for i in range(0, len(jobs), CHUNK):
         part = jobs[i : i + CHUNK]
@@ -101,12 +110,14 @@ def robust_oracles(
     reference_tc_s: Sequence[float] | None = None,
     screen: int = ROBUST_SCREEN,
     restarts: int = ROBUST_RESTARTS,
+    timing: Mapping[str, float] | None = None,
 ) -> tuple[list[Oracle], list[float]]:
     """One robust oracle per tank (noise-free: pass quiet tanks) in lockstep to its budget:
     each trial's IAE is the robust merit, its % OS the worst condition's, its excess the
     robust score's. Its starts are ``robust_starts`` and ``screen`` tunings spread around the
     reference (``box_starts``); after the first compass search, ``restarts`` more from the
-    next-best starts. Returns the oracles and each tank's reference load IAE (cm s)."""
+    next-best starts. ``timing``: the evaluation's (``evaluate_many``). Returns the oracles
+    and each tank's reference load IAE (cm s)."""
     refs = reference_gains(models, reference_tc_s)
     hold = batch.load_hold_s(tanks)
     limits = batch.load_step(tanks, refs, hold_s=hold)
@@ -119,7 +130,7 @@ def robust_oracles(
     ]  # fmt: skip
     while not all(o.done for o in os_):
         asks = [(j, os_[j].ask()) for j, o in enumerate(os_) if not o.done]
-        scores = robust_scores(asks, tanks, limits, load_hold_s=hold)
+        scores = robust_scores(asks, tanks, limits, load_hold_s=hold, timing=timing)
         for (j, g), sc in zip(asks, scores, strict=True):
             os_[j].tell(g, sc.merit, sc.worst_os_pct, excess=sc.excess)
     return os_, limits

@@ -61,7 +61,7 @@ def test_the_study_writes_every_part_of_the_report(study: tuple[Path, dict[str, 
     # best-PID search; each evaluated nominally and under both robustness conditions
     assert list(res["tunings"]) == ["rl_kp4_s0", "rl_kp2_s0", "rl_kp4c_s0", "meta_kp4_s0",
                                     "meta_kp2_s0", "simc_tc20", "simc_tc30", "relay_slow",
-                                    "relay_fast", "bo", "best"]  # fmt: skip
+                                    "relay_fast", "bo", "best", "robust_best"]  # fmt: skip
     # the pretrained agent: 3 episodes (the default), its first write past the trust region
     for key in ("meta_kp4_s0", "meta_kp2_s0"):
         hist = res["training"][key]["history"]
@@ -125,12 +125,29 @@ def test_numbers_agree_between_json_csv_report_and_raw_data(
     assert f"| SIMC Tc=20 | ours | {simc['iae']:.2f} | {simc['ise']:.2f} |" in md
     assert ("**Reproduced**" in md) == res["verdict"]["reproduced"]
     # every row's IAE as a ratio to the best PID's
+    # every row's IAE as a ratio to the robust best PID's (on the batch, with the study's timing)
     ratio = res["tables"]["iae_vs_best"]["nominal"]
-    assert ratio["best PID (oracle)"] == pytest.approx(1.0)
-    assert ratio["SIMC Tc=20"] == pytest.approx(simc["iae"] / per["best"]["nominal"]["iae"])
+    assert res["tables"]["iae_vs_best"]["against"] == "robust best PID (oracle --robust)"
+    assert ratio["robust best PID (oracle --robust)"] == pytest.approx(1.0)
+    assert ratio["SIMC Tc=20"] == pytest.approx(simc["iae"] / per["robust_best"]["nominal"]["iae"])
     assert f"| {ratio['SIMC Tc=20']:.2f} |" in md
+    assert res["tables"]["robustness_cost"] == pytest.approx(
+        per["robust_best"]["nominal"]["iae"] / per["best"]["nominal"]["iae"]
+    )
+    assert f"the robust best's nominal IAE is {res['tables']['robustness_cost']:.2f} times" in md
     b = res["tunings"]["best"]
     assert f"found by the oracle (`loopmath.oracle`: a direct search from the step test's models, 4 evaluations at most): best PID (oracle), kp {b['kp']:.3f}" in md
+    # the robust table: each tuning's conditions as measured, its load step on the batch
+    rob = res["tables"]["robust"]
+    assert set(res["load"]) == set(res["tunings"]) and res["load_limit"] > 0
+    for n, t in res["tunings"].items():
+        r = rob[t["label"]]
+        assert r["merit"] == pytest.approx(sum(per[n][c]["iae"] for c in res["evaluations"][n]) / 3)
+        assert r["load_iae"] == res["load"][n] and r["ti_over_tau"] == pytest.approx(
+            t["kp"] / t["ki"] / res["model"]["tau"])
+    rs = res["searches"]["robust_best"]
+    assert len(rs["trials"]) == 600 and rs["feasible"]
+    assert rs["trials"][rs["best_trial"] - 1]["kp"] == res["tunings"]["robust_best"]["kp"]
     assert ("within the agent's bounds" in md) == (b["kd"] <= 20.0)
     for c in res["verdict"]["checks"]:
         assert f"- {'✓' if c['holds'] else '✗'} {c['check']}: {c['detail']}" in md
@@ -257,6 +274,38 @@ def test_ordering_holds_when_rl_is_better_and_the_relay_noisiest() -> None:
     assert len(v["checks"]) == 7
 
 
+def test_with_a_robust_best_the_ratios_are_against_it_and_the_robust_table_scores_each() -> None:
+    res = _fake({
+        "rl_a": ("rl", {"iae": 30.0, "ise": 20.0, "tv": 1.1, "os_pct": 8.0, "tv_u": 2.0}),
+        "simc_tc20": ("simc", {"iae": 40.0, "ise": 25.0, "tv": 1.0, "os_pct": 7.0, "tv_u": 2.0}),
+        "relay_slow": ("relay", {"iae": 50.0, "ise": 30.0, "tv_u": 9.0}),
+        "best": ("best", {"iae": 25.0, "os_pct": 12.0}),
+        "robust_best": ("robust_best", {"iae": 27.5, "tv_u": 20.0}),
+    })  # fmt: skip
+    tun, ev = res
+    ev["robust_best"]["valve50"] = ev["robust_best"]["valve50"].model_copy(
+        update={"average": Metrics.of({**ev["robust_best"]["valve50"].average.as_dict(),
+                                       "iae": 30.5})}
+    )
+    load = {"rl_a": 500.0, "simc_tc20": 900.0, "relay_slow": 1500.0, "best": 1200.0,
+            "robust_best": 300.0}  # fmt: skip
+    tab = tables(tun, ev, load, 900.0, 100.0)
+    assert tab["iae_vs_best"]["against"] == "robust_best"
+    assert tab["iae_vs_best"]["nominal"]["best PID"] == pytest.approx(25.0 / 27.5)
+    assert tab["robustness_cost"] == pytest.approx(27.5 / 25.0)
+    rob = tab["robust"]
+    assert rob["robust_best"]["merit"] == pytest.approx((27.5 + 30.5 + 27.5) / 3)
+    assert rob["robust_best"]["load_ratio"] == pytest.approx(300.0 / 900.0)
+    assert rob["robust_best"]["feasible"] and rob["SIMC Tc=20"]["feasible"]  # its own limit
+    assert not rob["relay slow"]["feasible"]  # the load
+    assert not rob["best PID"]["feasible"]  # 12 % OS nominal, and the load
+    assert rob["rl_a"]["ti_over_tau"] == pytest.approx(1.0 / 0.01 / 100.0)
+    # a peer's TV_u is not the paper's row the relay's is judged against
+    v = ordering(tab, tun)
+    tvu = next(c for c in v["checks"] if "worst TV_u" in c["check"])
+    assert tvu["holds"] and "robust_best" not in tvu["detail"]
+
+
 def test_the_relay_tv_u_check_compares_the_tables_rows_with_rl_as_its_mean() -> None:
     """As the paper's table does, and as the IAE and ISE checks take RL: one RL run noisier than
     the relay (a run that walked kp down with 20 s of derivative) does not make RL the noisier
@@ -343,7 +392,7 @@ def test_the_appendix_grid_runs_on_ray_beside_the_papers_table(tmp_path: Path) -
     out = tmp_path / "appendix"
     short = ["--seeds", "1", "--episodes", "3", "--hold-s", "40", "--eval-hold-s", "40", "--settle-s", "20",
              "--perturbed-settle-s", "60", "--step-hold-s", "400", "--tc", "20",
-             "--best-budget", "0", "--bo-budget", "0", "--no-curve"]  # fmt: skip
+             "--best-budget", "0", "--bo-budget", "0", "--robust-budget", "0", "--no-curve"]  # fmt: skip
     r = run("--out", str(out), "--appendix", "--workers", "2", *short, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
     # RL-1..10, SIMC Tc=20 and the relay's two: each a Ray task with a soft-PLC of its own
