@@ -110,8 +110,18 @@ def load(path: Path | None = None) -> tuple[ContextTuner, dict[str, Any]]:
         raise ModelFileError(f"{path}: no such model file")
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # truncated, garbled, or not a torch file at all
-        raise ModelFileError(f"{path}: not a readable model file (corrupt or truncated): {e}") from e
+    except Exception as e:  # truncated, garbled, not a torch file, or objects beyond weights
+        # one sentence of ours, not torch's text: its advice (weights_only=False) would run
+        # whatever code an untrusted file carries
+        why = (
+            "it holds objects other than weights, and loading those could run code it carries"
+            if "weights only" in str(e).lower() or "weights_only" in str(e)
+            else "it is corrupt, truncated or not a torch file"
+        )
+        raise ModelFileError(
+            f"{path}: not a readable model file ({why}); use the shipped model "
+            "(--pretrained shipped) or build one with `make pretrained`"
+        ) from None
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise ModelFileError(f"{path}: not a tanklab pretrained model (format {FORMAT!r})")
     if blob.get("version") != VERSION:

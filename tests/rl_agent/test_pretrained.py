@@ -80,13 +80,29 @@ def test_a_model_file_round_trips_with_its_card(tmp_path: Path) -> None:
     assert torch.equal(back(x), m.eval()(x))
 
 
+class _Evil:
+    """An object a pickle rebuilds by calling code (what weights_only refuses)."""
+
+    def __reduce__(self) -> tuple[object, tuple[str]]:
+        return (print, ("ran",))
+
+
 def test_a_corrupt_or_foreign_model_file_is_refused_naming_it(tmp_path: Path) -> None:
     path = tmp_path / "t.pt"
     meta.save(_tuner(), path, {})
     raw = path.read_bytes()
     (tmp_path / "half.pt").write_bytes(raw[: len(raw) // 2])
-    with pytest.raises(meta.ModelFileError, match=r"half\.pt: not a readable model file"):
+    with pytest.raises(meta.ModelFileError, match=r"half\.pt: not a readable model file") as e:
         meta.load(tmp_path / "half.pt")
+    msg = str(e.value)
+    assert "corrupt, truncated" in msg and "make pretrained" in msg
+    # a file that carries objects beyond tensors (code, on unpickling): refused, and the
+    # message never recommends torch's way round the refusal
+    torch.save({"format": meta.FORMAT, "obj": _Evil()}, tmp_path / "evil.pt")
+    with pytest.raises(meta.ModelFileError, match="objects other than weights") as e:
+        meta.load(tmp_path / "evil.pt")
+    for m in (msg, str(e.value)):
+        assert "weights_only" not in m and "\n" not in m and e.value.__cause__ is None
     blob = torch.load(path, weights_only=True)
     blob["state"]["head.2.bias"] += 1.0  # a flipped weight: still a valid torch file
     torch.save(blob, tmp_path / "flipped.pt")
