@@ -115,7 +115,7 @@ def load(path: Path | None = None) -> tuple[ContextTuner, dict[str, Any]]:
         # whatever code an untrusted file carries
         why = (
             "it holds objects other than weights, and loading those could run code it carries"
-            if "weights only" in str(e).lower() or "weights_only" in str(e)
+            if "not an allowed global" in str(e)  # torch's WeightsUnpickler refused a global
             else "it is corrupt, truncated or not a torch file"
         )
         raise ModelFileError(

@@ -96,6 +96,9 @@ def test_a_corrupt_or_foreign_model_file_is_refused_naming_it(tmp_path: Path) ->
         meta.load(tmp_path / "half.pt")
     msg = str(e.value)
     assert "corrupt, truncated" in msg and "make pretrained" in msg
+    (tmp_path / "zeros.pt").write_bytes(b"\x00" * 64)
+    with pytest.raises(meta.ModelFileError, match="corrupt, truncated or not a torch file"):
+        meta.load(tmp_path / "zeros.pt")
     # a file that carries objects beyond tensors (code, on unpickling): refused, and the
     # message never recommends torch's way round the refusal
     torch.save({"format": meta.FORMAT, "obj": _Evil()}, tmp_path / "evil.pt")
