@@ -16,9 +16,10 @@ from hmi_client.analysis.evaluation import Evaluation, Metrics
 
 # rl: the paper's three headline runs (its nominal "RL" row); rl_grid: the appendix's others
 # best: the oracle on the nominal evaluation; robust_best: on the robust merit (loopmath.robust)
-Family = Literal["rl", "meta", "rl_grid", "simc", "relay", "bo", "best", "robust_best"]
+# amigo: the classical robust baseline (AMIGO PID from the FOPDT model, Ms about 1.4)
+Family = Literal["rl", "meta", "rl_grid", "simc", "amigo", "relay", "bo", "best", "robust_best"]
 FAMILIES: tuple[Family, ...] = (
-    "rl", "meta", "rl_grid", "simc", "relay", "bo", "best", "robust_best"
+    "rl", "meta", "rl_grid", "simc", "amigo", "relay", "bo", "best", "robust_best"
 )  # report order  # fmt: skip
 
 

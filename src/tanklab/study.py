@@ -41,11 +41,11 @@ from labcore import speed
 from labcore.speed import Speed
 from loopmath.fopdt import Fopdt
 from loopmath.gain_search import GainSearch
-from loopmath.oracle import Oracle, starts_from_models
+from loopmath.oracle import Oracle, feasible_gains, starts_from_models
 from loopmath.relay import RelayError, relay_tuning
 from loopmath.robust import MAX_OS_PCT
 from loopmath.sensitivity import max_sensitivity
-from loopmath.tuning_rules import simc_pi
+from loopmath.tuning_rules import amigo_pid, simc_pi
 from rl_agent import meta
 from rl_agent.config import AgentConfig, PlantModel, RewardName
 from rl_agent.history import EpisodeLog
@@ -359,7 +359,8 @@ class Study:
               for s in self._seeds()]  # fmt: skip
         searches = [n for n, b in (("best", self.cfg.best_budget), ("bo", self.cfg.bo_budget),
                                    ("robust_best", self.cfg.robust_budget)) if b]  # fmt: skip
-        return [*rl, *(_tc_name(tc) for tc in self.cfg.tcs), "relay_slow", "relay_fast", *searches]
+        return [*rl, *(_tc_name(tc) for tc in self.cfg.tcs), "amigo", "relay_slow", "relay_fast",
+                *searches]  # fmt: skip
 
     @property
     def experiments(self) -> tuple[RlExperiment, ...]:
@@ -373,7 +374,7 @@ class Study:
         c = self.cfg
         evals = sum(self._eval_plant_s(cond) for cond in CONDITIONS)  # one tuning's, plant s
         n_rl = len(self.experiments) * c.seeds
-        n_fixed = len(c.tcs) + 2  # SIMC for each Tc, the relay's two
+        n_fixed = len(c.tcs) + 3  # SIMC for each Tc, AMIGO, the relay's two
         n_search = int(c.best_budget > 0) + int(c.bo_budget > 0)
         budget = c.best_budget + c.bo_budget
         searches = self._work(budget * self._eval_plant_s()) + SEARCH_S * budget
@@ -446,6 +447,11 @@ class Study:
                 paper_row=f"SIMC Tc={tc:g}",
             )  # fmt: skip
 
+        if model.theta > 0:  # the classical robust baseline: AMIGO aims at Ms 1.4 and loads
+            a = amigo_pid(model.k, model.tau, model.theta)
+            tunings["amigo"] = self._tuning(
+                feasible_gains(a.kp, a.ki, a.kd), label="AMIGO (FOPDT model)", family="amigo"
+            )
         self._check_plc()
         progress.start("relay test (Accutune-style limit cycle)")
         try:
@@ -521,7 +527,7 @@ class Study:
         training: dict[str, TrainingRun] = {}
         evaluations: dict[str, dict[str, Evaluation]] = {}
         if c.appendix:  # the grid on Ray; the searches stay on this PLC
-            grid = {n: t for n, t in tunings.items() if t.family in ("simc", "relay")}
+            grid = {n: t for n, t in tunings.items() if t.family in ("simc", "amigo", "relay")}
             training, evaluations = await self._appendix_on_ray(grid, progress)
         for exp in () if c.appendix else RL_EXPERIMENTS:
             for seed in self._seeds():

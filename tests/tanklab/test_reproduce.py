@@ -60,8 +60,9 @@ def test_the_study_writes_every_part_of_the_report(study: tuple[Path, dict[str, 
     # then the peers: the pretrained agent from both starts, BO with its budget and the
     # best-PID search; each evaluated nominally and under both robustness conditions
     assert list(res["tunings"]) == ["rl_kp4_s0", "rl_kp2_s0", "rl_kp4c_s0", "meta_kp4_s0",
-                                    "meta_kp2_s0", "simc_tc20", "simc_tc30", "relay_slow",
-                                    "relay_fast", "bo", "best", "robust_best"]  # fmt: skip
+                                    "meta_kp2_s0", "simc_tc20", "simc_tc30", "amigo",
+                                    "relay_slow", "relay_fast", "bo", "best",
+                                    "robust_best"]  # fmt: skip
     # the pretrained agent: 3 episodes (the default), its first write past the trust region
     for key in ("meta_kp4_s0", "meta_kp2_s0"):
         hist = res["training"][key]["history"]
@@ -395,9 +396,9 @@ def test_the_appendix_grid_runs_on_ray_beside_the_papers_table(tmp_path: Path) -
              "--best-budget", "0", "--bo-budget", "0", "--robust-budget", "0", "--no-curve"]  # fmt: skip
     r = run("--out", str(out), "--appendix", "--workers", "2", *short, timeout=900)
     assert r.returncode == 0, r.stderr[-3000:]
-    # RL-1..10, SIMC Tc=20 and the relay's two: each a Ray task with a soft-PLC of its own
-    assert "the appendix's runs: 10 RL and 3 fixed tunings on a local Ray" in r.stderr
-    assert "[13/13]" in r.stderr
+    # RL-1..10, SIMC Tc=20, AMIGO and the relay's two: each a Ray task with a PLC of its own
+    assert "the appendix's runs: 10 RL and 4 fixed tunings on a local Ray" in r.stderr
+    assert "[14/14]" in r.stderr
     res = json.loads((out / "results.json").read_text(encoding="utf-8"))
     rl = [k for k, t in res["tunings"].items() if t["family"] in ("rl", "rl_grid")]
     assert rl == [f"rl{i}_s0" for i in (2, 3, 8)] + [f"rl{i}_s0" for i in (1, 4, 5, 6, 7, 9, 10)]
