@@ -4,11 +4,8 @@ The agent writes only tunings with Ms <= ``max_ms`` against a model: by default 
 step test's fit with a second lag (Ms <= 1.6), in ``tanklab reproduce`` the one its own step
 test fits, in ``examples/agent-e1.toml`` and ``agent-pw4.toml`` the paper's FOPDT model. This
 measures what those models stand for.
-It identifies the sampled process the level loop sees (its output, % of the flow span, to the
-measured level, % of the level span) by sine tests on the soft-PLC's own scan
-(``twotank.cascade.scan``: the nonlinear two tanks, the flow loop as configured, the level
-loop in manual with its output a small sine about the operating point, no noise), one
-frequency at a time, the response taken from whole periods after the transient. Then, for each
+It identifies the sampled process the level loop sees by sine tests on the soft-PLC's own scan
+(``plc_emulator.frequency.process_response``), one frequency at a time. Then, for each
 tuning, L = C(e^{jwT}) P(e^{jwT}) on that grid (C from ``loopmath.sensitivity``) and
 Ms = max |1 / (1 + L)|, beside each model's Ms on the same grid.
 
@@ -32,10 +29,8 @@ from loopmath.sensitivity import (
     max_sensitivity,
     peak_sensitivity,
 )
-from plc_emulator.config import EmulatorConfig
-from plc_emulator.scan import ScanEngine
+from plc_emulator.frequency import process_response
 from rl_agent.config import PlantModel
-from twotank import cascade
 
 F64 = npt.NDArray[np.float64]
 
@@ -54,37 +49,6 @@ GAINS = (
     (5.77, 0.00306, 0.0),
     (2.908, 0.02385, 0.0),
 )
-SETTLE_S = 900.0  # a few of the process's 300 s lags
-MIN_TEST_S = 600.0
-
-
-def process_response(w: float, amp: float = 0.5) -> complex:
-    """P(e^{jwT}) at ``w`` rad/s: the level (% of span) per % of the level loop's output."""
-    eng = ScanEngine(EmulatorConfig(seed=0, noise_cm=0.0))
-    settings, state, dt = eng._read_settings(), eng.state, eng.dt
-    level = settings.level
-    every = level.every
-    u0 = state.level.out
-    periods = max(3, math.ceil(MIN_TEST_S * w / (2 * math.pi)))
-    test_s = periods * 2 * math.pi / w
-    n_scans = round((SETTLE_S + test_s) / dt)
-    t_s, y, u = [], [], []
-    s = settings
-    for k in range(n_scans):
-        t = k * dt
-        if k % every == 0:
-            out = u0 + amp * math.sin(w * t)
-            s = settings._replace(level=level._replace(auto=False, manual_out=out))
-            if t >= SETTLE_S and t < SETTLE_S + test_s:
-                t_s.append(t)
-                y.append(state.plant.meas_cm * 100.0 / (level.pv_hi - level.pv_lo))
-                u.append(out)
-        state = cascade.scan(state, s, dt, eng.cfg.plant)
-    ts, ys, us = np.array(t_s), np.array(y), np.array(u)
-    e = np.exp(-1j * w * ts)
-    return complex(np.sum((ys - ys.mean()) * e) / np.sum((us - us.mean()) * e))
-
-
 def parse_triple(text: str) -> tuple[float, float, float]:
     parts = [float(x) for x in text.split(",")]
     if len(parts) != 3:

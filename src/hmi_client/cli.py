@@ -462,6 +462,7 @@ _COMMANDS.update(
         "step-test": cli_study.step_test,
         "tune": cli_study.tune,
         "evaluate": cli_study.run_evaluate,
+        "test": cli_study.test,
         "metrics": cli_study.metrics,
     }
 )

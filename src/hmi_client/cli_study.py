@@ -8,16 +8,20 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any
 
-from hc900 import PidGains
+import numpy as np
+
+from hc900 import LoopTags, PidGains, from_hc900
 from hmi_client import data
 from hmi_client.analysis.evaluation import episode_metrics
 from hmi_client.analysis.fit_figure import fit_figure
 from hmi_client.analysis.model_file import ModelFileError, read_models, write_models
 from hmi_client.analysis.step_data import steps_from_rows
+from hmi_client.clock import level_loop_law
 from hmi_client.config import PlcConnection
 from hmi_client.errors import ProcedureError, TagError
 from hmi_client.experiments import (
@@ -28,13 +32,16 @@ from hmi_client.experiments import (
     relay_test,
     run_step_test,
     search_gains,
+    sensitivity_test,
 )
 from hmi_client.tags import TagClient
+from loopmath import sensitivity as sens
 from loopmath.fopdt import FitError, Fopdt, Sopdt
 from loopmath.metrics import average
 from loopmath.oracle import starts_from_models
 from loopmath.relay import RelayError, relay_tuning
 from loopmath.robust import MAX_OS_PCT, reference_pi, robust_starts
+from loopmath.sine_test import frequencies as sine_frequencies
 from loopmath.tuning_rules import simc_pi
 
 METRIC_KEYS = ("iae", "ise", "tv", "tv_u", "os_pct", "st_s")
@@ -144,6 +151,41 @@ def add_parsers(sub: Any, common: argparse.ArgumentParser) -> None:
             help="data directory: a trial-NNN run per evaluation, search.csv, best.json",
         )  # fmt: skip
         se.add_argument("--json", action="store_true")
+    test = sub.add_parser("test", parents=[common], help="live tests of the loop in force")
+    testsub = test.add_subparsers(dest="test", required=True)
+    se = testsub.add_parser(
+        "sensitivity", parents=[common],
+        help="Ms measured on the live loop: a small setpoint sine at 6-10 frequencies around "
+             "the crossover, one after the other, and |S(jw)| at each (loop 1 stays in auto)",
+    )  # fmt: skip
+    se.add_argument(
+        "--amp", type=float, default=1.0,
+        help="the output sine's amplitude, %% of output (default 1; the setpoint's is sized "
+             "for it)",
+    )  # fmt: skip
+    se.add_argument(
+        "--band", type=float, default=None,
+        help="stop, and restore the setpoint, if the PV leaves the setpoint by more than this, "
+             "PV units (default 3 %% of the PV span)",
+    )  # fmt: skip
+    wsrc = se.add_mutually_exclusive_group(required=True)
+    wsrc.add_argument(
+        "--from", dest="model_file", type=Path,
+        help="model JSON from step-test: frequencies around its peak of |S| for the tuning in "
+             "force, its |S| beside the measured",
+    )  # fmt: skip
+    wsrc.add_argument("--w", metavar="W,W,...", help="the frequencies, rad/s")
+    se.add_argument(
+        "--points", type=int, default=8, help="frequencies with --from (default 8; 6-10 "
+        "around the crossover)",
+    )  # fmt: skip
+    se.add_argument("--periods", type=int, default=4, help="periods measured (default 4)")
+    se.add_argument(
+        "--settle-periods", type=int, default=2, help="periods before measuring (default 2)"
+    )
+    se.add_argument("--setpoint", type=float, help="PV units (default: the one in force)")
+    se.add_argument("--out", type=Path, required=True, help="data directory")
+    se.add_argument("--json", action="store_true")
     ev = sub.add_parser(
         "evaluate", parents=[common], help="the paper's evaluation sequence and its metrics"
     )
@@ -423,6 +465,73 @@ async def _oracle_starts(
     except ValueError as exc:
         raise TagError(f"--from {args.model_file}: {exc}") from exc
     return models + start
+
+
+async def test(args: argparse.Namespace, conn: PlcConnection) -> int:
+    """``hmi-client test sensitivity``."""
+    if not 0 < args.amp <= 10:
+        raise TagError(f"--amp: the output's amplitude, in (0, 10] %, not {args.amp:g}")
+    if args.band is not None and not args.band > 0:
+        raise TagError(f"--band: must be more than 0, not {args.band:g}")
+    if not 2 <= args.points <= 20:
+        raise TagError(f"--points: 2 to 20 frequencies, not {args.points}")
+    if args.periods < 2 or args.settle_periods < 1:
+        raise TagError("--periods: at least 2; --settle-periods: at least 1")
+    models: tuple[Fopdt, Sopdt | None] | None = None
+    async with TagClient(conn) as plc:
+        tags = LoopTags.named("loop1")
+        g = from_hc900(tags.read_tuning(await plc.read(*tags.tuning)))
+        dt, _, tf = await level_loop_law(plc)
+        lo, hi = plc.map.pv_span("loop1")
+    span = hi - lo
+    if args.model_file is not None:
+        try:
+            models = read_models(args.model_file)
+        except ModelFileError as exc:
+            raise TagError(f"--from {args.model_file}: {exc}") from exc
+        m = models[1] or models[0]
+        ws = sens.frequencies(dt)
+        lag = m.tau2 if isinstance(m, Sopdt) else 0.0
+        ell = sens.loop_response(ws, kp=g.kp, ki=g.ki, kd=g.kd, tf=tf, dt=dt,
+                                 k=m.k * 100.0 / span, tau=m.tau, theta=m.theta, tau2=lag)  # fmt: skip
+        w_peak = float(ws[int(np.argmax(np.abs(1.0 / (1.0 + ell))))])
+        freqs = sine_frequencies(w_peak, args.points, dt)
+    else:
+        freqs = _numbers(args.w, len(args.w.split(",")), "--w")
+        if any(not w > 0 or w >= math.pi / dt for w in freqs):
+            raise TagError(f"--w: each frequency in (0, {math.pi / dt:.3g}) rad/s (Nyquist)")
+    band = 0.03 * span if args.band is None else args.band
+    r = await sensitivity_test(
+        conn, args.out, freqs=freqs, amp_out=args.amp, band=band, setpoint=args.setpoint,
+        settle_periods=args.settle_periods, periods=args.periods,
+    )  # fmt: skip
+    model_s: list[float | None] = [None] * len(r.points)
+    if models is not None:
+        m = models[1] or models[0]
+        lag = m.tau2 if isinstance(m, Sopdt) else 0.0
+        ws_ = np.array([pt.w for pt in r.points])
+        ell = sens.loop_response(ws_, kp=g.kp, ki=g.ki, kd=g.kd, tf=tf, dt=dt,
+                                 k=m.k * 100.0 / span, tau=m.tau, theta=m.theta, tau2=lag)  # fmt: skip
+        model_s = [float(x) for x in np.abs(1.0 / (1.0 + ell))]
+    top = r.ms
+    result = {
+        "gains": r.gains.model_dump(), "dt": r.dt, "tf": r.tf, "setpoint": r.setpoint,
+        "amp_out": args.amp, "band": band, "data_file": str(r.data_file),
+        "points": [{**pt.as_dict(), "model_s_abs": ms} for pt, ms in zip(r.points, model_s,
+                                                                         strict=True)],
+        "ms": abs(top.s), "ms_se": top.s_abs_se, "ms_w": top.w,
+    }  # fmt: skip
+    lines = [f"{'w rad/s':>9} {'|S|':>7} {'+-':>6} {'phase':>7} {'out amp %':>9}"
+             + ("  model |S|" if models is not None else "")]  # fmt: skip
+    for pt, ms in zip(r.points, model_s, strict=True):
+        d = pt.as_dict()
+        lines.append(f"{pt.w:9.4f} {d['s_abs']:7.3f} {pt.s_abs_se:6.3f} {d['s_phase_deg']:7.1f} "
+                     f"{pt.out_amp:9.3f}" + ("" if ms is None else f"  {ms:9.3f}"))  # fmt: skip
+    g = r.gains
+    lines.append(f"Ms {abs(top.s):.3f} +- {top.s_abs_se:.3f} at {top.w:.4f} rad/s (the largest "
+                 f"of {len(r.points)} frequencies), kp {g.kp:.4f}, ki {g.ki:.5f} 1/s, kd "
+                 f"{g.kd:.4f} s; data in {r.data_file}")  # fmt: skip
+    return _emit(args, result, "\n".join(lines))
 
 
 async def run_evaluate(args: argparse.Namespace, conn: PlcConnection) -> int:

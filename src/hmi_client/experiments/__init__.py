@@ -22,6 +22,7 @@ from hmi_client.experiments.presets import (
 )
 from hmi_client.experiments.procedures import (
     RobustBest,
+    Sensitivity,
     StepModels,
     evaluate,
     find_best,
@@ -32,14 +33,22 @@ from hmi_client.experiments.procedures import (
     run_schedule,
     run_step_test,
     search_gains,
+    sensitivity_test,
 )
-from hmi_client.experiments.runner import EpisodeResult, ExperimentRunner, Progress, RunSummary
+from hmi_client.experiments.runner import (
+    EpisodeResult,
+    ExperimentRunner,
+    Progress,
+    RunSummary,
+    SineAborted,
+)
 from hmi_client.experiments.schema import (
     Experiment,
     ExperimentError,
     Perturbation,
     Phase,
     Relay,
+    Sine,
     Supervisor,
     load_experiment,
 )
@@ -60,6 +69,9 @@ __all__ = [
     "Relay",
     "RobustBest",
     "RunSummary",
+    "Sensitivity",
+    "Sine",
+    "SineAborted",
     "StepModels",
     "Supervisor",
     "evaluate",
@@ -74,4 +86,5 @@ __all__ = [
     "run_schedule",
     "run_step_test",
     "search_gains",
+    "sensitivity_test",
 ]

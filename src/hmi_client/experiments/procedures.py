@@ -12,7 +12,7 @@ from typing import Any, NamedTuple, TypeVar
 
 import numpy as np
 
-from hc900 import PidGains
+from hc900 import LoopTags, PidGains, from_hc900
 from hmi_client import data
 from hmi_client.analysis.evaluation import (
     Evaluation,
@@ -21,6 +21,7 @@ from hmi_client.analysis.evaluation import (
     episode_metrics,
 )
 from hmi_client.analysis.step_data import steps_from_rows
+from hmi_client.clock import level_loop_law
 from hmi_client.config import PlcConnection
 from hmi_client.experiments.presets import (
     CONDITIONS,
@@ -29,7 +30,7 @@ from hmi_client.experiments.presets import (
     preset,
 )
 from hmi_client.experiments.runner import ExperimentRunner, RunSummary
-from hmi_client.experiments.schema import Experiment, ExperimentError
+from hmi_client.experiments.schema import Experiment, ExperimentError, Phase, Sine, Supervisor
 from hmi_client.tags import TagClient
 from loopmath.fopdt import Fopdt, Sopdt, fit, fit_sopdt
 from loopmath.gain_search import GainSearch, Trial, search
@@ -37,6 +38,7 @@ from loopmath.metrics import average
 from loopmath.oracle import Evaluated, Oracle
 from loopmath.relay import LimitCycle
 from loopmath.robust import MAX_OS_PCT, MEASURED_LOAD_RTOL, Outcome, RobustScore
+from loopmath.sine_test import SinePoint, peak, setpoint_amplitude, sine_point, snapped
 
 T = TypeVar("T", Trial, Evaluated)  # a search's trial: a row of its search.csv
 
@@ -281,6 +283,75 @@ async def find_best_robust(
         scores[t.number] = sc
         record(t)
     return RobustBest(oracle, reference, limit, scores)
+
+
+class Sensitivity(NamedTuple):
+    """What ``sensitivity_test`` measured: |S| at each frequency, for the tuning in force."""
+
+    points: list[SinePoint]
+    gains: PidGains  # the level loop's, as the PLC held them
+    dt: float  # its sample time, s
+    tf: float  # its derivative filter
+    setpoint: float  # PV units
+    data_file: Path
+
+    @property
+    def ms(self) -> SinePoint:
+        """The largest |S| measured (Ms, with its error)."""
+        return peak(self.points)
+
+
+async def sensitivity_test(
+    conn: PlcConnection,
+    out_dir: Path,
+    *,
+    freqs: list[float],
+    amp_out: float,
+    band: float,
+    setpoint: float | None = None,
+    settle_periods: int = 2,
+    periods: int = 4,
+    settle_s: float = 300.0,
+    release: bool = True,
+) -> Sensitivity:
+    """The loop's |S(jw)| measured live (``loopmath.sine_test``): loop 1 in automatic with the
+    tuning in force, its setpoint a sine about ``setpoint`` (default: the one in force) at each
+    of ``freqs`` (rad/s, snapped to whole samples per period) in turn, sized for an output
+    sine of about ``amp_out`` %; ``settle_periods`` periods of transient, then ``periods``
+    measured. Stops (SineAborted, the setpoint restored) if the PV leaves ``band`` PV units of
+    the setpoint or the output meets a limit. Recorded in ``out_dir``."""
+    if not freqs:
+        raise ExperimentError("a sensitivity test needs at least one frequency")
+    if not 0 < amp_out <= 10:
+        raise ExperimentError(f"the output's amplitude must be in (0, 10] %, not {amp_out:g}")
+    async with TagClient(conn) as plc:
+        tags = LoopTags.named("loop1")
+        gains = from_hc900(tags.read_tuning(await plc.read(*tags.tuning)))
+        dt, _, tf = await level_loop_law(plc)
+        lo, hi = plc.map.pv_span("loop1")
+        sp = (await plc.read("loop1.wsp"))["loop1.wsp"] if setpoint is None else setpoint
+    span = hi - lo
+    phases = []
+    snaps = [snapped(w, dt) for w in freqs]
+    for w, _ in snaps:
+        amp = setpoint_amplitude(amp_out, w, kp=gains.kp, ki=gains.ki, dt=dt) * span / 100.0
+        phases.append(Phase(
+            name=f"sine {w:.4g} rad/s", setpoints=[sp], training=False,
+            sine=Sine(w=w, amplitude=amp, settle_periods=settle_periods, periods=periods,
+                      band=band),
+        ))  # fmt: skip
+    exp = Experiment(name="sensitivity", initial_sp=sp, settle_s=settle_s, phases=phases,
+                     supervisor=Supervisor(enabled=False), release=release)  # fmt: skip
+    summary = await run_schedule(conn, exp, out_dir)
+    rows = data.read_rows(summary.data_file)
+    points = []
+    for (w, per), ep in zip(snaps, summary.episodes, strict=True):
+        mine = [r for r in rows if r.episode == ep.episode][-periods * per :]
+        points.append(sine_point(
+            [(r.pv - lo) * 100.0 / span for r in mine], [r.out for r in mine], w=w, dt=dt,
+            per_period=per, kp=gains.kp, ki=gains.ki, kd=gains.kd, tf=tf,
+        ))  # fmt: skip
+    return Sensitivity(points, gains, dt, tf, sp, summary.data_file)
 
 
 class StepModels(NamedTuple):

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -30,7 +31,7 @@ from hc900.errors import ValueOutOfRange
 from hc900.sample import LevelSample
 from hmi_client import data, episodes
 from hmi_client.clock import ClockError, SampleClock
-from hmi_client.errors import OutputInUse, PlcError, TagError
+from hmi_client.errors import OutputInUse, PlcError, ProcedureError, TagError
 from hmi_client.experiments.schema import Experiment, ExperimentError, Perturbation, Phase
 from hmi_client.experiments.supervisor import EpisodeWatch, Settling
 from hmi_client.recorder import SampleLog
@@ -43,6 +44,10 @@ log = structlog.get_logger("hmi_client")
 
 class _Stopped(Exception):
     """The operator stopped the run (Ctrl-C / SIGTERM)."""
+
+
+class SineAborted(ProcedureError):
+    """A sensitivity test's sine stopped: the PV left its band or the output met a limit."""
 
 
 @dataclass
@@ -310,6 +315,9 @@ class ExperimentRunner:
                 await self.run_for(phase.settle_s)
             if phase.output_steps or phase.relay is not None:
                 await self._manual(phase)
+            elif phase.sine is not None:
+                if not self._skip_episode():
+                    await self._sine(phase)
             else:
                 for _ in range(phase.cycles):
                     for sp in phase.setpoints:
@@ -468,6 +476,56 @@ class ExperimentRunner:
         if cycle is None:
             raise RelayError(f"no steady limit cycle within {r.max_s:g} s of plant time")
         self.summary.relay = cycle
+        self.summary.episodes.append(
+            EpisodeResult(ep, phase.name, sp, None, start, end, 0.0, None, False)
+        )
+
+    # ----- loop 1 in automatic, its setpoint a sine ----------------------------------------
+    async def _sine(self, phase: Phase) -> None:
+        """The setpoint a sine about the phase's setpoint, written before each sample, for
+        whole periods; stopped (SineAborted, the setpoint restored) if the PV leaves the band or
+        the output meets a limit."""
+        sn = phase.sine
+        assert sn is not None
+        sp = phase.setpoints[0]
+        wsp = self.plc.tag("loop1.wsp")
+        for x in (sp - sn.amplitude, sp + sn.amplitude):
+            try:
+                wsp.check(x)
+            except ValueOutOfRange as e:
+                raise TagError(f"the sine about {sp:g} reaches {x:g}: {e}") from e
+        limits = [t for t in ("loop1.out_lo", "loop1.out_hi") if t in self.plc.map]
+        got = await self.plc.read(*limits) if limits else {}
+        out_lo, out_hi = got.get("loop1.out_lo", 0.0), got.get("loop1.out_hi", 100.0)
+        per = max(4, round(2 * math.pi / (sn.w * self.dt)))
+        ep, start = await self._start_episode(phase, {"loop1.wsp": sp}, setpoint=sp)
+        self.events.emit("sine_start", episode=ep, w=sn.w, amplitude=sn.amplitude,
+                         band=sn.band, samples_per_period=per)  # fmt: skip
+        reason = None
+        try:
+            for k in range(per * (sn.settle_periods + sn.periods)):
+                self._check_stop()
+                await self.plc.write({"loop1.wsp": sp + sn.amplitude * math.sin(sn.w * k * self.dt)})
+                s = await self.next_sample()
+                if abs(s.pv - sp) > sn.band:
+                    reason = f"the PV left the band: |{s.pv:.3f} - {sp:g}| > {sn.band:g}"
+                elif s.out <= out_lo or s.out >= out_hi:
+                    reason = f"the output reached its limit ({s.out:.2f} %)"
+                if reason is not None:
+                    break
+                if k % 20 == 0:
+                    self._progress(phase.name, sp, 0.0, 0.0)
+        finally:
+            with contextlib.suppress(PlcError):
+                await self.plc.write({"loop1.wsp": sp})
+        end = self.clock.scan
+        self.events.emit("sine_end", episode=ep, ok=reason is None, reason=reason)
+        self.events.emit(
+            episodes.EPISODE_END, episode=ep, scan=end, iae=0.0, fallback=None, training=False
+        )
+        if reason is not None:
+            raise SineAborted(f"sensitivity test stopped at {sn.w:.4g} rad/s: {reason}; the "
+                              f"setpoint is back at {sp:g}")  # fmt: skip
         self.summary.episodes.append(
             EpisodeResult(ep, phase.name, sp, None, start, end, 0.0, None, False)
         )

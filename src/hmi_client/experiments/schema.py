@@ -103,6 +103,22 @@ class Relay(BaseModel):
     min_cycles: int = Field(default=4, ge=2, le=100, description="cycles to call it steady")
 
 
+class Sine(BaseModel):
+    """A sine on the level setpoint (a phase kind, loop 1 in automatic): ``amplitude`` PV units
+    about the phase's one setpoint at ``w`` rad/s (a whole number of samples per period),
+    ``settle_periods`` periods for the transient and ``periods`` more to measure. The PV kept
+    within ``band`` of the setpoint and the output off its limits, else the test stops; the
+    setpoint is restored after it either way (``loopmath.sine_test``)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    w: float = Field(gt=0, description="frequency, rad/s")
+    amplitude: float = Field(gt=0, description="the setpoint sine's amplitude, PV units")
+    settle_periods: int = Field(default=2, ge=1, le=100, description="periods before measuring")
+    periods: int = Field(default=4, ge=2, le=100, description="periods measured")
+    band: float = Field(gt=0, description="largest |PV - setpoint| allowed, PV units")
+
+
 class Phase(BaseModel):
     """A block of episodes under one set of conditions."""
 
@@ -131,6 +147,9 @@ class Phase(BaseModel):
     relay: Relay | None = Field(
         default=None, description="a relay test about the phase's one setpoint (episodes: 1)"
     )
+    sine: Sine | None = Field(
+        default=None, description="a setpoint sine about the phase's one setpoint (episodes: 1)"
+    )
     retune: tuple[float, float, float] | None = Field(
         default=None,
         description="multiplies the level loop's kp, ki and kd as the phase starts, left in "
@@ -143,6 +162,9 @@ class Phase(BaseModel):
             raise ValueError("a phase has either setpoints or output_steps")
         if self.relay is not None and (len(self.setpoints) != 1 or self.cycles != 1):
             raise ValueError("a relay phase has one setpoint and one cycle")
+        if self.sine is not None and (len(self.setpoints) != 1 or self.cycles != 1
+                                      or self.relay is not None):  # fmt: skip
+            raise ValueError("a sine phase has one setpoint and one cycle, and no relay")
         if any(not sp >= 0 for sp in self.setpoints):  # the range is the map's: checked at start
             raise ValueError("setpoints must be >= 0 (PV units)")
         if self.retune is not None and not all(0 < f <= 10 for f in self.retune):
