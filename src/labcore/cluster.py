@@ -25,6 +25,21 @@ def _call(fn: Callable[[T], R], job: T) -> R:
     return fn(job)
 
 
+class ClusterError(RuntimeError):
+    """The Ray cluster at an address could not be joined; the message says why, in one line."""
+
+
+def _why(address: str, exc: BaseException) -> str:
+    if type(exc).__name__ == "AuthenticationError" or "InvalidAuthToken" in str(exc):
+        return (
+            f"the Ray cluster at {address} refused this client: it wants the cluster's token. "
+            "Copy ~/.ray/auth_token from the head (ray get-auth-token there) to this machine, "
+            "or set RAY_AUTH_TOKEN to it (or RAY_AUTH_TOKEN_PATH to a file holding it)"
+        )
+    first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+    return f"cannot join the Ray cluster at {address}: {first}"
+
+
 @contextlib.contextmanager
 def session(*, address: str | None = None, workers: int | None = None) -> Iterator[None]:
     """Ray for the tasks of this block (none with ``workers=0`` and no ``address``)."""
@@ -35,7 +50,12 @@ def session(*, address: str | None = None, workers: int | None = None) -> Iterat
 
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # offline machines: no prompt, no call
     kw: dict[str, Any] = {"address": address} if address else {"num_cpus": workers}
-    ray.init(include_dashboard=False, log_to_driver=False, **kw)
+    try:
+        ray.init(include_dashboard=False, log_to_driver=False, **kw)
+    except ConnectionError as exc:  # ray.exceptions.AuthenticationError is one
+        if address is None:
+            raise
+        raise ClusterError(_why(address, exc)) from None
     _STATE["ray"] = True
     try:
         yield

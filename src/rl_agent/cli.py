@@ -31,8 +31,8 @@ from hmi_client.analysis.model_file import read_models
 from hmi_client.config import PlcConnection
 from hmi_client.errors import OutputInUse, PlcError
 from hmi_client.tags import TagClient
+from labcore import cluster, logs
 from labcore import config as labconfig
-from labcore import logs
 from rl_agent import meta, offline
 from rl_agent.config import AgentConfig, PlantModel
 from rl_agent.history import EpisodeLog
@@ -237,7 +237,11 @@ def _pretrain(args: argparse.Namespace) -> int:
     except (ValueError, FileExistsError) as exc:
         print(f"rl-agent: error: {exc}", file=sys.stderr)
         return 2
-    card = job.run()
+    try:
+        card = job.run()
+    except cluster.ClusterError as exc:
+        print(f"rl-agent: error: {exc}", file=sys.stderr)
+        return 2
     h = card["heldout"]
     print(
         f"wrote {args.out} and {args.out.with_suffix('.md')}: held-out (in process) median "

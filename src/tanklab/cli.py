@@ -25,6 +25,7 @@ from hmi_client.cli import config_help
 from hmi_client.errors import HmiError, OutputInUse
 from labcore import config as labconfig
 from labcore import logs, speed
+from labcore.cluster import ClusterError
 from rl_agent.rewards import COSTS
 from tanklab import outdir
 from tanklab.lab import LabConfig, run_lab
@@ -262,6 +263,9 @@ def reproduce(args: argparse.Namespace) -> int:
             "tanklab: stopped (signal); the emulator is stopped, data so far kept", file=sys.stderr
         )
         return 130
+    except ClusterError as exc:
+        print(f"tanklab reproduce: error: {exc}", file=sys.stderr)
+        return 2
     except (RuntimeError, OSError, HmiError) as exc:
         print(f"tanklab: reproduce failed: {exc}", file=sys.stderr)
         return 1
@@ -294,6 +298,9 @@ def sweep(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("tanklab: stopped (signal); finished runs are in --out/runs", file=sys.stderr)
         return 130
+    except ClusterError as exc:
+        print(f"tanklab sweep: error: {exc}", file=sys.stderr)
+        return 2
     except Exception as exc:  # a run failed: ray.exceptions.RayTaskError names it
         print(f"tanklab: sweep failed: {exc}", file=sys.stderr)
         return 1
