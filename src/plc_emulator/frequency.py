@@ -49,3 +49,30 @@ def process_response(w: float, amp: float = 0.5, cfg: EmulatorConfig | None = No
     ts, ys, us = np.array(t_s), np.array(y), np.array(u)
     e = np.exp(-1j * w * ts)
     return complex(np.sum((ys - ys.mean()) * e) / np.sum((us - us.mean()) * e))
+
+
+CONDITIONS = ("nominal", "valve50", "flowkp50")  # the paper's, as loopmath.robust names them
+GRID = (0.004, 0.6, 28)  # rad/s from, to, points: the rig's crossovers lie within
+
+
+def condition_config(condition: str) -> EmulatorConfig:
+    """The paper's rig, noise-free, under ``condition``: as found, the outflow valve at 50 %, or
+    the flow loop's Gain halved (Reset and Rate as they are: every flow gain halved)."""
+    cfg = EmulatorConfig(seed=0, noise_cm=0.0)
+    if condition == "nominal":
+        return cfg
+    if condition == "valve50":  # at rest at the same level with the valve half shut
+        return EmulatorConfig(seed=0, noise_cm=0.0, valve_pct=50.0)
+    if condition == "flowkp50":
+        f = cfg.flow
+        half = f.model_copy(update={"kp": f.kp / 2, "ki": f.ki / 2, "kd": f.kd / 2})
+        return EmulatorConfig(seed=0, noise_cm=0.0, flow=half)
+    raise ValueError(f"condition: one of {', '.join(CONDITIONS)}, not {condition!r}")
+
+
+def rig_responses(condition: str, amp: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+    """The rig's sampled process on ``GRID`` under ``condition``: (w, P(e^{jwT}))."""
+    lo, hi, n = GRID
+    ws = np.logspace(math.log10(lo), math.log10(hi), n)
+    cfg = condition_config(condition)
+    return ws, np.array([process_response(float(w), amp, cfg) for w in ws])

@@ -433,20 +433,33 @@ def robust_md(results: StudyResults, tab: dict[str, Any]) -> list[str]:
     def cell(r: dict[str, Any], c: str) -> str:
         return f"{_fmt(r[f'iae_{c}'], 'iae')} ({_fmt(r[f'os_{c}'], 'os_pct')})"
 
+    by_label = {t.label: (n, t) for n, t in results.tunings.items()}
+
+    def ms_cells(name: str) -> tuple[str, str]:
+        n, t = by_label[name]
+        rig = results.rig_ms.get(n, {})
+        on_rig = "/".join(f"{rig[c]:.2f}" for c in ("nominal", "valve50", "flowkp50") if c in rig)
+        lag = "n/a" if t.ms_check is None else f"{t.ms_check:.2f}"
+        return on_rig or "n/a", f"{t.ms:.2f} / {lag}"
+
     rows = []
     for name, r in rob.items():
         ok = r["feasible"]
         rows.append((
             name, cell(r, "nominal"), cell(r, "valve50"), cell(r, "flowkp50"),
             _fmt(r["merit"], "iae"), "n/a" if math.isnan(r["load_iae"]) else f"{r['load_iae']:.0f}",
-            _fmt(r["load_ratio"], "iae"), _fmt(r["ti_over_tau"], "iae"),
+            _fmt(r["load_ratio"], "iae"), _fmt(r["ti_over_tau"], "iae"), *ms_cells(name),
             "n/a" if ok is None else "yes" if ok else "no",
             "" if name not in vb else f"{vb[name]:.2f}",
         ))  # fmt: skip
     lines += _md_table(
         ("tuning", "nominal", "valve 50 %", "flow Gain / 2", "merit", "load IAE (cm s)",
-         "load / SIMC Tc=20", "Ti / tau", "meets", "IAE / best"), rows,
+         "load / SIMC Tc=20", "Ti / tau", "Ms rig: nominal/valve/flow", "Ms FOPDT / 2nd lag",
+         "meets", "IAE / best"), rows,
     )  # fmt: skip
+    lines += ["", "Ms on the rig is each tuning's on the rig's own sampled frequency response "
+                  "under each condition (sine tests on the soft-PLC's scan, noise-free: "
+                  "`plc_emulator.frequency`); beside it, its Ms on the step test's two models."]  # fmt: skip
     cost = tab.get("robustness_cost")
     if cost is not None:
         lines += ["", f"What robustness costs: the robust best's nominal IAE is {cost:.2f} times "

@@ -137,6 +137,9 @@ class StudyResults(_Frozen):
     # Modbus to 1e-4: tests/twotank/test_batch.py); empty in results from before it was run
     load: dict[str, float] = Field(default_factory=dict)
     load_limit: float | None = None  # the robust merit's: SIMC Tc = 20's load IAE on the batch
+    # each tuning's Ms on the rig's own frequency response under each condition (in process,
+    # noise-free: plc_emulator.frequency), beside its Ms on the fitted models (Tuning.ms, ms_check)
+    rig_ms: dict[str, dict[str, float]] = Field(default_factory=dict)
     data: str  # the runs' process data
     started: str = ""
     wall_s: float = 0.0

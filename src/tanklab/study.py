@@ -188,6 +188,7 @@ RUN_START_S = 10.0  # a Ray task's start-up: its worker, its soft-PLC's process
 
 
 ROBUST_SEARCH_S = 12.0  # the robust oracle's 600 evaluations on the batch (9 s measured)
+RIG_MS_S = 20.0  # the rig's frequency response under the three conditions (20 s measured)
 REFERENCE_TC_S = 20.0  # the robust merit's load reference on the rig: SIMC Tc = 20 s
 
 
@@ -223,6 +224,25 @@ def load_steps_on_batch(tunings: dict[str, Tuning]) -> dict[str, float]:
         iaes = batch.load_step([rig] * len(names), gains, ktau=ktau)
         out |= dict(zip(names, iaes, strict=True))
     return {n: out[n] for n in tunings}
+
+
+def rig_ms_on_conditions(
+    tunings: dict[str, Tuning], dt: float, tf: float
+) -> dict[str, dict[str, float]]:
+    """Each tuning's Ms on the rig's own sampled frequency response under each of the paper's
+    conditions (``plc_emulator.frequency``: sine tests on the soft-PLC's scan, noise-free),
+    for the loop as the PLC runs it (sample time ``dt``, derivative filter ``tf``)."""
+    from loopmath.sensitivity import controller_response, peak_sensitivity
+    from plc_emulator.frequency import CONDITIONS as RIG_CONDITIONS
+    from plc_emulator.frequency import rig_responses
+
+    out: dict[str, dict[str, float]] = {n: {} for n in tunings}
+    for cond in RIG_CONDITIONS:
+        ws, p = rig_responses(cond)
+        for n, t in tunings.items():
+            c = controller_response(ws, kp=t.kp, ki=t.ki, kd=t.kd, tf=tf, dt=dt)
+            out[n][cond] = peak_sensitivity(c * p)
+    return out
 
 
 def _tc_name(tc: float) -> str:
@@ -386,16 +406,16 @@ class Study:
             workers = c.workers or os.cpu_count() or 1
             rl = self._work(c.episodes * c.hold_s + evals, c.episodes) + RUN_START_S
             grid = (n_rl * rl + n_fixed * (self._work(evals) + RUN_START_S)) / workers
-            work = ident + searches + grid + n_search * self._work(evals)
-            return 3 + n_search + n_rl + n_fixed + n_search * len(CONDITIONS), work
+            work = ident + searches + grid + n_search * self._work(evals) + RIG_MS_S
+            return 4 + n_search + n_rl + n_fixed + n_search * len(CONDITIONS), work
         curve = (c.episodes + 1) * self._eval_plant_s() if c.curve else 0.0  # and the start
         rl = self._work(c.episodes * c.hold_s + curve, c.episodes)
         n_meta = len(self.meta_experiments) * c.seeds
         m_curve = (c.meta_episodes + 1) * self._eval_plant_s() if c.curve else 0.0
         meta = self._work(c.meta_episodes * c.hold_s + m_curve, c.meta_episodes)
         work = ident + searches + n_rl * rl + n_meta * meta
-        work += self._work(evals) * len(self.tuning_names())
-        return 2 + n_search + n_rl + n_meta + len(self.tuning_names()) * len(CONDITIONS), work
+        work += self._work(evals) * len(self.tuning_names()) + RIG_MS_S
+        return 3 + n_search + n_rl + n_meta + len(self.tuning_names()) * len(CONDITIONS), work
 
     # ----- running -------------------------------------------------------------------------
     def run(self, on_progress: Callable[[StudyProgress], None] | None = None) -> StudyResults:
@@ -572,6 +592,12 @@ class Study:
         # the paper's order, then the peers
         tunings = dict(sorted(tunings.items(), key=lambda kv: FAMILIES.index(kv[1].family)))
         load = await asyncio.to_thread(load_steps_on_batch, tunings)
+        assert self.timing is not None, "the loop's timing is read after the step test"
+        progress.start("each tuning's Ms on the rig's own frequency response, per condition")
+        rig_ms = await asyncio.to_thread(
+            rig_ms_on_conditions, tunings, self.timing.dt, self.timing.tf
+        )
+        progress.advance(RIG_MS_S)
         return StudyResults(
             config=c.model_dump(mode="json"),
             model=FopdtModel.model_validate(model.as_dict()),
@@ -583,6 +609,7 @@ class Study:
             training=training,
             load=load,
             load_limit=load_limit,
+            rig_ms=rig_ms,
             data=str(self.runs_dir),
         )
 

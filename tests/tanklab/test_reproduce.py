@@ -146,6 +146,12 @@ def test_numbers_agree_between_json_csv_report_and_raw_data(
         assert r["merit"] == pytest.approx(sum(per[n][c]["iae"] for c in res["evaluations"][n]) / 3)
         assert r["load_iae"] == res["load"][n] and r["ti_over_tau"] == pytest.approx(
             t["kp"] / t["ki"] / res["model"]["tau"])
+    # Ms on the rig's own response per condition, beside the models' (the robust table's cells)
+    for n, t in res["tunings"].items():
+        rig = res["rig_ms"][n]
+        assert set(rig) == {"nominal", "valve50", "flowkp50"} and min(rig.values()) > 1.0, n
+        cells = "/".join(f"{rig[c]:.2f}" for c in ("nominal", "valve50", "flowkp50"))
+        assert f"| {cells} | {t['ms']:.2f} / {t['ms_check']:.2f} |" in md, n
     rs = res["searches"]["robust_best"]
     assert len(rs["trials"]) == 600 and rs["feasible"]
     assert rs["trials"][rs["best_trial"] - 1]["kp"] == res["tunings"]["robust_best"]["kp"]
