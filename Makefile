@@ -4,7 +4,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup system-deps lab test lint types unit docs pictures bench clean pretrained
+.PHONY: setup system-deps lab test test-fast lint types unit docs pictures bench clean pretrained
 
 setup: $(STAMP)
 
@@ -26,10 +26,16 @@ lint: setup
 types: setup
 	$(BIN)/mypy
 
+# in parallel on every core (at most 4: each test starts servers of its own), a module's tests on
+# one worker and the Ray tests on one (tests/conftest.py); the 20 slowest tests listed at the end
 unit: setup system-deps
-	$(BIN)/pytest
+	$(BIN)/pytest -n auto --maxprocesses 4 --dist loadgroup --durations 20
 
 test: lint types unit
+
+# feedback within a minute or so: lint, types and the tests that start no server (marked `fast`)
+test-fast: lint types
+	$(BIN)/pytest -n auto --maxprocesses 4 -m fast -q
 
 # the manual: the reference pages regenerated from the code, then the site built into site/
 docs: setup

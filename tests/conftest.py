@@ -217,3 +217,49 @@ def operations_record(tmp_path_factory: Any) -> Any:
 
 
 OPS_GAINS = (2.997, 0.02565, 0.0)  # SIMC Tc = 20 on the paper's FOPDT model
+
+
+# ----- running in parallel (pytest-xdist, `make test`'s -n auto --dist loadgroup) -------------
+# Tests go to whichever worker is free, but for two kinds. Every test that starts a Ray runs on
+# one worker, one after another: a local Ray per test is two cores' worth, and the head's test
+# ends with `ray stop`, which stops every Ray here. And a module whose fixtures are built once
+# for the module (a study, a proposal, certificates) keeps its tests together on one worker, in
+# order, so that they are built once; test_reproduce's appendix test is a Ray test too, so that
+# module goes with the Ray ones.
+RAY_TESTS = (
+    "tests/tanklab/test_ray_head.py::",
+    "tests/tanklab/test_reproduce.py::",
+    "tests/tanklab/test_sweep.py::test_a_tiny_sweep_on_a_local_ray",
+    "tests/rl_agent/test_pretrain.py::test_tasks_run_on_a_local_ray_in_order",
+    "tests/test_docs_commands.py::test_the_page_runs[docs/tutorials/ray-sweep.md]",
+)
+MODULE_FIXTURES = ("tests/plc_emulator/test_tls.py", "tests/rl_agent/test_offline.py")
+
+
+# `make test-fast` runs the tests marked `fast`: those that start no server (no soft-PLC, no
+# process, no browser, no Ray), by the fixtures they take and what their module uses.
+SERVER_FIXTURES = {"plc_process", "start_plc", "study", "head", "operations_record"}
+SERVER_WORDS = ("subprocess", "Popen", "run_tanklab", "SoftPlc", "plc_process", "start_plc",
+                "chromium", "playwright", "cluster.session", "docblocks", "serve_plc")  # fmt: skip
+_STARTS_SERVERS: dict[str, bool] = {}
+
+
+def _starts_servers(item: pytest.Item) -> bool:
+    if SERVER_FIXTURES & set(getattr(item, "fixturenames", ())):
+        return True
+    path = str(item.path)
+    if path not in _STARTS_SERVERS:
+        text = item.path.read_text(encoding="utf-8")
+        _STARTS_SERVERS[path] = any(w in text for w in SERVER_WORDS)
+    return _STARTS_SERVERS[path]
+
+
+def pytest_collection_modifyitems(config: Any, items: list[pytest.Item]) -> None:
+    for item in items:
+        if not _starts_servers(item):
+            item.add_marker(pytest.mark.fast)
+        module = item.nodeid.split("::")[0]
+        if any(item.nodeid.startswith(t) for t in RAY_TESTS):
+            item.add_marker(pytest.mark.xdist_group("ray"))
+        elif module in MODULE_FIXTURES:
+            item.add_marker(pytest.mark.xdist_group(module))

@@ -6,8 +6,10 @@ from __future__ import annotations
 import json
 import os
 import secrets
+import shutil
 import subprocess
 import sys
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -28,9 +30,11 @@ def _env(token: str | None, tmp: Path) -> dict[str, str]:
 
 
 @pytest.fixture(scope="module")
-def head(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, str, Path]]:
+def head() -> Iterator[tuple[str, str, Path]]:
     """(address, token, a HOME) of a head started with a token of its own, stopped after."""
-    tmp = tmp_path_factory.mktemp("ray")
+    # Ray's sockets live under its temp dir, and an AF_UNIX path has at most 107 bytes: a short
+    # one, not pytest's (deeper still under xdist)
+    tmp = Path(tempfile.mkdtemp(prefix="tanklab-ray-", dir="/tmp"))
     token, port = secrets.token_hex(32), free_port()
     env = _env(token, tmp)
     r = subprocess.run(
@@ -45,6 +49,7 @@ def head(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, str, P
     finally:
         subprocess.run([RAY, "stop", "--force"], env=env, capture_output=True, timeout=180,
                        check=False)  # fmt: skip
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _run(args: list[str], env: dict[str, str], timeout: float = 600) -> subprocess.CompletedProcess[str]:
