@@ -196,10 +196,12 @@ def operations_record(tmp_path_factory: Any) -> Any:
     """A day of operation in miniature, recorded once for the session through a real soft-PLC
     process: ``hmi-client run operations`` for 3 plant hours at SIMC Tc = 20 on the paper's
     rig, one valve disturbance and one retune by hand. The directory; tests copy what they
-    change."""
+    change. Once per process (an xdist worker may set a session fixture up again)."""
     import subprocess
     import sys
 
+    if _OPERATIONS:
+        return _OPERATIONS[0]
     tmp = tmp_path_factory.mktemp("operations")
     plc = PlcProcess(["--speed", "max", "--seed", "3"], tmp / "plc.log")
     try:
@@ -213,7 +215,11 @@ def operations_record(tmp_path_factory: Any) -> Any:
     finally:
         plc.stop()
     assert r.returncode == 0, r.stderr
+    _OPERATIONS.append(tmp / "ops")
     return tmp / "ops"
+
+
+_OPERATIONS: list[Any] = []
 
 
 OPS_GAINS = (2.997, 0.02565, 0.0)  # SIMC Tc = 20 on the paper's FOPDT model

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import shutil
 import subprocess
@@ -31,6 +32,11 @@ def history(operations_record: Path) -> historian.History:
 @pytest.fixture(scope="module")
 def rig_best() -> float:
     """The paper's rig's best PID (the oracle on the noise-free rig), its evaluation IAE."""
+    return _rig_best()
+
+
+@functools.cache
+def _rig_best() -> float:  # once per process (an xdist worker may set a module fixture up twice)
     quiet = best.quiet(Tank())
     return best.oracles([quiet], batch.step_test([quiet]), 60)[0].best.iae
 

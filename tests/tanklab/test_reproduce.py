@@ -39,12 +39,20 @@ def run(*args: str, timeout: float = 600) -> subprocess.CompletedProcess[str]:
     return run_tanklab("reproduce", *args, timeout=timeout)
 
 
+_STUDY: list[tuple[Path, dict[str, Any], str]] = []
+
+
 @pytest.fixture(scope="module")
 def study(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any], str]:
-    out = tmp_path_factory.mktemp("reproduce") / "study"
-    r = run("--out", str(out), *SHORT)
-    assert r.returncode == 0, r.stderr[-3000:]
-    return out, json.loads((out / "results.json").read_text(encoding="utf-8")), r.stdout + r.stderr
+    # once per process: pytest-xdist's worker tears a module fixture down when its queue runs
+    # short and builds it again for the next test (the study, a minute, ran twice)
+    if not _STUDY:
+        out = tmp_path_factory.mktemp("reproduce") / "study"
+        r = run("--out", str(out), *SHORT)
+        assert r.returncode == 0, r.stderr[-3000:]
+        results = json.loads((out / "results.json").read_text(encoding="utf-8"))
+        _STUDY.append((out, results, r.stdout + r.stderr))
+    return _STUDY[0]
 
 
 def test_the_study_writes_every_part_of_the_report(study: tuple[Path, dict[str, Any], str]) -> None:
