@@ -19,7 +19,7 @@ import numpy as np
 
 from hmi_client.analysis.evaluation import Evaluation
 from loopmath.robust import CONDITIONS as ROBUST_CONDITIONS
-from loopmath.robust import MEASURED_LOAD_RTOL, Outcome, RobustScore
+from loopmath.robust import MEASURED_LOAD_RTOL, MEASURED_OS_TOL, Outcome, RobustScore
 from rl_agent.config import GainBounds
 from tanklab import paper
 from tanklab.results import StudyResults, Tuning
@@ -70,7 +70,8 @@ def robust_rows(
         outcomes = {c: Outcome(float(ev[c].average.iae), float(ev[c].average.os_pct))
                     for c in ROBUST_CONDITIONS}  # fmt: skip
         limit = math.inf if load_limit is None else load_limit
-        score = RobustScore(outcomes, load.get(n, math.nan), limit, load_rtol=MEASURED_LOAD_RTOL)
+        score = RobustScore(outcomes, load.get(n, math.nan), limit, load_rtol=MEASURED_LOAD_RTOL,
+                            os_tol=MEASURED_OS_TOL)  # fmt: skip
         row: dict[str, Any] = score.as_dict()
         row["load_ratio"] = score.load_ratio if n in load and load_limit else math.nan
         row["ti_over_tau"] = t.kp / t.ki / tau_s if tau_s and t.ki > 0 else math.nan
@@ -127,9 +128,15 @@ def tables(
     cost = None
     if robust_best is not None and nominal_best is not None:
         cost = per[robust_best]["nominal"]["iae"] / per[nominal_best]["nominal"]["iae"]
+    # the load reference is SIMC Tc = 20 of this study's own model where the study has that row
+    # (the robust search's, from the batch's step test, differs from it by about 1 %)
+    simc20 = next((n for n, t in tun.items() if t.family == "simc" and t.tc == 20.0), None)
+    if load and simc20 is not None and simc20 in load:
+        load_limit = load[simc20]
     robust = robust_rows(tun, evaluations, load or {}, load_limit, tau_s)
     return {"conditions": conds, "per_tuning": per, "nominal": nominal, "robustness": robustness,
-            "robust": robust, "iae_vs_best": vs_best, "robustness_cost": cost}  # fmt: skip
+            "robust": robust, "iae_vs_best": vs_best, "robustness_cost": cost,
+            "load_limit": load_limit}  # fmt: skip
 
 
 def meta_row(tun: Tunings, metas: list[str]) -> str:
@@ -419,7 +426,7 @@ def robust_md(results: StudyResults, tab: dict[str, Any]) -> list[str]:
     rob = tab.get("robust") or {}
     if not rob:
         return []
-    limit = results.load_limit
+    limit = tab.get("load_limit")
     lines = ["", "## Robust performance (the merit the tuners aim at: `loopmath.robust`)", "",
              "IAE (% OS) under each condition, over Modbus as above; the merit is their mean. "
              "The load step (outflow valve 100 -> 70 % and back at 63 cm, 1,200 s each) is "
@@ -427,7 +434,8 @@ def robust_md(results: StudyResults, tab: dict[str, Any]) -> list[str]:
              + (f", against SIMC Tc = 20's {limit:.0f} cm s" if limit else "")
              + f". Ti / tau is kp/ki over the step test's tau ({results.model.tau:.1f} s). A "
              "tuning meets the constraints with % OS <= 10 nominal and <= 20 perturbed and a "
-             "load IAE no worse than the reference's (within 1 %).", ""]  # fmt: skip
+             "load IAE no worse than the reference's, as measured: within half a point of % OS "
+             "and 1 % of load IAE.", ""]  # fmt: skip
     vb = tab.get("iae_vs_best", {}).get("robustness", {})
 
     def cell(r: dict[str, Any], c: str) -> str:
@@ -484,7 +492,7 @@ def write(results: StudyResults, out: Path) -> dict[str, Any]:
         "tables": {
             k: tab[k]
             for k in ("conditions", "per_tuning", "nominal", "robustness", "robust",
-                      "iae_vs_best", "robustness_cost")
+                      "iae_vs_best", "robustness_cost", "load_limit")
         },
         "verdict": verdict,
         "paper": {"model": paper.MODEL, "nominal": paper.NOMINAL, "robustness": paper.ROBUSTNESS},

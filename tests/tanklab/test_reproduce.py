@@ -149,6 +149,8 @@ def test_numbers_agree_between_json_csv_report_and_raw_data(
     # the robust table: each tuning's conditions as measured, its load step on the batch
     rob = res["tables"]["robust"]
     assert set(res["load"]) == set(res["tunings"]) and res["load_limit"] > 0
+    assert res["tables"]["load_limit"] == res["load"]["simc_tc20"]  # the study's own SIMC row
+    assert rob["SIMC Tc=20"]["load_ratio"] == pytest.approx(1.0)
     for n, t in res["tunings"].items():
         r = rob[t["label"]]
         assert r["merit"] == pytest.approx(sum(per[n][c]["iae"] for c in res["evaluations"][n]) / 3)
@@ -263,7 +265,8 @@ def _fake(values: dict[str, tuple[str, dict[str, float]]]) -> Fake:
             name, name
         )
         tun[name] = Tuning(label=label, family=family, ms=1.3, kp=1.0, ki=0.01, kd=0.0,
-                           gain=1.0, reset=0.6, rate=0.0, mode="slow" if family == "relay" else None)  # fmt: skip
+                           gain=1.0, reset=0.6, rate=0.0, mode="slow" if family == "relay" else None,
+                           tc=20.0 if name == "simc_tc20" else None)  # fmt: skip
         full = {"iae": 1.0, "ise": 1.0, "tv": 1.0, "tv_u": 1.0, "os_pct": 1.0, "st_s": 1.0, **m}
         ev[name] = {
             c: Evaluation(condition=c, gains=None, steps={}, average=Metrics.of(full), data_file="")
@@ -304,13 +307,14 @@ def test_with_a_robust_best_the_ratios_are_against_it_and_the_robust_table_score
     )
     load = {"rl_a": 500.0, "simc_tc20": 900.0, "relay_slow": 1500.0, "best": 1200.0,
             "robust_best": 300.0}  # fmt: skip
-    tab = tables(tun, ev, load, 900.0, 100.0)
+    tab = tables(tun, ev, load, 880.0, 100.0)  # the study's own SIMC Tc=20 row is the limit
     assert tab["iae_vs_best"]["against"] == "robust_best"
     assert tab["iae_vs_best"]["nominal"]["best PID"] == pytest.approx(25.0 / 27.5)
     assert tab["robustness_cost"] == pytest.approx(27.5 / 25.0)
     rob = tab["robust"]
     assert rob["robust_best"]["merit"] == pytest.approx((27.5 + 30.5 + 27.5) / 3)
     assert rob["robust_best"]["load_ratio"] == pytest.approx(300.0 / 900.0)
+    assert tab["load_limit"] == 900.0
     assert rob["robust_best"]["feasible"] and rob["SIMC Tc=20"]["feasible"]  # its own limit
     assert not rob["relay slow"]["feasible"]  # the load
     assert not rob["best PID"]["feasible"]  # 12 % OS nominal, and the load

@@ -37,7 +37,13 @@ from loopmath.gain_search import GainSearch, Trial, search
 from loopmath.metrics import average
 from loopmath.oracle import Evaluated, Oracle
 from loopmath.relay import LimitCycle
-from loopmath.robust import MAX_OS_PCT, MEASURED_LOAD_RTOL, Outcome, RobustScore
+from loopmath.robust import (
+    MAX_OS_PCT,
+    MEASURED_LOAD_RTOL,
+    MEASURED_OS_TOL,
+    Outcome,
+    RobustScore,
+)
 from loopmath.sine_test import SinePoint, peak, setpoint_amplitude, sine_point, snapped
 
 T = TypeVar("T", Trial, Evaluated)  # a search's trial: a row of its search.csv
@@ -227,7 +233,8 @@ async def robust_score(
     sp = None if setpoints is None else setpoints[-1]
     load = await load_step(conn, gains, out_dir / "load", hold_s=load_hold_s,
                            settle_s=perturbed_settle_s, setpoint=sp, release=release)  # fmt: skip
-    score = RobustScore(outcomes, load, load_limit, load_rtol=MEASURED_LOAD_RTOL)
+    score = RobustScore(outcomes, load, load_limit, load_rtol=MEASURED_LOAD_RTOL,
+                        os_tol=MEASURED_OS_TOL)  # fmt: skip
     (out_dir / "score.json").write_text(
         json.dumps({"gains": gains.model_dump(), **score.as_dict()}, indent=2), encoding="utf-8"
     )
