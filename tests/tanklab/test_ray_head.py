@@ -18,6 +18,7 @@ import pytest
 from tests.conftest import free_port
 from tests.rl_agent.test_pretrain import TINY as PRETRAIN_TINY
 from tests.tanklab.test_sweep import TINY as SWEEP_TINY
+from tests.tanklab.test_sweep import ray_processes_gone
 
 pytestmark = pytest.mark.timeout(900)
 RAY = str(Path(sys.executable).parent / "ray")
@@ -49,6 +50,10 @@ def head() -> Iterator[tuple[str, str, Path]]:
     finally:
         subprocess.run([RAY, "stop", "--force"], env=env, capture_output=True, timeout=180,
                        check=False)  # fmt: skip
+        # `ray stop` leaves the head's agents (ray::DashboardAgent, ray::RuntimeEnvAgent) to
+        # notice on their own; no other Ray runs now (the Ray tests share one worker)
+        subprocess.run(["pkill", "-KILL", "-f", "ray::"], check=False, timeout=30)
+        assert ray_processes_gone(timeout_s=60), "the Ray head's processes outlived ray stop"
         shutil.rmtree(tmp, ignore_errors=True)
 
 

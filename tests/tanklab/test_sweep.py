@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+import time
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +14,20 @@ from tanklab.sweep import RunSpec, run_one, summary
 from tests.tanklab.helpers import run_tanklab
 
 pytestmark = pytest.mark.timeout(900)
+
+
+def ray_processes_gone(timeout_s: float) -> bool:
+    """No ``ray::`` process left within ``timeout_s`` (a shut-down Ray's workers exit on their
+    own, later on a loaded machine)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        left = subprocess.run(["pgrep", "-f", "ray::"], capture_output=True, text=True,
+                              check=False)  # fmt: skip
+        if not left.stdout.strip():
+            return True
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.5)
 
 TINY = ["--episodes", "1", "--hold-s", "20", "--eval-hold-s", "20", "--settle-s", "10",
         "--condition", "nominal", "--condition", "valve50"]  # fmt: skip
@@ -38,8 +53,7 @@ def test_a_tiny_sweep_on_a_local_ray(tmp_path: Path) -> None:
     md = (out / "report.md").read_text(encoding="utf-8")
     assert "kp=2 abs_du2" in md and "kp=4 abs_du2" in md and "## robust" in md
     assert (out / "figures" / "sweep_iae.png").read_bytes()[:4] == b"\x89PNG"
-    left = subprocess.run(["pgrep", "-f", "ray::"], capture_output=True, text=True, check=False)
-    assert left.stdout.strip() == ""  # the local Ray is shut down
+    assert ray_processes_gone(timeout_s=60), "the local Ray's processes outlived the sweep"
     # a run is its spec: the same numbers one after another in this process, without Ray
     e = runs[1]
     spec = RunSpec.model_validate({"config": e["config"], "seed": e["seed"], **e["spec"]})
