@@ -23,7 +23,7 @@ from rl_agent.history import EpisodeLog
 from rl_agent.session import train_in_lab
 from tanklab import outdir, report
 from tanklab.report import mean_std, ordering, tables
-from tanklab.results import Tuning
+from tanklab.results import StudyResults, Tuning
 from tanklab.study import fresh_rig
 from tests.tanklab.helpers import run_tanklab
 
@@ -146,6 +146,12 @@ def test_numbers_agree_between_json_csv_report_and_raw_data(
     assert f"the robust best's nominal IAE is {res['tables']['robustness_cost']:.2f} times" in md
     b = res["tunings"]["best"]
     assert f"found by the oracle (`loopmath.oracle`: a direct search from the step test's models, 4 evaluations at most): best PID (oracle), kp {b['kp']:.3f}" in md
+    # results.json reads back (a metric that does not exist is null there, NaN in the model)
+    # and gives the same tables
+    back = StudyResults.model_validate({k: v for k, v in res.items() if k in StudyResults.model_fields})
+    again = report._json_safe(tables(back.tunings, back.evaluations, back.load, back.load_limit,
+                                     back.model.tau))  # fmt: skip
+    assert again["robust"] == res["tables"]["robust"] and again["nominal"] == res["tables"]["nominal"]
     # the robust table: each tuning's conditions as measured, its load step on the batch
     rob = res["tables"]["robust"]
     assert set(res["load"]) == set(res["tunings"]) and res["load_limit"] > 0

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
+from typing import Any
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, field_validator
 
 from hc900 import PidGains
 from hmi_client.data import Row
@@ -52,6 +54,12 @@ class Metrics(BaseModel):
     tv_u: float  # total variation of the output, normalised by the step
     os_pct: float  # overshoot, % of the step
     st_s: float  # settling time, s
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _null_is_nan(cls, v: Any) -> Any:
+        """A metric that does not exist: NaN here, null in strict JSON (results.json)."""
+        return math.nan if v is None else v
 
     @classmethod
     def of(cls, values: Mapping[str, float]) -> Metrics:
