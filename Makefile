@@ -26,10 +26,10 @@ lint: setup
 types: setup
 	$(BIN)/mypy
 
-# in parallel on every core (at most 4: each test starts servers of its own), a module's tests on
-# one worker and the Ray tests on one (tests/conftest.py); the 20 slowest tests listed at the end
+# in parallel on every core (at most 4: each test starts servers of its own), the Ray tests one
+# at a time (tests/conftest.py); the 20 slowest tests listed at the end
 unit: setup system-deps
-	$(BIN)/pytest -n auto --maxprocesses 4 --dist loadgroup --durations 20
+	$(BIN)/pytest -n auto --maxprocesses 4 --durations 20
 
 test: lint types unit
 

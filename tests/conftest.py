@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import fcntl
+import os
 import threading
 from collections.abc import Iterator
 from concurrent.futures import Future
@@ -225,21 +228,46 @@ _OPERATIONS: list[Any] = []
 OPS_GAINS = (2.997, 0.02565, 0.0)  # SIMC Tc = 20 on the paper's FOPDT model
 
 
-# ----- running in parallel (pytest-xdist, `make test`'s -n auto --dist loadgroup) -------------
-# Tests go to whichever worker is free, but for two kinds. Every test that starts a Ray runs on
-# one worker, one after another: a local Ray per test is two cores' worth, and the head's test
-# ends with `ray stop`, which stops every Ray here. And a module whose fixtures are built once
-# for the module (a study, a proposal, certificates) keeps its tests together on one worker, in
-# order, so that they are built once; test_reproduce's appendix test is a Ray test too, so that
-# module goes with the Ray ones.
+# ----- running in parallel (pytest-xdist, `make test`'s -n auto) ------------------------------
+# Tests go to whichever worker is free. Those that start a Ray never run at the same time: a
+# local Ray per test is two cores' worth, and the head's test ends with `ray stop`, which stops
+# every Ray on the machine. They hold one lock file, shared by every worker of the run, while
+# they run. (xdist's `--dist loadgroup` would do it, but with pytest 9.2 its group marks are
+# lost: it renames `item._nodeid`, which pytest 9 no longer reads.) The fixtures built for a
+# module or a session are memoised per process instead of rebuilt when a worker's queue runs
+# short; a worker that runs one of their tests builds them once.
 RAY_TESTS = (
     "tests/tanklab/test_ray_head.py::",
-    "tests/tanklab/test_reproduce.py::",
+    "tests/tanklab/test_reproduce.py::test_the_appendix_grid_runs_on_ray_beside_the_papers_table",
     "tests/tanklab/test_sweep.py::test_a_tiny_sweep_on_a_local_ray",
     "tests/rl_agent/test_pretrain.py::test_tasks_run_on_a_local_ray_in_order",
     "tests/test_docs_commands.py::test_the_page_runs[docs/tutorials/ray-sweep.md]",
 )
-MODULE_FIXTURES = ("tests/plc_emulator/test_tls.py", "tests/rl_agent/test_offline.py")
+
+
+def _run_dir(factory: pytest.TempPathFactory) -> Any:
+    """A directory every worker of this run shares (the workers' base temps' parent)."""
+    base = factory.getbasetemp()
+    return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+
+
+@contextlib.contextmanager
+def ray_lock(factory: pytest.TempPathFactory) -> Iterator[None]:
+    """Held while a Ray runs: no other worker of this run starts one meanwhile."""
+    with open(_run_dir(factory) / "ray.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+        yield
+
+
+@pytest.fixture(autouse=True)
+def _one_ray_at_a_time(request: pytest.FixtureRequest, tmp_path_factory: Any) -> Iterator[None]:
+    # the Ray head's module fixture holds the lock itself, from its start to its `ray stop`
+    mine = any(request.node.nodeid.startswith(t) for t in RAY_TESTS)
+    if not mine or request.node.nodeid.startswith("tests/tanklab/test_ray_head.py::"):
+        yield
+        return
+    with ray_lock(tmp_path_factory):
+        yield
 
 
 # `make test-fast` runs the tests marked `fast`: those that start no server (no soft-PLC, no
@@ -264,8 +292,3 @@ def pytest_collection_modifyitems(config: Any, items: list[pytest.Item]) -> None
     for item in items:
         if not _starts_servers(item):
             item.add_marker(pytest.mark.fast)
-        module = item.nodeid.split("::")[0]
-        if any(item.nodeid.startswith(t) for t in RAY_TESTS):
-            item.add_marker(pytest.mark.xdist_group("ray"))
-        elif module in MODULE_FIXTURES:
-            item.add_marker(pytest.mark.xdist_group(module))

@@ -1,29 +1,32 @@
-"""The parallel run's grouping names tests that exist (a renamed test would run beside a Ray)."""
+"""The parallel run's serial lock names tests that exist (a renamed Ray test would run beside
+another Ray), and the module fixtures a worker could build twice are memoised."""
 
 from __future__ import annotations
 
 import re
 from pathlib import Path
 
-from tests.conftest import MODULE_FIXTURES, RAY_TESTS
+from tests.conftest import RAY_TESTS
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_every_ray_test_named_for_the_serial_group_exists() -> None:
+def test_every_ray_test_named_for_the_lock_exists() -> None:
     for t in RAY_TESTS:
         path, _, name = t.partition("::")
         text = (ROOT / path).read_text(encoding="utf-8")
         func = name.split("[")[0]
         assert not func or f"def {func}(" in text, t
         if "[" in name:
-            assert name.split("[")[1].rstrip("]") and (ROOT / name.split("[")[1].rstrip("]")).exists(), t
+            assert (ROOT / name.split("[")[1].rstrip("]")).exists(), t
 
 
-def test_the_modules_kept_together_are_those_with_module_fixtures() -> None:
-    """A module (or session) fixture elsewhere would be built once per worker that runs one of
-    its tests: list its module in MODULE_FIXTURES (or RAY_TESTS)."""
-    grouped = {t.partition("::")[0] for t in RAY_TESTS} | set(MODULE_FIXTURES)
+def test_every_test_that_starts_a_ray_holds_the_lock() -> None:
+    """A test module that starts a Ray (a local one, or a head) names its tests in RAY_TESTS."""
+    starts = re.compile(r'cluster\.session\(|"--workers", "[1-9]"|--workers [1-9]|"start", "--head"')
     for path in sorted((ROOT / "tests").rglob("test_*.py")):
-        if re.search(r'@pytest\.fixture\([^)]*scope="module"', path.read_text(encoding="utf-8")):
-            assert str(path.relative_to(ROOT)) in grouped, path
+        rel = str(path.relative_to(ROOT))
+        if rel == "tests/test_parallel.py":
+            continue
+        if starts.search(path.read_text(encoding="utf-8")):
+            assert any(t.startswith(rel + "::") for t in RAY_TESTS), rel

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import free_port
+from tests.conftest import free_port, ray_lock
 from tests.rl_agent.test_pretrain import TINY as PRETRAIN_TINY
 from tests.tanklab.test_sweep import TINY as SWEEP_TINY
 from tests.tanklab.test_sweep import ray_processes_gone
@@ -31,8 +31,14 @@ def _env(token: str | None, tmp: Path) -> dict[str, str]:
 
 
 @pytest.fixture(scope="module")
-def head() -> Iterator[tuple[str, str, Path]]:
-    """(address, token, a HOME) of a head started with a token of its own, stopped after."""
+def head(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, str, Path]]:
+    """(address, token, a HOME) of a head started with a token of its own, stopped after; no
+    other Ray runs meanwhile (``ray stop`` stops every one)."""
+    with ray_lock(tmp_path_factory):
+        yield from _head()
+
+
+def _head() -> Iterator[tuple[str, str, Path]]:
     # Ray's sockets live under its temp dir, and an AF_UNIX path has at most 107 bytes: a short
     # one, not pytest's (deeper still under xdist)
     tmp = Path(tempfile.mkdtemp(prefix="tanklab-ray-", dir="/tmp"))
