@@ -5,9 +5,9 @@
 episodes, id 0, are episodes too, so that the dataset holds the whole record), every
 level-loop sample a step:
 
-- observation (5, float32): PV and SP in % of the span, the error SP - PV in %, the output
+- observation (5, float64): PV and SP in % of the span, the error SP - PV in %, the output
   held from the sample before (%), the loop's mode (1 automatic);
-- action (4, float32): the gains in force (kp %/%, ki 1/s, kd s) and the output the PID wrote
+- action (4, float64): the gains in force (kp %/%, ki 1/s, kd s) and the output the PID wrote
   at this sample (%): the PID is the policy, its gains its parameters;
 - reward: minus the paper's cost (``rl_agent.rewards``, ``abs_du2``) of the step, |e| at the
   next sample (% of span) plus ``DU2_WEIGHT`` times the output's move squared;
@@ -39,10 +39,12 @@ MIN_STEPS = 2
 def _spaces() -> tuple[Any, Any]:
     from gymnasium import spaces
 
-    obs = spaces.Box(low=np.array([-50, -50, -200, 0, 0], dtype=np.float32),
-                     high=np.array([150, 150, 200, 100, 1], dtype=np.float32), dtype=np.float32)  # fmt: skip
-    act = spaces.Box(low=np.array([0, 0, 0, 0], dtype=np.float32),
-                     high=np.array([1000, 100, 600, 100], dtype=np.float32), dtype=np.float32)  # fmt: skip
+    # float64, as recorded: in float32 the level loses its last digits, and a model identified
+    # from them, with the proposal searched on it, moved kd by 10 % (a flat optimum)
+    obs = spaces.Box(low=np.array([-50, -50, -200, 0, 0], dtype=np.float64),
+                     high=np.array([150, 150, 200, 100, 1], dtype=np.float64), dtype=np.float64)  # fmt: skip
+    act = spaces.Box(low=np.array([0, 0, 0, 0], dtype=np.float64),
+                     high=np.array([1000, 100, 600, 100], dtype=np.float64), dtype=np.float64)  # fmt: skip
     return obs, act
 
 
@@ -59,8 +61,8 @@ def episodes_of(h: History, episode_ids: np.ndarray) -> list[dict[str, Any]]:
         if len(idx) < MIN_STEPS + 1:
             continue
         before = np.concatenate([[h.out[idx[0] - 1] if idx[0] > 0 else h.out[idx[0]]], h.out[idx[:-1]]])
-        obs = np.column_stack([pv[idx], sp[idx], sp[idx] - pv[idx], before, h.auto[idx]]).astype(np.float32)
-        act = np.column_stack([h.kp[idx], h.ki[idx], h.kd[idx], h.out[idx]])[:-1].astype(np.float32)
+        obs = np.column_stack([pv[idx], sp[idx], sp[idx] - pv[idx], before, h.auto[idx]]).astype(np.float64)
+        act = np.column_stack([h.kp[idx], h.ki[idx], h.kd[idx], h.out[idx]])[:-1].astype(np.float64)
         e_next = (sp[idx] - pv[idx])[1:]
         du = h.out[idx][:-1] - before[:-1]
         rew = -COSTS["abs_du2"](e_next, du, DU2_WEIGHT)
