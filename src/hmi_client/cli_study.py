@@ -360,14 +360,7 @@ async def tune_search(args: argparse.Namespace, conn: PlcConnection) -> int:
         "method": args.rule, "budget": args.budget, "max_os": args.max_os, **extra,
         "best": best.as_dict(), "history": str(args.out / "search.csv"),
     }  # fmt: skip
-    (args.out / "best.json").write_text(json.dumps(result, indent=2), encoding="utf-8")
-    applied = ""
-    if args.apply:
-        async with TagClient(conn) as plc:
-            hc = await plc.write_gains(best.gains)
-        applied = (
-            f"; written to the loop (Gain {hc.gain:.3f}, Reset {hc.reset:.4f}, Rate {hc.rate:.5f})"
-        )
+    applied = "; " + w if (w := await _save_best(args, conn, result, best.gains)) else ""
     g = best.gains
     text = (
         f"{args.rule}: best of {len(trials)} evaluations (trial {best.number}): kp {g.kp:.4f}, "
@@ -376,6 +369,18 @@ async def tune_search(args: argparse.Namespace, conn: PlcConnection) -> int:
         f"history in {args.out / 'search.csv'}{applied}"
     )
     return _emit(args, result, text)
+
+
+async def _save_best(
+    args: argparse.Namespace, conn: PlcConnection, result: dict[str, Any], gains: PidGains
+) -> str:
+    """OUT/best.json; with --apply, ``gains`` written to the loop: what was written, or ''."""
+    (args.out / "best.json").write_text(json.dumps(result, indent=2), encoding="utf-8")
+    if not args.apply:
+        return ""
+    async with TagClient(conn) as plc:
+        hc = await plc.write_gains(gains)
+    return f"written to the loop (Gain {hc.gain:.3f}, Reset {hc.reset:.4f}, Rate {hc.rate:.5f})"
 
 
 async def _tune_robust(
@@ -402,14 +407,7 @@ async def _tune_robust(
         "best": best.as_dict(), "score": score.as_dict(),
         "history": str(args.out / "search.csv"),
     }  # fmt: skip
-    (args.out / "best.json").write_text(json.dumps(result, indent=2), encoding="utf-8")
-    applied = ""
-    if args.apply:
-        async with TagClient(conn) as plc:
-            hc = await plc.write_gains(best.gains)
-        applied = (
-            f"\nwritten to the loop (Gain {hc.gain:.3f}, Reset {hc.reset:.4f}, Rate {hc.rate:.5f})"
-        )
+    applied = "\n" + w if (w := await _save_best(args, conn, result, best.gains)) else ""
     g, r = best.gains, reference
     per = ", ".join(
         f"{c} {score.outcomes[c].iae:.2f} ({score.outcomes[c].os_pct:.1f} %OS)"
@@ -467,6 +465,19 @@ async def _oracle_starts(
     return models + start
 
 
+def _model_s(
+    models: tuple[Fopdt, Sopdt | None], g: PidGains, ws: np.ndarray, *, tf: float, dt: float,
+    span: float,
+) -> np.ndarray:
+    """|S(jw)| at ``ws`` for ``g`` on the step test's second-lag model (else its FOPDT one)."""
+    m = models[1] or models[0]
+    lag = m.tau2 if isinstance(m, Sopdt) else 0.0
+    ell = sens.loop_response(ws, kp=g.kp, ki=g.ki, kd=g.kd, tf=tf, dt=dt, k=m.k * 100.0 / span,
+                             tau=m.tau, theta=m.theta, tau2=lag)  # fmt: skip
+    out: np.ndarray = np.abs(1.0 / (1.0 + ell))
+    return out
+
+
 async def test(args: argparse.Namespace, conn: PlcConnection) -> int:
     """``hmi-client test sensitivity``."""
     if not 0 < args.amp <= 10:
@@ -489,12 +500,8 @@ async def test(args: argparse.Namespace, conn: PlcConnection) -> int:
             models = read_models(args.model_file)
         except ModelFileError as exc:
             raise TagError(f"--from {args.model_file}: {exc}") from exc
-        m = models[1] or models[0]
         ws = sens.frequencies(dt)
-        lag = m.tau2 if isinstance(m, Sopdt) else 0.0
-        ell = sens.loop_response(ws, kp=g.kp, ki=g.ki, kd=g.kd, tf=tf, dt=dt,
-                                 k=m.k * 100.0 / span, tau=m.tau, theta=m.theta, tau2=lag)  # fmt: skip
-        w_peak = float(ws[int(np.argmax(np.abs(1.0 / (1.0 + ell))))])
+        w_peak = float(ws[int(np.argmax(_model_s(models, g, ws, tf=tf, dt=dt, span=span)))])
         freqs = sine_frequencies(w_peak, args.points, dt)
     else:
         freqs = _numbers(args.w, len(args.w.split(",")), "--w")
@@ -507,12 +514,8 @@ async def test(args: argparse.Namespace, conn: PlcConnection) -> int:
     )  # fmt: skip
     model_s: list[float | None] = [None] * len(r.points)
     if models is not None:
-        m = models[1] or models[0]
-        lag = m.tau2 if isinstance(m, Sopdt) else 0.0
-        ws_ = np.array([pt.w for pt in r.points])
-        ell = sens.loop_response(ws_, kp=g.kp, ki=g.ki, kd=g.kd, tf=tf, dt=dt,
-                                 k=m.k * 100.0 / span, tau=m.tau, theta=m.theta, tau2=lag)  # fmt: skip
-        model_s = [float(x) for x in np.abs(1.0 / (1.0 + ell))]
+        at = np.array([pt.w for pt in r.points])
+        model_s = [float(x) for x in _model_s(models, g, at, tf=tf, dt=dt, span=span)]
     top = r.ms
     result = {
         "gains": r.gains.model_dump(), "dt": r.dt, "tf": r.tf, "setpoint": r.setpoint,
