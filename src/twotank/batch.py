@@ -201,15 +201,25 @@ class Batch:
         opening: Any = np.broadcast_to(_col(valve_pct), (self.n,)).copy()
         self.settings = self.settings._replace(valve_pct=opening)
 
-    def set_flow_gain_factor(self, factor: float) -> None:
-        """The flow loop's Gain times ``factor`` (Reset and Rate as they are), as the HMI's
-        robustness condition writes it: ``loop2.gain`` read, multiplied, written in float32."""
+    def set_flow_gain_factor(self, factor: float | Sequence[float] | F64) -> None:
+        """The flow loop's Gain times ``factor`` (one value, or one a tank; Reset and Rate as
+        they are), as the HMI's robustness condition writes it: ``loop2.gain`` read,
+        multiplied, written in float32."""
         fg = cascade.FLOW_AS_FOUND
         hc = to_hc900(PidGains(kp=fg.kp, ki=fg.ki, kd=fg.kd))
-        g = from_hc900(
-            HC900Tuning(gain=f32(f32(hc.gain) * factor), reset=f32(hc.reset), rate=f32(hc.rate))
-        )
-        gains = LoopGains(g.kp, g.ki, g.kd, f32(fg.ktau), f32(fg.tf))
+        factors = np.broadcast_to(np.asarray(factor, dtype=np.float64), (self.n,))
+        per = [
+            from_hc900(HC900Tuning(gain=f32(f32(hc.gain) * float(f)), reset=f32(hc.reset),
+                                   rate=f32(hc.rate)))
+            for f in factors
+        ]  # fmt: skip
+        if np.ndim(factor) == 0:
+            g = per[0]
+            gains = LoopGains(g.kp, g.ki, g.kd, f32(fg.ktau), f32(fg.tf))
+        else:
+            gains = LoopGains(_col([g.kp for g in per]), _col([g.ki for g in per]),
+                              _col([g.kd for g in per]), _col([f32(fg.ktau)] * self.n),
+                              _col([f32(fg.tf)] * self.n))  # fmt: skip
         self.settings = self.settings._replace(flow=self.settings.flow._replace(gains=gains))
 
     def set_gains(self, gains: Sequence[PidGains]) -> None:
@@ -282,14 +292,15 @@ class Batch:
         rec = [np.zeros((rows, self.n)) for _ in range(3)]
         arr = [np.ascontiguousarray(np.column_stack([np.broadcast_to(v, self.n) for v in t]))
                for t in (st.plant, st.level.pid, (st.level.out, st.level.wsp), st.flow.pid,
-                         (st.flow.out, st.flow.wsp), se.level.gains, self.coeffs)]  # fmt: skip
-        x, lpid, lout, fpid, fout, gains, coeffs = arr
+                         (st.flow.out, st.flow.wsp), se.level.gains, se.flow.gains,
+                         self.coeffs)]  # fmt: skip
+        x, lpid, lout, fpid, fout, gains, fgains, coeffs = arr
         jit._run(
             scans, st.scan, self.dt, self.every, se.flow.every, x, lpid, lout, fpid, fout,
             gains, np.broadcast_to(se.level.sp, self.n).astype(np.float64), bool(se.level.auto),
             np.broadcast_to(se.level.manual_out, self.n).astype(np.float64),
             np.asarray(se.level.pv_hi, dtype=np.float64),
-            np.array([float(v) for v in _first(se.flow.gains)]),
+            fgains,
             np.asarray(se.flow.pv_hi, dtype=np.float64),
             np.asarray(se.valve_pct, dtype=np.float64), coeffs, line.buf, line.k, line.delays,
             self._noise(scans), *rec,
@@ -306,11 +317,6 @@ class Batch:
     @property
     def level_cm(self) -> F64:
         return np.asarray(self.state.plant.level_cm)
-
-
-def _first(gains: LoopGains) -> LoopGains:
-    """The flow loop's gains (the same on every tank): one tank's."""
-    return LoopGains(*(float(np.asarray(v).reshape(-1)[0]) for v in gains))
 
 
 def _stack_settings(items: Sequence[LoopSettings]) -> LoopSettings:
@@ -359,13 +365,16 @@ class StepModels:
 
 
 def step_test(
-    tanks: Sequence[Tank], *, rise_pct: float = 3.0, settle_s: float = 60.0
-) -> list[StepModels]:
+    tanks: Sequence[Tank], *, rise_pct: float = 3.0, settle_s: float = 60.0,
+    flow_gain_factor: float = 1.0,
+) -> list[StepModels]:  # fmt: skip
     """The open-loop step test on every tank and the models fitted to each response
     (``loopmath.fopdt``): the level loop in manual from rest at the operating level, its
     output stepped by what moves the level by ``rise_pct`` % of its span on the linearised
-    plant (0.9 % on the paper's rig), each record 1.5 times the tank's level time constant."""
+    plant (0.9 % on the paper's rig), each record 1.5 times the tank's level time constant;
+    the flow loop's Gain times ``flow_gain_factor`` (the robustness condition's)."""
     b = Batch(tanks, [PidGains(kp=1.0, ki=0.0, kd=0.0)] * len(tanks))
+    b.set_flow_gain_factor(flow_gain_factor)
     out0 = np.asarray(b.state.level.out, dtype=np.float64).copy()
     du = np.array([rise_pct / 100.0 * t.span_cm / t.level_gain() for t in tanks])
     b.set_manual(out0)

@@ -75,7 +75,7 @@ def _run(
     auto: bool,
     manual: F64,  # (N,)
     pv_hi: F64,  # (N,) level span
-    fgains: F64,  # (5,) the flow loop's
+    fgains: F64,  # (N, 5) the flow loop's kp, ki, kd, ktau, tf
     fpv_hi: F64,  # (N,) flow span
     valve: F64,  # (N,)
     coeffs: F64,  # (N, 8)
@@ -89,7 +89,6 @@ def _run(
 ) -> int:
     n_tanks = x.shape[0]
     length = buf.shape[0]
-    fg = LoopGains(fgains[0], fgains[1], fgains[2], fgains[3], fgains[4])
     noisy = noise.shape[0] > 0
     recording = rec_pv.shape[0] > 0
     rows = 0
@@ -101,6 +100,7 @@ def _run(
                        lout[i, 0], lout[i, 1])  # fmt: skip
         fl = LoopState(PidState(fpid[i, 0], fpid[i, 1], fpid[i, 2], fpid[i, 3], fpid[i, 4]),
                        fout[i, 0], fout[i, 1])  # fmt: skip
+        fg = LoopGains(fgains[i, 0], fgains[i, 1], fgains[i, 2], fgains[i, 3], fgains[i, 4])
         settings = RigSettings(
             LoopSettings(LoopGains(gains[i, 0], gains[i, 1], gains[i, 2], gains[i, 3], gains[i, 4]),
                          every, sp[i], auto, False, manual[i], 0.0, 100.0, 0.0, pv_hi[i]),
