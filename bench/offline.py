@@ -12,10 +12,18 @@ three scenarios:
 Then ``rl-agent offline`` proposes a tuning from each recording by each method (``model``,
 ``context``, and the classical peer ``simc``: SIMC on the model identified from the same
 closed-loop data), and every proposal, and the tuning in force at the end of the record, is
-judged by the paper's evaluation on the noise-free tank (the batched simulator) against the
-tank's best PID (the oracle, 80 evaluations). Targets (issue 32): ``model`` within 1.25 times
-the best from ``moves``, within 1.15 from ``retunes``; no proposal worse than the tuning in
-force or above the Ms limit.
+judged on the noise-free tank (the batched simulator) against the tank's best:
+
+- ``--objective robust`` (the default, ``rl-agent offline``'s): the robust merit
+  (``loopmath.robust``: the mean evaluation IAE over nominal, valve at 50 % and flow Gain
+  halved) against the tank's robust best (``twotank.best.robust_oracles``), and whether it
+  meets the constraints (% OS <= 10 / 20, a load step no worse than SIMC Tc = 2 theta's);
+- ``--objective nominal``: the paper's evaluation against the tank's best PID (the oracle, 80
+  evaluations), as issue 32 judged it.
+
+Targets: ``model`` within 1.25 times the best from ``moves``, within 1.15 from ``retunes``
+(issue 32; issue 39 asks 1.10 of the robust best); no proposal worse than the tuning in force
+or above the Ms limit.
 """
 
 from __future__ import annotations
@@ -88,7 +96,8 @@ def record_and_propose(job: dict[str, Any]) -> dict[str, Any]:
         for m in METHODS:
             t1 = time.perf_counter()
             r = _run(["-m", "rl_agent.cli", "offline", "--data", str(ops), "--out",
-                      str(tmp / f"{m}.json"), "--method", m], 900)  # fmt: skip
+                      str(tmp / f"{m}.json"), "--method", m, "--objective", job["objective"]],
+                     900)  # fmt: skip
             doc = json.loads((tmp / f"{m}.json").read_text()) if (tmp / f"{m}.json").exists() else None
             out["proposals"][m] = {"rc": r.returncode, "doc": doc, "stderr": r.stderr[-1500:],
                                    "wall_s": time.perf_counter() - t1}  # fmt: skip
@@ -102,6 +111,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenarios", nargs="+", choices=list(SCENARIOS), default=list(SCENARIOS))
     ap.add_argument("--jobs", type=int, default=2, help="records side by side (default 2)")
     ap.add_argument("--json", type=Path, default=ROOT / "out" / "offline.json")
+    ap.add_argument("--objective", choices=("robust", "nominal"), default="robust",
+                    help="what the proposals aim at and are judged on (default robust)")
     ap.add_argument("--keep", type=Path,
                     help="keep the records here; a record already there is proposed from again")  # fmt: skip
     a = ap.parse_args(argv)
@@ -109,11 +120,17 @@ def main(argv: list[str] | None = None) -> int:
     quiet = [best_mod.quiet(t) for t in held]
     t0 = time.perf_counter()
     models = batch.step_test(quiet)
-    bests = [o.best for o in oracles(quiet, models, 80)]
+    robust = a.objective == "robust"
+    limits: list[float] = []
+    if robust:
+        found, limits = best_mod.robust_oracles(quiet, models)
+        bests = [o.best for o in found]
+    else:
+        bests = [o.best for o in oracles(quiet, models, 80)]
     simc20 = [simc_pi(m.k_pct, m.fopdt.tau, m.fopdt.theta, 20.0).gains for m in models]
     jobs = [{"tank_index": j, "tank": held[j].model_dump(), "scenario": s, "hours": a.hours,
              "seed": 100 * j + k, "in_force": simc20[j].model_dump(), **SCENARIOS[s],
-             "keep": str(a.keep) if a.keep else None}
+             "keep": str(a.keep) if a.keep else None, "objective": a.objective}
             for j in range(len(held)) for k, s in enumerate(a.scenarios)]  # fmt: skip
     with ProcessPoolExecutor(max_workers=a.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
         runs = list(pool.map(record_and_propose, jobs))
@@ -127,7 +144,11 @@ def main(argv: list[str] | None = None) -> int:
             if doc is not None and doc["proposed"] is not None:
                 judged.append((r["tank_index"], PidGains(**{k: doc["proposed"][k] for k in ("kp", "ki", "kd")})))
         judged.append((r["tank_index"], r.get("final", PidGains(**r["in_force"]))))
-    ev = iter(best_mod.evaluate_many(judged, quiet))
+    if robust:
+        ev = iter((sc.merit, sc.worst_os_pct, sc.feasible)
+                  for sc in best_mod.robust_scores(judged, quiet, limits))  # fmt: skip
+    else:
+        ev = iter((iae, os_, True) for iae, os_ in best_mod.evaluate_many(judged, quiet))
     rows = []
     for r in runs:
         j = r["tank_index"]
@@ -137,30 +158,37 @@ def main(argv: list[str] | None = None) -> int:
             p = r["proposals"][m]
             doc = p["doc"]
             if doc is not None and doc["proposed"] is not None:
-                iae, os_ = next(ev)
-                row[m] = {"ratio": iae / bests[j].iae, "iae": iae, "os": os_, "ms": doc["proposed"]["ms"],
+                iae, os_, ok = next(ev)
+                row[m] = {"ratio": iae / bests[j].iae, "iae": iae, "os": os_, "feasible": ok,
+                          "ms": doc["proposed"]["ms"],
                           "gains": {k: doc["proposed"][k] for k in ("kp", "ki", "kd")},
                           "change_pct": doc["predicted_change_pct"], "model": doc["model"],
                           "used": doc["data"]["used_fraction"], "wall_s": p["wall_s"]}  # fmt: skip
             else:
                 row[m] = {"ratio": None, "reason": (doc or {}).get("reason") or p["stderr"][-300:],
                           "rc": p["rc"]}  # fmt: skip
-        iae, _ = next(ev)
-        row["in_force"] = {"ratio": iae / bests[j].iae, "iae": iae,
+        iae, _, ok = next(ev)
+        row["in_force"] = {"ratio": iae / bests[j].iae, "iae": iae, "feasible": ok,
                            "gains": r.get("final", PidGains(**r["in_force"])).model_dump()}  # fmt: skip
         rows.append(row)
     wall = time.perf_counter() - t0
     print(f"{'tank':<11}{'scenario':<13}{'best':>7}{'in force':>10}" + "".join(f"{m:>9}" for m in METHODS)
-          + "   (evaluation IAE / best; - : no proposal)")  # fmt: skip
+          + ("   (robust merit / robust best; * over a constraint; - : no proposal)" if robust
+             else "   (evaluation IAE / best; - : no proposal)"))  # fmt: skip
     for row in rows:
-        cells = "".join(f"{row[m]['ratio']:9.3f}" if row[m]["ratio"] is not None else f"{'-':>9}" for m in METHODS)
-        print(f"heldout-{row['tank']:02d} {row['scenario']:<13}{row['best']:7.2f}{row['in_force']['ratio']:10.3f}{cells}")
+        cells = "".join(f"{row[m]['ratio']:8.3f}" + (" " if row[m]["feasible"] else "*")
+                        if row[m]["ratio"] is not None else f"{'-':>9}" for m in METHODS)  # fmt: skip
+        inf = row["in_force"]
+        print(f"heldout-{row['tank']:02d} {row['scenario']:<13}{row['best']:7.2f}"
+              f"{inf['ratio']:9.3f}{' ' if inf['feasible'] else '*'}{cells}")  # fmt: skip
     for s in a.scenarios:
         part = [r for r in rows if r["scenario"] == s]
         for m in METHODS:
             rs = [r[m]["ratio"] for r in part if r[m]["ratio"] is not None]
             made = f"{len(rs)} of {len(part)} proposed"
             if rs:
+                bad = sum(not r[m]["feasible"] for r in part if r[m]["ratio"] is not None)
+                made += f", {bad} over a constraint" if robust else ""
                 print(f"{s:<12} {m:<8} median {statistics.median(rs):.3f} worst {max(rs):.3f} x best ({made})"
                       + (f"; target {TARGET[s]:g}" if s in TARGET and m == "model" else ""))  # fmt: skip
             else:
@@ -173,7 +201,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"wall {wall:.0f} s with {a.jobs} jobs; a record of {a.hours:g} h took "
           f"{statistics.median(r['record_s'] for r in runs):.0f} s (median)")
     a.json.parent.mkdir(parents=True, exist_ok=True)
-    a.json.write_text(json.dumps({"rows": rows, "wall_s": wall}, indent=1, default=str), encoding="utf-8")
+    a.json.write_text(json.dumps({"rows": rows, "wall_s": wall, "objective": a.objective}, indent=1,
+                                 default=str), encoding="utf-8")  # fmt: skip
     return 0
 
 

@@ -376,7 +376,9 @@ async def _write_proposal(args: argparse.Namespace, conn: PlcConnection) -> int:
             print(f"  {k}: {getattr(now, k):10.5g} -> {getattr(new, k):10.5g}")
         change = doc.get("predicted_change_pct") or {}
         if change:
-            print(f"  predicted change in the evaluation's IAE {change['nominal']:+.1f} % "
+            what = ("robust merit (nominal, valve at 50 %, flow Gain halved)"
+                    if doc.get("objective") == "robust" else "evaluation's IAE")  # fmt: skip
+            print(f"  predicted change in the {what} {change['nominal']:+.1f} % "
                   f"(bootstrap {change['p10']:+.1f} .. {change['p90']:+.1f} %), Ms "
                   f"{doc['proposed'].get('ms', float('nan')):.2f} on the identified model")  # fmt: skip
         differs = [k for k in ("kp", "ki", "kd") if k in made and not math.isclose(

@@ -62,7 +62,35 @@ def step_response(
     phi, g0, g1, n = plant_coeffs(k=k, tau=tau, theta=theta, tau2=tau2, dt=dt)
     steps = int(horizon_s / dt)
     coeffs = np.concatenate([phi.reshape(-1), g0, g1])
-    return _engine()(kp, ki, kd, ktau, tf, coeffs, n, dt, steps, u_range)
+    return _engine()(kp, ki, kd, ktau, tf, coeffs, n, dt, steps, u_range, 100.0, 0.0)
+
+
+def load_response(
+    *,
+    kp: float,
+    ki: float,
+    kd: float,
+    k: float,
+    tau: float,
+    theta: float,
+    tau2: float = 0.0,
+    dt: float = 1.0,
+    tf: float = 0.1,
+    horizon_s: float = 600.0,
+    u_range: float = math.inf,
+    ktau: float = 0.1,
+) -> F64:
+    """PV at each sample for ``horizon_s`` after a load of 100 (output units) steps onto the
+    plant's input, the loop at rest at its setpoint before it; sample 0 is the last one before
+    the load. A PI loop that settles integrates the error to -100 / ki. ``u_range`` as in
+    :func:`step_response`, per 100 of load."""
+    if dt <= 0 or tau <= 0 or tau2 < 0 or theta < 0 or horizon_s < dt or not u_range > 0:
+        raise ValueError(
+            "dt, tau and u_range must be > 0, tau2 and theta >= 0 and horizon_s >= dt"
+        )
+    phi, g0, g1, n = plant_coeffs(k=k, tau=tau, theta=theta, tau2=tau2, dt=dt)
+    coeffs = np.concatenate([phi.reshape(-1), g0, g1])
+    return _engine()(kp, ki, kd, ktau, tf, coeffs, n, dt, int(horizon_s / dt), u_range, 0.0, 100.0)
 
 
 def plant_coeffs(

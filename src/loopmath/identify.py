@@ -39,7 +39,7 @@ import numpy.typing as npt
 from scipy.optimize import least_squares
 from scipy.signal import lfilter, ss2tf
 
-from loopmath.closed_loop import plant_coeffs, step_response
+from loopmath.closed_loop import load_response, plant_coeffs, step_response
 
 F64 = npt.NDArray[np.float64]
 
@@ -337,3 +337,21 @@ def predicted_iae(
 ) -> float:  # fmt: skip
     """The evaluation IAE of :func:`predicted_evaluation`."""
     return predicted_evaluation(kp, ki, kd, m, out_pct=out_pct, dt=dt, hold_s=hold_s)[0]
+
+
+def predicted_load_iae(
+    kp: float, ki: float, kd: float, m: Model, *, out_pct: float, load_pct: float,
+    hold_s: float, dt: float = 1.0,
+) -> float:  # fmt: skip
+    """The load step as the model predicts it: a load of ``load_pct`` (% of output) onto the
+    plant's input for ``hold_s``, then off for as long, from rest at the setpoint; the
+    integrated absolute error over both, in % of span x s (the loop is linear within its
+    output's room from ``out_pct``, so the two halves mirror each other)."""
+    if load_pct <= 0:
+        raise ValueError(f"load_pct must be > 0, not {load_pct}")
+    room = max(min(out_pct, 100.0 - out_pct), 1.0)
+    y = load_response(kp=kp, ki=ki, kd=kd, k=m.k, tau=m.tau, theta=m.theta, tau2=m.tau2, dt=dt,
+                      horizon_s=hold_s, u_range=room * 100.0 / load_pct)  # fmt: skip
+    if not np.all(np.isfinite(y)) or np.max(np.abs(y)) > 1e4:
+        return math.inf
+    return 2.0 * float(np.sum(np.abs(y[1:]))) * load_pct / 100.0 * dt

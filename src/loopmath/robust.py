@@ -27,7 +27,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 from hc900 import PidGains
+from loopmath import identify
 from loopmath.fopdt import Fopdt, Sopdt
+from loopmath.identify import Model
 from loopmath.oracle import box_starts, feasible_gains, starts_from_models
 from loopmath.tuning_rules import amigo_pid, simc_pi
 
@@ -138,6 +140,79 @@ def robust_starts(
         fopdt, sopdt, span=span, max_os=MAX_OS_PCT["nominal"], out_pct=out_pct
     )
     return out + box_starts(reference, fopdt.theta, screen, seed=seed)
+
+
+# ----- the same merit on an identified model (the offline proposal's) -----------------------
+@dataclass(frozen=True)
+class ModelCondition:
+    """A condition of ``CONDITIONS`` as it changes an identified model K e^{-theta s} /
+    ((tau s + 1)(tau2 s + 1)) (K in % of span per % of output) and its operating output.
+
+    Calibrated on the batched rig (the step test refitted under each condition, the rig and 7
+    held-out tanks, docs/design-notes.md): the outflow valve from fully open to 50 % doubles K
+    and tau at the same level (measured x2.00 and x2.01 on the rig; a tank whose valve runs at
+    v0 % sees x v0 / 50) and halves the output that holds the level; the flow loop's Gain
+    halved adds 7.5-8.4 s to the second lag (the inner loop twice as slow) and leaves K, tau
+    and theta within 1 s."""
+
+    name: str
+    outflow_factor: float = 1.0  # the outflow at the same level, times this: K, tau / it
+    tau2_add_s: float = 0.0
+
+    def apply(self, m: Model, out_pct: float) -> tuple[Model, float]:
+        f = self.outflow_factor
+        changed = Model(k=m.k / f, tau=m.tau / f, tau2=m.tau2 + self.tau2_add_s, theta=m.theta)
+        return changed, out_pct * f
+
+
+MODEL_CONDITIONS: Mapping[str, ModelCondition] = {
+    "nominal": ModelCondition("nominal"),
+    "valve50": ModelCondition("valve50", outflow_factor=0.5),
+    "flowkp50": ModelCondition("flowkp50", tau2_add_s=8.0),
+}
+LOAD_PCT_OF_OUT = 30.0  # the load step: the outflow valve to 0.7 of its opening, 30 % less out
+LOAD_HOLD_S = 1200.0  # at each opening, or four of the model's tau if longer
+# The model search's margin under the overshoot limits: a model without the rig's fast lags
+# predicts 1 to 7 points less overshoot than the rig shows (bench.offline).
+MODEL_OS_MARGIN = 3.0
+
+
+def half_rule(m: Model) -> Fopdt:
+    """Skogestad's half rule: the second lag's half to the dead time, half to the lag."""
+    return Fopdt(k=m.k, tau=m.tau + m.tau2 / 2.0, theta=m.theta + m.tau2 / 2.0, rms=0.0, r2=1.0)
+
+
+def model_load_hold_s(m: Model) -> float:
+    return max(LOAD_HOLD_S, 4.0 * m.tau)
+
+
+def model_load_iae(g: PidGains, m: Model, out_pct: float, dt: float = 1.0) -> float:
+    """The load step's IAE on the model (% of span x s)."""
+    return identify.predicted_load_iae(
+        g.kp, g.ki, g.kd, m, out_pct=out_pct, load_pct=LOAD_PCT_OF_OUT / 100.0 * out_pct,
+        hold_s=model_load_hold_s(m), dt=dt,
+    )  # fmt: skip
+
+
+def model_reference(m: Model) -> PidGains:
+    """The load step's reference on a model: SIMC PI, Tc = 2 theta, on its half-rule FOPDT."""
+    return reference_pi(half_rule(m))
+
+
+def model_score(
+    g: PidGains, m: Model, out_pct: float, load_limit: float, *, dt: float = 1.0,
+    os_tol: float | None = None,
+) -> RobustScore:  # fmt: skip
+    """The robust score the model predicts: the paper's evaluation under each condition
+    (``MODEL_CONDITIONS``, ``identify.predicted_evaluation``) and the load step against
+    ``load_limit`` (the reference's ``model_load_iae`` on the same model); ``os_tol`` below 0
+    holds the overshoot ``MODEL_OS_MARGIN`` points under its limits."""
+    out: dict[str, Outcome] = {}
+    for c in CONDITIONS:
+        mc, op = MODEL_CONDITIONS[c].apply(m, out_pct)
+        out[c] = Outcome(*identify.predicted_evaluation(g.kp, g.ki, g.kd, mc, out_pct=op, dt=dt))
+    tol = -MODEL_OS_MARGIN if os_tol is None else os_tol
+    return RobustScore(out, model_load_iae(g, m, out_pct, dt), load_limit, os_tol=tol)
 
 
 def _finite(x: float) -> float:

@@ -4,6 +4,7 @@
                    [--reward abs_du2] [--constrained] [--resume] [--seed 0] [--pretrained [FILE]]
     rl-agent pretrain --out FILE [--workers 2] [--address ADDR] [--family FILE] [--resume]
     rl-agent offline --data DIR|FILE.csv --out proposal.json [--method model|context|simc]
+                     [--objective robust|nominal]
 
 It writes its starting gains, then for every training episode the HMI finishes it learns
 from the episode's data, writes the new gains and acknowledges the episode (start the HMI
@@ -19,7 +20,7 @@ import json
 import signal
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args, get_origin
 
 from pydantic import ValidationError
 from rich.console import Console
@@ -129,6 +130,11 @@ def parser() -> argparse.ArgumentParser:
                 f"--{name.replace('_', '-')}", type=kind, dest=f"pre_{name}", metavar="N",
                 help=f"{field.description} (default {getattr(pc, name)})",
             )  # fmt: skip
+        elif get_origin(field.annotation) is Literal:
+            pt.add_argument(
+                f"--{name.replace('_', '-')}", choices=get_args(field.annotation),
+                dest=f"pre_{name}", help=f"{field.description} (default {getattr(pc, name)})",
+            )  # fmt: skip
     pt.add_argument("--log-level", default="warning", help="log level (default warning)")
     add_offline_parser(sub)
     return p
@@ -152,6 +158,11 @@ def add_offline_parser(sub: Any) -> None:
     o.add_argument("--method", choices=offline.METHODS, default="model",
                    help="model: the identified model's optimum (default); context: the "
                         "pretrained agent reading the history; simc: SIMC on the model")  # fmt: skip
+    o.add_argument("--objective", choices=offline.OBJECTIVES, default="robust",
+                   help="robust: the mean IAE over nominal, valve at 50 %% and flow Gain halved, "
+                        "with the overshoot limits and a load step no worse than SIMC's, on the "
+                        "identified model and its bootstrap (default); nominal: the nominal "
+                        "evaluation's IAE alone")  # fmt: skip
     o.add_argument("--columns", help="CSV: KEY=COLUMN,... for time, pv, sp, out (required), "
                                      "mode, and kp,ki,kd or gain,reset,rate")  # fmt: skip
     o.add_argument("--sample-s", type=float, help="CSV: the sample time its rows were taken at, s")
@@ -287,7 +298,7 @@ def _offline(args: argparse.Namespace) -> int:
         g = args.in_force
         doc = offline.propose(
             h, method=args.method, bootstrap=args.bootstrap, seed=args.seed, tuner_path=tuner,
-            in_force=None if g is None else Gains(g.kp, g.ki, g.kd),
+            in_force=None if g is None else Gains(g.kp, g.ki, g.kd), objective=args.objective,
         )  # fmt: skip
     except historian.HistoryRefused as exc:
         print("rl-agent: the data were refused:\n" + "\n".join(f"  - {r}" for r in exc.reasons),

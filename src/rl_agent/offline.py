@@ -5,9 +5,13 @@
 dataset), screens it, identifies the loop's model from the same closed-loop data
 (:mod:`loopmath.identify`) and proposes a tuning by one of three methods:
 
-- ``model`` (the default): the model's best tuning (:func:`model_search`: the least
-  evaluation IAE the model predicts, under an overshoot limit and an Ms limit, the output's
-  room to move from where the loop runs), at Ms ``TARGET_MS`` first, then the more cautious;
+- ``model`` (the default): the models' robust best (:func:`robust_search`: the least robust
+  merit, ``loopmath.robust``, the mean evaluation IAE under nominal, valve at 50 % and flow
+  Gain halved as ``loopmath.robust.MODEL_CONDITIONS`` change a model, with the overshoot
+  limits and a load step no worse than SIMC Tc = 2 theta's, over the identified model, its
+  bootstrap replicates and their dead-time twins, :func:`robust_models`), at Ms
+  ``ROBUST_TARGET_MS`` first, then the more cautious; with ``objective`` "nominal", the
+  model's best on the nominal evaluation alone (:func:`model_search`, at Ms ``TARGET_MS``);
 - ``context``: the pretrained context agent (:mod:`rl_agent.meta`) reading the history's
   setpoint moves as its context, one move at a time; the proposal is the median of its
   answers in log-gains, their spread its uncertainty;
@@ -19,13 +23,17 @@ Whatever the method, the proposal passes the rules an online write passes
 identified model; not the per-episode step, as this is one change an operator confirms),
 unchanged: a candidate the rules would change is not proposed, and the reason is recorded. And
 it must be predicted better than the tuning in force, by ``MIN_GAIN_PCT``, on the identified
-model and on every bootstrap replicate of it; if none is, no proposal is made, and the
-document says why.
+model and on every bootstrap replicate of it (with the robust objective: its robust score,
+the merit plus ``loopmath.oracle.OS_PENALTY`` per % over the constraints, so that a tuning in
+force that rejects a load worse than SIMC is beaten by one that does not); if none is, no
+proposal is made, and the document says why.
 
 The anti-windup gain ``ktau`` is kept as it is in force (the evaluation it is judged on does
 not reach the output's limits on a tuning the Ms check passes; None where the data do not
-carry it). The document (``proposal.json``, ``hmi_client.proposal``) says the tuning in force, the proposed one, the
-predicted change in the evaluation's IAE with its spread over the bootstrap, the model and the
+carry it). The document (``proposal.json``, ``hmi_client.proposal``) says the tuning in force,
+the proposed one, each one's predicted robust score on the identified model, the predicted
+change in the objective (the robust merit, or the evaluation's IAE) with its spread over the
+models, the model and the
 proposal's Ms on it, and how much of the data was used and why the rest was not.
 ``hmi-client write --from proposal.json`` applies it.
 """
@@ -43,9 +51,9 @@ import numpy as np
 from hc900 import PidGains
 from hmi_client.historian import History, HistoryRefused, Screened, check_excitation, screen
 from hmi_client.proposal import FORMAT, VERSION
-from loopmath import identify
+from loopmath import identify, robust
 from loopmath.identify import Fit, IdentificationError, Model
-from loopmath.oracle import Oracle, model_starts
+from loopmath.oracle import Oracle, model_starts, penalised
 from loopmath.tuning_rules import simc_pi
 from rl_agent import context
 from rl_agent.config import WIDE_BOUNDS, AgentConfig, PlantModel
@@ -177,12 +185,87 @@ def model_search(m: Model, out_pct: float, *, max_ms: float, max_os: float = MOD
     return o.best.gains
 
 
-def _model_candidates(m: Model, out_pct: float) -> list[Candidate]:
+ROBUST_SCREEN = 16  # the robust search's spread starts around the reference
+# The robust search's Ms limits on the identified model, in order: at 1.8 its best sat on the
+# rig's overshoot limit (bench.offline); 1.6 left it 1.004 times the rig's robust best.
+ROBUST_TARGET_MS = (1.6, 1.4)
+
+
+def robust_models(fit: Fit) -> list[Model]:
+    """The models the robust objective is taken over: the identified one and its bootstrap
+    replicates, each with a twin whose dead time has taken half of its second lag (Skogestad's
+    half rule). Closed-loop data tell the dead time from a short second lag poorly: on the
+    paper's rig they identified 2.8 s where the step test fits 4.7 s, and a search on that
+    model alone chose derivative action whose overshoot on the rig was 8-15 points above the
+    model's."""
+    base = [fit.model, *fit.boot]
+    return base + [Model(k=m.k, tau=m.tau, tau2=m.tau2, theta=m.theta + m.tau2 / 2.0) for m in base]
+
+
+def robust_limits(models: list[Model], out_pct: float) -> list[float]:
+    """Each model's load-step limit: its reference tuning's load IAE
+    (``loopmath.robust.model_reference``: SIMC PI, Tc = 2 theta on the half rule)."""
+    return [robust.model_load_iae(robust.model_reference(m), m, out_pct) for m in models]
+
+
+def robust_scores(
+    g: Gains, models: list[Model], out_pct: float, dt: float = 1.0
+) -> list[robust.RobustScore]:
+    """The robust score (``loopmath.robust.model_score``) of ``g`` on each model, each against
+    its own reference's load step."""
+    hc = PidGains(kp=g.kp, ki=g.ki, kd=g.kd)
+    return [robust.model_score(hc, m, out_pct, lim, dt=dt)
+            for m, lim in zip(models, robust_limits(models, out_pct), strict=True)]  # fmt: skip
+
+
+def robust_search(fit: Fit, out_pct: float, *, max_ms: float,
+                  budget: int = SEARCH_BUDGET) -> PidGains:  # fmt: skip
+    """The tuning with the least robust merit the models predict: the mean, over
+    :func:`robust_models`, of the evaluation IAE under the paper's three conditions
+    (``loopmath.robust.MODEL_CONDITIONS``), under the overshoot limits (less
+    ``MODEL_OS_MARGIN``) and a load step no worse than the reference's on every model, and
+    with Ms at most ``max_ms`` on the identified model. The oracle's compass search from the
+    robust starts (AMIGO, the reference, the model's optima, tunings spread around the
+    reference)."""
+    m = fit.model
+    models = robust_models(fit)
+    limits = robust_limits(models, out_pct)
+    ref = robust.model_reference(m)
+    room = max(min(out_pct, 100.0 - out_pct), 1.0)
+    starts = robust.robust_starts(robust.half_rule(m), None, ref, out_pct=out_pct,
+                                  screen=ROBUST_SCREEN)  # fmt: skip
+    starts += model_starts(k=m.k, tau=m.tau, theta=m.theta, tau2=m.tau2, max_os=MODEL_MAX_OS,
+                           u_range=room * 100.0 / 5.0)  # fmt: skip
+    o = Oracle(budget=budget, max_os=robust.MAX_OS_PCT["nominal"], starts=starts)
+    pm = _plant_model(m)
+    while not o.done:
+        g = o.ask()
+        scores = [robust.model_score(g, mm, out_pct, lim)
+                  for mm, lim in zip(models, limits, strict=True)]  # fmt: skip
+        merit = float(np.mean([sc.merit for sc in scores]))
+        excess = max(sc.excess for sc in scores)
+        v = ms(Gains(g.kp, g.ki, g.kd), pm, dt=1.0, tf=TF)
+        if v > max_ms:  # infeasible, and the merit still says which way is back
+            excess += MS_PENALTY * (v - max_ms)
+        o.tell(g, merit, max(sc.worst_os_pct for sc in scores), excess=excess)
+    return o.best.gains
+
+
+Objective = Literal["robust", "nominal"]
+OBJECTIVES: tuple[Objective, ...] = ("robust", "nominal")
+
+
+def _model_candidates(fit: Fit, out_pct: float, objective: Objective) -> list[Candidate]:
     out = []
-    for ms_ in TARGET_MS:
-        g = model_search(m, out_pct, max_ms=ms_)
-        out.append(Candidate("model", Gains(g.kp, g.ki, g.kd),
-                             f"the model's best at Ms <= {ms_:g}, % OS <= {MODEL_MAX_OS:g}"))  # fmt: skip
+    for ms_ in ROBUST_TARGET_MS if objective == "robust" else TARGET_MS:
+        if objective == "robust":
+            g = robust_search(fit, out_pct, max_ms=ms_)
+            note = (f"the models' robust best at Ms <= {ms_:g} (the mean IAE over nominal, "
+                    "valve 50 % and flow Gain halved; a load step no worse than SIMC's)")  # fmt: skip
+        else:
+            g = model_search(fit.model, out_pct, max_ms=ms_)
+            note = f"the model's best at Ms <= {ms_:g}, % OS <= {MODEL_MAX_OS:g}"
+        out.append(Candidate("model", Gains(g.kp, g.ki, g.kd), note))
     return out
 
 
@@ -276,6 +359,15 @@ def _iae_all(g: Gains, fit: Fit, out_pct: float, dt: float) -> list[float]:
     return [identify.predicted_iae(*g, m, out_pct=out_pct, dt=dt) for m in [fit.model, *fit.boot]]
 
 
+def _objective_all(g: Gains, fit: Fit, out_pct: float, dt: float, objective: Objective) -> list[float]:
+    """What a candidate is judged on, on each model: the nominal evaluation's IAE, or the
+    robust score (its merit plus ``OS_PENALTY`` per % over the constraints: a tuning that
+    rejects the load worse than the reference pays for it here)."""
+    if objective == "nominal":
+        return _iae_all(g, fit, out_pct, dt)
+    return [penalised(sc.merit, sc.excess) for sc in robust_scores(g, robust_models(fit), out_pct, dt)]
+
+
 def propose(
     h: History,
     *,
@@ -285,11 +377,16 @@ def propose(
     bootstrap: int = BOOTSTRAP,
     seed: int = 0,
     tuner_path: Path | None = None,
+    objective: Objective = "robust",
 ) -> dict[str, Any]:
     """The proposal document for history ``h`` (see the module docstring). HistoryRefused for
-    data with too little in them; ProposalError for a history it cannot read a tuning from."""
+    data with too little in them; ProposalError for a history it cannot read a tuning from.
+    ``objective``: what a candidate is searched for (method "model") and judged on against
+    the tuning in force: the robust score (default) or the nominal evaluation's IAE."""
     if method not in METHODS:
         raise ProposalError(f"method {method!r}: one of {', '.join(METHODS)}")
+    if objective not in OBJECTIVES:
+        raise ProposalError(f"objective {objective!r}: one of {', '.join(OBJECTIVES)}")
     scr = screen(h)
     check_excitation(scr)
     now = in_force if in_force is not None else in_force_of(h, scr)
@@ -298,13 +395,13 @@ def propose(
     rules = offline_config(cfg or AgentConfig(), fit.model)
     extra: dict[str, Any] = {}
     if method == "model":
-        cands = _model_candidates(fit.model, out_pct)
+        cands = _model_candidates(fit, out_pct, objective)
     elif method == "simc":
         cands = simc_candidates(fit.model)
     else:
         c, extra = context_candidate(h, scr, tuner_path)
         cands = [c]
-    base = _iae_all(now, fit, out_pct, h.dt_s)
+    base = _objective_all(now, fit, out_pct, h.dt_s, objective)
     finite = h.ktau[np.isfinite(h.ktau)]
     ktau = float(finite[-1]) if len(finite) else None  # the anti-windup gain: kept as it is
     refused: list[str] = []
@@ -314,7 +411,7 @@ def propose(
         if why is not None:
             refused.append(why)
             continue
-        pred = _iae_all(c.gains, fit, out_pct, h.dt_s)
+        pred = _objective_all(c.gains, fit, out_pct, h.dt_s, objective)
         change = [(p - b) / b for p, b in zip(pred, base, strict=True)]
         if 100.0 * max(change) > -MIN_GAIN_PCT:
             refused.append(f"{c.note}: not predicted better than the tuning in force by "
@@ -335,8 +432,12 @@ def propose(
                                   "else the output does not explain)" if fit.dropped else None,
                   "bootstrap": len(fit.boot), "spread_p10_p90": fit.spread(),
                   "operating_out_pct": out_pct},
+        "objective": objective,
         "in_force": {"kp": now.kp, "ki": now.ki, "kd": now.kd, "ktau": ktau,
-                     "ms": ms(now, rules.model, dt=h.dt_s, tf=TF), "predicted_iae_s": base[0]},
+                     "ms": ms(now, rules.model, dt=h.dt_s, tf=TF),
+                     "predicted_iae_s": _iae_all(now, fit, out_pct, h.dt_s)[0],
+                     "predicted_score": base[0],
+                     "predicted_robust": robust_scores(now, [fit.model], out_pct, h.dt_s)[0].as_dict()},
         "rules": {"max_ms": rules.max_ms, "bounds": rules.bounds.model_dump(mode="json"),
                   "dt_s": h.dt_s, "tf": TF},
         "candidates_refused": refused,
@@ -348,13 +449,21 @@ def propose(
                           "in force: " + "; ".join(refused))  # fmt: skip
         return doc
     c, pred = chosen
+    score = pred[0]
+    if objective == "robust":  # the change reported is the merit's (the score's penalty aside)
+        models = robust_models(fit)
+        base = [sc.merit for sc in robust_scores(now, models, out_pct, h.dt_s)]
+        pred = [sc.merit for sc in robust_scores(c.gains, models, out_pct, h.dt_s)]
     pct = np.array([100.0 * (p - b) / b for p, b in zip(pred, base, strict=True)])
     doc.update(
         proposed={"kp": c.gains.kp, "ki": c.gains.ki, "kd": c.gains.kd, "ktau": ktau,
                   "ms": ms(c.gains, rules.model, dt=h.dt_s, tf=TF),
                   "ms_bootstrap_max": max(ms(c.gains, _plant_model(m), dt=h.dt_s, tf=TF)
                                           for m in [fit.model, *fit.boot]),
-                  "predicted_iae_s": pred[0], "how": c.note},
+                  "predicted_iae_s": _iae_all(c.gains, fit, out_pct, h.dt_s)[0],
+                  "predicted_score": score,
+                  "predicted_robust": robust_scores(c.gains, [fit.model], out_pct, h.dt_s)[0].as_dict(),
+                  "how": c.note},
         predicted_change_pct={"nominal": float(pct[0]),
                               "p10": float(np.percentile(pct, 10)),
                               "p90": float(np.percentile(pct, 90)),
@@ -379,15 +488,27 @@ def describe(doc: dict[str, Any]) -> str:
         f"tau2 {m['tau2_s']:.3g} s, theta {m['theta_s']:.3g} s; R2 {m['r2']:.4f}, "
         f"{m['windows_used']} windows ({m['windows_left_out']} left out)"
     )
+    robust_obj = doc.get("objective", "nominal") == "robust"
+
+    def predicted(t: dict[str, Any]) -> str:
+        if not robust_obj or "predicted_robust" not in t:
+            return f"predicted IAE {t['predicted_iae_s']:.1f} s"
+        r = t["predicted_robust"]
+        return (f"predicted robust merit {r['merit']:.1f} s: IAE {r['iae_nominal']:.1f} / "
+                f"{r['iae_valve50']:.1f} / {r['iae_flowkp50']:.1f} s nominal / valve 50 % / "
+                f"flow Gain halved, load step {r['load_iae'] / r['load_limit']:.2f} x SIMC's"
+                + ("" if r["excess"] <= 0 else f", {r['excess']:.1f} % over the constraints"))  # fmt: skip
+
     lines.append(f"in force: kp {now['kp']:.4g}, ki {now['ki']:.4g} 1/s, kd {now['kd']:.4g} s "
-                 f"(Ms {now['ms']:.2f}, predicted IAE {now['predicted_iae_s']:.1f} s)")  # fmt: skip
+                 f"(Ms {now['ms']:.2f}, {predicted(now)})")  # fmt: skip
     p = doc["proposed"]
     if p is None:
         lines.append(f"no proposal: {doc['reason']}")
         return "\n".join(lines)
     c = doc["predicted_change_pct"]
     lines.append(f"proposed: kp {p['kp']:.4g}, ki {p['ki']:.4g} 1/s, kd {p['kd']:.4g} s "
-                 f"(Ms {p['ms']:.2f}; {p['how']})")  # fmt: skip
-    lines.append(f"predicted change in the evaluation's IAE: {c['nominal']:+.1f} % "
+                 f"(Ms {p['ms']:.2f}, {predicted(p)}; {p['how']})")  # fmt: skip
+    what = "robust merit" if robust_obj else "evaluation's IAE"
+    lines.append(f"predicted change in the {what}: {c['nominal']:+.1f} % "
                  f"(bootstrap {c['p10']:+.1f} .. {c['p90']:+.1f} %, worst {c['worst']:+.1f} %)")  # fmt: skip
     return "\n".join(lines)

@@ -118,11 +118,29 @@ def test_compiled_loop_is_the_python_loop(tau2: float) -> None:
     kw = {"kp": 7.0, "ki": 0.017, "kd": 26.0, "k": 3.41, "tau": 301.0, "theta": 4.78,
           "tau2": tau2, "u_range": 300.0}  # fmt: skip
     compiled = closed_loop.step_response(**kw)
+    compiled_load = closed_loop.load_response(**kw)
     assert closed_loop._engine() is jit.closed_loop
     closed_loop._LOOP[:] = [sampled.closed_loop]
     try:
         python = closed_loop.step_response(**kw)
+        python_load = closed_loop.load_response(**kw)
     finally:
         closed_loop._LOOP.clear()
     assert np.max(np.abs(compiled - python)) < 1e-9
+    assert np.max(np.abs(compiled_load - python_load)) < 1e-9
     assert 50.0 < compiled[-1] < 100.0  # held back by the output limit: the law ran, saturated
+
+
+@pytest.mark.parametrize(("kp", "ki", "tau2"), [(3.0, 0.02, 5.8), (2.0, 0.05, 0.0)])
+def test_a_settling_pi_loop_integrates_a_load_to_its_size_over_ki(
+    kp: float, ki: float, tau2: float
+) -> None:
+    """For a load L at the plant's input, a PI loop that settles integrates the error to
+    L / ki (the integral action alone must take the load up): the load step's arithmetic."""
+    from loopmath.closed_loop import load_response
+
+    y = load_response(kp=kp, ki=ki, kd=0.0, k=3.47, tau=304.0, theta=4.7, tau2=tau2,
+                      horizon_s=4000.0)  # fmt: skip
+    assert y[0] == 0.0 and np.max(y) > 1.0  # the load pushed the PV off its setpoint
+    assert abs(y[-1]) < 1e-6  # and the loop brought it back
+    assert np.sum(y) * 1.0 == pytest.approx(100.0 / ki, rel=1e-3)

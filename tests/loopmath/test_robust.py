@@ -8,6 +8,8 @@ import math
 import pytest
 
 from hc900 import PidGains
+from loopmath import robust
+from loopmath.identify import Model
 from loopmath.oracle import Oracle, box_starts
 from loopmath.robust import CONDITIONS, MAX_OS_PCT, Outcome, RobustScore
 from loopmath.tuning_rules import amigo_pid
@@ -103,3 +105,26 @@ def test_the_reference_meets_its_own_load_limit_to_the_last_bits() -> None:
     s = _score((18.0, 60.0, 27.0), (4.0, 14.0, 16.0), 891.7606703982137, 891.760670398213)
     assert s.feasible
     assert not _score((18.0, 60.0, 27.0), (4.0, 14.0, 16.0), 892.0, 891.76).feasible
+
+
+RIG = Model(k=3.460, tau=304.2, tau2=5.78, theta=4.70)  # the rig's step test, second-lag fit
+
+
+def test_the_model_conditions_change_the_model_as_the_rig_changes() -> None:
+    m, out = robust.MODEL_CONDITIONS["valve50"].apply(RIG, 35.0)
+    assert (m.k, m.tau, m.tau2, m.theta, out) == pytest.approx((6.92, 608.4, 5.78, 4.70, 17.5))
+    m, out = robust.MODEL_CONDITIONS["flowkp50"].apply(RIG, 35.0)
+    assert (m.k, m.tau, m.tau2, m.theta, out) == pytest.approx((3.46, 304.2, 13.78, 4.70, 35.0))
+    assert robust.MODEL_CONDITIONS["nominal"].apply(RIG, 35.0) == (RIG, 35.0)
+
+
+def test_on_a_model_the_reference_meets_its_load_limit_and_half_its_ki_does_not() -> None:
+    ref = robust.model_reference(RIG)
+    limit = robust.model_load_iae(ref, RIG, 35.0)
+    assert robust.model_score(ref, RIG, 35.0, limit).load_ratio == pytest.approx(1.0)
+    slow = PidGains(kp=ref.kp, ki=ref.ki / 2.0, kd=0.0)
+    score = robust.model_score(slow, RIG, 35.0, limit)
+    assert score.load_ratio == pytest.approx(2.0, rel=0.1)  # the load's IAE is about 1 / ki
+    assert not score.feasible and score.excess >= 90.0
+    # the model's overshoot limits sit MODEL_OS_MARGIN under the rig's
+    assert score.os_tol == -robust.MODEL_OS_MARGIN

@@ -15,6 +15,7 @@ import pytest
 from hc900 import PidGains
 from hmi_client import historian, proposal
 from hmi_client.cli import main as hmi_main
+from loopmath import robust
 from rl_agent import offline
 from rl_agent.cli import main as agent_main
 from rl_agent.config import AgentConfig, GainBounds
@@ -50,19 +51,57 @@ def _gains(d: dict[str, Any]) -> dict[str, float]:
     return {k: d[k] for k in ("kp", "ki", "kd")}
 
 
-def test_the_model_method_proposes_a_better_tuning_within_the_rules(
-    history: historian.History, rig_best: float
+@functools.cache
+def _rig_robust() -> tuple[float, float]:
+    """The rig's robust best (the robust oracle on the noise-free rig, the study's reference
+    SIMC Tc = 20 s for its load step): its robust merit, and that reference's load IAE."""
+    quiet = best.quiet(Tank())
+    found, limits = best.robust_oracles([quiet], batch.step_test([quiet]), 200, screen=32,
+                                        restarts=2, reference_tc_s=[20.0])  # fmt: skip
+    return found[0].best.iae, limits[0]
+
+
+def _robust_on_rig(*gains: dict[str, float]) -> list[Any]:
+    quiet = best.quiet(Tank())
+    _, limit = _rig_robust()
+    return best.robust_scores([(0, PidGains(**g)) for g in gains], [quiet], [limit])
+
+
+def test_the_model_method_proposes_a_robust_tuning_within_the_rules(
+    history: historian.History,
 ) -> None:
+    """The default objective: the proposal, judged on the rig itself (noise-free, under each
+    condition and the load step), meets the constraints and is within 10 % of the rig's
+    robust best; the tuning in force (SIMC's, hand-retuned) is not."""
     doc = offline.propose(history, bootstrap=3)
     p = doc["proposed"]
-    assert p is not None and doc["reason"] is None
+    assert p is not None and doc["reason"] is None and doc["objective"] == "robust"
     assert p["ms"] <= offline.MAX_MS and doc["predicted_change_pct"]["worst"] < 0
+    assert p["predicted_robust"]["excess"] == 0.0 < doc["in_force"]["predicted_robust"]["excess"]
     m = doc["model"]
     assert m["k_pct_per_pct"] == pytest.approx(3.41, rel=0.05) and m["r2"] > 0.99
     assert doc["data"]["used_fraction"] > 0.95 and doc["data"]["tunings"] == 2
+    proposed, in_force = _robust_on_rig(_gains(p), _gains(doc["in_force"]))
+    merit, _ = _rig_robust()
+    assert proposed.merit < in_force.merit and not in_force.feasible
+    assert proposed.load_ratio < 1.0
+    assert proposed.worst_os_pct <= 20.0 + robust.MEASURED_OS_TOL
+    assert proposed.outcomes["nominal"].os_pct <= 10.0 + robust.MEASURED_OS_TOL
+    assert proposed.merit < 1.10 * merit, (proposed.merit, merit)
+
+
+def test_the_nominal_objective_proposes_the_nominal_best(
+    history: historian.History, rig_best: float
+) -> None:
+    doc = offline.propose(history, bootstrap=3, objective="nominal")
+    p = doc["proposed"]
+    assert p is not None and doc["objective"] == "nominal"
+    assert p["ms"] <= offline.MAX_MS and doc["predicted_change_pct"]["worst"] < 0
     proposed, in_force = _evaluate(_gains(p), _gains(doc["in_force"]))
     assert proposed < in_force  # on the rig itself, not only on the model
     assert proposed < 1.25 * rig_best, (proposed, rig_best)
+    with pytest.raises(offline.ProposalError, match="objective 'fast'"):
+        offline.propose(history, objective="fast")  # type: ignore[arg-type]
 
 
 def test_the_context_and_simc_methods_read_the_same_history(history: historian.History) -> None:

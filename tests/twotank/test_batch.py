@@ -4,6 +4,7 @@ level (in process to 1e-6 cm; over Modbus to the float32 the wire carries)."""
 from __future__ import annotations
 
 import asyncio
+import math
 from pathlib import Path
 from typing import Any
 
@@ -15,10 +16,12 @@ from hmi_client.config import PlcConnection
 from hmi_client.data import read_rows
 from hmi_client.experiments import evaluate as hmi_evaluate
 from hmi_client.experiments import load_step as hmi_load_step
+from loopmath import robust
+from loopmath.identify import Model
 from plc_emulator.config import EmulatorConfig
 from plc_emulator.scan import ScanEngine
 from tests.plc_emulator.helpers import write_tag
-from twotank import batch, family
+from twotank import batch, best, family
 from twotank.batch import Batch
 from twotank.tank import Tank
 
@@ -88,6 +91,28 @@ def test_the_compiled_path_is_the_numpy_path_to_the_bit() -> None:
         assert np.array_equal(x.pv, y.pv) and np.array_equal(x.out, y.out)
     assert np.array_equal(sa.plant.level_cm, sb.plant.level_cm)
     assert sa.scan == sb.scan == 3003
+
+
+def test_each_tank_can_have_its_own_flow_gain_factor() -> None:
+    """A factor a tank (pretraining perturbs each rollout's episodes apart) is, on each tank,
+    that factor alone, on both engines."""
+    tanks = family.sample(3, seed=1)
+    gains = [PidGains(kp=3.0, ki=0.02, kd=0.0)] * 3
+
+    def levels(factor: Any, engine: str) -> Any:
+        b = Batch(tanks, gains, engine=engine)
+        b.set_flow_gain_factor(factor)
+        b.set_setpoint([t.setpoint(5.0) for t in tanks])
+        rec = b.run(300.0, record=True)
+        assert rec is not None
+        return rec.pv
+
+    for engine in ("numpy", "jit"):
+        mixed = levels([0.5, 1.0, 0.5], engine)
+        halved, nominal = levels(0.5, engine), levels(1.0, engine)
+        assert np.array_equal(mixed[:, [0, 2]], halved[:, [0, 2]])
+        assert np.array_equal(mixed[:, 1], nominal[:, 1])
+        assert np.max(np.abs(halved[:, 1] - nominal[:, 1])) > 0.1  # the factor does something
 
 
 def test_the_dead_time_delays_what_the_loop_sees() -> None:
@@ -197,3 +222,40 @@ def test_the_load_step_batched_is_the_hmis_over_modbus(plc_process: Any, tmp_pat
     assert iae == pytest.approx(mine, rel=1e-4)
     rows = [r for r in read_rows(tmp_path / "load") if r.episode > 0]
     assert [r.valve_pct for r in (rows[0], rows[599], rows[600], rows[-1])] == [70, 70, 100, 100]
+
+
+def _second_lag(m: batch.StepModels) -> Model:
+    return Model(k=m.k2_pct, tau=m.sopdt.tau, tau2=m.sopdt.tau2, theta=m.sopdt.theta)
+
+
+def test_the_model_conditions_are_the_step_tests_refitted_under_each_condition() -> None:
+    """``loopmath.robust.MODEL_CONDITIONS`` against the step test run under each condition on
+    the rig and two held-out tanks: the valve at 50 % scales K and tau by v0 / 50 (2 on the
+    rig, whose valve is open), the flow Gain halved adds about 8 s to the second lag."""
+    tanks = [best.quiet(t) for t in family.heldout()[:3]]
+    nominal = [_second_lag(m) for m in batch.step_test(tanks)]
+    slow_flow = [_second_lag(m) for m in batch.step_test(tanks, flow_gain_factor=0.5)]
+    for t, a, b in zip(tanks, nominal, slow_flow, strict=True):
+        assert b.tau2 - a.tau2 == pytest.approx(robust.MODEL_CONDITIONS["flowkp50"].tau2_add_s,
+                                                abs=1.0)  # fmt: skip
+        assert (b.k, b.tau) == pytest.approx((a.k, a.tau), rel=0.01)
+        assert abs(b.theta - a.theta) < 1.2
+        half = _second_lag(batch.step_test([t.model_copy(update={"valve_pct": 50.0})])[0])
+        f = t.valve_pct / 50.0
+        assert (half.k / a.k, half.tau / a.tau) == pytest.approx((f, f), rel=0.02)
+    rig, out = nominal[0], Tank().operating_out_pct
+    cond = robust.MODEL_CONDITIONS["valve50"].apply(rig, out)[0]
+    assert (cond.k / rig.k, cond.tau / rig.tau) == (2.0, 2.0)
+
+
+def test_the_robust_score_on_the_rigs_model_is_the_batched_rigs() -> None:
+    """For PI tunings (what the models agree on, docs/design-notes.md) the model's robust
+    score under each condition is the batched rig's within 5 %."""
+    rig = best.quiet(Tank())
+    model = _second_lag(batch.step_test([rig])[0])
+    out = rig.operating_out_pct
+    for g in (PidGains(kp=2.909, ki=0.02385, kd=0.0), PidGains(kp=3.548, ki=0.01774, kd=0.0)):
+        on_rig = best.robust_scores([(0, g)], [rig], [math.inf])[0]
+        on_model = robust.model_score(g, model, out, math.inf)
+        for c in robust.CONDITIONS:
+            assert on_model.outcomes[c].iae == pytest.approx(on_rig.outcomes[c].iae, rel=0.05), c
