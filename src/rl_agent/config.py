@@ -336,6 +336,13 @@ class AgentConfig(BaseModel):
         description="with --pretrained: the largest change of a gain per episode, as a factor "
         "(with the trust region's floors), instead of trust_step; bounds and the Ms check stay",
     )
+    pretrained_model_episodes: int = Field(
+        default=3,
+        ge=0,
+        description="with --pretrained: after each of these first episodes, a model identified "
+        "from the episodes so far proposes its robust best where it predicts that better than "
+        "the pretrained tuner's answer (rl_agent.episode_model; 0 = the tuner alone)",
+    )
     pretrained_max_ms: float = Field(
         default=2.0,
         gt=1,

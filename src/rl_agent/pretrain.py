@@ -40,8 +40,9 @@ from pydantic import BaseModel, ConfigDict, Field
 from hc900 import PidGains
 from hmi_client.experiments import Experiment
 from labcore import cluster
-from loopmath.oracle import feasible_gains, merit
-from rl_agent import context, meta
+from loopmath.oracle import feasible_gains, merit, penalised
+from loopmath.robust import CONDITIONS
+from rl_agent import context, episode_model, meta
 from rl_agent.config import WIDE_BOUNDS, AgentConfig
 from rl_agent.safety import Gains, clip_bounds, clip_factor
 from twotank import batch, best, family
@@ -67,7 +68,22 @@ class PretrainConfig(BaseModel):
 
     tanks: int = Field(default=1024, ge=1, description="training tanks drawn from the family")
     seed: int = Field(default=0, ge=0, description="seed of the draw, the rollouts and torch")
-    budget: int = Field(default=80, ge=1, description="oracle evaluations per training tank")
+    teacher: Literal["robust", "nominal"] = Field(
+        default="robust",
+        description="robust: each training tank's robust best PID (loopmath.robust: the mean "
+        "IAE over nominal, valve at 50 % and flow Gain halved, with the overshoot and load-step "
+        "constraints); nominal: its best PID on the nominal evaluation alone",
+    )
+    budget: int = Field(default=200, ge=1, description="oracle evaluations per training tank")
+    screen: int = Field(
+        default=32, ge=0, description="the robust teacher's spread starts around its reference"
+    )
+    restarts: int = Field(default=2, ge=0, description="the robust teacher's further searches")
+    perturb: float = Field(
+        default=0.4, ge=0.0, le=1.0,
+        description="share of rollout episodes run on a changed plant (valve at 50 % or flow "
+        "Gain halved, half each, drawn per tank and episode)",
+    )  # fmt: skip
     rounds: int = Field(default=4, ge=0, description="DAgger rounds after the scripted one")
     repeats: int = Field(default=2, ge=1, description="rollouts per tank and round")
     episodes: int = Field(default=10, ge=2, description="episodes per rollout")
@@ -78,8 +94,15 @@ class PretrainConfig(BaseModel):
     lr: float = Field(default=3e-3, gt=0, description="Adam learning rate")
     explore: float = Field(default=0.15, ge=0, description="rollouts' log-gain noise (DAgger)")
     factor: float = Field(default=4.0, gt=1, description="largest change of a gain per episode")
+    model_episodes: int = Field(
+        default=3, ge=0,
+        description="in the held-out check, the episodes after which the agent also proposes "
+        "from a model identified from its episodes (as rl-agent train does, "
+        "pretrained_model_episodes)",
+    )  # fmt: skip
     check_budget: int = Field(
-        default=80, ge=1, description="oracle evaluations per held-out tank in the final check"
+        default=best.ROBUST_BUDGET, ge=1,
+        description="oracle evaluations per held-out tank in the final check",
     )
     loss: Literal["cost", "gains"] = Field(
         default="cost",
@@ -97,7 +120,8 @@ def limit(proposed: PidGains, in_force: PidGains, factor: float) -> PidGains:
     return feasible_gains(max(g.kp, BOUNDS.kp[0]), g.ki, g.kd)
 
 
-Propose = Callable[[int, F32, list[PidGains]], list[PidGains]]
+Episodes = list[list[tuple[F64, F64]]]  # per tank, per episode: (u %, y % of span) from before
+Propose = Callable[[int, F32, list[PidGains], Episodes], list[PidGains]]
 
 
 def rollout(
@@ -108,21 +132,33 @@ def rollout(
     episodes: int,
     seed: int,
     noise: bool = True,
+    plants: npt.NDArray[np.int64] | None = None,
 ) -> tuple[F32, list[list[PidGains]]]:
     """The HMI's training schedule on every tank at once: contexts (N, episodes, DIM) and the
-    gains in force in each episode. ``propose(i, contexts so far, gains in force)`` gives the
-    gains for episode i + 2 after episode i + 1 (its result as the PLC will hold it)."""
+    gains in force in each episode. ``propose(i, contexts so far, gains in force, episodes so
+    far)`` gives the gains for episode i + 2 after episode i + 1 (its result as the PLC will
+    hold it); the episodes are each tank's recorded (output %, level % of span), from the sample
+    before each step.
+    ``plants[k, i]``: the plant tank k runs episode i on, an index into ``PLANTS`` (changed at
+    the episode's start, as a drifting plant changes under a running loop; default nominal)."""
     n = len(tanks)
     b = Batch(tanks, list(starts), noise=noise, seed=seed)
+    own_valve = np.array([t.valve_pct for t in tanks])
     b.run(SETTLE_S)
     spans = [t.span_cm for t in tanks]
     sp_prev = np.array([t.training_setpoints[-1] for t in tanks])
     gains = [batch.plc_gains(g) for g in starts]
     ctx = np.zeros((n, episodes, context.DIM), dtype=np.float32)
     history: list[list[PidGains]] = []
+    recorded: Episodes = [[] for _ in tanks]
     for i in range(episodes):
         b.set_gains(gains)
         history.append(list(gains))
+        if plants is not None:
+            conds = [batch.CONDITIONS[PLANTS[int(c)]] for c in plants[:, i]]
+            b.set_valve([v if c.valve_pct is None else c.valve_pct
+                         for v, c in zip(own_valve, conds, strict=True)])  # fmt: skip
+            b.set_flow_gain_factor([c.flow_gain_factor for c in conds])
         sps = np.array([t.training_setpoints[i % 2] for t in tanks])
         last = b.run(LEVEL_DT_S, record=True)
         b.set_setpoint(sps)
@@ -130,14 +166,27 @@ def rollout(
         assert last is not None
         assert rec is not None
         for k in range(n):
+            u = np.concatenate([last.out[-1:, k], rec.out[:, k]])
+            y = np.concatenate([last.pv[-1:, k], rec.pv[:, k]]) * 100.0 / spans[k]
+            recorded[k].append((u, y))
             ctx[k, i] = context.of_samples(
                 rec.pv[:, k], rec.out[:, k], sp=float(sps[k]), sp_before=float(sp_prev[k]),
                 out_before=float(last.out[-1, k]), gains=gains[k], span=spans[k],
             )  # fmt: skip
         sp_prev = sps
         if i + 1 < episodes:
-            gains = [batch.plc_gains(g) for g in propose(i, ctx[:, : i + 1], gains)]
+            gains = [batch.plc_gains(g) for g in propose(i, ctx[:, : i + 1], gains, recorded)]
     return ctx, history
+
+
+PLANTS = CONDITIONS  # the plants a rollout's episodes run on: nominal, valve50, flowkp50
+
+
+def draw_plants(n: int, episodes: int, share: float, rng: np.random.Generator) -> Any:
+    """Each tank's plant in each episode (indices into ``PLANTS``): nominal, or with
+    probability ``share`` one of the changed plants, half each."""
+    p = [1.0 - share, share / 2.0, share / 2.0]
+    return rng.choice(len(PLANTS), size=(n, episodes), p=p).astype(np.int64)
 
 
 def _logs(gs: Sequence[PidGains]) -> F64:
@@ -147,7 +196,7 @@ def _logs(gs: Sequence[PidGains]) -> F64:
 def scripted(best_x: F64, rng: np.random.Generator, factor: float, sigma: float = 0.3) -> Propose:
     """Round 0's proposals: a random fraction of the way to the teacher's gains, with noise."""
 
-    def propose(i: int, ctx: F32, gains: list[PidGains]) -> list[PidGains]:
+    def propose(i: int, ctx: F32, gains: list[PidGains], _eps: Episodes) -> list[PidGains]:
         x = _logs(gains)
         a = rng.uniform(0.3, 1.0, size=(len(gains), 1))
         y = x + a * (best_x - x) + sigma * rng.standard_normal(x.shape)
@@ -161,13 +210,33 @@ def by_model(
 ) -> Propose:
     """The tuner's proposals (with ``rng``: half of the tanks' with log-gain noise ``sigma``)."""
 
-    def propose(i: int, ctx: F32, gains: list[PidGains]) -> list[PidGains]:
+    def propose(i: int, ctx: F32, gains: list[PidGains], _eps: Episodes) -> list[PidGains]:
         with torch.no_grad():
             y = model(torch.from_numpy(np.ascontiguousarray(ctx)))[:, -1].numpy().astype(np.float64)
         if rng is not None and sigma > 0:
             on = rng.random(len(gains)) < 0.5
             y = y + sigma * rng.standard_normal(y.shape) * on[:, None]
         return [limit(context.from_log(v), g, factor) for v, g in zip(y, gains, strict=True)]
+
+    return propose
+
+
+def with_model(base: Propose, factor: float, episodes: int) -> Propose:
+    """``base``'s proposals, except that after each of the first ``episodes`` episodes a
+    model identified from the tank's episodes so far proposes its robust best where it
+    predicts that better (``rl_agent.episode_model.choose``, as the trainer does online)."""
+
+    def propose(i: int, ctx: F32, gains: list[PidGains], eps: Episodes) -> list[PidGains]:
+        tuned = base(i, ctx, gains, eps)
+        if i >= episodes:
+            return tuned
+        out: list[PidGains] = []
+        for k, (t, g) in enumerate(zip(tuned, gains, strict=True)):
+            fit = episode_model.identified(eps[k], LEVEL_DT_S)
+            u0 = float(eps[k][-1][0][0])  # the output before the step: where the loop runs
+            pick, _, _ = episode_model.choose(Gains(t.kp, t.ki, t.kd), fit, u0)
+            out.append(limit(PidGains(kp=pick.kp, ki=pick.ki, kd=pick.kd), g, factor))
+        return out
 
     return propose
 
@@ -214,20 +283,32 @@ def curvature(f0: float, f: Sequence[float], h: float) -> F64:
 
 def teacher_unit(job: dict[str, Any]) -> dict[str, Any]:
     """The privileged teacher and critic on one chunk of tanks (noise-free): each tank's best
-    PID (the oracle), as log-gains, and the curvature of log(merit) there (the oracle's merit:
-    IAE plus the overshoot penalty), so that the loss prices each direction of error as the
-    tank's own evaluation would. Also each tank's step-test model (the family's extent)."""
+    PID (the oracle: with ``teacher`` "robust", ``twotank.best.robust_oracles`` on the robust
+    merit; else the nominal evaluation's), as log-gains, and the curvature of log(merit) there
+    (the oracle's own score: merit plus its constraint penalty), so that the loss prices each
+    direction of error as the tank's own judgement would. Also each tank's step-test model (the
+    family's extent)."""
     torch.set_num_threads(1)
     tanks = [best.quiet(Tank(**t)) for t in job["tanks"]]
     models = batch.step_test(tanks)
-    found = [o.best for o in best.oracles(tanks, models, job["budget"])]
+    robust = job.get("teacher", "nominal") == "robust"
+    limits: list[float] = []
+    if robust:
+        os_, limits = best.robust_oracles(tanks, models, job["budget"], screen=job["screen"],
+                                          restarts=job["restarts"])  # fmt: skip
+    else:
+        os_ = best.oracles(tanks, models, job["budget"])
+    found = [o.best for o in os_]
     gs = [feasible_gains(*clip_bounds(Gains(f.gains.kp, f.gains.ki, f.gains.kd), BOUNDS)) for f in found]
     xs = _logs(gs)
     h = CURVATURE_STEP
     probes = [(k, context.from_log([float(v) for v in p])) for k, x in enumerate(xs)
               for p in [x, *_probes(x, h)]]  # fmt: skip
-    res = best.evaluate_many(probes, tanks)
-    merits = [merit(iae, os_, best.MAX_OS) for iae, os_ in res]
+    if robust:
+        merits = [penalised(sc.merit, sc.excess)
+                  for sc in best.robust_scores(probes, tanks, limits)]  # fmt: skip
+    else:
+        merits = [merit(iae, os_, best.MAX_OS) for iae, os_ in best.evaluate_many(probes, tanks)]
     n = 1 + len(_probes(xs[0], h))
     hess = []
     for k in range(len(tanks)):
@@ -235,7 +316,7 @@ def teacher_unit(job: dict[str, Any]) -> dict[str, Any]:
         hess.append(curvature(float(f[0]), list(f[1:]), h))
     fits = [(m.k2_pct, m.sopdt.tau, m.sopdt.theta, m.sopdt.tau2) for m in models]
     return {"x": xs.tolist(), "iae": [f.iae for f in found], "model": fits,
-            "hess": np.array(hess).tolist()}  # fmt: skip
+            "hess": np.array(hess).tolist(), "limit": limits or [math.inf] * len(tanks)}  # fmt: skip
 
 
 def rollout_unit(job: dict[str, Any]) -> dict[str, Any]:
@@ -257,7 +338,9 @@ def rollout_unit(job: dict[str, Any]) -> dict[str, Any]:
             propose = scripted(best_x, rng, job["factor"])
         else:
             propose = by_model(model, rng, job["factor"], job["explore"])
-        ctx, _ = rollout(tanks, starts, propose, episodes=job["episodes"], seed=job["seed"] * 31 + r)
+        plants = draw_plants(len(tanks), job["episodes"], job.get("perturb", 0.0), rng)
+        ctx, _ = rollout(tanks, starts, propose, episodes=job["episodes"],
+                         seed=job["seed"] * 31 + r, plants=plants)  # fmt: skip
         ctxs.append(ctx)
         targets.append(best_x)
     return {"ctx": np.concatenate(ctxs), "y": np.concatenate(targets).astype(np.float32),
@@ -313,31 +396,58 @@ AT = (1, 3, 10)
 
 
 def heldout_check(
-    model: meta.ContextTuner, *, factor: float, budget: int = 80, seed: int = 0
+    model: meta.ContextTuner,
+    *,
+    factor: float,
+    budget: int = 80,
+    seed: int = 0,
+    teacher: str = "nominal",
+    model_episodes: int = 0,
 ) -> dict[str, Any]:
     """The tuner on the held-out split in process: from the paper's kp = 2 and kp = 4 starts
     (scaled by the step test's K), the noise on, ten episodes; the gains after 1, 3 and 10
-    judged on each tank's noise-free evaluation against its best PID (the oracle). The Ms
-    check of the real path is not applied here (bench.meta runs the real path)."""
+    judged on each tank's noise-free evaluation against its best PID (the oracle, ``budget``
+    evaluations). With ``teacher`` "robust", judged on the robust merit against the tank's
+    robust best, and each judged tuning's constraints checked (``infeasible10``: after 10
+    episodes, over an overshoot limit or the reference's load IAE). After each of the first
+    ``model_episodes`` episodes the agent also proposes from a model identified from its
+    episodes (:func:`with_model`). The Ms check of the real path is not applied here
+    (bench.meta runs the real path)."""
     held = family.heldout()
     quiet = [best.quiet(t) for t in held]
     models = batch.step_test(quiet)
-    bests = [o.best for o in best.oracles(quiet, models, budget)]
+    robust = teacher == "robust"
+    limits: list[float] = []
+    if robust:
+        os_, limits = best.robust_oracles(quiet, models, budget)
+        bests = [o.best for o in os_]
+    else:
+        bests = [o.best for o in best.oracles(quiet, models, budget)]
+
+    def judge(gs: Sequence[PidGains]) -> list[tuple[float, bool]]:
+        if robust:
+            scores = best.robust_scores(list(enumerate(gs)), quiet, limits)
+            return [(sc.merit, sc.feasible) for sc in scores]
+        return [(e.iae, True) for e in batch.evaluate(quiet, gs)]
+
     rows: list[dict[str, Any]] = []
     for kp0 in (2.0, 4.0):
         starts = [scaled_start(kp0, m.k_pct) for m in models]
-        _, hist = rollout(held, starts, by_model(model, None, factor), episodes=max(AT) + 1,
-                          seed=seed)  # fmt: skip
-        judged = [starts] + [hist[ep] for ep in AT]
-        evs = [batch.evaluate(quiet, gs) for gs in judged]
+        propose = by_model(model, None, factor)
+        if model_episodes:
+            propose = with_model(propose, factor, model_episodes)
+        _, hist = rollout(held, starts, propose, episodes=max(AT) + 1, seed=seed)
+        judged = [judge(gs) for gs in [starts] + [hist[ep] for ep in AT]]
         for k in range(len(held)):
-            rows.append({"tank": k, "kp0": kp0, "best": bests[k].iae, "start": evs[0][k].iae,
-                         **{f"at{ep}": evs[j + 1][k].iae for j, ep in enumerate(AT)}})  # fmt: skip
-    out: dict[str, Any] = {"rows": rows}
+            rows.append({"tank": k, "kp0": kp0, "best": bests[k].iae, "start": judged[0][k][0],
+                         **{f"at{ep}": judged[j + 1][k][0] for j, ep in enumerate(AT)},
+                         "feasible10": judged[-1][k][1]})  # fmt: skip
+    out: dict[str, Any] = {"rows": rows, "judged_on": "robust merit" if robust else "nominal IAE"}
     for ep in AT:
         r = [row[f"at{ep}"] / row["best"] for row in rows]
         out[f"median{ep}"], out[f"worst{ep}"] = float(np.median(r)), float(np.max(r))
     out["worse_than_start"] = sum(row[f"at{max(AT)}"] > row["start"] for row in rows)
+    out["infeasible10"] = sum(not row["feasible10"] for row in rows)
     return out
 
 
@@ -424,9 +534,12 @@ class Pretraining:
     def _run(self, cfg: PretrainConfig) -> dict[str, Any]:
         chunks = self._chunks()
         tpaths = [self.work / f"teacher-{k:03d}.npz" for k in range(len(chunks))]
-        self._map("teacher", teacher_unit, [{"tanks": c, "budget": cfg.budget} for c in chunks],
-                  tpaths, lambda p, r: _save_npz(p, x=np.array(r["x"]), iae=np.array(r["iae"]),
-                                         model=np.array(r["model"]), hess=np.array(r["hess"])))  # fmt: skip
+        tjobs = [{"tanks": c, "budget": cfg.budget, "teacher": cfg.teacher, "screen": cfg.screen,
+                  "restarts": cfg.restarts} for c in chunks]  # fmt: skip
+        self._map("teacher", teacher_unit, tjobs, tpaths,
+                  lambda p, r: _save_npz(p, x=np.array(r["x"]), iae=np.array(r["iae"]),
+                                         model=np.array(r["model"]), hess=np.array(r["hess"]),
+                                         limit=np.array(r["limit"])))  # fmt: skip
         best_x = [np.load(p)["x"] for p in tpaths]
         hess = [np.load(p)["hess"] for p in tpaths]
         fits = np.concatenate([np.load(p)["model"] for p in tpaths])
@@ -443,6 +556,7 @@ class Pretraining:
             mpath = self.work / f"model-{rnd}.pt"
             jobs = [{"tanks": c, "best_x": best_x[k].tolist(), "hess": hess[k].tolist(), "seed": cfg.seed * 100_003 + rnd * 1009 + k,
                      "repeats": cfg.repeats, "episodes": cfg.episodes, "factor": cfg.factor,
+                     "perturb": cfg.perturb,
                      "explore": cfg.explore, "hidden": cfg.hidden,
                      "model": None if rnd == 0 else _model_bytes(model)}
                     for k, c in enumerate(chunks)]  # fmt: skip
@@ -477,7 +591,8 @@ class Pretraining:
             self.say(f"rl-agent pretrain [round {rnd}/{cfg.rounds}] {len(ctx)} rollouts, "
                      f"loss {loss:.4f}, elapsed {(time.monotonic() - self.t0) / 60:.1f} min")  # fmt: skip
         t0 = time.monotonic()
-        check = heldout_check(model, factor=cfg.factor, budget=cfg.check_budget, seed=cfg.seed)
+        check = heldout_check(model, factor=cfg.factor, budget=cfg.check_budget, seed=cfg.seed,
+                              teacher=cfg.teacher, model_episodes=cfg.model_episodes)  # fmt: skip
         self.timing["held-out check"] = time.monotonic() - t0
         card = self.card(check, losses)
         meta.save(model, self.out, card)
@@ -514,13 +629,30 @@ def model_card_text(card: dict[str, Any]) -> str:
     """The model card as Markdown (written beside the model file)."""
     cfg = card["config"]
     h = card["heldout"]
+    robust = cfg.get("teacher", "nominal") == "robust"
+    if robust:
+        teacher = (
+            f"the robust oracle (the mean IAE over nominal, valve at 50 % and flow Gain halved; "
+            f"% OS <= 10 / 20, a load step no worse than SIMC Tc = 2 theta's) with {cfg['budget']} "
+            f"robust scores each ({cfg['screen']} spread starts, {cfg['restarts']} restarts; "
+            f"{card['oracle_evaluations']:,} scores)"
+        )
+        plants = (f"; {cfg['perturb']:.0%} of the episodes on a changed plant (valve at 50 % or "
+                  "flow Gain halved, drawn per tank and episode)")  # fmt: skip
+        judged = (f"robust merit over the tank's robust best (the robust oracle, "
+                  f"{cfg['check_budget']} scores)")  # fmt: skip
+    else:
+        teacher = (f"the oracle with {cfg['budget']} evaluations each "
+                   f"({card['oracle_evaluations']:,} evaluations)")  # fmt: skip
+        plants = ""
+        judged = "IAE over the tank's best PID"
     lines = [
         "# Model card: tanklab context tuner",
         "",
         "A GRU over the episodes a level loop has run (the HMI's recorded response to each "
         "training step under the gains in force) that proposes the next PID gains. Pretrained "
-        "over simulated two-tank rigs against a privileged teacher (each training tank's best "
-        "PID by the oracle); it never sees a tank's model.",
+        "over simulated two-tank rigs against a privileged teacher (each training tank's "
+        + ("robust " if robust else "") + "best PID by the oracle); it never sees a tank's model.",
         "",
         f"Rebuild: `{card['command']}` (seed {cfg['seed']}).",
         "",
@@ -538,10 +670,9 @@ def model_card_text(card: dict[str, Any]) -> str:
         "",
         "## Training",
         "",
-        f"- {cfg['tanks']} training tanks, teacher: the oracle with {cfg['budget']} evaluations each "
-        f"({card['oracle_evaluations']:,} evaluations)",
+        f"- {cfg['tanks']} training tanks, teacher: {teacher}",
         f"- {cfg['rounds'] + 1} rounds (1 scripted, {cfg['rounds']} DAgger), {card['rollouts']:,} "
-        f"rollouts of {cfg['episodes']} episodes, {card['plant_s'] / 3600:,.0f} plant hours",
+        f"rollouts of {cfg['episodes']} episodes, {card['plant_s'] / 3600:,.0f} plant hours{plants}",
         f"- {card['gradient_steps']:,} Adam steps (lr {cfg['lr']}, batch {cfg['batch_size']}), "
         f"final loss {card['losses'][-1]:.4f}",
         f"- step limit: each gain within x/÷ {cfg['factor']:g} per episode, bounds {card['bounds']}",
@@ -549,13 +680,14 @@ def model_card_text(card: dict[str, Any]) -> str:
         "",
         "## Held-out results (in process, noise on, without the real path's Ms check)",
         "",
-        "IAE over the tank's best PID, 20 tanks x 2 starts (paper kp = 2, 4 scaled by 3.44 / K):",
+        f"The {judged}, 20 tanks x 2 starts (paper kp = 2, 4 scaled by 3.44 / K):",
         "",
         "| after episodes | median | worst |",
         "|---|---|---|",
         *[f"| {ep} | {h[f'median{ep}']:.3f} | {h[f'worst{ep}']:.3f} |" for ep in AT],
         "",
-        f"Runs ending worse than their start: {h['worse_than_start']} of 40.",
+        f"Runs ending worse than their start: {h['worse_than_start']} of 40."
+        + (f" Runs ending over a constraint: {h['infeasible10']} of 40." if robust else ""),
         "The real path's figures (soft-PLC over Modbus, the Ms check on every write) are "
         "`python -m bench.meta`'s.",
         "",

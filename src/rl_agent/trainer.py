@@ -32,7 +32,7 @@ from hmi_client.clock import level_loop_law
 from hmi_client.episodes import AgentLink
 from hmi_client.errors import OutputInUse, PlcError
 from hmi_client.tags import TagClient
-from rl_agent import context, meta
+from rl_agent import context, episode_model, meta
 from rl_agent.config import WIDE_BOUNDS, AgentConfig, PlantModel
 from rl_agent.history import HISTORY_FILE, EpisodeLog, write_history
 from rl_agent.networks import OBS_DIM, PidActor, TwinCritic
@@ -55,6 +55,8 @@ class TrainState:
     mean: Gains | None = None  # the actor's gains when it was written (trust-region centre)
     last_z: tuple[float, float, float] | None = None  # the last draw's normals (for mirroring)
     contexts: list[list[float]] = field(default_factory=list)  # the pretrained tuner's, per episode
+    # each episode's (output %, level % of span) from the sample before its step: the model's
+    episodes: list[tuple[list[float], list[float]]] = field(default_factory=list)
 
 
 def seed_everything(seed: int) -> np.random.Generator:
@@ -149,6 +151,8 @@ class Trainer:
                 setattr(self.state, name, None)
         if not hasattr(self.state, "contexts"):
             self.state.contexts = []
+        if not hasattr(self.state, "episodes"):
+            self.state.episodes = []
         self.rng.bit_generator.state = blob["rng"]
         torch.set_rng_state(blob["torch_rng"])
         self.td3.generator.set_state(blob["gen"])
@@ -198,6 +202,10 @@ class Trainer:
             lo, hi = self.plc.map.pv_span("loop1")
             ctx = context.of_rows(rows, episode, span=hi - lo)
             self.state.contexts.append([float(v) for v in ctx])
+            idx = [i for i, r in enumerate(rows) if r.episode == episode]
+            mine = rows[idx[0] - 1 : idx[-1] + 1]  # of_rows has checked the lead is there
+            self.state.episodes.append(([float(r.out) for r in mine],
+                                        [100.0 * (r.pv - lo) / (hi - lo) for r in mine]))  # fmt: skip
         if len(tr) and not self.state.normalised:
             self._normalise(tr.s, tr.u)
         self.replay.add(tr)
@@ -242,7 +250,20 @@ class Trainer:
         t0 = time.process_time()
         cfg = self.cfg
         g = self.tuner.propose([np.asarray(c, dtype=np.float32) for c in self.state.contexts])
-        out = safe_tuning(Gains(g.kp, g.ki, g.kd), in_force, cfg, dt=self.dt, tf=self.tf,
+        tuned = Gains(g.kp, g.ki, g.kd)
+        which, from_model = "tuner", None
+        eps = self.state.episodes
+        if len(eps) <= cfg.pretrained_model_episodes and eps:
+            fit = episode_model.identified(
+                [(np.array(u), np.array(y)) for u, y in eps], self.dt
+            )  # fmt: skip
+            tuned, which, from_model = episode_model.choose(tuned, fit, float(eps[-1][0][0]))
+            log.info("episode_model", episode=entry.episode, identified=fit is not None,
+                     **({} if fit is None else fit.model.as_dict()),
+                     **({} if from_model is None else {"model_kp": from_model.kp,
+                        "model_ki": from_model.ki, "model_kd": from_model.kd}),
+                     chosen=which)  # fmt: skip
+        out = safe_tuning(tuned, in_force, cfg, dt=self.dt, tf=self.tf,
                           factor=cfg.pretrained_factor)  # fmt: skip
         self.actor.set_gains(*out.gains, entry.ktau)
         entry.kp, entry.ki, entry.kd = out.gains
@@ -250,8 +271,9 @@ class Trainer:
         entry.ms, entry.explored, entry.refused, entry.clipped = out.ms, False, out.refused, out.clipped
         self.state.mean = out.gains
         entry.compute_s += time.process_time() - t0
-        log.info("pretrained_proposal", episode=entry.episode, proposed_kp=g.kp, proposed_ki=g.ki,
-                 proposed_kd=g.kd, kp=entry.kp, ki=entry.ki, kd=entry.kd, ms=out.ms,
+        log.info("pretrained_proposal", episode=entry.episode, proposed_kp=tuned.kp,
+                 proposed_ki=tuned.ki, proposed_kd=tuned.kd, by=which, kp=entry.kp, ki=entry.ki,
+                 kd=entry.kd, ms=out.ms,
                  refused=out.refused, clipped=out.clipped)  # fmt: skip
 
     def propose(

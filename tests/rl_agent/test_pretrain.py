@@ -128,7 +128,7 @@ def test_a_rollout_is_the_hmis_schedule_and_holds_the_step_limit() -> None:
     tank = Tank(noise_cm=0.0)
     start = scaled_start(2.0, tank.level_gain_pct())
     wild = pretrain.PidGains(kp=90.0, ki=2.0, kd=250.0)
-    ctx, hist = pretrain.rollout([tank], [start], lambda i, c, g: [pretrain.limit(wild, g[0], 4.0)],
+    ctx, hist = pretrain.rollout([tank], [start], lambda i, c, g, e: [pretrain.limit(wild, g[0], 4.0)],
                                  episodes=3, seed=0, noise=False)  # fmt: skip
     assert ctx.shape == (1, 3, meta.context.DIM)
     assert ctx[0, 0, -1] == 1.0 and ctx[0, 1, -1] == -1.0  # up to 65, down to 60, ...

@@ -146,7 +146,8 @@ def test_the_real_paths_contexts_are_the_batchs(plc_process: Any, tmp_path: Path
     conn = PlcConnection(port=plc.port)
     untrained = meta.ContextTuner(hidden=8)
     start = PidGains(kp=7.0, ki=0.017, kd=20.0)
-    cfg = AgentConfig(seed=0, init_kp=start.kp, init_ki=start.ki, init_kd=start.kd)
+    cfg = AgentConfig(seed=0, init_kp=start.kp, init_ki=start.ki, init_kd=start.kd,
+                      pretrained_model_episodes=0)  # fmt: skip
     state = asyncio.run(asyncio.wait_for(
         train_in_lab(conn, cfg, tmp_path / "train", episodes=3, tuner=untrained), timeout=280))  # fmt: skip
     real = np.array(state.contexts, dtype=np.float32)
@@ -246,3 +247,34 @@ def test_a_loop_outside_the_family_is_warned_of_by_the_cli(plc_process: Any, tmp
     text = err.read_text(encoding="utf-8")
     assert "tau 9000 s (pretrained on" in text and "theta 60 s (pretrained on" in text
     assert code == 0
+
+
+@pytest.mark.timeout(300)
+def test_after_its_first_episode_the_agent_proposes_from_a_model_of_it(
+    plc_process: Any, tmp_path: Path
+) -> None:
+    """The episode's record gives a model (loopmath.identify) whose robust best the agent
+    writes where the model predicts it better than the tuner's answer (here an untrained
+    tuner's, the gains in force: a slow PI the load step condemns): the real path's choice and
+    gains are the batch's (``pretrain.with_model``), to the fit's tolerance."""
+    plc = plc_process("--speed", "max", "--start-held", "--seed", "0", "--noise-cm", "0")
+    conn = PlcConnection(port=plc.port)
+    untrained = meta.ContextTuner(hidden=8)
+    start = PidGains(kp=2.0, ki=0.005, kd=0.0)
+    cfg = AgentConfig(seed=0, init_kp=start.kp, init_ki=start.ki, init_kd=start.kd,
+                      pretrained_model_episodes=1)  # fmt: skip
+    state = asyncio.run(asyncio.wait_for(
+        train_in_lab(conn, cfg, tmp_path / "train", episodes=2, tuner=untrained), timeout=280))  # fmt: skip
+    assert len(state.episodes) == 2 and len(state.episodes[0][0]) == context.HOLD + 1
+    real = state.history[0].written_gains
+    _, hist = pretrain.rollout(
+        [Tank(noise_cm=0.0)], [start],
+        pretrain.with_model(pretrain.by_model(untrained, None, 4.0), 4.0, 1), episodes=2, seed=0,
+        noise=False,
+    )  # fmt: skip
+    sim = hist[1][0]
+    assert real != (start.kp, start.ki, start.kd)  # the model's answer, not the tuner's
+    print("real path", real, "batch", sim)
+    assert real[:2] == pytest.approx((sim.kp, sim.ki), rel=0.05), (real, sim)
+    assert max(real[2], sim.kd) <= 4.0 + 1e-3  # kd from 0: at most the trust region's floor
+    assert real[1] > 2 * start.ki  # more integral action: the slow mode is what it removes
