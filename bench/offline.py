@@ -93,7 +93,7 @@ def record_and_propose(job: dict[str, Any]) -> dict[str, Any]:
                     raise RuntimeError(f"operations failed: {r.stderr[-2000:]}")
         record_s = time.perf_counter() - t0
         out: dict[str, Any] = {**job, "record_s": record_s, "proposals": {}}
-        for m in METHODS:
+        for m in job.get("methods", METHODS):
             t1 = time.perf_counter()
             r = _run(["-m", "rl_agent.cli", "offline", "--data", str(ops), "--out",
                       str(tmp / f"{m}.json"), "--method", m, "--objective", job["objective"]],
