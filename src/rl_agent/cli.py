@@ -125,15 +125,16 @@ def parser() -> argparse.ArgumentParser:
     pt.add_argument("--resume", action="store_true", help="continue OUT.work after a stop")
     for name, field in PretrainConfig.model_fields.items():
         kind = int if field.annotation is int else float if field.annotation is float else None
+        desc = (field.description or "").replace("%", "%%")  # argparse formats its help
         if kind is not None:
             pt.add_argument(
                 f"--{name.replace('_', '-')}", type=kind, dest=f"pre_{name}", metavar="N",
-                help=f"{field.description} (default {getattr(pc, name)})",
+                help=f"{desc} (default {getattr(pc, name)})",
             )  # fmt: skip
         elif get_origin(field.annotation) is Literal:
             pt.add_argument(
                 f"--{name.replace('_', '-')}", choices=get_args(field.annotation),
-                dest=f"pre_{name}", help=f"{field.description} (default {getattr(pc, name)})",
+                dest=f"pre_{name}", help=f"{desc} (default {getattr(pc, name)})",
             )  # fmt: skip
     pt.add_argument("--log-level", default="warning", help="log level (default warning)")
     add_offline_parser(sub)

@@ -134,6 +134,8 @@ def robust_oracles(
         for (j, g), sc in zip(asks, scores, strict=True):
             os_[j].tell(g, sc.merit, sc.worst_os_pct, excess=sc.excess)
     return os_, limits
+
+
 def oracles(
     tanks: Sequence[Tank], models: Sequence[StepModels], budget: int, *, max_os: float = MAX_OS
 ) -> list[Oracle]:
