@@ -337,11 +337,13 @@ class AgentConfig(BaseModel):
         "(with the trust region's floors), instead of trust_step; bounds and the Ms check stay",
     )
     pretrained_model_episodes: int = Field(
-        default=3,
+        default=0,
         ge=0,
         description="with --pretrained: after each of these first episodes, a model identified "
         "from the episodes so far proposes its robust best where it predicts that better than "
-        "the pretrained tuner's answer (rl_agent.episode_model; 0 = the tuner alone)",
+        "the pretrained tuner's answer (rl_agent.episode_model; 0 = the tuner alone, the "
+        "default: on the held-out tanks 3 such episodes ended 1.33 / 1.12 times the robust best "
+        "after 1 / 3 episodes in median, against the tuner's 1.21 / 1.05)",
     )
     pretrained_max_ms: float = Field(
         default=2.0,

@@ -5,9 +5,9 @@ agent identifies the loop's model from the setpoint steps it has run (``loopmath
 as the offline tuner does), searches the model for its robust best (``rl_agent.offline``'s
 robust search: the mean IAE over nominal, valve at 50 % and flow Gain halved, under the
 overshoot and load-step constraints, over the model and its dead-time twin), and proposes
-whichever of that and the context tuner's answer the model predicts better
-(:func:`choose`). The rules a write passes (the factor per episode, the bounds, Ms) then apply
-to it as to any proposal.
+whichever of that and the context tuner's answer the model predicts better, each as the
+per-episode factor will let it be written (:func:`choose`). The rules a write passes (the
+factor, the bounds, Ms) then apply to it as to any proposal.
 
 One episode is one closed-loop setpoint step of 240 s from rest; ``loopmath.identify.fit``
 wants two windows, so a single episode is read as its two halves (the second's state at its
@@ -16,7 +16,7 @@ start is the fit's to find, as any window's is).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -72,12 +72,17 @@ def predicted(g: Gains, fit: Fit, out_pct: float, dt: float = 1.0) -> float:
     return float(np.mean([penalised(sc.merit, sc.excess) for sc in scores]))
 
 
-def choose(tuner: Gains, fit: Fit | None, out_pct: float) -> tuple[Gains, str, Gains | None]:
+def choose(
+    tuner: Gains, fit: Fit | None, out_pct: float, limit: Callable[[Gains], Gains]
+) -> tuple[Gains, str, Gains | None]:
     """The proposal after an episode: the context tuner's, or the model's robust best where
-    the model predicts it better. Returns (gains, which: "tuner" | "model", the model's)."""
+    the model predicts it better, each as ``limit`` (the per-episode factor and the bounds)
+    will let it be written: a model's answer cut short in one gain and not another is not what
+    the model predicted. Returns (gains, which: "tuner" | "model", the model's, limited)."""
+    mine_tuner = limit(tuner)
     if fit is None:
-        return tuner, "tuner", None
-    mine = model_proposal(fit, out_pct)
-    if predicted(mine, fit, out_pct) < predicted(tuner, fit, out_pct):
+        return mine_tuner, "tuner", None
+    mine = limit(model_proposal(fit, out_pct))
+    if predicted(mine, fit, out_pct) < predicted(mine_tuner, fit, out_pct):
         return mine, "model", mine
-    return tuner, "tuner", mine
+    return mine_tuner, "tuner", mine

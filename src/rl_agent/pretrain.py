@@ -95,7 +95,7 @@ class PretrainConfig(BaseModel):
     explore: float = Field(default=0.15, ge=0, description="rollouts' log-gain noise (DAgger)")
     factor: float = Field(default=4.0, gt=1, description="largest change of a gain per episode")
     model_episodes: int = Field(
-        default=3, ge=0,
+        default=0, ge=0,
         description="in the held-out check, the episodes after which the agent also proposes "
         "from a model identified from its episodes (as rl-agent train does, "
         "pretrained_model_episodes)",
@@ -234,8 +234,13 @@ def with_model(base: Propose, factor: float, episodes: int) -> Propose:
         for k, (t, g) in enumerate(zip(tuned, gains, strict=True)):
             fit = episode_model.identified(eps[k], LEVEL_DT_S)
             u0 = float(eps[k][-1][0][0])  # the output before the step: where the loop runs
-            pick, _, _ = episode_model.choose(Gains(t.kp, t.ki, t.kd), fit, u0)
-            out.append(limit(PidGains(kp=pick.kp, ki=pick.ki, kd=pick.kd), g, factor))
+
+            def lim(x: Gains, g: PidGains = g) -> Gains:
+                y = limit(PidGains(kp=x.kp, ki=x.ki, kd=x.kd), g, factor)
+                return Gains(y.kp, y.ki, y.kd)
+
+            pick, _, _ = episode_model.choose(Gains(t.kp, t.ki, t.kd), fit, u0, lim)
+            out.append(PidGains(kp=pick.kp, ki=pick.ki, kd=pick.kd))
         return out
 
     return propose

@@ -257,7 +257,12 @@ class Trainer:
             fit = episode_model.identified(
                 [(np.array(u), np.array(y)) for u, y in eps], self.dt
             )  # fmt: skip
-            tuned, which, from_model = episode_model.choose(tuned, fit, float(eps[-1][0][0]))
+
+            def lim(x: Gains) -> Gains:  # as the write's factor and bounds will take it
+                return safe_tuning(x, in_force, cfg, dt=self.dt, tf=self.tf,
+                                   factor=cfg.pretrained_factor).gains  # fmt: skip
+
+            tuned, which, from_model = episode_model.choose(tuned, fit, float(eps[-1][0][0]), lim)
             log.info("episode_model", episode=entry.episode, identified=fit is not None,
                      **({} if fit is None else fit.model.as_dict()),
                      **({} if from_model is None else {"model_kp": from_model.kp,
