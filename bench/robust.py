@@ -130,13 +130,15 @@ def main(argv: list[str] | None = None) -> int:
                      "worse_than_simc20": worse_than(sc, by_tank_simc[i]) if who != "simc20" else []})  # fmt: skip
     wall = time.perf_counter() - t0
     tuners = sorted({r["tuner"] for r in rows} - {"simc20"}, key=lambda s: (s.split("@")[0], int(s.split("@")[1]) if "@" in s else 0))  # fmt: skip
-    print(f"{'tank':<11}{'best':>8}" + "".join(f"{name:>11}" for name in ["simc20", *tuners])
+    width = {name: 16 if name.startswith(("meta@", "td3@")) else 10 for name in ["simc20", *tuners]}
+    print(f"{'tank':<11}{'best':>8}" + "".join(f"{name:>{width[name]}}" for name in ["simc20", *tuners])
           + "   (robust merit / robust best; * over a constraint)")  # fmt: skip
     for i, j in enumerate(picked):
         cells = []
         for name in ["simc20", *tuners]:
             mine = [r for r in rows if r["tank"] == j and r["tuner"] == name]
-            cells.append(" ".join(f"{r['ratio']:.3f}{'' if r['feasible'] else '*'}" for r in mine).rjust(11))
+            cells.append(" ".join(f"{r['ratio']:.3f}{' ' if r['feasible'] else '*'}"
+                                  for r in mine).rjust(width[name]))  # fmt: skip
         print(f"heldout-{j:02d}{bests[i].iae:8.2f}" + "".join(cells))
     summary: dict[str, Any] = {}
     for name in tuners:
