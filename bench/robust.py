@@ -75,6 +75,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--hours", type=float, default=8.0, help="offline: plant hours recorded")
     ap.add_argument("--jobs", type=int, default=2, help="runs side by side (default 2)")
     ap.add_argument("--json", type=Path, help="write every number here")
+    ap.add_argument("--card", type=Path,
+                    help="write the pretrained agent's figures into this model card (its section "
+                    "'Held-out results through the real path')")  # fmt: skip
     a = ap.parse_args(argv)
     t0 = time.perf_counter()
     held = family.heldout()
@@ -159,7 +162,32 @@ def main(argv: list[str] | None = None) -> int:
         a.json.parent.mkdir(parents=True, exist_ok=True)
         a.json.write_text(json.dumps({"rows": rows, "summary": summary, "wall_s": wall,
                                       "oracle_s": oracle_s}, indent=1), encoding="utf-8")  # fmt: skip
+    if a.card and "meta" in a.agents:
+        write_card(a.card, summary, wall)
     return 0
+
+
+def write_card(path: Path, summary: dict[str, Any], wall: float) -> None:
+    """The pretrained agent's figures as the model card's real-path section (replaced if
+    there; ``bench.meta.CARD_SECTION``)."""
+    lines = [bench_meta.CARD_SECTION, "",
+             "`python -m bench.robust`: the rig and the 19 other held-out tanks from the paper's "
+             "kp = 2 and kp = 4 starts, each run through a soft-PLC over Modbus (its noise on), "
+             "the HMI's schedule and supervisor (safe gains SIMC Tc = 2 theta), the Ms check "
+             "(<= 2.0) on the tank's step-test model; the gains after 1, 3 and 10 episodes "
+             "judged on the tank's noise-free robust merit against its robust best (the robust "
+             "oracle, 600 scores).", "",
+             "| after | median | worst | over a constraint | worse than SIMC Tc = 20 somewhere |",
+             "|---|---|---|---|---|"]  # fmt: skip
+    for ep in bench_meta.META_AT:
+        s = summary[f"meta@{ep}"]
+        lines.append(f"| {ep} | {s['median']:.3f} | {s['worst']:.3f} | {s['over_constraint']} of "
+                     f"{s['runs']} | {s['worse_than_simc20']} of {s['runs']} |")  # fmt: skip
+    lines += ["", f"Wall time {wall / 60:.0f} min on 2 cores (2 runs side by side, with the "
+              "offline proposals).", ""]  # fmt: skip
+    text = path.read_text(encoding="utf-8")
+    head = text.split(bench_meta.CARD_SECTION)[0].rstrip() + "\n\n"
+    path.write_text(head + "\n".join(lines), encoding="utf-8")
 
 
 if __name__ == "__main__":

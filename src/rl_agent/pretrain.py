@@ -694,7 +694,7 @@ def model_card_text(card: dict[str, Any]) -> str:
         f"Runs ending worse than their start: {h['worse_than_start']} of 40."
         + (f" Runs ending over a constraint: {h['infeasible10']} of 40." if robust else ""),
         "The real path's figures (soft-PLC over Modbus, the Ms check on every write) are "
-        "`python -m bench.meta`'s.",
+        + ("`python -m bench.robust --card`'s." if robust else "`python -m bench.meta`'s."),
         "",
     ]
     return "\n".join(lines)
