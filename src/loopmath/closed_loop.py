@@ -55,14 +55,8 @@ def step_response(
     move from rest, in % of output per 100 % of step (a 5 % step with 35 % of output to spare:
     700), the law's anti-windup gain ``ktau`` taking up the excess, as on the PLC; by default
     the loop is linear."""
-    if dt <= 0 or tau <= 0 or tau2 < 0 or theta < 0 or horizon_s < dt or not u_range > 0:
-        raise ValueError(
-            "dt, tau and u_range must be > 0, tau2 and theta >= 0 and horizon_s >= dt"
-        )
-    phi, g0, g1, n = plant_coeffs(k=k, tau=tau, theta=theta, tau2=tau2, dt=dt)
-    steps = int(horizon_s / dt)
-    coeffs = np.concatenate([phi.reshape(-1), g0, g1])
-    return _engine()(kp, ki, kd, ktau, tf, coeffs, n, dt, steps, u_range, 100.0, 0.0)
+    return _closed_loop(kp, ki, kd, k, tau, theta, tau2, dt, tf, horizon_s, u_range, ktau,
+                        sp=100.0, load=0.0)  # fmt: skip
 
 
 def load_response(
@@ -84,13 +78,24 @@ def load_response(
     plant's input, the loop at rest at its setpoint before it; sample 0 is the last one before
     the load. A PI loop that settles integrates the error to -100 / ki. ``u_range`` as in
     :func:`step_response`, per 100 of load."""
+    return _closed_loop(kp, ki, kd, k, tau, theta, tau2, dt, tf, horizon_s, u_range, ktau,
+                        sp=0.0, load=100.0)  # fmt: skip
+
+
+def _closed_loop(
+    kp: float, ki: float, kd: float, k: float, tau: float, theta: float, tau2: float, dt: float,
+    tf: float, horizon_s: float, u_range: float, ktau: float, *, sp: float, load: float,
+) -> F64:  # fmt: skip
+    """The sampled loop from rest, the setpoint at ``sp`` and ``load`` on the plant's input
+    (:func:`step_response`, :func:`load_response`)."""
     if dt <= 0 or tau <= 0 or tau2 < 0 or theta < 0 or horizon_s < dt or not u_range > 0:
         raise ValueError(
             "dt, tau and u_range must be > 0, tau2 and theta >= 0 and horizon_s >= dt"
         )
     phi, g0, g1, n = plant_coeffs(k=k, tau=tau, theta=theta, tau2=tau2, dt=dt)
     coeffs = np.concatenate([phi.reshape(-1), g0, g1])
-    return _engine()(kp, ki, kd, ktau, tf, coeffs, n, dt, int(horizon_s / dt), u_range, 0.0, 100.0)
+    steps = int(horizon_s / dt)
+    return _engine()(kp, ki, kd, ktau, tf, coeffs, n, dt, steps, u_range, sp, load)
 
 
 def plant_coeffs(
