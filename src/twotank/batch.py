@@ -213,13 +213,9 @@ class Batch:
                                    rate=f32(hc.rate)))
             for f in factors
         ]  # fmt: skip
-        if np.ndim(factor) == 0:
-            g = per[0]
-            gains = LoopGains(g.kp, g.ki, g.kd, f32(fg.ktau), f32(fg.tf))
-        else:
-            gains = LoopGains(_col([g.kp for g in per]), _col([g.ki for g in per]),
-                              _col([g.kd for g in per]), _col([f32(fg.ktau)] * self.n),
-                              _col([f32(fg.tf)] * self.n))  # fmt: skip
+        gains = LoopGains(_col([g.kp for g in per]), _col([g.ki for g in per]),
+                          _col([g.kd for g in per]), _col([f32(fg.ktau)] * self.n),
+                          _col([f32(fg.tf)] * self.n))  # fmt: skip
         self.settings = self.settings._replace(flow=self.settings.flow._replace(gains=gains))
 
     def set_gains(self, gains: Sequence[PidGains]) -> None:
