@@ -359,13 +359,32 @@ def _iae_all(g: Gains, fit: Fit, out_pct: float, dt: float) -> list[float]:
     return [identify.predicted_iae(*g, m, out_pct=out_pct, dt=dt) for m in [fit.model, *fit.boot]]
 
 
-def _objective_all(g: Gains, fit: Fit, out_pct: float, dt: float, objective: Objective) -> list[float]:
-    """What a candidate is judged on, on each model: the nominal evaluation's IAE, or the
-    robust score (its merit plus ``OS_PENALTY`` per % over the constraints: a tuning that
-    rejects the load worse than the reference pays for it here)."""
+@dataclass(frozen=True)
+class Predicted:
+    """What a tuning is predicted to do on each model its objective is taken over (the
+    identified one first): ``score``, what candidates are compared on (the nominal
+    evaluation's IAE, or the robust score: the merit plus ``OS_PENALTY`` per % over the
+    constraints, so that a tuning that rejects the load worse than the reference pays for it);
+    ``merit``, what the reported change is of (the IAE, or the robust merit); and ``robust``,
+    its robust score on the identified model."""
+
+    score: list[float]
+    merit: list[float]
+    robust: robust.RobustScore
+
+    @property
+    def iae(self) -> float:
+        """The nominal evaluation's IAE on the identified model."""
+        return self.robust.outcomes["nominal"].iae
+
+
+def _predict(g: Gains, fit: Fit, out_pct: float, dt: float, objective: Objective) -> Predicted:
     if objective == "nominal":
-        return _iae_all(g, fit, out_pct, dt)
-    return [penalised(sc.merit, sc.excess) for sc in robust_scores(g, robust_models(fit), out_pct, dt)]
+        iaes = _iae_all(g, fit, out_pct, dt)
+        return Predicted(iaes, iaes, robust_scores(g, [fit.model], out_pct, dt)[0])
+    scores = robust_scores(g, robust_models(fit), out_pct, dt)
+    return Predicted([penalised(sc.merit, sc.excess) for sc in scores],
+                     [sc.merit for sc in scores], scores[0])  # fmt: skip
 
 
 def propose(
@@ -401,18 +420,18 @@ def propose(
     else:
         c, extra = context_candidate(h, scr, tuner_path)
         cands = [c]
-    base = _objective_all(now, fit, out_pct, h.dt_s, objective)
+    base = _predict(now, fit, out_pct, h.dt_s, objective)
     finite = h.ktau[np.isfinite(h.ktau)]
     ktau = float(finite[-1]) if len(finite) else None  # the anti-windup gain: kept as it is
     refused: list[str] = []
-    chosen: tuple[Candidate, list[float]] | None = None
+    chosen: tuple[Candidate, Predicted] | None = None
     for c in cands:
         why = _judge(c, now, rules, h.dt_s)
         if why is not None:
             refused.append(why)
             continue
-        pred = _objective_all(c.gains, fit, out_pct, h.dt_s, objective)
-        change = [(p - b) / b for p, b in zip(pred, base, strict=True)]
+        pred = _predict(c.gains, fit, out_pct, h.dt_s, objective)
+        change = [(p - b) / b for p, b in zip(pred.score, base.score, strict=True)]
         if 100.0 * max(change) > -MIN_GAIN_PCT:
             refused.append(f"{c.note}: not predicted better than the tuning in force by "
                            f"{MIN_GAIN_PCT:g} % on every model (change {100 * change[0]:+.1f} %, "
@@ -435,9 +454,8 @@ def propose(
         "objective": objective,
         "in_force": {"kp": now.kp, "ki": now.ki, "kd": now.kd, "ktau": ktau,
                      "ms": ms(now, rules.model, dt=h.dt_s, tf=TF),
-                     "predicted_iae_s": _iae_all(now, fit, out_pct, h.dt_s)[0],
-                     "predicted_score": base[0],
-                     "predicted_robust": robust_scores(now, [fit.model], out_pct, h.dt_s)[0].as_dict()},
+                     "predicted_iae_s": base.iae, "predicted_score": base.score[0],
+                     "predicted_robust": base.robust.as_dict()},
         "rules": {"max_ms": rules.max_ms, "bounds": rules.bounds.model_dump(mode="json"),
                   "dt_s": h.dt_s, "tf": TF},
         "candidates_refused": refused,
@@ -449,20 +467,15 @@ def propose(
                           "in force: " + "; ".join(refused))  # fmt: skip
         return doc
     c, pred = chosen
-    score = pred[0]
-    if objective == "robust":  # the change reported is the merit's (the score's penalty aside)
-        models = robust_models(fit)
-        base = [sc.merit for sc in robust_scores(now, models, out_pct, h.dt_s)]
-        pred = [sc.merit for sc in robust_scores(c.gains, models, out_pct, h.dt_s)]
-    pct = np.array([100.0 * (p - b) / b for p, b in zip(pred, base, strict=True)])
+    # the change reported is the merit's (the robust score's penalty aside)
+    pct = np.array([100.0 * (p - b) / b for p, b in zip(pred.merit, base.merit, strict=True)])
     doc.update(
         proposed={"kp": c.gains.kp, "ki": c.gains.ki, "kd": c.gains.kd, "ktau": ktau,
                   "ms": ms(c.gains, rules.model, dt=h.dt_s, tf=TF),
                   "ms_bootstrap_max": max(ms(c.gains, _plant_model(m), dt=h.dt_s, tf=TF)
                                           for m in [fit.model, *fit.boot]),
-                  "predicted_iae_s": _iae_all(c.gains, fit, out_pct, h.dt_s)[0],
-                  "predicted_score": score,
-                  "predicted_robust": robust_scores(c.gains, [fit.model], out_pct, h.dt_s)[0].as_dict(),
+                  "predicted_iae_s": pred.iae, "predicted_score": pred.score[0],
+                  "predicted_robust": pred.robust.as_dict(),
                   "how": c.note},
         predicted_change_pct={"nominal": float(pct[0]),
                               "p10": float(np.percentile(pct, 10)),
