@@ -149,8 +149,8 @@ def main(argv: list[str] | None = None) -> int:
         bad = sum(not r["feasible"] for r in rows if r["tuner"] == name)
         worse = sum(bool(r["worse_than_simc20"]) for r in rows if r["tuner"] == name)
         med, worst = statistics.median(rs), max(rs)
-        ep = int(name.split("@")[1]) if name.startswith("meta@") else None
-        tm, tw = META_TARGET.get(ep, (TARGET["median"], TARGET["worst"])) if ep else (TARGET["median"], TARGET["worst"])
+        ep = int(name.split("@")[1]) if name.startswith("meta@") else 0
+        tm, tw = META_TARGET.get(ep, (TARGET["median"], TARGET["worst"]))
         ok = med <= tm and worst <= tw
         summary[name] = {"median": med, "worst": worst, "runs": len(rs), "over_constraint": bad,
                       "worse_than_simc20": worse, "target": [tm, tw], "met": ok}  # fmt: skip

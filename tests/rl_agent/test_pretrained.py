@@ -137,19 +137,29 @@ def test_the_shipped_model_loads_and_has_its_card() -> None:
 # ----- the real path -----------------------------------------------------------------------
 
 
+def _untrained_on_the_rig(
+    plc_process: Any, tmp_path: Path, tuner: meta.ContextTuner, start: PidGains, *,
+    episodes: int, model_episodes: int,
+) -> Any:  # fmt: skip
+    """``tuner`` through the real path on the paper's rig (a soft-PLC without noise) from
+    ``start``, ``episodes`` episodes: the trainer's final state."""
+    plc = plc_process("--speed", "max", "--start-held", "--seed", "0", "--noise-cm", "0")
+    conn = PlcConnection(port=plc.port)
+    cfg = AgentConfig(seed=0, init_kp=start.kp, init_ki=start.ki, init_kd=start.kd,
+                      pretrained_model_episodes=model_episodes)  # fmt: skip
+    return asyncio.run(asyncio.wait_for(
+        train_in_lab(conn, cfg, tmp_path / "train", episodes=episodes, tuner=tuner), timeout=280))  # fmt: skip
+
+
 @pytest.mark.timeout(300)
 def test_the_real_paths_contexts_are_the_batchs(plc_process: Any, tmp_path: Path) -> None:
     """An untrained tuner proposes the gains in force, so the PLC runs one tuning all along (one
     that settles each step, so the HMI's supervisor has no cause to fall back): the contexts
     the trainer reads from the HMI's files are those the batch computes, noise off."""
-    plc = plc_process("--speed", "max", "--start-held", "--seed", "0", "--noise-cm", "0")
-    conn = PlcConnection(port=plc.port)
     untrained = meta.ContextTuner(hidden=8)
     start = PidGains(kp=7.0, ki=0.017, kd=20.0)
-    cfg = AgentConfig(seed=0, init_kp=start.kp, init_ki=start.ki, init_kd=start.kd,
-                      pretrained_model_episodes=0)  # fmt: skip
-    state = asyncio.run(asyncio.wait_for(
-        train_in_lab(conn, cfg, tmp_path / "train", episodes=3, tuner=untrained), timeout=280))  # fmt: skip
+    state = _untrained_on_the_rig(plc_process, tmp_path, untrained, start, episodes=3,
+                                  model_episodes=0)  # fmt: skip
     real = np.array(state.contexts, dtype=np.float32)
     assert real.shape == (3, context.DIM)
     tank = Tank(noise_cm=0.0)
@@ -257,14 +267,10 @@ def test_after_its_first_episode_the_agent_proposes_from_a_model_of_it(
     writes where the model predicts it better than the tuner's answer (here an untrained
     tuner's, the gains in force: a slow PI the load step condemns): the real path's choice and
     gains are the batch's (``pretrain.with_model``), to the fit's tolerance."""
-    plc = plc_process("--speed", "max", "--start-held", "--seed", "0", "--noise-cm", "0")
-    conn = PlcConnection(port=plc.port)
     untrained = meta.ContextTuner(hidden=8)
     start = PidGains(kp=2.0, ki=0.005, kd=0.0)
-    cfg = AgentConfig(seed=0, init_kp=start.kp, init_ki=start.ki, init_kd=start.kd,
-                      pretrained_model_episodes=1)  # fmt: skip
-    state = asyncio.run(asyncio.wait_for(
-        train_in_lab(conn, cfg, tmp_path / "train", episodes=2, tuner=untrained), timeout=280))  # fmt: skip
+    state = _untrained_on_the_rig(plc_process, tmp_path, untrained, start, episodes=2,
+                                  model_episodes=1)  # fmt: skip
     assert len(state.episodes) == 2 and len(state.episodes[0][0]) == context.HOLD + 1
     real = state.history[0].written_gains
     _, hist = pretrain.rollout(
@@ -274,7 +280,6 @@ def test_after_its_first_episode_the_agent_proposes_from_a_model_of_it(
     )  # fmt: skip
     sim = hist[1][0]
     assert real != (start.kp, start.ki, start.kd)  # the model's answer, not the tuner's
-    print("real path", real, "batch", sim)
     assert real[:2] == pytest.approx((sim.kp, sim.ki), rel=0.05), (real, sim)
     assert max(real[2], sim.kd) <= 4.0 + 1e-3  # kd from 0: at most the trust region's floor
     assert real[1] > 2 * start.ki  # more integral action: the slow mode is what it removes
