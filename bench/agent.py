@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import free_port, pin, process, soft_plc, wait_port
-from hc900 import PidGains, paper_start
+from hc900 import Tuning, paper_start
 from hmi_client.config import PlcConnection
 from hmi_client.experiments import evaluate
 from labcore import logs
@@ -75,7 +75,7 @@ def one_run(job: dict[str, Any]) -> dict[str, Any]:
         for h in hist:
             if h.episode not in at:
                 continue
-            g = PidGains(kp=h.kp, ki=h.ki, kd=h.kd)
+            g = Tuning(kp=h.kp, ki=h.ki, kd=h.kd)
             # the plant stays held between runs: each evaluation starts where the last ended,
             # the same every time (released, it ran on freely for as long as the wall clock let)
             ev = evaluate(conn, g, tmp / f"eval-{h.episode}", release=False)
@@ -92,7 +92,7 @@ def one_run(job: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def reference(noise_cm: float | None, gains: dict[str, PidGains]) -> dict[str, dict[str, float]]:
+def reference(noise_cm: float | None, gains: dict[str, Tuning]) -> dict[str, dict[str, float]]:
     logs.configure(level="error", json=False)
     port = free_port()
     out = {}
@@ -148,10 +148,10 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     overrides = {k: parse_value(v) for k, v in (s.split("=", 1) for s in a.set)}
     AgentConfig(**overrides)  # a bad setting fails here, before anything runs
-    refs: dict[str, PidGains] = {"simc": SIMC_TC20}
+    refs: dict[str, Tuning] = {"simc": SIMC_TC20}
     if a.best:
         kp, ki, kd = (float(x) for x in a.best.split(","))
-        refs["best"] = PidGains(kp=kp, ki=ki, kd=kd)
+        refs["best"] = Tuning(kp=kp, ki=ki, kd=kd)
     for kp in a.init_kp:
         refs[f"start{kp:g}"] = paper_start(kp)
     ref = reference(a.noise_cm, refs)

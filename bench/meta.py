@@ -39,12 +39,13 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import free_port, member_files, pin, process, soft_plc, wait_port
-from hc900 import PidGains
+from hc900 import Tuning
 from hmi_client.config import PlcConnection
 from labcore import logs
+from loopmath.model import LoopModel
 from loopmath.tuning_rules import simc_pi
 from rl_agent import meta
-from rl_agent.config import AgentConfig, PlantModel
+from rl_agent.config import AgentConfig
 from rl_agent.history import EpisodeLog
 from rl_agent.session import train_in_lab
 from tanklab.envs.family import scaled_start
@@ -63,7 +64,7 @@ def agent_run(job: dict[str, Any]) -> dict[str, Any]:
     logs.configure(level="error", json=False)
     pin(job["cpu"])
     tank = Tank(**job["tank"])
-    start = PidGains(**job["start"])
+    start = Tuning(**job["start"])
     at = META_AT if job["kind"] == "meta" else TD3_AT
     tuner = None
     if job["kind"] == "meta":
@@ -77,14 +78,14 @@ def agent_run(job: dict[str, Any]) -> dict[str, Any]:
             wait_port(port)
             conn = PlcConnection(port=port, map_file=regmap_file)
             cfg = AgentConfig(seed=job["seed"], init_kp=start.kp, init_ki=start.ki,
-                              init_kd=start.kd, model=PlantModel(**job["model_fit"]))  # fmt: skip
+                              init_kd=start.kd, model=LoopModel(**job["model_fit"]))  # fmt: skip
             hist: list[EpisodeLog] = []
             t0 = time.perf_counter()
             asyncio.run(train_in_lab(conn, cfg, tmp / "train", episodes=max(at), on_episode=hist.append,
                                      release=False, setpoints=tank.training_setpoints, tuner=tuner,
-                                     safe_gains=PidGains(**job["safe"])))  # fmt: skip
+                                     safe_gains=Tuning(**job["safe"])))  # fmt: skip
             wall = time.perf_counter() - t0
-    gains = {h.episode: PidGains(kp=h.kp, ki=h.ki, kd=h.kd) for h in hist if h.episode in at}
+    gains = {h.episode: Tuning(kp=h.kp, ki=h.ki, kd=h.kd) for h in hist if h.episode in at}
     quiet = best_mod.quiet(tank)
     ev = batch.evaluate([quiet] * len(gains), list(gains.values()))
     return {**job, "iae": {ep: e.iae for ep, e in zip(gains, ev, strict=True)},
@@ -119,12 +120,12 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     models = batch.step_test(quiet)
     bests = [o.best for o in oracles(quiet, models, 80)]
-    simc = [simc_pi(m.k_pct, m.fopdt.tau, m.fopdt.theta, 20.0).gains for m in models]
+    simc = [simc_pi(m.fopdt.k_pct, m.fopdt.tau, m.fopdt.theta, 20.0).gains for m in models]
     simc_iae = [e.iae for e in batch.evaluate(quiet, simc)]
     # the supervisor's safe gains, as the engineer with a step test would set them: SIMC with
     # Tc = 2 theta (robust: the PLC's own, the paper's kp = 4 start, is unstable on a tank with
     # a long sample line, and a fallback to it wrecks the runs that follow)
-    safe = [simc_pi(m.k_pct, m.fopdt.tau, m.fopdt.theta, 2.0 * max(m.fopdt.theta, 1.0)).gains
+    safe = [simc_pi(m.fopdt.k_pct, m.fopdt.tau, m.fopdt.theta, 2.0 * max(m.fopdt.theta, 1.0)).gains
             for m in models]  # fmt: skip
     cases = [(j, kp0, 0, "suite") for j in picked for kp0 in (2.0, 4.0)]
     cases += [(0, kp0, s, "rig") for kp0 in (2.0, 4.0) for s in range(a.rig_seeds)]
@@ -133,18 +134,18 @@ def main(argv: list[str] | None = None) -> int:
     a.td3 = "td3" in kinds
     for j, kp0, seed, group in cases:
         m = models[j]
-        fit = {"k": m.k2_pct, "tau_s": m.sopdt.tau, "theta_s": m.sopdt.theta, "tau2_s": m.sopdt.tau2}
+        fit = {"k": m.sopdt.k_pct, "tau_s": m.sopdt.tau, "theta_s": m.sopdt.theta, "tau2_s": m.sopdt.tau2}
         for kind in kinds:
             if kind == "td3" and group == "rig":
                 continue  # the paper's rig from scratch: bench.agent's ten-seed tables
             jobs.append({"kind": kind, "group": group, "tank_index": j, "tank": held[j].model_dump(),
-                         "kp0": kp0, "seed": seed, "start": scaled_start(kp0, m.k_pct).model_dump(),
+                         "kp0": kp0, "seed": seed, "start": scaled_start(kp0, m.fopdt.k_pct).model_dump(),
                          "model_fit": fit, "model": a.model, "safe": safe[j].model_dump(),
                          "cpu": 2 * (len(jobs) % max(a.jobs, 1))})  # fmt: skip
     starts = {(j, kp0): e.iae for (j, kp0), e in zip(
         [(j, kp0) for j in range(len(held)) for kp0 in (2.0, 4.0)],
         batch.evaluate([quiet[j] for j in range(len(held)) for _ in (2.0, 4.0)],
-                       [scaled_start(kp0, models[j].k_pct) for j in range(len(held)) for kp0 in (2.0, 4.0)]),
+                       [scaled_start(kp0, models[j].fopdt.k_pct) for j in range(len(held)) for kp0 in (2.0, 4.0)]),
         strict=True)}  # fmt: skip
     # spawned, not forked: a fork of a process that has run numba's compiled code can die
     with ProcessPoolExecutor(max_workers=a.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:

@@ -34,7 +34,7 @@ import numpy as np
 from scipy.optimize import minimize
 
 from bench.agent import reference
-from hc900 import PidGains
+from hc900 import Tuning
 from plc_emulator.config import NOISE_CM, EmulatorConfig, LoopConfig
 from plc_emulator.scan import ScanEngine
 from rl_agent.rewards import cost
@@ -112,7 +112,7 @@ def landscape(
     IAE over the best PID's."""
     tunings = [best, *others]
     ev = reference(
-        None, {str(i): PidGains(kp=g[0], ki=g[1], kd=g[2]) for i, g in enumerate(tunings)}
+        None, {str(i): Tuning(kp=g[0], ki=g[1], kd=g[2]) for i, g in enumerate(tunings)}
     )
     print(f"bench objective: training cost over {episodes} episodes against the evaluation IAE,")
     print("  each as a ratio to the best PID's")
@@ -158,8 +158,8 @@ def main(argv: list[str] | None = None) -> int:
     jobs = [{"weight": w, "episodes": a.episodes, "budget": a.budget} for w in a.weights]
     with ProcessPoolExecutor(max_workers=a.jobs) as pool:
         opts = list(pool.map(optimum, jobs))
-    gains = {"best": PidGains(kp=kp, ki=ki, kd=kd)}
-    gains.update({f"w{o['weight']:g}": PidGains(kp=o["kp"], ki=o["ki"], kd=o["kd"]) for o in opts})
+    gains = {"best": Tuning(kp=kp, ki=ki, kd=kd)}
+    gains.update({f"w{o['weight']:g}": Tuning(kp=o["kp"], ki=o["ki"], kd=o["kd"]) for o in opts})
     ev = reference(None, gains)  # bench.agent's reference rig: held, seeded 1
     best = ev["best"]
     print(f"bench objective: the optimum of sum |e| + w du^2 over {a.episodes} training episodes")

@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.common import ROOT, free_port, member_files, process, soft_plc, wait_port
-from hc900 import PidGains
+from hc900 import Tuning
 from loopmath.tuning_rules import simc_pi
 from twotank import batch, family
 from twotank import best as best_mod
@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         bests = [o.best for o in found]
     else:
         bests = [o.best for o in oracles(quiet, models, 80)]
-    simc20 = [simc_pi(m.k_pct, m.fopdt.tau, m.fopdt.theta, 20.0).gains for m in models]
+    simc20 = [simc_pi(m.fopdt.k_pct, m.fopdt.tau, m.fopdt.theta, 20.0).gains for m in models]
     jobs = [{"tank_index": j, "tank": held[j].model_dump(), "scenario": s, "hours": a.hours,
              "seed": 100 * j + k, "in_force": simc20[j].model_dump(), **SCENARIOS[s],
              "keep": str(a.keep) if a.keep else None, "objective": a.objective}
@@ -135,15 +135,15 @@ def main(argv: list[str] | None = None) -> int:
     with ProcessPoolExecutor(max_workers=a.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
         runs = list(pool.map(record_and_propose, jobs))
     # judge every proposal and each record's final tuning in force on the noise-free tank
-    judged: list[tuple[int, PidGains]] = []
+    judged: list[tuple[int, Tuning]] = []
     for r in runs:
         for m in METHODS:
             doc = r["proposals"][m]["doc"]
             if doc is not None:
-                r.setdefault("final", PidGains(**{k: doc["in_force"][k] for k in ("kp", "ki", "kd")}))
+                r.setdefault("final", Tuning(**{k: doc["in_force"][k] for k in ("kp", "ki", "kd")}))
             if doc is not None and doc["proposed"] is not None:
-                judged.append((r["tank_index"], PidGains(**{k: doc["proposed"][k] for k in ("kp", "ki", "kd")})))
-        judged.append((r["tank_index"], r.get("final", PidGains(**r["in_force"]))))
+                judged.append((r["tank_index"], Tuning(**{k: doc["proposed"][k] for k in ("kp", "ki", "kd")})))
+        judged.append((r["tank_index"], r.get("final", Tuning(**r["in_force"]))))
     if robust:
         ev = iter((sc.merit, sc.worst_os_pct, sc.feasible)
                   for sc in best_mod.robust_scores(judged, quiet, limits))  # fmt: skip
@@ -169,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
                           "rc": p["rc"]}  # fmt: skip
         iae, _, ok = next(ev)
         row["in_force"] = {"ratio": iae / bests[j].iae, "iae": iae, "feasible": ok,
-                           "gains": r.get("final", PidGains(**r["in_force"])).model_dump()}  # fmt: skip
+                           "gains": r.get("final", Tuning(**r["in_force"])).model_dump()}  # fmt: skip
         rows.append(row)
     wall = time.perf_counter() - t0
     print(f"{'tank':<11}{'scenario':<13}{'best':>7}{'in force':>10}" + "".join(f"{m:>9}" for m in METHODS)

@@ -30,15 +30,15 @@ from typing import Any
 
 import numpy as np
 
-from hc900 import PidGains
+from hc900 import Tuning
+from loopmath.fopdt import StepModels
 from twotank import batch, family
-from twotank.batch import StepModels
 from twotank.best import MAX_OS, evaluate_many, oracles, quiet
 from twotank.tank import Tank
 
 
-def _best(points: list[tuple[int, PidGains]], res: list[tuple[float, float]], n: int) -> list[list[tuple[float, PidGains]]]:
-    per: list[list[tuple[float, PidGains]]] = [[] for _ in range(n)]
+def _best(points: list[tuple[int, Tuning]], res: list[tuple[float, float]], n: int) -> list[list[tuple[float, Tuning]]]:
+    per: list[list[tuple[float, Tuning]]] = [[] for _ in range(n)]
     for (j, g), (iae, os_) in zip(points, res, strict=True):
         if os_ <= MAX_OS and np.isfinite(iae):
             per[j].append((iae, g))
@@ -47,22 +47,22 @@ def _best(points: list[tuple[int, PidGains]], res: list[tuple[float, float]], n:
     return per
 
 
-def careful(tanks: Sequence[Tank], models: Sequence[StepModels]) -> list[tuple[float, PidGains, int]]:
+def careful(tanks: Sequence[Tank], models: Sequence[StepModels]) -> list[tuple[float, Tuning, int]]:
     n = len(tanks)
-    points: list[tuple[int, PidGains]] = []
+    points: list[tuple[int, Tuning]] = []
     for j, m in enumerate(models):
         f = m.fopdt
-        kmax = 2.0 * f.tau / (m.k_pct * max(f.theta, 1.0))
+        kmax = 2.0 * f.tau / (m.fopdt.k_pct * max(f.theta, 1.0))
         for kp, ti, td in itertools.product(
             np.geomspace(kmax / 40, kmax, 14),
             np.geomspace(f.theta / 2, 3 * f.tau, 14),
             np.concatenate([[0.0], np.geomspace(f.theta / 20, 5 * f.theta, 13)]),
         ):
-            points.append((j, PidGains(kp=kp, ki=kp / ti, kd=kp * td)))
+            points.append((j, Tuning(kp=kp, ki=kp / ti, kd=kp * td)))
     res = evaluate_many(points, tanks)
     count = [len(points) // n] * n
     per = _best(points, res, n)
-    best = [p[0] if p else (float("inf"), PidGains(kp=1, ki=0, kd=0)) for p in per]
+    best = [p[0] if p else (float("inf"), Tuning(kp=1, ki=0, kd=0)) for p in per]
     centres = [[g for _, g in p[:3]] for p in per]
     span = np.array([0.25, 0.5, 0.5])
     for _ in range(6):
@@ -72,7 +72,7 @@ def careful(tanks: Sequence[Tank], models: Sequence[StepModels]) -> list[tuple[f
                 lc = np.log([c.kp, c.ki, c.kd + 1.0])
                 for d in itertools.product(np.linspace(-1, 1, 7), repeat=3):
                     x = np.exp(lc + span * np.array(d))
-                    points.append((j, PidGains(kp=x[0], ki=x[1], kd=max(x[2] - 1.0, 0.0))))
+                    points.append((j, Tuning(kp=x[0], ki=x[1], kd=max(x[2] - 1.0, 0.0))))
                 count[j] += 343
         res = evaluate_many(points, tanks)
         per = _best(points, res, n)
@@ -101,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     models = batch.step_test(tanks)
     if a.careful_from:
         old = {r["tank"]: r for r in json.loads(a.careful_from.read_text(encoding="utf-8"))["rows"]}
-        ref = [(old[j]["careful_iae"], PidGains(**old[j]["careful"]), old[j]["careful_evals"])
+        ref = [(old[j]["careful_iae"], Tuning(**old[j]["careful"]), old[j]["careful_evals"])
                for j in picked]  # fmt: skip
     else:
         ref = careful(tanks, models)

@@ -30,7 +30,7 @@ from loopmath.sensitivity import (
     peak_sensitivity,
 )
 from plc_emulator.frequency import process_response
-from rl_agent.config import PlantModel
+from rl_agent.config import RIG_MODEL
 
 F64 = npt.NDArray[np.float64]
 
@@ -39,8 +39,7 @@ PAPER_MODEL = (3.44, 301.19, 9.21)
 FITTED_MODEL = (3.395861, 301.0863, 10.484396)
 # the same step test's model with a second lag (loopmath.fopdt.fit_sopdt; the
 # soft-PLC's step test noise-free, in process): the agent's default, as K, tau, theta, tau2
-_LAG = PlantModel()
-SECOND_LAG_MODEL = (_LAG.k, _LAG.tau_s, _LAG.theta_s, _LAG.tau2_s)
+SECOND_LAG_MODEL = (RIG_MODEL.k, RIG_MODEL.tau, RIG_MODEL.theta, RIG_MODEL.tau2)
 # the best PID (bench.agent's --best), the study's oracle, RL's study runs, SIMC Tc = 20
 GAINS = (
     (6.958, 0.018575, 20.0),

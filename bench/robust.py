@@ -42,7 +42,7 @@ from typing import Any
 
 from bench import meta as bench_meta
 from bench import offline as bench_offline
-from hc900 import PidGains
+from hc900 import Tuning
 from loopmath.robust import CONDITIONS, RobustScore
 from loopmath.tuning_rules import simc_pi
 from twotank import batch, family
@@ -88,12 +88,12 @@ def main(argv: list[str] | None = None) -> int:
     found, limits = best_mod.robust_oracles(quiet, models)
     oracle_s = time.perf_counter() - t0
     bests = [o.best for o in found]
-    simc = [simc_pi(m.k_pct, m.fopdt.tau, m.fopdt.theta, 20.0).gains for m in models]
-    safe = [simc_pi(m.k_pct, m.fopdt.tau, m.fopdt.theta, 2.0 * max(m.fopdt.theta, 1.0)).gains
+    simc = [simc_pi(m.fopdt.k_pct, m.fopdt.tau, m.fopdt.theta, 20.0).gains for m in models]
+    safe = [simc_pi(m.fopdt.k_pct, m.fopdt.tau, m.fopdt.theta, 2.0 * max(m.fopdt.theta, 1.0)).gains
             for m in models]  # fmt: skip
     jobs: list[dict[str, Any]] = []
     for i, (j, t, m) in enumerate(zip(picked, tanks, models, strict=True)):
-        fit = {"k": m.k2_pct, "tau_s": m.sopdt.tau, "theta_s": m.sopdt.theta, "tau2_s": m.sopdt.tau2}
+        fit = {"k": m.sopdt.k_pct, "tau_s": m.sopdt.tau, "theta_s": m.sopdt.theta, "tau2_s": m.sopdt.tau2}
         for kind in a.agents:
             if kind == "offline":
                 jobs.append({"kind": "offline", "i": i, "tank_index": j, "tank": t.model_dump(),
@@ -104,13 +104,13 @@ def main(argv: list[str] | None = None) -> int:
             for kp0 in (2.0, 4.0):
                 jobs.append({"kind": kind, "i": i, "group": "suite", "tank_index": j,
                              "tank": t.model_dump(), "kp0": kp0, "seed": 0,
-                             "start": scaled_start(kp0, m.k_pct).model_dump(), "model_fit": fit,
+                             "start": scaled_start(kp0, m.fopdt.k_pct).model_dump(), "model_fit": fit,
                              "model": a.model, "safe": safe[i].model_dump(),
                              "cpu": 2 * (len(jobs) % max(a.jobs, 1))})  # fmt: skip
     with ProcessPoolExecutor(max_workers=a.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
         runs = list(pool.map(_run, jobs))
     # every tuning written, judged on its tank's robust score (noise-free, the batch)
-    judged: list[tuple[str, int, str, PidGains]] = []  # (tuner, tank i, label, gains)
+    judged: list[tuple[str, int, str, Tuning]] = []  # (tuner, tank i, label, gains)
     for i in range(len(tanks)):
         judged.append(("simc20", i, "SIMC Tc = 20", simc[i]))
         judged.append(("oracle", i, "robust best (batch)", bests[i].gains))
@@ -119,11 +119,11 @@ def main(argv: list[str] | None = None) -> int:
         if job["kind"] == "offline":
             doc = out["proposals"]["model"]["doc"]
             if doc is not None and doc["proposed"] is not None:
-                g = PidGains(**{k: doc["proposed"][k] for k in ("kp", "ki", "kd")})
+                g = Tuning(**{k: doc["proposed"][k] for k in ("kp", "ki", "kd")})
                 judged.append(("offline", job["i"], "offline", g))
             continue
         for ep, g in out["gains"].items():
-            judged.append((f"{job['kind']}@{ep}", job["i"], f"kp0 {job['kp0']:g}", PidGains(**g)))
+            judged.append((f"{job['kind']}@{ep}", job["i"], f"kp0 {job['kp0']:g}", Tuning(**g)))
     scores = best_mod.robust_scores([(i, g) for _, i, _, g in judged], quiet, limits)
     by_tank_simc = {i: sc for (who, i, _, _), sc in zip(judged, scores, strict=True) if who == "simc20"}
     rows: list[dict[str, Any]] = []

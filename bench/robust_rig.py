@@ -20,7 +20,7 @@ import sys
 import time
 from pathlib import Path
 
-from hc900 import PidGains
+from hc900 import Tuning
 from loopmath.sensitivity import max_sensitivity
 from loopmath.tuning_rules import amigo_pid
 from twotank import batch, best
@@ -28,11 +28,11 @@ from twotank.tank import Tank
 
 # the study's tunings as the issue measured them (tanklab reproduce, defaults)
 STUDY = {
-    "relay slow": PidGains(kp=3.548, ki=0.01774, kd=0.0),
-    "BO (15 evaluations)": PidGains(kp=4.79, ki=0.01515, kd=0.007),
-    "meta-RL (pretrained), kp = 2": PidGains(kp=7.451, ki=0.01435, kd=35.6),
-    "meta-RL (pretrained), kp = 4": PidGains(kp=7.16, ki=0.0184, kd=35.1),
-    "best PID (study's oracle)": PidGains(kp=6.906, ki=0.01731, kd=26.0),
+    "relay slow": Tuning(kp=3.548, ki=0.01774, kd=0.0),
+    "BO (15 evaluations)": Tuning(kp=4.79, ki=0.01515, kd=0.007),
+    "meta-RL (pretrained), kp = 2": Tuning(kp=7.451, ki=0.01435, kd=35.6),
+    "meta-RL (pretrained), kp = 4": Tuning(kp=7.16, ki=0.0184, kd=35.1),
+    "best PID (study's oracle)": Tuning(kp=6.906, ki=0.01731, kd=26.0),
 }
 
 
@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
         screen=4 * best.ROBUST_SCREEN, restarts=7,
     )  # fmt: skip
     (nominal,) = best.oracles([rig], models, 80)
-    a = amigo_pid(m.k_pct, m.fopdt.tau, m.fopdt.theta)
+    a = amigo_pid(m.fopdt.k_pct, m.fopdt.tau, m.fopdt.theta)
     tunings = {
         "robust best (oracle --robust)": robust.best.gains,
         "nominal best (oracle)": nominal.best.gains,
@@ -65,8 +65,8 @@ def main(argv: list[str] | None = None) -> int:
     scores = best.robust_scores(jobs, [rig], [limit])
     ref = scores[0].merit
     rows = []
-    print(f"the rig's step test: FOPDT K {m.k_pct:.3f} %/%, tau {m.fopdt.tau:.1f} s, theta "
-          f"{m.fopdt.theta:.2f} s; second lag K {m.k2_pct:.3f}, tau {m.sopdt.tau:.1f} s, tau2 "
+    print(f"the rig's step test: FOPDT K {m.fopdt.k_pct:.3f} %/%, tau {m.fopdt.tau:.1f} s, theta "
+          f"{m.fopdt.theta:.2f} s; second lag K {m.sopdt.k_pct:.3f}, tau {m.sopdt.tau:.1f} s, tau2 "
           f"{m.sopdt.tau2:.2f} s, theta {m.sopdt.theta:.2f} s")  # fmt: skip
     print(f"robust best: {len(robust.trials)} evaluations, {t_robust:.1f} s; the wider search "
           f"({len(wide.trials)} evaluations) found {wide.best.iae:.3f} against its "
@@ -77,9 +77,9 @@ def main(argv: list[str] | None = None) -> int:
     print(head)
     for (name, g), sc in zip(tunings.items(), scores, strict=True):
         o = sc.outcomes
-        ms1 = max_sensitivity(kp=g.kp, ki=g.ki, kd=g.kd, k=m.k_pct, tau=m.fopdt.tau,
+        ms1 = max_sensitivity(kp=g.kp, ki=g.ki, kd=g.kd, k=m.fopdt.k_pct, tau=m.fopdt.tau,
                               theta=m.fopdt.theta)  # fmt: skip
-        ms2 = max_sensitivity(kp=g.kp, ki=g.ki, kd=g.kd, k=m.k2_pct, tau=m.sopdt.tau,
+        ms2 = max_sensitivity(kp=g.kp, ki=g.ki, kd=g.kd, k=m.sopdt.k_pct, tau=m.sopdt.tau,
                               theta=m.sopdt.theta, tau2=m.sopdt.tau2)  # fmt: skip
         ti = g.kp / g.ki if g.ki > 0 else float("inf")
         cells = " ".join(f"{o[c].iae:6.2f} ({o[c].os_pct:4.1f})" for c in o)

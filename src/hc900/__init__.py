@@ -10,11 +10,13 @@ from hc900.codec import FloatFormat, decode_value, encode_value
 from hc900.errors import HC900Error, MapError, TagNotFound, ValueOutOfRange
 from hc900.loop_tags import FLOW, LEVEL, LoopTags
 from hc900.registers import Access, Area, DataType, RegisterMap, Table, Tag, builtin_map
-from hc900.tuning import HC900Tuning, PidGains, from_hc900, ki_range, paper_start, to_hc900
+from hc900.tuning import KTAU, TF, HC900Tuning, Tuning, ki_range, paper_start
 
 __all__ = [
     "FLOW",
+    "KTAU",
     "LEVEL",
+    "TF",
     "Access",
     "Area",
     "DataType",
@@ -23,17 +25,15 @@ __all__ = [
     "HC900Tuning",
     "LoopTags",
     "MapError",
-    "PidGains",
     "RegisterMap",
     "Table",
     "Tag",
     "TagNotFound",
+    "Tuning",
     "ValueOutOfRange",
     "builtin_map",
     "decode_value",
     "encode_value",
-    "from_hc900",
     "ki_range",
     "paper_start",
-    "to_hc900",
 ]

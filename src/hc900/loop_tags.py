@@ -1,6 +1,7 @@
 """One typed handle on a loop's tag names: ``LoopTags(1).gain == "loop1.gain"``.
 
-A loop's tuning is three tags (Gain, Reset, Rate) that are read, written and converted together;
+A loop's tuning is three tags (Gain, Reset, Rate) that are read, written and converted together
+(with ktau and Tf where the map has them);
 every caller that needs them (the soft-PLC's scan, the HMI's client, CLI, dashboard, the lab)
 builds and reads that triple here, so a renamed or added tuning tag is one edit.
 """
@@ -51,6 +52,12 @@ class LoopTags:
     def tuning(self) -> tuple[str, str, str]:
         """Gain, Reset, Rate: the tags a tuning is written to."""
         return self.gain, self.reset, self.rate
+
+    @property
+    def law(self) -> tuple[str, str]:
+        """ktau and Tf: the rest of a :class:`~hc900.tuning.Tuning`, on the soft-PLC's lab
+        block (a real HC900 has neither tag)."""
+        return self["ktau"], self["tf"]
 
     @property
     def safe_tuning(self) -> tuple[str, str, str]:

@@ -29,7 +29,7 @@ from typing import Any
 
 import structlog
 
-from hc900 import FloatFormat, LoopTags, MapError, PidGains, from_hc900
+from hc900 import FloatFormat, LoopTags, MapError, Tuning
 from hmi_client import cli_study
 from hmi_client.config import PlcConnection
 from hmi_client.errors import HmiError, OutputInUse, PlcError, ProcedureError, TagError
@@ -222,10 +222,10 @@ def pair(text: str) -> tuple[float, float]:
     return lo, hi
 
 
-def gains_arg(text: str) -> PidGains:
+def gains_arg(text: str) -> Tuning:
     try:
         kp, ki, kd = (float(x) for x in text.split(","))
-        return PidGains(kp=kp, ki=ki, kd=kd)
+        return Tuning(kp=kp, ki=ki, kd=kd)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"{text!r} is not KP,KI,KD with kp > 0, ki and kd >= 0") from exc
 
@@ -308,8 +308,8 @@ async def resolve_gain_pseudo_tags(plc: TagClient, values: dict[str, float]) -> 
             if v < 0 or (g == "kp" and v <= 0):
                 raise TagError(f"{loop}.{g}: {v:g} must be {'> 0' if g == 'kp' else '>= 0'}")
         tags = LoopTags.named(loop)
-        cur = from_hc900(tags.read_tuning(await plc.read(*tags.tuning)))
-        gains = PidGains(**{**cur.model_dump(), **given})
+        cur = await plc.read_tuning(loop=tags.n)
+        gains = cur.replace(**given)
         out.update(tags.tuning_values(plc.tuning_for(gains)))
     return out
 
@@ -360,12 +360,10 @@ async def _write_proposal(args: argparse.Namespace, conn: PlcConnection) -> int:
     plc = TagClient(conn)
     tags = LoopTags.named("loop1")
     async with plc:
-        now = from_hc900(tags.read_tuning(await plc.read(*tags.tuning)))
-        hc = plc.tuning_for(new)
-        values = tags.tuning_values(hc)
-        ktau = doc["proposed"].get("ktau")
-        if isinstance(ktau, (int, float)) and "loop1.ktau" in plc.map:
-            values["loop1.ktau"] = float(ktau)
+        now = await plc.read_tuning(loop=tags.n)
+        values, hc = plc.tuning_values(new, loop=tags.n)
+        if not isinstance(doc["proposed"].get("ktau"), (int, float)):
+            values.pop(tags["ktau"], None)  # the data had none: the loop's stays
         plc.check_write(values)
         made = doc.get("in_force", {})
         print(f"loop1 tuning, from {args.from_file} ({doc.get('method')}, {doc.get('created')}):")

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from hc900 import LoopTags, PidGains, from_hc900
+from hc900 import LoopTags, Tuning
 from hmi_client import data
 from hmi_client.analysis.evaluation import episode_metrics
 from hmi_client.analysis.fit_figure import fit_figure
@@ -36,7 +36,7 @@ from hmi_client.experiments import (
 )
 from hmi_client.tags import TagClient
 from loopmath import sensitivity as sens
-from loopmath.fopdt import FitError, Fopdt, Sopdt
+from loopmath.fopdt import FitError, StepFit
 from loopmath.metrics import average
 from loopmath.oracle import starts_from_models
 from loopmath.relay import RelayError, relay_tuning
@@ -249,10 +249,14 @@ async def step_test(args: argparse.Namespace, conn: PlcConnection) -> int:
     return _emit(args, {**doc, "model_file": str(path), "figure": str(figure)}, text)
 
 
-def _load_model(args: argparse.Namespace) -> Fopdt:
+def _load_model(args: argparse.Namespace) -> StepFit:
     if args.model:
         k, tau, theta = _numbers(args.model, 3, "--model")
-        return Fopdt(k, tau, theta, float("nan"), float("nan"))
+        try:
+            return StepFit(k=k, tau=tau, theta=theta)
+        except ValueError:
+            raise TagError(f"--model K,TAU,THETA: tau must be > 0 and theta >= 0, not "
+                           f"{tau:g}, {theta:g}") from None
     try:
         return read_models(args.model_file)[0]
     except ModelFileError as exc:
@@ -271,7 +275,7 @@ async def tune(args: argparse.Namespace, conn: PlcConnection) -> int:
                 "tc": r.tc,
                 "kc": r.kc,
                 "tau_i": r.tau_i,
-                **r.gains.model_dump(),
+                **r.gains.pid_dict(),
                 **r.hc900.model_dump(),
             }
             for r in results
@@ -301,7 +305,7 @@ async def tune(args: argparse.Namespace, conn: PlcConnection) -> int:
         "pu_s": cycle.period_s,
         "amplitude": cycle.amplitude,
         "mode": args.mode,
-        **g.model_dump(),
+        **g.pid_dict(),
         **hc.model_dump(),
     }
     text = (
@@ -311,10 +315,10 @@ async def tune(args: argparse.Namespace, conn: PlcConnection) -> int:
     return _emit(args, result, text)
 
 
-def _gains(text: str, what: str) -> PidGains:
+def _gains(text: str, what: str) -> Tuning:
     kp, ki, kd = _numbers(text, 3, what)
     try:
-        return PidGains(kp=kp, ki=ki, kd=kd)
+        return Tuning(kp=kp, ki=ki, kd=kd)
     except ValueError as exc:
         raise TagError(f"{what}: {exc}") from None
 
@@ -349,7 +353,7 @@ async def tune_search(args: argparse.Namespace, conn: PlcConnection) -> int:
         )  # fmt: skip
         best: Any = oracle.best
         trials = oracle.trials
-        extra: dict[str, Any] = {"starts": [g.model_dump() for g in starts]}
+        extra: dict[str, Any] = {"starts": [g.pid_dict() for g in starts]}
     else:
         gs = await search_gains(
             conn, args.out, budget=args.budget, max_os=args.max_os, seed=args.seed,
@@ -372,19 +376,19 @@ async def tune_search(args: argparse.Namespace, conn: PlcConnection) -> int:
 
 
 async def _save_best(
-    args: argparse.Namespace, conn: PlcConnection, result: dict[str, Any], gains: PidGains
+    args: argparse.Namespace, conn: PlcConnection, result: dict[str, Any], gains: Tuning
 ) -> str:
     """OUT/best.json; with --apply, ``gains`` written to the loop: what was written, or ''."""
     (args.out / "best.json").write_text(json.dumps(result, indent=2), encoding="utf-8")
     if not args.apply:
         return ""
     async with TagClient(conn) as plc:
-        hc = await plc.write_gains(gains)
+        hc = await plc.write_tuning(gains)
     return f"written to the loop (Gain {hc.gain:.3f}, Reset {hc.reset:.4f}, Rate {hc.rate:.5f})"
 
 
 async def _tune_robust(
-    args: argparse.Namespace, conn: PlcConnection, start: list[PidGains], sps: list[float] | None
+    args: argparse.Namespace, conn: PlcConnection, start: list[Tuning], sps: list[float] | None
 ) -> int:
     """``tune best --robust``: the robust oracle from the model's robust starts and --start."""
     fopdt, sopdt, span, rest = await _model_and_loop(args, conn)
@@ -403,7 +407,7 @@ async def _tune_robust(
     result = {
         "method": "best", "robust": True, "budget": args.budget,
         "max_os": dict(MAX_OS_PCT), "reference": reference.model_dump(),
-        "load_limit": found.load_limit, "starts": [g.model_dump() for g in starts],
+        "load_limit": found.load_limit, "starts": [g.pid_dict() for g in starts],
         "best": best.as_dict(), "score": score.as_dict(),
         "history": str(args.out / "search.csv"),
     }  # fmt: skip
@@ -426,7 +430,7 @@ async def _tune_robust(
 
 async def _model_and_loop(
     args: argparse.Namespace, conn: PlcConnection
-) -> tuple[Fopdt, Sopdt | None, float, float]:
+) -> tuple[StepFit, StepFit | None, float, float]:
     """The step-test models (--from, else the step test runs first: its model in
     OUT/step-test/model.json), the PV's span and the loop's output at rest."""
     if args.model_file is None:
@@ -450,8 +454,8 @@ async def _model_and_loop(
 
 
 async def _oracle_starts(
-    args: argparse.Namespace, conn: PlcConnection, start: list[PidGains]
-) -> list[PidGains]:
+    args: argparse.Namespace, conn: PlcConnection, start: list[Tuning]
+) -> list[Tuning]:
     """The model's optima and SIMC (with --from), then --start. With neither, the step test
     runs first (its model in OUT/step-test/model.json): from the gains in force alone the
     search stops at the nearest optimum (1.19 times the best on the paper's rig)."""
@@ -466,12 +470,12 @@ async def _oracle_starts(
 
 
 def _model_s(
-    models: tuple[Fopdt, Sopdt | None], g: PidGains, ws: np.ndarray, *, tf: float, dt: float,
+    models: tuple[StepFit, StepFit | None], g: Tuning, ws: np.ndarray, *, tf: float, dt: float,
     span: float,
 ) -> np.ndarray:
     """|S(jw)| at ``ws`` for ``g`` on the step test's second-lag model (else its FOPDT one)."""
     m = models[1] or models[0]
-    lag = m.tau2 if isinstance(m, Sopdt) else 0.0
+    lag = m.tau2 if isinstance(m, StepFit) else 0.0
     ell = sens.loop_response(ws, kp=g.kp, ki=g.ki, kd=g.kd, tf=tf, dt=dt, k=m.k * 100.0 / span,
                              tau=m.tau, theta=m.theta, tau2=lag)  # fmt: skip
     out: np.ndarray = np.abs(1.0 / (1.0 + ell))
@@ -488,10 +492,10 @@ async def test(args: argparse.Namespace, conn: PlcConnection) -> int:
         raise TagError(f"--points: 2 to 20 frequencies, not {args.points}")
     if args.periods < 2 or args.settle_periods < 1:
         raise TagError("--periods: at least 2; --settle-periods: at least 1")
-    models: tuple[Fopdt, Sopdt | None] | None = None
+    models: tuple[StepFit, StepFit | None] | None = None
     async with TagClient(conn) as plc:
         tags = LoopTags.named("loop1")
-        g = from_hc900(tags.read_tuning(await plc.read(*tags.tuning)))
+        g = await plc.read_tuning(loop=tags.n)
         dt, _, tf = await level_loop_law(plc)
         lo, hi = plc.map.pv_span("loop1")
     span = hi - lo
@@ -518,7 +522,7 @@ async def test(args: argparse.Namespace, conn: PlcConnection) -> int:
         model_s = [float(x) for x in _model_s(models, g, at, tf=tf, dt=dt, span=span)]
     top = r.ms
     result = {
-        "gains": r.gains.model_dump(), "dt": r.dt, "tf": r.tf, "setpoint": r.setpoint,
+        "gains": r.gains.pid_dict(), "dt": r.dt, "tf": r.tf, "setpoint": r.setpoint,
         "amp_out": args.amp, "band": band, "data_file": str(r.data_file),
         "points": [{**pt.as_dict(), "model_s_abs": ms} for pt, ms in zip(r.points, model_s,
                                                                          strict=True)],

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hc900 import HC900Tuning, from_hc900, sample
+from hc900 import HC900Tuning, Tuning, sample
 from hc900.sample import LevelSample
 
 EVENTS = "events.jsonl"  # an experiment run's events, beside its process data
@@ -61,7 +61,7 @@ class Row(LevelSample):
         missed: int = 0, flags: str = "",
     ) -> Row:  # fmt: skip
         """The row the recorder writes for a latched sample (its gains also in kp, ki, kd)."""
-        g = from_hc900(HC900Tuning(gain=latched.gain, reset=latched.reset, rate=latched.rate))
+        g = Tuning.from_hc900(HC900Tuning(gain=latched.gain, reset=latched.reset, rate=latched.rate))
         return cls(
             **{f.name: getattr(latched, f.name) for f in sample.FIELDS},
             wall_time=wall_time, plc_run=plc_run, plant_time_s=round(latched.scan * scan_s, 6),

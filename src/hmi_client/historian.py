@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from hc900 import HC900Tuning, from_hc900
+from hc900 import HC900Tuning, Tuning
 from hmi_client import data
 
 F64 = npt.NDArray[np.float64]
@@ -298,7 +298,7 @@ def read_export(
     nan = np.full(n, np.nan)
     kp, ki, kd = arr.get("kp", nan), arr.get("ki", nan), arr.get("kd", nan)
     if "gain" in arr:
-        g = [from_hc900(HC900Tuning(gain=a, reset=b, rate=c)) for a, b, c in zip(
+        g = [Tuning.from_hc900(HC900Tuning(gain=a, reset=b, rate=c)) for a, b, c in zip(
             arr["gain"], arr.get("reset", np.zeros(n)), arr.get("rate", np.zeros(n)), strict=True)]  # fmt: skip
         kp, ki, kd = (np.array([getattr(x, k) for x in g]) for k in ("kp", "ki", "kd"))
     lo, hi = out_span

@@ -17,7 +17,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from hc900 import PidGains
+from hc900 import Tuning
 from loopmath.sensitivity import frequencies, max_sensitivity
 
 FORMAT = "tanklab-offline-proposal"
@@ -104,6 +104,12 @@ def read(path: Path) -> dict[str, Any]:
     return doc
 
 
-def proposed_gains(doc: dict[str, Any]) -> PidGains | None:
+def proposed_gains(doc: dict[str, Any]) -> Tuning | None:
+    """The whole tuning a proposal was judged as: its gains, its ktau (where the data had one)
+    and the Tf of its rules."""
     p = doc.get("proposed")
-    return None if p is None else PidGains(kp=p["kp"], ki=p["ki"], kd=p["kd"])
+    if p is None:
+        return None
+    law = {"ktau": p.get("ktau"), "tf": (doc.get("rules") or {}).get("tf")}
+    return Tuning(kp=p["kp"], ki=p["ki"], kd=p["kd"],
+                  **{k: float(v) for k, v in law.items() if isinstance(v, (int, float))})  # fmt: skip

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import structlog
 
-from hc900 import HC900Tuning, from_hc900, sample
+from hc900 import HC900Tuning, Tuning, sample
 from hc900.sample import LevelSample
 from hmi_client import data
 from hmi_client.clock import SampleClock
@@ -114,7 +114,7 @@ class SampleLog:
     def add_live(self, v: dict[str, float], t0: float) -> None:
         """Record the live loop tags of a PLC without the sample block (wall-clock keyed)."""
         now = time.time()
-        g = from_hc900(
+        g = Tuning.from_hc900(
             HC900Tuning(gain=v["loop1.gain"], reset=v["loop1.reset"], rate=v["loop1.rate"])
         )
         row = data.Row(

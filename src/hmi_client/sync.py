@@ -12,7 +12,7 @@ from collections.abc import Coroutine, Mapping
 from types import TracebackType
 from typing import Any, TypeVar
 
-from hc900 import HC900Tuning, PidGains
+from hc900 import HC900Tuning, Tuning
 from hmi_client.config import PlcConnection
 from hmi_client.tags import TagClient
 
@@ -43,8 +43,11 @@ class SyncTagClient:
     def write(self, values: Mapping[str, float]) -> None:
         self._run(self.client.write(values))
 
-    def write_gains(self, gains: PidGains, *, loop: int = 1) -> HC900Tuning:
-        return self._run(self.client.write_gains(gains, loop=loop))
+    def read_tuning(self, *, loop: int = 1) -> Tuning:
+        return self._run(self.client.read_tuning(loop=loop))
+
+    def write_tuning(self, t: Tuning, *, loop: int = 1) -> HC900Tuning:
+        return self._run(self.client.write_tuning(t, loop=loop))
 
     def __enter__(self) -> SyncTagClient:
         self.connect()

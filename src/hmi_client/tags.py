@@ -3,7 +3,7 @@
     async with TagClient(PlcConnection(host="10.0.0.5", port=502, unit=1)) as plc:
         values = await plc.read("loop1.pv", "loop1.wsp", "plant.time_s")
         await plc.write({"loop1.wsp": 63.0})
-        await plc.write_gains(PidGains(kp=4.0, ki=4 / 60, kd=0.04))
+        await plc.write_tuning(Tuning(kp=4.0, ki=4 / 60, kd=0.04))
 
 A write is checked against the map (tag exists, is writable, value in range and finite) before
 anything is sent; a refused value raises TagError naming the tag and nothing reaches the PLC.
@@ -23,15 +23,13 @@ import structlog
 from hc900 import (
     FloatFormat,
     HC900Tuning,
-    PidGains,
     RegisterMap,
     Table,
     Tag,
+    Tuning,
     builtin_map,
     decode_value,
     encode_value,
-    from_hc900,
-    to_hc900,
 )
 from hc900.errors import TagNotFound, ValueOutOfRange
 from hc900.loop_tags import LoopTags
@@ -237,9 +235,9 @@ class TagClient:
 
         await self._with_retries("write", once)
 
-    def tuning_for(self, gains: PidGains) -> HC900Tuning:
+    def tuning_for(self, gains: Tuning) -> HC900Tuning:
         """Gains in HC900 units; on a real HC900 a Rate below 0.1 min becomes 0 (warned)."""
-        hc = to_hc900(gains)
+        hc = gains.to_hc900()
         if self.conn.real_hc900 and 0 < hc.rate < HC900_MIN_RATE_MIN:
             log.warning(
                 "rate_rounded_to_zero",
@@ -249,15 +247,29 @@ class TagClient:
             hc = HC900Tuning(gain=hc.gain, reset=hc.reset, rate=0.0)
         return hc
 
-    async def read_gains(self, *, loop: int = 1) -> PidGains:
-        """The loop's Gain, Reset and Rate as kp, ki [1/s], kd [s]."""
+    async def read_tuning(self, *, loop: int = 1) -> Tuning:
+        """The loop's tuning: Gain, Reset and Rate as kp, ki [1/s], kd [s], with its ktau and Tf
+        where the map has them (the soft-PLC's lab block; else the law's defaults)."""
         tags = LoopTags(loop)
-        return from_hc900(tags.read_tuning(await self.read(*tags.tuning)))
+        law = [t for t in tags.law if t in self.map]
+        v = await self.read(*tags.tuning, *law)
+        return Tuning.from_hc900(tags.read_tuning(v), **{t.split(".")[1]: v[t] for t in law})
 
-    async def write_gains(self, gains: PidGains, *, loop: int = 1) -> HC900Tuning:
-        """Write kp, ki [1/s], kd [s] as the loop's Gain, Reset and Rate."""
-        hc = self.tuning_for(gains)
-        await self.write(LoopTags(loop).tuning_values(hc))
+    def tuning_values(self, t: Tuning, *, loop: int = 1) -> tuple[dict[str, float], HC900Tuning]:
+        """The writes of a whole tuning to loop ``loop`` (Gain, Reset, Rate; ktau and Tf where
+        the map has them), and its Gain/Reset/Rate as the controller will hold them."""
+        tags = LoopTags(loop)
+        hc = self.tuning_for(t)
+        values = tags.tuning_values(hc)
+        values.update({tag: float(getattr(t, tag.split(".")[1])) for tag in tags.law
+                       if tag in self.map})  # fmt: skip
+        return values, hc
+
+    async def write_tuning(self, t: Tuning, *, loop: int = 1) -> HC900Tuning:
+        """Write a whole tuning to the loop (:meth:`tuning_values`), checked before anything is
+        sent."""
+        values, hc = self.tuning_values(t, loop=loop)
+        await self.write(values)
         return hc
 
 

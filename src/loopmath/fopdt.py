@@ -16,12 +16,17 @@ overshoot check near the optimum wants that one.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
+from pydantic import Field
 from scipy.optimize import least_squares
+
+from loopmath.model import LoopModel, response, response2
 
 F64 = npt.NDArray[np.float64]
 
@@ -40,52 +45,34 @@ class StepData:
     y0: float  # output before the step
 
 
-@dataclass(frozen=True)
-class Fopdt:
-    k: float  # output units per input unit
-    tau: float  # s
-    theta: float  # s
-    rms: float  # residual, output units
-    r2: float  # coefficient of determination over all samples
+class StepFit(LoopModel):
+    """A model fitted to step tests (a :class:`~loopmath.model.LoopModel`, K in the PV's units
+    per % of the input) and how well it explains them. ``second_lag``: fitted with a second
+    lag (:func:`fit_sopdt`); else FOPDT, ``tau2 = 0``."""
+
+    rms: float = Field(default=math.nan, description="residual, output units")
+    r2: float = Field(default=math.nan, description="coefficient of determination, all samples")
+    second_lag: bool = Field(default=False, description="fitted with a second lag")
+
+    @property
+    def model(self) -> LoopModel:
+        """The model alone."""
+        return LoopModel(k=self.k, tau=self.tau, theta=self.theta, tau2=self.tau2,
+                         pv_span=self.pv_span, units=self.units)  # fmt: skip
 
     def as_dict(self) -> dict[str, float]:
-        return {"K": self.k, "tau": self.tau, "theta": self.theta, "rms": self.rms, "r2": self.r2}
+        """The step test's model file's form (``hmi_client.analysis.model_file``)."""
+        lag = {"tau2": self.tau2} if self.second_lag else {}
+        return {"K": self.k, "tau": self.tau, **lag, "theta": self.theta, "rms": self.rms,
+                "r2": self.r2}  # fmt: skip
 
 
-@dataclass(frozen=True)
-class Sopdt:
-    """K e^{-theta s} / ((tau s + 1)(tau2 s + 1)), tau >= tau2 >= 0."""
+class StepModels(NamedTuple):
+    """What a step test fits: the FOPDT model (SIMC's, the paper's) and the one with a second
+    lag (the stability check's and the oracle's)."""
 
-    k: float
-    tau: float  # s, the slower lag
-    tau2: float  # s
-    theta: float  # s
-    rms: float
-    r2: float
-
-    def as_dict(self) -> dict[str, float]:
-        return {
-            "K": self.k, "tau": self.tau, "tau2": self.tau2, "theta": self.theta,
-            "rms": self.rms, "r2": self.r2,
-        }  # fmt: skip
-
-
-def response(t: F64, k: float, tau: float, theta: float, du: float) -> F64:
-    """Deviation from y0 of the model's step response."""
-    return k * du * np.where(t > theta, 1.0 - np.exp(-(t - theta) / tau), 0.0)
-
-
-def response2(t: F64, k: float, tau: float, tau2: float, theta: float, du: float) -> F64:
-    """Deviation from y0 of the second-lag model's step response."""
-    x = np.maximum(t - theta, 0.0)
-    if tau2 <= 1e-9 * tau:
-        shape = 1.0 - np.exp(-x / tau)
-    elif abs(tau - tau2) <= 1e-6 * tau:  # a double lag
-        shape = 1.0 - (1.0 + x / tau) * np.exp(-x / tau)
-    else:
-        shape = 1.0 - (tau * np.exp(-x / tau) - tau2 * np.exp(-x / tau2)) / (tau - tau2)
-    out: F64 = k * du * np.where(t > theta, shape, 0.0)
-    return out
+    fopdt: StepFit
+    sopdt: StepFit
 
 
 def fit(
@@ -95,7 +82,9 @@ def fit(
     saturation: tuple[float, float] | None = None,
     u_start: Sequence[float] | None = None,
     max_error: float = 0.5,
-) -> Fopdt:
+    pv_span: float = 100.0,
+    units: str = "%",
+) -> StepFit:
     """Fit one FOPDT model to ``steps``.
 
     A fit whose rms error exceeds ``max_error`` times the largest response it models (|K du|)
@@ -103,7 +92,8 @@ def fit(
     fits as noise).
 
     ``saturation`` (lo, hi) with ``u_start`` (the input before each step) rejects steps that
-    push the input past its limits.
+    push the input past its limits. ``pv_span`` and ``units``: the PV's range and units, in
+    which K is (the model's :attr:`~loopmath.model.LoopModel.k_pct` is then the PID's K).
     """
     span = _check(steps, saturation, u_start)
 
@@ -117,7 +107,7 @@ def fit(
     )
     k, tau, theta = (float(v) for v in sol.x)
     rms, r2 = _quality(steps, sol.fun, k, tau, span, min_duration_tau, max_error)
-    return Fopdt(k, tau, theta, rms, r2)
+    return StepFit(k=k, tau=tau, theta=theta, rms=rms, r2=r2, pv_span=pv_span, units=units)
 
 
 def fit_sopdt(
@@ -127,8 +117,8 @@ def fit_sopdt(
     saturation: tuple[float, float] | None = None,
     u_start: Sequence[float] | None = None,
     max_error: float = 0.5,
-    start: Fopdt | None = None,
-) -> Sopdt:
+    start: StepFit | None = None,
+) -> StepFit:
     """Fit one second-lag model to ``steps``, from their FOPDT fit (``start``, if the caller
     has it already; its dead time shared between the delay and the second lag to start); the
     same checks as :func:`fit`."""
@@ -152,7 +142,8 @@ def fit_sopdt(
     k, tau, tau2, theta = (float(v) for v in sol.x)
     tau, tau2 = max(tau, tau2), min(tau, tau2)  # the same model either way round
     rms, r2 = _quality(steps, sol.fun, k, tau, span, min_duration_tau, max_error)
-    return Sopdt(k, tau, tau2, theta, rms, r2)
+    return StepFit(k=k, tau=tau, tau2=tau2, theta=theta, rms=rms, r2=r2, second_lag=True,
+                   pv_span=first.pv_span, units=first.units)  # fmt: skip
 
 
 def _check(

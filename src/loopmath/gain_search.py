@@ -24,9 +24,9 @@ from dataclasses import dataclass, field
 
 import optuna
 
-from hc900 import PidGains
+from hc900 import Tuning
 
-Objective = Callable[[PidGains], Awaitable[tuple[float, float]]]  # gains -> (iae, os_pct)
+Objective = Callable[[Tuning], Awaitable[tuple[float, float]]]  # gains -> (iae, os_pct)
 
 
 @dataclass(frozen=True)
@@ -53,7 +53,7 @@ class SearchSpace:
             for n, (lo, hi) in rng.items()
         }
 
-    def params(self, g: PidGains) -> dict[str, float]:
+    def params(self, g: Tuning) -> dict[str, float]:
         """``g`` as the search's parameters, clipped into the space."""
 
         def clip(name: str, x: float) -> float:
@@ -64,21 +64,21 @@ class SearchSpace:
         return {"kp": kp, "ki_over_kp": clip("ki_over_kp", g.ki / kp), "kd": clip("kd", g.kd)}
 
     @staticmethod
-    def gains(p: dict[str, float]) -> PidGains:
+    def gains(p: dict[str, float]) -> Tuning:
         """The tuning of the search's parameters (the inverse of ``params`` inside the space)."""
-        return PidGains(kp=p["kp"], ki=p["kp"] * p["ki_over_kp"], kd=p["kd"])
+        return Tuning(kp=p["kp"], ki=p["kp"] * p["ki_over_kp"], kd=p["kd"])
 
 
 @dataclass(frozen=True)
 class Trial:
     number: int
-    gains: PidGains
+    gains: Tuning
     iae: float
     os_pct: float
     feasible: bool
 
     def as_dict(self) -> dict[str, float | int | bool]:
-        return {"trial": self.number, **self.gains.model_dump(), "iae": self.iae,
+        return {"trial": self.number, **self.gains.pid_dict(), "iae": self.iae,
                 "os_pct": self.os_pct, "feasible": self.feasible}  # fmt: skip
 
 
@@ -91,7 +91,7 @@ class GainSearch:
     max_os: float = 8.0
     seed: int = 0
     space: SearchSpace = field(default_factory=SearchSpace)
-    start: Sequence[PidGains] = ()
+    start: Sequence[Tuning] = ()
     startup_trials: int = 5
     trials: list[Trial] = field(default_factory=list)
 
@@ -116,7 +116,7 @@ class GainSearch:
     def done(self) -> bool:
         return len(self.trials) >= self.budget
 
-    def ask(self) -> PidGains:
+    def ask(self) -> Tuning:
         if self._pending is not None:
             raise RuntimeError("tell() the last tuning before asking for another")
         t = self._study.ask(fixed_distributions=self.space.distributions())
@@ -125,7 +125,7 @@ class GainSearch:
         self._pending = t
         return g
 
-    def tell(self, gains: PidGains, iae: float, os_pct: float) -> Trial:
+    def tell(self, gains: Tuning, iae: float, os_pct: float) -> Trial:
         t = self._pending
         if t is None:
             raise RuntimeError("ask() before tell()")
@@ -136,7 +136,7 @@ class GainSearch:
         self._study.tell(t, trial.iae)
         return trial
 
-    def record(self, gains: PidGains, iae: float, os_pct: float) -> Trial:
+    def record(self, gains: Tuning, iae: float, os_pct: float) -> Trial:
         value = iae if math.isfinite(iae) else 1e9
         os_ = os_pct if math.isfinite(os_pct) else 1e9
         trial = Trial(len(self.trials) + 1, gains, value, os_, os_ <= self.max_os)
@@ -160,7 +160,7 @@ async def search(
     max_os: float = 8.0,
     seed: int = 0,
     space: SearchSpace | None = None,
-    start: Sequence[PidGains] = (),
+    start: Sequence[Tuning] = (),
     on_trial: Callable[[Trial], None] | None = None,
 ) -> GainSearch:
     """Run ``budget`` evaluations of ``objective`` by Bayesian optimisation; returns the search

@@ -40,6 +40,7 @@ from scipy.optimize import least_squares
 from scipy.signal import lfilter, ss2tf
 
 from loopmath.closed_loop import load_response, plant_coeffs, step_response
+from loopmath.model import LoopModel
 
 F64 = npt.NDArray[np.float64]
 
@@ -61,30 +62,21 @@ class IdentificationError(ValueError):
     """Data from which no model can be identified (too few windows, no input movement)."""
 
 
-@dataclass(frozen=True)
-class Model:
-    """K e^{-theta s} / ((tau s + 1)(tau2 s + 1)), K in % of span per % of output."""
-
-    k: float
-    tau: float
-    tau2: float
-    theta: float
-
-    def as_dict(self) -> dict[str, float]:
-        return {"k_pct_per_pct": self.k, "tau_s": self.tau, "tau2_s": self.tau2,
-                "theta_s": self.theta}  # fmt: skip
+def model_doc(m: LoopModel) -> dict[str, float]:
+    """An identified model as the offline proposal's document writes it (K in %/%)."""
+    return {"k_pct_per_pct": m.k_pct, "tau_s": m.tau, "tau2_s": m.tau2, "theta_s": m.theta}
 
 
 @dataclass
 class Fit:
     """The identified model, how well it explains the data, and its bootstrap replicates."""
 
-    model: Model
+    model: LoopModel
     r2: float  # of the PV's variation within the windows scored, after each window's offset
     rms_pct: float  # residual RMS, % of span
     windows: int  # scored
     dropped: int  # left out as outliers
-    boot: list[Model] = field(default_factory=list)
+    boot: list[LoopModel] = field(default_factory=list)
 
     def spread(self) -> dict[str, list[float]]:
         """Each parameter's 10th and 90th percentile over the bootstrap."""
@@ -112,7 +104,7 @@ def windows(
     return out
 
 
-def _filters(m: Model, dt: float) -> list[tuple[F64, F64, int]]:
+def _filters(m: LoopModel, dt: float) -> list[tuple[F64, F64, int]]:
     """(num, den, lag) of the model's two input paths: y from u_{k-n-1} and u_{k-n-2}."""
     phi, g0, g1, n = plant_coeffs(k=m.k, tau=m.tau, theta=m.theta, tau2=m.tau2, dt=dt)
     c = np.array([[0.0, 1.0]])
@@ -123,7 +115,7 @@ def _filters(m: Model, dt: float) -> list[tuple[F64, F64, int]]:
     return out
 
 
-def simulate(u: F64, m: Model, dt: float, filters: list[tuple[F64, F64, int]] | None = None) -> F64:
+def simulate(u: F64, m: LoopModel, dt: float, filters: list[tuple[F64, F64, int]] | None = None) -> F64:
     """The model's response to ``u`` (deviation from ``u[0]``, held before it), from rest."""
     du = np.asarray(u, dtype=np.float64) - float(u[0])
     y = np.zeros(len(du))
@@ -138,7 +130,7 @@ class _Problem:
         self.wins, self.dt = wins, dt
         self.burn = min(round(BURN_S / dt), 10_000)
 
-    def residuals(self, m: Model) -> list[F64]:
+    def residuals(self, m: LoopModel) -> list[F64]:
         """Each window's residual after its best offset and free response."""
         a1, a2 = math.exp(-self.dt / m.tau), math.exp(-self.dt / m.tau2)
         filters = _filters(m, self.dt)
@@ -152,14 +144,14 @@ class _Problem:
             out.append(r - basis @ coef)
         return out
 
-    def vector(self, m: Model) -> F64:
+    def vector(self, m: LoopModel) -> F64:
         return np.concatenate(self.residuals(m))
 
 
-def _model(q: F64, theta: float | None = None) -> Model:
+def _model(q: F64, theta: float | None = None) -> LoopModel:
     k, tau, tau2 = (float(v) for v in np.exp(q[:3]))
     th = float(q[3]) if theta is None else theta
-    return Model(k, max(tau, tau2), min(tau, tau2), th)
+    return LoopModel(k=k, tau=max(tau, tau2), tau2=min(tau, tau2), theta=th)
 
 
 def _solve(p: _Problem, q0: F64, theta: float | None) -> tuple[F64, float]:
@@ -312,7 +304,7 @@ EVALUATION_STEPS_PCT = (3.0, 5.0, 5.0, 3.0)  # the paper's evaluation: 63 -> 60,
 
 
 def predicted_evaluation(
-    kp: float, ki: float, kd: float, m: Model, *, out_pct: float, dt: float = 1.0,
+    kp: float, ki: float, kd: float, m: LoopModel, *, out_pct: float, dt: float = 1.0,
     hold_s: float = 240.0,
 ) -> tuple[float, float]:  # fmt: skip
     """The paper's evaluation as the model predicts it for a tuning: (IAE, % OS), each the
@@ -332,7 +324,7 @@ def predicted_evaluation(
 
 
 def predicted_iae(
-    kp: float, ki: float, kd: float, m: Model, *, out_pct: float, dt: float = 1.0,
+    kp: float, ki: float, kd: float, m: LoopModel, *, out_pct: float, dt: float = 1.0,
     hold_s: float = 240.0,
 ) -> float:  # fmt: skip
     """The evaluation IAE of :func:`predicted_evaluation`."""
@@ -340,7 +332,7 @@ def predicted_iae(
 
 
 def predicted_load_iae(
-    kp: float, ki: float, kd: float, m: Model, *, out_pct: float, load_pct: float,
+    kp: float, ki: float, kd: float, m: LoopModel, *, out_pct: float, load_pct: float,
     hold_s: float, dt: float = 1.0,
 ) -> float:  # fmt: skip
     """The load step as the model predicts it: a load of ``load_pct`` (% of output) onto the

@@ -33,10 +33,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize
 
-from hc900 import PidGains
+from hc900 import Tuning
 from hc900.tuning import ki_range
 from loopmath.closed_loop import overshoot_pct, step_response
-from loopmath.fopdt import Fopdt, Sopdt
+from loopmath.fopdt import StepFit
 from loopmath.sensitivity import frequencies, max_sensitivity
 from loopmath.tuning_rules import simc_pi
 
@@ -65,20 +65,20 @@ def penalised(iae: float, excess: float) -> float:
     return iae + OS_PENALTY * max(0.0, excess)
 
 
-def feasible_gains(kp: float, ki: float, kd: float) -> PidGains:
+def feasible_gains(kp: float, ki: float, kd: float) -> Tuning:
     """The nearest tuning an HC900 holds (ki within its Reset range for this kp, Rate within
     10 min)."""
     kp = min(max(kp, KP_RANGE[0]), KP_RANGE[1])
     lo, hi = ki_range(kp)
     ki = min(max(ki, lo), hi)
     kd = min(max(kd, KD_RANGE[0]), kp * 600.0 * (1 - 1e-6), KD_RANGE[1])
-    return PidGains(kp=kp, ki=ki, kd=kd)
+    return Tuning(kp=kp, ki=ki, kd=kd)
 
 
 @dataclass(frozen=True)
 class Evaluated:
     number: int
-    gains: PidGains
+    gains: Tuning
     iae: float
     os_pct: float
     feasible: bool
@@ -92,7 +92,7 @@ class Evaluated:
         return penalised(self.iae, self.excess)
 
     def as_dict(self) -> dict[str, float | int | bool | str]:
-        return {"trial": self.number, **self.gains.model_dump(), "iae": self.iae,
+        return {"trial": self.number, **self.gains.pid_dict(), "iae": self.iae,
                 "os_pct": self.os_pct, "feasible": self.feasible, "phase": self.phase,
                 "excess": self.excess}  # fmt: skip
 
@@ -104,16 +104,16 @@ def _better(a: Evaluated, b: Evaluated) -> bool:
     return a.iae < b.iae if a.feasible else a.score < b.score
 
 
-def _log(g: PidGains) -> np.ndarray:
+def _log(g: Tuning) -> np.ndarray:
     return np.log([g.kp, max(g.ki, 1e-12), g.kd + KD0_S])
 
 
-def _gains(x: np.ndarray) -> PidGains:
+def _gains(x: np.ndarray) -> Tuning:
     kp, ki, kd1 = (float(v) for v in np.exp(x))
     return feasible_gains(kp, ki, max(kd1 - KD0_S, 0.0))
 
 
-def _same(a: PidGains, b: PidGains) -> bool:
+def _same(a: Tuning, b: Tuning) -> bool:
     return bool(np.allclose(_log(a), _log(b), atol=1e-6))
 
 
@@ -124,7 +124,7 @@ class Oracle:
 
     budget: int = 80
     max_os: float = 8.0
-    starts: Sequence[PidGains] = ()
+    starts: Sequence[Tuning] = ()
     step: float = 0.25  # first compass step, in log-gain (a factor 1.28)
     max_step: float = 2 * _LN2
     min_step: float = 0.01
@@ -140,7 +140,7 @@ class Oracle:
             raise ValueError(f"budget must be at least 1 evaluation, not {self.budget}")
         if not self.starts:
             raise ValueError("the oracle needs at least one start")
-        queue: list[PidGains] = []
+        queue: list[Tuning] = []
         for g in self.starts:
             f = feasible_gains(g.kp, g.ki, g.kd)
             if not any(_same(f, q) for q in queue):
@@ -150,10 +150,10 @@ class Oracle:
         self._best: Evaluated | None = None  # the best feasible (the least merit if none)
         self._order = [(i, s) for i in range(3) for s in (1.0, -1.0)]
         self._tried: list[tuple[int, float]] = []  # this poll's directions so far
-        self._pending: tuple[PidGains, np.ndarray | None, tuple[int, float] | None] | None = None
+        self._pending: tuple[Tuning, np.ndarray | None, tuple[int, float] | None] | None = None
         self._pattern: np.ndarray | None = None  # the last successful move, to repeat once
         self._first_step = self.step
-        self._centres: list[PidGains] = []  # the starts a compass search has run from
+        self._centres: list[Tuning] = []  # the starts a compass search has run from
         self._restarts_left = self.restarts
 
     def _next_centre(self) -> Evaluated | None:
@@ -177,7 +177,7 @@ class Oracle:
             raise RuntimeError("no trial yet")
         return self._best
 
-    def ask(self) -> PidGains:
+    def ask(self) -> Tuning:
         if self._pending is not None:
             raise RuntimeError("tell() the last tuning before asking for another")
         if self._queue:
@@ -219,7 +219,7 @@ class Oracle:
             return g
 
     def tell(
-        self, gains: PidGains, iae: float, os_pct: float, *, excess: float | None = None
+        self, gains: Tuning, iae: float, os_pct: float, *, excess: float | None = None
     ) -> Evaluated:
         """What ``gains`` (the last ask) gave: its IAE and % OS, and how far over the
         constraints it is (``excess``, % units; default: its % OS over ``max_os``; a robust
@@ -264,7 +264,7 @@ def model_optimum(
     horizon_s: float = 240.0,
     dt: float = 1.0,
     u_range: float = math.inf,
-) -> PidGains:
+) -> Tuning:
     """The PID with the least IAE of a setpoint step (normalised, over ``horizon_s``) on the
     model K e^{-theta s} / ((tau s + 1)(tau2 s + 1)) under the PLC's law, with its overshoot
     at most ``max_os`` and its Ms at most ``max_ms``: the model's own optimum (Nelder-Mead in
@@ -298,7 +298,7 @@ def model_optimum(
 def model_starts(
     *, k: float, tau: float, theta: float, tau2: float = 0.0, max_os: float = 8.0,
     u_range: float = math.inf,
-) -> list[PidGains]:  # fmt: skip
+) -> list[Tuning]:  # fmt: skip
     """The oracle's starts from a fitted model: its optima at Ms 1.6, 1.8 and 2.0 (the rig's
     best PIDs lie between: 1.6 on the paper's rig, nearer 2 on tanks with a long sample line)."""
     model = {"k": k, "tau": tau, "theta": theta, "tau2": tau2}
@@ -306,14 +306,14 @@ def model_starts(
 
 
 def starts_from_models(
-    fopdt: Fopdt,
-    sopdt: Sopdt | None,
+    fopdt: StepFit,
+    sopdt: StepFit | None,
     *,
     span: float = 100.0,
     max_os: float = 8.0,
     out_pct: float | None = None,
     step_pct: float = 5.0,
-) -> list[PidGains]:
+) -> list[Tuning]:
     """The oracle's starts from a step test's models (K in PV units per % of output, ``span``
     the PV's range): the second-lag model's optima (:func:`model_starts`), then SIMC with
     Tc = theta and Tc = 2 theta. ``out_pct`` is the loop's output at rest (%), whose room to
@@ -321,7 +321,7 @@ def starts_from_models(
     model's optima; None: unbounded."""
     scale = 100.0 / span
     room = math.inf if out_pct is None else max(min(out_pct, 100.0 - out_pct), 1.0)
-    out: list[PidGains] = []
+    out: list[Tuning] = []
     if sopdt is not None:
         out += model_starts(
             k=sopdt.k * scale, tau=sopdt.tau, theta=sopdt.theta, tau2=sopdt.tau2, max_os=max_os,
@@ -332,7 +332,7 @@ def starts_from_models(
     return out
 
 
-def box_starts(reference: PidGains, theta_s: float, n: int, *, seed: int = 0) -> list[PidGains]:
+def box_starts(reference: Tuning, theta_s: float, n: int, *, seed: int = 0) -> list[Tuning]:
     """``n`` tunings spread over the region a robust best lies in, around ``reference`` (a
     SIMC PI of the loop): kp from a quarter of its to 8 times, ki from a quarter to 4 times,
     kd from 0 to 4 theta times its kp (a scrambled Sobol sequence in log-gains, seeded)."""

@@ -22,7 +22,7 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from hc900 import PidGains
+from hc900 import Tuning
 
 Mode = Literal["fast", "slow"]
 
@@ -70,12 +70,12 @@ def limit_cycle(
     return LimitCycle(float(np.mean(amps)), float(periods.mean()), relay_d, len(ups) - 1)
 
 
-def relay_tuning(cycle: LimitCycle, mode: Mode) -> PidGains:
+def relay_tuning(cycle: LimitCycle, mode: Mode) -> Tuning:
     ku, pu = cycle.ku, cycle.period_s
     if mode == "fast":
         kc, ti, td = 0.6 * ku, pu / 2.0, pu / 8.0
-        return PidGains(kp=kc, ki=kc / ti, kd=kc * td)
+        return Tuning(kp=kc, ki=kc / ti, kd=kc * td)
     if mode == "slow":
         kc, ti = ku / 4.0, 4.0 * pu
-        return PidGains(kp=kc, ki=kc / ti, kd=0.0)
+        return Tuning(kp=kc, ki=kc / ti, kd=0.0)
     raise ValueError(f"mode must be fast or slow, not {mode!r}")

@@ -26,10 +26,10 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-from hc900 import PidGains
+from hc900 import Tuning
 from loopmath import identify
-from loopmath.fopdt import Fopdt, Sopdt
-from loopmath.identify import Model
+from loopmath.fopdt import StepFit
+from loopmath.model import LoopModel
 from loopmath.oracle import box_starts, feasible_gains, starts_from_models
 from loopmath.tuning_rules import amigo_pid, simc_pi
 
@@ -110,7 +110,7 @@ class RobustScore:
         return out
 
 
-def reference_pi(fopdt: Fopdt, *, span: float = 100.0, tc_s: float | None = None) -> PidGains:
+def reference_pi(fopdt: StepFit, *, span: float = 100.0, tc_s: float | None = None) -> Tuning:
     """The load step's reference: SIMC PI from the FOPDT model (K in PV units per % of output,
     ``span`` the PV's range) with Tc = ``tc_s`` (default 2 theta, at least 2 s: the paper's
     Tc = 20 s on its rig)."""
@@ -119,15 +119,15 @@ def reference_pi(fopdt: Fopdt, *, span: float = 100.0, tc_s: float | None = None
 
 
 def robust_starts(
-    fopdt: Fopdt,
-    sopdt: Sopdt | None,
-    reference: PidGains,
+    fopdt: StepFit,
+    sopdt: StepFit | None,
+    reference: Tuning,
     *,
     span: float = 100.0,
     out_pct: float | None = None,
     screen: int = 0,
     seed: int = 0,
-) -> list[PidGains]:
+) -> list[Tuning]:
     """The robust search's starts: AMIGO and the reference SIMC (tunings with the integral
     action a load needs), the nominal search's (the second-lag model's optima, SIMC Tc = theta
     and 2 theta: ``starts_from_models``), then ``screen`` tunings spread around the reference
@@ -159,9 +159,9 @@ class ModelCondition:
     outflow_factor: float = 1.0  # the outflow at the same level, times this: K, tau / it
     tau2_add_s: float = 0.0
 
-    def apply(self, m: Model, out_pct: float) -> tuple[Model, float]:
+    def apply(self, m: LoopModel, out_pct: float) -> tuple[LoopModel, float]:
         f = self.outflow_factor
-        changed = Model(k=m.k / f, tau=m.tau / f, tau2=m.tau2 + self.tau2_add_s, theta=m.theta)
+        changed = m.model_copy(update={"k": m.k / f, "tau": m.tau / f, "tau2": m.tau2 + self.tau2_add_s})
         return changed, out_pct * f
 
 
@@ -177,16 +177,16 @@ LOAD_HOLD_S = 1200.0  # at each opening, or four of the model's tau if longer
 MODEL_OS_MARGIN = 3.0
 
 
-def half_rule(m: Model) -> Fopdt:
+def half_rule(m: LoopModel) -> StepFit:
     """Skogestad's half rule: the second lag's half to the dead time, half to the lag."""
-    return Fopdt(k=m.k, tau=m.tau + m.tau2 / 2.0, theta=m.theta + m.tau2 / 2.0, rms=0.0, r2=1.0)
+    return StepFit(k=m.k, tau=m.tau + m.tau2 / 2.0, theta=m.theta + m.tau2 / 2.0, rms=0.0, r2=1.0)
 
 
-def model_load_hold_s(m: Model) -> float:
+def model_load_hold_s(m: LoopModel) -> float:
     return max(LOAD_HOLD_S, 4.0 * m.tau)
 
 
-def model_load_iae(g: PidGains, m: Model, out_pct: float, dt: float = 1.0) -> float:
+def model_load_iae(g: Tuning, m: LoopModel, out_pct: float, dt: float = 1.0) -> float:
     """The load step's IAE on the model (% of span x s)."""
     return identify.predicted_load_iae(
         g.kp, g.ki, g.kd, m, out_pct=out_pct, load_pct=LOAD_PCT_OF_OUT / 100.0 * out_pct,
@@ -194,13 +194,13 @@ def model_load_iae(g: PidGains, m: Model, out_pct: float, dt: float = 1.0) -> fl
     )  # fmt: skip
 
 
-def model_reference(m: Model) -> PidGains:
+def model_reference(m: LoopModel) -> Tuning:
     """The load step's reference on a model: SIMC PI, Tc = 2 theta, on its half-rule FOPDT."""
     return reference_pi(half_rule(m))
 
 
 def model_score(
-    g: PidGains, m: Model, out_pct: float, load_limit: float, *, dt: float = 1.0,
+    g: Tuning, m: LoopModel, out_pct: float, load_limit: float, *, dt: float = 1.0,
     os_tol: float | None = None,
 ) -> RobustScore:  # fmt: skip
     """The robust score the model predicts: the paper's evaluation under each condition

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from hc900 import HC900Tuning, PidGains, to_hc900
+from hc900 import HC900Tuning, Tuning
 
 
 @dataclass(frozen=True)
@@ -12,7 +12,7 @@ class SimcResult:
     tc: float  # s, the closed-loop time constant asked for
     kc: float  # controller gain
     tau_i: float  # s, integral time
-    gains: PidGains
+    gains: Tuning
     hc900: HC900Tuning
 
 
@@ -22,11 +22,11 @@ def simc_pi(k: float, tau: float, theta: float, tc: float) -> SimcResult:
         raise ValueError("SIMC needs K > 0, tau > 0, theta >= 0 and Tc > 0")
     kc = tau / (k * (tc + theta))
     tau_i = min(tau, 4.0 * (tc + theta))
-    gains = PidGains(kp=kc, ki=kc / tau_i, kd=0.0)
-    return SimcResult(tc, kc, tau_i, gains, to_hc900(gains))
+    gains = Tuning(kp=kc, ki=kc / tau_i, kd=0.0)
+    return SimcResult(tc, kc, tau_i, gains, gains.to_hc900())
 
 
-def amigo_pid(k: float, tau: float, theta: float) -> PidGains:
+def amigo_pid(k: float, tau: float, theta: float) -> Tuning:
     """AMIGO PID from a FOPDT model (Åström and Hägglund, J. Process Control 14 (2004) 635-650):
 
         kp = (0.2 + 0.45 tau / theta) / K
@@ -41,4 +41,4 @@ def amigo_pid(k: float, tau: float, theta: float) -> PidGains:
     kp = (0.2 + 0.45 * tau / theta) / k
     ti = theta * (0.4 * theta + 0.8 * tau) / (theta + 0.1 * tau)
     td = 0.5 * theta * tau / (0.3 * theta + tau)
-    return PidGains(kp=kp, ki=kp / ti, kd=kp * td)
+    return Tuning(kp=kp, ki=kp / ti, kd=kp * td)

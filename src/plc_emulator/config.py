@@ -6,28 +6,22 @@ import functools
 from pathlib import Path
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import ConfigDict, Field, ValidationError, model_validator
 
-from hc900 import FloatFormat, PidGains, paper_start
+from hc900 import FloatFormat, Tuning, paper_start
 from labcore.speed import Speed
 from labcore.tls import TlsSettings
 from twotank.best import safe_start
 from twotank.cascade import FLOW_AS_FOUND
 from twotank.tank import NOISE_CM, Tank
 
-__all__ = ["NOISE_CM", "EmulatorConfig", "LoopConfig", "SafeGains"]
+__all__ = ["NOISE_CM", "EmulatorConfig", "LoopConfig"]
 
 
-class LoopConfig(BaseModel):
-    """Start-up tuning and settings of one loop (per-second gain units, as in the paper)."""
+class LoopConfig(Tuning):
+    """Start-up tuning (a :class:`hc900.Tuning`: kp, ki, kd, ktau, tf, in per-second units as
+    in the paper) and the settings of one loop."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-    kp: float = Field(gt=0, description="proportional gain, % output per % PV")
-    ki: float = Field(ge=0, description="integral gain, 1/s")
-    kd: float = Field(ge=0, description="derivative gain, s")
-    ktau: float = Field(default=0.1, ge=0, le=1, description="anti-windup gain ktau, 1/s")
-    tf: float = Field(default=0.1, ge=0, le=1, description="derivative filter coefficient Tf")
     dt_s: float = Field(gt=0, description="sample time, s (a whole number of scans)")
     sp: float = Field(
         default=0.0, ge=0, description="local setpoint, PV units (level loop: 0 = the start level)"
@@ -55,20 +49,8 @@ def _flow_default() -> LoopConfig:
     return LoopConfig(kp=g.kp, ki=g.ki, kd=g.kd, ktau=g.ktau, tf=g.tf, dt_s=0.1)
 
 
-class SafeGains(BaseModel):
-    """Known-stabilising level-loop gains the PLC falls back to (default: the start-up ones:
-    the paper's kp = 4 on its rig; on any other tank SIMC Tc = 2 theta from its own step test,
-    ``twotank.best.safe_start``)."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-    kp: float = Field(default=_START.kp, gt=0, description="proportional gain")
-    ki: float = Field(default=_START.ki, ge=0, description="integral gain, 1/s")
-    kd: float = Field(default=_START.kd, ge=0, description="derivative gain, s")
-
-
 @functools.lru_cache(maxsize=64)
-def _member_start(tank_json: str) -> PidGains:
+def _member_start(tank_json: str) -> Tuning:
     """``twotank.best.safe_start`` of a tank (a step test on the batch: once per tank)."""
     return safe_start(Tank.model_validate_json(tank_json))
 
@@ -134,7 +116,13 @@ class EmulatorConfig(TlsSettings):
     )
     level: LoopConfig = Field(default_factory=_level_default, description="loop 1 (level)")
     flow: LoopConfig = Field(default_factory=_flow_default, description="loop 2 (flow)")
-    safe: SafeGains = Field(default_factory=SafeGains, description="level loop safe gains")
+    safe: Tuning = Field(
+        default=_START,
+        description="level loop safe gains, which the PLC falls back to (Gain, Reset and Rate; "
+        "the loop's ktau and Tf stay). Default: the start-up ones, the paper's kp = 4 on its "
+        "rig; on any other tank SIMC Tc = 2 theta from its own step test "
+        "(twotank.best.safe_start)",
+    )
     plant: Tank = Field(
         default_factory=Tank,
         description="the tank rig: plant constants, spans, operating level (a member file: "
@@ -156,8 +144,8 @@ class EmulatorConfig(TlsSettings):
         if not _is_the_papers_rig(tank) and "level" not in data and "safe" not in data:
             # a member starts on, and falls back to, a tuning from its own step test
             g = _member_start(tank.model_dump_json(exclude={"noise_cm"}))
-            out["level"] = LoopConfig(kp=g.kp, ki=g.ki, kd=g.kd, dt_s=1.0)
-            out["safe"] = SafeGains(kp=g.kp, ki=g.ki, kd=g.kd)
+            out["level"] = LoopConfig(**g.model_dump(), dt_s=1.0)
+            out["safe"] = g
         for name, value in (
             ("initial_level_cm", tank.level_cm),
             ("valve_pct", tank.valve_pct),
@@ -174,6 +162,14 @@ class EmulatorConfig(TlsSettings):
             if scans < 1 - 1e-9 or abs(scans - round(scans)) > 1e-6:
                 raise ValueError(
                     f"{name}.dt_s must be a whole number of scans of {self.scan_ms:g} ms"
+                )
+        for law in ("ktau", "tf"):
+            if law in self.safe.model_fields_set and getattr(self.safe, law) != getattr(
+                self.level, law
+            ):
+                raise ValueError(
+                    f"safe.{law}: the safe gains are Gain, Reset and Rate; the loop keeps its own "
+                    f"{law} (set level.{law})"
                 )
         if self.realtime and self.max_speed:
             raise ValueError(

@@ -59,7 +59,7 @@ def describe(models: int, seed: int) -> dict[str, Any]:
     tanks = family.sample(models, seed) + family.heldout()
     tested = batch.step_test(tanks)
     fits = [m.fopdt for m in tested]
-    k_pct = [m.k_pct for m in tested]
+    k_pct = [m.fopdt.k_pct for m in tested]
 
     def span(xs: list[float]) -> dict[str, float]:
         return {"min": float(np.min(xs)), "median": float(np.median(xs)), "max": float(np.max(xs))}

@@ -25,15 +25,12 @@ import structlog
 from hc900 import (
     LEVEL,
     LoopTags,
-    PidGains,
     RegisterMap,
     Tag,
+    Tuning,
     builtin_map,
-    from_hc900,
     sample,
-    to_hc900,
 )
-from hc900.pid_law import LoopGains
 from plc_emulator.config import EmulatorConfig
 from plc_emulator.image import RegisterImage, Write
 from twotank import cascade
@@ -115,7 +112,7 @@ class ScanEngine:
         cfg = self.cfg
         img = self.image
         for n, loop in (("loop1", cfg.level), ("loop2", cfg.flow)):
-            hc = to_hc900(PidGains(kp=loop.kp, ki=loop.ki, kd=loop.kd))
+            hc = loop.to_hc900()
             img.set_many(LoopTags.named(n).tuning_values(hc).items())
             img.set_many(
                 [
@@ -140,7 +137,7 @@ class ScanEngine:
                 ("loop2.remote", 1.0),
             ]
         )
-        safe = to_hc900(PidGains(kp=cfg.safe.kp, ki=cfg.safe.ki, kd=cfg.safe.kd))
+        safe = cfg.safe.to_hc900()
         img.set_many(
             [
                 ("loop1.safe_gain", safe.gain),
@@ -159,9 +156,9 @@ class ScanEngine:
 
     def _loop_settings(self, n: str, every: int, pv_span: tuple[float, float]) -> LoopSettings:
         v = self.image.values
-        g = from_hc900(LoopTags.named(n).read_tuning(v))
+        g = Tuning.from_hc900(LoopTags.named(n).read_tuning(v), ktau=v[f"{n}.ktau"], tf=v[f"{n}.tf"])
         return LoopSettings(
-            gains=LoopGains(g.kp, g.ki, g.kd, v[f"{n}.ktau"], v[f"{n}.tf"]),
+            gains=g.law(),
             every=every,
             sp=self._local_sp[n],
             auto=v[f"{n}.auto"] >= 0.5,

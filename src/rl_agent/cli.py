@@ -34,12 +34,12 @@ from hmi_client.errors import OutputInUse, PlcError
 from hmi_client.tags import TagClient
 from labcore import cluster, logs
 from labcore import config as labconfig
+from loopmath.model import LoopModel
 from rl_agent import meta, offline
-from rl_agent.config import AgentConfig, PlantModel
+from rl_agent.config import AgentConfig
 from rl_agent.history import EpisodeLog
 from rl_agent.pretrain import PretrainConfig, Pretraining
 from rl_agent.rewards import COSTS, DU2_WEIGHT, PAPER_DU2_WEIGHT
-from rl_agent.safety import Gains
 from rl_agent.trainer import Trainer, outside_family, summary
 from twotank import family
 
@@ -183,15 +183,13 @@ def add_offline_parser(sub: Any) -> None:
     o.add_argument("--json", action="store_true", help="print the proposal document")
 
 
-def load_model(path: Path) -> PlantModel:
+def load_model(path: Path) -> LoopModel:
     """The stability check's model from ``hmi-client step-test``'s model.json: its second-lag
     model if it has one, else its FOPDT model (ConfigInvalid naming the file if neither).
     A bad value (say tau <= 0) is refused as the configuration's would be."""
     try:
         fopdt, sopdt = read_models(path)
-        if sopdt is not None:
-            return PlantModel(k=sopdt.k, tau_s=sopdt.tau, tau2_s=sopdt.tau2, theta_s=sopdt.theta)
-        return PlantModel(k=fopdt.k, tau_s=fopdt.tau, tau2_s=0.0, theta_s=fopdt.theta)
+        return (fopdt if sopdt is None else sopdt).model
     except ValueError as exc:  # ModelFileError, or the model's own validation
         raise labconfig.ConfigInvalid(f"--model {path}", str(exc)) from exc
 
@@ -299,7 +297,7 @@ def _offline(args: argparse.Namespace) -> int:
         g = args.in_force
         doc = offline.propose(
             h, method=args.method, bootstrap=args.bootstrap, seed=args.seed, tuner_path=tuner,
-            in_force=None if g is None else Gains(g.kp, g.ki, g.kd), objective=args.objective,
+            in_force=g, objective=args.objective,
         )  # fmt: skip
     except historian.HistoryRefused as exc:
         print("rl-agent: the data were refused:\n" + "\n".join(f"  - {r}" for r in exc.reasons),

@@ -12,6 +12,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from hc900 import paper_start
+from loopmath.model import LoopModel
 from rl_agent.rewards import DU2_WEIGHT, PAPER_DU2_WEIGHT
 
 RewardName = Literal["abs_du2", "sq_du2", "hybrid", "hybrid_du2"]
@@ -32,26 +33,12 @@ class GainBounds(BaseModel):
 WIDE_BOUNDS = GainBounds(kp=(0.05, 100.0), ki=(0.0, 5.0), kd=(0.0, 300.0))
 
 
-class PlantModel(BaseModel):
-    """The level loop's model K e^{-theta s} / ((tau s + 1)(tau2 s + 1)) (output % of the PV
-    span per % of the output), used to check each tuning's stability before it is written.
-
-    Default: the virtual rig's, as ``hmi-client step-test`` fits it on the soft-PLC with a second
-    lag (``bench.rig_ms``: it follows the rig's frequency response, where the FOPDT model's delay
-    over-states Ms). On a real plant use its own step test's (``rl-agent train --model
-    model.json``). The paper's FOPDT model is ``PlantModel(k=3.44, tau_s=301.19, theta_s=9.21,
-    tau2_s=0)``."""
-
-    model_config = ConfigDict(frozen=True, extra="forbid")
-
-    k: float = Field(default=3.4135, gt=0, description="process gain K, % PV per % output")
-    tau_s: float = Field(default=301.12, gt=0, description="time constant tau, s")
-    theta_s: float = Field(default=4.7763, ge=0, description="dead time theta, s")
-    tau2_s: float = Field(
-        default=5.7695,
-        ge=0,
-        description="second lag, s (0: the FOPDT model K e^-theta s / (tau s + 1))",
-    )
+# The level loop's model for the stability check: the virtual rig's, as ``hmi-client step-test``
+# fits it on the soft-PLC with a second lag (``bench.rig_ms``: it follows the rig's frequency
+# response, where the FOPDT model's delay over-states Ms), K in % of the PV span per % of output.
+# On a real plant use its own step test's (``rl-agent train --model model.json``). The paper's
+# FOPDT model is ``LoopModel(k=3.44, tau=301.19, theta=9.21)``.
+RIG_MODEL = LoopModel(k=3.4135, tau=301.12, theta=4.7763, tau2=5.7695)
 
 
 class AgentConfig(BaseModel):
@@ -296,10 +283,10 @@ class AgentConfig(BaseModel):
         "trust-region half-widths, so that a tuning over the wall is brought back more by "
         "adding derivative action than by cutting the other gains (1: every gain alike)",
     )
-    model: PlantModel = Field(
-        default_factory=PlantModel,
-        description="the loop's model for the stability check (default: the virtual rig's, "
-        "with a second lag)",
+    model: LoopModel = Field(
+        default=RIG_MODEL,
+        description="the loop's model for the stability check, K in % PV per % output (default: "
+        "the virtual rig's, with a second lag)",
     )
     relative_gains: bool = Field(
         default=True,
@@ -357,6 +344,8 @@ class AgentConfig(BaseModel):
     def _checks(self) -> AgentConfig:
         if self.u_lo >= self.u_hi:
             raise ValueError("u_lo must be below u_hi")
+        if not self.model.k_pct > 0:
+            raise ValueError("model.k: the level loop's process gain must be > 0")
         return self
 
     @property

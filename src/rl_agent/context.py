@@ -24,7 +24,7 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from hc900 import PidGains
+from hc900 import Tuning
 from hmi_client.data import Row
 
 F64 = npt.NDArray[np.float64]
@@ -39,14 +39,14 @@ DIM = 2 * POINTS + 5
 KI_FLOOR = 1e-7  # 1/s: log ki of a loop without integral action
 
 
-def log_gains(g: PidGains) -> tuple[float, float, float]:
+def log_gains(g: Tuning) -> tuple[float, float, float]:
     """The gains in the coordinates the agent reasons in: log kp, log ki, log(1 + kd)."""
     return math.log(g.kp), math.log(max(g.ki, KI_FLOOR)), math.log1p(g.kd)
 
 
-def from_log(x: Sequence[float]) -> PidGains:
+def from_log(x: Sequence[float]) -> Tuning:
     """The inverse of :func:`log_gains`."""
-    return PidGains(kp=math.exp(x[0]), ki=math.exp(x[1]), kd=max(math.expm1(x[2]), 0.0))
+    return Tuning(kp=math.exp(x[0]), ki=math.exp(x[1]), kd=max(math.expm1(x[2]), 0.0))
 
 
 def _points(a: F64) -> F64:
@@ -60,7 +60,7 @@ def of_samples(
     sp: float,
     sp_before: float,
     out_before: float,
-    gains: PidGains,
+    gains: Tuning,
     span: float,
 ) -> F32:
     """The context of one episode: ``pv`` and ``out`` its samples after the step (cm, %),
@@ -99,5 +99,5 @@ def of_rows(rows: Sequence[Row], episode: int, *, span: float) -> F32:
     return of_samples(
         np.array([r.pv for r in mine]), np.array([r.out for r in mine]), sp=first.sp,
         sp_before=before.sp, out_before=before.out,
-        gains=PidGains(kp=first.kp, ki=first.ki, kd=first.kd), span=span,
+        gains=Tuning(kp=first.kp, ki=first.ki, kd=first.kd), span=span,
     )  # fmt: skip

@@ -21,11 +21,11 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import numpy.typing as npt
 
+from hc900 import Tuning
 from loopmath import identify
 from loopmath.identify import Fit, IdentificationError
 from loopmath.oracle import penalised
 from rl_agent import offline
-from rl_agent.safety import Gains
 
 F64 = npt.NDArray[np.float64]
 
@@ -58,14 +58,13 @@ def identified(episodes: Sequence[tuple[F64, F64]], dt: float) -> Fit | None:
     return fit if fit.r2 >= MIN_R2 else None
 
 
-def model_proposal(fit: Fit, out_pct: float) -> Gains:
+def model_proposal(fit: Fit, out_pct: float) -> Tuning:
     """The identified model's robust best (``offline.robust_search`` at the first of its Ms
     limits)."""
-    g = offline.robust_search(fit, out_pct, max_ms=offline.ROBUST_TARGET_MS[0])
-    return Gains(g.kp, g.ki, g.kd)
+    return offline.robust_search(fit, out_pct, max_ms=offline.ROBUST_TARGET_MS[0])
 
 
-def predicted(g: Gains, fit: Fit, out_pct: float, dt: float = 1.0) -> float:
+def predicted(g: Tuning, fit: Fit, out_pct: float, dt: float = 1.0) -> float:
     """The robust score the model predicts for ``g``: its merit plus the constraint penalty
     (``loopmath.oracle.penalised``), the mean over ``offline.robust_models``."""
     scores = offline.robust_scores(g, offline.robust_models(fit), out_pct, dt)
@@ -73,8 +72,8 @@ def predicted(g: Gains, fit: Fit, out_pct: float, dt: float = 1.0) -> float:
 
 
 def choose(
-    tuner: Gains, fit: Fit | None, out_pct: float, limit: Callable[[Gains], Gains]
-) -> tuple[Gains, str, Gains | None]:
+    tuner: Tuning, fit: Fit | None, out_pct: float, limit: Callable[[Tuning], Tuning]
+) -> tuple[Tuning, str, Tuning | None]:
     """The proposal after an episode: the context tuner's, or the model's robust best where
     the model predicts it better, each as ``limit`` (the per-episode factor and the bounds)
     will let it be written: a model's answer cut short in one gain and not another is not what

@@ -12,7 +12,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from rl_agent.safety import Gains
+from hc900 import Tuning
 
 HISTORY_FILE = "gains.csv"
 GAINS_COLUMNS = (
@@ -46,8 +46,14 @@ class EpisodeLog:
     fallback: str = ""  # why the HMI fell back to safe gains in this episode, if it did
 
     @property
-    def written_gains(self) -> Gains:
-        return Gains(self.written_kp, self.written_ki, self.written_kd)
+    def tuning(self) -> Tuning:
+        """The actor's tuning after this episode."""
+        return Tuning(kp=self.kp, ki=self.ki, kd=self.kd, ktau=self.ktau)
+
+    @property
+    def written_gains(self) -> Tuning:
+        """The tuning written for the next episode (the actor's ktau with it)."""
+        return Tuning(kp=self.written_kp, ki=self.written_ki, kd=self.written_kd, ktau=self.ktau)
 
     def csv_row(self) -> list[object]:
         row: dict[str, object] = {**dataclasses.asdict(self), "return": self.ret}

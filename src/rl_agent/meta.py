@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from hc900 import PidGains
+from hc900 import Tuning
 from rl_agent import context
 
 FORMAT = "tanklab-context-tuner"
@@ -70,7 +70,7 @@ class ContextTuner(nn.Module):
         return now + self.head(torch.cat([h, z[..., context.GAINS]], dim=-1))  # type: ignore[no-any-return]
 
     @torch.no_grad()
-    def propose(self, contexts: list[np.ndarray]) -> PidGains:
+    def propose(self, contexts: list[np.ndarray]) -> Tuning:
         """The gains after the episodes whose contexts are ``contexts``, in order."""
         x = torch.from_numpy(np.stack(contexts).astype(np.float32))[None]
         return context.from_log([float(v) for v in self(x)[0, -1]])

@@ -48,16 +48,17 @@ from typing import Any, Literal
 
 import numpy as np
 
-from hc900 import PidGains
+from hc900 import Tuning
 from hmi_client.historian import History, HistoryRefused, Screened, check_excitation, screen
 from hmi_client.proposal import FORMAT, VERSION
 from loopmath import identify, robust
-from loopmath.identify import Fit, IdentificationError, Model
+from loopmath.identify import Fit, IdentificationError, model_doc
+from loopmath.model import LoopModel
 from loopmath.oracle import Oracle, model_starts, penalised
 from loopmath.tuning_rules import simc_pi
 from rl_agent import context
-from rl_agent.config import WIDE_BOUNDS, AgentConfig, PlantModel
-from rl_agent.safety import Gains, ms, safe_tuning
+from rl_agent.config import WIDE_BOUNDS, AgentConfig
+from rl_agent.safety import ms, safe_tuning
 
 Method = Literal["model", "context", "simc"]
 METHODS: tuple[Method, ...] = ("model", "context", "simc")
@@ -84,21 +85,17 @@ class ProposalError(ValueError):
 @dataclass(frozen=True)
 class Candidate:
     method: str
-    gains: Gains
+    gains: Tuning
     note: str
 
-    @property
-    def gains_hc(self) -> PidGains:
-        return PidGains(kp=self.gains.kp, ki=self.gains.ki, kd=self.gains.kd)
 
-
-def in_force_of(h: History, scr: Screened) -> Gains:
+def in_force_of(h: History, scr: Screened) -> Tuning:
     """The tuning in force at the end of the record (the last sample's gains)."""
-    g = Gains(float(h.kp[-1]), float(h.ki[-1]), float(h.kd[-1]))
-    if not all(math.isfinite(x) for x in g):
+    pid = float(h.kp[-1]), float(h.ki[-1]), float(h.kd[-1])
+    if not all(math.isfinite(x) for x in pid):
         raise ProposalError("the tuning in force is unknown (the data carry no gains): give "
                             "--in-force KP,KI,KD")  # fmt: skip
-    return g
+    return Tuning(kp=pid[0], ki=pid[1], kd=pid[2])
 
 
 LEAD_S = 1200.0  # a move's window starts at most this long before it
@@ -161,8 +158,8 @@ def operating_out(h: History, scr: Screened) -> float:
     return float(np.median(h.out[last.start : last.stop]))
 
 
-def model_search(m: Model, out_pct: float, *, max_ms: float, max_os: float = MODEL_MAX_OS,
-                 budget: int = SEARCH_BUDGET) -> PidGains:  # fmt: skip
+def model_search(m: LoopModel, out_pct: float, *, max_ms: float, max_os: float = MODEL_MAX_OS,
+                 budget: int = SEARCH_BUDGET) -> Tuning:  # fmt: skip
     """The tuning with the least evaluation IAE the model predicts
     (:func:`loopmath.identify.predicted_evaluation`), with its predicted % OS at most
     ``max_os`` and its Ms on the model at most ``max_ms``: the oracle's compass search
@@ -172,13 +169,13 @@ def model_search(m: Model, out_pct: float, *, max_ms: float, max_os: float = MOD
     room = max(min(out_pct, 100.0 - out_pct), 1.0)
     starts = model_starts(k=m.k, tau=m.tau, theta=m.theta, tau2=m.tau2, max_os=max_os,
                           u_range=room * 100.0 / 5.0)  # fmt: skip
-    starts += [c.gains_hc for c in simc_candidates(m)]
+    starts += [c.gains for c in simc_candidates(m)]
     o = Oracle(budget=budget, max_os=max_os, starts=starts)
-    pm = _plant_model(m)
+    pm = m
     while not o.done:
         g = o.ask()
         iae, os_ = identify.predicted_evaluation(g.kp, g.ki, g.kd, m, out_pct=out_pct)
-        v = ms(Gains(g.kp, g.ki, g.kd), pm, dt=1.0, tf=TF)
+        v = ms(g, pm, dt=1.0, tf=TF)
         if v > max_ms:  # infeasible, and the merit still says which way is back
             iae, os_ = iae + MS_PENALTY * (v - max_ms), max(os_, 1e3)
         o.tell(g, iae, os_)
@@ -191,7 +188,7 @@ ROBUST_SCREEN = 16  # the robust search's spread starts around the reference
 ROBUST_TARGET_MS = (1.6, 1.4)
 
 
-def robust_models(fit: Fit) -> list[Model]:
+def robust_models(fit: Fit) -> list[LoopModel]:
     """The models the robust objective is taken over: the identified one and its bootstrap
     replicates, each with a twin whose dead time has taken half of its second lag (Skogestad's
     half rule). Closed-loop data tell the dead time from a short second lag poorly: on the
@@ -199,27 +196,26 @@ def robust_models(fit: Fit) -> list[Model]:
     model alone chose derivative action whose overshoot on the rig was 8-15 points above the
     model's."""
     base = [fit.model, *fit.boot]
-    return base + [Model(k=m.k, tau=m.tau, tau2=m.tau2, theta=m.theta + m.tau2 / 2.0) for m in base]
+    return base + [m.model_copy(update={"theta": m.theta + m.tau2 / 2.0}) for m in base]
 
 
-def robust_limits(models: list[Model], out_pct: float) -> list[float]:
+def robust_limits(models: list[LoopModel], out_pct: float) -> list[float]:
     """Each model's load-step limit: its reference tuning's load IAE
     (``loopmath.robust.model_reference``: SIMC PI, Tc = 2 theta on the half rule)."""
     return [robust.model_load_iae(robust.model_reference(m), m, out_pct) for m in models]
 
 
 def robust_scores(
-    g: Gains, models: list[Model], out_pct: float, dt: float = 1.0
+    g: Tuning, models: list[LoopModel], out_pct: float, dt: float = 1.0
 ) -> list[robust.RobustScore]:
     """The robust score (``loopmath.robust.model_score``) of ``g`` on each model, each against
     its own reference's load step."""
-    hc = PidGains(kp=g.kp, ki=g.ki, kd=g.kd)
-    return [robust.model_score(hc, m, out_pct, lim, dt=dt)
+    return [robust.model_score(g, m, out_pct, lim, dt=dt)
             for m, lim in zip(models, robust_limits(models, out_pct), strict=True)]  # fmt: skip
 
 
 def robust_search(fit: Fit, out_pct: float, *, max_ms: float,
-                  budget: int = SEARCH_BUDGET) -> PidGains:  # fmt: skip
+                  budget: int = SEARCH_BUDGET) -> Tuning:  # fmt: skip
     """The tuning with the least robust merit the models predict: the mean, over
     :func:`robust_models`, of the evaluation IAE under the paper's three conditions
     (``loopmath.robust.MODEL_CONDITIONS``), under the overshoot limits (less
@@ -237,14 +233,14 @@ def robust_search(fit: Fit, out_pct: float, *, max_ms: float,
     starts += model_starts(k=m.k, tau=m.tau, theta=m.theta, tau2=m.tau2, max_os=MODEL_MAX_OS,
                            u_range=room * 100.0 / 5.0)  # fmt: skip
     o = Oracle(budget=budget, max_os=robust.MAX_OS_PCT["nominal"], starts=starts)
-    pm = _plant_model(m)
+    pm = m
     while not o.done:
         g = o.ask()
         scores = [robust.model_score(g, mm, out_pct, lim)
                   for mm, lim in zip(models, limits, strict=True)]  # fmt: skip
         merit = float(np.mean([sc.merit for sc in scores]))
         excess = max(sc.excess for sc in scores)
-        v = ms(Gains(g.kp, g.ki, g.kd), pm, dt=1.0, tf=TF)
+        v = ms(g, pm, dt=1.0, tf=TF)
         if v > max_ms:  # infeasible, and the merit still says which way is back
             excess += MS_PENALTY * (v - max_ms)
         o.tell(g, merit, max(sc.worst_os_pct for sc in scores), excess=excess)
@@ -265,11 +261,11 @@ def _model_candidates(fit: Fit, out_pct: float, objective: Objective) -> list[Ca
         else:
             g = model_search(fit.model, out_pct, max_ms=ms_)
             note = f"the model's best at Ms <= {ms_:g}, % OS <= {MODEL_MAX_OS:g}"
-        out.append(Candidate("model", Gains(g.kp, g.ki, g.kd), note))
+        out.append(Candidate("model", g, note))
     return out
 
 
-def simc_candidates(m: Model) -> list[Candidate]:
+def simc_candidates(m: LoopModel) -> list[Candidate]:
     """SIMC PI on the half-rule FOPDT of the identified model: Tc = theta (Skogestad's tight
     control), then Tc = 2 theta."""
     theta = m.theta + m.tau2 / 2.0
@@ -277,7 +273,7 @@ def simc_candidates(m: Model) -> list[Candidate]:
     out = []
     for tc in (max(theta, 1.0), max(2.0 * theta, 2.0)):
         r = simc_pi(m.k, tau, theta, tc)
-        out.append(Candidate("simc", Gains(r.gains.kp, r.gains.ki, r.gains.kd),
+        out.append(Candidate("simc", r.gains,
                              f"SIMC PI, Tc = {tc:.3g} s, on K {m.k:.3g}, tau {tau:.4g} s, "
                              f"theta {theta:.3g} s (half rule)"))  # fmt: skip
     return out
@@ -295,7 +291,7 @@ def move_contexts(h: History, scr: Screened) -> list[np.ndarray]:
             i = s.start + int(j)
             if i + context.HOLD > s.stop or np.any(np.abs(np.diff(h.sp[i : i + context.HOLD])) > 0):
                 continue
-            g = PidGains(kp=float(h.kp[i]), ki=float(h.ki[i]), kd=float(h.kd[i]))
+            g = Tuning(kp=float(h.kp[i]), ki=float(h.ki[i]), kd=float(h.kd[i]))
             out.append(context.of_samples(
                 h.pv[i : i + context.HOLD] - h.span[0], h.out[i : i + context.HOLD],
                 sp=float(h.sp[i]) - h.span[0], sp_before=float(h.sp[i - 1]) - h.span[0],
@@ -319,16 +315,12 @@ def context_candidate(h: History, scr: Screened, tuner_path: Path | None) -> tup
     lo, hi = np.percentile(logs, [10, 90], axis=0)
     glo, ghi = context.from_log([float(v) for v in lo]), context.from_log([float(v) for v in hi])
     spread = {k: [getattr(glo, k), getattr(ghi, k)] for k in ("kp", "ki", "kd")}
-    return Candidate("context", Gains(g.kp, g.ki, g.kd),
+    return Candidate("context", g,
                      f"median of the pretrained agent's answers to {len(ctxs)} moves"), {
         "moves_read": len(ctxs), "spread": spread}  # fmt: skip
 
 
-def _plant_model(m: Model) -> PlantModel:
-    return PlantModel(k=m.k, tau_s=m.tau, theta_s=m.theta, tau2_s=m.tau2)
-
-
-def _judge(c: Candidate, in_force: Gains, cfg: AgentConfig, dt: float) -> str | None:
+def _judge(c: Candidate, in_force: Tuning, cfg: AgentConfig, dt: float) -> str | None:
     """Why the safety rules would not let ``c`` through unchanged (None: they do)."""
     v = safe_tuning(c.gains, in_force, cfg, dt=dt, tf=TF, factor=math.inf)
     if v.refused == 0 and not v.clipped:
@@ -344,10 +336,10 @@ def _judge(c: Candidate, in_force: Gains, cfg: AgentConfig, dt: float) -> str | 
     return f"{c.note}: Ms {m:.2f} on the identified model, above {cfg.max_ms:g}"
 
 
-def offline_config(cfg: AgentConfig, m: Model) -> AgentConfig:
+def offline_config(cfg: AgentConfig, m: LoopModel) -> AgentConfig:
     """The rules a proposal is held to: ``cfg``'s, with the identified model for the Ms check,
     its Ms limit ``MAX_MS`` and the wide bounds unless set."""
-    update: dict[str, Any] = {"model": _plant_model(m)}
+    update: dict[str, Any] = {"model": m}
     if "max_ms" not in cfg.model_fields_set:
         update["max_ms"] = MAX_MS
     if "bounds" not in cfg.model_fields_set:
@@ -355,8 +347,8 @@ def offline_config(cfg: AgentConfig, m: Model) -> AgentConfig:
     return cfg.model_copy(update=update)
 
 
-def _iae_all(g: Gains, fit: Fit, out_pct: float, dt: float) -> list[float]:
-    return [identify.predicted_iae(*g, m, out_pct=out_pct, dt=dt) for m in [fit.model, *fit.boot]]
+def _iae_all(g: Tuning, fit: Fit, out_pct: float, dt: float) -> list[float]:
+    return [identify.predicted_iae(*g.pid, m, out_pct=out_pct, dt=dt) for m in [fit.model, *fit.boot]]
 
 
 @dataclass(frozen=True)
@@ -378,7 +370,7 @@ class Predicted:
         return self.robust.outcomes["nominal"].iae
 
 
-def _predict(g: Gains, fit: Fit, out_pct: float, dt: float, objective: Objective) -> Predicted:
+def _predict(g: Tuning, fit: Fit, out_pct: float, dt: float, objective: Objective) -> Predicted:
     if objective == "nominal":
         iaes = _iae_all(g, fit, out_pct, dt)
         return Predicted(iaes, iaes, robust_scores(g, [fit.model], out_pct, dt)[0])
@@ -392,7 +384,7 @@ def propose(
     *,
     method: Method = "model",
     cfg: AgentConfig | None = None,
-    in_force: Gains | None = None,
+    in_force: Tuning | None = None,
     bootstrap: int = BOOTSTRAP,
     seed: int = 0,
     tuner_path: Path | None = None,
@@ -445,7 +437,7 @@ def propose(
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "method": method,
         "data": scr.report(),
-        "model": {**fit.model.as_dict(), "r2": round(fit.r2, 6), "rms_pct": fit.rms_pct,
+        "model": {**model_doc(fit.model), "r2": round(fit.r2, 6), "rms_pct": fit.rms_pct,
                   "windows_used": fit.windows, "windows_left_out": fit.dropped,
                   "left_out_why": "residual far above the others' (a load change, or something "
                                   "else the output does not explain)" if fit.dropped else None,
@@ -472,7 +464,7 @@ def propose(
     doc.update(
         proposed={"kp": c.gains.kp, "ki": c.gains.ki, "kd": c.gains.kd, "ktau": ktau,
                   "ms": ms(c.gains, rules.model, dt=h.dt_s, tf=TF),
-                  "ms_bootstrap_max": max(ms(c.gains, _plant_model(m), dt=h.dt_s, tf=TF)
+                  "ms_bootstrap_max": max(ms(c.gains, m, dt=h.dt_s, tf=TF)
                                           for m in [fit.model, *fit.boot]),
                   "predicted_iae_s": pred.iae, "predicted_score": pred.score[0],
                   "predicted_robust": pred.robust.as_dict(),

@@ -37,14 +37,14 @@ import numpy.typing as npt
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
-from hc900 import PidGains
+from hc900 import Tuning
 from hmi_client.experiments import Experiment
 from labcore import cluster
 from loopmath.oracle import feasible_gains, merit, penalised
 from loopmath.robust import CONDITIONS
 from rl_agent import context, episode_model, meta
 from rl_agent.config import WIDE_BOUNDS, AgentConfig
-from rl_agent.safety import Gains, clip_bounds, clip_factor
+from rl_agent.safety import clip_bounds, clip_factor
 from twotank import batch, best, family
 from twotank.batch import LEVEL_DT_S, Batch
 from twotank.family import scaled_start
@@ -57,7 +57,7 @@ F64 = npt.NDArray[np.float64]
 SETTLE_S = float(Experiment.model_fields["settle_s"].default)
 HOLD_S = float(context.HOLD)  # each this long (the training preset's hold)
 BOUNDS = WIDE_BOUNDS  # the gains the pretrained agent may write
-FLOOR = Gains(*AgentConfig.model_fields["trust_floor"].default)  # the trust region's floors
+FLOOR = AgentConfig.model_fields["trust_floor"].default  # the trust region's floors
 LOSS_WEIGHTS = (1.0, 1.0, 0.5)  # log kp, log ki, log(1 + kd)
 
 
@@ -111,29 +111,28 @@ class PretrainConfig(BaseModel):
     )
 
 
-def limit(proposed: PidGains, in_force: PidGains, factor: float) -> PidGains:
+def limit(proposed: Tuning, in_force: Tuning, factor: float) -> Tuning:
     """What the tuner may write after ``in_force``: each gain within ``factor`` of it (with the
     trust region's floors), within ``BOUNDS``, at a Reset the controller accepts."""
-    g = clip_factor(Gains(proposed.kp, proposed.ki, proposed.kd),
-                    Gains(in_force.kp, in_force.ki, in_force.kd), factor, FLOOR)  # fmt: skip
+    g = clip_factor(proposed, in_force, factor, FLOOR)
     g = clip_bounds(g, BOUNDS)
     return feasible_gains(max(g.kp, BOUNDS.kp[0]), g.ki, g.kd)
 
 
 Episodes = list[list[tuple[F64, F64]]]  # per tank, per episode: (u %, y % of span) from before
-Propose = Callable[[int, F32, list[PidGains], Episodes], list[PidGains]]
+Propose = Callable[[int, F32, list[Tuning], Episodes], list[Tuning]]
 
 
 def rollout(
     tanks: Sequence[Tank],
-    starts: Sequence[PidGains],
+    starts: Sequence[Tuning],
     propose: Propose,
     *,
     episodes: int,
     seed: int,
     noise: bool = True,
     plants: npt.NDArray[np.int64] | None = None,
-) -> tuple[F32, list[list[PidGains]]]:
+) -> tuple[F32, list[list[Tuning]]]:
     """The HMI's training schedule on every tank at once: contexts (N, episodes, DIM) and the
     gains in force in each episode. ``propose(i, contexts so far, gains in force, episodes so
     far)`` gives the gains for episode i + 2 after episode i + 1 (its result as the PLC will
@@ -149,7 +148,7 @@ def rollout(
     sp_prev = np.array([t.training_setpoints[-1] for t in tanks])
     gains = [batch.plc_gains(g) for g in starts]
     ctx = np.zeros((n, episodes, context.DIM), dtype=np.float32)
-    history: list[list[PidGains]] = []
+    history: list[list[Tuning]] = []
     recorded: Episodes = [[] for _ in tanks]
     for i in range(episodes):
         b.set_gains(gains)
@@ -189,14 +188,14 @@ def draw_plants(n: int, episodes: int, share: float, rng: np.random.Generator) -
     return rng.choice(len(PLANTS), size=(n, episodes), p=p).astype(np.int64)
 
 
-def _logs(gs: Sequence[PidGains]) -> F64:
+def _logs(gs: Sequence[Tuning]) -> F64:
     return np.array([context.log_gains(g) for g in gs])
 
 
 def scripted(best_x: F64, rng: np.random.Generator, factor: float, sigma: float = 0.3) -> Propose:
     """Round 0's proposals: a random fraction of the way to the teacher's gains, with noise."""
 
-    def propose(i: int, ctx: F32, gains: list[PidGains], _eps: Episodes) -> list[PidGains]:
+    def propose(i: int, ctx: F32, gains: list[Tuning], _eps: Episodes) -> list[Tuning]:
         x = _logs(gains)
         a = rng.uniform(0.3, 1.0, size=(len(gains), 1))
         y = x + a * (best_x - x) + sigma * rng.standard_normal(x.shape)
@@ -210,7 +209,7 @@ def by_model(
 ) -> Propose:
     """The tuner's proposals (with ``rng``: half of the tanks' with log-gain noise ``sigma``)."""
 
-    def propose(i: int, ctx: F32, gains: list[PidGains], _eps: Episodes) -> list[PidGains]:
+    def propose(i: int, ctx: F32, gains: list[Tuning], _eps: Episodes) -> list[Tuning]:
         with torch.no_grad():
             y = model(torch.from_numpy(np.ascontiguousarray(ctx)))[:, -1].numpy().astype(np.float64)
         if rng is not None and sigma > 0:
@@ -226,27 +225,26 @@ def with_model(base: Propose, factor: float, episodes: int) -> Propose:
     model identified from the tank's episodes so far proposes its robust best where it
     predicts that better (``rl_agent.episode_model.choose``, as the trainer does online)."""
 
-    def propose(i: int, ctx: F32, gains: list[PidGains], eps: Episodes) -> list[PidGains]:
+    def propose(i: int, ctx: F32, gains: list[Tuning], eps: Episodes) -> list[Tuning]:
         tuned = base(i, ctx, gains, eps)
         if i >= episodes:
             return tuned
-        out: list[PidGains] = []
+        out: list[Tuning] = []
         for k, (t, g) in enumerate(zip(tuned, gains, strict=True)):
             fit = episode_model.identified(eps[k], LEVEL_DT_S)
             u0 = float(eps[k][-1][0][0])  # the output before the step: where the loop runs
 
-            def lim(x: Gains, g: PidGains = g) -> Gains:
-                y = limit(PidGains(kp=x.kp, ki=x.ki, kd=x.kd), g, factor)
-                return Gains(y.kp, y.ki, y.kd)
+            def lim(x: Tuning, g: Tuning = g) -> Tuning:
+                return limit(x, g, factor)
 
-            pick, _, _ = episode_model.choose(Gains(t.kp, t.ki, t.kd), fit, u0, lim)
-            out.append(PidGains(kp=pick.kp, ki=pick.ki, kd=pick.kd))
+            pick, _, _ = episode_model.choose(t, fit, u0, lim)
+            out.append(pick)
         return out
 
     return propose
 
 
-def _starts(tanks: Sequence[Tank], rng: np.random.Generator) -> list[PidGains]:
+def _starts(tanks: Sequence[Tank], rng: np.random.Generator) -> list[Tuning]:
     """Training starts: the paper's, from kp0 log-uniform in 1.5 .. 6, scaled by the tank's K
     (its linearised gain, jittered by 20 %: a step test's K is not exact)."""
     kp0 = np.exp(rng.uniform(math.log(1.5), math.log(6.0), len(tanks)))
@@ -304,7 +302,7 @@ def teacher_unit(job: dict[str, Any]) -> dict[str, Any]:
     else:
         os_ = best.oracles(tanks, models, job["budget"])
     found = [o.best for o in os_]
-    gs = [feasible_gains(*clip_bounds(Gains(f.gains.kp, f.gains.ki, f.gains.kd), BOUNDS)) for f in found]
+    gs = [feasible_gains(*clip_bounds(f.gains, BOUNDS).pid) for f in found]
     xs = _logs(gs)
     h = CURVATURE_STEP
     probes = [(k, context.from_log([float(v) for v in p])) for k, x in enumerate(xs)
@@ -319,7 +317,7 @@ def teacher_unit(job: dict[str, Any]) -> dict[str, Any]:
     for k in range(len(tanks)):
         f = np.log(np.maximum(merits[k * n : (k + 1) * n], 1e-9))
         hess.append(curvature(float(f[0]), list(f[1:]), h))
-    fits = [(m.k2_pct, m.sopdt.tau, m.sopdt.theta, m.sopdt.tau2) for m in models]
+    fits = [(m.sopdt.k_pct, m.sopdt.tau, m.sopdt.theta, m.sopdt.tau2) for m in models]
     return {"x": xs.tolist(), "iae": [f.iae for f in found], "model": fits,
             "hess": np.array(hess).tolist(), "limit": limits or [math.inf] * len(tanks)}  # fmt: skip
 
@@ -429,7 +427,7 @@ def heldout_check(
     else:
         bests = [o.best for o in best.oracles(quiet, models, budget)]
 
-    def judge(gs: Sequence[PidGains]) -> list[tuple[float, bool]]:
+    def judge(gs: Sequence[Tuning]) -> list[tuple[float, bool]]:
         if robust:
             scores = best.robust_scores(list(enumerate(gs)), quiet, limits)
             return [(sc.merit, sc.feasible) for sc in scores]
@@ -437,7 +435,7 @@ def heldout_check(
 
     rows: list[dict[str, Any]] = []
     for kp0 in (2.0, 4.0):
-        starts = [scaled_start(kp0, m.k_pct) for m in models]
+        starts = [scaled_start(kp0, m.fopdt.k_pct) for m in models]
         propose = by_model(model, None, factor)
         if model_episodes:
             propose = with_model(propose, factor, model_episodes)

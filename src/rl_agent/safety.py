@@ -1,6 +1,7 @@
 """What the agent may write: bounds, a trust region per episode, and a stability check.
 
-Pure functions over gains ``(kp, ki, kd)`` in per-second units. The trainer proposes a tuning
+Pure functions over :class:`hc900.Tuning`, whose kp, ki and kd they clip and check (its ktau and
+tf go with it). The trainer proposes a tuning
 (the actor's gains, or an exploratory draw around them); before anything reaches the PLC the
 tuning is clipped to the configured bounds and to a trust region around the gains in force,
 its ki to the Reset the controller accepts with that kp (0.02-50 repeats/min), then checked
@@ -15,83 +16,95 @@ force stay.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from typing import NamedTuple
 
 import numpy as np
 
-from hc900 import ki_range
+from hc900 import Tuning, ki_range
 from loopmath.closed_loop import overshoot_pct, step_response
+from loopmath.model import LoopModel
 from loopmath.sensitivity import frequencies, max_sensitivity
-from rl_agent.config import AgentConfig, GainBounds, PlantModel
+from rl_agent.config import AgentConfig, GainBounds
+
+Vec = tuple[float, float, float]  # (kp, ki, kd): the clipping's arithmetic, where a bound may be infinite
 
 
-class Gains(NamedTuple):
-    kp: float  # % output per % PV
-    ki: float  # 1/s
-    kd: float  # s
-
-    def scaled(self, f: tuple[float, float, float]) -> Gains:
-        return Gains(self.kp * f[0], self.ki * f[1], self.kd * f[2])
+def _pid(g: Tuning, v: Iterable[float]) -> Tuning:
+    """``g`` with (kp, ki, kd) from ``v``; its ktau and tf kept."""
+    kp, ki, kd = v
+    return g.replace(kp=kp, ki=ki, kd=kd)
 
 
-def clip_bounds(g: Gains, b: GainBounds) -> Gains:
-    return Gains(
-        min(max(g.kp, b.kp[0]), b.kp[1]),
-        min(max(g.ki, b.ki[0]), b.ki[1]),
-        min(max(g.kd, b.kd[0]), b.kd[1]),
+def _clip_bounds(v: Vec, b: GainBounds) -> Vec:
+    return (
+        min(max(v[0], b.kp[0]), b.kp[1]),
+        min(max(v[1], b.ki[0]), b.ki[1]),
+        min(max(v[2], b.kd[0]), b.kd[1]),
     )
 
 
-def clip_reset(g: Gains) -> Gains:
+def clip_bounds(g: Tuning, b: GainBounds) -> Tuning:
+    return _pid(g, _clip_bounds(g.pid, b))
+
+
+def clip_reset(g: Tuning) -> Tuning:
     """ki within the Reset the controller accepts with this kp (``hc900.ki_range``): a Reset
     below 0.02 repeats/min is refused by an HC900 and by the emulator's register map."""
     lo, hi = ki_range(g.kp)
-    return g._replace(ki=min(max(g.ki, lo), hi))
+    return g.replace(ki=min(max(g.ki, lo), hi))
 
 
-def in_bounds(g: Gains, b: GainBounds) -> bool:
+def in_bounds(g: Tuning, b: GainBounds) -> bool:
     """Within the configured bounds, and a Reset the controller accepts."""
     return clip_bounds(g, b) == g and clip_reset(g) == g
 
 
-def clip_trust(g: Gains, ref: Gains, step: float, floor: Gains) -> Gains:
-    """Each gain within ``ref * (1 +- step)``, widened by its ``floor`` (an absolute step, so
-    that a gain at or near zero can still move)."""
-
+def _clip_trust(v: Vec, ref: Vec, step: float, floor: Vec) -> Vec:
     def one(x: float, r: float, f: float) -> float:
         lo, hi = r * (1.0 - step) - f, r * (1.0 + step) + f
         return min(max(x, max(lo, 0.0)), hi)
 
-    return Gains(*(one(x, r, f) for x, r, f in zip(g, ref, floor, strict=True)))
+    return one(v[0], ref[0], floor[0]), one(v[1], ref[1], floor[1]), one(v[2], ref[2], floor[2])
 
 
-def clip_factor(g: Gains, ref: Gains, factor: float, floor: Gains) -> Gains:
-    """Each gain within ``ref / factor - floor`` .. ``ref * factor + floor`` (not below 0): the
-    pretrained agent's step, a factor per episode where the trust region is a fraction. An
-    infinite ``factor`` holds no gain (an offline proposal: one change, which an operator
-    confirms)."""
+def clip_trust(g: Tuning, ref: Tuning, step: float, floor: Vec) -> Tuning:
+    """Each gain within ``ref * (1 +- step)``, widened by its ``floor`` (an absolute step, so
+    that a gain at or near zero can still move)."""
+    return _pid(g, _clip_trust(g.pid, ref.pid, step, floor))
+
+
+def _clip_factor(v: Vec, ref: Vec, factor: float, floor: Vec) -> Vec:
     if math.isinf(factor):
-        return Gains(*(max(x, 0.0) for x in g))
+        return max(v[0], 0.0), max(v[1], 0.0), max(v[2], 0.0)
 
     def one(x: float, r: float, f: float) -> float:
         return min(max(x, max(r / factor - f, 0.0)), r * factor + f)
 
-    return Gains(*(one(x, r, f) for x, r, f in zip(g, ref, floor, strict=True)))
+    return one(v[0], ref[0], floor[0]), one(v[1], ref[1], floor[1]), one(v[2], ref[2], floor[2])
 
 
-def within_trust(g: Gains, ref: Gains, step: float, floor: Gains, tol: float = 1e-9) -> bool:
-    c = clip_trust(g, ref, step, floor)
-    return all(abs(a - b) <= tol * max(1.0, abs(b)) for a, b in zip(c, g, strict=True))
+def clip_factor(g: Tuning, ref: Tuning, factor: float, floor: Vec) -> Tuning:
+    """Each gain within ``ref / factor - floor`` .. ``ref * factor + floor`` (not below 0): the
+    pretrained agent's step, a factor per episode where the trust region is a fraction. An
+    infinite ``factor`` holds no gain (an offline proposal: one change, which an operator
+    confirms)."""
+    return _pid(g, _clip_factor(g.pid, ref.pid, factor, floor))
+
+
+def within_trust(g: Tuning, ref: Tuning, step: float, floor: Vec, tol: float = 1e-9) -> bool:
+    c = _clip_trust(g.pid, ref.pid, step, floor)
+    return all(abs(a - b) <= tol * max(1.0, abs(b)) for a, b in zip(c, g.pid, strict=True))
 
 
 def explore(
-    mean: Gains,
+    mean: Tuning,
     std: float,
     rng: np.random.Generator | None,
     kd_std: float | None = None,
     *,
     z: np.ndarray | None = None,
-) -> Gains:
+) -> Tuning:
     """A log-normal draw around ``mean``: each gain times exp(std * N(0, 1)); with ``kd_std``
     (s), kd plus kd_std * N(0, 1) instead (not below 0), so that a kd at or near 0 is still
     explored. ``z``: the three standard normals to use instead of drawing them from ``rng``
@@ -102,36 +115,34 @@ def explore(
     f = [math.exp(std * float(x)) for x in z]
     g = mean.scaled((f[0], f[1], f[2]))
     if kd_std is not None:
-        g = g._replace(kd=max(0.0, mean.kd + kd_std * float(z[2])))
+        g = g.replace(kd=max(0.0, mean.kd + kd_std * float(z[2])))
     return g
 
 
 _W_CACHE: dict[float, np.ndarray] = {}
 
 
-def ms(g: Gains, model: PlantModel, *, dt: float, tf: float) -> float:
+def ms(g: Tuning, model: LoopModel, *, dt: float, tf: float) -> float:
     """Ms of the level loop with these gains against ``model`` (see loopmath.sensitivity)."""
     w = _W_CACHE.get(dt)
     if w is None:
         w = _W_CACHE[dt] = frequencies(dt, n=1500)
     return max_sensitivity(
-        kp=g.kp, ki=g.ki, kd=g.kd, k=model.k, tau=model.tau_s, theta=model.theta_s,
-        tau2=model.tau2_s, dt=dt, tf=tf, w=w,
+        kp=g.kp, ki=g.ki, kd=g.kd, **model.plant_kwargs(), dt=dt, tf=tf, w=w,
     )  # fmt: skip
 
 
-def overshoot(g: Gains, model: PlantModel, *, dt: float, tf: float) -> float:
+def overshoot(g: Tuning, model: LoopModel, *, dt: float, tf: float) -> float:
     """% overshoot of a setpoint step with these gains against ``model``
     (see loopmath.closed_loop)."""
     y = step_response(
-        kp=g.kp, ki=g.ki, kd=g.kd, k=model.k, tau=model.tau_s, theta=model.theta_s,
-        tau2=model.tau2_s, dt=dt, tf=tf,
+        kp=g.kp, ki=g.ki, kd=g.kd, **model.plant_kwargs(), dt=dt, tf=tf,
     )  # fmt: skip
     return overshoot_pct(y)
 
 
 class Verdict(NamedTuple):
-    gains: Gains  # what may be written
+    gains: Tuning  # what may be written
     ms: float  # its Ms
     refused: int  # candidates refused on the way (0: the proposal passed as it was)
     clipped: bool  # the proposal was clipped to the bounds, the trust region or the Reset range
@@ -146,7 +157,7 @@ class Limits:
     def __init__(self, cfg: AgentConfig, os_allow: float | None, *, dt: float, tf: float) -> None:
         self.cfg, self.os_allow, self.dt, self.tf = cfg, os_allow, dt, tf
 
-    def __call__(self, g: Gains) -> tuple[float, float, float | None]:
+    def __call__(self, g: Tuning) -> tuple[float, float, float | None]:
         """(violation, Ms, % OS or None) of ``g``."""
         cfg = self.cfg
         m = ms(g, cfg.model, dt=self.dt, tf=self.tf)
@@ -157,42 +168,43 @@ class Limits:
         return max(v, (os_pct - self.os_allow) / max(self.os_allow, 1.0)), m, os_pct
 
 
-def _step(g: Gains, in_force: Gains, cfg: AgentConfig, factor: float | None) -> Gains:
-    """``g`` held to the step allowed from ``in_force``: the trust region, or with ``factor``
+def _step_v(v: Vec, in_force: Vec, cfg: AgentConfig, factor: float | None) -> Vec:
+    """``v`` held to the step allowed from ``in_force``: the trust region, or with ``factor``
     the pretrained agent's step (:func:`clip_factor`), each with the trust region's floors."""
-    floor = Gains(*cfg.trust_floor)
     if factor is None:
-        return clip_trust(g, in_force, cfg.trust_step, floor)
-    return clip_factor(g, in_force, factor, floor)
+        return _clip_trust(v, in_force, cfg.trust_step, cfg.trust_floor)
+    return _clip_factor(v, in_force, factor, cfg.trust_floor)
+
+
+def _step(g: Tuning, in_force: Tuning, cfg: AgentConfig, factor: float | None) -> Tuning:
+    return _pid(g, _step_v(g.pid, in_force.pid, cfg, factor))
 
 
 def _box(
-    in_force: Gains, cfg: AgentConfig, factor: float | None = None
+    in_force: Tuning, cfg: AgentConfig, factor: float | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Where :func:`safe_tuning` may put a candidate: the lowest and highest gains its clipping
     to the bounds and the trust region around ``in_force`` lets through, and each gain's
     trust-region half-width, kd's times ``cfg.project_kd_scale`` (the projection's unit of
     length: the larger a gain's unit, the more of the repair it takes)."""
-    floor = Gains(*cfg.trust_floor)
-
     def clipped(x: float) -> np.ndarray:
-        return np.array(_step(clip_bounds(Gains(x, x, x), cfg.bounds), in_force, cfg, factor))
+        return np.array(_step_v(_clip_bounds((x, x, x), cfg.bounds), in_force.pid, cfg, factor))
 
-    half = np.array(in_force) * cfg.trust_step + np.array(floor)
+    half = np.array(in_force.pid) * cfg.trust_step + np.array(cfg.trust_floor)
     half[2] *= cfg.project_kd_scale
     return clipped(-math.inf), clipped(math.inf), np.maximum(half, 1e-9)
 
 
 def project_onto_limits(
-    cand: Gains,
+    cand: Tuning,
     judged: tuple[float, float, float | None],
-    in_force: Gains,
+    in_force: Tuning,
     cfg: AgentConfig,
     check: Limits,
     *,
     iters: int = 12,
     factor: float | None = None,
-) -> tuple[Gains, tuple[float, float, float | None]] | None:
+) -> tuple[Tuning, tuple[float, float, float | None]] | None:
     """The tuning nearest ``cand`` (``judged``: its ``check``; each gain measured in its
     trust-region half-width) that passes ``check``, within the bounds, the trust region and the
     Reset range, with its ``check``; None if the search does not find one.
@@ -206,7 +218,7 @@ def project_onto_limits(
     lo, hi, unit = _box(in_force, cfg, factor)
     target = -1e-3
     g, c = cand, judged
-    x = np.array(g, dtype=float)
+    x = np.array(g.pid, dtype=float)
     h = 1e-4
     for _ in range(iters):
         if c[0] <= 0.0:
@@ -216,7 +228,7 @@ def project_onto_limits(
             d = h * unit[i] if x[i] + h * unit[i] <= hi[i] else -h * unit[i]
             y = x.copy()
             y[i] += d
-            v_i = check(Gains(*(float(v) for v in y)))[0]
+            v_i = check(_pid(g, (float(v) for v in y)))[0]
             grad[i] = (v_i - c[0]) * unit[i] / d  # per trust-region half-width
         # a gain at a face the descent would cross is held (the active set)
         held = ((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0))
@@ -225,15 +237,15 @@ def project_onto_limits(
         if n2 == 0.0:
             return None
         x = np.clip(x - (c[0] - target) / n2 * grad * unit, lo, hi)
-        g = clip_reset(Gains(*(float(v) for v in x)))
-        x = np.array(g)
+        g = clip_reset(_pid(g, (float(v) for v in x)))
+        x = np.array(g.pid)
         c = check(g)
     return (g, c) if c[0] <= 0.0 else None
 
 
 def safe_tuning(
-    proposal: Gains,
-    in_force: Gains,
+    proposal: Tuning,
+    in_force: Tuning,
     cfg: AgentConfig,
     *,
     dt: float,
@@ -266,7 +278,7 @@ def safe_tuning(
         if near is not None:
             return Verdict(near[0], near[1][1], 1, clipped, near[1][2])
     for refused in range(1, halvings + 1):
-        cand = Gains(*((a + b) / 2.0 for a, b in zip(cand, in_force, strict=True)))
+        cand = _pid(cand, ((a + b) / 2.0 for a, b in zip(cand.pid, in_force.pid, strict=True)))
         c = check(cand)
         if c[0] <= 0.0:
             return Verdict(cand, c[1], refused, clipped, c[2])

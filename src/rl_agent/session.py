@@ -12,7 +12,7 @@ import contextlib
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from hc900 import PidGains
+from hc900 import Tuning
 from hmi_client.config import PlcConnection
 from hmi_client.experiments import Experiment, ExperimentRunner, preset
 from hmi_client.tags import TagClient
@@ -28,7 +28,7 @@ def training_schedule(
     constrained: bool = False,
     hold_s: float = 240.0,
     setpoints: Sequence[float] | None = None,
-    safe_gains: PidGains | None = None,
+    safe_gains: Tuning | None = None,
 ) -> Experiment:
     """The paper's schedule, exactly ``episodes`` episodes long, waiting for gains after each
     (the same as ``hmi-client run train --episodes N --wait-for-gains``); ``setpoints`` for
@@ -57,7 +57,7 @@ async def train_in_lab(
     release: bool = True,
     setpoints: Sequence[float] | None = None,
     tuner: ContextTuner | None = None,
-    safe_gains: PidGains | None = None,
+    safe_gains: Tuning | None = None,
 ) -> TrainState:
     trainer = Trainer(
         cfg, TagClient(conn), data_dir, episodes=episodes, on_episode=on_episode, tuner=tuner

@@ -26,18 +26,20 @@ import numpy as np
 import structlog
 import torch
 
-from hc900 import PidGains
+from hc900 import Tuning
 from hmi_client import data
 from hmi_client.clock import level_loop_law
 from hmi_client.episodes import AgentLink
 from hmi_client.errors import OutputInUse, PlcError
 from hmi_client.tags import TagClient
+from loopmath import identify
+from loopmath.model import LoopModel
 from rl_agent import context, episode_model, meta
-from rl_agent.config import WIDE_BOUNDS, AgentConfig, PlantModel
+from rl_agent.config import WIDE_BOUNDS, AgentConfig
 from rl_agent.history import HISTORY_FILE, EpisodeLog, write_history
 from rl_agent.networks import OBS_DIM, PidActor, TwinCritic
 from rl_agent.replay import FILTER_WARMUP, ReplayBuffer, transitions
-from rl_agent.safety import Gains, explore, in_bounds, safe_tuning
+from rl_agent.safety import explore, in_bounds, safe_tuning
 from rl_agent.td3 import TD3
 
 log = structlog.get_logger("rl_agent")
@@ -51,8 +53,8 @@ class TrainState:
     history: list[EpisodeLog] = field(default_factory=list)
     normalised: bool = False
     tail: list[data.Row] = field(default_factory=list)  # last rows read: the next one's lead
-    in_force: Gains | None = None  # the tuning last written to the PLC
-    mean: Gains | None = None  # the actor's gains when it was written (trust-region centre)
+    in_force: Tuning | None = None  # the tuning last written to the PLC
+    mean: Tuning | None = None  # the actor's gains when it was written (trust-region centre)
     last_z: tuple[float, float, float] | None = None  # the last draw's normals (for mirroring)
     contexts: list[list[float]] = field(default_factory=list)  # the pretrained tuner's, per episode
     # each episode's (output %, level % of span) from the sample before its step: the model's
@@ -241,7 +243,7 @@ class Trainer:
         """The pretrained tuner proposes the next gains (its episodes are not over)."""
         return self.tuner is not None and self.state.episodes_done < self.cfg.pretrained_episodes
 
-    def propose_pretrained(self, entry: EpisodeLog, in_force: Gains) -> None:
+    def propose_pretrained(self, entry: EpisodeLog, in_force: Tuning) -> None:
         """The pretrained tuner's gains after ``entry`` (filled into it): its proposal from the
         contexts of every episode so far, within a factor ``pretrained_factor`` of the gains in
         force (and the trust region's floors), the bounds and the Ms check, as any write. The
@@ -250,7 +252,7 @@ class Trainer:
         t0 = time.process_time()
         cfg = self.cfg
         g = self.tuner.propose([np.asarray(c, dtype=np.float32) for c in self.state.contexts])
-        tuned = Gains(g.kp, g.ki, g.kd)
+        tuned = g
         which, from_model = "tuner", None
         eps = self.state.episodes
         if len(eps) <= cfg.pretrained_model_episodes and eps:
@@ -258,21 +260,21 @@ class Trainer:
                 [(np.array(u), np.array(y)) for u, y in eps], self.dt
             )  # fmt: skip
 
-            def lim(x: Gains) -> Gains:  # as the write's factor and bounds will take it
+            def lim(x: Tuning) -> Tuning:  # as the write's factor and bounds will take it
                 return safe_tuning(x, in_force, cfg, dt=self.dt, tf=self.tf,
                                    factor=cfg.pretrained_factor).gains  # fmt: skip
 
             tuned, which, from_model = episode_model.choose(tuned, fit, float(eps[-1][0][0]), lim)
             log.info("episode_model", episode=entry.episode, identified=fit is not None,
-                     **({} if fit is None else fit.model.as_dict()),
+                     **({} if fit is None else identify.model_doc(fit.model)),
                      **({} if from_model is None else {"model_kp": from_model.kp,
                         "model_ki": from_model.ki, "model_kd": from_model.kd}),
                      chosen=which)  # fmt: skip
         out = safe_tuning(tuned, in_force, cfg, dt=self.dt, tf=self.tf,
                           factor=cfg.pretrained_factor)  # fmt: skip
-        self.actor.set_gains(*out.gains, entry.ktau)
-        entry.kp, entry.ki, entry.kd = out.gains
-        entry.written_kp, entry.written_ki, entry.written_kd = out.gains
+        self.actor.set_gains(*out.gains.pid, entry.ktau)
+        entry.kp, entry.ki, entry.kd = out.gains.pid
+        entry.written_kp, entry.written_ki, entry.written_kd = out.gains.pid
         entry.ms, entry.explored, entry.refused, entry.clipped = out.ms, False, out.refused, out.clipped
         self.state.mean = out.gains
         entry.compute_s += time.process_time() - t0
@@ -282,7 +284,7 @@ class Trainer:
                  refused=out.refused, clipped=out.clipped)  # fmt: skip
 
     def propose(
-        self, entry: EpisodeLog, in_force: Gains, *, last: bool, explore_next: bool = True
+        self, entry: EpisodeLog, in_force: Tuning, *, last: bool, explore_next: bool = True
     ) -> None:
         """Decide what to write after ``entry``'s updates (filled into ``entry``).
 
@@ -293,10 +295,10 @@ class Trainer:
         against the gains in force on the PLC."""
         cfg = self.cfg
         prev = self.state.mean or in_force
-        mean = safe_tuning(Gains(entry.kp, entry.ki, entry.kd), prev, cfg, dt=self.dt, tf=self.tf)
+        mean = safe_tuning(entry.tuning, prev, cfg, dt=self.dt, tf=self.tf)
         if mean.clipped or mean.refused:
-            self.actor.set_gains(*mean.gains, entry.ktau)
-            entry.kp, entry.ki, entry.kd = mean.gains
+            self.actor.set_gains(*mean.gains.pid, entry.ktau)
+            entry.kp, entry.ki, entry.kd = mean.gains.pid
             log.info("actor_projected", episode=entry.episode, refused=mean.refused, ms=mean.ms,
                      os_pct=mean.os_pct, kp=entry.kp, ki=entry.ki, kd=entry.kd)  # fmt: skip
         self.state.mean = mean.gains
@@ -312,7 +314,7 @@ class Trainer:
             st.last_z = (float(z[0]), float(z[1]), float(z[2]))
             cand = explore(mean.gains, cfg.explore_std, None, cfg.explore_kd_s, z=z)
         out = safe_tuning(cand, in_force, cfg, dt=self.dt, tf=self.tf)
-        entry.written_kp, entry.written_ki, entry.written_kd = out.gains
+        entry.written_kp, entry.written_ki, entry.written_kd = out.gains.pid
         entry.ms, entry.explored = out.ms, explored
         entry.refused, entry.clipped = mean.refused + out.refused, mean.clipped or out.clipped
         if entry.refused:
@@ -332,9 +334,7 @@ class Trainer:
         if not in_bounds(g, self.cfg.bounds):  # cannot happen after propose(); never write it
             log.warning("gains_out_of_bounds", episode=entry.episode, kp=g.kp, ki=g.ki, kd=g.kd)
             return False
-        hc = await self.plc.write_gains(PidGains(kp=g.kp, ki=g.ki, kd=g.kd))
-        if "loop1.ktau" in self.plc.map:
-            await self.plc.write({"loop1.ktau": entry.ktau})
+        hc = await self.plc.write_tuning(g.replace(tf=self.tf))  # the loop's Tf, the agent's ktau
         self.state.in_force = g
         log.info(
             "gains_written",
@@ -403,7 +403,7 @@ class Trainer:
                 self.u_lo, self.u_hi = lim["loop1.out_lo"], lim["loop1.out_hi"]
                 entry = self.learn_episode(ep)
                 entry.fallback = why  # its samples are learned from all the same
-                in_force = self.state.in_force or Gains(entry.kp, entry.ki, entry.kd)
+                in_force = self.state.in_force or entry.tuning
                 final = self.state.episodes_done + 1 >= self.episodes
                 # with on_policy_last, the last episode runs the actor's own gains: the final
                 # write is then a step from them, within the trust region, and is the actor's
@@ -446,12 +446,12 @@ def for_pretrained(cfg: AgentConfig) -> AgentConfig:
     return cfg.model_copy(update=update)
 
 
-def outside_family(model: PlantModel, card: dict[str, Any]) -> list[str]:
+def outside_family(model: LoopModel, card: dict[str, Any]) -> list[str]:
     """What of the loop's step-test ``model`` lies outside the models of the tanks the tuner
     was pretrained on (the card's ``model_ranges``), as phrases for a warning."""
     out = []
-    names = {"k": ("K", model.k, "%/%"), "tau_s": ("tau", model.tau_s, "s"),
-             "theta_s": ("theta", model.theta_s, "s"), "tau2_s": ("tau2", model.tau2_s, "s")}  # fmt: skip
+    names = {"k": ("K", model.k_pct, "%/%"), "tau_s": ("tau", model.tau, "s"),
+             "theta_s": ("theta", model.theta, "s"), "tau2_s": ("tau2", model.tau2, "s")}  # fmt: skip
     for key, (label, value, unit) in names.items():
         lo, hi = card.get("model_ranges", {}).get(key, (-math.inf, math.inf))
         if not lo <= value <= hi:

@@ -25,8 +25,8 @@ from hmi_client import data
 from hmi_client.analysis.evaluation import Evaluation
 from hmi_client.analysis.fit_figure import fit_figure
 from hmi_client.analysis.step_data import steps_from_rows
-from loopmath.fopdt import Fopdt
-from tanklab.results import CurvePoint, FopdtModel, HistoryPoint, StudyResults, TrainingRun
+from loopmath.fopdt import StepFit
+from tanklab.results import CurvePoint, HistoryPoint, StudyResults, TrainingRun
 
 RESPONSE_BINS = np.linspace(-0.3, 1.6, 77)  # (level - start) / step
 
@@ -147,11 +147,10 @@ def learning_curve(runs: Mapping[str, TrainingRun], simc: Evaluation | None, pat
     return _save(fig, path)
 
 
-def step_test(m: FopdtModel, data_dir: Path, path: Path) -> str:
+def step_test(m: StepFit, data_dir: Path, path: Path) -> str:
     """The step test's data (in ``data_dir``) against the model fitted to it."""
-    model = Fopdt(m.k, m.tau, m.theta, m.rms, m.r2)
     steps = steps_from_rows(data.read_rows(data_dir))
-    return str(fit_figure(steps, model, path))
+    return str(fit_figure(steps, m, path))
 
 
 def all_figures(results: StudyResults, directory: Path) -> dict[str, str]:

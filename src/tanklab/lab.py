@@ -15,7 +15,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from hc900 import PidGains, paper_start
+from hc900 import Tuning, paper_start
 from hmi_client.analysis.evaluation import Evaluation
 from hmi_client.config import PlcConnection
 from hmi_client.dashboard.access import new_token
@@ -312,8 +312,8 @@ class Lab:
             async def evaluations() -> dict[str, Evaluation]:
                 return {
                     name: await evaluate(conn, g, self.out / "evaluation" / name, hold_s=cfg.eval_hold_s)
-                    for name, g in (("initial", PidGains(kp=start["kp"], ki=start["ki"], kd=start["kd"])),
-                                    ("tuned", PidGains(kp=tuned["kp"], ki=tuned["ki"], kd=tuned["kd"])),
+                    for name, g in (("initial", Tuning(kp=start["kp"], ki=start["ki"], kd=start["kd"])),
+                                    ("tuned", Tuning(kp=tuned["kp"], ki=tuned["ki"], kd=tuned["kd"])),
                                     ("simc_tc20", SIMC_TC20))
                 }  # fmt: skip
 

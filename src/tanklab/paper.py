@@ -9,13 +9,13 @@ robustness conditions) and the FOPDT model of the SIMC section. Metrics are norm
 
 from __future__ import annotations
 
-from hc900 import PidGains
+from hc900 import Tuning
 
 METRICS = ("iae", "ise", "tv", "tv_u", "os_pct", "st_s", "ms")
 
 MODEL = {"K": 3.44, "tau": 301.19, "theta": 9.21}
 # SIMC Tc = 20 s on that model, as the issues state it: Kc = 2.997, tau_I = 116.8 s (PI).
-SIMC_TC20 = PidGains(kp=2.997, ki=2.997 / 116.8, kd=0.0)
+SIMC_TC20 = Tuning(kp=2.997, ki=2.997 / 116.8, kd=0.0)
 
 # (mean, std) per metric; Ms has no spread in the paper's single-run rows.
 Cell = tuple[float, float]

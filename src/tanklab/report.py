@@ -22,7 +22,7 @@ from loopmath.robust import CONDITIONS as ROBUST_CONDITIONS
 from loopmath.robust import MEASURED_LOAD_RTOL, MEASURED_OS_TOL, Outcome, RobustScore
 from rl_agent.config import GainBounds
 from tanklab import paper
-from tanklab.results import StudyResults, Tuning
+from tanklab.results import StudyResults, StudyTuning
 
 METRICS = paper.METRICS  # iae, ise, tv, tv_u, os_pct, st_s, ms
 EVAL_METRICS = METRICS[:6]
@@ -42,7 +42,7 @@ def mean_std(values: Sequence[float]) -> tuple[float, float]:
     return m, float(np.std(v, ddof=1)) if len(v) > 1 else 0.0
 
 
-Tunings = Mapping[str, Tuning]
+Tunings = Mapping[str, StudyTuning]
 Evaluations = Mapping[str, Mapping[str, Evaluation]]
 
 

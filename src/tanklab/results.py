@@ -12,7 +12,9 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from hc900 import Tuning
 from hmi_client.analysis.evaluation import Evaluation, Metrics
+from loopmath.fopdt import StepFit
 
 # rl: the paper's three headline runs (its nominal "RL" row); rl_grid: the appendix's others
 # best: the oracle on the nominal evaluation; robust_best: on the robust merit (loopmath.robust)
@@ -27,7 +29,7 @@ class _Frozen(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", populate_by_name=True)
 
 
-class Tuning(_Frozen):
+class StudyTuning(_Frozen):
     """One tuning the study compares: its gains (both forms), where it came from, its Ms."""
 
     label: str
@@ -53,6 +55,12 @@ class Tuning(_Frozen):
     seed: int | None = None  # rl
     episodes: int | None = None  # meta: the episodes the pretrained agent had
 
+    @property
+    def tuning(self) -> Tuning:
+        """What the PLC runs: its gains, with its ktau or the PLC's default."""
+        return Tuning(kp=self.kp, ki=self.ki, kd=self.kd,
+                      **({} if self.ktau is None else {"ktau": self.ktau}))  # fmt: skip
+
 
 class HistoryPoint(_Frozen):
     """The actor's gains after an episode (episode 0: the start), and what it learnt from."""
@@ -65,6 +73,10 @@ class HistoryPoint(_Frozen):
     ret: float | None = Field(default=None, alias="return")  # sum of rewards (None at start)
     iae: float | None = None  # the training episode's IAE, cm*s
     compute_s: float | None = None
+
+    @property
+    def tuning(self) -> Tuning:
+        return Tuning(kp=self.kp, ki=self.ki, kd=self.kd, ktau=self.ktau)
 
 
 class CurvePoint(Metrics):
@@ -102,34 +114,13 @@ class SearchResult(_Frozen):
     trials: list[dict[str, float | int | bool | str]]
 
 
-class FopdtModel(_Frozen):
-    """The step test's model, flow setpoint (%) -> level (cm)."""
-
-    k: float = Field(alias="K")
-    tau: float
-    theta: float
-    rms: float
-    r2: float
-
-
-class SecondLagModel(_Frozen):
-    """The step test's model with a second lag: the agent's stability check's."""
-
-    k: float = Field(alias="K")
-    tau: float
-    tau2: float
-    theta: float
-    rms: float
-    r2: float
-
-
 class StudyResults(_Frozen):
     config: dict[str, Any]  # the StudyConfig the study ran with, as JSON
-    model: FopdtModel
-    check_model: SecondLagModel | None = None  # None: results from before it was fitted
+    model: StepFit  # the step test's FOPDT model, flow setpoint (%) -> level (cm)
+    check_model: StepFit | None = None  # with a second lag: the agent's check's  # None: results from before it was fitted
     relay: RelayResult
     searches: dict[str, SearchResult]
-    tunings: dict[str, Tuning]  # in the report's order
+    tunings: dict[str, StudyTuning]  # in the report's order
     evaluations: dict[str, dict[str, Evaluation]]  # tuning -> condition -> evaluation
     training: dict[str, TrainingRun]
     # each tuning's load step (outflow valve 100 -> 70 % and back at 63 cm, 1,200 s each), IAE
@@ -138,7 +129,7 @@ class StudyResults(_Frozen):
     load: dict[str, float] = Field(default_factory=dict)
     load_limit: float | None = None  # the robust merit's: SIMC Tc = 20's load IAE on the batch
     # each tuning's Ms on the rig's own frequency response under each condition (in process,
-    # noise-free: plc_emulator.frequency), beside its Ms on the fitted models (Tuning.ms, ms_check)
+    # noise-free: plc_emulator.frequency), beside its Ms on the fitted models (StudyTuning.ms, ms_check)
     rig_ms: dict[str, dict[str, float]] = Field(default_factory=dict)
     data: str  # the runs' process data
     started: str = ""

@@ -24,7 +24,7 @@ from typing import Any
 
 from pydantic import Field, field_validator
 
-from hc900 import PidGains, to_hc900
+from hc900 import Tuning
 from hmi_client.analysis.evaluation import Evaluation
 from hmi_client.clock import HOLD, LoopTiming, level_loop_law
 from hmi_client.config import PlcConnection
@@ -39,31 +39,30 @@ from hmi_client.experiments import (
 from hmi_client.tags import TagClient
 from labcore import speed
 from labcore.speed import Speed
-from loopmath.fopdt import Fopdt
+from loopmath.fopdt import StepFit
 from loopmath.gain_search import GainSearch
+from loopmath.model import LoopModel
 from loopmath.oracle import Oracle, feasible_gains, starts_from_models
 from loopmath.relay import RelayError, relay_tuning
 from loopmath.robust import MAX_OS_PCT
 from loopmath.sensitivity import max_sensitivity
 from loopmath.tuning_rules import amigo_pid, simc_pi
 from rl_agent import meta
-from rl_agent.config import AgentConfig, PlantModel, RewardName
+from rl_agent.config import AgentConfig, RewardName
 from rl_agent.history import EpisodeLog
 from rl_agent.session import train_in_lab, training_schedule
 from tanklab.parts import free_port, held_plc, wait_for_port
 from tanklab.results import (
     FAMILIES,
     CurvePoint,
-    FopdtModel,
     HistoryPoint,
     RelayResult,
     SearchResult,
-    SecondLagModel,
     StudyResults,
+    StudyTuning,
     TrainingRun,
-    Tuning,
 )
-from tanklab.sweep import FixedGains, RunConfig, RunSpec, RunTiming, run_sweep, write
+from tanklab.sweep import FixedTuning, RunConfig, RunSpec, RunTiming, run_sweep, write
 
 
 class StudyConfig(RunTiming):
@@ -174,7 +173,6 @@ APPENDIX = (
     RlExperiment("rl10", "RL-10", 4.0, True, "RL-10 (kp=4, hybrid, constrained)", "hybrid",
                  headline=False),
 )  # fmt: skip
-DEFAULT_KTAU = 0.1  # the emulator's anti-windup gain, for tunings that do not set one
 # For the time-left estimate only (it corrects itself as runs finish): plant s per wall s of a
 # lockstep run at --speed max on a 2-core machine, the agent's wall s per episode, and the
 # plant s a relay test usually takes. Measured on the three-seed study alone on a clean clone
@@ -208,26 +206,19 @@ def robust_best_on_batch(budget: int, timing: dict[str, float]) -> tuple[Oracle,
     return found[0], limits[0]
 
 
-def load_steps_on_batch(tunings: dict[str, Tuning]) -> dict[str, float]:
+def load_steps_on_batch(tunings: dict[str, StudyTuning]) -> dict[str, float]:
     """Each tuning's load-step IAE (cm s) on the batched rig, noise-free, with its own ktau."""
     from twotank import batch
     from twotank.best import quiet
     from twotank.tank import Tank
 
     rig = quiet(Tank())
-    out: dict[str, float] = {}
-    by_ktau: dict[float, list[str]] = {}
-    for name, t in tunings.items():
-        by_ktau.setdefault(DEFAULT_KTAU if t.ktau is None else t.ktau, []).append(name)
-    for ktau, names in by_ktau.items():
-        gains = [PidGains(kp=tunings[n].kp, ki=tunings[n].ki, kd=tunings[n].kd) for n in names]
-        iaes = batch.load_step([rig] * len(names), gains, ktau=ktau)
-        out |= dict(zip(names, iaes, strict=True))
-    return {n: out[n] for n in tunings}
+    iaes = batch.load_step([rig] * len(tunings), [t.tuning for t in tunings.values()])
+    return dict(zip(tunings, iaes, strict=True))
 
 
 def rig_ms_on_conditions(
-    tunings: dict[str, Tuning], dt: float, tf: float
+    tunings: dict[str, StudyTuning], dt: float, tf: float
 ) -> dict[str, dict[str, float]]:
     """Each tuning's Ms on the rig's own sampled frequency response under each of the paper's
     conditions (``plc_emulator.frequency``: sine tests on the soft-PLC's scan, noise-free),
@@ -313,7 +304,7 @@ async def _hold_at(plc: TagClient, scan: int, timeout_s: float = 30.0) -> None:
 
 
 async def fresh_rig(
-    conn: PlcConnection, *, seed: int, every: int, sp: float, gains: PidGains, ktau: float
+    conn: PlcConnection, *, seed: int, every: int, sp: float, gains: Tuning
 ) -> None:
     """A held soft-PLC put where an RL run starts from, whatever ran on it before: the noise
     and exploration streams reseeded (``lab.seed``), the rig and both loops at rest at the
@@ -329,9 +320,8 @@ async def fresh_rig(
         sample = scan + (-scan) % every  # held here, the next scan is a level-loop sample
         await _hold_at(plc, sample)
         # all land in that one scan: the PLC is held until the next _hold_at
-        await plc.write({"lab.seed": float(seed), "lab.reset_rig": 1.0, "loop1.wsp": sp,
-                         "loop1.ktau": ktau})  # fmt: skip
-        await plc.write_gains(gains)
+        await plc.write({"lab.seed": float(seed), "lab.reset_rig": 1.0, "loop1.wsp": sp})
+        await plc.write_tuning(gains)
         await _hold_at(plc, sample + 1)
     finally:
         await plc.close()
@@ -344,8 +334,8 @@ class Study:
         self.runs_dir = self.out / "runs"
         self.port = cfg.plc_port or free_port()
         self.conn = PlcConnection(port=self.port, timeout_s=10)
-        self.model: Fopdt | None = None  # the step test's, once it has run
-        self.check_model: PlantModel | None = None  # its second-lag model: the agent's check
+        self.model: StepFit | None = None  # the step test's, once it has run
+        self.check_model: LoopModel | None = None  # its second-lag model: the agent's check
         self.timing: LoopTiming | None = None  # the level loop's, read after the step test
         self.tuner: meta.ContextTuner | None = None  # the pretrained agent's (ModelFileError now)
         if self.meta_experiments:
@@ -447,7 +437,7 @@ class Study:
     async def _run(self, progress: StudyProgress) -> StudyResults:
         c = self.cfg
         conn = self.conn
-        tunings: dict[str, Tuning] = {}
+        tunings: dict[str, StudyTuning] = {}
 
         progress.start("step test (FOPDT and second-lag models of flow setpoint -> level)")
         model, second = await run_step_test(
@@ -457,8 +447,7 @@ class Study:
         self.model = model
         # the agent checks each tuning's stability against the model with the second lag, which
         # follows the rig's frequency response where the FOPDT model's delay does not
-        self.check_model = PlantModel(k=second.k, tau_s=second.tau, tau2_s=second.tau2,
-                                      theta_s=second.theta)  # fmt: skip
+        self.check_model = second.model
         self.timing = await self._level_loop_law()  # for each tuning's Ms
         for tc in c.tcs:
             r = simc_pi(model.k, model.tau, model.theta, tc)
@@ -498,7 +487,6 @@ class Study:
             label = "best PID (oracle)" if key == "best" else f"BO ({budget} evaluations)"
             how = "direct search from the model's optima" if key == "best" else "Bayesian optimisation"
             progress.start(f"{label}: {how}, {budget} evaluations")
-            await self._set_ktau(DEFAULT_KTAU)
 
             def on_trial(_: object) -> None:
                 progress.advance(self._work(self._eval_plant_s()) + SEARCH_S)
@@ -566,7 +554,7 @@ class Study:
                 training[name] = run
                 last = run.history[-1]
                 tunings[name] = self._tuning(
-                    PidGains(kp=last.kp, ki=last.ki, kd=last.kd), ktau=last.ktau,
+                    last.tuning, own_ktau=True,
                     label=f"meta-RL (pretrained), {c.meta_episodes} episodes, kp={exp.init_kp:g} "
                     f"(seed {seed})", family="meta", experiment=exp.key, seed=seed,
                     episodes=c.meta_episodes,
@@ -575,7 +563,7 @@ class Study:
             for seed in self._seeds():
                 last = training[f"{exp.key}_s{seed}"].history[-1]
                 tunings[f"{exp.key}_s{seed}"] = self._tuning(
-                    PidGains(kp=last.kp, ki=last.ki, kd=last.kd), ktau=last.ktau,
+                    last.tuning, own_ktau=True,
                     label=f"{exp.label} (seed {seed})", family="rl" if exp.headline else "rl_grid",
                     experiment=exp.key, seed=seed, paper_row=exp.paper_row,
                 )  # fmt: skip
@@ -600,8 +588,8 @@ class Study:
         progress.advance(RIG_MS_S)
         return StudyResults(
             config=c.model_dump(mode="json"),
-            model=FopdtModel.model_validate(model.as_dict()),
-            check_model=SecondLagModel.model_validate(second.as_dict()),
+            model=model,
+            check_model=second,
             relay=relay,
             searches=searches,
             tunings=tunings,
@@ -613,9 +601,10 @@ class Study:
             data=str(self.runs_dir),
         )
 
-    def _tuning(self, g: PidGains, *, ktau: float | None = None, **about: Any) -> Tuning:
+    def _tuning(self, g: Tuning, *, own_ktau: bool = False, **about: Any) -> StudyTuning:
         """A tuning with both forms of its gains and its Ms against the fitted models (the
-        FOPDT one, as the paper's Ms; the second-lag one, as the agent's check)."""
+        FOPDT one, as the paper's Ms; the second-lag one, as the agent's check); with
+        ``own_ktau`` (an agent's), its ktau is recorded as its own, else it runs the PLC's."""
         m, timing = self.model, self.timing
         assert m is not None, "the step test runs first"
         assert timing is not None, "the loop's timing is read after the step test"
@@ -625,11 +614,11 @@ class Study:
         )
         c = self.check_model
         ms_check = None if c is None else max_sensitivity(
-            kp=g.kp, ki=g.ki, kd=g.kd, k=c.k, tau=c.tau_s, theta=c.theta_s, tau2=c.tau2_s, dt=dt,
-            tf=tf,
+            kp=g.kp, ki=g.ki, kd=g.kd, **c.plant_kwargs(), dt=dt, tf=tf,
         )  # fmt: skip
-        return Tuning(**g.model_dump(), ktau=ktau, **to_hc900(g).model_dump(), ms=ms,
-                      ms_check=ms_check, **about)  # fmt: skip
+        return StudyTuning(kp=g.kp, ki=g.ki, kd=g.kd, ktau=g.ktau if own_ktau else None,
+                           **g.to_hc900().model_dump(),
+                           ms=ms, ms_check=ms_check, **about)  # fmt: skip
 
     async def _train(
         self, exp: RlExperiment, seed: int, progress: StudyProgress, *,
@@ -646,7 +635,7 @@ class Study:
         kp0, ki0, kd0, ktau0 = cfg.initial_gains
         rest = training_schedule(n_ep, constrained=exp.constrained).initial_sp
         await fresh_rig(self.conn, seed=seed, every=self.timing.every, sp=rest,
-                        gains=PidGains(kp=kp0, ki=ki0, kd=kd0), ktau=ktau0)  # fmt: skip
+                        gains=Tuning(kp=kp0, ki=ki0, kd=kd0, ktau=ktau0))  # fmt: skip
 
         def on_episode(h: EpisodeLog) -> None:
             logs.append(h)
@@ -663,8 +652,7 @@ class Study:
         curve: list[CurvePoint] = []
         if c.curve:
             for h in history:
-                await self._set_ktau(h.ktau)
-                r = await evaluate(self.conn, PidGains(kp=h.kp, ki=h.ki, kd=h.kd),
+                r = await evaluate(self.conn, h.tuning,
                                    d / "curve" / f"episode-{h.episode:03d}",
                                    hold_s=c.eval_hold_s, settle_s=c.settle_s, release=False)  # fmt: skip
                 curve.append(CurvePoint(episode=h.episode, **r.average.as_dict()))
@@ -673,7 +661,7 @@ class Study:
                            curve=curve, data_dir=str(d / "data"))  # fmt: skip
 
     async def _appendix_on_ray(
-        self, fixed: dict[str, Tuning], progress: StudyProgress
+        self, fixed: dict[str, StudyTuning], progress: StudyProgress
     ) -> tuple[dict[str, TrainingRun], dict[str, dict[str, Evaluation]]]:
         """The appendix's grid as Ray tasks (``tanklab.sweep``), each with a soft-PLC of its own:
         RL-1 to RL-10 (each seed's trained and then evaluated on its PLC, seeded with the run's
@@ -690,8 +678,7 @@ class Study:
             for e in APPENDIX for seed in self._seeds()
         ]  # fmt: skip
         for name, t in fixed.items():  # the shortest last: they fill the workers' tails
-            ktau = DEFAULT_KTAU if t.ktau is None else t.ktau
-            gains = FixedGains(label=t.label, key=name, kp=t.kp, ki=t.ki, kd=t.kd, ktau=ktau)
+            gains = FixedTuning(label=t.label, key=name, tuning=t.tuning)
             specs.append(RunSpec(config=gains, seed=c.seed, **judged))
             names.append(name)
         where = f"the Ray cluster at {c.address}" if c.address else "a local Ray"
@@ -739,18 +726,8 @@ class Study:
         finally:
             await plc.close()
 
-    async def _set_ktau(self, ktau: float) -> None:
-        """The anti-windup gain of the tuning (the agent's own, else the PLC's default)."""
-        plc = TagClient(self.conn)
-        await plc.connect()
-        try:
-            await plc.write({"loop1.ktau": ktau})
-        finally:
-            await plc.close()
-
-    async def _evaluate(self, name: str, t: Tuning, cond: str) -> Evaluation:
-        await self._set_ktau(DEFAULT_KTAU if t.ktau is None else t.ktau)
-        return await evaluate(self.conn, PidGains(kp=t.kp, ki=t.ki, kd=t.kd),
+    async def _evaluate(self, name: str, t: StudyTuning, cond: str) -> Evaluation:
+        return await evaluate(self.conn, t.tuning,
                               self.runs_dir / "evaluation" / name / cond, condition=cond,
                               hold_s=self.cfg.eval_hold_s, settle_s=self.cfg.settle_s,
                               perturbed_settle_s=self.cfg.perturbed_settle_s, release=False)  # fmt: skip

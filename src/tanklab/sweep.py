@@ -27,14 +27,14 @@ from typing import Any, Literal
 import structlog
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from hc900 import PidGains
+from hc900 import Tuning
 from hmi_client.analysis.evaluation import Evaluation
 from hmi_client.config import PlcConnection
 from hmi_client.experiments import CONDITIONS, evaluate
-from hmi_client.tags import TagClient
 from labcore import cluster, logs
+from loopmath.model import LoopModel
 from plc_emulator.config import NOISE_CM
-from rl_agent.config import AgentConfig, PlantModel, RewardName
+from rl_agent.config import AgentConfig, RewardName
 from rl_agent.rewards import COSTS
 from rl_agent.session import train_in_lab
 from tanklab.parts import free_port, held_plc, wait_for_port
@@ -67,7 +67,7 @@ class RunConfig(BaseModel):
         return f"kp{self.init_kp:g}_{self.reward}{c}{sp}".replace(".", "_")
 
 
-class FixedGains(BaseModel):
+class FixedTuning(BaseModel):
     """A tuning that is not learnt (SIMC for a Tc, the relay's): its run only evaluates it."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -75,10 +75,7 @@ class FixedGains(BaseModel):
     kind: Literal["fixed"] = "fixed"
     label: str = Field(min_length=1)  # e.g. "SIMC Tc=20"
     key: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_]+$")  # e.g. simc_tc20
-    kp: float = Field(ge=0)
-    ki: float = Field(ge=0)
-    kd: float = Field(ge=0)
-    ktau: float = Field(gt=0)
+    tuning: Tuning
 
     @property
     def name(self) -> str:
@@ -111,10 +108,10 @@ class RunSpec(RunTiming):
     """One run: a configuration (trained from a start, or fixed gains), a seed, how long it
     trains and is judged, and under which conditions."""
 
-    config: RunConfig | FixedGains = Field(discriminator="kind")
+    config: RunConfig | FixedTuning = Field(discriminator="kind")
     seed: int = Field(ge=0)
     conditions: tuple[str, ...] = ("nominal", "valve50", "flowkp50")  # () = train only
-    model: PlantModel | None = (
+    model: LoopModel | None = (
         None  # the agent's stability check (None: the configuration's default)
     )
 
@@ -125,7 +122,7 @@ class RunSpec(RunTiming):
             raise ValueError(
                 f"conditions: choose from {', '.join(CONDITIONS)} (not {', '.join(bad)})"
             )
-        if isinstance(self.config, FixedGains) and not self.conditions:
+        if isinstance(self.config, FixedTuning) and not self.conditions:
             raise ValueError("conditions: a fixed-gains run is its evaluation; give at least one")
         return self
 
@@ -172,10 +169,8 @@ async def _train_and_evaluate(
     """The run's history of gains (episode 0: the start; fixed gains: that alone) and its
     evaluation under each condition."""
     c = spec.config
-    if isinstance(c, FixedGains):
-        history: list[dict[str, Any]] = [
-            {"episode": 0, "kp": c.kp, "ki": c.ki, "kd": c.kd, "ktau": c.ktau}
-        ]
+    if isinstance(c, FixedTuning):
+        history: list[dict[str, Any]] = [{"episode": 0, **c.tuning.model_dump(exclude={"tf"})}]
     else:
         cfg = AgentConfig(seed=spec.seed, init_kp=c.init_kp, constrained=c.constrained,
                           reward=c.reward, **({"model": spec.model} if spec.model else {}))  # fmt: skip
@@ -189,13 +184,7 @@ async def _train_and_evaluate(
             for h in state.history
         ]  # fmt: skip
     last = history[-1]
-    plc = TagClient(conn)
-    await plc.connect()
-    try:
-        await plc.write({"loop1.ktau": last["ktau"]})
-    finally:
-        await plc.close()
-    g = PidGains(kp=last["kp"], ki=last["ki"], kd=last["kd"])
+    g = Tuning(kp=last["kp"], ki=last["ki"], kd=last["kd"], ktau=last["ktau"])
     evaluations = {}
     for cond in spec.conditions:
         evaluations[cond] = await evaluate(

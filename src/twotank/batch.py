@@ -27,11 +27,11 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from hc900 import PidGains, from_hc900, to_hc900
+from hc900 import Tuning
 from hc900.pid_law import LoopGains, PidState
 from hc900.registers import f32
 from hc900.tuning import HC900Tuning
-from loopmath.fopdt import Fopdt, Sopdt, StepData, fit, fit_sopdt
+from loopmath.fopdt import StepData, StepModels, fit, fit_sopdt
 from loopmath.metrics import MetricsError, StepMetrics, average, step_metrics
 from twotank import cascade, plant
 from twotank.cascade import LoopSettings, LoopState, RigSettings, RigState
@@ -44,8 +44,6 @@ SCAN_S = 0.1  # the soft-PLC's default scan, s
 _CHUNK = 1000  # scans per call of the compiled path
 LEVEL_DT_S = 1.0  # the level loop's sample time, s
 FLOW_DT_S = 0.1  # the flow loop's
-KTAU = 0.1  # the level loop's anti-windup gain, 1/s (the soft-PLC's default)
-TF = 0.1  # the level loop's derivative filter coefficient
 
 
 try:  # the compiled path is numba's; without it the batch runs on numpy alone
@@ -56,10 +54,11 @@ except ImportError:  # pragma: no cover - numba is a dependency; this is for a b
     _HAVE_NUMBA = False
 
 
-def plc_gains(gains: PidGains) -> PidGains:
+def plc_gains(gains: Tuning) -> Tuning:
     """The gains a PLC runs after ``gains`` is written: Gain, Reset and Rate as float32."""
-    hc = to_hc900(gains)
-    return from_hc900(HC900Tuning(gain=f32(hc.gain), reset=f32(hc.reset), rate=f32(hc.rate)))
+    hc = gains.to_hc900()
+    return Tuning.from_hc900(HC900Tuning(gain=f32(hc.gain), reset=f32(hc.reset), rate=f32(hc.rate)),
+                             ktau=f32(gains.ktau), tf=f32(gains.tf))  # fmt: skip
 
 
 class RingLine:
@@ -117,14 +116,12 @@ class Batch:
     def __init__(
         self,
         tanks: Sequence[Tank],
-        gains: Sequence[PidGains],
+        gains: Sequence[Tuning],
         *,
         start_level_cm: Sequence[float] | None = None,
         noise: bool = False,
         seed: int = 0,
         dt: float = SCAN_S,
-        ktau: float = KTAU,
-        tf: float = TF,
         engine: str = "jit",
     ) -> None:
         if engine not in ("jit", "numpy"):
@@ -141,7 +138,7 @@ class Batch:
         self.rng = np.random.default_rng(seed)
         levels = [t.level_cm for t in tanks] if start_level_cm is None else list(start_level_cm)
         per_tank = [
-            self._settings_of(t, plc_gains(g), sp, ktau, tf)
+            self._settings_of(t, plc_gains(g), sp)
             for t, g, sp in zip(tanks, gains, levels, strict=True)
         ]
         rests = [
@@ -166,15 +163,15 @@ class Batch:
         )  # fmt: skip
 
     @staticmethod
-    def _settings_of(t: Tank, g: PidGains, sp: float, ktau: float, tf: float) -> RigSettings:
+    def _settings_of(t: Tank, g: Tuning, sp: float) -> RigSettings:
         level = LoopSettings(
-            gains=LoopGains(g.kp, g.ki, g.kd, f32(ktau), f32(tf)),
+            gains=g.law(),
             every=round(LEVEL_DT_S / SCAN_S), sp=sp, auto=True, remote=False, manual_out=0.0,
             out_lo=0.0, out_hi=100.0, pv_lo=0.0, pv_hi=t.span_cm,
         )  # fmt: skip
         fg = cascade.FLOW_AS_FOUND
         flow = LoopSettings(
-            gains=LoopGains(*(f32(v) for v in fg)), every=round(FLOW_DT_S / SCAN_S), sp=0.0,
+            gains=LoopGains(*(f32(v) for v in fg.law())), every=round(FLOW_DT_S / SCAN_S), sp=0.0,
             auto=True, remote=True, manual_out=0.0, out_lo=0.0, out_hi=100.0, pv_lo=0.0,
             pv_hi=t.flow_span_lpm,
         )  # fmt: skip
@@ -206,10 +203,10 @@ class Batch:
         they are), as the HMI's robustness condition writes it: ``loop2.gain`` read,
         multiplied, written in float32."""
         fg = cascade.FLOW_AS_FOUND
-        hc = to_hc900(PidGains(kp=fg.kp, ki=fg.ki, kd=fg.kd))
+        hc = fg.to_hc900()
         factors = np.broadcast_to(np.asarray(factor, dtype=np.float64), (self.n,))
         per = [
-            from_hc900(HC900Tuning(gain=f32(f32(hc.gain) * float(f)), reset=f32(hc.reset),
+            Tuning.from_hc900(HC900Tuning(gain=f32(f32(hc.gain) * float(f)), reset=f32(hc.reset),
                                    rate=f32(hc.rate)))
             for f in factors
         ]  # fmt: skip
@@ -218,11 +215,12 @@ class Batch:
                           _col([f32(fg.tf)] * self.n))  # fmt: skip
         self.settings = self.settings._replace(flow=self.settings.flow._replace(gains=gains))
 
-    def set_gains(self, gains: Sequence[PidGains]) -> None:
+    def set_gains(self, gains: Sequence[Tuning]) -> None:
         g = [plc_gains(x) for x in gains]
         old = self.settings.level.gains
         new = old._replace(
             kp=_col([x.kp for x in g]), ki=_col([x.ki for x in g]), kd=_col([x.kd for x in g]),
+            ktau=_col([x.ktau for x in g]), tf=_col([x.tf for x in g]),
         )  # fmt: skip
         self.settings = self.settings._replace(level=self.settings.level._replace(gains=new))
 
@@ -341,35 +339,16 @@ class Evaluated:
         return self.average["os_pct"]
 
 
-@dataclass(frozen=True)
-class StepModels:
-    """What a step test fits (as ``hmi-client step-test`` does): the FOPDT model (SIMC's) and
-    the second-lag one (the stability check's and the oracle's), K in cm per % of the flow
-    span; ``k_pct`` is K in % of the level span per %, the PID's own units."""
-
-    fopdt: Fopdt
-    sopdt: Sopdt
-    span_cm: float
-
-    @property
-    def k_pct(self) -> float:
-        return self.fopdt.k * 100.0 / self.span_cm
-
-    @property
-    def k2_pct(self) -> float:
-        return self.sopdt.k * 100.0 / self.span_cm
-
-
 def step_test(
     tanks: Sequence[Tank], *, rise_pct: float = 3.0, settle_s: float = 60.0,
     flow_gain_factor: float = 1.0,
 ) -> list[StepModels]:  # fmt: skip
     """The open-loop step test on every tank and the models fitted to each response
-    (``loopmath.fopdt``): the level loop in manual from rest at the operating level, its
+    (``loopmath.fopdt``, K in cm per % of the flow span; ``k_pct`` in the PID's units): the level loop in manual from rest at the operating level, its
     output stepped by what moves the level by ``rise_pct`` % of its span on the linearised
     plant (0.9 % on the paper's rig), each record 1.5 times the tank's level time constant;
     the flow loop's Gain times ``flow_gain_factor`` (the robustness condition's)."""
-    b = Batch(tanks, [PidGains(kp=1.0, ki=0.0, kd=0.0)] * len(tanks))
+    b = Batch(tanks, [Tuning(kp=1.0, ki=0.0, kd=0.0)] * len(tanks))
     b.set_flow_gain_factor(flow_gain_factor)
     out0 = np.asarray(b.state.level.out, dtype=np.float64).copy()
     du = np.array([rise_pct / 100.0 * t.span_cm / t.level_gain() for t in tanks])
@@ -385,8 +364,8 @@ def step_test(
         y = rec.pv[:n, i]
         t_s = np.arange(1, len(y) + 1, dtype=np.float64) * LEVEL_DT_S
         steps = [StepData(t_s, y, float(du[i]), t.level_cm)]
-        first = fit(steps)
-        models.append(StepModels(first, fit_sopdt(steps, start=first), t.span_cm))
+        first = fit(steps, pv_span=t.span_cm, units="cm")
+        models.append(StepModels(first, fit_sopdt(steps, start=first)))
     return models
 
 
@@ -425,7 +404,7 @@ LOAD_HOLD_S = 1200.0  # plant s at each valve opening, at least (a few integral 
 
 def evaluate(
     tanks: Sequence[Tank],
-    gains: Sequence[PidGains],
+    gains: Sequence[Tuning],
     *,
     condition: str = "nominal",
     hold_s: float = 240.0,
@@ -479,20 +458,19 @@ def load_hold_s(tanks: Sequence[Tank]) -> float:
 
 def load_step(
     tanks: Sequence[Tank],
-    gains: Sequence[PidGains],
+    gains: Sequence[Tuning],
     *,
     hold_s: float | None = None,
     noise: bool = False,
     seed: int = 0,
-    ktau: float = KTAU,
 ) -> list[float]:
     """The IAE (PV units x s: cm s) of a load step at a fixed setpoint, every tank at once:
     at rest at the evaluation's last setpoint (63 cm on the paper's rig), the outflow valve
     to ``LOAD_VALVE_FACTOR`` of its opening (100 -> 70 %) for ``hold_s``, then back for as
-    long (default :func:`load_hold_s`); the error integrated over both. ``ktau``: the level
-    loop's anti-windup gain, 1/s."""
+    long (default :func:`load_hold_s`); the error integrated over both. Each tuning's ktau and
+    Tf are its tank's."""
     sp = np.array([t.evaluation_setpoints[-1] for t in tanks])
-    b = Batch(tanks, gains, start_level_cm=list(sp), noise=noise, seed=seed, ktau=ktau)
+    b = Batch(tanks, gains, start_level_cm=list(sp), noise=noise, seed=seed)
     b.set_setpoint(sp)
     hold = load_hold_s(tanks) if hold_s is None else hold_s
     valve = np.array([t.valve_pct for t in tanks])

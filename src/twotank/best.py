@@ -16,12 +16,12 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from hc900 import PidGains
+from hc900 import Tuning
+from loopmath.fopdt import StepModels
 from loopmath.oracle import Oracle, starts_from_models
 from loopmath.robust import CONDITIONS, MAX_OS_PCT, Outcome, RobustScore, reference_pi
 from loopmath.robust import robust_starts as starts
 from twotank import batch
-from twotank.batch import StepModels
 from twotank.tank import Tank
 
 MAX_OS = 8.0  # % overshoot the best PID may have on the evaluation
@@ -40,7 +40,7 @@ def quiet(t: Tank) -> Tank:
 
 
 def evaluate_many(
-    jobs: Sequence[tuple[int, PidGains]],
+    jobs: Sequence[tuple[int, Tuning]],
     tanks: Sequence[Tank],
     *,
     condition: str = "nominal",
@@ -60,17 +60,17 @@ def evaluate_many(
 
 def reference_gains(
     models: Sequence[StepModels], tc_s: Sequence[float] | None = None
-) -> list[PidGains]:
+) -> list[Tuning]:
     """The load step's reference on each tank: SIMC PI from its FOPDT model with Tc =
     ``tc_s[i]`` (default 2 theta; the paper's Tc = 20 s on its rig)."""
     tcs: Sequence[float | None] = [None] * len(models) if tc_s is None else tc_s
     return [
-        reference_pi(m.fopdt, span=m.span_cm, tc_s=tc) for m, tc in zip(models, tcs, strict=True)
+        reference_pi(m.fopdt, span=m.fopdt.pv_span, tc_s=tc) for m, tc in zip(models, tcs, strict=True)
     ]
 
 
 def robust_scores(
-    jobs: Sequence[tuple[int, PidGains]],
+    jobs: Sequence[tuple[int, Tuning]],
     tanks: Sequence[Tank],
     load_limits: Sequence[float],
     *,
@@ -93,11 +93,11 @@ def robust_scores(
 
 
 def robust_starts(
-    model: StepModels, tank: Tank, reference: PidGains, screen: int = 0
-) -> list[PidGains]:
+    model: StepModels, tank: Tank, reference: Tuning, screen: int = 0
+) -> list[Tuning]:
     """The robust search's starts on ``tank`` (``loopmath.robust.robust_starts``)."""
     return starts(
-        model.fopdt, model.sopdt, reference, span=model.span_cm, out_pct=tank.operating_out_pct,
+        model.fopdt, model.sopdt, reference, span=model.fopdt.pv_span, out_pct=tank.operating_out_pct,
         screen=screen,
     )  # fmt: skip
 
@@ -142,7 +142,7 @@ def oracles(
     """One oracle per tank (noise-free: pass quiet tanks), run in lockstep to its budget."""
     os_ = [
         Oracle(budget=budget, max_os=max_os, starts=starts_from_models(
-            m.fopdt, m.sopdt, span=m.span_cm, max_os=max_os, out_pct=t.operating_out_pct))
+            m.fopdt, m.sopdt, span=m.fopdt.pv_span, max_os=max_os, out_pct=t.operating_out_pct))
         for t, m in zip(tanks, models, strict=True)
     ]  # fmt: skip
     while not all(o.done for o in os_):
@@ -153,7 +153,7 @@ def oracles(
     return os_
 
 
-def safe_start(tank: Tank) -> PidGains:
+def safe_start(tank: Tank) -> Tuning:
     """A tuning that settles on ``tank``, from its own step test (noise-free, on the batch):
     SIMC PI with Tc = 2 theta, the load step's reference. What the soft-PLC starts a family
     member on and falls back to (the paper's kp = 4 does not settle on every member: on one

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from typing import Any, NamedTuple, Protocol
 
+from hc900 import Tuning
 from hc900 import pid_law as pid
 from hc900.pid_law import LoopGains, PidState
 from twotank import plant
@@ -25,7 +26,7 @@ from twotank.plant import PlantInputs, PlantParams, PlantState, _Coeffs
 
 # The flow controller "as found" on the paper's rig: kp 0.2, ki = kp/3, kd = 0.67 kp, Tf 0.1,
 # ktau 0.1 (the soft-PLC's default flow loop, and every batch's).
-FLOW_AS_FOUND = LoopGains(kp=0.2, ki=0.2 / 3, kd=0.67 * 0.2, ktau=0.1, tf=0.1)
+FLOW_AS_FOUND = Tuning(kp=0.2, ki=0.2 / 3, kd=0.67 * 0.2, ktau=0.1, tf=0.1)
 
 
 class LoopSettings(NamedTuple):

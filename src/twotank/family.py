@@ -26,7 +26,7 @@ from typing import Literal
 
 import numpy as np
 
-from hc900 import PidGains, paper_start
+from hc900 import Tuning, paper_start
 from loopmath.oracle import feasible_gains
 from twotank.tank import Tank, TankInvalid
 
@@ -84,7 +84,7 @@ RANGES: tuple[Range, ...] = (
 PAPER_K = 3.44  # the paper's FOPDT gain, % per %: its starts are for it
 
 
-def scaled_start(init_kp: float, k_pct: float) -> PidGains:
+def scaled_start(init_kp: float, k_pct: float) -> Tuning:
     """The paper's start from ``init_kp`` (ki = kp/60, kd = 0.01 kp) scaled by 3.44 / K, for a
     tank of gain ``k_pct`` (% of the level span per % of output), as an HC900 holds it."""
     g = paper_start(init_kp * PAPER_K / k_pct)

@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 
-from hc900 import PidGains
+from hc900 import Tuning
 from hmi_client.cli import main
 from hmi_client.config import PlcConnection
 from hmi_client.sync import SyncTagClient
@@ -83,7 +83,7 @@ def test_sync_facade(start_plc: Any) -> None:
     plc = start_plc()
     with SyncTagClient(PlcConnection(port=plc.port)) as c:
         c.write({"loop1.wsp": 61.0})
-        hc = c.write_gains(PidGains(kp=3.0, ki=0.05, kd=0.0))
+        hc = c.write_tuning(Tuning(kp=3.0, ki=0.05, kd=0.0))
         v = c.read("loop1.wsp", "loop1.gain")
     assert v == {"loop1.wsp": 61.0, "loop1.gain": 3.0}
     assert hc.reset == pytest.approx(1.0)

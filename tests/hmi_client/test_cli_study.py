@@ -158,11 +158,11 @@ def test_tune_best_starts_from_the_step_test_models_optima(
     from hmi_client.analysis.model_file import read_models, write_models
     from hmi_client.config import PlcConnection
     from hmi_client.tags import TagClient
-    from loopmath.fopdt import Fopdt, Sopdt
+    from loopmath.fopdt import StepFit
     from loopmath.oracle import starts_from_models
 
     path = tmp_path / "model.json"
-    write_models(path, Fopdt(3.52, 313.0, 9.78, 0.0, 1.0), Sopdt(3.52, 313.0, 4.39, 5.47, 0.0, 1.0))
+    write_models(path, StepFit(k=3.52, tau=313.0, theta=9.78, rms=0.0, r2=1.0), StepFit(k=3.52, tau=313.0, tau2=4.39, theta=5.47, rms=0.0, r2=1.0, second_lag=True))
     plc = plc_process("--speed", "max", "--start-held", "--seed", "0")
     port = ["--port", str(plc.port), "--hold-s", "120"]
 
@@ -175,7 +175,7 @@ def test_tune_best_starts_from_the_step_test_models_optima(
                  "--out", str(tmp_path / "best"), *port)  # fmt: skip
     want = starts_from_models(*read_models(path), out_pct=out)
     assert want != starts_from_models(*read_models(path))
-    assert r["starts"] == [g.model_dump() for g in want]
+    assert r["starts"] == [g.pid_dict() for g in want]
     with open(tmp_path / "best" / "search.csv", encoding="utf-8") as f:
         rows = f.read().splitlines()
     assert len(rows) == 4 and rows[0].startswith("trial,kp,ki,kd,iae,os_pct,feasible,phase")
@@ -195,12 +195,12 @@ def test_tune_best_robust_judges_each_trial_on_the_three_conditions_and_the_load
     from hmi_client.analysis.model_file import read_models, write_models
     from hmi_client.config import PlcConnection
     from hmi_client.tags import TagClient
-    from loopmath.fopdt import Fopdt, Sopdt
+    from loopmath.fopdt import StepFit
     from loopmath.oracle import penalised
     from loopmath.robust import reference_pi, robust_starts
 
     path = tmp_path / "model.json"
-    write_models(path, Fopdt(3.52, 313.0, 9.78, 0.0, 1.0), Sopdt(3.52, 313.0, 4.39, 5.47, 0.0, 1.0))
+    write_models(path, StepFit(k=3.52, tau=313.0, theta=9.78, rms=0.0, r2=1.0), StepFit(k=3.52, tau=313.0, tau2=4.39, theta=5.47, rms=0.0, r2=1.0, second_lag=True))
     plc = plc_process("--speed", "max", "--start-held", "--seed", "0")
     port = ["--port", str(plc.port), "--hold-s", "120"]
 
@@ -223,7 +223,7 @@ def test_tune_best_robust_judges_each_trial_on_the_three_conditions_and_the_load
     ref = reference_pi(fopdt)  # SIMC Tc = 2 theta
     assert r["reference"] == ref.model_dump()
     want = robust_starts(fopdt, sopdt, ref, out_pct=out, screen=2)
-    assert r["starts"] == [g.model_dump() for g in want] and len(want) >= 6
+    assert r["starts"] == [g.pid_dict() for g in want] and len(want) >= 6
     # the load limit is the reference's own load step, as recorded: the error summed over it
     rows = [x for x in data.read_rows(where / "reference-load") if x.episode > 0]
     assert len(rows) == 600 and {x.valve_pct for x in rows} == {70.0, 100.0}

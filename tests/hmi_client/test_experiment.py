@@ -8,7 +8,7 @@ from typing import Any
 
 import pytest
 
-from hc900 import PidGains
+from hc900 import Tuning
 from hmi_client import data, episodes
 from hmi_client.config import PlcConnection
 from hmi_client.experiments import (
@@ -77,8 +77,8 @@ def test_unstable_gains_trigger_the_supervisor(plc_process: Any, tmp_path: Path)
     exp = Experiment(
         name="unstable",
         settle_s=10,
-        gains=PidGains(kp=40.0, ki=1.0, kd=0.0),
-        safe_gains=PidGains(kp=4.0, ki=4 / 60, kd=0.04),
+        gains=Tuning(kp=40.0, ki=1.0, kd=0.0),
+        safe_gains=Tuning(kp=4.0, ki=4 / 60, kd=0.04),
         supervisor=Supervisor(band_cm=1.0, settle_band_cm=0.3, settle_hold_s=20),
         phases=[Phase(setpoints=[65.0, 60.0], hold_s=240)],
     )
@@ -120,11 +120,11 @@ def test_waits_for_the_agents_gains(plc_process: Any, tmp_path: Path) -> None:
                 await asyncio.sleep(0.02)
                 hello = await link.hello_to_answer()
                 if hello is not None:
-                    await c.write_gains(PidGains(kp=3.5, ki=0.05, kd=0.0))
+                    await c.write_tuning(Tuning(kp=3.5, ki=0.05, kd=0.0))
                     await link.answer_hello(hello, acked[-1] if acked else 0)
                 for f in link.finished_after(acked[-1] if acked else 0):
                     await asyncio.sleep(0.3)
-                    await c.write_gains(PidGains(kp=3.0 - 0.5 * len(acked), ki=0.05, kd=0.0))
+                    await c.write_tuning(Tuning(kp=3.0 - 0.5 * len(acked), ki=0.05, kd=0.0))
                     await link.ack(f.episode)
                     acked.append(f.episode)
 

@@ -9,10 +9,10 @@ from pathlib import Path
 import pytest
 
 from hmi_client.analysis.model_file import ModelFileError, read_models, write_models
-from loopmath.fopdt import Fopdt, Sopdt
+from loopmath.fopdt import StepFit
 
-FOPDT = Fopdt(3.41, 301.4, 10.4, 0.12, 0.999)
-SOPDT = Sopdt(3.41, 301.1, 5.77, 4.78, 0.11, 0.9995)
+FOPDT = StepFit(k=3.41, tau=301.4, theta=10.4, rms=0.12, r2=0.999)
+SOPDT = StepFit(k=3.41, tau=301.1, tau2=5.77, theta=4.78, rms=0.11, r2=0.9995, second_lag=True)
 
 
 def test_what_is_written_is_read_back(tmp_path: Path) -> None:

@@ -11,17 +11,17 @@ from typing import Any
 import numpy as np
 import pytest
 
-from hc900 import PidGains
+from hc900 import Tuning
 from hmi_client import data
 from hmi_client.analysis.model_file import write_models
 from hmi_client.cli import main
 from hmi_client.config import PlcConnection
 from hmi_client.tags import TagClient
-from loopmath.fopdt import Fopdt, Sopdt
+from loopmath.fopdt import StepFit
 from loopmath.sensitivity import controller_response
 from plc_emulator.frequency import process_response
 
-ROBUST_BEST = PidGains(kp=8.223, ki=0.07581, kd=49.39)  # bench.robust_rig's, kd large
+ROBUST_BEST = Tuning(kp=8.223, ki=0.07581, kd=49.39)  # bench.robust_rig's, kd large
 
 
 def run_json(capsys: pytest.CaptureFixture[str], *argv: str) -> Any:
@@ -37,10 +37,10 @@ def read(port: int, *tags: str) -> dict[str, float]:
     return asyncio.run(go())
 
 
-def write_gains(port: int, g: PidGains) -> None:
+def write_gains(port: int, g: Tuning) -> None:
     async def go() -> None:
         async with TagClient(PlcConnection(port=port)) as c:
-            await c.write_gains(g)
+            await c.write_tuning(g)
 
     asyncio.run(go())
 
@@ -80,7 +80,7 @@ def test_around_the_models_peak_and_the_safety_stops(
     plc = plc_process("--speed", "max", "--start-held")  # with the level's noise
     port = ["--port", str(plc.port)]
     model = tmp_path / "model.json"
-    write_models(model, Fopdt(3.44, 301.2, 10.1, 0.0, 1.0), Sopdt(3.43, 301.5, 4.3, 5.9, 0.0, 1.0))
+    write_models(model, StepFit(k=3.44, tau=301.2, theta=10.1, rms=0.0, r2=1.0), StepFit(k=3.43, tau=301.5, tau2=4.3, theta=5.9, rms=0.0, r2=1.0, second_lag=True))
     r = run_json(capsys, "test", "sensitivity", "--from", str(model), "--out",
                  str(tmp_path / "m"), *port)  # fmt: skip
     ws = [pt["w"] for pt in r["points"]]

@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from hc900 import FloatFormat, PidGains, builtin_map
+from hc900 import FloatFormat, Tuning, builtin_map
 from hmi_client.config import PlcConnection
 from hmi_client.errors import PlcUnavailable, RequestRefused, TagError
 from hmi_client.modbus_client import ModbusTransport
@@ -68,7 +68,7 @@ def test_gains_in_per_second_units(start_plc: Any, front_door: str) -> None:
 
     async def go() -> dict[str, float]:
         async with client:
-            await client.write_gains(PidGains(kp=2.997, ki=2.997 / 116.8, kd=0.0))
+            await client.write_tuning(Tuning(kp=2.997, ki=2.997 / 116.8, kd=0.0))
             return await client.read("loop1.gain", "loop1.reset", "loop1.rate")
 
     v = run(go())
@@ -83,7 +83,7 @@ def test_real_hc900_rounds_tiny_rates_to_zero(start_plc: Any) -> None:
 
     async def go() -> float:
         async with client:
-            await client.write_gains(PidGains(kp=4.0, ki=4 / 60, kd=0.04))  # rate 0.01 s
+            await client.write_tuning(Tuning(kp=4.0, ki=4 / 60, kd=0.04))  # rate 0.01 s
             return (await client.read("loop1.rate"))["loop1.rate"]
 
     assert run(go()) == 0.0

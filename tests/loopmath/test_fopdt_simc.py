@@ -3,7 +3,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from loopmath.fopdt import FitError, StepData, fit, fit_sopdt, response, response2
+from loopmath.fopdt import FitError, StepData, fit, fit_sopdt
+from loopmath.model import response, response2
 from loopmath.tuning_rules import simc_pi
 
 

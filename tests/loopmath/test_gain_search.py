@@ -7,13 +7,13 @@ import math
 
 import pytest
 
-from hc900 import PidGains
+from hc900 import Tuning
 from loopmath.gain_search import GainSearch, SearchSpace, search
 
-OPT = PidGains(kp=4.0, ki=0.015, kd=0.3)
+OPT = Tuning(kp=4.0, ki=0.015, kd=0.3)
 
 
-async def bowl(g: PidGains) -> tuple[float, float]:
+async def bowl(g: Tuning) -> tuple[float, float]:
     """A closed-form stand-in for the evaluation: IAE 20 at OPT, quadratic in log-gains; %OS
     grows with ki, so that ki > 0.02 breaks an 8 % limit."""
     d = [math.log(g.kp / OPT.kp), math.log(g.ki / OPT.ki), math.log(g.kd / OPT.kd)]
@@ -38,7 +38,7 @@ def test_the_overshoot_limit_is_a_constraint() -> None:
 
 
 def test_a_search_is_repeatable_and_tries_its_start_first() -> None:
-    start = [PidGains(kp=2.997, ki=0.02566, kd=0.0)]
+    start = [Tuning(kp=2.997, ki=0.02566, kd=0.0)]
     a = asyncio.run(search(bowl, 8, seed=3, start=start))
     b = asyncio.run(search(bowl, 8, seed=3, start=start))
     assert [t.gains for t in a.trials] == [t.gains for t in b.trials]

@@ -10,9 +10,10 @@ from scipy.linalg import expm
 
 from loopmath import identify
 from loopmath.closed_loop import _two_lags
-from loopmath.identify import IdentificationError, Model
+from loopmath.identify import IdentificationError
+from loopmath.model import LoopModel
 
-TRUE = Model(k=3.4, tau=300.0, tau2=6.0, theta=5.0)
+TRUE = LoopModel(k=3.4, tau=300.0, tau2=6.0, theta=5.0)
 
 
 @pytest.mark.parametrize(("k", "tau", "tau2"), [(3.4, 300.0, 5.8), (1.0, 10.0, 10.0 * (1 - 1e-8)), (2.0, 5.0, 50.0)])

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from hc900 import PidGains
+from hc900 import Tuning
 from loopmath.closed_loop import overshoot_pct, step_response
 from loopmath.oracle import Oracle, feasible_gains, model_optimum, starts_from_models
 from loopmath.sensitivity import max_sensitivity
@@ -16,10 +16,10 @@ from loopmath.tuning_rules import simc_pi
 from twotank import batch
 from twotank.tank import Tank
 
-OPT = PidGains(kp=7.0, ki=0.017, kd=30.0)
+OPT = Tuning(kp=7.0, ki=0.017, kd=30.0)
 
 
-def bowl(g: PidGains) -> tuple[float, float]:
+def bowl(g: Tuning) -> tuple[float, float]:
     """IAE 18 at OPT, quadratic in log kp, log ki and log(kd + 1); %OS grows with ki."""
     d = [math.log(g.kp / OPT.kp), math.log(g.ki / OPT.ki), math.log((g.kd + 1) / (OPT.kd + 1))]
     return 18.0 + 10 * d[0] ** 2 + 10 * d[1] ** 2 + 3 * d[2] ** 2, 400.0 * g.ki
@@ -34,7 +34,7 @@ def run(o: Oracle, f: object = bowl) -> Oracle:
 
 def test_it_walks_to_an_optimum_far_from_its_start() -> None:
     """From a start 5x off in kp and ki and 30x in kd, 80 evaluations reach the optimum."""
-    far = PidGains(kp=OPT.kp / 5, ki=OPT.ki / 5, kd=OPT.kd / 30)
+    far = Tuning(kp=OPT.kp / 5, ki=OPT.ki / 5, kd=OPT.kd / 30)
     o = run(Oracle(budget=80, starts=[far]))
     assert len(o.trials) <= 80
     assert o.best.feasible
@@ -45,12 +45,12 @@ def test_it_walks_to_an_optimum_far_from_its_start() -> None:
 def test_the_overshoot_limit_binds_and_kd_reaches_zero() -> None:
     """With ki held under 4 % OS (ki <= 0.01) and an optimum at kd = 0, it ends there."""
 
-    def no_d(g: PidGains) -> tuple[float, float]:
+    def no_d(g: Tuning) -> tuple[float, float]:
         iae, os_ = bowl(g)
         d = math.log((g.kd + 1) / (OPT.kd + 1))
         return iae - 3 * d**2 + 5 * g.kd / 30, os_  # no kd bowl: kd costs
 
-    o = run(Oracle(budget=80, max_os=4.0, starts=[PidGains(kp=3.0, ki=0.005, kd=5.0)]), no_d)
+    o = run(Oracle(budget=80, max_os=4.0, starts=[Tuning(kp=3.0, ki=0.005, kd=5.0)]), no_d)
     b = o.best
     assert b.feasible and b.os_pct <= 4.0
     assert b.gains.ki == pytest.approx(0.01, rel=0.05)
@@ -58,17 +58,17 @@ def test_the_overshoot_limit_binds_and_kd_reaches_zero() -> None:
 
 
 def test_every_tuning_it_asks_for_is_one_an_hc900_holds() -> None:
-    o = run(Oracle(budget=60, starts=[PidGains(kp=900.0, ki=900 * 49 / 60, kd=1e4)]))
+    o = run(Oracle(budget=60, starts=[Tuning(kp=900.0, ki=900 * 49 / 60, kd=1e4)]))
     for t in o.trials:
         g = t.gains
         assert 0.1 <= g.kp <= 1000
         assert 0.02 <= 60 * g.ki / g.kp <= 50
         assert 0 <= g.kd <= 600 * g.kp
-    assert feasible_gains(0.01, 0.0, -1.0) == PidGains(kp=0.1, ki=0.1 * 0.02 * (1 + 1e-6) / 60, kd=0.0)
+    assert feasible_gains(0.01, 0.0, -1.0) == Tuning(kp=0.1, ki=0.1 * 0.02 * (1 + 1e-6) / 60, kd=0.0)
 
 
 def test_starts_come_first_deduplicated_and_misuse_is_refused() -> None:
-    a, b = PidGains(kp=2.0, ki=0.02, kd=1.0), PidGains(kp=3.0, ki=0.03, kd=0.0)
+    a, b = Tuning(kp=2.0, ki=0.02, kd=1.0), Tuning(kp=3.0, ki=0.03, kd=0.0)
     o = Oracle(budget=5, starts=[a, a, b])
     g1 = o.ask()
     with pytest.raises(RuntimeError, match="tell"):
@@ -116,7 +116,7 @@ def test_the_oracle_finds_the_best_pid_of_the_papers_rig() -> None:
     starts = starts_from_models(m.fopdt, m.sopdt, span=tank.span_cm, out_pct=tank.operating_out_pct)
     o = Oracle(budget=80, starts=starts)
 
-    def on_rig(g: PidGains) -> tuple[float, float]:
+    def on_rig(g: Tuning) -> tuple[float, float]:
         e = batch.evaluate([tank], [g])[0]
         return e.iae, e.os_pct
 

@@ -7,9 +7,9 @@ import math
 
 import pytest
 
-from hc900 import PidGains
+from hc900 import Tuning
 from loopmath import robust
-from loopmath.identify import Model
+from loopmath.model import LoopModel
 from loopmath.oracle import Oracle, box_starts
 from loopmath.robust import CONDITIONS, MAX_OS_PCT, Outcome, RobustScore
 from loopmath.tuning_rules import amigo_pid
@@ -54,12 +54,12 @@ def test_amigo_is_its_closed_form_on_the_papers_model() -> None:
         amigo_pid(k, tau, 0.0)
 
 
-WIDE = PidGains(kp=2.0, ki=0.01, kd=0.0)  # the wide basin's floor: IAE 30
-NARROW = PidGains(kp=8.0, ki=0.08, kd=40.0)  # the narrow one's: IAE 25
+WIDE = Tuning(kp=2.0, ki=0.01, kd=0.0)  # the wide basin's floor: IAE 30
+NARROW = Tuning(kp=8.0, ki=0.08, kd=40.0)  # the narrow one's: IAE 25
 
 
-def two_basins(g: PidGains) -> tuple[float, float]:
-    def d2(c: PidGains) -> float:
+def two_basins(g: Tuning) -> tuple[float, float]:
+    def d2(c: Tuning) -> float:
         return (math.log(g.kp / c.kp) ** 2 + math.log(g.ki / c.ki) ** 2
                 + math.log((g.kd + 1) / (c.kd + 1)) ** 2)  # fmt: skip
 
@@ -74,8 +74,8 @@ def _run(o: Oracle) -> Oracle:
 
 
 def test_a_restart_from_the_next_start_finds_the_basin_the_first_search_missed() -> None:
-    near_wide = PidGains(kp=2.5, ki=0.012, kd=0.5)  # the better start: in the wide basin
-    near_narrow = PidGains(kp=6.0, ki=0.05, kd=25.0)
+    near_wide = Tuning(kp=2.5, ki=0.012, kd=0.5)  # the better start: in the wide basin
+    near_narrow = Tuning(kp=6.0, ki=0.05, kd=25.0)
     assert two_basins(near_wide)[0] < two_basins(near_narrow)[0]
     once = _run(Oracle(budget=300, starts=[near_wide, near_narrow]))
     again = _run(Oracle(budget=300, starts=[near_wide, near_narrow], restarts=1))
@@ -93,7 +93,7 @@ def test_the_excess_told_decides_feasibility() -> None:
 
 
 def test_the_box_starts_are_spread_around_the_reference_and_seeded() -> None:
-    ref = PidGains(kp=2.9, ki=0.024, kd=0.0)
+    ref = Tuning(kp=2.9, ki=0.024, kd=0.0)
     pts = box_starts(ref, 10.0, 64, seed=3)
     assert pts == box_starts(ref, 10.0, 64, seed=3) and len(pts) == 64
     assert all(ref.kp / 4 <= g.kp <= ref.kp * 8 and ref.ki / 4 <= g.ki <= ref.ki * 4 for g in pts)
@@ -107,7 +107,7 @@ def test_the_reference_meets_its_own_load_limit_to_the_last_bits() -> None:
     assert not _score((18.0, 60.0, 27.0), (4.0, 14.0, 16.0), 892.0, 891.76).feasible
 
 
-RIG = Model(k=3.460, tau=304.2, tau2=5.78, theta=4.70)  # the rig's step test, second-lag fit
+RIG = LoopModel(k=3.460, tau=304.2, tau2=5.78, theta=4.70)  # the rig's step test, second-lag fit
 
 
 def test_the_model_conditions_change_the_model_as_the_rig_changes() -> None:
@@ -122,7 +122,7 @@ def test_on_a_model_the_reference_meets_its_load_limit_and_half_its_ki_does_not(
     ref = robust.model_reference(RIG)
     limit = robust.model_load_iae(ref, RIG, 35.0)
     assert robust.model_score(ref, RIG, 35.0, limit).load_ratio == pytest.approx(1.0)
-    slow = PidGains(kp=ref.kp, ki=ref.ki / 2.0, kd=0.0)
+    slow = Tuning(kp=ref.kp, ki=ref.ki / 2.0, kd=0.0)
     score = robust.model_score(slow, RIG, 35.0, limit)
     assert score.load_ratio == pytest.approx(2.0, rel=0.1)  # the load's IAE is about 1 / ki
     assert not score.feasible and score.excess >= 90.0

@@ -66,3 +66,15 @@ def test_a_served_member_settles_on_the_tuning_it_starts_on(
     # the paper's start on the same member does not settle: it is what the member had before
     (kp4,) = batch.evaluate([quiet], [paper_start(4.0)], hold_s=900.0)
     assert any(not math.isfinite(s.st_s) for s in kp4.steps) or kp4.os_pct > 50.0
+
+
+def test_the_safe_gains_are_a_tuning_whose_law_is_the_loops() -> None:
+    from pydantic import ValidationError
+
+    from hc900 import Tuning
+
+    cfg = EmulatorConfig(safe={"kp": 3.0, "ki": 0.01, "kd": 0.0})
+    assert isinstance(cfg.safe, Tuning) and isinstance(cfg.level, Tuning)
+    assert cfg.safe.to_hc900().reset == pytest.approx(0.2)
+    with pytest.raises(ValidationError, match=r"safe\.ktau"):
+        EmulatorConfig(safe={"kp": 3.0, "ki": 0.01, "kd": 0.0, "ktau": 0.5})

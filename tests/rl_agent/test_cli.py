@@ -4,8 +4,9 @@ from pathlib import Path
 
 import pytest
 
+from loopmath.model import LoopModel
 from rl_agent.cli import load_model, main
-from rl_agent.config import AgentConfig, PlantModel
+from rl_agent.config import AgentConfig
 from tests.conftest import free_port
 
 
@@ -76,10 +77,10 @@ def test_model_json_from_the_step_test_sets_the_stability_checks_model(tmp_path:
         encoding="utf-8",
     )
     m = load_model(both)
-    assert (m.k, m.tau_s, m.tau2_s, m.theta_s) == (3.41, 301.1, 5.77, 4.78)
+    assert (m.k, m.tau, m.tau2, m.theta) == (3.41, 301.1, 5.77, 4.78)
     first = tmp_path / "fopdt.json"
     first.write_text('{"K": 3.44, "tau": 301.19, "theta": 9.21}', encoding="utf-8")
-    assert load_model(first) == PlantModel(k=3.44, tau_s=301.19, theta_s=9.21, tau2_s=0.0)
+    assert load_model(first) == LoopModel(k=3.44, tau=301.19, theta=9.21)
 
 
 @pytest.mark.parametrize(
@@ -87,7 +88,7 @@ def test_model_json_from_the_step_test_sets_the_stability_checks_model(tmp_path:
     [
         ("{not json", "Expecting property name"),
         ('{"K": 3.4, "tau": 301}', "no 'theta' in it"),
-        ('{"K": 3.4, "tau": -1, "theta": 9}', "tau_s"),
+        ('{"K": 3.4, "tau": -1, "theta": 9}', "tau"),
         ("[1, 2]", "--model"),
     ],
 )

@@ -14,7 +14,7 @@ from typing import Any
 
 import pytest
 
-from hc900 import PidGains, paper_start
+from hc900 import Tuning, paper_start
 from hmi_client.config import PlcConnection
 from hmi_client.experiments import evaluate
 from rl_agent.config import AgentConfig
@@ -36,7 +36,7 @@ def test_fifteen_episodes_beat_simc_on_iae_and_ise_with_no_more_overshoot(
             conn, AgentConfig(seed=0, init_kp=kp0), tmp_path / "train", episodes=15
         )
         h = state.history[-1]
-        tuned = await evaluate(conn, PidGains(kp=h.kp, ki=h.ki, kd=h.kd), tmp_path / "tuned")
+        tuned = await evaluate(conn, Tuning(kp=h.kp, ki=h.ki, kd=h.kd), tmp_path / "tuned")
         simc = await evaluate(conn, SIMC_TC20, tmp_path / "simc")
         start_g = paper_start(kp0)
         start = await evaluate(conn, start_g, tmp_path / "start")
@@ -49,7 +49,7 @@ def test_fifteen_episodes_beat_simc_on_iae_and_ise_with_no_more_overshoot(
     # gains (on_policy_last), so what is left on the PLC is the tuning judged below
     assert [h.explored for h in state.history] == [True] * 13 + [False, False]
     last = state.history[-1]
-    assert last.written_gains == (last.kp, last.ki, last.kd)
+    assert last.written_gains == last.tuning
     # from either start, which overshoots badly: a lower IAE and ISE than SIMC Tc = 20 with
     # overshoot no worse than SIMC's (the medians over 10 seeds are in docs/design-notes.md;
     # one seed is one draw, so the test asks no more than that)

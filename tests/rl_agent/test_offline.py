@@ -12,17 +12,20 @@ from typing import Any
 
 import pytest
 
-from hc900 import PidGains
+from hc900 import Tuning
 from hmi_client import historian, proposal
 from hmi_client.cli import main as hmi_main
 from loopmath import robust
 from rl_agent import offline
 from rl_agent.cli import main as agent_main
 from rl_agent.config import AgentConfig, GainBounds
-from rl_agent.safety import Gains
 from tests.conftest import OPS_GAINS
 from twotank import batch, best
 from twotank.tank import Tank
+
+
+def G(kp: float, ki: float, kd: float) -> Tuning:
+    return Tuning(kp=kp, ki=ki, kd=kd)
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +47,7 @@ def _rig_best() -> float:  # once per process (an xdist worker may set a module 
 
 def _evaluate(*gains: dict[str, float]) -> list[float]:
     quiet = best.quiet(Tank())
-    return [e.iae for e in batch.evaluate([quiet] * len(gains), [PidGains(**g) for g in gains])]
+    return [e.iae for e in batch.evaluate([quiet] * len(gains), [Tuning(**g) for g in gains])]
 
 
 def _gains(d: dict[str, Any]) -> dict[str, float]:
@@ -64,7 +67,7 @@ def _rig_robust() -> tuple[float, float]:
 def _robust_on_rig(*gains: dict[str, float]) -> list[Any]:
     quiet = best.quiet(Tank())
     _, limit = _rig_robust()
-    return best.robust_scores([(0, PidGains(**g)) for g in gains], [quiet], [limit])
+    return best.robust_scores([(0, Tuning(**g)) for g in gains], [quiet], [limit])
 
 
 def test_the_model_method_proposes_a_robust_tuning_within_the_rules(
@@ -117,7 +120,7 @@ def test_the_context_and_simc_methods_read_the_same_history(history: historian.H
 def test_no_proposal_when_nothing_is_predicted_better(history: historian.History) -> None:
     first = offline.propose(history, bootstrap=0)
     g = first["proposed"]
-    again = offline.propose(history, bootstrap=0, in_force=Gains(g["kp"], g["ki"], g["kd"]))
+    again = offline.propose(history, bootstrap=0, in_force=G(g["kp"], g["ki"], g["kd"]))
     assert again["proposed"] is None
     assert "not predicted better than the tuning in force" in again["reason"]
 

@@ -5,10 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 from labcore import config as labconfig
-from rl_agent.config import AgentConfig, PlantModel
+from loopmath.model import LoopModel
+from rl_agent.config import AgentConfig
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
-PAPER_MODEL = PlantModel(k=3.44, tau_s=301.19, theta_s=9.21, tau2_s=0.0)
+PAPER_MODEL = LoopModel(k=3.44, tau=301.19, theta=9.21)
 
 
 def changed(name: str) -> tuple[AgentConfig, set[str]]:

@@ -127,7 +127,7 @@ def test_the_curvature_is_the_hessian_of_a_quadratic() -> None:
 def test_a_rollout_is_the_hmis_schedule_and_holds_the_step_limit() -> None:
     tank = Tank(noise_cm=0.0)
     start = scaled_start(2.0, tank.level_gain_pct())
-    wild = pretrain.PidGains(kp=90.0, ki=2.0, kd=250.0)
+    wild = pretrain.Tuning(kp=90.0, ki=2.0, kd=250.0)
     ctx, hist = pretrain.rollout([tank], [start], lambda i, c, g, e: [pretrain.limit(wild, g[0], 4.0)],
                                  episodes=3, seed=0, noise=False)  # fmt: skip
     assert ctx.shape == (1, 3, meta.context.DIM)

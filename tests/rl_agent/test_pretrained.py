@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import torch
 
-from hc900 import PidGains
+from hc900 import Tuning
 from hmi_client.config import PlcConnection
 from hmi_client.tags import TagClient
 from rl_agent import context, meta, pretrain
@@ -33,7 +33,7 @@ def test_a_context_reads_the_step_in_the_pid_units_and_refuses_no_step() -> None
     y[:10] = np.linspace(60.0, 64.0, 10)
     y[10:] = 65.0
     u = np.full(240, 40.0)
-    g = PidGains(kp=4.0, ki=0.05, kd=2.0)
+    g = Tuning(kp=4.0, ki=0.05, kd=2.0)
     c = context.of_samples(y, u, sp=65.0, sp_before=60.0, out_before=38.0, gains=g, span=100.0)
     assert c.shape == (context.DIM,)
     assert c[0] == pytest.approx(1.0)  # (65 - 60) / 5 at the first sample
@@ -53,7 +53,7 @@ def test_a_context_reads_the_step_in_the_pid_units_and_refuses_no_step() -> None
 
 
 def test_log_gains_round_trip() -> None:
-    g = PidGains(kp=7.2, ki=0.0169, kd=33.6)
+    g = Tuning(kp=7.2, ki=0.0169, kd=33.6)
     back = context.from_log(context.log_gains(g))
     assert (back.kp, back.ki, back.kd) == pytest.approx((g.kp, g.ki, g.kd))
 
@@ -138,7 +138,7 @@ def test_the_shipped_model_loads_and_has_its_card() -> None:
 
 
 def _untrained_on_the_rig(
-    plc_process: Any, tmp_path: Path, tuner: meta.ContextTuner, start: PidGains, *,
+    plc_process: Any, tmp_path: Path, tuner: meta.ContextTuner, start: Tuning, *,
     episodes: int, model_episodes: int,
 ) -> Any:  # fmt: skip
     """``tuner`` through the real path on the paper's rig (a soft-PLC without noise) from
@@ -157,7 +157,7 @@ def test_the_real_paths_contexts_are_the_batchs(plc_process: Any, tmp_path: Path
     that settles each step, so the HMI's supervisor has no cause to fall back): the contexts
     the trainer reads from the HMI's files are those the batch computes, noise off."""
     untrained = meta.ContextTuner(hidden=8)
-    start = PidGains(kp=7.0, ki=0.017, kd=20.0)
+    start = Tuning(kp=7.0, ki=0.017, kd=20.0)
     state = _untrained_on_the_rig(plc_process, tmp_path, untrained, start, episodes=3,
                                   model_episodes=0)  # fmt: skip
     real = np.array(state.contexts, dtype=np.float32)
@@ -168,7 +168,7 @@ def test_the_real_paths_contexts_are_the_batchs(plc_process: Any, tmp_path: Path
     assert np.max(np.abs(real - sim[0])) < 1e-4
     # every write was the tuner's proposal after the safety check, and cost well under 2 s
     assert all(h.written and not h.explored for h in state.history)
-    assert [h.written_gains for h in state.history] == [(h.kp, h.ki, h.kd) for h in state.history]
+    assert [h.written_gains for h in state.history] == [h.tuning for h in state.history]
     assert max(h.compute_s for h in state.history) < 2.0
 
 
@@ -184,7 +184,7 @@ def test_a_bad_model_file_writes_nothing_to_the_plc(plc_process: Any, tmp_path: 
         tc = TagClient(PlcConnection(port=plc.port))
         await tc.connect()
         try:
-            g = await tc.read_gains()
+            g = await tc.read_tuning()
             return (g.kp, g.ki, g.kd)
         finally:
             await tc.close()
@@ -207,13 +207,13 @@ def test_the_pretrained_agent_runs_under_its_own_limits_unless_set() -> None:
 
 
 def test_a_model_outside_the_family_is_named() -> None:
-    from rl_agent.config import PlantModel
+    from rl_agent.config import RIG_MODEL
     from rl_agent.trainer import outside_family
 
     card = {"model_ranges": {"k": (0.5, 10.0), "tau_s": (50.0, 3000.0), "theta_s": (0.0, 30.0),
                              "tau2_s": (0.0, 20.0)}}  # fmt: skip
-    assert outside_family(PlantModel(), card) == []
-    far = outside_family(PlantModel(tau_s=9000.0, theta_s=60.0), card)
+    assert outside_family(RIG_MODEL, card) == []
+    far = outside_family(RIG_MODEL.model_copy(update={"tau": 9000.0, "theta": 60.0}), card)
     assert far == ["tau 9000 s (pretrained on 50 .. 3000)", "theta 60 s (pretrained on 0 .. 30)"]
 
 
@@ -268,7 +268,7 @@ def test_after_its_first_episode_the_agent_proposes_from_a_model_of_it(
     tuner's, the gains in force: a slow PI the load step condemns): the real path's choice and
     gains are the batch's (``pretrain.with_model``), to the fit's tolerance."""
     untrained = meta.ContextTuner(hidden=8)
-    start = PidGains(kp=2.0, ki=0.005, kd=0.0)
+    start = Tuning(kp=2.0, ki=0.005, kd=0.0)
     state = _untrained_on_the_rig(plc_process, tmp_path, untrained, start, episodes=2,
                                   model_episodes=1)  # fmt: skip
     assert len(state.episodes) == 2 and len(state.episodes[0][0]) == context.HOLD + 1
@@ -280,6 +280,6 @@ def test_after_its_first_episode_the_agent_proposes_from_a_model_of_it(
     )  # fmt: skip
     sim = hist[1][0]
     assert real != (start.kp, start.ki, start.kd)  # the model's answer, not the tuner's
-    assert real[:2] == pytest.approx((sim.kp, sim.ki), rel=0.05), (real, sim)
-    assert max(real[2], sim.kd) <= 4.0 + 1e-3  # kd from 0: at most the trust region's floor
-    assert real[1] > 2 * start.ki  # more integral action: the slow mode is what it removes
+    assert (real.kp, real.ki) == pytest.approx((sim.kp, sim.ki), rel=0.05), (real, sim)
+    assert max(real.kd, sim.kd) <= 4.0 + 1e-3  # kd from 0: at most the trust region's floor
+    assert real.ki > 2 * start.ki  # more integral action: the slow mode is what it removes

@@ -9,12 +9,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hc900 import PidGains, builtin_map, to_hc900
+from hc900 import Tuning, builtin_map
 from labcore import config as labconfig
 from loopmath.sensitivity import max_sensitivity
 from rl_agent.config import AgentConfig
 from rl_agent.safety import (
-    Gains,
     clip_trust,
     explore,
     in_bounds,
@@ -24,36 +23,40 @@ from rl_agent.safety import (
     within_trust,
 )
 
+
+def G(kp: float, ki: float, kd: float) -> Tuning:
+    return Tuning(kp=kp, ki=ki, kd=kd)
+
 # Most cases below were seen with the settings of examples/agent-e1.toml (the paper's FOPDT model
 # in the check, Ms <= 2, a refused step halved), and their numbers are that model's; DEFAULT is
 # the configuration's own (the second-lag model, Ms <= 1.6, projection).
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "agent-e1.toml"
 CFG = labconfig.load(AgentConfig, section="agent", path=EXAMPLE, overrides={})
 DEFAULT = AgentConfig()
-FLOOR = Gains(*CFG.trust_floor)
+FLOOR = CFG.trust_floor
 
 
 @pytest.mark.parametrize("cfg", [CFG, DEFAULT], ids=["paper-fopdt", "second-lag"])
 def test_ms_is_the_analysis_modules_for_the_configured_model(cfg: AgentConfig) -> None:
-    g = Gains(2.997, 2.997 / 116.8, 0.0)
+    g = G(2.997, 2.997 / 116.8, 0.0)
     m = cfg.model
-    ref = max_sensitivity(kp=g.kp, ki=g.ki, kd=g.kd, k=m.k, tau=m.tau_s, theta=m.theta_s,
-                          tau2=m.tau2_s)  # fmt: skip
+    ref = max_sensitivity(kp=g.kp, ki=g.ki, kd=g.kd, k=m.k, tau=m.tau, theta=m.theta,
+                          tau2=m.tau2)  # fmt: skip
     assert ms(g, m, dt=1.0, tf=0.1) == pytest.approx(ref, rel=1e-3)
-    assert (m.tau2_s > 0) == (cfg is DEFAULT)
+    assert (m.tau2 > 0) == (cfg is DEFAULT)
 
 
 @pytest.mark.parametrize("cfg", [CFG, DEFAULT], ids=["e1", "defaults"])
 def test_the_unstable_tuning_an_agent_once_proposed_is_never_written(cfg: AgentConfig) -> None:
     # seen through `tanklab lab --init-kp 2`, seed 2: kp 1.50, ki 0.269 (from 0.033) oscillated
-    in_force = Gains(1.6, 0.033, 0.02)
-    bad = Gains(1.50, 0.269, 0.02)
-    floor = Gains(*cfg.trust_floor)
+    in_force = G(1.6, 0.033, 0.02)
+    bad = G(1.50, 0.269, 0.02)
+    floor = cfg.trust_floor
     assert ms(bad, cfg.model, dt=1.0, tf=0.1) > cfg.max_ms
     v = safe_tuning(bad, in_force, cfg, dt=1.0, tf=0.1)
     assert v.ms <= cfg.max_ms and (v.refused >= 1 or v.clipped) and v.gains != bad
     assert within_trust(v.gains, in_force, cfg.trust_step, floor)
-    assert v.gains.ki <= 0.033 * (1 + cfg.trust_step) + floor.ki + 1e-12
+    assert v.gains.ki <= 0.033 * (1 + cfg.trust_step) + floor[1] + 1e-12
     # with a tighter stability limit than the proposal can meet, the step is backed off
     tight = CFG.model_copy(update={"max_ms": 1.5, "trust_step": 1.0})
     v2 = safe_tuning(bad, in_force, tight, dt=1.0, tf=0.1)
@@ -61,9 +64,9 @@ def test_the_unstable_tuning_an_agent_once_proposed_is_never_written(cfg: AgentC
 
 
 def test_a_tuning_that_cannot_be_made_stable_keeps_the_gains_in_force() -> None:
-    in_force = Gains(3.0, 0.02, 0.0)
+    in_force = G(3.0, 0.02, 0.0)
     cfg = CFG.model_copy(update={"max_ms": 1.01})  # nothing passes this
-    v = safe_tuning(Gains(3.2, 0.021, 0.0), in_force, cfg, dt=1.0, tf=0.1)
+    v = safe_tuning(G(3.2, 0.021, 0.0), in_force, cfg, dt=1.0, tf=0.1)
     assert v.gains == in_force and v.refused == 6
 
 
@@ -71,17 +74,17 @@ PROJECT = CFG.model_copy(update={"stability_repair": "project"})  # the defaults
 HALVE = CFG.model_copy(update={"stability_repair": "halve"})
 
 
-def _distance(a: Gains, b: Gains, in_force: Gains) -> float:
+def _distance(a: Tuning, b: Tuning, in_force: Tuning) -> float:
     """In trust-region half-widths, the projection's metric."""
-    half = [r * CFG.trust_step + f for r, f in zip(in_force, CFG.trust_floor, strict=True)]
-    return float(np.sqrt(sum(((x - y) / h) ** 2 for x, y, h in zip(a, b, half, strict=True))))
+    half = [r * CFG.trust_step + f for r, f in zip(in_force.pid, CFG.trust_floor, strict=True)]
+    return float(np.sqrt(sum(((x - y) / h) ** 2 for x, y, h in zip(a.pid, b.pid, half, strict=True))))
 
 
 def test_a_step_across_the_stability_wall_is_projected_onto_it() -> None:
     # seen in bench.agent (seed 3 from kp = 4): the actor at the Ms wall with no derivative
     # asks for more kp and a little kd; halving keeps neither, the projection keeps the kd
-    in_force = Gains(6.0, 0.02, 0.0)
-    proposal = Gains(6.8, 0.02, 0.5)
+    in_force = G(6.0, 0.02, 0.0)
+    proposal = G(6.8, 0.02, 0.5)
     assert ms(proposal, CFG.model, dt=1.0, tf=0.1) > CFG.max_ms
     halved = safe_tuning(proposal, in_force, HALVE, dt=1.0, tf=0.1)
     near = safe_tuning(proposal, in_force, PROJECT, dt=1.0, tf=0.1)
@@ -91,15 +94,15 @@ def test_a_step_across_the_stability_wall_is_projected_onto_it() -> None:
     assert _distance(near.gains, proposal, in_force) < _distance(halved.gains, proposal, in_force)
     assert near.gains.kd > halved.gains.kd and near.gains.kp > in_force.kp
     # a proposal that passes is written as it is, under either rule
-    ok = Gains(6.1, 0.02, 1.0)
+    ok = G(6.1, 0.02, 1.0)
     assert safe_tuning(ok, in_force, PROJECT, dt=1.0, tf=0.1).gains == ok
 
 
 def test_project_kd_scale_repairs_a_step_over_the_wall_with_derivative() -> None:
     # the defaults (second-lag model, Ms <= 1.6); the kd-collapse runs of bench.agent from kp = 2: on the wall at kp 5 with kd near its
     # floor, the actor asks for more kp; the repair keeps more of that kp and takes the rest in kd
-    in_force = Gains(4.98, 0.0182, 0.5)
-    proposal = Gains(5.6, 0.0182, 0.5)
+    in_force = G(4.98, 0.0182, 0.5)
+    proposal = G(5.6, 0.0182, 0.5)
     each_alike = DEFAULT.model_copy(update={"project_kd_scale": 1.0})
     alike = safe_tuning(proposal, in_force, each_alike, dt=1.0, tf=0.1)
     kd_first = DEFAULT  # project_kd_scale 3
@@ -107,36 +110,36 @@ def test_project_kd_scale_repairs_a_step_over_the_wall_with_derivative() -> None
     for v in (alike, more_kd):
         assert v.refused == 1 and DEFAULT.max_ms - 0.01 <= v.ms <= DEFAULT.max_ms
         assert in_bounds(v.gains, DEFAULT.bounds)
-        assert within_trust(v.gains, in_force, DEFAULT.trust_step, Gains(*DEFAULT.trust_floor))
+        assert within_trust(v.gains, in_force, DEFAULT.trust_step, DEFAULT.trust_floor)
     assert DEFAULT.project_kd_scale == 3.0
     assert more_kd.gains.kd > 2 * alike.gains.kd and more_kd.gains.kp > alike.gains.kp
     assert alike.gains.kd == pytest.approx(1.18, abs=0.05)  # 1 s of kd per unit of kp pushed
     # a proposal that passes is written as it is: the scale is the repair's, not the check's
-    ok = Gains(5.0, 0.0182, 2.0)
+    ok = G(5.0, 0.0182, 2.0)
     assert safe_tuning(ok, in_force, kd_first, dt=1.0, tf=0.1).gains == ok
     with pytest.raises(ValueError, match="project_kd_scale"):
         AgentConfig(project_kd_scale=0.5)
 
 
 def test_a_projection_that_finds_nothing_falls_back_to_halving() -> None:
-    in_force = Gains(3.0, 0.02, 0.0)
+    in_force = G(3.0, 0.02, 0.0)
     cfg = PROJECT.model_copy(update={"max_ms": 1.01})  # nothing passes this
-    v = safe_tuning(Gains(3.2, 0.021, 0.0), in_force, cfg, dt=1.0, tf=0.1)
+    v = safe_tuning(G(3.2, 0.021, 0.0), in_force, cfg, dt=1.0, tf=0.1)
     assert v.gains == in_force and v.refused == 6
 
 
-def _os(g: Gains) -> float:
+def _os(g: Tuning) -> float:
     return overshoot(g, CFG.model, dt=1.0, tf=0.1)
 
 
 def test_a_ki_runaway_that_passes_ms_is_stopped_by_the_overshoot_check() -> None:
     # seen in `tanklab reproduce` with pw2 from kp = 2: ki walked to 0.095 at kp 4.94, kd 1.53;
     # Ms 1.9 let it through, the rig overshot by 39 %
-    in_force = Gains(4.8, 0.076, 1.5)
-    proposal = Gains(4.94, 0.095, 1.53)
+    in_force = G(4.8, 0.076, 1.5)
+    proposal = G(4.94, 0.095, 1.53)
     assert ms(proposal, CFG.model, dt=1.0, tf=0.1) <= CFG.max_ms and _os(proposal) > 30
     assert safe_tuning(proposal, in_force, PROJECT, dt=1.0, tf=0.1).gains == proposal
-    in_force = Gains(5.0, 0.022, 1.5)  # 10 % OS or less
+    in_force = G(5.0, 0.022, 1.5)  # 10 % OS or less
     assert _os(in_force) <= 10
     for repair in ("project", "halve"):
         cfg = CFG.model_copy(update={"max_os_pct": 10.0, "stability_repair": repair})
@@ -154,13 +157,13 @@ def test_a_ki_runaway_that_passes_ms_is_stopped_by_the_overshoot_check() -> None
 def test_above_the_overshoot_limit_a_run_may_only_come_down() -> None:
     # the paper's start from kp = 2 overshoots by about 25 %: a limit of 10 allows no more than
     # the gains in force, so steps that lower the overshoot pass and steps that raise it do not
-    start = Gains(2.0, 2 / 60, 0.02)
+    start = G(2.0, 2 / 60, 0.02)
     cfg = PROJECT.model_copy(update={"max_os_pct": 10.0})
     assert _os(start) > 20
-    down = Gains(2.4, 2 / 60, 1.0)
+    down = G(2.4, 2 / 60, 1.0)
     assert _os(down) < _os(start)
     assert safe_tuning(down, start, cfg, dt=1.0, tf=0.1).gains == down
-    up = Gains(2.0, 0.04, 0.02)
+    up = G(2.0, 0.04, 0.02)
     v = safe_tuning(up, start, cfg, dt=1.0, tf=0.1)
     assert v.refused == 1 and v.os_pct is not None and v.os_pct <= _os(start)
     # off (the defaults), neither Ms nor the gains change, and no overshoot is computed
@@ -181,51 +184,51 @@ gain = st.floats(min_value=1e-4, max_value=50.0, allow_nan=False)
 def test_exploration_never_leaves_bounds_trust_region_or_stability(
     cfg: AgentConfig, kp: float, ki: float, kd: float, seed: int, std: float
 ) -> None:
-    in_force = Gains(4.0, 4 / 60, 0.04)
-    cand = explore(Gains(kp, ki, kd), std, np.random.default_rng(seed))
+    in_force = G(4.0, 4 / 60, 0.04)
+    cand = explore(G(kp, ki, kd), std, np.random.default_rng(seed))
     v = safe_tuning(cand, in_force, cfg, dt=1.0, tf=0.1)
     assert in_bounds(v.gains, cfg.bounds)
-    assert within_trust(v.gains, in_force, cfg.trust_step, Gains(*cfg.trust_floor))
+    assert within_trust(v.gains, in_force, cfg.trust_step, cfg.trust_floor)
     assert v.ms <= cfg.max_ms
     assert v.ms == pytest.approx(ms(v.gains, cfg.model, dt=1.0, tf=0.1))
     if cfg.max_os_pct is not None:
         assert v.os_pct is not None and v.os_pct <= max(cfg.max_os_pct, _os(in_force)) + 1e-9
-    builtin_map()["loop1.reset"].check(to_hc900(PidGains(**v.gains._asdict())).reset)
+    builtin_map()["loop1.reset"].check(v.gains.to_hc900().reset)
 
 
 def test_a_reset_below_what_the_controller_accepts_is_raised_to_its_floor() -> None:
     # seen in bench.agent (policy_delay 2, from kp = 2): a tuning of Reset 0.0185 repeats/min
     # (here kp 5.4, ki 0.00167), which the PLC's register map refuses (0.02-50): the run died
-    in_force = Gains(5.0, 0.0018, 10.0)
-    proposal = Gains(5.4, 0.00167, 10.0)
+    in_force = G(5.0, 0.0018, 10.0)
+    proposal = G(5.4, 0.00167, 10.0)
     reset = builtin_map()["loop1.reset"]
     with pytest.raises(ValueError, match=r"loop1\.reset"):
-        reset.check(to_hc900(PidGains(**proposal._asdict())).reset)
+        reset.check(proposal.to_hc900().reset)
     v = safe_tuning(proposal, in_force, CFG, dt=1.0, tf=0.1)
     assert v.clipped and v.gains.kp == proposal.kp and v.gains.kd == proposal.kd
-    hc = to_hc900(PidGains(**v.gains._asdict()))
+    hc = v.gains.to_hc900()
     assert reset.check(hc.reset) == pytest.approx(0.02, rel=1e-5)
     assert within_trust(v.gains, in_force, CFG.trust_step, FLOOR)
     assert not in_bounds(proposal, CFG.bounds) and in_bounds(v.gains, CFG.bounds)
 
 
 def test_trust_region_is_relative_with_an_absolute_floor() -> None:
-    ref = Gains(2.0, 0.01, 0.0)
-    g = clip_trust(Gains(10.0, 0.0, 1.0), ref, 0.25, Gains(0.05, 0.0005, 0.01))
-    assert g == pytest.approx(Gains(2.55, 0.0075 - 0.0005, 0.01))
+    ref = G(2.0, 0.01, 0.0)
+    g = clip_trust(G(10.0, 0.0, 1.0), ref, 0.25, (0.05, 0.0005, 0.01))
+    assert g.pid == pytest.approx((2.55, 0.0075 - 0.0005, 0.01))
 
 
 def test_exploration_is_seeded_and_log_normal() -> None:
-    a = [explore(Gains(1, 1, 1), 0.1, np.random.default_rng(3)) for _ in range(2)]
+    a = [explore(G(1, 1, 1), 0.1, np.random.default_rng(3)) for _ in range(2)]
     assert a[0] == a[1]
-    draws = np.log([explore(Gains(1, 1, 1), 0.1, np.random.default_rng(i)) for i in range(2000)])
+    draws = np.log([explore(G(1, 1, 1), 0.1, np.random.default_rng(i)).pid for i in range(2000)])
     assert draws.mean() == pytest.approx(0.0, abs=0.01)
     assert draws.std() == pytest.approx(0.1, rel=0.05)
 
 
 def test_kd_is_explored_in_seconds_when_asked_even_from_zero() -> None:
     # log-normal, a kd of 0 is never explored; with kd_std (s) it is, and never below 0
-    mean = Gains(4.0, 0.02, 0.0)
+    mean = G(4.0, 0.02, 0.0)
     assert {explore(mean, 0.2, np.random.default_rng(i)).kd for i in range(50)} == {0.0}
     draws = [explore(mean, 0.2, np.random.default_rng(i), kd_std=2.0) for i in range(2000)]
     kd = np.array([g.kd for g in draws])

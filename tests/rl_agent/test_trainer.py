@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from hc900 import Tuning
 from hmi_client import data
 from hmi_client.config import PlcConnection
 from hmi_client.experiments import ExperimentRunner, Progress, Supervisor, preset
@@ -22,6 +23,10 @@ from hmi_client.tags import TagClient
 from rl_agent.config import AgentConfig
 from rl_agent.replay import FILTER_WARMUP, observations
 from rl_agent.trainer import Trainer
+
+
+def G(kp: float, ki: float, kd: float) -> Tuning:
+    return Tuning(kp=kp, ki=ki, kd=kd)
 
 
 def read_plc(port: int, *names: str) -> dict[str, float]:
@@ -72,9 +77,8 @@ def test_agent_writes_gains_each_episode(
     assert [h.explored for h in state.history] == [True, True, not on_policy_last, False]
     if on_policy_last:
         third = state.history[2]
-        assert third.written_gains == (third.kp, third.ki, third.kd)
-    assert state.history[-1].written_gains == (state.history[-1].kp, state.history[-1].ki,
-                                               state.history[-1].kd)  # fmt: skip
+        assert third.written_gains == third.tuning
+    assert state.history[-1].written_gains == state.history[-1].tuning
     v = read_plc(plc.port, "loop1.gain", "loop1.reset", "loop1.rate", "loop1.ktau", "lab.agent_ack")
     last = state.history[-1]
     assert v["loop1.gain"] == pytest.approx(last.kp, rel=1e-6)
@@ -150,7 +154,7 @@ def test_exploration_is_bounded_and_a_fallback_episode_is_learned_from(
     recorded as a fallback (the writes explored but for the last two: on_policy_last), and its
     samples still reach replay. The PLC's
     exploration steps on u are on in the training episodes and off once training is over."""
-    from rl_agent.safety import Gains, ms, within_trust
+    from rl_agent.safety import ms, within_trust
 
     plc = plc_process("--speed", "max", "--start-held")
     cfg = AgentConfig(
@@ -180,10 +184,10 @@ def test_exploration_is_bounded_and_a_fallback_episode_is_learned_from(
     # the last two are the actor's own: the last episode runs its gains (on_policy_last)
     assert [h.explored for h in hist] == [True, True, False, False]
     assert sizes == sorted(set(sizes)) and sizes[0] > 0  # every episode added transitions
-    prev = Gains(*cfg.initial_gains[:3])
+    prev = G(*cfg.initial_gains[:3])
     for h in hist:
         g = h.written_gains
-        assert within_trust(g, prev, cfg.trust_step, Gains(*cfg.trust_floor))
+        assert within_trust(g, prev, cfg.trust_step, cfg.trust_floor)
         assert ms(g, cfg.model, dt=1.0, tf=0.1) <= cfg.max_ms
         assert cfg.bounds.kp[0] <= g.kp <= cfg.bounds.kp[1]
         prev = g
@@ -274,9 +278,8 @@ def test_mirrored_exploration_draws_each_second_tuning_the_other_side(
     space for kp and ki, in seconds for kd); without it, each is fresh. Neither changes what
     the safety check lets through, and the first draw of each pair is the unmirrored one."""
     from rl_agent.history import EpisodeLog
-    from rl_agent.safety import Gains
 
-    def draws(on: bool) -> list[Gains]:
+    def draws(on: bool) -> list[Tuning]:
         cfg = AgentConfig(explore_mirrored=on, max_ms=5.0, trust_step=1.0, seed=3)
         trainer = Trainer(cfg, TagClient(PlcConnection(port=1)), tmp_path / str(on), episodes=9)
         trainer.dt, trainer.tf = 1.0, cfg.tf
@@ -284,7 +287,7 @@ def test_mirrored_exploration_draws_each_second_tuning_the_other_side(
         out = []
         for ep in range(1, 5):  # the actor's gains held: only the draws move
             entry = EpisodeLog(ep, kp, ki, kd, ktau, 0, 0, False, 0)
-            trainer.propose(entry, Gains(kp, ki, kd), last=False)
+            trainer.propose(entry, G(kp, ki, kd), last=False)
             assert entry.explored and entry.refused == 0 and not entry.clipped
             trainer.state.history.append(entry)  # as the trainer's loop does
             out.append(entry.written_gains)

@@ -16,7 +16,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-from hc900 import HC900Tuning, from_hc900
+from hc900 import HC900Tuning, Tuning
 from hmi_client.config import PlcConnection
 from hmi_client.tags import TagClient
 from rl_agent.config import GainBounds
@@ -97,10 +97,11 @@ def test_pid_tuning_writes_gain_reset_rate_in_auto() -> None:
     env = PidTuningEnv(**SHORT_TUNING)  # type: ignore[arg-type]
     try:
         obs, info = env.reset(seed=0)
-        assert info["gains"] == pytest.approx({"kp": 4.0, "ki": 4 / 60, "kd": 0.04}, rel=1e-6)
+        want = {"kp": 4.0, "ki": 4 / 60, "kd": 0.04, "ktau": 0.1, "tf": 0.1}
+        assert info["gains"] == pytest.approx(want, rel=1e-6)
         obs, r, _, truncated, info = env.step(np.array([3.0, 0.02, 1.5], dtype=np.float32))
         v = read(env.address, "loop1.gain", "loop1.reset", "loop1.rate", "loop1.auto")
-        g = from_hc900(HC900Tuning(gain=v["loop1.gain"], reset=v["loop1.reset"],
+        g = Tuning.from_hc900(HC900Tuning(gain=v["loop1.gain"], reset=v["loop1.reset"],
                                    rate=v["loop1.rate"]))  # fmt: skip
         assert (g.kp, g.ki, g.kd) == pytest.approx((3.0, 0.02, 1.5), rel=1e-5)
         assert v["loop1.auto"] == 1.0 and info["setpoint"] == 65.0 and not truncated

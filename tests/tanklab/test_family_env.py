@@ -64,7 +64,7 @@ def test_the_heldout_split_and_given_gains() -> None:
     v = gym.make_vec("tanklab.envs:TankFamily-v0", num_envs=2, tanks="heldout", **SHORT)
     _obs, info = v.reset(seed=0, options={"gains": [(4.0, 0.05, 1.0), (500.0, 9.0, 999.0)]})
     assert Tank(**info["tank"][0]) == Tank()  # the paper's rig leads the split
-    assert info["gains"][0] == {"kp": 4.0, "ki": 0.05, "kd": 1.0}
+    assert info["gains"][0] == {"kp": 4.0, "ki": 0.05, "kd": 1.0, "ktau": 0.1, "tf": 0.1}
     g = info["gains"][1]  # clipped into the bounds, as a PLC would hold them
     assert g["kp"] == BOUNDS["kp"][1] and g["kd"] == BOUNDS["kd"][1]
     v.close()

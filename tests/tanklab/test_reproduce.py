@@ -14,16 +14,17 @@ from typing import Any
 
 import pytest
 
-from hc900 import PidGains
+from hc900 import Tuning
 from hmi_client.analysis.evaluation import Evaluation, Metrics, summarise
 from hmi_client.config import PlcConnection
 from hmi_client.data import read_rows
-from rl_agent.config import AgentConfig, PlantModel
+from loopmath.model import LoopModel
+from rl_agent.config import AgentConfig
 from rl_agent.history import EpisodeLog
 from rl_agent.session import train_in_lab
 from tanklab import outdir, report
 from tanklab.report import mean_std, ordering, tables
-from tanklab.results import StudyResults, Tuning
+from tanklab.results import StudyResults, StudyTuning
 from tanklab.study import fresh_rig
 from tests.tanklab.helpers import run_tanklab
 
@@ -232,7 +233,7 @@ def test_an_rl_run_of_the_study_does_not_depend_on_what_ran_before_it(
     sample the run on a soft-PLC that ran nothing before it."""
     _, res, _ = study
     m = res["check_model"]
-    model = PlantModel(k=m["K"], tau_s=m["tau"], tau2_s=m["tau2"], theta_s=m["theta"])
+    model = LoopModel(k=m["K"], tau=m["tau"], tau2=m["tau2"], theta=m["theta"])
     cfg = AgentConfig(seed=0, init_kp=2.0, model=model)
     kp, ki, kd, ktau = cfg.initial_gains
     plc = plc_process("--speed", "max", "--start-held", "--seed", "7")  # another stream at first
@@ -240,8 +241,8 @@ def test_an_rl_run_of_the_study_does_not_depend_on_what_ran_before_it(
     hist: list[EpisodeLog] = []
 
     async def alone() -> None:
-        await fresh_rig(conn, seed=0, every=10, sp=60.0, gains=PidGains(kp=kp, ki=ki, kd=kd),
-                        ktau=ktau)  # fmt: skip
+        await fresh_rig(conn, seed=0, every=10, sp=60.0,
+                        gains=Tuning(kp=kp, ki=ki, kd=kd, ktau=ktau))  # fmt: skip
         await train_in_lab(conn, cfg, tmp_path / "alone", episodes=res["config"]["episodes"],
                            hold_s=res["config"]["hold_s"], on_episode=hist.append, release=False)  # fmt: skip
 
@@ -260,7 +261,7 @@ def test_an_rl_run_of_the_study_does_not_depend_on_what_ran_before_it(
     ]
 
 
-Fake = tuple[dict[str, Tuning], dict[str, dict[str, Evaluation]]]
+Fake = tuple[dict[str, StudyTuning], dict[str, dict[str, Evaluation]]]
 
 
 def _fake(values: dict[str, tuple[str, dict[str, float]]]) -> Fake:
@@ -270,7 +271,7 @@ def _fake(values: dict[str, tuple[str, dict[str, float]]]) -> Fake:
         label = {"simc_tc20": "SIMC Tc=20", "relay_slow": "relay slow", "best": "best PID"}.get(
             name, name
         )
-        tun[name] = Tuning(label=label, family=family, ms=1.3, kp=1.0, ki=0.01, kd=0.0,
+        tun[name] = StudyTuning(label=label, family=family, ms=1.3, kp=1.0, ki=0.01, kd=0.0,
                            gain=1.0, reset=0.6, rate=0.0, mode="slow" if family == "relay" else None,
                            tc=20.0 if name == "simc_tc20" else None)  # fmt: skip
         full = {"iae": 1.0, "ise": 1.0, "tv": 1.0, "tv_u": 1.0, "os_pct": 1.0, "st_s": 1.0, **m}

@@ -84,9 +84,10 @@ def test_bad_flags_name_the_field_and_start_nothing(
 def test_a_run_spec_refuses_what_it_could_not_run() -> None:
     from pydantic import ValidationError
 
-    from tanklab.sweep import FixedGains, RunConfig
+    from hc900 import Tuning
+    from tanklab.sweep import FixedTuning, RunConfig
 
-    simc = FixedGains(label="SIMC Tc=20", key="simc_tc20", kp=2.9, ki=0.024, kd=0.0, ktau=0.1)
+    simc = FixedTuning(label="SIMC Tc=20", key="simc_tc20", tuning=Tuning(kp=2.9, ki=0.024, kd=0.0))
     assert RunSpec(config=simc, seed=0, conditions=("nominal",)).key == "simc_tc20_s0"
     with pytest.raises(ValidationError, match="fixed-gains run is its evaluation"):
         RunSpec(config=simc, seed=0, conditions=())
@@ -94,7 +95,7 @@ def test_a_run_spec_refuses_what_it_could_not_run() -> None:
         RunSpec(config=RunConfig(init_kp=4.0), seed=0, conditions=("nominal", "windy"))
     assert RunSpec(config=RunConfig(init_kp=4.0), seed=0, conditions=()).conditions == ()
     with pytest.raises(ValidationError, match="key"):
-        FixedGains(label="x", key="has space", kp=1, ki=0, kd=0, ktau=0.1)
+        FixedTuning(label="x", key="has space", tuning=Tuning(kp=1, ki=0, kd=0))
     # an entry's config comes back as its kind
     again = RunSpec.model_validate({"config": simc.model_dump(), "seed": 0})
-    assert isinstance(again.config, FixedGains) and again.config == simc
+    assert isinstance(again.config, FixedTuning) and again.config == simc

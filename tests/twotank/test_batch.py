@@ -11,13 +11,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from hc900 import LoopTags, PidGains, to_hc900
+from hc900 import LoopTags, Tuning
 from hmi_client.config import PlcConnection
 from hmi_client.data import read_rows
 from hmi_client.experiments import evaluate as hmi_evaluate
 from hmi_client.experiments import load_step as hmi_load_step
 from loopmath import robust
-from loopmath.identify import Model
+from loopmath.fopdt import StepModels
+from loopmath.model import LoopModel
 from plc_emulator.config import EmulatorConfig
 from plc_emulator.scan import ScanEngine
 from tests.plc_emulator.helpers import write_tag
@@ -31,14 +32,14 @@ MEMBER = Tank(
     r_tank_cm=14.0, r_pipe_cm=0.6, f_max_lpm=80.0, tau_p_s=2.5, tau_in_s=0.7, tau_out_s=3.1,
     tau_m_s=1.2, dead_time_s=7.3, valve_pct=70.0, noise_cm=0.0, span_cm=200.0, level_pct=45.0,
 )  # fmt: skip
-GAINS = PidGains(kp=3.0, ki=0.01, kd=6.0)
+GAINS = Tuning(kp=3.0, ki=0.01, kd=6.0)
 
 
-def _engine_evaluation(tank: Tank, gains: PidGains) -> np.ndarray:
+def _engine_evaluation(tank: Tank, gains: Tuning) -> np.ndarray:
     """The level every second through the evaluation, on the soft-PLC's own scan engine driven
     as the HMI drives it (gains and setpoints written to its registers)."""
     eng = ScanEngine(EmulatorConfig(plant=tank, noise_cm=0.0, seed=1))
-    for tag, value in LoopTags.named("loop1").tuning_values(to_hc900(gains)).items():
+    for tag, value in LoopTags.named("loop1").tuning_values(gains.to_hc900()).items():
         write_tag(eng.image, tag, value)
     levels = []
     sps = tank.evaluation_setpoints
@@ -50,7 +51,7 @@ def _engine_evaluation(tank: Tank, gains: PidGains) -> np.ndarray:
     return np.array(levels)
 
 
-def _batch_evaluation(tanks: list[Tank], gains: list[PidGains]) -> np.ndarray:
+def _batch_evaluation(tanks: list[Tank], gains: list[Tuning]) -> np.ndarray:
     b = Batch(tanks, gains)
     levels = []
     sps = np.array([t.evaluation_setpoints for t in tanks])
@@ -65,7 +66,7 @@ def _batch_evaluation(tanks: list[Tank], gains: list[PidGains]) -> np.ndarray:
 def test_one_member_batched_is_the_soft_plcs_scan_to_a_micrometre() -> None:
     plc = _engine_evaluation(MEMBER, GAINS)
     # the member among others (the paper's rig, another tuning): a column is its own tank
-    both = _batch_evaluation([Tank(noise_cm=0.0), MEMBER], [PidGains(kp=4, ki=0.05, kd=1), GAINS])
+    both = _batch_evaluation([Tank(noise_cm=0.0), MEMBER], [Tuning(kp=4, ki=0.05, kd=1), GAINS])
     assert len(plc) == 1260
     assert np.ptp(plc) > 8.0  # the steps moved the level: 5 % of a 200 cm span is 10 cm
     assert np.max(np.abs(both[:, 1] - plc)) < 1e-6
@@ -75,7 +76,7 @@ def test_the_compiled_path_is_the_numpy_path_to_the_bit() -> None:
     """numba's compilation of the same functions, against numpy's run of them: every tank of a
     family sample, noise on, a setpoint step and a change of gains midway."""
     tanks = family.sample(12, seed=2)
-    gains = [PidGains(kp=1.0 + 0.5 * i, ki=0.004 * (i + 1), kd=float(i)) for i in range(12)]
+    gains = [Tuning(kp=1.0 + 0.5 * i, ki=0.004 * (i + 1), kd=float(i)) for i in range(12)]
     runs = []
     for engine in ("numpy", "jit"):
         b = Batch(tanks, gains, noise=True, seed=11, engine=engine)
@@ -97,7 +98,7 @@ def test_each_tank_can_have_its_own_flow_gain_factor() -> None:
     """A factor a tank (pretraining perturbs each rollout's episodes apart) is, on each tank,
     that factor alone, on both engines."""
     tanks = family.sample(3, seed=1)
-    gains = [PidGains(kp=3.0, ki=0.02, kd=0.0)] * 3
+    gains = [Tuning(kp=3.0, ki=0.02, kd=0.0)] * 3
 
     def levels(factor: Any, engine: str) -> Any:
         b = Batch(tanks, gains, engine=engine)
@@ -193,7 +194,7 @@ def test_the_load_steps_integrated_error_is_the_output_move_over_ki() -> None:
     the span; 1 cm is 1 % on the paper's rig), and without overshoot the IAE is its size: the
     load step's two halves are the valve's close and its reopening."""
     rig = Tank(noise_cm=0.0)
-    slow = PidGains(kp=1.0, ki=0.004, kd=0.0)
+    slow = Tuning(kp=1.0, ki=0.004, kd=0.0)
     sp = rig.evaluation_setpoints[-1]
     b = Batch([rig], [slow], start_level_cm=[sp])
     u_before = float(np.ravel(b.state.level.out)[0])
@@ -215,7 +216,7 @@ def test_the_load_step_batched_is_the_hmis_over_modbus(plc_process: Any, tmp_pat
     the batch's: the same integrated error, from rest at 63 cm."""
     plc = plc_process("--speed", "max", "--start-held", "--noise-cm", "0")
     conn = PlcConnection(port=plc.port, timeout_s=5.0)
-    g = PidGains(kp=3.0, ki=0.03, kd=6.0)
+    g = Tuning(kp=3.0, ki=0.03, kd=6.0)
     run = hmi_load_step(conn, g, tmp_path / "load", hold_s=600.0, settle_s=3000.0)
     iae = asyncio.run(asyncio.wait_for(run, timeout=180))
     (mine,) = batch.load_step([Tank(noise_cm=0.0)], [g], hold_s=600.0)
@@ -224,8 +225,8 @@ def test_the_load_step_batched_is_the_hmis_over_modbus(plc_process: Any, tmp_pat
     assert [r.valve_pct for r in (rows[0], rows[599], rows[600], rows[-1])] == [70, 70, 100, 100]
 
 
-def _second_lag(m: batch.StepModels) -> Model:
-    return Model(k=m.k2_pct, tau=m.sopdt.tau, tau2=m.sopdt.tau2, theta=m.sopdt.theta)
+def _second_lag(m: StepModels) -> LoopModel:
+    return LoopModel(k=m.sopdt.k_pct, tau=m.sopdt.tau, tau2=m.sopdt.tau2, theta=m.sopdt.theta)
 
 
 def test_the_model_conditions_are_the_step_tests_refitted_under_each_condition() -> None:
@@ -254,7 +255,7 @@ def test_the_robust_score_on_the_rigs_model_is_the_batched_rigs() -> None:
     rig = best.quiet(Tank())
     model = _second_lag(batch.step_test([rig])[0])
     out = rig.operating_out_pct
-    for g in (PidGains(kp=2.909, ki=0.02385, kd=0.0), PidGains(kp=3.548, ki=0.01774, kd=0.0)):
+    for g in (Tuning(kp=2.909, ki=0.02385, kd=0.0), Tuning(kp=3.548, ki=0.01774, kd=0.0)):
         on_rig = best.robust_scores([(0, g)], [rig], [math.inf])[0]
         on_model = robust.model_score(g, model, out, math.inf)
         for c in robust.CONDITIONS:

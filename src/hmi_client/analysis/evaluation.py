@@ -8,7 +8,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, field_validator
 
-from hc900 import PidGains
+from hc900 import Tuning
 from hmi_client.data import Row
 from loopmath.metrics import MetricsError, StepMetrics, average, step_metrics
 
@@ -81,7 +81,7 @@ class Evaluation(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     condition: str
-    gains: PidGains | None  # None: the gains the PLC had
+    gains: Tuning | None  # None: the gains the PLC had
     steps: dict[int, StepResult]  # per episode that was a step change
     average: Metrics  # over the step changes
     data_file: str  # the run's process data

@@ -11,10 +11,11 @@ matplotlib.use("Agg")
 
 import matplotlib.pyplot as plt
 
-from loopmath.fopdt import Fopdt, StepData, response
+from loopmath.fopdt import StepData, StepFit
+from loopmath.model import response
 
 
-def fit_figure(steps: Sequence[StepData], model: Fopdt, path: Path) -> Path:
+def fit_figure(steps: Sequence[StepData], model: StepFit, path: Path) -> Path:
     """Draw the data (one colour per step) and the model's response (dashed) to ``path``."""
     fig, ax = plt.subplots(figsize=(7, 4))
     for i, s in enumerate(steps):

@@ -17,7 +17,9 @@ import math
 from pathlib import Path
 from typing import Any
 
-from loopmath.fopdt import Fopdt, Sopdt
+from pydantic import ValidationError
+
+from loopmath.fopdt import StepFit
 
 SECOND_LAG = "second_lag"
 
@@ -26,7 +28,7 @@ class ModelFileError(ValueError):
     """A model file that cannot be read, or lacks a model; the message says what is wrong."""
 
 
-def models_doc(fopdt: Fopdt, sopdt: Sopdt | None) -> dict[str, Any]:
+def models_doc(fopdt: StepFit, sopdt: StepFit | None) -> dict[str, Any]:
     """What :func:`write_models` writes."""
     doc: dict[str, Any] = fopdt.as_dict()
     if sopdt is not None:
@@ -34,7 +36,7 @@ def models_doc(fopdt: Fopdt, sopdt: Sopdt | None) -> dict[str, Any]:
     return doc
 
 
-def write_models(path: Path, fopdt: Fopdt, sopdt: Sopdt | None) -> dict[str, Any]:
+def write_models(path: Path, fopdt: StepFit, sopdt: StepFit | None) -> dict[str, Any]:
     """Write the models to ``path``; returns the document written."""
     doc = models_doc(fopdt, sopdt)
     path.write_text(json.dumps(doc, indent=2), encoding="utf-8")
@@ -55,7 +57,7 @@ def _optional(d: dict[str, Any], key: str) -> float:
     return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else math.nan
 
 
-def read_models(path: Path) -> tuple[Fopdt, Sopdt | None]:
+def read_models(path: Path) -> tuple[StepFit, StepFit | None]:
     """The FOPDT model in ``path``, and its second-lag model if it has one (ModelFileError
     saying what is missing or wrong otherwise). The values' ranges are the caller's to check."""
     try:
@@ -64,25 +66,21 @@ def read_models(path: Path) -> tuple[Fopdt, Sopdt | None]:
         raise ModelFileError(str(exc)) from exc
     if not isinstance(doc, dict):
         raise ModelFileError(f"a JSON object was expected, not {type(doc).__name__}")
-    fopdt = Fopdt(
-        _number(doc, "K", "it"),
-        _number(doc, "tau", "it"),
-        _number(doc, "theta", "it"),
-        _optional(doc, "rms"),
-        _optional(doc, "r2"),
-    )
+    fopdt = _fit(doc, ("K", "tau", "theta"), "it")
     lag = doc.get(SECOND_LAG)
     if lag is None:
         return fopdt, None
     if not isinstance(lag, dict):
         raise ModelFileError(f"{SECOND_LAG!r} is {lag!r}, not an object")
-    where = SECOND_LAG
-    sopdt = Sopdt(
-        _number(lag, "K", where),
-        _number(lag, "tau", where),
-        _number(lag, "tau2", where),
-        _number(lag, "theta", where),
-        _optional(lag, "rms"),
-        _optional(lag, "r2"),
-    )
-    return fopdt, sopdt
+    return fopdt, _fit(lag, ("K", "tau", "tau2", "theta"), SECOND_LAG)
+
+
+def _fit(d: dict[str, Any], keys: tuple[str, ...], where: str) -> StepFit:
+    """One model of the file, its values checked as a model's are (tau > 0, theta >= 0)."""
+    values = {k.lower(): _number(d, k, where) for k in keys}
+    try:
+        return StepFit(**values, rms=_optional(d, "rms"), r2=_optional(d, "r2"),
+                       second_lag="tau2" in keys)  # fmt: skip
+    except ValidationError as exc:
+        e = exc.errors()[0]
+        raise ModelFileError(f"{where}'s {e['loc'][0]!r} is {e['input']!r}: {e['msg']}") from None

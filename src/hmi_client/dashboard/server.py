@@ -36,7 +36,7 @@ from starlette.responses import FileResponse, JSONResponse, Response, StreamingR
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
-from hc900 import LEVEL, PidGains
+from hc900 import LEVEL, Tuning
 from hmi_client.dashboard.access import Access, Refusal, new_token
 from hmi_client.dashboard.audit import AuditEntry, AuditLog
 from hmi_client.errors import PlcError, RequestRefused, TagError
@@ -113,7 +113,7 @@ def parse_write(body: object, plc: TagClient) -> dict[str, float]:
         if not isinstance(g, dict):
             raise TagError("gains must be an object with kp, ki, kd")
         try:
-            gains = PidGains(kp=float(g["kp"]), ki=float(g["ki"]), kd=float(g["kd"]))
+            gains = Tuning(kp=float(g["kp"]), ki=float(g["ki"]), kd=float(g["kd"]))
             return LEVEL.tuning_values(plc.tuning_for(gains))
         except (KeyError, TypeError, ValueError) as exc:
             raise TagError(f"gains: {exc}") from None

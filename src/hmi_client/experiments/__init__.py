@@ -23,7 +23,6 @@ from hmi_client.experiments.presets import (
 from hmi_client.experiments.procedures import (
     RobustBest,
     Sensitivity,
-    StepModels,
     evaluate,
     find_best,
     find_best_robust,
@@ -72,7 +71,6 @@ __all__ = [
     "Sensitivity",
     "Sine",
     "SineAborted",
-    "StepModels",
     "Supervisor",
     "evaluate",
     "exactly",

@@ -12,7 +12,7 @@ from typing import Any, NamedTuple, TypeVar
 
 import numpy as np
 
-from hc900 import LoopTags, PidGains, from_hc900
+from hc900 import LoopTags, Tuning
 from hmi_client import data
 from hmi_client.analysis.evaluation import (
     Evaluation,
@@ -32,7 +32,7 @@ from hmi_client.experiments.presets import (
 from hmi_client.experiments.runner import ExperimentRunner, RunSummary
 from hmi_client.experiments.schema import Experiment, ExperimentError, Phase, Sine, Supervisor
 from hmi_client.tags import TagClient
-from loopmath.fopdt import Fopdt, Sopdt, fit, fit_sopdt
+from loopmath.fopdt import StepModels, fit, fit_sopdt
 from loopmath.gain_search import GainSearch, Trial, search
 from loopmath.metrics import average
 from loopmath.oracle import Evaluated, Oracle
@@ -56,7 +56,7 @@ async def run_schedule(conn: PlcConnection, exp: Experiment, out_dir: Path) -> R
 
 async def evaluate(
     conn: PlcConnection,
-    gains: PidGains | None,
+    gains: Tuning | None,
     out_dir: Path,
     *,
     condition: str = "nominal",
@@ -114,11 +114,11 @@ def _history(out_dir: Path, on_trial: Callable[[T], None] | None) -> Callable[[T
 
 def _objective(
     conn: PlcConnection, out_dir: Path, **kw: Any
-) -> Callable[[PidGains], Awaitable[tuple[float, float]]]:
+) -> Callable[[Tuning], Awaitable[tuple[float, float]]]:
     """The paper's evaluation of a tuning on the PLC, recorded as ``out_dir/trial-NNN``."""
     count = 0
 
-    async def objective(g: PidGains) -> tuple[float, float]:
+    async def objective(g: Tuning) -> tuple[float, float]:
         nonlocal count
         count += 1
         r = await evaluate(conn, g, out_dir / f"trial-{count:03d}", **kw)
@@ -136,7 +136,7 @@ async def search_gains(
     seed: int = 0,
     hold_s: float = 240.0,
     settle_s: float = 300.0,
-    start: list[PidGains] | None = None,
+    start: list[Tuning] | None = None,
     release: bool = True,
     on_trial: Callable[[Trial], None] | None = None,
     setpoints: list[float] | None = None,
@@ -157,7 +157,7 @@ async def find_best(
     conn: PlcConnection,
     out_dir: Path,
     *,
-    starts: list[PidGains],
+    starts: list[Tuning],
     budget: int = 80,
     max_os: float = 8.0,
     hold_s: float = 240.0,
@@ -183,7 +183,7 @@ async def find_best(
 
 async def load_step(
     conn: PlcConnection,
-    gains: PidGains | None,
+    gains: Tuning | None,
     out_dir: Path,
     *,
     hold_s: float = LOAD_HOLD_S,
@@ -209,7 +209,7 @@ async def load_step(
 
 async def robust_score(
     conn: PlcConnection,
-    gains: PidGains,
+    gains: Tuning,
     out_dir: Path,
     *,
     load_limit: float,
@@ -236,7 +236,7 @@ async def robust_score(
     score = RobustScore(outcomes, load, load_limit, load_rtol=MEASURED_LOAD_RTOL,
                         os_tol=MEASURED_OS_TOL)  # fmt: skip
     (out_dir / "score.json").write_text(
-        json.dumps({"gains": gains.model_dump(), **score.as_dict()}, indent=2), encoding="utf-8"
+        json.dumps({"gains": gains.pid_dict(), **score.as_dict()}, indent=2), encoding="utf-8"
     )
     return score
 
@@ -245,7 +245,7 @@ class RobustBest(NamedTuple):
     """The robust oracle's search on the PLC, with what it was judged against."""
 
     oracle: Oracle
-    reference: PidGains  # the load step's reference tuning (SIMC)
+    reference: Tuning  # the load step's reference tuning (SIMC)
     load_limit: float  # its load IAE, PV units x s
     scores: dict[int, RobustScore]  # each trial's, by trial number
 
@@ -254,8 +254,8 @@ async def find_best_robust(
     conn: PlcConnection,
     out_dir: Path,
     *,
-    reference: PidGains,
-    starts: list[PidGains],
+    reference: Tuning,
+    starts: list[Tuning],
     budget: int = 40,
     restarts: int = 1,
     hold_s: float = 240.0,
@@ -296,7 +296,7 @@ class Sensitivity(NamedTuple):
     """What ``sensitivity_test`` measured: |S| at each frequency, for the tuning in force."""
 
     points: list[SinePoint]
-    gains: PidGains  # the level loop's, as the PLC held them
+    gains: Tuning  # the level loop's, as the PLC held them
     dt: float  # its sample time, s
     tf: float  # its derivative filter
     setpoint: float  # PV units
@@ -333,7 +333,7 @@ async def sensitivity_test(
         raise ExperimentError(f"the output's amplitude must be in (0, 10] %, not {amp_out:g}")
     async with TagClient(conn) as plc:
         tags = LoopTags.named("loop1")
-        gains = from_hc900(tags.read_tuning(await plc.read(*tags.tuning)))
+        gains = await plc.read_tuning(loop=tags.n)
         dt, _, tf = await level_loop_law(plc)
         lo, hi = plc.map.pv_span("loop1")
         sp = (await plc.read("loop1.wsp"))["loop1.wsp"] if setpoint is None else setpoint
@@ -361,14 +361,6 @@ async def sensitivity_test(
     return Sensitivity(points, gains, dt, tf, sp, summary.data_file)
 
 
-class StepModels(NamedTuple):
-    """What a step test fits: the FOPDT model (SIMC's, the paper's) and the one with a second
-    lag (the stability check's: see :mod:`loopmath.fopdt`)."""
-
-    fopdt: Fopdt
-    sopdt: Sopdt
-
-
 async def run_step_test(
     conn: PlcConnection,
     out_dir: Path,
@@ -382,7 +374,9 @@ async def run_step_test(
     exp = preset("step-test", du=du, hold_s=hold_s, release=release)
     summary = await run_schedule(conn, exp, out_dir)
     steps = steps_from_rows(data.read_rows(summary.data_file))  # this run's file only
-    first = fit(steps)
+    regmap = TagClient(conn).map  # the PV's range and units, which K is in
+    lo, hi = regmap.pv_span("loop1")
+    first = fit(steps, pv_span=hi - lo, units=regmap["loop1.pv"].unit or "%")
     return StepModels(first, fit_sopdt(steps, start=first))
 
 

@@ -26,7 +26,7 @@ from types import TracebackType
 
 import structlog
 
-from hc900 import LoopTags, from_hc900
+from hc900 import LoopTags
 from hc900.errors import ValueOutOfRange
 from hc900.sample import LevelSample
 from hmi_client import data, episodes
@@ -270,7 +270,7 @@ class ExperimentRunner:
                 }
             )
         if exp.gains is not None:
-            await self.plc.write_gains(exp.gains)
+            await self.plc.write_tuning(exp.gains)
         if exp.wait_for_gains:
             await self._meet_agent()
         await self.plc.write({"lab.episode": 0, "loop1.auto": 1, "loop1.wsp": exp.initial_sp})
@@ -335,10 +335,10 @@ class ExperimentRunner:
     async def _retune(self, factors: tuple[float, float, float]) -> None:
         """An operator's retune: the gains in force times ``factors``, as the HC900 holds them."""
         tags = LoopTags.named("loop1")
-        now = from_hc900(tags.read_tuning(await self.plc.read(*tags.tuning)))
+        now = await self.plc.read_tuning(loop=tags.n)
         kp, ki, kd = (g * f for g, f in zip((now.kp, now.ki, now.kd), factors, strict=True))
         new = feasible_gains(kp, ki, kd)
-        await self.plc.write_gains(new)
+        await self.plc.write_tuning(new)
         self.events.emit("retune", **{f"{k}_before": v for k, v in now.model_dump().items()},
                          **new.model_dump())  # fmt: skip
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from hc900 import PidGains
+from hc900 import Tuning
 from hmi_client.errors import HmiError
 
 
@@ -188,10 +188,10 @@ class Experiment(BaseModel):
     )
     phases: list[Phase] = Field(min_length=1, description="what to run, in order")
     supervisor: Supervisor = Field(default_factory=Supervisor, description="the safe-gain fallback")
-    gains: PidGains | None = Field(
+    gains: Tuning | None = Field(
         default=None, description="level loop gains to start with (kp, ki, kd)"
     )
-    safe_gains: PidGains | None = Field(
+    safe_gains: Tuning | None = Field(
         default=None, description="safe gains to give the PLC (kp, ki, kd)"
     )
     wait_for_gains: bool = Field(

@@ -35,7 +35,7 @@ import numpy.typing as npt
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from hc900 import PidGains
+from hc900 import Tuning
 from loopmath.oracle import feasible_gains
 from rl_agent.rewards import DU2_WEIGHT
 from tanklab.envs.base import RESPONSE, check_schedule, named_cost, response_features
@@ -49,7 +49,7 @@ F64 = npt.NDArray[np.float64]
 FEATURES = (*RESPONSE, "kp", "ki", "kd")
 # Gains any member's PLC may be given: wide enough for every tank of the family's best PID.
 BOUNDS = {"kp": (0.05, 100.0), "ki": (1e-5, 1.0), "kd": (0.0, 300.0)}
-def start_gains(tank: Tank, init_kp: float = 4.0) -> PidGains:
+def start_gains(tank: Tank, init_kp: float = 4.0) -> Tuning:
     """:func:`~twotank.family.scaled_start` with the tank's linearised gain."""
     return scaled_start(init_kp, tank.level_gain_pct())
 
@@ -85,7 +85,7 @@ class FamilyTuning:
         self.hi = np.array([b[1] for b in BOUNDS.values()], dtype=np.float32)
         self.tanks: list[Tank] = []
         self.batch: Batch | None = None
-        self.gains: list[PidGains] = []
+        self.gains: list[Tuning] = []
         self.i = 0
 
     def _draw(self, seed: int) -> list[Tank]:
@@ -109,7 +109,7 @@ class FamilyTuning:
         self.i = 0
         return self._obs(None)
 
-    def _held(self, a: npt.ArrayLike) -> PidGains:
+    def _held(self, a: npt.ArrayLike) -> Tuning:
         x = np.clip(np.asarray(a, dtype=np.float64).reshape(-1), self.lo, self.hi)
         return feasible_gains(float(x[0]), float(x[1]), float(x[2]))
 

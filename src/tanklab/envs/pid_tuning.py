@@ -22,7 +22,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from hc900 import LEVEL, HC900Tuning, PidGains, from_hc900, paper_start
+from hc900 import LEVEL, HC900Tuning, Tuning, paper_start
 from rl_agent.config import GainBounds
 from rl_agent.rewards import DU2_WEIGHT
 from tanklab.envs.base import (
@@ -79,7 +79,7 @@ class PidTuningEnv(PlcEnv):
         self._gains = self.start
         self._ready = False
 
-    def _write_gains(self, g: PidGains) -> PidGains:
+    def _write_gains(self, g: Tuning) -> Tuning:
         """``g`` as Gain/Reset/Rate, each within its register's range; the gains in force."""
         hc = self.session.tags.tuning_for(g)
         vals = {}
@@ -88,7 +88,7 @@ class PidTuningEnv(PlcEnv):
             vals[name] = min(max(v, tag.lo), tag.hi)
         self.session.write({**vals, LEVEL["auto"]: 1.0})
         back = self.session.read(*LEVEL.tuning)
-        return from_hc900(HC900Tuning(**{k.split(".")[1]: back[k] for k in LEVEL.tuning}))
+        return Tuning.from_hc900(HC900Tuning(**{k.split(".")[1]: back[k] for k in LEVEL.tuning}))
 
     def _obs(self, m: dict[str, float] | None) -> Obs:
         g = self._gains
@@ -105,7 +105,7 @@ class PidTuningEnv(PlcEnv):
         start = self.start
         if options and "gains" in options:
             g = options["gains"]
-            start = g if isinstance(g, PidGains) else PidGains(kp=g[0], ki=g[1], kd=g[2])
+            start = g if isinstance(g, Tuning) else Tuning(kp=g[0], ki=g[1], kd=g[2])
         self._gains = self._write_gains(start)
         # at rest (where the PLC can) with the start in force, then settled at the last setpoint
         rigged = self.session.reset_rig({LEVEL["wsp"]: self.setpoints[-1]})
@@ -120,7 +120,7 @@ class PidTuningEnv(PlcEnv):
         if not self._ready:
             raise gym.error.ResetNeeded("call reset() before step()")
         a = np.clip(np.asarray(action, dtype=np.float64).reshape(-1), self._lo, self._hi)
-        self._gains = self._write_gains(PidGains(kp=a[0], ki=a[1], kd=a[2]))
+        self._gains = self._write_gains(Tuning(kp=a[0], ki=a[1], kd=a[2]))
         sp = self.setpoints[self._i % len(self.setpoints)]
         now = self.session.current()
         self.session.write({LEVEL["wsp"]: sp})
