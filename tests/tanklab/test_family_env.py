@@ -56,7 +56,7 @@ def test_make_vec_batches_the_tanks_and_is_seeded() -> None:
     # next-step autoreset: the step after the last episode is a reset, with no reward
     _obs, r, _term, trunc, info = v.step(acts)
     assert np.array_equal(r, np.zeros(6)) and not trunc.any()
-    assert (info["episode"] == 0).all()
+    assert (info["episodes_done"] == 0).all()
     v.close()
 
 
@@ -94,3 +94,24 @@ def test_a_better_tuning_earns_a_better_reward_on_the_papers_rig() -> None:
 def test_bad_arguments_are_refused_naming_them(kw: dict[str, Any], needle: str) -> None:
     with pytest.raises(ValueError, match=needle):
         gym.make_vec("tanklab.envs:TankFamily-v0", num_envs=2, **kw)
+
+
+def test_sb3_and_gymnasiums_episode_statistics_run_on_it() -> None:
+    """SB3's logger reads ``info["episode"]`` as the Monitor's {"r", "l", "t"}; the env's own
+    count is ``episodes_done``, so a TD3 run over whole episodes logs instead of failing."""
+    from stable_baselines3 import TD3
+    from stable_baselines3.common.monitor import Monitor
+
+    env = Monitor(gym.make("tanklab.envs:TankFamily-v0", episodes=3, hold_s=60.0, settle_s=0.0))
+    model = TD3("MlpPolicy", env, learning_starts=4, seed=0, verbose=0,
+                policy_kwargs={"net_arch": [8]})  # fmt: skip
+    model.learn(total_timesteps=12, log_interval=4)  # four episodes: the logger runs after them
+    assert [round(float(x["l"])) for x in model.ep_info_buffer] == [3, 3, 3, 3]
+    stats = gym.wrappers.RecordEpisodeStatistics(gym.make("tanklab.envs:TankFamily-v0",
+                                                          episodes=2, hold_s=60.0))  # fmt: skip
+    stats.reset(seed=0)
+    for _ in range(2):
+        *_, info = stats.step(stats.action_space.sample())
+    assert info["episode"]["l"] == 2 and info["episodes_done"] == 2
+    env.close()
+    stats.close()

@@ -22,6 +22,9 @@ of the tank's span (on the paper's rig, cm). The tank itself is not observed: an
 tell tanks apart from their responses. ``info["tank"]`` names each tank's parameters for
 whoever may see them (a critic with privileged information). After ``episodes`` steps every
 tank is truncated and, on the next step, reset (gymnasium's next-step autoreset).
+``info["episodes_done"]`` counts the tuning episodes since the reset: ``info["episode"]`` is
+what Gymnasium's ``RecordEpisodeStatistics`` and Stable-Baselines3's ``Monitor`` put the
+episode's return in, and an integer there stopped SB3's logger.
 """
 
 from __future__ import annotations
@@ -145,7 +148,7 @@ class FamilyTuning:
 
     def info(self, k: int) -> dict[str, Any]:
         return {"tank": self.tanks[k].model_dump(), "gains": self.gains[k].model_dump(),
-                "episode": self.i}  # fmt: skip
+                "episodes_done": self.i}  # fmt: skip
 
 
 def _obs_space() -> spaces.Box[np.float32]:
@@ -235,5 +238,5 @@ class TankFamilyVectorEnv(VectorEnv[F32, F32, Any]):
         return {
             "tank": np.array([self.task.info(k)["tank"] for k in range(self.num_envs)], dtype=object),
             "gains": np.array([g.model_dump() for g in self.task.gains], dtype=object),
-            "episode": np.full(self.num_envs, self.task.i),
+            "episodes_done": np.full(self.num_envs, self.task.i),
         }

@@ -113,7 +113,7 @@ class PidTuningEnv(PlcEnv):
             self.session.next_sample()
         self._i = 0
         self._ready = True
-        return self._obs(None), {"gains": self._gains.model_dump(), "episode": 0,
+        return self._obs(None), {"gains": self._gains.model_dump(), "episodes_done": 0,
                                  "rig_reset": rigged}  # fmt: skip
 
     def step(self, action: Act) -> tuple[Obs, SupportsFloat, bool, bool, dict[str, Any]]:
@@ -133,6 +133,6 @@ class PidTuningEnv(PlcEnv):
         cost = float(np.mean(self._cost(sp - y[1:], np.diff(u))))
         m = response_features(y, sp, u, self.dt, self.hold_s)
         self._i += 1
-        info = {"episode": self._i, "setpoint": sp, "gains": self._gains.model_dump(),
+        info = {"episodes_done": self._i, "setpoint": sp, "gains": self._gains.model_dump(),
                 "cost": cost, "metrics": m}  # fmt: skip
         return self._obs(m), -cost, False, self._i >= self.episodes, info
