@@ -391,10 +391,10 @@ async def _tune_robust(
     args: argparse.Namespace, conn: PlcConnection, start: list[Tuning], sps: list[float] | None
 ) -> int:
     """``tune best --robust``: the robust oracle from the model's robust starts and --start."""
-    fopdt, sopdt, span, rest = await _model_and_loop(args, conn)
+    fopdt, sopdt, rest = await _model_and_loop(args, conn)
     try:
-        reference = reference_pi(fopdt, span=span, tc_s=args.reference_tc)
-        starts = robust_starts(fopdt, sopdt, reference, span=span, out_pct=rest,
+        reference = reference_pi(fopdt, tc_s=args.reference_tc)
+        starts = robust_starts(fopdt, sopdt, reference, out_pct=rest,
                                screen=args.screen) + start  # fmt: skip
     except ValueError as exc:
         raise TagError(f"--from {args.model_file}: {exc}") from exc
@@ -430,9 +430,10 @@ async def _tune_robust(
 
 async def _model_and_loop(
     args: argparse.Namespace, conn: PlcConnection
-) -> tuple[StepFit, StepFit | None, float, float]:
+) -> tuple[StepFit, StepFit | None, float]:
     """The step-test models (--from, else the step test runs first: its model in
-    OUT/step-test/model.json), the PV's span and the loop's output at rest."""
+    OUT/step-test/model.json), K in the units of the loop's PV range, and the loop's output at
+    rest."""
     if args.model_file is None:
         where = args.out / "step-test"
         print(f"tune best: no --from model: running the step test first ({where})",
@@ -443,14 +444,15 @@ async def _model_and_loop(
             raise ProcedureError(f"step test: {exc}") from exc
         args.model_file = where / "model.json"
         write_models(args.model_file, tested.fopdt, tested.sopdt)
-    try:
-        fopdt, sopdt = read_models(args.model_file)
-    except ModelFileError as exc:
-        raise TagError(f"--from {args.model_file}: {exc}") from exc
     async with TagClient(conn) as plc:
         lo, hi = plc.map.pv_span("loop1")
+        unit = plc.map["loop1.pv"].unit or "%"
         rest = (await plc.read("loop1.out"))["loop1.out"]  # the output's room to move
-    return fopdt, sopdt, hi - lo, rest
+    try:
+        fopdt, sopdt = read_models(args.model_file, pv_span=hi - lo, units=unit)
+    except ModelFileError as exc:
+        raise TagError(f"--from {args.model_file}: {exc}") from exc
+    return fopdt, sopdt, rest
 
 
 async def _oracle_starts(
@@ -461,23 +463,20 @@ async def _oracle_starts(
     search stops at the nearest optimum (1.19 times the best on the paper's rig)."""
     if args.model_file is None and start:
         return start
-    fopdt, sopdt, span, rest = await _model_and_loop(args, conn)
+    fopdt, sopdt, rest = await _model_and_loop(args, conn)
     try:
-        models = starts_from_models(fopdt, sopdt, span=span, max_os=args.max_os, out_pct=rest)
+        models = starts_from_models(fopdt, sopdt, max_os=args.max_os, out_pct=rest)
     except ValueError as exc:
         raise TagError(f"--from {args.model_file}: {exc}") from exc
     return models + start
 
 
 def _model_s(
-    models: tuple[StepFit, StepFit | None], g: Tuning, ws: np.ndarray, *, tf: float, dt: float,
-    span: float,
+    models: tuple[StepFit, StepFit | None], g: Tuning, ws: np.ndarray, *, tf: float, dt: float
 ) -> np.ndarray:
     """|S(jw)| at ``ws`` for ``g`` on the step test's second-lag model (else its FOPDT one)."""
     m = models[1] or models[0]
-    lag = m.tau2 if isinstance(m, StepFit) else 0.0
-    ell = sens.loop_response(ws, kp=g.kp, ki=g.ki, kd=g.kd, tf=tf, dt=dt, k=m.k * 100.0 / span,
-                             tau=m.tau, theta=m.theta, tau2=lag)  # fmt: skip
+    ell = sens.loop_response(ws, kp=g.kp, ki=g.ki, kd=g.kd, tf=tf, dt=dt, **m.plant_kwargs())
     out: np.ndarray = np.abs(1.0 / (1.0 + ell))
     return out
 
@@ -498,14 +497,15 @@ async def test(args: argparse.Namespace, conn: PlcConnection) -> int:
         g = await plc.read_tuning(loop=tags.n)
         dt, _, tf = await level_loop_law(plc)
         lo, hi = plc.map.pv_span("loop1")
+        unit = plc.map["loop1.pv"].unit or "%"
     span = hi - lo
     if args.model_file is not None:
         try:
-            models = read_models(args.model_file)
+            models = read_models(args.model_file, pv_span=span, units=unit)
         except ModelFileError as exc:
             raise TagError(f"--from {args.model_file}: {exc}") from exc
         ws = sens.frequencies(dt)
-        w_peak = float(ws[int(np.argmax(_model_s(models, g, ws, tf=tf, dt=dt, span=span)))])
+        w_peak = float(ws[int(np.argmax(_model_s(models, g, ws, tf=tf, dt=dt)))])
         freqs = sine_frequencies(w_peak, args.points, dt)
     else:
         freqs = _numbers(args.w, len(args.w.split(",")), "--w")
@@ -519,7 +519,7 @@ async def test(args: argparse.Namespace, conn: PlcConnection) -> int:
     model_s: list[float | None] = [None] * len(r.points)
     if models is not None:
         at = np.array([pt.w for pt in r.points])
-        model_s = [float(x) for x in _model_s(models, g, at, tf=tf, dt=dt, span=span)]
+        model_s = [float(x) for x in _model_s(models, g, at, tf=tf, dt=dt)]
     top = r.ms
     result = {
         "gains": r.gains.pid_dict(), "dt": r.dt, "tf": r.tf, "setpoint": r.setpoint,

@@ -309,26 +309,24 @@ def starts_from_models(
     fopdt: StepFit,
     sopdt: StepFit | None,
     *,
-    span: float = 100.0,
     max_os: float = 8.0,
     out_pct: float | None = None,
     step_pct: float = 5.0,
 ) -> list[Tuning]:
-    """The oracle's starts from a step test's models (K in PV units per % of output, ``span``
-    the PV's range): the second-lag model's optima (:func:`model_starts`), then SIMC with
+    """The oracle's starts from a step test's models (each K in the PID's units as its
+    ``k_pct``): the second-lag model's optima (:func:`model_starts`), then SIMC with
     Tc = theta and Tc = 2 theta. ``out_pct`` is the loop's output at rest (%), whose room to
     move for a step of ``step_pct`` % of the span (the evaluation's largest) bounds the
     model's optima; None: unbounded."""
-    scale = 100.0 / span
     room = math.inf if out_pct is None else max(min(out_pct, 100.0 - out_pct), 1.0)
     out: list[Tuning] = []
     if sopdt is not None:
         out += model_starts(
-            k=sopdt.k * scale, tau=sopdt.tau, theta=sopdt.theta, tau2=sopdt.tau2, max_os=max_os,
+            k=sopdt.k_pct, tau=sopdt.tau, theta=sopdt.theta, tau2=sopdt.tau2, max_os=max_os,
             u_range=room * 100.0 / step_pct,
         )  # fmt: skip
     theta = max(fopdt.theta, 1.0)
-    out += [simc_pi(fopdt.k * scale, fopdt.tau, fopdt.theta, tc).gains for tc in (theta, 2 * theta)]
+    out += [simc_pi(fopdt.k_pct, fopdt.tau, fopdt.theta, tc).gains for tc in (theta, 2 * theta)]
     return out
 
 

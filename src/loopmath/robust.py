@@ -110,12 +110,11 @@ class RobustScore:
         return out
 
 
-def reference_pi(fopdt: StepFit, *, span: float = 100.0, tc_s: float | None = None) -> Tuning:
-    """The load step's reference: SIMC PI from the FOPDT model (K in PV units per % of output,
-    ``span`` the PV's range) with Tc = ``tc_s`` (default 2 theta, at least 2 s: the paper's
-    Tc = 20 s on its rig)."""
+def reference_pi(fopdt: StepFit, *, tc_s: float | None = None) -> Tuning:
+    """The load step's reference: SIMC PI from the FOPDT model with Tc = ``tc_s`` (default
+    2 theta, at least 2 s: the paper's Tc = 20 s on its rig)."""
     tc = 2.0 * max(fopdt.theta, 1.0) if tc_s is None else tc_s
-    return simc_pi(fopdt.k * 100.0 / span, fopdt.tau, fopdt.theta, tc).gains
+    return simc_pi(fopdt.k_pct, fopdt.tau, fopdt.theta, tc).gains
 
 
 def robust_starts(
@@ -123,7 +122,6 @@ def robust_starts(
     sopdt: StepFit | None,
     reference: Tuning,
     *,
-    span: float = 100.0,
     out_pct: float | None = None,
     screen: int = 0,
     seed: int = 0,
@@ -134,10 +132,10 @@ def robust_starts(
     (``box_starts``)."""
     out = [reference]
     if fopdt.theta > 0:
-        a = amigo_pid(fopdt.k * 100.0 / span, fopdt.tau, fopdt.theta)
+        a = amigo_pid(fopdt.k_pct, fopdt.tau, fopdt.theta)
         out.insert(0, feasible_gains(a.kp, a.ki, a.kd))
     out += starts_from_models(
-        fopdt, sopdt, span=span, max_os=MAX_OS_PCT["nominal"], out_pct=out_pct
+        fopdt, sopdt, max_os=MAX_OS_PCT["nominal"], out_pct=out_pct
     )
     return out + box_starts(reference, fopdt.theta, screen, seed=seed)
 

@@ -65,7 +65,7 @@ def reference_gains(
     ``tc_s[i]`` (default 2 theta; the paper's Tc = 20 s on its rig)."""
     tcs: Sequence[float | None] = [None] * len(models) if tc_s is None else tc_s
     return [
-        reference_pi(m.fopdt, span=m.fopdt.pv_span, tc_s=tc) for m, tc in zip(models, tcs, strict=True)
+        reference_pi(m.fopdt, tc_s=tc) for m, tc in zip(models, tcs, strict=True)
     ]
 
 
@@ -97,7 +97,7 @@ def robust_starts(
 ) -> list[Tuning]:
     """The robust search's starts on ``tank`` (``loopmath.robust.robust_starts``)."""
     return starts(
-        model.fopdt, model.sopdt, reference, span=model.fopdt.pv_span, out_pct=tank.operating_out_pct,
+        model.fopdt, model.sopdt, reference, out_pct=tank.operating_out_pct,
         screen=screen,
     )  # fmt: skip
 
@@ -142,7 +142,7 @@ def oracles(
     """One oracle per tank (noise-free: pass quiet tanks), run in lockstep to its budget."""
     os_ = [
         Oracle(budget=budget, max_os=max_os, starts=starts_from_models(
-            m.fopdt, m.sopdt, span=m.fopdt.pv_span, max_os=max_os, out_pct=t.operating_out_pct))
+            m.fopdt, m.sopdt, max_os=max_os, out_pct=t.operating_out_pct))
         for t, m in zip(tanks, models, strict=True)
     ]  # fmt: skip
     while not all(o.done for o in os_):

@@ -113,7 +113,7 @@ def test_the_oracle_finds_the_best_pid_of_the_papers_rig() -> None:
     evaluations, at a kd beyond the old bound of 20 s."""
     tank = Tank(noise_cm=0.0)
     m = batch.step_test([tank])[0]
-    starts = starts_from_models(m.fopdt, m.sopdt, span=tank.span_cm, out_pct=tank.operating_out_pct)
+    starts = starts_from_models(m.fopdt, m.sopdt, out_pct=tank.operating_out_pct)
     o = Oracle(budget=80, starts=starts)
 
     def on_rig(g: Tuning) -> tuple[float, float]:

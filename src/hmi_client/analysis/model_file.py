@@ -57,30 +57,35 @@ def _optional(d: dict[str, Any], key: str) -> float:
     return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else math.nan
 
 
-def read_models(path: Path) -> tuple[StepFit, StepFit | None]:
+def read_models(
+    path: Path, *, pv_span: float = 100.0, units: str = "%"
+) -> tuple[StepFit, StepFit | None]:
     """The FOPDT model in ``path``, and its second-lag model if it has one (ModelFileError
-    saying what is missing or wrong otherwise). The values' ranges are the caller's to check."""
+    saying what is missing or wrong otherwise; a value a model cannot take, named). Its K is in
+    the PV's units per % of output: ``pv_span`` and ``units`` say what the PV's are (the map's
+    range of the loop the file was made on)."""
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise ModelFileError(str(exc)) from exc
     if not isinstance(doc, dict):
         raise ModelFileError(f"a JSON object was expected, not {type(doc).__name__}")
-    fopdt = _fit(doc, ("K", "tau", "theta"), "it")
+    law = {"pv_span": pv_span, "units": units}
+    fopdt = _fit(doc, ("K", "tau", "theta"), "it", law)
     lag = doc.get(SECOND_LAG)
     if lag is None:
         return fopdt, None
     if not isinstance(lag, dict):
         raise ModelFileError(f"{SECOND_LAG!r} is {lag!r}, not an object")
-    return fopdt, _fit(lag, ("K", "tau", "tau2", "theta"), SECOND_LAG)
+    return fopdt, _fit(lag, ("K", "tau", "tau2", "theta"), SECOND_LAG, law)
 
 
-def _fit(d: dict[str, Any], keys: tuple[str, ...], where: str) -> StepFit:
+def _fit(d: dict[str, Any], keys: tuple[str, ...], where: str, pv: dict[str, Any]) -> StepFit:
     """One model of the file, its values checked as a model's are (tau > 0, theta >= 0)."""
     values = {k.lower(): _number(d, k, where) for k in keys}
     try:
         return StepFit(**values, rms=_optional(d, "rms"), r2=_optional(d, "r2"),
-                       second_lag="tau2" in keys)  # fmt: skip
+                       second_lag="tau2" in keys, **pv)  # fmt: skip
     except ValidationError as exc:
         e = exc.errors()[0]
         raise ModelFileError(f"{where}'s {e['loc'][0]!r} is {e['input']!r}: {e['msg']}") from None
