@@ -150,18 +150,23 @@ class Verdict(NamedTuple):
 
 
 class Limits:
-    """A tuning against the limits: Ms <= ``max_ms`` and, with ``max_os_pct`` set, predicted
-    overshoot <= ``os_allow``. ``violation`` is the larger of the two excesses, each in units of
-    its limit's margin (<= 0: passes), so that one Newton step serves either wall."""
+    """A tuning against the limits: Ms <= ``ms_allow`` (default ``max_ms``) and, with
+    ``max_os_pct`` set, predicted overshoot <= ``os_allow``. ``violation`` is the larger of the
+    two excesses, each in units of its limit's margin (<= 0: passes), so that one Newton step
+    serves either wall."""
 
-    def __init__(self, cfg: AgentConfig, os_allow: float | None, *, dt: float, tf: float) -> None:
+    def __init__(
+        self, cfg: AgentConfig, os_allow: float | None, *, dt: float, tf: float,
+        ms_allow: float | None = None,
+    ) -> None:  # fmt: skip
         self.cfg, self.os_allow, self.dt, self.tf = cfg, os_allow, dt, tf
+        self.ms_allow = cfg.max_ms if ms_allow is None else ms_allow
 
     def __call__(self, g: Tuning) -> tuple[float, float, float | None]:
         """(violation, Ms, % OS or None) of ``g``."""
         cfg = self.cfg
         m = ms(g, cfg.model, dt=self.dt, tf=self.tf)
-        v = (m - cfg.max_ms) / (cfg.max_ms - 1.0)
+        v = (m - self.ms_allow) / (cfg.max_ms - 1.0)
         if self.os_allow is None:
             return v, m, None
         os_pct = overshoot(g, cfg.model, dt=self.dt, tf=self.tf)
@@ -254,9 +259,12 @@ def safe_tuning(
     factor: float | None = None,
 ) -> Verdict:
     """The proposal clipped to bounds, trust region and the controller's Reset range, then
-    checked: Ms <= ``cfg.max_ms`` and, with ``cfg.max_os_pct`` set, a predicted overshoot no
-    more than that or than the gains in force predict, whichever is more (a run that starts
-    above the limit may not rise further above it). A tuning that fails is, with
+    checked: Ms no more than ``cfg.max_ms`` or than the gains in force's, whichever is more,
+    and, with ``cfg.max_os_pct`` set, a predicted overshoot no more than that or than the
+    gains in force predict, whichever is more. A run that starts above a limit may not rise
+    further above it, and may come down: on a tank where the paper's start has Ms 2.5-5.6
+    against 1.6, a check against the limit alone refused every step, and the run kept its
+    start to the end. A tuning that fails is, with
     ``cfg.stability_repair`` "project", the nearest tuning that passes
     (:func:`project_onto_limits`); with "halve", or if that finds none, backed off towards
     ``in_force`` until it passes (``in_force`` itself if nothing between does). ``factor``:
@@ -265,7 +273,8 @@ def safe_tuning(
     os_allow = None
     if cfg.max_os_pct is not None:
         os_allow = max(cfg.max_os_pct, overshoot(in_force, cfg.model, dt=dt, tf=tf))
-    check = Limits(cfg, os_allow, dt=dt, tf=tf)
+    ms_allow = max(cfg.max_ms, ms(in_force, cfg.model, dt=dt, tf=tf))
+    check = Limits(cfg, os_allow, dt=dt, tf=tf, ms_allow=ms_allow)
     # the Reset last: a tuning in force that the controller accepted keeps the clipped ki within
     # the trust region (the mediants of the back-off below keep ki / kp in range too)
     cand = clip_reset(_step(clip_bounds(proposal, cfg.bounds), in_force, cfg, factor))

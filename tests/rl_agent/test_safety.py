@@ -121,11 +121,31 @@ def test_project_kd_scale_repairs_a_step_over_the_wall_with_derivative() -> None
         AgentConfig(project_kd_scale=0.5)
 
 
-def test_a_projection_that_finds_nothing_falls_back_to_halving() -> None:
+def test_a_projection_that_finds_nothing_falls_back_to_halving(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from rl_agent import safety
+
     in_force = G(3.0, 0.02, 0.0)
-    cfg = PROJECT.model_copy(update={"max_ms": 1.01})  # nothing passes this
-    v = safe_tuning(G(3.2, 0.021, 0.0), in_force, cfg, dt=1.0, tf=0.1)
-    assert v.gains == in_force and v.refused == 6
+    cfg = PROJECT.model_copy(update={"max_ms": 1.01})  # below every tuning's Ms
+    monkeypatch.setattr(safety, "project_onto_limits", lambda *a, **k: None)
+    v = safe_tuning(G(3.6, 0.025, 0.0), in_force, cfg, dt=1.0, tf=0.1)
+    assert v.refused >= 1 and v.ms <= ms(in_force, cfg.model, dt=1.0, tf=0.1)
+    assert in_force.kp <= v.gains.kp < 3.6  # a step halved towards the gains in force
+
+
+def test_above_the_ms_limit_a_run_may_only_come_down() -> None:
+    # seen in bench.robust: on held-out tanks the paper's start has Ms 2.5-5.6 against 1.6, and
+    # a check against the limit alone refused every step, so TD3 kept its start for 15 episodes
+    in_force = G(3.0, 0.02, 0.0)
+    cfg = PROJECT.model_copy(update={"max_ms": 1.01})
+    now = ms(in_force, cfg.model, dt=1.0, tf=0.1)
+    assert now > 1.2
+    down = G(2.5, 0.015, 0.0)
+    assert ms(down, cfg.model, dt=1.0, tf=0.1) < now
+    assert safe_tuning(down, in_force, cfg, dt=1.0, tf=0.1).gains == down  # written as it is
+    up = safe_tuning(G(3.6, 0.025, 0.0), in_force, cfg, dt=1.0, tf=0.1)
+    assert up.refused >= 1 and up.ms <= now + 1e-9  # no further above the limit than now
 
 
 def _os(g: Tuning) -> float:
@@ -189,7 +209,7 @@ def test_exploration_never_leaves_bounds_trust_region_or_stability(
     v = safe_tuning(cand, in_force, cfg, dt=1.0, tf=0.1)
     assert in_bounds(v.gains, cfg.bounds)
     assert within_trust(v.gains, in_force, cfg.trust_step, cfg.trust_floor)
-    assert v.ms <= cfg.max_ms
+    assert v.ms <= max(cfg.max_ms, ms(in_force, cfg.model, dt=1.0, tf=0.1)) + 1e-9
     assert v.ms == pytest.approx(ms(v.gains, cfg.model, dt=1.0, tf=0.1))
     if cfg.max_os_pct is not None:
         assert v.os_pct is not None and v.os_pct <= max(cfg.max_os_pct, _os(in_force)) + 1e-9
