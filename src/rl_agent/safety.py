@@ -259,26 +259,43 @@ def safe_tuning(
     factor: float | None = None,
 ) -> Verdict:
     """The proposal clipped to bounds, trust region and the controller's Reset range, then
-    checked: Ms no more than ``cfg.max_ms`` or than the gains in force's, whichever is more,
-    and, with ``cfg.max_os_pct`` set, a predicted overshoot no more than that or than the
-    gains in force predict, whichever is more. A run that starts above a limit may not rise
-    further above it, and may come down: on a tank where the paper's start has Ms 2.5-5.6
-    against 1.6, a check against the limit alone refused every step, and the run kept its
-    start to the end. A tuning that fails is, with
+    checked: Ms <= ``cfg.max_ms`` and, with ``cfg.max_os_pct`` set, a predicted overshoot no
+    more than that or than the gains in force predict, whichever is more (a run that starts
+    above the limit may not rise further above it). A tuning that fails is, with
     ``cfg.stability_repair`` "project", the nearest tuning that passes
     (:func:`project_onto_limits`); with "halve", or if that finds none, backed off towards
-    ``in_force`` until it passes (``in_force`` itself if nothing between does). ``factor``:
-    the pretrained agent's step, each gain within that factor of ``in_force`` (with the trust
-    region's floors), instead of the trust region; everything else is the same."""
+    ``in_force`` until it passes. If nothing passes and the gains in force are themselves above
+    the Ms limit, the same is done again with their Ms as the limit: the run may come down, and
+    may not rise. (On held-out tanks where the paper's start has Ms 2.5-5.6 against 1.6, no
+    step within the trust region reached the limit, and TD3 kept its start for 15 episodes.)
+    Else ``in_force`` stays. ``factor``: the pretrained agent's step, each gain within that
+    factor of ``in_force`` (with the trust region's floors), instead of the trust region;
+    everything else is the same."""
     os_allow = None
     if cfg.max_os_pct is not None:
         os_allow = max(cfg.max_os_pct, overshoot(in_force, cfg.model, dt=dt, tf=tf))
-    ms_allow = max(cfg.max_ms, ms(in_force, cfg.model, dt=dt, tf=tf))
-    check = Limits(cfg, os_allow, dt=dt, tf=tf, ms_allow=ms_allow)
     # the Reset last: a tuning in force that the controller accepted keeps the clipped ki within
     # the trust region (the mediants of the back-off below keep ki / kp in range too)
     cand = clip_reset(_step(clip_bounds(proposal, cfg.bounds), in_force, cfg, factor))
     clipped = cand != proposal
+    check = Limits(cfg, os_allow, dt=dt, tf=tf)
+    v = _repair(cand, in_force, cfg, check, clipped, halvings, factor)
+    ms_now = ms(in_force, cfg.model, dt=dt, tf=tf)
+    if v is None and ms_now > cfg.max_ms:
+        check = Limits(cfg, os_allow, dt=dt, tf=tf, ms_allow=ms_now)
+        v = _repair(cand, in_force, cfg, check, clipped, halvings, factor)
+    if v is not None:
+        return v
+    c = check(in_force)
+    return Verdict(in_force, c[1], halvings + 1, clipped, c[2])
+
+
+def _repair(
+    cand: Tuning, in_force: Tuning, cfg: AgentConfig, check: Limits, clipped: bool,
+    halvings: int, factor: float | None,
+) -> Verdict | None:  # fmt: skip
+    """``cand`` if it passes ``check``, else the projection onto it or the first of the halved
+    steps towards ``in_force`` that passes; None if none does."""
     c = check(cand)
     if c[0] <= 0.0:
         return Verdict(cand, c[1], 0, clipped, c[2])
@@ -291,5 +308,4 @@ def safe_tuning(
         c = check(cand)
         if c[0] <= 0.0:
             return Verdict(cand, c[1], refused, clipped, c[2])
-    c = check(in_force)
-    return Verdict(in_force, c[1], halvings + 1, clipped, c[2])
+    return None
