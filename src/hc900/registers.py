@@ -219,6 +219,11 @@ class RegisterMap:
             raise MapError(f"{tag.name}: lo..hi must be the transmitter's finite range")
         return tag.lo, tag.hi
 
+    def pv_unit(self, loop: str) -> str:
+        """The engineering unit of ``loop``'s PV ("%" where the map names none): what a model
+        fitted to it has K in."""
+        return self[f"{loop}.pv"].unit or "%"
+
     def with_pv_range(self, loop: str, lo: float, hi: float) -> RegisterMap:
         """This map with ``loop``'s transmitter ranged ``lo .. hi`` (PV units): its PV's range,
         and room for setpoints up to ``hi``. What a tank of another span serves."""

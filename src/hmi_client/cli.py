@@ -41,7 +41,7 @@ from hmi_client.experiments import (
     load_experiment,
     preset,
 )
-from hmi_client.tags import TagClient
+from hmi_client.tags import TagClient, register_map
 from labcore import config as labconfig
 from labcore import logs
 
@@ -512,9 +512,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         conn = connection(args)
         if conn.map_file is not None:
-            from hc900 import builtin_map
-
-            builtin_map().with_file(conn.map_file)
+            register_map(conn)  # a bad site map is refused before anything runs
     except (labconfig.ConfigInvalid, MapError) as exc:
         print(f"hmi-client: error: {exc}", file=sys.stderr)
         return 2

@@ -446,7 +446,7 @@ async def _model_and_loop(
         write_models(args.model_file, tested.fopdt, tested.sopdt)
     async with TagClient(conn) as plc:
         lo, hi = plc.map.pv_span("loop1")
-        unit = plc.map["loop1.pv"].unit or "%"
+        unit = plc.map.pv_unit("loop1")
         rest = (await plc.read("loop1.out"))["loop1.out"]  # the output's room to move
     try:
         fopdt, sopdt = read_models(args.model_file, pv_span=hi - lo, units=unit)
@@ -497,7 +497,7 @@ async def test(args: argparse.Namespace, conn: PlcConnection) -> int:
         g = await plc.read_tuning(loop=tags.n)
         dt, _, tf = await level_loop_law(plc)
         lo, hi = plc.map.pv_span("loop1")
-        unit = plc.map["loop1.pv"].unit or "%"
+        unit = plc.map.pv_unit("loop1")
     span = hi - lo
     if args.model_file is not None:
         try:

@@ -55,6 +55,12 @@ class ReadSpan(NamedTuple):
     tags: tuple[Tag, ...]
 
 
+def register_map(conn: PlcConnection) -> RegisterMap:
+    """The register map a connection is read through: the built-in HC900 map, or its site map
+    file laid over it."""
+    return builtin_map().with_file(conn.map_file) if conn.map_file else builtin_map()
+
+
 def plan_reads(
     regmap: RegisterMap, tags: Iterable[Tag], *, max_registers: int = 127, max_gap: int = 32
 ) -> list[ReadSpan]:
@@ -98,9 +104,7 @@ class TagClient:
         transport: Transport | None = None,
     ) -> None:
         self.conn = conn
-        self.map = regmap or (
-            builtin_map().with_file(conn.map_file) if conn.map_file else builtin_map()
-        )
+        self.map = regmap or register_map(conn)
         self.format: FloatFormat = conn.float_format
         tls = conn.tls
         self.transport: Transport = transport or ModbusTransport(
@@ -273,4 +277,4 @@ class TagClient:
         return hc
 
 
-__all__ = ["PlcError", "ReadSpan", "TagClient", "TagError", "plan_reads"]
+__all__ = ["PlcError", "ReadSpan", "TagClient", "TagError", "plan_reads", "register_map"]

@@ -57,8 +57,7 @@ class StepFit(LoopModel):
     @property
     def model(self) -> LoopModel:
         """The model alone."""
-        return LoopModel(k=self.k, tau=self.tau, theta=self.theta, tau2=self.tau2,
-                         pv_span=self.pv_span, units=self.units)  # fmt: skip
+        return LoopModel(**self.model_dump(include=set(LoopModel.model_fields)))
 
     def as_dict(self) -> dict[str, float]:
         """The step test's model file's form (``hmi_client.analysis.model_file``)."""

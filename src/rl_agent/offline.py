@@ -171,11 +171,10 @@ def model_search(m: LoopModel, out_pct: float, *, max_ms: float, max_os: float =
                           u_range=room * 100.0 / 5.0)  # fmt: skip
     starts += [c.gains for c in simc_candidates(m)]
     o = Oracle(budget=budget, max_os=max_os, starts=starts)
-    pm = m
     while not o.done:
         g = o.ask()
         iae, os_ = identify.predicted_evaluation(g.kp, g.ki, g.kd, m, out_pct=out_pct)
-        v = ms(g, pm, dt=1.0, tf=TF)
+        v = ms(g, m, dt=1.0, tf=TF)
         if v > max_ms:  # infeasible, and the merit still says which way is back
             iae, os_ = iae + MS_PENALTY * (v - max_ms), max(os_, 1e3)
         o.tell(g, iae, os_)
@@ -233,14 +232,13 @@ def robust_search(fit: Fit, out_pct: float, *, max_ms: float,
     starts += model_starts(k=m.k, tau=m.tau, theta=m.theta, tau2=m.tau2, max_os=MODEL_MAX_OS,
                            u_range=room * 100.0 / 5.0)  # fmt: skip
     o = Oracle(budget=budget, max_os=robust.MAX_OS_PCT["nominal"], starts=starts)
-    pm = m
     while not o.done:
         g = o.ask()
         scores = [robust.model_score(g, mm, out_pct, lim)
                   for mm, lim in zip(models, limits, strict=True)]  # fmt: skip
         merit = float(np.mean([sc.merit for sc in scores]))
         excess = max(sc.excess for sc in scores)
-        v = ms(g, pm, dt=1.0, tf=TF)
+        v = ms(g, m, dt=1.0, tf=TF)
         if v > max_ms:  # infeasible, and the merit still says which way is back
             excess += MS_PENALTY * (v - max_ms)
         o.tell(g, merit, max(sc.worst_os_pct for sc in scores), excess=excess)

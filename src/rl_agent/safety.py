@@ -280,10 +280,11 @@ def safe_tuning(
     clipped = cand != proposal
     check = Limits(cfg, os_allow, dt=dt, tf=tf)
     v = _repair(cand, in_force, cfg, check, clipped, halvings, factor)
-    ms_now = ms(in_force, cfg.model, dt=dt, tf=tf)
-    if v is None and ms_now > cfg.max_ms:
-        check = Limits(cfg, os_allow, dt=dt, tf=tf, ms_allow=ms_now)
-        v = _repair(cand, in_force, cfg, check, clipped, halvings, factor)
+    if v is None:
+        ms_now = ms(in_force, cfg.model, dt=dt, tf=tf)
+        if ms_now > cfg.max_ms:
+            check = Limits(cfg, os_allow, dt=dt, tf=tf, ms_allow=ms_now)
+            v = _repair(cand, in_force, cfg, check, clipped, halvings, factor)
     if v is not None:
         return v
     c = check(in_force)

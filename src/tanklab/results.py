@@ -117,7 +117,8 @@ class SearchResult(_Frozen):
 class StudyResults(_Frozen):
     config: dict[str, Any]  # the StudyConfig the study ran with, as JSON
     model: StepFit  # the step test's FOPDT model, flow setpoint (%) -> level (cm)
-    check_model: StepFit | None = None  # with a second lag: the agent's check's  # None: results from before it was fitted
+    # with a second lag, the agent's check's (None: results from before it was fitted)
+    check_model: StepFit | None = None
     relay: RelayResult
     searches: dict[str, SearchResult]
     tunings: dict[str, StudyTuning]  # in the report's order

@@ -344,10 +344,11 @@ def step_test(
     flow_gain_factor: float = 1.0,
 ) -> list[StepModels]:  # fmt: skip
     """The open-loop step test on every tank and the models fitted to each response
-    (``loopmath.fopdt``, K in cm per % of the flow span; ``k_pct`` in the PID's units): the level loop in manual from rest at the operating level, its
-    output stepped by what moves the level by ``rise_pct`` % of its span on the linearised
-    plant (0.9 % on the paper's rig), each record 1.5 times the tank's level time constant;
-    the flow loop's Gain times ``flow_gain_factor`` (the robustness condition's)."""
+    (``loopmath.fopdt``: K in cm per % of the flow span, ``k_pct`` in the PID's units): the
+    level loop in manual from rest at the operating level, its output stepped by what moves
+    the level by ``rise_pct`` % of its span on the linearised plant (0.9 % on the paper's
+    rig), each record 1.5 times the tank's level time constant; the flow loop's Gain times
+    ``flow_gain_factor`` (the robustness condition's)."""
     b = Batch(tanks, [Tuning(kp=1.0, ki=0.0, kd=0.0)] * len(tanks))
     b.set_flow_gain_factor(flow_gain_factor)
     out0 = np.asarray(b.state.level.out, dtype=np.float64).copy()

@@ -31,7 +31,7 @@ from hmi_client.experiments.presets import (
 )
 from hmi_client.experiments.runner import ExperimentRunner, RunSummary
 from hmi_client.experiments.schema import Experiment, ExperimentError, Phase, Sine, Supervisor
-from hmi_client.tags import TagClient
+from hmi_client.tags import TagClient, register_map
 from loopmath.fopdt import StepModels, fit, fit_sopdt
 from loopmath.gain_search import GainSearch, Trial, search
 from loopmath.metrics import average
@@ -374,9 +374,9 @@ async def run_step_test(
     exp = preset("step-test", du=du, hold_s=hold_s, release=release)
     summary = await run_schedule(conn, exp, out_dir)
     steps = steps_from_rows(data.read_rows(summary.data_file))  # this run's file only
-    regmap = TagClient(conn).map  # the PV's range and units, which K is in
+    regmap = register_map(conn)  # the PV's range and units, which K is in
     lo, hi = regmap.pv_span("loop1")
-    first = fit(steps, pv_span=hi - lo, units=regmap["loop1.pv"].unit or "%")
+    first = fit(steps, pv_span=hi - lo, units=regmap.pv_unit("loop1"))
     return StepModels(first, fit_sopdt(steps, start=first))
 
 
