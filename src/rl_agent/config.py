@@ -316,12 +316,23 @@ class AgentConfig(BaseModel):
         description="with --pretrained: episodes whose gains the pretrained tuner proposes; "
         "then TD3's actor goes on from its last, within the trust region",
     )
+    # The factor and the derivative time were measured on the 20 held-out tanks in process
+    # (docs/design-notes.md, "One episode: what held the first write back"): at x 4 with kd's
+    # 4 s floor the first write's robust merit was 1.21 / 2.02 times the robust best (median /
+    # worst), 36 of 40 over a constraint; the tuner's own proposals were 1.05 / 1.51, 9 of 40.
     pretrained_factor: float = Field(
-        default=4.0,
+        default=10.0,
         gt=1,
         le=10,
         description="with --pretrained: the largest change of a gain per episode, as a factor "
         "(with the trust region's floors), instead of trust_step; bounds and the Ms check stay",
+    )
+    pretrained_td_s: float = Field(
+        default=20.0,
+        ge=0,
+        le=120,
+        description="with --pretrained: kd may always rise to this derivative time times kp, "
+        "s, whatever the factor (kd starts near 0, the paper's 0.01 kp, which no factor moves)",
     )
     pretrained_model_episodes: int = Field(
         default=0,

@@ -58,6 +58,7 @@ SETTLE_S = float(Experiment.model_fields["settle_s"].default)
 HOLD_S = float(context.HOLD)  # each this long (the training preset's hold)
 BOUNDS = WIDE_BOUNDS  # the gains the pretrained agent may write
 FLOOR = AgentConfig.model_fields["trust_floor"].default  # the trust region's floors
+TD_S = AgentConfig.model_fields["pretrained_td_s"].default  # kd's reach, as a derivative time
 LOSS_WEIGHTS = (1.0, 1.0, 0.5)  # log kp, log ki, log(1 + kd)
 
 
@@ -93,7 +94,10 @@ class PretrainConfig(BaseModel):
     batch_size: int = Field(default=256, ge=1, description="rollouts per gradient step")
     lr: float = Field(default=3e-3, gt=0, description="Adam learning rate")
     explore: float = Field(default=0.15, ge=0, description="rollouts' log-gain noise (DAgger)")
-    factor: float = Field(default=4.0, gt=1, description="largest change of a gain per episode")
+    factor: float = Field(
+        default=AgentConfig.model_fields["pretrained_factor"].default, gt=1,
+        description="largest change of a gain per episode (kd may also rise to TD_S times kp)",
+    )  # fmt: skip
     model_episodes: int = Field(
         default=0, ge=0,
         description="in the held-out check, the episodes after which the agent also proposes "
@@ -113,8 +117,9 @@ class PretrainConfig(BaseModel):
 
 def limit(proposed: Tuning, in_force: Tuning, factor: float) -> Tuning:
     """What the tuner may write after ``in_force``: each gain within ``factor`` of it (with the
-    trust region's floors), within ``BOUNDS``, at a Reset the controller accepts."""
-    g = clip_factor(proposed, in_force, factor, FLOOR)
+    trust region's floors, and kd up to ``TD_S`` times kp), within ``BOUNDS``, at a Reset the
+    controller accepts: what the trainer's write lets through, but for the Ms check."""
+    g = clip_factor(proposed, in_force, factor, FLOOR, TD_S)
     g = clip_bounds(g, BOUNDS)
     return feasible_gains(max(g.kp, BOUNDS.kp[0]), g.ki, g.kd)
 

@@ -74,22 +74,25 @@ def clip_trust(g: Tuning, ref: Tuning, step: float, floor: Vec) -> Tuning:
     return _pid(g, _clip_trust(g.pid, ref.pid, step, floor))
 
 
-def _clip_factor(v: Vec, ref: Vec, factor: float, floor: Vec) -> Vec:
+def _clip_factor(v: Vec, ref: Vec, factor: float, floor: Vec, td_s: float = 0.0) -> Vec:
     if math.isinf(factor):
         return max(v[0], 0.0), max(v[1], 0.0), max(v[2], 0.0)
 
-    def one(x: float, r: float, f: float) -> float:
-        return min(max(x, max(r / factor - f, 0.0)), r * factor + f)
+    def one(x: float, r: float, f: float, top: float = 0.0) -> float:
+        return min(max(x, max(r / factor - f, 0.0)), max(r * factor + f, top))
 
-    return one(v[0], ref[0], floor[0]), one(v[1], ref[1], floor[1]), one(v[2], ref[2], floor[2])
+    kp = one(v[0], ref[0], floor[0])
+    return kp, one(v[1], ref[1], floor[1]), one(v[2], ref[2], floor[2], td_s * kp)
 
 
-def clip_factor(g: Tuning, ref: Tuning, factor: float, floor: Vec) -> Tuning:
+def clip_factor(g: Tuning, ref: Tuning, factor: float, floor: Vec, td_s: float = 0.0) -> Tuning:
     """Each gain within ``ref / factor - floor`` .. ``ref * factor + floor`` (not below 0): the
-    pretrained agent's step, a factor per episode where the trust region is a fraction. An
-    infinite ``factor`` holds no gain (an offline proposal: one change, which an operator
-    confirms)."""
-    return _pid(g, _clip_factor(g.pid, ref.pid, factor, floor))
+    pretrained agent's step, a factor per episode where the trust region is a fraction. kd may
+    also rise to ``td_s`` times the (clipped) kp, a derivative time: from the paper's kd0 =
+    0.01 kp no factor moves kd far (x 4 from kp = 2 leaves it at 4.08 s), and the held-out
+    tanks' robust bests run kd/kp of 5-18 s. An infinite ``factor`` holds no gain (an offline
+    proposal: one change, which an operator confirms)."""
+    return _pid(g, _clip_factor(g.pid, ref.pid, factor, floor, td_s))
 
 
 def within_trust(g: Tuning, ref: Tuning, step: float, floor: Vec, tol: float = 1e-9) -> bool:
@@ -178,7 +181,7 @@ def _step_v(v: Vec, in_force: Vec, cfg: AgentConfig, factor: float | None) -> Ve
     the pretrained agent's step (:func:`clip_factor`), each with the trust region's floors."""
     if factor is None:
         return _clip_trust(v, in_force, cfg.trust_step, cfg.trust_floor)
-    return _clip_factor(v, in_force, factor, cfg.trust_floor)
+    return _clip_factor(v, in_force, factor, cfg.trust_floor, cfg.pretrained_td_s)
 
 
 def _step(g: Tuning, in_force: Tuning, cfg: AgentConfig, factor: float | None) -> Tuning:

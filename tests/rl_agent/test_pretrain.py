@@ -134,7 +134,8 @@ def test_a_rollout_is_the_hmis_schedule_and_holds_the_step_limit() -> None:
     assert ctx[0, 0, -1] == 1.0 and ctx[0, 1, -1] == -1.0  # up to 65, down to 60, ...
     g1 = hist[1][0]
     assert g1.kp <= start.kp * 4.0 + 0.05 + 1e-6  # a factor 4 and the floor, no more
-    assert g1.kd <= start.kd * 4.0 + 4.0 + 1e-6
+    # kd: a factor of the paper's kd0 = 0.01 kp and its floor, or a derivative time of TD_S
+    assert start.kd * 4.0 + 4.0 < g1.kd <= pretrain.TD_S * g1.kp * (1 + 1e-5)  # the PLC keeps float32
 
 
 @pytest.mark.timeout(300)

@@ -25,6 +25,8 @@ from rl_agent.session import train_in_lab
 from rl_agent.trainer import Trainer
 from twotank.tank import Tank
 
+FACTOR = AgentConfig().pretrained_factor  # the real path's step; the batch's by hand
+
 # ----- contexts ----------------------------------------------------------------------------
 
 
@@ -139,14 +141,15 @@ def test_the_shipped_model_loads_and_has_its_card() -> None:
 
 def _untrained_on_the_rig(
     plc_process: Any, tmp_path: Path, tuner: meta.ContextTuner, start: Tuning, *,
-    episodes: int, model_episodes: int,
+    episodes: int, model_episodes: int, factor: float = FACTOR,
 ) -> Any:  # fmt: skip
     """``tuner`` through the real path on the paper's rig (a soft-PLC without noise) from
-    ``start``, ``episodes`` episodes: the trainer's final state."""
+    ``start``, ``episodes`` episodes, each gain within ``factor`` a step: the trainer's final
+    state."""
     plc = plc_process("--speed", "max", "--start-held", "--seed", "0", "--noise-cm", "0")
     conn = PlcConnection(port=plc.port)
     cfg = AgentConfig(seed=0, init_kp=start.kp, init_ki=start.ki, init_kd=start.kd,
-                      pretrained_model_episodes=model_episodes)  # fmt: skip
+                      pretrained_model_episodes=model_episodes, pretrained_factor=factor)  # fmt: skip
     return asyncio.run(asyncio.wait_for(
         train_in_lab(conn, cfg, tmp_path / "train", episodes=episodes, tuner=tuner), timeout=280))  # fmt: skip
 
@@ -163,7 +166,7 @@ def test_the_real_paths_contexts_are_the_batchs(plc_process: Any, tmp_path: Path
     real = np.array(state.contexts, dtype=np.float32)
     assert real.shape == (3, context.DIM)
     tank = Tank(noise_cm=0.0)
-    sim, _ = pretrain.rollout([tank], [start], pretrain.by_model(untrained, None, 4.0),
+    sim, _ = pretrain.rollout([tank], [start], pretrain.by_model(untrained, None, FACTOR),
                                  episodes=3, seed=0, noise=False)  # fmt: skip
     assert np.max(np.abs(real - sim[0])) < 1e-4
     # every write was the tuner's proposal after the safety check, and cost well under 2 s
@@ -269,8 +272,11 @@ def test_after_its_first_episode_the_agent_proposes_from_a_model_of_it(
     gains are the batch's (``pretrain.with_model``), to the fit's tolerance."""
     untrained = meta.ContextTuner(hidden=8)
     start = Tuning(kp=2.0, ki=0.005, kd=0.0)
+    # a factor 4 a step, so that the step, not the Ms check (which the batch does not apply),
+    # is what holds the model's answer: one step's model overrates the loop (factor 10 lets
+    # through kp 20, which the Ms check cuts to 6.5)
     state = _untrained_on_the_rig(plc_process, tmp_path, untrained, start, episodes=2,
-                                  model_episodes=1)  # fmt: skip
+                                  model_episodes=1, factor=4.0)  # fmt: skip
     assert len(state.episodes) == 2 and len(state.episodes[0][0]) == context.HOLD + 1
     real = state.history[0].written_gains
     _, hist = pretrain.rollout(
@@ -281,5 +287,7 @@ def test_after_its_first_episode_the_agent_proposes_from_a_model_of_it(
     sim = hist[1][0]
     assert real != (start.kp, start.ki, start.kd)  # the model's answer, not the tuner's
     assert (real.kp, real.ki) == pytest.approx((sim.kp, sim.ki), rel=0.05), (real, sim)
-    assert max(real.kd, sim.kd) <= 4.0 + 1e-3  # kd from 0: at most the trust region's floor
+    # kd from 0: at most a derivative time of pretrained_td_s (the Ms check's projection may
+    # add some: kd moves the wall)
+    assert max(real.kd, sim.kd) <= AgentConfig().pretrained_td_s * real.kp
     assert real.ki > 2 * start.ki  # more integral action: the slow mode is what it removes

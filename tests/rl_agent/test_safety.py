@@ -14,6 +14,7 @@ from labcore import config as labconfig
 from loopmath.sensitivity import max_sensitivity
 from rl_agent.config import AgentConfig
 from rl_agent.safety import (
+    clip_factor,
     clip_trust,
     explore,
     in_bounds,
@@ -34,6 +35,21 @@ EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "agent-e1.toml"
 CFG = labconfig.load(AgentConfig, section="agent", path=EXAMPLE, overrides={})
 DEFAULT = AgentConfig()
 FLOOR = CFG.trust_floor
+
+
+def test_the_pretrained_step_lets_kd_reach_a_derivative_time_of_the_new_kp() -> None:
+    start = G(2.0, 2.0 / 60.0, 0.02)  # the paper's kp = 2 start: kd0 = 0.01 kp
+    want = G(3.0, 0.005, 45.0)
+    assert clip_factor(want, start, 4.0, FLOOR).kd == pytest.approx(0.02 * 4.0 + FLOOR[2])
+    got = clip_factor(want, start, 4.0, FLOOR, td_s=12.0)
+    assert got.kd == pytest.approx(12.0 * 3.0)  # kd/kp up to 12 s of the kp written
+    assert got.kp == 3.0 and got.ki == pytest.approx(2.0 / 60.0 / 4.0 - FLOOR[1])  # the rest as before
+    assert clip_factor(G(3.0, 0.005, 10.0), start, 4.0, FLOOR, td_s=12.0).kd == 10.0  # within: kept
+    # the limit is on kp as clipped, not as proposed
+    assert clip_factor(G(90.0, 0.005, 900.0), start, 4.0, FLOOR, td_s=12.0).kd == pytest.approx(12.0 * 8.05)
+    # the trainer's write takes the configured derivative time
+    v = safe_tuning(want, start, DEFAULT, dt=1.0, tf=0.1, factor=DEFAULT.pretrained_factor)
+    assert v.gains.kd > 0.02 * DEFAULT.pretrained_factor + FLOOR[2]
 
 
 @pytest.mark.parametrize("cfg", [CFG, DEFAULT], ids=["paper-fopdt", "second-lag"])
