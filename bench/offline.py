@@ -17,7 +17,7 @@ judged on the noise-free tank (the batched simulator) against the tank's best:
 - ``--objective robust`` (the default, ``rl-agent offline``'s): the robust merit
   (``loopmath.robust``: the mean evaluation IAE over nominal, valve at 50 % and flow Gain
   halved) against the tank's robust best (``twotank.best.robust_oracles``), and whether it
-  meets the constraints (% OS <= 10 / 20, a load step no worse than SIMC Tc = 2 theta's);
+  meets the constraints (% OS <= 10 / 20, a load step no worse than SIMC Tc = 20's);
 - ``--objective nominal``: the paper's evaluation against the tank's best PID (the oracle, 80
   evaluations), as issue 32 judged it.
 

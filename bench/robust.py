@@ -6,7 +6,7 @@ soft-PLC's scan and ``hmi-client evaluate --condition`` to 1e-4, tests/twotank/t
 
 - its step test, its **robust best** (the robust oracle, ``twotank.best.robust_oracles``: the
   least mean evaluation IAE over nominal, valve at 50 % and flow Gain halved, with % OS <= 10 /
-  20 and a load step no worse than SIMC Tc = 2 theta's, the reference) and the reference's
+  20 and a load step no worse than SIMC Tc = 20's, the reference) and the reference's
   load IAE; and **SIMC Tc = 20** from the step test, each condition's IAE and its load IAE.
 
 Then each tuner, through the real path (a soft-PLC serving the tank's member file at speed

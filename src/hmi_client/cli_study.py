@@ -121,7 +121,7 @@ def add_parsers(sub: Any, common: argparse.ArgumentParser) -> None:
             )  # fmt: skip
             se.add_argument(
                 "--reference-tc", type=float, default=None, metavar="S",
-                help="--robust: the reference SIMC's Tc, s (default 2 theta of the model)",
+                help="--robust: the reference SIMC's Tc, s (default 20, the paper's)",
             )  # fmt: skip
             se.add_argument(
                 "--screen", type=int, default=8, metavar="N",

@@ -8,7 +8,7 @@ dataset), screens it, identifies the loop's model from the same closed-loop data
 - ``model`` (the default): the models' robust best (:func:`robust_search`: the least robust
   merit, ``loopmath.robust``, the mean evaluation IAE under nominal, valve at 50 % and flow
   Gain halved as ``loopmath.robust.MODEL_CONDITIONS`` change a model, with the overshoot
-  limits and a load step no worse than SIMC Tc = 2 theta's, over the identified model, its
+  limits and a load step no worse than SIMC Tc = 20's, over the identified model, its
   bootstrap replicates and their dead-time twins, :func:`robust_models`), at Ms
   ``ROBUST_TARGET_MS`` first, then the more cautious; with ``objective`` "nominal", the
   model's best on the nominal evaluation alone (:func:`model_search`, at Ms ``TARGET_MS``);
@@ -200,7 +200,7 @@ def robust_models(fit: Fit) -> list[LoopModel]:
 
 def robust_limits(models: list[LoopModel], out_pct: float) -> list[float]:
     """Each model's load-step limit: its reference tuning's load IAE
-    (``loopmath.robust.model_reference``: SIMC PI, Tc = 2 theta on the half rule)."""
+    (``loopmath.robust.model_reference``: SIMC PI, Tc = 20 s on the half rule)."""
     return [robust.model_load_iae(robust.model_reference(m), m, out_pct) for m in models]
 
 

@@ -641,7 +641,7 @@ def model_card_text(card: dict[str, Any]) -> str:
     if robust:
         teacher = (
             f"the robust oracle (the mean IAE over nominal, valve at 50 % and flow Gain halved; "
-            f"% OS <= 10 / 20, a load step no worse than SIMC Tc = 2 theta's) with {cfg['budget']} "
+            f"% OS <= 10 / 20, a load step no worse than SIMC Tc = 20's) with {cfg['budget']} "
             f"robust scores each ({cfg['screen']} spread starts, {cfg['restarts']} restarts; "
             f"{card['oracle_evaluations']:,} scores)"
         )

@@ -187,7 +187,6 @@ RUN_START_S = 10.0  # a Ray task's start-up: its worker, its soft-PLC's process
 
 ROBUST_SEARCH_S = 12.0  # the robust oracle's 600 evaluations on the batch (9 s measured)
 RIG_MS_S = 20.0  # the rig's frequency response under the three conditions (20 s measured)
-REFERENCE_TC_S = 20.0  # the robust merit's load reference on the rig: SIMC Tc = 20 s
 
 
 def robust_best_on_batch(budget: int, timing: dict[str, float]) -> tuple[Oracle, float]:
@@ -200,9 +199,7 @@ def robust_best_on_batch(budget: int, timing: dict[str, float]) -> tuple[Oracle,
     from twotank.tank import Tank
 
     rig = quiet(Tank())
-    found, limits = robust_oracles(
-        [rig], batch.step_test([rig]), budget, reference_tc_s=[REFERENCE_TC_S], timing=timing
-    )
+    found, limits = robust_oracles([rig], batch.step_test([rig]), budget, timing=timing)
     return found[0], limits[0]
 
 

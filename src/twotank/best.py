@@ -8,7 +8,7 @@ the pretraining's privileged teacher (``rl_agent.pretrain``).
 
 ``robust_oracles`` runs the same search on the robust merit (``loopmath.robust``): the mean IAE
 over the paper's three conditions, with the overshoot limits and a load step no worse than the
-reference SIMC tuning's (Tc = 2 theta from the tank's own step test, or as given).
+reference SIMC tuning's (Tc = 20 s from the tank's own step test, or as given).
 """
 
 from __future__ import annotations
@@ -19,7 +19,14 @@ from typing import Any
 from hc900 import Tuning
 from loopmath.fopdt import StepModels
 from loopmath.oracle import Oracle, starts_from_models
-from loopmath.robust import CONDITIONS, MAX_OS_PCT, Outcome, RobustScore, reference_pi
+from loopmath.robust import (
+    CONDITIONS,
+    MAX_OS_PCT,
+    Outcome,
+    RobustScore,
+    reference_pi,
+    settling_pi,
+)
 from loopmath.robust import robust_starts as starts
 from twotank import batch
 from twotank.tank import Tank
@@ -62,7 +69,7 @@ def reference_gains(
     models: Sequence[StepModels], tc_s: Sequence[float] | None = None
 ) -> list[Tuning]:
     """The load step's reference on each tank: SIMC PI from its FOPDT model with Tc =
-    ``tc_s[i]`` (default 2 theta; the paper's Tc = 20 s on its rig)."""
+    ``tc_s[i]`` (default ``loopmath.robust.REFERENCE_TC_S``, the paper's 20 s)."""
     tcs: Sequence[float | None] = [None] * len(models) if tc_s is None else tc_s
     return [
         reference_pi(m.fopdt, tc_s=tc) for m, tc in zip(models, tcs, strict=True)
@@ -155,7 +162,8 @@ def oracles(
 
 def safe_start(tank: Tank) -> Tuning:
     """A tuning that settles on ``tank``, from its own step test (noise-free, on the batch):
-    SIMC PI with Tc = 2 theta, the load step's reference. What the soft-PLC starts a family
-    member on and falls back to (the paper's kp = 4 does not settle on every member: on one
-    with 14 s of transport delay it still sat 9.5 cm off its setpoint after ten plant hours)."""
-    return reference_gains(batch.step_test([quiet(tank)]))[0]
+    SIMC PI with Tc = 2 theta (``loopmath.robust.settling_pi``). What the soft-PLC starts a
+    family member on and falls back to (the paper's kp = 4 does not settle on every member: on
+    one with 14 s of transport delay it still sat 9.5 cm off its setpoint after ten plant
+    hours)."""
+    return settling_pi(batch.step_test([quiet(tank)])[0].fopdt)

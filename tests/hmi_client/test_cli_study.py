@@ -220,7 +220,7 @@ def test_tune_best_robust_judges_each_trial_on_the_three_conditions_and_the_load
                  "--load-hold-s", "300", "--from", str(path), "--out", str(where),
                  *port)  # fmt: skip
     fopdt, sopdt = read_models(path)
-    ref = reference_pi(fopdt)  # SIMC Tc = 2 theta
+    ref = reference_pi(fopdt)  # SIMC Tc = 20 s
     assert r["reference"] == ref.model_dump()
     want = robust_starts(fopdt, sopdt, ref, out_pct=out, screen=2)
     assert r["starts"] == [g.pid_dict() for g in want] and len(want) >= 6
