@@ -96,7 +96,7 @@ class PretrainConfig(BaseModel):
     explore: float = Field(default=0.15, ge=0, description="rollouts' log-gain noise (DAgger)")
     factor: float = Field(
         default=AgentConfig.model_fields["pretrained_factor"].default, gt=1,
-        description="largest change of a gain per episode (kd may also rise to TD_S times kp)",
+        description=f"largest change of a gain per episode (kd may also rise to {TD_S:g} s times kp)",
     )  # fmt: skip
     model_episodes: int = Field(
         default=0, ge=0,
