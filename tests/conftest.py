@@ -194,6 +194,15 @@ def _quiet_logs() -> None:
     logs.configure(level="warning", json=False)
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _sb3_logs_in_the_run(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """Stable-Baselines3 makes a log folder for every learn(), in the system's temp folder
+    unless SB3_LOGDIR says where (the SB3 example's subprocess inherits it)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("SB3_LOGDIR", str(tmp_path_factory.mktemp("sb3-logs")))
+        yield
+
+
 @pytest.fixture(scope="session")
 def operations_record(tmp_path_factory: Any) -> Any:
     """A day of operation in miniature, recorded once for the session through a real soft-PLC
