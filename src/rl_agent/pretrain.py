@@ -683,7 +683,8 @@ def model_card_text(card: dict[str, Any]) -> str:
         f"rollouts of {cfg['episodes']} episodes, {card['plant_s'] / 3600:,.0f} plant hours{plants}",
         f"- {card['gradient_steps']:,} Adam steps (lr {cfg['lr']}, batch {cfg['batch_size']}), "
         f"final loss {card['losses'][-1]:.4f}",
-        f"- step limit: each gain within x/÷ {cfg['factor']:g} per episode, bounds {card['bounds']}",
+        f"- step limit: each gain within x/÷ {cfg['factor']:g} per episode (kd also up to {TD_S:g} s x kp), "
+        f"bounds {card['bounds']}",
         f"- compute: {card['workers']} worker(s); wall s by stage {card['wall_s']}",
         "",
         "## Held-out results (in process, noise on, without the real path's Ms check)",
