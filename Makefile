@@ -52,7 +52,7 @@ bench: setup
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
 
-# the shipped pretrained agent, rebuilt from its seed (about 45 min on 2 cores; its card beside it)
+# the shipped pretrained agent, rebuilt from its seed (about 50 min on 2 cores; its card beside it)
 pretrained: setup
 	rm -rf src/rl_agent/pretrained/context-tuner.pt.work
 	$(BIN)/rl-agent pretrain --out src/rl_agent/pretrained/context-tuner.pt --workers 2 --seed 0
