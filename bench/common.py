@@ -52,7 +52,10 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def wait_port(port: int, timeout: float = 20.0) -> None:
+def wait_port(port: int, timeout: float = 120.0) -> None:
+    """Until something listens on ``port``: generous, since a soft-PLC serving a family member
+    first runs its step test for the safe gains, and on a loaded 2-core machine (a 50-min
+    bench.robust beside a make test) 20 s was not enough and lost the whole bench."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", port), timeout=1):
