@@ -43,6 +43,7 @@ from hc900 import Tuning
 from hmi_client.config import PlcConnection
 from labcore import logs
 from loopmath.model import LoopModel
+from loopmath.robust import settling_pi
 from loopmath.tuning_rules import simc_pi
 from rl_agent import meta
 from rl_agent.config import AgentConfig
@@ -125,8 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     # the supervisor's safe gains, as the engineer with a step test would set them: SIMC with
     # Tc = 2 theta (robust: the PLC's own, the paper's kp = 4 start, is unstable on a tank with
     # a long sample line, and a fallback to it wrecks the runs that follow)
-    safe = [simc_pi(m.fopdt.k_pct, m.fopdt.tau, m.fopdt.theta, 2.0 * max(m.fopdt.theta, 1.0)).gains
-            for m in models]  # fmt: skip
+    safe = [settling_pi(m.fopdt) for m in models]
     cases = [(j, kp0, 0, "suite") for j in picked for kp0 in (2.0, 4.0)]
     cases += [(0, kp0, s, "rig") for kp0 in (2.0, 4.0) for s in range(a.rig_seeds)]
     jobs = []

@@ -43,7 +43,7 @@ from typing import Any
 from bench import meta as bench_meta
 from bench import offline as bench_offline
 from hc900 import Tuning
-from loopmath.robust import CONDITIONS, RobustScore
+from loopmath.robust import CONDITIONS, RobustScore, settling_pi
 from loopmath.tuning_rules import simc_pi
 from twotank import batch, family
 from twotank import best as best_mod
@@ -89,8 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     oracle_s = time.perf_counter() - t0
     bests = [o.best for o in found]
     simc = [simc_pi(m.fopdt.k_pct, m.fopdt.tau, m.fopdt.theta, 20.0).gains for m in models]
-    safe = [simc_pi(m.fopdt.k_pct, m.fopdt.tau, m.fopdt.theta, 2.0 * max(m.fopdt.theta, 1.0)).gains
-            for m in models]  # fmt: skip
+    safe = [settling_pi(m.fopdt) for m in models]
     jobs: list[dict[str, Any]] = []
     for i, (j, t, m) in enumerate(zip(picked, tanks, models, strict=True)):
         fit = {"k": m.sopdt.k_pct, "tau_s": m.sopdt.tau, "theta_s": m.sopdt.theta, "tau2_s": m.sopdt.tau2}
