@@ -17,6 +17,8 @@ evaluated from w -> 0 up to the Nyquist frequency pi/T.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import numpy.typing as npt
 
@@ -72,11 +74,32 @@ def max_sensitivity(
     tf: float = 0.1,
     w: F64 | None = None,
 ) -> float:
-    """Ms of the loop (>= 1; larger is less robust)."""
+    """Ms of the loop (>= 1; larger is less robust); ``math.inf`` if the closed loop is unstable
+    (:func:`encirclements`), where the peak of |S| on the frequency axis alone can be small: on
+    held-out 4, (3.78, 0.0106, 75.5) has a peak of 2.56 and its loop grows until the output
+    saturates (6 times the tank's robust best)."""
     w = frequencies(dt) if w is None else w
-    return peak_sensitivity(
-        loop_response(w, kp=kp, ki=ki, kd=kd, tf=tf, dt=dt, k=k, tau=tau, theta=theta, tau2=tau2)
-    )
+    loop = loop_response(w, kp=kp, ki=ki, kd=kd, tf=tf, dt=dt, k=k, tau=tau, theta=theta,
+                         tau2=tau2)  # fmt: skip
+    if encirclements(loop) != 0:
+        return math.inf
+    return peak_sensitivity(loop)
+
+
+def encirclements(loop: C128) -> int:
+    """How many times, clockwise, L(jw) goes round -1 on the whole Nyquist contour, from L on
+    an ascending grid of w > 0 up to Nyquist: 0 is a stable closed loop, the open loop having no
+    unstable pole (the lag models; the PID's integrator at w = 0 is passed on the right).
+
+    By symmetry the contour's lower half turns 1 + L as much as the upper one, the small arc
+    round w = 0 turns it from the conjugate of its first value to that value (clockwise, for an
+    integrator), and the close at Nyquist from its last value to that value's conjugate: so
+    each whole turn of 1 + L along the grid beyond the difference of its end angles is two
+    encirclements (a pair of unstable closed-loop poles)."""
+    z = 1.0 + loop
+    turned = np.unwrap(np.angle(z))
+    extra = (turned[-1] - turned[0]) - (np.angle(z[-1]) - np.angle(z[0]))
+    return -2 * round(float(extra) / (2.0 * np.pi))
 
 
 def peak_sensitivity(loop: C128) -> float:

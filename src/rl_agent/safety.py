@@ -169,7 +169,8 @@ class Limits:
         """(violation, Ms, % OS or None) of ``g``."""
         cfg = self.cfg
         m = ms(g, cfg.model, dt=self.dt, tf=self.tf)
-        v = (m - self.ms_allow) / (cfg.max_ms - 1.0)
+        # unstable on the model (Ms inf): fails whatever the allowance, the gains in force's too
+        v = math.inf if math.isinf(m) else (m - self.ms_allow) / (cfg.max_ms - 1.0)
         if self.os_allow is None:
             return v, m, None
         os_pct = overshoot(g, cfg.model, dt=self.dt, tf=self.tf)
@@ -231,6 +232,8 @@ def project_onto_limits(
     for _ in range(iters):
         if c[0] <= 0.0:
             return g, c
+        if not math.isfinite(c[0]):  # unstable on the model: no gradient to follow
+            return None
         grad = np.zeros(3)
         for i in range(3):
             d = h * unit[i] if x[i] + h * unit[i] <= hi[i] else -h * unit[i]
@@ -242,7 +245,7 @@ def project_onto_limits(
         held = ((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0))
         grad[held] = 0.0
         n2 = float(grad @ grad)
-        if n2 == 0.0:
+        if n2 == 0.0 or not math.isfinite(n2):  # flat, or a neighbour unstable on the model
             return None
         x = np.clip(x - (c[0] - target) / n2 * grad * unit, lo, hi)
         g = clip_reset(_pid(g, (float(v) for v in x)))
@@ -268,9 +271,14 @@ def safe_tuning(
     ``cfg.stability_repair`` "project", the nearest tuning that passes
     (:func:`project_onto_limits`); with "halve", or if that finds none, backed off towards
     ``in_force`` until it passes. If nothing passes and the gains in force are themselves above
-    the Ms limit, the same is done again with their Ms as the limit: the run may come down, and
-    may not rise. (On held-out tanks where the paper's start has Ms 2.5-5.6 against 1.6, no
-    step within the trust region reached the limit, and TD3 kept its start for 15 episodes.)
+    the Ms limit, the same is done again with each of :func:`ms_ladder`'s allowances in turn,
+    from just above the limit up to their Ms, and the first that lets a tuning through holds:
+    the run comes down as far as its step can take it, and may not rise. (On held-out tanks
+    where the paper's start has Ms 2.5-5.6 against 1.6, no step within the trust region reached
+    the limit, and TD3 kept its start for 15 episodes. With their Ms as the only allowance, the
+    pretrained agent's first step on held-out 4 from kp = 4 landed at the start's Ms, 3.47 on
+    the tank's model, with kp 3.5 and kd 70, and that tuning is unstable on the tank: 6.05
+    times its robust best.)
     Else ``in_force`` stays. ``factor``: the pretrained agent's step, each gain within that
     factor of ``in_force`` (with the trust region's floors), instead of the trust region;
     everything else is the same."""
@@ -285,13 +293,34 @@ def safe_tuning(
     v = _repair(cand, in_force, cfg, check, clipped, halvings, factor)
     if v is None:
         ms_now = ms(in_force, cfg.model, dt=dt, tf=tf)
-        if ms_now > cfg.max_ms:
-            check = Limits(cfg, os_allow, dt=dt, tf=tf, ms_allow=ms_now)
+        for allow in ms_ladder(cfg.max_ms, ms_now):
+            check = Limits(cfg, os_allow, dt=dt, tf=tf, ms_allow=allow)
             v = _repair(cand, in_force, cfg, check, clipped, halvings, factor)
+            if v is not None:
+                break
     if v is not None:
         return v
     c = check(in_force)
     return Verdict(in_force, c[1], halvings + 1, clipped, c[2])
+
+
+SCALE_DOWN = 0.7  # each scaling down of a proposal from gains in force unstable on the model
+MS_LADDER_RATIO = 1.25  # each rung's Ms - 1 over the last's
+MS_LADDER_TOP = 20.0  # the highest rung below the gains in force's Ms (inf: unstable on the model)
+
+
+def ms_ladder(limit: float, now: float, ratio: float = MS_LADDER_RATIO) -> list[float]:
+    """The Ms allowances tried, lowest first, when nothing meets ``limit`` and the gains in
+    force (Ms ``now``, ``math.inf`` if they are unstable on the model) are above it:
+    1 + (limit - 1) x ratio^k below ``now`` and ``MS_LADDER_TOP``, then ``now`` itself (inf:
+    any tuning stable on the model); empty if ``now`` is within the limit. The lowest that lets a tuning through is
+    the one written, so a run above the limit comes down as far as its step can take it."""
+    out: list[float] = []
+    allow = 1.0 + (limit - 1.0) * ratio
+    while allow < min(now, MS_LADDER_TOP):
+        out.append(allow)
+        allow = 1.0 + (allow - 1.0) * ratio
+    return [*out, now] if now > limit else []
 
 
 def _repair(
@@ -307,9 +336,25 @@ def _repair(
         near = project_onto_limits(cand, c, in_force, cfg, check, factor=factor)
         if near is not None:
             return Verdict(near[0], near[1][1], 1, clipped, near[1][2])
+    first = cand
     for refused in range(1, halvings + 1):
         cand = _pid(cand, ((a + b) / 2.0 for a, b in zip(cand.pid, in_force.pid, strict=True)))
         c = check(cand)
         if c[0] <= 0.0:
             return Verdict(cand, c[1], refused, clipped, c[2])
+    # towards gains in force that are unstable on the model nothing passes: the proposal's
+    # gains are scaled down together instead (L scales with them, so the loop comes to rest),
+    # within the bounds but not the step limit, which a step to a stable loop need not keep to
+    if math.isfinite(check(in_force)[1]):
+        return None
+    for refused in range(1, 2 * halvings + 1):
+        x = _clip_bounds(tuple(v * SCALE_DOWN**refused for v in first.pid), cfg.bounds)  # type: ignore[arg-type]
+        cand = clip_reset(_pid(first, x))
+        c = check(cand)
+        if c[0] <= 0.0:
+            return Verdict(cand, c[1], halvings + refused, clipped, c[2])
+        if math.isfinite(c[0]) and cfg.stability_repair == "project":  # stable: onto the wall
+            near = project_onto_limits(cand, c, in_force, cfg, check, factor=factor)
+            if near is not None:
+                return Verdict(near[0], near[1][1], halvings + refused, clipped, near[1][2])
     return None

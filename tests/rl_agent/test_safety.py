@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ from hypothesis import strategies as st
 
 from hc900 import Tuning, builtin_map
 from labcore import config as labconfig
+from loopmath.model import LoopModel
 from loopmath.sensitivity import max_sensitivity
 from rl_agent.config import AgentConfig
 from rl_agent.safety import (
@@ -19,6 +21,7 @@ from rl_agent.safety import (
     explore,
     in_bounds,
     ms,
+    ms_ladder,
     overshoot,
     safe_tuning,
     within_trust,
@@ -159,9 +162,36 @@ def test_above_the_ms_limit_a_run_may_only_come_down() -> None:
     assert now > 1.2
     down = G(2.5, 0.015, 0.0)
     assert ms(down, cfg.model, dt=1.0, tf=0.1) < now
-    assert safe_tuning(down, in_force, cfg, dt=1.0, tf=0.1).gains == down  # written as it is
+    # it comes down as far as the step lets it: the lowest of the ladder's allowances that a
+    # tuning passes, at or below the proposal's own Ms
+    v = safe_tuning(down, in_force, cfg, dt=1.0, tf=0.1)
+    assert v.ms <= ms(down, cfg.model, dt=1.0, tf=0.1) + 1e-9
+    assert v.ms <= min(a for a in ms_ladder(cfg.max_ms, now) if a >= v.ms - 1e-3) + 1e-9
     up = safe_tuning(G(3.6, 0.025, 0.0), in_force, cfg, dt=1.0, tf=0.1)
     assert up.refused >= 1 and up.ms <= now + 1e-9  # no further above the limit than now
+    assert ms_ladder(1.6, 1.5) == [] and ms_ladder(1.6, 2.0) == pytest.approx([1.75, 1.9375, 2.0])
+    assert ms_ladder(1.6, math.inf)[-1] == math.inf and max(ms_ladder(1.6, math.inf)[:-1]) < 20
+
+
+# held-out 4's step-test model, and the paper's start from kp = 4 scaled to it: unstable on it
+HELDOUT4 = LoopModel(k=4.126, tau_s=221.38, theta_s=23.05, tau2_s=6.595)
+START4 = G(3.3144, 0.05524, 0.03314)
+
+
+def test_from_gains_unstable_on_the_model_an_unstable_proposal_is_brought_to_rest() -> None:
+    # seen in bench.robust: the pretrained agent's first write on held-out 4 from kp = 4,
+    # (3.78, 0.0106, 75.5), had a peak |S| of 2.56, below the start's 3.47, and was written;
+    # both loops are unstable on the model, and that write ran 6 times the tank's robust best
+    cfg = AgentConfig(model=HELDOUT4, max_ms=2.0)
+    assert ms(START4, HELDOUT4, dt=1.0, tf=0.1) == math.inf
+    wild = G(3.781, 0.01056, 75.45)
+    assert ms(wild, HELDOUT4, dt=1.0, tf=0.1) == math.inf
+    v = safe_tuning(wild, START4, cfg, dt=1.0, tf=0.1, factor=10.0)
+    assert cfg.max_ms - 0.01 <= v.ms <= cfg.max_ms and v.refused >= 1
+    assert v.gains.kp < 2.0 and v.gains.kd < 20.0  # near the robust best (1.83, 0.0061, 28.7)
+    # TD3's step from there: scaled down to a stable loop beyond the trust region, not kept
+    td3 = safe_tuning(wild, START4, cfg.model_copy(update={"max_ms": 1.6}), dt=1.0, tf=0.1)
+    assert td3.ms <= 1.6 and td3.gains != START4
 
 
 def _os(g: Tuning) -> float:
