@@ -73,7 +73,9 @@ def violations(doc: dict[str, Any]) -> list[str]:
     dt, tf = float(rules.get("dt_s", 1.0)), float(rules.get("tf", 0.1))
     ms = max_sensitivity(kp=p["kp"], ki=p["ki"], kd=p["kd"], k=k_, tau=tau, theta=theta,
                          tau2=tau2, dt=dt, tf=tf, w=frequencies(dt, n=MS_POINTS))  # fmt: skip
-    if not ms <= max_ms * (1 + 1e-6):
+    if math.isinf(ms):
+        out.append("the proposal's tuning is unstable on the proposal's model")
+    elif not ms <= max_ms * (1 + 1e-6):
         out.append(f"Ms {ms:.2f} on the proposal's model is above its limit {max_ms:g}")
     return out
 
