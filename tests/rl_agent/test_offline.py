@@ -266,7 +266,7 @@ def test_write_from_checks_the_tuning_again_and_refuses_one_edited_beyond_the_ru
     start_plc: Any, history: historian.History, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     """The issue's edit: kp and ki times 8 in an editor. Refused (its Ms on the model the file
-    carries, computed afresh), nothing written; an edit within the rules is written, and
+    carries, computed afresh: infinite, the loop unstable on it), nothing written; an edit within the rules is written, and
     said to be an edit."""
     plc = start_plc()
     port = ["--port", str(plc.port)]
@@ -278,7 +278,9 @@ def test_write_from_checks_the_tuning_again_and_refuses_one_edited_beyond_the_ru
     hot.write_text(json.dumps({**doc, "proposed": {**p, "kp": 8 * p["kp"], "ki": 8 * p["ki"]}}))
     assert hmi_main([*port, "write", "--from", str(hot), "--yes"]) == 2
     err = capsys.readouterr().err
-    assert "edited since rl-agent offline wrote it" in err and "Ms " in err and "above" in err
+    # kp 8 times the model's robust best is past the loop's stability limit on that model
+    assert "edited since rl-agent offline wrote it" in err
+    assert "unstable on the proposal's model" in err and "(nothing was sent)" in err
     # the Ms stated in the file is not what is checked: an edit of it changes nothing
     lie = {**doc, "proposed": {**p, "kp": 8 * p["kp"], "ki": 8 * p["ki"], "ms": 1.2}}
     hot.write_text(json.dumps(lie))
