@@ -295,7 +295,7 @@ def safe_tuning(
         ms_now = ms(in_force, cfg.model, dt=dt, tf=tf)
         for allow in ms_ladder(cfg.max_ms, ms_now):
             check = Limits(cfg, os_allow, dt=dt, tf=tf, ms_allow=allow)
-            v = _repair(cand, in_force, cfg, check, clipped, halvings, factor)
+            v = _repair(cand, in_force, cfg, check, clipped, halvings, factor, ms_in_force=ms_now)
             if v is not None:
                 break
     if v is not None:
@@ -313,8 +313,9 @@ def ms_ladder(limit: float, now: float, ratio: float = MS_LADDER_RATIO) -> list[
     """The Ms allowances tried, lowest first, when nothing meets ``limit`` and the gains in
     force (Ms ``now``, ``math.inf`` if they are unstable on the model) are above it:
     1 + (limit - 1) x ratio^k below ``now`` and ``MS_LADDER_TOP``, then ``now`` itself (inf:
-    any tuning stable on the model); empty if ``now`` is within the limit. The lowest that lets a tuning through is
-    the one written, so a run above the limit comes down as far as its step can take it."""
+    any tuning stable on the model); empty if ``now`` is within the limit. The lowest that
+    lets a tuning through is the one written, so a run above the limit comes down as far as
+    its step can take it."""
     out: list[float] = []
     allow = 1.0 + (limit - 1.0) * ratio
     while allow < min(now, MS_LADDER_TOP):
@@ -325,10 +326,12 @@ def ms_ladder(limit: float, now: float, ratio: float = MS_LADDER_RATIO) -> list[
 
 def _repair(
     cand: Tuning, in_force: Tuning, cfg: AgentConfig, check: Limits, clipped: bool,
-    halvings: int, factor: float | None,
+    halvings: int, factor: float | None, *, ms_in_force: float | None = None,
 ) -> Verdict | None:  # fmt: skip
     """``cand`` if it passes ``check``, else the projection onto it or the first of the halved
-    steps towards ``in_force`` that passes; None if none does."""
+    steps towards ``in_force`` that passes (from ``in_force`` unstable on the model, of
+    ``cand``'s gains scaled down together); None if none does. ``ms_in_force``: Ms of
+    ``in_force`` if the caller has it."""
     c = check(cand)
     if c[0] <= 0.0:
         return Verdict(cand, c[1], 0, clipped, c[2])
@@ -345,11 +348,11 @@ def _repair(
     # towards gains in force that are unstable on the model nothing passes: the proposal's
     # gains are scaled down together instead (L scales with them, so the loop comes to rest),
     # within the bounds but not the step limit, which a step to a stable loop need not keep to
-    if math.isfinite(check(in_force)[1]):
+    if math.isfinite(check(in_force)[1] if ms_in_force is None else ms_in_force):
         return None
     for refused in range(1, 2 * halvings + 1):
-        x = _clip_bounds(tuple(v * SCALE_DOWN**refused for v in first.pid), cfg.bounds)  # type: ignore[arg-type]
-        cand = clip_reset(_pid(first, x))
+        scaled = _pid(first, (v * SCALE_DOWN**refused for v in first.pid))
+        cand = clip_reset(clip_bounds(scaled, cfg.bounds))
         c = check(cand)
         if c[0] <= 0.0:
             return Verdict(cand, c[1], halvings + refused, clipped, c[2])
