@@ -26,6 +26,7 @@ SIMC Tc = 20 under any single condition or on the load step, and the wall time; 
 keeps every number.
 
 Usage: python -m bench.robust [--only 0 3] [--agents meta offline] [--jobs 2] [--json FILE]
+       [--keep DIR]
 """
 
 from __future__ import annotations
@@ -74,6 +75,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model", default="shipped", help="the pretrained model (default: shipped)")
     ap.add_argument("--hours", type=float, default=8.0, help="offline: plant hours recorded")
     ap.add_argument("--jobs", type=int, default=2, help="runs side by side (default 2)")
+    ap.add_argument("--keep", type=Path,
+                    help="offline: keep the records here; a record already there is proposed from "
+                    "again (the proposal alone, minutes instead of the record's hour)")  # fmt: skip
     ap.add_argument("--json", type=Path, help="write every number here")
     ap.add_argument("--card", type=Path,
                     help="write the pretrained agent's figures into this model card (its section "
@@ -97,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
             if kind == "offline":
                 jobs.append({"kind": "offline", "i": i, "tank_index": j, "tank": t.model_dump(),
                              "scenario": "moves", "hours": a.hours, "seed": 100 * j,
-                             "in_force": simc[i].model_dump(), "keep": None, "objective": "robust",
+                             "in_force": simc[i].model_dump(), "objective": "robust",
+                             "keep": str(a.keep) if a.keep else None,
                              "methods": ["model"], **bench_offline.SCENARIOS["moves"]})  # fmt: skip
                 continue
             for kp0 in (2.0, 4.0):

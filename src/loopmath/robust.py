@@ -30,9 +30,12 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+import numpy as np
+
 from hc900 import Tuning
 from loopmath import identify
-from loopmath.fopdt import StepFit
+from loopmath.fopdt import StepData, StepFit
+from loopmath.fopdt import fit as fopdt_fit
 from loopmath.model import LoopModel
 from loopmath.oracle import box_starts, feasible_gains, starts_from_models
 from loopmath.tuning_rules import amigo_pid, simc_pi
@@ -203,10 +206,31 @@ def model_load_iae(g: Tuning, m: LoopModel, out_pct: float, dt: float = 1.0) -> 
     )  # fmt: skip
 
 
+# The step test a model's reference is fitted to: 1.5 of its lag, as twotank.batch.step_test
+# records a tank's (and at least this many samples of 1 s).
+MODEL_STEP_TAUS = 1.5
+MODEL_STEP_MIN_S = 60
+
+
+def model_step_fopdt(m: LoopModel) -> StepFit:
+    """The FOPDT model a step test on ``m`` fits (``loopmath.fopdt.fit`` on its noise-free step
+    response over ``MODEL_STEP_TAUS`` of its lag, sampled each second): what a plant's own
+    step test would give SIMC, where the half rule gives a model without a step test."""
+    n = max(MODEL_STEP_MIN_S, int(MODEL_STEP_TAUS * m.tau))
+    t = np.arange(1, n + 1, dtype=np.float64)
+    return fopdt_fit([StepData(t, m.step(t, 1.0), 1.0, 0.0)])
+
+
 def model_reference(m: LoopModel) -> Tuning:
-    """The load step's reference on a model: SIMC PI, Tc = ``REFERENCE_TC_S``, on its half-rule
-    FOPDT."""
-    return reference_pi(half_rule(m))
+    """The load step's reference on a model: SIMC PI, Tc = ``REFERENCE_TC_S``, on the FOPDT a
+    step test on the model fits (:func:`model_step_fopdt`), as the reference on a plant is
+    SIMC on its step test's FOPDT. On the rig's step-test second-lag model this is (2.918,
+    0.02415), within 0.3 % and 1.3 % of the rig's own SIMC Tc = 20 (2.909, 0.02385); the half
+    rule's FOPDT, which the reference was before, gave (3.217, 0.02915): 22 % more ki, a load
+    limit on every identified model that the tank's own reference does not meet, and an
+    offline proposal over its overshoot limits on 11 of the 20 held-out tanks (bench.robust,
+    docs/design-notes.md)."""
+    return reference_pi(model_step_fopdt(m))
 
 
 def model_score(

@@ -31,6 +31,9 @@ F64 = npt.NDArray[np.float64]
 
 MIN_R2 = offline.MIN_R2  # below this the output does not explain the PV: no model
 MIN_SAMPLES = 60  # an episode shorter than this gives no window
+# The model's robust best is searched at this Ms on the identified model: the limit the shipped
+# model was pretrained with (the offline proposal starts higher, ``offline.ROBUST_TARGET_MS``).
+MODEL_MS = 1.6
 
 
 def windows(episodes: Sequence[tuple[F64, F64]]) -> list[tuple[F64, F64]]:
@@ -59,9 +62,8 @@ def identified(episodes: Sequence[tuple[F64, F64]], dt: float) -> Fit | None:
 
 
 def model_proposal(fit: Fit, out_pct: float) -> Tuning:
-    """The identified model's robust best (``offline.robust_search`` at the first of its Ms
-    limits)."""
-    return offline.robust_search(fit, out_pct, max_ms=offline.ROBUST_TARGET_MS[0])
+    """The identified model's robust best (``offline.robust_search`` at Ms ``MODEL_MS``)."""
+    return offline.robust_search(fit, out_pct, max_ms=MODEL_MS)
 
 
 def predicted(g: Tuning, fit: Fit, out_pct: float, dt: float = 1.0) -> float:

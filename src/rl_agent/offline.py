@@ -182,9 +182,12 @@ def model_search(m: LoopModel, out_pct: float, *, max_ms: float, max_os: float =
 
 
 ROBUST_SCREEN = 16  # the robust search's spread starts around the reference
-# The robust search's Ms limits on the identified model, in order: at 1.8 its best sat on the
-# rig's overshoot limit (bench.offline); 1.6 left it 1.004 times the rig's robust best.
-ROBUST_TARGET_MS = (1.6, 1.4)
+# The robust search's Ms limits on the identified model, in order. An identified model's dead
+# time stands in for lags, and overstates Ms where derivative action works: the held-out tanks'
+# robust bests have Ms 1.6-3.8 on their identified models. With 1.6 first the proposal was
+# 1.18 times the robust best in median, 1.38 at worst (bench.robust, 20 held-out tanks); from
+# MAX_MS, the check's own limit, 1.07 in median (docs/design-notes.md).
+ROBUST_TARGET_MS = (2.0, 1.6, 1.4)
 
 
 def robust_models(fit: Fit) -> list[LoopModel]:
@@ -200,7 +203,8 @@ def robust_models(fit: Fit) -> list[LoopModel]:
 
 def robust_limits(models: list[LoopModel], out_pct: float) -> list[float]:
     """Each model's load-step limit: its reference tuning's load IAE
-    (``loopmath.robust.model_reference``: SIMC PI, Tc = 20 s on the half rule)."""
+    (``loopmath.robust.model_reference``: SIMC PI, Tc = 20 s, on the FOPDT a step test on the
+    model fits)."""
     return [robust.model_load_iae(robust.model_reference(m), m, out_pct) for m in models]
 
 

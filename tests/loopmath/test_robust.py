@@ -118,6 +118,19 @@ def test_the_model_conditions_change_the_model_as_the_rig_changes() -> None:
     assert robust.MODEL_CONDITIONS["nominal"].apply(RIG, 35.0) == (RIG, 35.0)
 
 
+def test_a_models_reference_is_simc_on_the_fopdt_its_step_test_fits() -> None:
+    # the rig's own reference is SIMC Tc = 20 on its step test's FOPDT: (2.909, 0.02385)
+    ref = robust.model_reference(RIG)
+    assert ref.kp == pytest.approx(2.909, rel=0.01) and ref.ki == pytest.approx(0.02385, rel=0.02)
+    assert ref.kd == 0.0
+    fit = robust.model_step_fopdt(RIG)
+    assert (fit.k, fit.tau) == pytest.approx((RIG.k, RIG.tau), rel=0.01)
+    assert fit.theta > RIG.theta + RIG.tau2 / 2.0  # the step's fit lumps more lag into delay
+    # the half rule's FOPDT asks 22 % more ki of the load than the rig's reference gives
+    half = robust.reference_pi(robust.half_rule(RIG))
+    assert half.ki > 1.2 * 0.02385
+
+
 def test_on_a_model_the_reference_meets_its_load_limit_and_half_its_ki_does_not() -> None:
     ref = robust.model_reference(RIG)
     limit = robust.model_load_iae(ref, RIG, 35.0)
