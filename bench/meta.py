@@ -79,7 +79,8 @@ def agent_run(job: dict[str, Any]) -> dict[str, Any]:
             wait_port(port)
             conn = PlcConnection(port=port, map_file=regmap_file)
             cfg = AgentConfig(seed=job["seed"], init_kp=start.kp, init_ki=start.ki,
-                              init_kd=start.kd, model=LoopModel(**job["model_fit"]))  # fmt: skip
+                              init_kd=start.kd, model=LoopModel(**job["model_fit"]),
+                              pretrained_model_episodes=job.get("model_episodes", 0))  # fmt: skip
             hist: list[EpisodeLog] = []
             t0 = time.perf_counter()
             asyncio.run(train_in_lab(conn, cfg, tmp / "train", episodes=max(at), on_episode=hist.append,

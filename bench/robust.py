@@ -74,6 +74,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="the tuners run through the real path (default meta offline)")  # fmt: skip
     ap.add_argument("--model", default="shipped", help="the pretrained model (default: shipped)")
     ap.add_argument("--hours", type=float, default=8.0, help="offline: plant hours recorded")
+    ap.add_argument("--model-episodes", type=int, default=0,
+                    help="meta: the agent's pretrained_model_episodes (default 0, its default)")
     ap.add_argument("--jobs", type=int, default=2, help="runs side by side (default 2)")
     ap.add_argument("--keep", type=Path,
                     help="offline: keep the records here; a record already there is proposed from "
@@ -110,6 +112,7 @@ def main(argv: list[str] | None = None) -> int:
                              "tank": t.model_dump(), "kp0": kp0, "seed": 0,
                              "start": scaled_start(kp0, m.fopdt.k_pct).model_dump(), "model_fit": fit,
                              "model": a.model, "safe": safe[i].model_dump(),
+                             "model_episodes": a.model_episodes,
                              "cpu": 2 * (len(jobs) % max(a.jobs, 1))})  # fmt: skip
     with ProcessPoolExecutor(max_workers=a.jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
         runs = list(pool.map(_run, jobs))

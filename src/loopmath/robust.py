@@ -34,7 +34,7 @@ import numpy as np
 
 from hc900 import Tuning
 from loopmath import identify
-from loopmath.fopdt import StepData, StepFit
+from loopmath.fopdt import FitError, StepData, StepFit
 from loopmath.fopdt import fit as fopdt_fit
 from loopmath.model import LoopModel
 from loopmath.oracle import box_starts, feasible_gains, starts_from_models
@@ -206,19 +206,23 @@ def model_load_iae(g: Tuning, m: LoopModel, out_pct: float, dt: float = 1.0) -> 
     )  # fmt: skip
 
 
-# The step test a model's reference is fitted to: 1.5 of its lag, as twotank.batch.step_test
-# records a tank's (and at least this many samples of 1 s).
+# The step test a model's reference is fitted to: 1.5 of its lags and its dead time, as
+# twotank.batch.step_test records 1.5 of a tank's lag (and at least this many samples of 1 s).
 MODEL_STEP_TAUS = 1.5
 MODEL_STEP_MIN_S = 60
 
 
 def model_step_fopdt(m: LoopModel) -> StepFit:
     """The FOPDT model a step test on ``m`` fits (``loopmath.fopdt.fit`` on its noise-free step
-    response over ``MODEL_STEP_TAUS`` of its lag, sampled each second): what a plant's own
-    step test would give SIMC, where the half rule gives a model without a step test."""
-    n = max(MODEL_STEP_MIN_S, int(MODEL_STEP_TAUS * m.tau))
+    response over ``MODEL_STEP_TAUS`` of its lags and dead time, sampled each second): what a
+    plant's own step test would give SIMC. Where no FOPDT fits that record (a model whose
+    second lag is the longer, as one episode can identify), the half rule's FOPDT."""
+    n = max(MODEL_STEP_MIN_S, int(MODEL_STEP_TAUS * (m.tau + m.tau2 + m.theta)))
     t = np.arange(1, n + 1, dtype=np.float64)
-    return fopdt_fit([StepData(t, m.step(t, 1.0), 1.0, 0.0)])
+    try:
+        return fopdt_fit([StepData(t, m.step(t, 1.0), 1.0, 0.0)])
+    except FitError:
+        return half_rule(m)
 
 
 def model_reference(m: LoopModel) -> Tuning:

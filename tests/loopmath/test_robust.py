@@ -131,6 +131,16 @@ def test_a_models_reference_is_simc_on_the_fopdt_its_step_test_fits() -> None:
     assert half.ki > 1.2 * 0.02385
 
 
+def test_a_reference_is_found_whichever_of_the_two_lags_is_the_longer() -> None:
+    # one episode can identify a short first lag and a long second one: the step's record
+    # covers both (it covered 1.5 x the first alone, and the fit refused a 144 s record)
+    long_second = LoopModel(k=2.0, tau=96.0, tau2=1000.0, theta=3.0)
+    long_first = LoopModel(k=2.0, tau=1000.0, tau2=96.0, theta=3.0)
+    a, b = robust.model_reference(long_second), robust.model_reference(long_first)
+    assert a.pid == pytest.approx(b.pid, rel=1e-6)
+    assert 0.0 < a.ki < a.kp and math.isfinite(robust.model_load_iae(a, long_second, 30.0))
+
+
 def test_on_a_model_the_reference_meets_its_load_limit_and_half_its_ki_does_not() -> None:
     ref = robust.model_reference(RIG)
     limit = robust.model_load_iae(ref, RIG, 35.0)
