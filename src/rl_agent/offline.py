@@ -68,6 +68,10 @@ MAX_MS = 2.0  # the Ms limit a proposal is checked against on the identified mod
 # 1 to 7 points less than the rig shows (bench.offline), and the best PIDs' limit is 8 on the rig
 MODEL_MAX_OS = 5.0
 SEARCH_BUDGET = 100  # model evaluations of the search (0.3 s)
+# The robust search's (each evaluation is 18 models' robust scores): at 100 its best on the
+# held-out tanks' records still moved with the last digits of the load reference (held-out 11:
+# 1.38 or 1.51 times the robust best); at 300, 1.17, and 1.05 in median (bench.robust).
+ROBUST_BUDGET = 300
 MS_PENALTY = 200.0  # IAE per unit of Ms over the limit, in the search's merit
 # A proposal must be predicted this much better (%) than the tuning in force on every model
 # (the nominal and each bootstrap one): the bootstrap's spread is the data's, while the model's
@@ -185,7 +189,7 @@ ROBUST_SCREEN = 16  # the robust search's spread starts around the reference
 # The robust search's Ms limits on the identified model, in order. An identified model's dead
 # time stands in for lags, and overstates Ms where derivative action works: the held-out tanks'
 # robust bests have Ms 1.6-3.8 on their identified models. With 1.6 first the proposal was
-# 1.18 times the robust best in median, 1.38 at worst (bench.robust, 20 held-out tanks); from
+# 1.17 times the robust best in median, 1.38 at worst (bench.robust, 20 held-out tanks); from
 # MAX_MS, the check's own limit, 1.07 in median (docs/design-notes.md).
 ROBUST_TARGET_MS = (2.0, 1.6, 1.4)
 
@@ -218,7 +222,7 @@ def robust_scores(
 
 
 def robust_search(fit: Fit, out_pct: float, *, max_ms: float,
-                  budget: int = SEARCH_BUDGET) -> Tuning:  # fmt: skip
+                  budget: int = ROBUST_BUDGET) -> Tuning:  # fmt: skip
     """The tuning with the least robust merit the models predict: the mean, over
     :func:`robust_models`, of the evaluation IAE under the paper's three conditions
     (``loopmath.robust.MODEL_CONDITIONS``), under the overshoot limits (less
