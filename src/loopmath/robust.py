@@ -228,12 +228,11 @@ def model_step_fopdt(m: LoopModel) -> StepFit:
 def model_reference(m: LoopModel) -> Tuning:
     """The load step's reference on a model: SIMC PI, Tc = ``REFERENCE_TC_S``, on the FOPDT a
     step test on the model fits (:func:`model_step_fopdt`), as the reference on a plant is
-    SIMC on its step test's FOPDT. On the rig's step-test second-lag model this is (2.918,
-    0.02415), within 0.3 % and 1.3 % of the rig's own SIMC Tc = 20 (2.909, 0.02385); the half
-    rule's FOPDT, which the reference was before, gave (3.217, 0.02915): 22 % more ki, a load
-    limit on every identified model that the tank's own reference does not meet, and an
-    offline proposal over its overshoot limits on 11 of the 20 held-out tanks (bench.robust,
-    docs/design-notes.md)."""
+    SIMC on its step test's FOPDT. On the rig's step-test second-lag model this is (2.917,
+    0.02413), within 0.3 % and 1.2 % of the rig's own SIMC Tc = 20 (2.909, 0.02385); the half
+    rule's FOPDT, which the reference was before, gave (3.217, 0.02915): 22 % more ki (18-39 %
+    on the identified models of seven held-out tanks), and offline proposals over their
+    overshoot limits on 11 of the 20 held-out tanks (bench.robust, docs/design-notes.md)."""
     return reference_pi(model_step_fopdt(m))
 
 
