@@ -67,13 +67,16 @@ class RobustScore:
     """A tuning's outcomes under ``CONDITIONS`` and on the load step.
 
     ``load_iae`` and ``load_limit`` are in PV units times s (cm s on the rig); ``load_limit``
-    is the reference tuning's load IAE (``math.inf``: no load constraint)."""
+    is the reference tuning's load IAE (``math.inf``: no load constraint). ``iae_limits``, if
+    given, caps each condition's IAE too (the reference's: "no worse than SIMC Tc = 20 under
+    any single condition"), its excess counted as the load's is."""
 
     outcomes: Mapping[str, Outcome]
     load_iae: float
     load_limit: float = math.inf
     load_rtol: float = LOAD_RTOL  # how far over the limit still counts as meeting it
     os_tol: float = 0.0  # % OS points over a limit that still count as meeting it
+    iae_limits: Mapping[str, float] | None = None
 
     def __post_init__(self) -> None:
         missing = [c for c in CONDITIONS if c not in self.outcomes]
@@ -99,11 +102,16 @@ class RobustScore:
     @property
     def excess(self) -> float:
         """How far over the constraints, in % (0: feasible): each condition's % OS over its
-        limit, plus the load IAE's % over the reference's."""
+        limit, plus the load IAE's % over the reference's (and, with ``iae_limits``, each
+        condition's IAE % over its cap)."""
         over = sum(max(0.0, _finite(self.outcomes[c].os_pct) - MAX_OS_PCT[c] - self.os_tol)
                    for c in CONDITIONS)  # fmt: skip
-        load_over = self.load_ratio - 1.0 if self.load_ratio > 1.0 + self.load_rtol else 0.0
-        return over + LOAD_EXCESS_PER_PCT * 100.0 * load_over
+        ratios = [self.load_ratio]
+        if self.iae_limits is not None:
+            ratios += [_finite(self.outcomes[c].iae) / self.iae_limits[c] for c in CONDITIONS]
+        for r in ratios:
+            over += LOAD_EXCESS_PER_PCT * 100.0 * (r - 1.0) if r > 1.0 + self.load_rtol else 0.0
+        return over
 
     @property
     def feasible(self) -> bool:
@@ -238,18 +246,29 @@ def model_reference(m: LoopModel) -> Tuning:
 
 def model_score(
     g: Tuning, m: LoopModel, out_pct: float, load_limit: float, *, dt: float = 1.0,
-    os_tol: float | None = None,
+    os_tol: float | None = None, iae_limits: Mapping[str, float] | None = None,
 ) -> RobustScore:  # fmt: skip
     """The robust score the model predicts: the paper's evaluation under each condition
     (``MODEL_CONDITIONS``, ``identify.predicted_evaluation``) and the load step against
     ``load_limit`` (the reference's ``model_load_iae`` on the same model); ``os_tol`` below 0
-    holds the overshoot ``MODEL_OS_MARGIN`` points under its limits."""
+    holds the overshoot ``MODEL_OS_MARGIN`` points under its limits; ``iae_limits`` caps each
+    condition's IAE (:class:`RobustScore`)."""
     out: dict[str, Outcome] = {}
     for c in CONDITIONS:
         mc, op = MODEL_CONDITIONS[c].apply(m, out_pct)
         out[c] = Outcome(*identify.predicted_evaluation(g.kp, g.ki, g.kd, mc, out_pct=op, dt=dt))
     tol = -MODEL_OS_MARGIN if os_tol is None else os_tol
-    return RobustScore(out, model_load_iae(g, m, out_pct, dt), load_limit, os_tol=tol)
+    return RobustScore(out, model_load_iae(g, m, out_pct, dt), load_limit, os_tol=tol,
+                       iae_limits=iae_limits)  # fmt: skip
+
+
+def model_caps(m: LoopModel, out_pct: float, dt: float = 1.0) -> tuple[float, dict[str, float]]:
+    """What the reference (:func:`model_reference`) does on ``m``: its load IAE (the load
+    step's limit) and each condition's evaluation IAE (the caps of "no worse than SIMC Tc =
+    20 under any single condition")."""
+    ref = model_reference(m)
+    sc = model_score(ref, m, out_pct, math.inf, dt=dt)
+    return model_load_iae(ref, m, out_pct, dt), {c: sc.outcomes[c].iae for c in CONDITIONS}
 
 
 def _finite(x: float) -> float:

@@ -8,8 +8,8 @@ dataset), screens it, identifies the loop's model from the same closed-loop data
 - ``model`` (the default): the models' robust best (:func:`robust_search`: the least robust
   merit, ``loopmath.robust``, the mean evaluation IAE under nominal, valve at 50 % and flow
   Gain halved as ``loopmath.robust.MODEL_CONDITIONS`` change a model, with the overshoot
-  limits and a load step no worse than SIMC Tc = 20's, over the identified model, its
-  bootstrap replicates and their dead-time twins, :func:`robust_models`), at Ms
+  limits, a load step and each condition no worse than SIMC Tc = 20's, over the identified
+  model, its bootstrap replicates and their dead-time twins, :func:`robust_models`), at Ms
   ``ROBUST_TARGET_MS`` first, then the more cautious; with ``objective`` "nominal", the
   model's best on the nominal evaluation alone (:func:`model_search`, at Ms ``TARGET_MS``);
 - ``context``: the pretrained context agent (:mod:`rl_agent.meta`) reading the history's
@@ -205,20 +205,34 @@ def robust_models(fit: Fit) -> list[LoopModel]:
     return base + [m.model_copy(update={"theta": m.theta + m.tau2 / 2.0}) for m in base]
 
 
-def robust_limits(models: list[LoopModel], out_pct: float) -> list[float]:
-    """Each model's load-step limit: its reference tuning's load IAE
-    (``loopmath.robust.model_reference``: SIMC PI, Tc = 20 s, on the FOPDT a step test on the
-    model fits)."""
-    return [robust.model_load_iae(robust.model_reference(m), m, out_pct) for m in models]
+# Each condition's IAE capped at the reference's on every model too ("no tuning any tuner
+# writes is worse than SIMC Tc = 20 under any single condition"). On the 20 held-out tanks
+# (bench.robust): none of the proposals is worse than SIMC Tc = 20 anywhere (3 were, with the
+# valve at 50 %), at 1.093 times the robust best in median (1.050), 1.481 at worst (1.349), 5
+# over a constraint (3).
+CAP_CONDITIONS = True
+
+Limits = tuple[float, dict[str, float] | None]
+
+
+def robust_limits(models: list[LoopModel], out_pct: float) -> list[Limits]:
+    """Each model's limits: its reference tuning's load IAE (``loopmath.robust.model_caps``:
+    SIMC PI, Tc = 20 s, on the FOPDT a step test on the model fits) and, with
+    ``CAP_CONDITIONS``, the reference's IAE under each condition."""
+    out: list[Limits] = []
+    for m in models:
+        load, caps = robust.model_caps(m, out_pct)
+        out.append((load, caps if CAP_CONDITIONS else None))
+    return out
 
 
 def robust_scores(
     g: Tuning, models: list[LoopModel], out_pct: float, dt: float = 1.0
 ) -> list[robust.RobustScore]:
     """The robust score (``loopmath.robust.model_score``) of ``g`` on each model, each against
-    its own reference's load step."""
-    return [robust.model_score(g, m, out_pct, lim, dt=dt)
-            for m, lim in zip(models, robust_limits(models, out_pct), strict=True)]  # fmt: skip
+    its own reference's limits (:func:`robust_limits`)."""
+    return [robust.model_score(g, m, out_pct, load, dt=dt, iae_limits=caps)
+            for m, (load, caps) in zip(models, robust_limits(models, out_pct), strict=True)]  # fmt: skip
 
 
 def robust_search(fit: Fit, out_pct: float, *, max_ms: float,
@@ -226,7 +240,8 @@ def robust_search(fit: Fit, out_pct: float, *, max_ms: float,
     """The tuning with the least robust merit the models predict: the mean, over
     :func:`robust_models`, of the evaluation IAE under the paper's three conditions
     (``loopmath.robust.MODEL_CONDITIONS``), under the overshoot limits (less
-    ``MODEL_OS_MARGIN``) and a load step no worse than the reference's on every model, and
+    ``MODEL_OS_MARGIN``) and a load step and each condition's IAE no worse than the
+    reference's on every model (``CAP_CONDITIONS``), and
     with Ms at most ``max_ms`` on the identified model. The oracle's compass search from the
     robust starts (AMIGO, the reference, the model's optima, tunings spread around the
     reference)."""
@@ -242,8 +257,8 @@ def robust_search(fit: Fit, out_pct: float, *, max_ms: float,
     o = Oracle(budget=budget, max_os=robust.MAX_OS_PCT["nominal"], starts=starts)
     while not o.done:
         g = o.ask()
-        scores = [robust.model_score(g, mm, out_pct, lim)
-                  for mm, lim in zip(models, limits, strict=True)]  # fmt: skip
+        scores = [robust.model_score(g, mm, out_pct, load, iae_limits=caps)
+                  for mm, (load, caps) in zip(models, limits, strict=True)]  # fmt: skip
         merit = float(np.mean([sc.merit for sc in scores]))
         excess = max(sc.excess for sc in scores)
         v = ms(g, m, dt=1.0, tf=TF)
@@ -263,7 +278,8 @@ def _model_candidates(fit: Fit, out_pct: float, objective: Objective) -> list[Ca
         if objective == "robust":
             g = robust_search(fit, out_pct, max_ms=ms_)
             note = (f"the models' robust best at Ms <= {ms_:g} (the mean IAE over nominal, "
-                    "valve 50 % and flow Gain halved; a load step no worse than SIMC's)")  # fmt: skip
+                    "valve 50 % and flow Gain halved; the load step and each of them no worse "
+                    "than SIMC's)")  # fmt: skip
         else:
             g = model_search(fit.model, out_pct, max_ms=ms_)
             note = f"the model's best at Ms <= {ms_:g}, % OS <= {MODEL_MAX_OS:g}"

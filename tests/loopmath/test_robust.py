@@ -131,6 +131,20 @@ def test_a_models_reference_is_simc_on_the_fopdt_its_step_test_fits() -> None:
     assert half.ki > 1.2 * 0.02385
 
 
+def test_each_conditions_iae_may_be_capped_as_the_load_is() -> None:
+    caps = {"nominal": 40.0, "valve50": 50.0, "flowkp50": 60.0}
+    out = {"nominal": Outcome(40.0, 5.0), "valve50": Outcome(52.5, 5.0), "flowkp50": Outcome(30.0, 5.0)}
+    capped = RobustScore(out, 100.0, 200.0, iae_limits=caps)
+    assert capped.excess == pytest.approx(5.0) and not capped.feasible  # valve 50 %: 5 % over
+    assert RobustScore(out, 100.0, 200.0).feasible  # without caps the same outcomes pass
+    # on a model, the reference meets its own caps and its own load limit, to the last bits
+    load, model_caps = robust.model_caps(RIG, 35.0)
+    ref = robust.model_reference(RIG)
+    assert robust.model_score(ref, RIG, 35.0, load, os_tol=100.0, iae_limits=model_caps).feasible
+    slow = Tuning(kp=ref.kp / 2.0, ki=ref.ki, kd=0.0)
+    assert robust.model_score(slow, RIG, 35.0, load, os_tol=100.0, iae_limits=model_caps).excess > 5.0
+
+
 def test_a_reference_is_found_whichever_of_the_two_lags_is_the_longer() -> None:
     # one episode can identify a short first lag and a long second one: the step's record
     # covers both (it covered 1.5 x the first alone, and the fit refused a 144 s record)
