@@ -74,8 +74,10 @@ def test_the_model_method_proposes_a_robust_tuning_within_the_rules(
     history: historian.History,
 ) -> None:
     """The default objective: the proposal, judged on the rig itself (noise-free, under each
-    condition and the load step), meets the constraints and is within 10 % of the rig's
-    robust best; the tuning in force (SIMC's, hand-retuned) is not."""
+    condition and the load step), meets the constraints, is no worse than SIMC Tc = 20 under
+    any condition, and is within 15 % of the rig's robust best (1.106 on this record: holding
+    each condition to SIMC's costs the rig 5-10 %, docs/design-notes.md); the tuning in force
+    (SIMC's, hand-retuned) is not."""
     doc = offline.propose(history, bootstrap=3)
     p = doc["proposed"]
     assert p is not None and doc["reason"] is None and doc["objective"] == "robust"
@@ -90,7 +92,9 @@ def test_the_model_method_proposes_a_robust_tuning_within_the_rules(
     assert proposed.load_ratio < 1.0
     assert proposed.worst_os_pct <= 20.0 + robust.MEASURED_OS_TOL
     assert proposed.outcomes["nominal"].os_pct <= 10.0 + robust.MEASURED_OS_TOL
-    assert proposed.merit < 1.10 * merit, (proposed.merit, merit)
+    assert proposed.merit < 1.15 * merit, (proposed.merit, merit)
+    simc = _robust_on_rig({"kp": 2.909, "ki": 0.02385, "kd": 0.0})[0]  # the rig's SIMC Tc = 20
+    assert all(proposed.outcomes[c].iae < simc.outcomes[c].iae for c in robust.CONDITIONS)
 
 
 def test_the_nominal_objective_proposes_the_nominal_best(
