@@ -266,9 +266,8 @@ def model_caps(m: LoopModel, out_pct: float, dt: float = 1.0) -> tuple[float, di
     """What the reference (:func:`model_reference`) does on ``m``: its load IAE (the load
     step's limit) and each condition's evaluation IAE (the caps of "no worse than SIMC Tc =
     20 under any single condition")."""
-    ref = model_reference(m)
-    sc = model_score(ref, m, out_pct, math.inf, dt=dt)
-    return model_load_iae(ref, m, out_pct, dt), {c: sc.outcomes[c].iae for c in CONDITIONS}
+    sc = model_score(model_reference(m), m, out_pct, math.inf, dt=dt)
+    return sc.load_iae, {c: sc.outcomes[c].iae for c in CONDITIONS}
 
 
 def _finite(x: float) -> float:

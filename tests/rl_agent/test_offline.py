@@ -93,7 +93,8 @@ def test_the_model_method_proposes_a_robust_tuning_within_the_rules(
     assert proposed.worst_os_pct <= 20.0 + robust.MEASURED_OS_TOL
     assert proposed.outcomes["nominal"].os_pct <= 10.0 + robust.MEASURED_OS_TOL
     assert proposed.merit < 1.15 * merit, (proposed.merit, merit)
-    simc = _robust_on_rig({"kp": 2.909, "ki": 0.02385, "kd": 0.0})[0]  # the rig's SIMC Tc = 20
+    ref = best.reference_gains(batch.step_test([best.quiet(Tank())]))[0]  # SIMC Tc = 20
+    simc = _robust_on_rig(_gains(ref.model_dump()))[0]
     assert all(proposed.outcomes[c].iae < simc.outcomes[c].iae for c in robust.CONDITIONS)
 
 
