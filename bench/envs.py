@@ -26,7 +26,7 @@ def single(steps: int) -> float:
     env = gym.make(ENV, hold_s=HOLD_S)
     try:
         env.reset(seed=0)
-        a = np.array([50.0], dtype=np.float32)
+        a = np.array([0.0], dtype=np.float32)  # the middle of the output range, 50 %
         t = time.perf_counter()
         for _ in range(steps):
             env.step(a)
@@ -39,7 +39,7 @@ def vector(n: int, steps: int) -> float:
     envs = gym.vector.AsyncVectorEnv([lambda: gym.make(ENV, hold_s=HOLD_S)] * n)
     try:
         envs.reset(seed=list(range(n)))
-        a = np.full((n, 1), 50.0, dtype=np.float32)
+        a = np.zeros((n, 1), dtype=np.float32)  # 50 %
         t = time.perf_counter()
         for _ in range(steps):
             envs.step(a)

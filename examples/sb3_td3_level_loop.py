@@ -44,13 +44,13 @@ def main(argv: list[str] | None = None) -> int:
     env = gym.make("tanklab.envs:LevelLoop-v0", hold_s=args.hold_s, **kw)
     try:
         n = env.action_space.shape[0]  # type: ignore[index]
-        noise = NormalActionNoise(np.zeros(n), 2.0 * np.ones(n))  # % of output
+        noise = NormalActionNoise(np.zeros(n), 0.04 * np.ones(n))  # 2 % of the output's span
         model = TD3("MlpPolicy", env, action_noise=noise, learning_starts=100, seed=args.seed,
                     verbose=0)  # fmt: skip
         model.learn(total_timesteps=args.timesteps)
         trained = episode_reward(env, lambda o: model.predict(o, deterministic=True)[0], 1000)
         _, info = env.reset(seed=1000)
-        rest = np.array([info["u_pct"]], dtype=np.float32)
+        rest = env.unwrapped.action_for(info["u_pct"])  # type: ignore[attr-defined]
         held = episode_reward(env, lambda o: rest, 1000)
         print(f"TD3 after {args.timesteps} steps: episode reward {trained:.1f}; "
               f"output held at rest: {held:.1f}")  # fmt: skip

@@ -7,6 +7,7 @@ import re
 import socket
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -19,8 +20,8 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from hc900 import HC900Tuning, Tuning
 from hmi_client.config import PlcConnection
 from hmi_client.tags import TagClient
-from rl_agent.config import GainBounds
 from tanklab.envs import LevelLoopEnv, PidTuningEnv
+from tanklab.envs.scale import unsquash
 
 pytestmark = pytest.mark.timeout(300)
 ROOT = Path(__file__).resolve().parents[2]
@@ -57,8 +58,18 @@ def test_each_passes_gymnasiums_and_sb3s_checks_and_close_stops_its_plc(
     address = env.unwrapped.address  # type: ignore[attr-defined]
     try:
         assert address[0] == "127.0.0.1" and listening(address)
-        check_env(env.unwrapped, skip_render_check=True)  # incl. same seed -> same steps
-        sb3_check_env(env.unwrapped, warn=True)
+        # the checkers' advice taken (normalised, symmetric actions; bounded 1-D observations):
+        # not one warning from either
+        with warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("always")
+            check_env(env.unwrapped, skip_render_check=True)  # incl. same seed -> same steps
+            sb3_check_env(env.unwrapped, warn=True)
+        assert [str(w.message) for w in seen] == []
+        assert env.action_space.low.tolist() == [-1.0] * env.action_space.shape[0]
+        assert env.action_space.high.tolist() == [1.0] * env.action_space.shape[0]
+        assert len(env.observation_space.shape) == 1
+        assert np.isfinite(env.observation_space.low).all()
+        assert np.isfinite(env.observation_space.high).all()
         obs, _ = env.reset(seed=3)
         assert env.observation_space.contains(obs)
     finally:
@@ -70,11 +81,13 @@ def test_level_loop_writes_the_output_in_manual_and_rewards_the_papers_cost() ->
     env = LevelLoopEnv(hold_s=5.0)
     try:
         obs, info = env.reset(seed=1, options={"setpoint": 65.0})
-        assert info["rig_reset"] and obs.shape == (10, 5) and not obs.any()
+        assert info["rig_reset"] and obs.shape == (50,) and not obs.any()
         assert info["pv_cm"] == pytest.approx(60.0, abs=0.1)  # at rest at the initial level
-        assert env.action_space.low[0] == 0.0 and env.action_space.high[0] == 100.0
+        assert (env.u_lo, env.u_hi) == (0.0, 100.0)  # -1 .. 1 is the loop's output limits
+        assert env.output_of(np.array([-1.0])) == 0.0 and env.output_of(np.array([1.0])) == 100.0
         total, truncated, t = 0.0, False, 0
-        u = np.array([42.0], dtype=np.float32)
+        u = env.action_for(42.0)
+        assert u[0] == pytest.approx(-0.16)
         while not truncated:
             obs, r, terminated, truncated, info = env.step(u)
             assert not terminated
@@ -86,8 +99,9 @@ def test_level_loop_writes_the_output_in_manual_and_rewards_the_papers_cost() ->
         seen = read(env.address, "loop1.out", "loop1.auto", "loop1.wsp", "sample.out")
         assert seen == {"loop1.out": pytest.approx(42.0), "loop1.auto": 0.0,
                         "loop1.wsp": 65.0, "sample.out": pytest.approx(42.0)}  # fmt: skip
-        assert obs[-1, 4] == pytest.approx(42.0)  # u_prev, the newest row last
-        env.step(np.array([500.0], dtype=np.float32))  # outside the limits: clipped to 100
+        assert obs[-1] == pytest.approx(0.42)  # u_prev over its 100 %, the newest row last
+        assert obs.reshape(10, 5)[-1, 4] == obs[-1] and obs.min() >= -1 and obs.max() <= 1
+        env.step(np.array([5.0], dtype=np.float32))  # outside [-1, 1]: the high limit, 100 %
         assert read(env.address, "loop1.out")["loop1.out"] == 100.0
     finally:
         env.close()
@@ -99,18 +113,21 @@ def test_pid_tuning_writes_gain_reset_rate_in_auto() -> None:
         obs, info = env.reset(seed=0)
         want = {"kp": 4.0, "ki": 4 / 60, "kd": 0.04, "ktau": 0.1, "tf": 0.1}
         assert info["gains"] == pytest.approx(want, rel=1e-6)
-        obs, r, _, truncated, info = env.step(np.array([3.0, 0.02, 1.5], dtype=np.float32))
+        a = env.action_for(3.0, 0.02, 1.5)
+        assert env.action_space.contains(a)
+        obs, r, _, truncated, info = env.step(a)
         v = read(env.address, "loop1.gain", "loop1.reset", "loop1.rate", "loop1.auto")
         g = Tuning.from_hc900(HC900Tuning(gain=v["loop1.gain"], reset=v["loop1.reset"],
                                    rate=v["loop1.rate"]))  # fmt: skip
         assert (g.kp, g.ki, g.kd) == pytest.approx((3.0, 0.02, 1.5), rel=1e-5)
         assert v["loop1.auto"] == 1.0 and info["setpoint"] == 65.0 and not truncated
         assert float(r) == pytest.approx(-info["cost"]) and info["cost"] > 0
-        hi = GainBounds()  # the gains as fractions of the agent's upper bounds
-        assert obs[6:] == pytest.approx([3.0 / hi.kp[1], 0.02 / hi.ki[1], 1.5 / hi.kd[1]], rel=1e-5)
-        assert obs[0] == pytest.approx(info["metrics"]["iae"])
+        assert obs[6:] == pytest.approx(a, abs=1e-5)  # the gains in force, as their action
+        # the metrics as log1p(x) / 10, which reads back
+        assert unsquash(float(obs[0])) == pytest.approx(info["metrics"]["iae"], rel=1e-5)
+        assert 0 < obs[0] < 1 and obs.min() >= -1
         # ki 0 is below the smallest Reset (0.02 repeats/min): the nearest writable is in force
-        obs, _, _, truncated, info = env.step(np.array([25.0, 0.0, 0.0], dtype=np.float32))
+        obs, _, _, truncated, info = env.step(env.action_for(25.0, 0.0, 0.0))
         assert info["gains"]["kp"] == pytest.approx(20.0)  # the bound
         assert info["gains"]["ki"] == pytest.approx(20.0 * 0.02 / 60, rel=1e-5)
         assert truncated and info["setpoint"] == 60.0
@@ -124,7 +141,7 @@ def test_the_seed_reaches_the_plcs_noise() -> None:
 
         def pvs(seed: int) -> list[float]:
             env.reset(seed=seed, options={"setpoint": 63.0})
-            return [env.step(np.array([50.0], dtype=np.float32))[4]["pv_cm"] for _ in range(30)]
+            return [env.step(env.action_for(50.0))[4]["pv_cm"] for _ in range(30)]
 
         a = pvs(5)
         assert read(env.address, "lab.seed")["lab.seed"] == 5
@@ -138,7 +155,7 @@ def test_on_a_plc_of_others_it_leaves_the_plc_running_in_auto(plc_process: Any) 
     env = gym.make("tanklab.envs:LevelLoop-v0", host="127.0.0.1", port=plc.port, hold_s=5.0)
     assert env.unwrapped.address == ("127.0.0.1", plc.port)  # type: ignore[attr-defined]
     env.reset(seed=2)
-    env.step(np.array([30.0], dtype=np.float32))
+    env.step(env.unwrapped.action_for(30.0))  # type: ignore[attr-defined]
     env.close()
     after = read(("127.0.0.1", plc.port), "loop1.auto", "lab.hold_at_scan", "plant.scan_count")
     assert after["loop1.auto"] == 1.0 and after["lab.hold_at_scan"] == 0.0

@@ -3,12 +3,14 @@ environment (gymnasium's checker) and as a vector environment (``gym.make_vec``)
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 import tanklab.envs  # noqa: F401 - registers the environments
 from tanklab.envs.family import BOUNDS, TankFamilyVectorEnv, start_gains
@@ -18,11 +20,19 @@ from twotank.tank import Tank
 SHORT = {"episodes": 3, "hold_s": 60.0, "settle_s": 30.0}
 
 
-def test_one_tank_passes_gymnasiums_checker() -> None:
+def test_one_tank_passes_gymnasiums_and_sb3s_checkers_without_a_warning() -> None:
     env = gym.make("tanklab.envs:TankFamily-v0", **SHORT)
-    check_env(env.unwrapped, skip_render_check=True)  # incl. same seed -> same steps
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped, skip_render_check=True)  # incl. same seed -> same steps
+        sb3_check_env(env.unwrapped, warn=True)
+    assert [str(w.message) for w in seen] == []
+    assert env.action_space == gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
     obs, info = env.reset(seed=3)
-    assert obs.shape == (9,)
+    assert obs.shape == (9,) and env.observation_space.contains(obs)
+    # the starting gains, observed as the action that holds them
+    g = info["gains"]
+    assert obs[6:] == pytest.approx(env.unwrapped.action_for(g["kp"], g["ki"], g["kd"]), abs=1e-6)  # type: ignore[attr-defined]
     assert family.in_family(Tank(**info["tank"])) == []
     for k in range(3):
         obs, r, term, trunc, info = env.step(env.action_space.sample())
@@ -34,7 +44,7 @@ def test_make_vec_batches_the_tanks_and_is_seeded() -> None:
     v = gym.make_vec("tanklab.envs:TankFamily-v0", num_envs=6, **SHORT)
     assert isinstance(v.unwrapped, TankFamilyVectorEnv)
     assert v.observation_space.shape == (6, 9) and v.action_space.shape == (6, 3)
-    acts = np.tile(np.array([3.0, 0.02, 2.0], dtype=np.float32), (6, 1))
+    acts = np.tile(v.unwrapped.action_for(3.0, 0.02, 2.0), (6, 1))  # type: ignore[attr-defined]
 
     def rollout(seed: int) -> tuple[list[dict[str, Any]], np.ndarray]:
         v.reset(seed=seed)
@@ -77,7 +87,8 @@ def test_a_better_tuning_earns_a_better_reward_on_the_papers_rig() -> None:
     v.reset(seed=0)
     start = start_gains(Tank())
     assert (start.kp, start.ki) == pytest.approx((4.0 * 3.44 / (Tank().level_gain()), 4.0 * 3.44 / Tank().level_gain() / 60), rel=1e-9)
-    acts = np.array([[start.kp, start.ki, start.kd], [7.25, 0.0171, 33.1]], dtype=np.float32)
+    u = v.unwrapped
+    acts = np.stack([u.action_for(start.kp, start.ki, start.kd), u.action_for(7.25, 0.0171, 33.1)])  # type: ignore[attr-defined]
     total = np.zeros(2)
     for _ in range(4):
         _, r, *_ = v.step(acts)

@@ -12,6 +12,10 @@ Both take ``host`` (None: start a soft-PLC on a free loopback port, stopped by `
 ``port``, ``unit`` and ``speed`` (the started soft-PLC's; ``"max"`` by default), step the PLC in
 lockstep (``lab.hold_at_scan``) and pass ``reset(seed=...)`` to the PLC's noise
 (``lab.seed``). ``env.unwrapped.address`` is the PLC's (host, port).
+
+Every action space is [-1, 1] and every observation a bounded vector (``tanklab.envs.scale``);
+``env.unwrapped.action_for(...)`` gives the action of given gains (or, on ``LevelLoop-v0``, of
+an output in %).
 """
 
 from __future__ import annotations

@@ -13,11 +13,13 @@ Each environment is one tank. ``reset(seed=...)`` draws the tanks (``tanks="trai
 members of the family, seeded; ``"heldout"``: the held-out split in order; or a list of
 :class:`~twotank.tank.Tank`), puts each at rest at its operating level with the starting
 gains (the paper's ``init_kp`` start scaled by 3.44 / K of the tank, K its linearised gain in %
-per %, or ``options={"gains": [(kp, ki, kd), ...]}``) and settles it for ``settle_s``. An action
-is (kp, ki [1/s], kd [s]) per tank within ``BOUNDS``, as a PLC would hold it; the episode then
+per %, or ``options={"gains": [(kp, ki, kd), ...]}``, in gains) and settles it for ``settle_s``.
+An action asks for (kp, ki [1/s], kd [s]) per tank within ``BOUNDS``, as a PLC would hold it;
+the episode then
 holds the tank's next training setpoint (its 65 <-> 60 cm equivalents) for ``hold_s`` plant
-seconds. The observation is that response's normalised metrics and the gains in force, as in
-``PidTuning-v0``; the reward is minus the mean of the cost over the episode, with the error in %
+seconds. An action is in [-1, 1]^3, log-scaled between ``BOUNDS`` (``tanklab.envs.scale``:
+``env.unwrapped.action_for(kp, ki, kd)`` gives the action of a tuning). The observation is that
+response's metrics and the gains in force, bounded and 1-D, as in ``PidTuning-v0``; the reward is minus the mean of the cost over the episode, with the error in %
 of the tank's span (on the paper's rig, cm). The tank itself is not observed: an agent has to
 tell tanks apart from their responses. ``info["tank"]`` names each tank's parameters for
 whoever may see them (a critic with privileged information). After ``episodes`` steps every
@@ -42,6 +44,7 @@ from hc900 import Tuning
 from loopmath.oracle import feasible_gains
 from rl_agent.rewards import DU2_WEIGHT
 from tanklab.envs.base import RESPONSE, check_schedule, named_cost, response_features
+from tanklab.envs.scale import GainScale, squash, tuning_obs_space
 from twotank import family
 from twotank.batch import LEVEL_DT_S, Batch
 from twotank.family import scaled_start
@@ -84,8 +87,9 @@ class FamilyTuning:
         self.episodes, self.hold_s, self.settle_s = episodes, hold_s, settle_s
         self.cost = named_cost(reward, du2_weight)
         self.init_kp, self.noise = init_kp, noise
-        self.lo = np.array([b[0] for b in BOUNDS.values()], dtype=np.float32)
-        self.hi = np.array([b[1] for b in BOUNDS.values()], dtype=np.float32)
+        self.scale = GainScale.of(BOUNDS["kp"], BOUNDS["ki"], BOUNDS["kd"])
+        self.lo = np.array([b[0] for b in BOUNDS.values()], dtype=np.float64)
+        self.hi = np.array([b[1] for b in BOUNDS.values()], dtype=np.float64)
         self.tanks: list[Tank] = []
         self.batch: Batch | None = None
         self.gains: list[Tuning] = []
@@ -106,15 +110,18 @@ class FamilyTuning:
         else:
             if len(gains) != self.n:
                 raise ValueError(f"options['gains']: {len(gains)} tunings for {self.n} tanks")
-            self.gains = [self._held(np.asarray(g, dtype=np.float64)) for g in gains]
+            self.gains = [self._clipped(np.asarray(g, dtype=np.float64)) for g in gains]
         self.batch = Batch(self.tanks, self.gains, noise=self.noise, seed=seed)
         self.batch.run(self.settle_s)
         self.i = 0
         return self._obs(None)
 
-    def _held(self, a: npt.ArrayLike) -> Tuning:
-        x = np.clip(np.asarray(a, dtype=np.float64).reshape(-1), self.lo, self.hi)
+    def _clipped(self, g: npt.ArrayLike) -> Tuning:
+        x = np.clip(np.asarray(g, dtype=np.float64).reshape(-1), self.lo, self.hi)
         return feasible_gains(float(x[0]), float(x[1]), float(x[2]))
+
+    def _held(self, a: npt.ArrayLike) -> Tuning:
+        return self._clipped(self.scale.gains(a))
 
     def step(self, actions: npt.ArrayLike) -> tuple[F32, F64, list[dict[str, float]]]:
         assert self.batch is not None
@@ -143,7 +150,7 @@ class FamilyTuning:
         rows = []
         for k, g in enumerate(self.gains):
             resp = [metrics[k][f] for f in RESPONSE] if metrics else [0.0] * len(RESPONSE)
-            rows.append([*resp, g.kp / self.hi[0], g.ki / self.hi[1], g.kd / self.hi[2]])
+            rows.append([*squash(resp), *self.scale.of_tuning(g)])
         return np.asarray(rows, dtype=np.float32)
 
     def info(self, k: int) -> dict[str, Any]:
@@ -152,11 +159,11 @@ class FamilyTuning:
 
 
 def _obs_space() -> spaces.Box[np.float32]:
-    return spaces.Box(0.0, np.inf, shape=(len(FEATURES),), dtype=np.float32)
+    return tuning_obs_space(len(RESPONSE))
 
 
 def _act_space(task: FamilyTuning) -> spaces.Box[np.float32]:
-    return spaces.Box(task.lo, task.hi, dtype=np.float32)
+    return spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
 
 
 class TankFamilyEnv(gym.Env[F32, F32]):
@@ -169,6 +176,10 @@ class TankFamilyEnv(gym.Env[F32, F32]):
         self.observation_space = _obs_space()
         self.action_space = _act_space(self.task)
         self._ready = False
+
+    def action_for(self, kp: float, ki: float, kd: float) -> F32:
+        """The action that asks for these gains."""
+        return self.task.scale.action(kp, ki, kd)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -205,6 +216,10 @@ class TankFamilyVectorEnv(VectorEnv[F32, F32, Any]):
         self._autoreset = False
         self._ready = False
         self._seed = 0
+
+    def action_for(self, kp: float, ki: float, kd: float) -> F32:
+        """One tank's action that asks for these gains (tile it for the batch)."""
+        return self.task.scale.action(kp, ki, kd)
 
     def reset(
         self, *, seed: int | list[int] | None = None, options: dict[str, Any] | None = None

@@ -1,10 +1,13 @@
 """``LevelLoop-v0``: the agent is the level controller. One step is one level-loop sample.
 
-The action is loop 1's output u (% of the flow span, within the loop's output limits), written
-to ``loop1.out`` with the loop in manual; the flow loop below it follows as in the cascade. The
+The action, in [-1, 1], is loop 1's output u from its low limit (-1) to its high limit (+1) (%
+of the flow span; ``env.unwrapped.action_for(u)`` gives the action of an output), written to
+``loop1.out`` with the loop in manual; the flow loop below it follows as in the cascade. The
 observation is the paper's last ``history`` observations o_t = (de, dt e, -d2yf, dt (u_hat - u),
 u_prev) (``hc900.pid_law.features``, PV and setpoint in % of the transmitter's range), the
-oldest first. The reward is minus a cost of the paper by name (default ``abs_du2``:
+oldest first, flattened to one vector of ``history * 5``, each feature over its full range
+(``FEATURE_RANGE``: 100 % for the first two and the last, 200 % for the second difference, the
+dt's in seconds) and clipped to [-1, 1]. The reward is minus a cost of the paper by name (default ``abs_du2``:
 |e| + w du^2 with w = ``du2_weight``, e in cm, du in %). An episode is one setpoint step held
 ``hold_s`` plant seconds, then truncated; the setpoint comes from
 ``reset(options={"setpoint": ...})`` or is drawn from the paper's (60, 63, 65 cm), other than
@@ -27,6 +30,10 @@ from tanklab.envs.base import Act, Obs, PlcEnv, named_cost
 from tanklab.envs.session import PlcSession
 
 PAPER_SETPOINTS = (60.0, 63.0, 65.0)
+# each feature's full range in % (a PV and setpoint in 0-100 %, an output in 0-100 %), the
+# products with dt per second of it: what maps it onto [-1, 1]
+FEATURE_RANGE = (100.0, 100.0, 200.0, 100.0, 100.0)
+DT_FEATURES = (False, True, False, True, False)
 
 
 class LevelLoopEnv(PlcEnv):
@@ -58,15 +65,38 @@ class LevelLoopEnv(PlcEnv):
         lim = self.session.read(LEVEL["out_lo"], LEVEL["out_hi"])
         self.u_lo, self.u_hi = lim[LEVEL["out_lo"]], lim[LEVEL["out_hi"]]
         self.span = self.session.tags.map.pv_span("loop1")
-        self.action_space = spaces.Box(self.u_lo, self.u_hi, shape=(1,), dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
         n = len(pid_law.Features._fields)
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(history, n), dtype=np.float32)
-        self.steps = max(1, round(hold_s / self.session.timing.dt))
+        self.observation_space = spaces.Box(-1.0, 1.0, shape=(history * n,), dtype=np.float32)
+        dt = self.session.timing.dt
+        self._feature_scale = np.array(
+            [
+                1.0 / (r * (dt if t else 1.0))
+                for r, t in zip(FEATURE_RANGE, DT_FEATURES, strict=True)
+            ],
+            dtype=np.float32,
+        )
+        self.steps = max(1, round(hold_s / dt))
         self._obs = np.zeros((history, n), dtype=np.float32)
         self._state: PidState | None = None
         self._sp = 0.0
         self._t = 0
         self._was_auto: float | None = None
+
+    def action_for(self, u: float) -> Act:
+        """The action that asks for output ``u`` (%)."""
+        span = self.u_hi - self.u_lo
+        a = 2.0 * (u - self.u_lo) / span - 1.0 if span > 0 else 0.0
+        return np.array([min(max(a, -1.0), 1.0)], dtype=np.float32)
+
+    def output_of(self, action: Act) -> float:
+        """The output (%) an action asks for, within the loop's limits."""
+        a = float(np.clip(np.asarray(action, dtype=np.float64).reshape(-1)[0], -1.0, 1.0))
+        return self.u_lo + (a + 1.0) / 2.0 * (self.u_hi - self.u_lo)
+
+    def _observed(self) -> Obs:
+        out: Obs = np.clip(self._obs * self._feature_scale, -1.0, 1.0).reshape(-1)
+        return out
 
     def _pct(self, cm: float) -> float:
         return float(pid_law.percent(cm, self.span))
@@ -93,14 +123,12 @@ class LevelLoopEnv(PlcEnv):
         y = self._pct(now.pv)
         self._state = pid_law.initial_state(y, self._pct(sp), now.out)
         self._obs[:] = 0.0
-        return self._obs.copy(), {**self._info(now), "rig_reset": rigged}
+        return self._observed(), {**self._info(now), "rig_reset": rigged}
 
     def step(self, action: Act) -> tuple[Obs, SupportsFloat, bool, bool, dict[str, Any]]:
         if self._state is None:
             raise gym.error.ResetNeeded("call reset() before step()")
-        u = float(
-            np.clip(np.asarray(action, dtype=np.float64).reshape(-1)[0], self.u_lo, self.u_hi)
-        )
+        u = self.output_of(action)
         u_prev = self._state.u
         self.session.write({LEVEL["out"]: u})
         s = self.session.next_sample()
@@ -113,7 +141,7 @@ class LevelLoopEnv(PlcEnv):
         e = self._sp - s.pv
         cost = float(self._cost(np.asarray([e]), np.asarray([s.out - u_prev]))[0])
         self._t += 1
-        return self._obs.copy(), -cost, False, self._t >= self.steps, self._info(s)
+        return self._observed(), -cost, False, self._t >= self.steps, self._info(s)
 
     def _info(self, s: LevelSample) -> dict[str, Any]:
         return {

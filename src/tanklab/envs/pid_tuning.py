@@ -1,12 +1,14 @@
 """``PidTuning-v0``: the agent is the tuner. One step is one training episode.
 
-The action is (kp, ki [1/s], kd [s]) within ``[agent.bounds]``, written as the level loop's
-Gain, Reset and Rate (each within its register's range) with the loop in automatic. The
+The action is in [-1, 1]^3 and asks for (kp, ki [1/s], kd [s]) on a log scale within
+``bounds`` (``rl_agent.config.GainBounds``; ``tanklab.envs.scale``, and
+``env.unwrapped.action_for(kp, ki, kd)`` for the action of a tuning). They are written as the
+level loop's Gain, Reset and Rate (each within its register's range) with the loop in automatic. The
 episode then holds the next setpoint of the paper's training schedule (65, 60, 65, ... cm) for
-``hold_s`` plant seconds. The observation is that response's normalised features (IAE, ISE,
-TV, TV_u, overshoot as a fraction, settling time as a fraction of the hold: the paper's
-metrics, ``loopmath.metrics``) and the gains in force as fractions of their upper
-bounds. The reward is minus the episode's cost: the mean over its samples of a cost of the
+``hold_s`` plant seconds. The observation is that response's features (IAE, ISE, TV, TV_u,
+overshoot as a fraction, settling time as a fraction of the hold: the paper's metrics,
+``loopmath.metrics``), each as log1p(x) / 10 in [0, 1], and the gains in force as the action
+that holds them; ``info["metrics"]`` has the metrics as they are. The reward is minus the episode's cost: the mean over its samples of a cost of the
 paper by name (default ``abs_du2``: |e| + w du^2, w = ``du2_weight``). ``episodes`` steps
 make an episode of the environment (the paper's budget: 15), then it is truncated. ``reset``
 writes the starting gains (``options={"gains": (kp, ki, kd)}``, default the paper's start from
@@ -34,6 +36,7 @@ from tanklab.envs.base import (
     named_cost,
     response_features,
 )
+from tanklab.envs.scale import GainScale, squash, tuning_obs_space
 
 TRAINING_SETPOINTS = (65.0, 60.0)
 FEATURES = (*RESPONSE, "kp", "ki", "kd")
@@ -69,10 +72,9 @@ class PidTuningEnv(PlcEnv):
         self.setpoints = tuple(float(s) for s in setpoints)
         self._connect(host, port, unit, speed, noise_cm, timeout_s)
         b = self.bounds
-        self._lo = np.array([b.kp[0], b.ki[0], b.kd[0]], dtype=np.float32)
-        self._hi = np.array([b.kp[1], b.ki[1], b.kd[1]], dtype=np.float32)
-        self.action_space = spaces.Box(self._lo, self._hi, dtype=np.float32)
-        self.observation_space = spaces.Box(0.0, np.inf, shape=(len(FEATURES),), dtype=np.float32)
+        self.scale = GainScale.of(b.kp, b.ki, b.kd)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
+        self.observation_space = tuning_obs_space(len(RESPONSE))
         self.dt = self.session.timing.dt
         self._tags = {t: self.session.tags.tag(t) for t in LEVEL.tuning}
         self._i = 0
@@ -90,11 +92,13 @@ class PidTuningEnv(PlcEnv):
         back = self.session.read(*LEVEL.tuning)
         return Tuning.from_hc900(HC900Tuning(**{k.split(".")[1]: back[k] for k in LEVEL.tuning}))
 
+    def action_for(self, kp: float, ki: float, kd: float) -> Act:
+        """The action that asks for these gains."""
+        return self.scale.action(kp, ki, kd)
+
     def _obs(self, m: dict[str, float] | None) -> Obs:
-        g = self._gains
-        gains = [g.kp / float(self._hi[0]), g.ki / float(self._hi[1]), g.kd / float(self._hi[2])]
         resp = [m[k] for k in RESPONSE] if m is not None else [0.0] * len(RESPONSE)
-        return np.asarray([*resp, *gains], dtype=np.float32)
+        return np.asarray([*squash(resp), *self.scale.of_tuning(self._gains)], dtype=np.float32)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -119,8 +123,8 @@ class PidTuningEnv(PlcEnv):
     def step(self, action: Act) -> tuple[Obs, SupportsFloat, bool, bool, dict[str, Any]]:
         if not self._ready:
             raise gym.error.ResetNeeded("call reset() before step()")
-        a = np.clip(np.asarray(action, dtype=np.float64).reshape(-1), self._lo, self._hi)
-        self._gains = self._write_gains(Tuning(kp=a[0], ki=a[1], kd=a[2]))
+        kp, ki, kd = self.scale.gains(action)
+        self._gains = self._write_gains(Tuning(kp=kp, ki=ki, kd=kd))
         sp = self.setpoints[self._i % len(self.setpoints)]
         now = self.session.current()
         self.session.write({LEVEL["wsp"]: sp})
