@@ -384,7 +384,8 @@ def report_md(results: StudyResults, out: Path, tab: dict[str, Any], verdict: di
         lines += ["", f"The nominal best PID was found by the oracle "
                       f"(`loopmath.oracle`: a direct search from the step test's models, "
                       f"{results.searches['best'].budget if 'best' in results.searches else 0} "
-                      f"evaluations at most): {best.label}, kp {best.kp:.3f}, ki {best.ki:.5f}, "
+                      f"evaluations at most, each the paper's sequence on the batched rig, "
+                      f"noise-free; its row is measured over Modbus): {best.label}, kp {best.kp:.3f}, ki {best.ki:.5f}, "
                       f"kd {best.kd:.2f} s. {bound}"]  # fmt: skip
     rbest = next((t for t in tun.values() if t.family == "robust_best"), None)
     if rbest is not None:

@@ -31,7 +31,6 @@ from hmi_client.config import PlcConnection
 from hmi_client.experiments import (
     CONDITIONS,
     evaluate,
-    find_best,
     relay_test,
     run_step_test,
     search_gains,
@@ -201,6 +200,38 @@ def robust_best_on_batch(budget: int, timing: dict[str, float]) -> tuple[Oracle,
     rig = quiet(Tank())
     found, limits = robust_oracles([rig], batch.step_test([rig]), budget, timing=timing)
     return found[0], limits[0]
+
+
+BEST_TRIAL_S = 0.05  # one evaluation of the nominal oracle on the batch (about 20 ms measured)
+
+
+def best_on_batch(
+    starts: list[Tuning], budget: int, max_os: float, timing: dict[str, float], out_dir: Path,
+    on_trial: Callable[[object], None] | None = None,
+) -> Oracle:  # fmt: skip
+    """The nominal oracle (``loopmath.oracle``) from ``starts`` on the batched rig, noise-free,
+    each trial the study's evaluation (its ``timing``) of the paper's sequence: the privileged
+    reference, as the robust oracle is. A trial over Modbus took about 2 s (80 of them 154 s
+    of a 16.7-minute study); on the batch about 20 ms. Its history is ``out_dir/search.csv``,
+    as a search on the PLC writes it."""
+    from twotank.best import evaluate_many, quiet
+    from twotank.tank import Tank
+
+    rig = [quiet(Tank())]
+    oracle = Oracle(budget=budget, max_os=max_os, starts=starts)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with open(out_dir / "search.csv", "w", encoding="utf-8") as f:
+        while not oracle.done:
+            g = oracle.ask()
+            ((iae, os_pct),) = evaluate_many([(0, g)], rig, timing=timing)
+            t = oracle.tell(g, iae, os_pct)
+            row = t.as_dict()
+            if t.number == 1:
+                f.write(",".join(row) + "\n")
+            f.write(",".join(str(v) for v in row.values()) + "\n")
+            if on_trial is not None:
+                on_trial(t)
+    return oracle
 
 
 def load_steps_on_batch(tunings: dict[str, StudyTuning]) -> dict[str, float]:
@@ -383,8 +414,8 @@ class Study:
         n_rl = len(self.experiments) * c.seeds
         n_fixed = len(c.tcs) + 3  # SIMC for each Tc, AMIGO, the relay's two
         n_search = int(c.best_budget > 0) + int(c.bo_budget > 0)
-        budget = c.best_budget + c.bo_budget
-        searches = self._work(budget * self._eval_plant_s()) + SEARCH_S * budget
+        searches = (self._work(c.bo_budget * self._eval_plant_s()) + SEARCH_S * c.bo_budget
+                    + BEST_TRIAL_S * c.best_budget)  # fmt: skip
         if c.robust_budget:
             n_search += 1
             searches += ROBUST_SEARCH_S
@@ -482,11 +513,13 @@ class Study:
                 continue
             self._check_plc()
             label = "best PID (oracle)" if key == "best" else f"BO ({budget} evaluations)"
-            how = "direct search from the model's optima" if key == "best" else "Bayesian optimisation"
+            how = ("direct search from the model's optima, on the batched rig" if key == "best"
+                   else "Bayesian optimisation")  # fmt: skip
             progress.start(f"{label}: {how}, {budget} evaluations")
 
-            def on_trial(_: object) -> None:
-                progress.advance(self._work(self._eval_plant_s()) + SEARCH_S)
+            def on_trial(_: object, key: str = key) -> None:
+                progress.advance(BEST_TRIAL_S if key == "best"
+                                 else self._work(self._eval_plant_s()) + SEARCH_S)  # fmt: skip
 
             out = self.runs_dir / "search" / key
             gs: GainSearch | Oracle
@@ -494,10 +527,10 @@ class Study:
                 async with TagClient(conn) as plc:  # the output's room to move, at rest
                     rest = (await plc.read("loop1.out"))["loop1.out"]
                 starts = [*starts_from_models(model, second, max_os=c.max_os, out_pct=rest), simc20]
-                gs = await find_best(
-                    conn, out, starts=starts, budget=budget, max_os=c.max_os,
-                    hold_s=c.eval_hold_s, settle_s=c.settle_s, release=False, on_trial=on_trial,
-                )  # fmt: skip
+                timing = {"hold_s": c.eval_hold_s, "settle_s": c.settle_s}
+                gs = await asyncio.to_thread(
+                    best_on_batch, starts, budget, c.max_os, timing, out, on_trial
+                )
             else:
                 gs = await search_gains(
                     conn, out, budget=budget, max_os=c.max_os, seed=c.seed, start=[simc20],

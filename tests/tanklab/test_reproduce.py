@@ -92,7 +92,10 @@ def test_the_study_writes_every_part_of_the_report(study: tuple[Path, dict[str, 
             assert s["trials"][0]["kd"] > 5.0
         b = s["trials"][s["best_trial"] - 1]
         assert (b["kp"], b["ki"]) == (res["tunings"][key]["kp"], res["tunings"][key]["ki"])
-        assert (Path(res["data"]) / "search" / key / "search.csv").exists()
+        with open(Path(res["data"]) / "search" / key / "search.csv", encoding="utf-8") as f:
+            rows = list(csv.DictReader(f))  # the history, a row per trial, on the PLC or batch
+        assert [int(r["trial"]) for r in rows] == list(range(1, budget + 1))
+        assert float(rows[s["best_trial"] - 1]["kp"]) == pytest.approx(b["kp"])
     for name, ev in res["evaluations"].items():
         assert set(ev) == {"nominal", "valve50", "flowkp50"}, name
     # progress: which run, and the time left
@@ -146,7 +149,7 @@ def test_numbers_agree_between_json_csv_report_and_raw_data(
     )
     assert f"the robust best's nominal IAE is {res['tables']['robustness_cost']:.2f} times" in md
     b = res["tunings"]["best"]
-    assert f"found by the oracle (`loopmath.oracle`: a direct search from the step test's models, 4 evaluations at most): best PID (oracle), kp {b['kp']:.3f}" in md
+    assert f"found by the oracle (`loopmath.oracle`: a direct search from the step test's models, 4 evaluations at most, each the paper's sequence on the batched rig, noise-free; its row is measured over Modbus): best PID (oracle), kp {b['kp']:.3f}" in md
     # results.json reads back (a metric that does not exist is null there, NaN in the model)
     # and gives the same tables
     back = StudyResults.model_validate({k: v for k, v in res.items() if k in StudyResults.model_fields})
