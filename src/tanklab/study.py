@@ -34,6 +34,7 @@ from hmi_client.experiments import (
     relay_test,
     run_step_test,
     search_gains,
+    trial_history,
 )
 from hmi_client.tags import TagClient
 from labcore import speed
@@ -41,7 +42,7 @@ from labcore.speed import Speed
 from loopmath.fopdt import StepFit
 from loopmath.gain_search import GainSearch
 from loopmath.model import LoopModel
-from loopmath.oracle import Oracle, feasible_gains, starts_from_models
+from loopmath.oracle import Evaluated, Oracle, feasible_gains, starts_from_models
 from loopmath.relay import RelayError, relay_tuning
 from loopmath.robust import MAX_OS_PCT
 from loopmath.sensitivity import max_sensitivity
@@ -207,7 +208,7 @@ BEST_TRIAL_S = 0.05  # one evaluation of the nominal oracle on the batch (about 
 
 def best_on_batch(
     starts: list[Tuning], budget: int, max_os: float, timing: dict[str, float], out_dir: Path,
-    on_trial: Callable[[object], None] | None = None,
+    on_trial: Callable[[Evaluated], None] | None = None,
 ) -> Oracle:  # fmt: skip
     """The nominal oracle (``loopmath.oracle``) from ``starts`` on the batched rig, noise-free,
     each trial the study's evaluation (its ``timing``) of the paper's sequence: the privileged
@@ -219,18 +220,11 @@ def best_on_batch(
 
     rig = [quiet(Tank())]
     oracle = Oracle(budget=budget, max_os=max_os, starts=starts)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    with open(out_dir / "search.csv", "w", encoding="utf-8") as f:
-        while not oracle.done:
-            g = oracle.ask()
-            ((iae, os_pct),) = evaluate_many([(0, g)], rig, timing=timing)
-            t = oracle.tell(g, iae, os_pct)
-            row = t.as_dict()
-            if t.number == 1:
-                f.write(",".join(row) + "\n")
-            f.write(",".join(str(v) for v in row.values()) + "\n")
-            if on_trial is not None:
-                on_trial(t)
+    record = trial_history(out_dir, on_trial)
+    while not oracle.done:
+        g = oracle.ask()
+        ((iae, os_pct),) = evaluate_many([(0, g)], rig, timing=timing)
+        record(oracle.tell(g, iae, os_pct))
     return oracle
 
 

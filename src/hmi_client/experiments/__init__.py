@@ -33,6 +33,7 @@ from hmi_client.experiments.procedures import (
     run_step_test,
     search_gains,
     sensitivity_test,
+    trial_history,
 )
 from hmi_client.experiments.runner import (
     EpisodeResult,
@@ -85,4 +86,5 @@ __all__ = [
     "run_step_test",
     "search_gains",
     "sensitivity_test",
+    "trial_history",
 ]

@@ -95,7 +95,7 @@ async def evaluate(
     )
 
 
-def _history(out_dir: Path, on_trial: Callable[[T], None] | None) -> Callable[[T], None]:
+def trial_history(out_dir: Path, on_trial: Callable[[T], None] | None) -> Callable[[T], None]:
     """Each trial as a row of ``out_dir/search.csv`` (the header with the first), then
     ``on_trial``."""
 
@@ -149,7 +149,7 @@ async def search_gains(
                            setpoints=setpoints)  # fmt: skip
     return await search(
         objective, budget, max_os=max_os, seed=seed, start=start or [],
-        on_trial=_history(out_dir, on_trial),
+        on_trial=trial_history(out_dir, on_trial),
     )  # fmt: skip
 
 
@@ -172,7 +172,7 @@ async def find_best(
     ``out_dir/trial-NNN``, the history in ``out_dir/search.csv``."""
     objective = _objective(conn, out_dir, hold_s=hold_s, settle_s=settle_s, release=release,
                            setpoints=setpoints)  # fmt: skip
-    record = _history(out_dir, on_trial)
+    record = trial_history(out_dir, on_trial)
     oracle = Oracle(budget=budget, max_os=max_os, starts=starts)
     while not oracle.done:
         g = oracle.ask()
@@ -275,7 +275,7 @@ async def find_best_robust(
     sp = None if setpoints is None else setpoints[-1]
     limit = await load_step(conn, reference, out_dir / "reference-load", hold_s=load_hold_s,
                             settle_s=perturbed_settle_s, setpoint=sp, release=release)  # fmt: skip
-    record = _history(out_dir, on_trial)
+    record = trial_history(out_dir, on_trial)
     oracle = Oracle(budget=budget, max_os=MAX_OS_PCT["nominal"], starts=starts, restarts=restarts)
     scores: dict[int, RobustScore] = {}
     while not oracle.done:
