@@ -64,7 +64,8 @@ def test_each_passes_gymnasiums_and_sb3s_checks_and_close_stops_its_plc(
             warnings.simplefilter("always")
             check_env(env.unwrapped, skip_render_check=True)  # incl. same seed -> same steps
             sb3_check_env(env.unwrapped, warn=True)
-        assert [str(w.message) for w in seen] == []
+        # the checkers warn with UserWarning (a socket's ResourceWarning from the GC is not theirs)
+        assert [str(w.message) for w in seen if issubclass(w.category, UserWarning)] == []
         assert env.action_space.low.tolist() == [-1.0] * env.action_space.shape[0]
         assert env.action_space.high.tolist() == [1.0] * env.action_space.shape[0]
         assert len(env.observation_space.shape) == 1

@@ -26,7 +26,8 @@ def test_one_tank_passes_gymnasiums_and_sb3s_checkers_without_a_warning() -> Non
         warnings.simplefilter("always")
         check_env(env.unwrapped, skip_render_check=True)  # incl. same seed -> same steps
         sb3_check_env(env.unwrapped, warn=True)
-    assert [str(w.message) for w in seen] == []
+    # the checkers warn with UserWarning (a ResourceWarning from the GC is not theirs)
+    assert [str(w.message) for w in seen if issubclass(w.category, UserWarning)] == []
     assert env.action_space == gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
     obs, info = env.reset(seed=3)
     assert obs.shape == (9,) and env.observation_space.contains(obs)
