@@ -21,6 +21,7 @@ import time
 import gymnasium as gym
 import numpy as np
 import numpy.typing as npt
+import torch
 from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.noise import NormalActionNoise
@@ -62,6 +63,9 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--timesteps and --every: at least 1")
     if not 1 <= args.tanks <= len(family.heldout()):
         ap.error(f"--tanks: 1 to {len(family.heldout())}")
+    # networks this small run faster on one thread (6,000 steps: 29 s against 32 s on two, the
+    # same numbers), and leave the other core to whatever runs beside
+    torch.set_num_threads(1)
     env = Monitor(gym.make("tanklab.envs:TankFamily-v0", episodes=EPISODES, hold_s=HOLD_S))
     # one gradient step per environment step (an episode of a tank is cheap here: a few ms),
     # small networks: the task is 9 numbers in, 3 out
