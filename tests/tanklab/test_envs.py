@@ -20,6 +20,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from hc900 import HC900Tuning, Tuning
 from hmi_client.config import PlcConnection
 from hmi_client.tags import TagClient
+from rl_agent.config import GainBounds
 from tanklab.envs import LevelLoopEnv, PidTuningEnv
 from tanklab.envs.scale import unsquash
 
@@ -180,6 +181,8 @@ def test_bad_tuning_arguments_name_the_field() -> None:
         PidTuningEnv(reward="nope")
     with pytest.raises(ValueError, match="du2_weight"):
         PidTuningEnv(du2_weight=-1.0)
+    with pytest.raises(ValueError, match=r"bounds\.kp"):  # no log scale from 0, before a PLC
+        PidTuningEnv(bounds=GainBounds(kp=(0.0, 20.0)))
 
 
 def test_the_sb3_example_trains_td3_on_level_loop() -> None:

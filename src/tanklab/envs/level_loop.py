@@ -7,9 +7,9 @@ observation is the paper's last ``history`` observations o_t = (de, dt e, -d2yf,
 u_prev) (``hc900.pid_law.features``, PV and setpoint in % of the transmitter's range), the
 oldest first, flattened to one vector of ``history * 5``, each feature over its full range
 (``FEATURE_RANGE``: 100 % for the first two and the last, 200 % for the second difference, the
-dt's in seconds) and clipped to [-1, 1]. The reward is minus a cost of the paper by name (default ``abs_du2``:
-|e| + w du^2 with w = ``du2_weight``, e in cm, du in %). An episode is one setpoint step held
-``hold_s`` plant seconds, then truncated; the setpoint comes from
+dt's in seconds) and clipped to [-1, 1]. The reward is minus a cost of the paper by name
+(default ``abs_du2``: |e| + w du^2 with w = ``du2_weight``, e in cm, du in %). An episode is one
+setpoint step held ``hold_s`` plant seconds, then truncated; the setpoint comes from
 ``reset(options={"setpoint": ...})`` or is drawn from the paper's (60, 63, 65 cm), other than
 the one in force.
 """

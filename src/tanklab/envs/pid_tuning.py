@@ -1,15 +1,15 @@
 """``PidTuning-v0``: the agent is the tuner. One step is one training episode.
 
-The action is in [-1, 1]^3 and asks for (kp, ki [1/s], kd [s]) on a log scale within
-``bounds`` (``rl_agent.config.GainBounds``; ``tanklab.envs.scale``, and
-``env.unwrapped.action_for(kp, ki, kd)`` for the action of a tuning). They are written as the
-level loop's Gain, Reset and Rate (each within its register's range) with the loop in automatic. The
-episode then holds the next setpoint of the paper's training schedule (65, 60, 65, ... cm) for
-``hold_s`` plant seconds. The observation is that response's features (IAE, ISE, TV, TV_u,
-overshoot as a fraction, settling time as a fraction of the hold: the paper's metrics,
-``loopmath.metrics``), each as log1p(x) / 10 in [0, 1], and the gains in force as the action
-that holds them; ``info["metrics"]`` has the metrics as they are. The reward is minus the episode's cost: the mean over its samples of a cost of the
-paper by name (default ``abs_du2``: |e| + w du^2, w = ``du2_weight``). ``episodes`` steps
+The action is in [-1, 1]^3 and asks for (kp, ki [1/s], kd [s]) on a log scale within ``bounds``
+(``rl_agent.config.GainBounds``; ``tanklab.envs.scale``, and ``env.unwrapped.action_for(kp, ki,
+kd)`` for the action of a tuning). They are written as the level loop's Gain, Reset and Rate
+(each within its register's range) with the loop in automatic. The episode then holds the next
+setpoint of the paper's training schedule (65, 60, 65, ... cm) for ``hold_s`` plant seconds. The
+observation is that response's features (IAE, ISE, TV, TV_u, overshoot as a fraction, settling
+time as a fraction of the hold: the paper's metrics, ``loopmath.metrics``), each as log1p(x) /
+10 in [0, 1], and the gains in force as the action that holds them; ``info["metrics"]`` has the
+metrics as they are. The reward is minus the episode's cost: the mean over its samples of a cost
+of the paper by name (default ``abs_du2``: |e| + w du^2, w = ``du2_weight``). ``episodes`` steps
 make an episode of the environment (the paper's budget: 15), then it is truncated. ``reset``
 writes the starting gains (``options={"gains": (kp, ki, kd)}``, default the paper's start from
 ``init_kp``) and settles the loop at the schedule's last setpoint for ``settle_s``.
@@ -70,9 +70,9 @@ class PidTuningEnv(PlcEnv):
         self.bounds = bounds or GainBounds()
         self.start = paper_start(init_kp)
         self.setpoints = tuple(float(s) for s in setpoints)
-        self._connect(host, port, unit, speed, noise_cm, timeout_s)
         b = self.bounds
-        self.scale = GainScale.of(b.kp, b.ki, b.kd)
+        self.scale = GainScale.of(b.kp, b.ki, b.kd)  # a bad range is refused before a PLC starts
+        self._connect(host, port, unit, speed, noise_cm, timeout_s)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
         self.observation_space = tuning_obs_space(len(RESPONSE))
         self.dt = self.session.timing.dt
