@@ -40,6 +40,7 @@ proposal's Ms on it, and how much of the data was used and why the rest was not.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from datetime import UTC, datetime
@@ -215,14 +216,23 @@ CAP_CONDITIONS = True
 Limits = tuple[float, dict[str, float] | None]
 
 
+@functools.lru_cache(maxsize=256)
+def _model_caps(m: LoopModel, out_pct: float) -> tuple[float, tuple[tuple[str, float], ...]]:
+    """``loopmath.robust.model_caps``, once per model: a proposal asks for the same 18 models'
+    limits five times (its three searches and its predictions), a step fit and four
+    simulations each."""
+    load, caps = robust.model_caps(m, out_pct)
+    return load, tuple(caps.items())
+
+
 def robust_limits(models: list[LoopModel], out_pct: float) -> list[Limits]:
     """Each model's limits: its reference tuning's load IAE (``loopmath.robust.model_caps``:
     SIMC PI, Tc = 20 s, on the FOPDT a step test on the model fits) and, with
     ``CAP_CONDITIONS``, the reference's IAE under each condition."""
     out: list[Limits] = []
     for m in models:
-        load, caps = robust.model_caps(m, out_pct)
-        out.append((load, caps if CAP_CONDITIONS else None))
+        load, caps = _model_caps(m, out_pct)
+        out.append((load, dict(caps) if CAP_CONDITIONS else None))
     return out
 
 
@@ -247,7 +257,6 @@ def robust_search(fit: Fit, out_pct: float, *, max_ms: float,
     reference)."""
     m = fit.model
     models = robust_models(fit)
-    limits = robust_limits(models, out_pct)
     ref = robust.model_reference(m)
     room = max(min(out_pct, 100.0 - out_pct), 1.0)
     starts = robust.robust_starts(robust.half_rule(m), None, ref, out_pct=out_pct,
@@ -257,8 +266,7 @@ def robust_search(fit: Fit, out_pct: float, *, max_ms: float,
     o = Oracle(budget=budget, max_os=robust.MAX_OS_PCT["nominal"], starts=starts)
     while not o.done:
         g = o.ask()
-        scores = [robust.model_score(g, mm, out_pct, load, iae_limits=caps)
-                  for mm, (load, caps) in zip(models, limits, strict=True)]  # fmt: skip
+        scores = robust_scores(g, models, out_pct)
         merit = float(np.mean([sc.merit for sc in scores]))
         excess = max(sc.excess for sc in scores)
         v = ms(g, m, dt=1.0, tf=TF)
