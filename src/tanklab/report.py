@@ -385,8 +385,8 @@ def report_md(results: StudyResults, out: Path, tab: dict[str, Any], verdict: di
                       f"(`loopmath.oracle`: a direct search from the step test's models, "
                       f"{results.searches['best'].budget if 'best' in results.searches else 0} "
                       f"evaluations at most, each the paper's sequence on the batched rig, "
-                      f"noise-free; its row is measured over Modbus): {best.label}, kp {best.kp:.3f}, ki {best.ki:.5f}, "
-                      f"kd {best.kd:.2f} s. {bound}"]  # fmt: skip
+                      f"noise-free; its row is measured over Modbus): {best.label}, "
+                      f"kp {best.kp:.3f}, ki {best.ki:.5f}, kd {best.kd:.2f} s. {bound}"]  # fmt: skip
     rbest = next((t for t in tun.values() if t.family == "robust_best"), None)
     if rbest is not None:
         n = results.searches["robust_best"].budget if "robust_best" in results.searches else 0

@@ -14,14 +14,14 @@ members of the family, seeded; ``"heldout"``: the held-out split in order; or a 
 :class:`~twotank.tank.Tank`), puts each at rest at its operating level with the starting
 gains (the paper's ``init_kp`` start scaled by 3.44 / K of the tank, K its linearised gain in %
 per %, or ``options={"gains": [(kp, ki, kd), ...]}``, in gains) and settles it for ``settle_s``.
-An action asks for (kp, ki [1/s], kd [s]) per tank within ``BOUNDS``, as a PLC would hold it;
-the episode then
-holds the tank's next training setpoint (its 65 <-> 60 cm equivalents) for ``hold_s`` plant
-seconds. An action is in [-1, 1]^3, log-scaled between ``BOUNDS`` (``tanklab.envs.scale``:
-``env.unwrapped.action_for(kp, ki, kd)`` gives the action of a tuning). The observation is that
-response's metrics and the gains in force, bounded and 1-D, as in ``PidTuning-v0``; the reward is minus the mean of the cost over the episode, with the error in %
-of the tank's span (on the paper's rig, cm). The tank itself is not observed: an agent has to
-tell tanks apart from their responses. ``info["tank"]`` names each tank's parameters for
+An action, in [-1, 1]^3, asks for (kp, ki [1/s], kd [s]) per tank on a log scale between
+``BOUNDS`` (``tanklab.envs.scale``; ``env.unwrapped.action_for(kp, ki, kd)`` gives the action of
+a tuning), held as a PLC would hold it; the episode then holds the tank's next training
+setpoint (its 65 <-> 60 cm equivalents) for ``hold_s`` plant seconds. The observation is that
+response's metrics and the gains in force, bounded and 1-D, as in ``PidTuning-v0``; the reward
+is minus the mean of the cost over the episode, with the error in % of the tank's span (on the
+paper's rig, cm). The tank itself is not observed: an agent has to tell tanks apart from their
+responses. ``info["tank"]`` names each tank's parameters for
 whoever may see them (a critic with privileged information). After ``episodes`` steps every
 tank is truncated and, on the next step, reset (gymnasium's next-step autoreset).
 ``info["episodes_done"]`` counts the tuning episodes since the reset: ``info["episode"]`` is
@@ -52,7 +52,6 @@ from twotank.tank import Tank
 
 F32 = npt.NDArray[np.float32]
 F64 = npt.NDArray[np.float64]
-FEATURES = (*RESPONSE, "kp", "ki", "kd")
 # Gains any member's PLC may be given: wide enough for every tank of the family's best PID.
 BOUNDS = {"kp": (0.05, 100.0), "ki": (1e-5, 1.0), "kd": (0.0, 300.0)}
 def start_gains(tank: Tank, init_kp: float = 4.0) -> Tuning:

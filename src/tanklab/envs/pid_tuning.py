@@ -39,7 +39,6 @@ from tanklab.envs.base import (
 from tanklab.envs.scale import GainScale, squash, tuning_obs_space
 
 TRAINING_SETPOINTS = (65.0, 60.0)
-FEATURES = (*RESPONSE, "kp", "ki", "kd")
 
 
 class PidTuningEnv(PlcEnv):
