@@ -121,10 +121,10 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     models = batch.step_test(quiet)
     robust = a.objective == "robust"
-    limits: list[float] = []
+    search = None
     if robust:
-        found, limits = best_mod.robust_oracles(quiet, models)
-        bests = [o.best for o in found]
+        search = best_mod.robust_oracles(quiet, models)
+        bests = [o.best for o in search.oracles]
     else:
         bests = [o.best for o in oracles(quiet, models, 80)]
     simc20 = [simc_pi(m.fopdt.k_pct, m.fopdt.tau, m.fopdt.theta, 20.0).gains for m in models]
@@ -144,9 +144,9 @@ def main(argv: list[str] | None = None) -> int:
             if doc is not None and doc["proposed"] is not None:
                 judged.append((r["tank_index"], Tuning(**{k: doc["proposed"][k] for k in ("kp", "ki", "kd")})))
         judged.append((r["tank_index"], r.get("final", Tuning(**r["in_force"]))))
-    if robust:
+    if search is not None:
         ev = iter((sc.merit, sc.worst_os_pct, sc.feasible)
-                  for sc in best_mod.robust_scores(judged, quiet, limits))  # fmt: skip
+                  for sc in search.scores(judged, quiet))  # fmt: skip
     else:
         ev = iter((iae, os_, True) for iae, os_ in best_mod.evaluate_many(judged, quiet))
     rows = []

@@ -91,7 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     tanks = [held[j] for j in picked]
     quiet = [best_mod.quiet(t) for t in tanks]
     models = batch.step_test(quiet)
-    found, limits = best_mod.robust_oracles(quiet, models)
+    search = best_mod.robust_oracles(quiet, models)
+    found = search.oracles
     oracle_s = time.perf_counter() - t0
     bests = [o.best for o in found]
     simc = [simc_pi(m.fopdt.k_pct, m.fopdt.tau, m.fopdt.theta, 20.0).gains for m in models]
@@ -131,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
             continue
         for ep, g in out["gains"].items():
             judged.append((f"{job['kind']}@{ep}", job["i"], f"kp0 {job['kp0']:g}", Tuning(**g)))
-    scores = best_mod.robust_scores([(i, g) for _, i, _, g in judged], quiet, limits)
+    scores = search.scores([(i, g) for _, i, _, g in judged], quiet)
     by_tank_simc = {i: sc for (who, i, _, _), sc in zip(judged, scores, strict=True) if who == "simc20"}
     rows: list[dict[str, Any]] = []
     for (who, i, label, g), sc in zip(judged, scores, strict=True):
@@ -170,11 +171,11 @@ def main(argv: list[str] | None = None) -> int:
         a.json.write_text(json.dumps({"rows": rows, "summary": summary, "wall_s": wall,
                                       "oracle_s": oracle_s}, indent=1), encoding="utf-8")  # fmt: skip
     if a.card and "meta" in a.agents:
-        write_card(a.card, summary, wall)
+        write_card(a.card, summary, wall, a.agents)
     return 0
 
 
-def write_card(path: Path, summary: dict[str, Any], wall: float) -> None:
+def write_card(path: Path, summary: dict[str, Any], wall: float, agents: list[str]) -> None:
     """The pretrained agent's figures as the model card's real-path section (replaced if
     there; ``bench.meta.CARD_SECTION``)."""
     lines = [bench_meta.CARD_SECTION, "",
@@ -183,15 +184,16 @@ def write_card(path: Path, summary: dict[str, Any], wall: float) -> None:
              "the HMI's schedule and supervisor (safe gains SIMC Tc = 2 theta), the Ms check "
              "(<= 2.0) on the tank's step-test model; the gains after 1, 3 and 10 episodes "
              "judged on the tank's noise-free robust merit against its robust best (the robust "
-             "oracle, 600 scores).", "",
+             "oracle, 600 scores, each condition's IAE no worse than SIMC Tc = 20's).", "",
              "| after | median | worst | over a constraint | worse than SIMC Tc = 20 somewhere |",
              "|---|---|---|---|---|"]  # fmt: skip
     for ep in bench_meta.META_AT:
         s = summary[f"meta@{ep}"]
         lines.append(f"| {ep} | {s['median']:.3f} | {s['worst']:.3f} | {s['over_constraint']} of "
                      f"{s['runs']} | {s['worse_than_simc20']} of {s['runs']} |")  # fmt: skip
-    lines += ["", f"Wall time {wall / 60:.0f} min on 2 cores (2 runs side by side, with the "
-              "offline proposals).", ""]  # fmt: skip
+    others = [a for a in agents if a != "meta"]
+    lines += ["", f"Wall time {wall / 60:.0f} min on 2 cores (2 runs side by side"
+              + (f", with the {' and '.join(others)} runs)." if others else ")."), ""]  # fmt: skip
     text = path.read_text(encoding="utf-8")
     head = text.split(bench_meta.CARD_SECTION)[0].rstrip() + "\n\n"
     path.write_text(head + "\n".join(lines), encoding="utf-8")

@@ -46,9 +46,10 @@ def main(argv: list[str] | None = None) -> int:
     m = models[0]
     simc = best.reference_gains(models, [20.0])[0]
     ts = time.perf_counter()
-    (robust,), (limit,) = best.robust_oracles([rig], models, reference_tc_s=[20.0])
+    search = best.robust_oracles([rig], models, reference_tc_s=[20.0])
+    (robust,), (limit,) = search.oracles, search.load_limits
     t_robust = time.perf_counter() - ts
-    (wide,), _ = best.robust_oracles(
+    (wide,), *_ = best.robust_oracles(
         [rig], models, 4 * best.ROBUST_BUDGET, reference_tc_s=[20.0],
         screen=4 * best.ROBUST_SCREEN, restarts=7,
     )  # fmt: skip
@@ -62,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         **STUDY,
     }
     jobs = [(0, g) for g in tunings.values()]
-    scores = best.robust_scores(jobs, [rig], [limit])
+    scores = search.scores(jobs, [rig])
     ref = scores[0].merit
     rows = []
     print(f"the rig's step test: FOPDT K {m.fopdt.k_pct:.3f} %/%, tau {m.fopdt.tau:.1f} s, theta "

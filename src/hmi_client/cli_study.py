@@ -407,7 +407,8 @@ async def _tune_robust(
     result = {
         "method": "best", "robust": True, "budget": args.budget,
         "max_os": dict(MAX_OS_PCT), "reference": reference.model_dump(),
-        "load_limit": found.load_limit, "starts": [g.pid_dict() for g in starts],
+        "load_limit": found.load_limit, "iae_limits": found.iae_limits,
+        "starts": [g.pid_dict() for g in starts],
         "best": best.as_dict(), "score": score.as_dict(),
         "history": str(args.out / "search.csv"),
     }  # fmt: skip
@@ -417,12 +418,14 @@ async def _tune_robust(
         f"{c} {score.outcomes[c].iae:.2f} ({score.outcomes[c].os_pct:.1f} %OS)"
         for c in CONDITIONS
     )
+    caps = ", ".join(f"{c} {v:.2f}" for c, v in found.iae_limits.items())
     text = (
         f"best --robust: best of {len(found.oracle.trials)} evaluations (trial {best.number}): "
         f"kp {g.kp:.4f}, ki {g.ki:.5f} 1/s, kd {g.kd:.4f} s: robust merit {score.merit:.2f}"
         f"{'' if score.feasible else f' (no trial met the constraints; excess {score.excess:.2f})'}"
         f"\n  IAE (%OS): {per}\n  load step IAE {score.load_iae:.1f} against the reference "
-        f"SIMC's {found.load_limit:.1f} (kp {r.kp:.4f}, ki {r.ki:.5f} 1/s)"
+        f"SIMC's {found.load_limit:.1f} (kp {r.kp:.4f}, ki {r.ki:.5f} 1/s); its IAE caps "
+        f"each condition's: {caps}"
         f"\nhistory in {args.out / 'search.csv'}{applied}"
     )
     return _emit(args, result, text)

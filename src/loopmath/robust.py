@@ -117,12 +117,16 @@ class RobustScore:
     def feasible(self) -> bool:
         return self.excess <= 0.0
 
-    def as_dict(self) -> dict[str, float]:
-        out: dict[str, float] = {"merit": self.merit}
+    def as_dict(self) -> dict[str, float | None]:
+        """Every number, as JSON holds it (no load limit: None; the caps, if any, as cap_*)."""
+        out: dict[str, float | None] = {"merit": self.merit}
         for c in CONDITIONS:
             out[f"iae_{c}"] = self.outcomes[c].iae
             out[f"os_{c}"] = self.outcomes[c].os_pct
-        out |= {"load_iae": self.load_iae, "load_limit": self.load_limit, "excess": self.excess}
+        limit = self.load_limit if math.isfinite(self.load_limit) else None
+        out |= {"load_iae": self.load_iae, "load_limit": limit, "excess": self.excess}
+        if self.iae_limits is not None:
+            out |= {f"cap_{c}": self.iae_limits[c] for c in CONDITIONS}
         return out
 
 

@@ -192,15 +192,16 @@ RIG_MS_S = 20.0  # the rig's frequency response under the three conditions (20 s
 def robust_best_on_batch(budget: int, timing: dict[str, float]) -> tuple[Oracle, float]:
     """The robust oracle (``twotank.best.robust_oracles``) on the batched rig, noise-free, with
     the study's evaluation ``timing``: the privileged reference, as the nominal oracle is over
-    Modbus. Its step test is the batch's own; the load reference is SIMC Tc = 20 s. Returns
-    the search and the load limit (cm s)."""
+    Modbus. Its step test is the batch's own; the reference is SIMC Tc = 20 s, its load IAE
+    the load step's limit and its IAE under each condition a cap. Returns the search and the
+    load limit (cm s)."""
     from twotank import batch
     from twotank.best import quiet, robust_oracles
     from twotank.tank import Tank
 
     rig = quiet(Tank())
-    found, limits = robust_oracles([rig], batch.step_test([rig]), budget, timing=timing)
-    return found[0], limits[0]
+    search = robust_oracles([rig], batch.step_test([rig]), budget, timing=timing)
+    return search.oracles[0], search.load_limits[0]
 
 
 BEST_TRIAL_S = 0.05  # one evaluation of the nominal oracle on the batch (about 20 ms measured)

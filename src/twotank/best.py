@@ -14,7 +14,7 @@ reference SIMC tuning's (Tc = 20 s from the tank's own step test, or as given).
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 from hc900 import Tuning
 from loopmath.fopdt import StepModels
@@ -81,12 +81,16 @@ def robust_scores(
     tanks: Sequence[Tank],
     load_limits: Sequence[float],
     *,
+    iae_limits: Sequence[Mapping[str, float]] | None = None,
+    os_tol: float = 0.0,
     load_hold_s: float | None = None,
     timing: Mapping[str, float] | None = None,
 ) -> list[RobustScore]:
     """The robust score of each (tank index, tuning): the evaluation under each condition (its
     ``timing``, as ``evaluate_many``) and the load step (held ``load_hold_s``, default
-    ``batch.load_hold_s`` of all ``tanks``), against ``load_limits[tank index]``."""
+    ``batch.load_hold_s`` of all ``tanks``), against ``load_limits[tank index]`` and, if
+    given, each condition's cap ``iae_limits[tank index]`` (``RobustSearch.iae_limits``);
+    ``os_tol`` below 0 holds the overshoot that many points under its limits."""
     hold = batch.load_hold_s(tanks) if load_hold_s is None else load_hold_s
     by = {c: evaluate_many(jobs, tanks, condition=c, timing=timing) for c in CONDITIONS}
     loads: list[float] = []
@@ -94,9 +98,37 @@ def robust_scores(
         part = jobs[i : i + CHUNK]
         loads += batch.load_step([tanks[j] for j, _ in part], [g for _, g in part], hold_s=hold)
     return [
-        RobustScore({c: Outcome(*by[c][n]) for c in CONDITIONS}, loads[n], load_limits[j])
+        RobustScore({c: Outcome(*by[c][n]) for c in CONDITIONS}, loads[n], load_limits[j],
+                    os_tol=os_tol, iae_limits=None if iae_limits is None else iae_limits[j])
         for n, (j, _) in enumerate(jobs)
-    ]
+    ]  # fmt: skip
+
+
+def reference_caps(
+    tanks: Sequence[Tank], refs: Sequence[Tuning], timing: Mapping[str, float] | None = None
+) -> list[dict[str, float]]:
+    """Each tank's reference tuning's evaluation IAE under each condition (its ``timing``):
+    the caps of "no worse than SIMC Tc = 20 under any single condition"."""
+    jobs = list(enumerate(refs))
+    by = {c: evaluate_many(jobs, tanks, condition=c, timing=timing) for c in CONDITIONS}
+    return [{c: by[c][j][0] for c in CONDITIONS} for j in range(len(tanks))]
+
+
+class RobustSearch(NamedTuple):
+    """The robust oracles of ``robust_oracles`` and what they were judged against, per tank."""
+
+    oracles: list[Oracle]
+    load_limits: list[float]  # the reference's load IAE, cm s
+    iae_limits: list[dict[str, float]] | None  # its IAE under each condition (None: no caps)
+    os_tol: float = 0.0  # below 0: the overshoot held that many points under its limits
+
+    def scores(
+        self, jobs: Sequence[tuple[int, Tuning]], tanks: Sequence[Tank],
+        timing: Mapping[str, float] | None = None,
+    ) -> list[RobustScore]:  # fmt: skip
+        """``robust_scores`` of ``jobs`` against these limits (the oracles' own judgement)."""
+        return robust_scores(jobs, tanks, self.load_limits, iae_limits=self.iae_limits,
+                             os_tol=self.os_tol, timing=timing)  # fmt: skip
 
 
 def robust_starts(
@@ -118,16 +150,21 @@ def robust_oracles(
     screen: int = ROBUST_SCREEN,
     restarts: int = ROBUST_RESTARTS,
     timing: Mapping[str, float] | None = None,
-) -> tuple[list[Oracle], list[float]]:
+    caps: bool = True,
+) -> RobustSearch:
     """One robust oracle per tank (noise-free: pass quiet tanks) in lockstep to its budget:
     each trial's IAE is the robust merit, its % OS the worst condition's, its excess the
     robust score's. Its starts are ``robust_starts`` and ``screen`` tunings spread around the
     reference (``box_starts``); after the first compass search, ``restarts`` more from the
-    next-best starts. ``timing``: the evaluation's (``evaluate_many``). Returns the oracles
-    and each tank's reference load IAE (cm s)."""
+    next-best starts. ``timing``: the evaluation's (``evaluate_many``). With ``caps`` (the
+    default), a trial is also held to the reference's IAE under each condition ("no worse
+    than SIMC Tc = 20 under any single condition"; without, the best on 4 of the 20 held-out
+    tanks was worse than it with the valve at 50 % or nominally). Returns the oracles with
+    each tank's reference load IAE (cm s) and caps."""
     refs = reference_gains(models, reference_tc_s)
     hold = batch.load_hold_s(tanks)
     limits = batch.load_step(tanks, refs, hold_s=hold)
+    iae_caps = reference_caps(tanks, refs, timing) if caps else None
     os_ = [
         Oracle(
             budget=budget, max_os=MAX_OS_PCT["nominal"], restarts=restarts,
@@ -137,10 +174,49 @@ def robust_oracles(
     ]  # fmt: skip
     while not all(o.done for o in os_):
         asks = [(j, os_[j].ask()) for j, o in enumerate(os_) if not o.done]
-        scores = robust_scores(asks, tanks, limits, load_hold_s=hold, timing=timing)
+        scores = robust_scores(asks, tanks, limits, iae_limits=iae_caps, load_hold_s=hold,
+                               timing=timing)  # fmt: skip
         for (j, g), sc in zip(asks, scores, strict=True):
             os_[j].tell(g, sc.merit, sc.worst_os_pct, excess=sc.excess)
-    return os_, limits
+    return RobustSearch(os_, limits, iae_caps)
+
+
+POLISH_STEP = 0.1  # the margin search's first compass step, in log-gain (a factor 1.1)
+
+
+def robust_margin(
+    tanks: Sequence[Tank],
+    models: Sequence[StepModels],
+    starts: Sequence[Tuning],
+    budget: int,
+    *,
+    os_margin: float,
+    iae_margin: float,
+) -> RobustSearch:
+    """The robust best held inside its constraints by a margin: from ``starts[i]`` (each
+    tank's robust best), a short compass search (``budget`` evaluations, first step
+    ``POLISH_STEP``) on the robust merit with each overshoot limit ``os_margin`` points lower
+    and the reference's load IAE and each condition's IAE (the caps) times ``1 - iae_margin``.
+    A tuner that learns a target on the constraints' edge, as the robust best is, crosses them
+    as often as not; this target leaves it the room its own error needs (the pretraining's
+    teacher, ``rl_agent.pretrain``). Returns the searches with the tightened limits."""
+    refs = reference_gains(models)
+    hold = batch.load_hold_s(tanks)
+    f = 1.0 - iae_margin
+    limits = [f * x for x in batch.load_step(tanks, refs, hold_s=hold)]
+    caps = [{c: f * v for c, v in d.items()} for d in reference_caps(tanks, refs)]
+    os_ = [
+        Oracle(budget=budget, max_os=MAX_OS_PCT["nominal"] - os_margin, starts=[g],
+               step=POLISH_STEP)
+        for g in starts
+    ]  # fmt: skip
+    while not all(o.done for o in os_):
+        asks = [(j, os_[j].ask()) for j, o in enumerate(os_) if not o.done]
+        scores = robust_scores(asks, tanks, limits, iae_limits=caps, os_tol=-os_margin,
+                               load_hold_s=hold)  # fmt: skip
+        for (j, g), sc in zip(asks, scores, strict=True):
+            os_[j].tell(g, sc.merit, sc.worst_os_pct, excess=sc.excess)
+    return RobustSearch(os_, limits, caps, -os_margin)
 
 
 def oracles(

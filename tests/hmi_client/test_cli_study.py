@@ -224,15 +224,21 @@ def test_tune_best_robust_judges_each_trial_on_the_three_conditions_and_the_load
     assert r["reference"] == ref.model_dump()
     want = robust_starts(fopdt, sopdt, ref, out_pct=out, screen=2)
     assert r["starts"] == [g.pid_dict() for g in want] and len(want) >= 6
-    # the load limit is the reference's own load step, as recorded: the error summed over it
-    rows = [x for x in data.read_rows(where / "reference-load") if x.episode > 0]
+    # the load limit is the reference's own load step, as recorded: the error summed over it;
+    # its evaluation under each condition caps that condition's IAE
+    rows = [x for x in data.read_rows(where / "reference" / "load") if x.episode > 0]
     assert len(rows) == 600 and {x.valve_pct for x in rows} == {70.0, 100.0}
     assert r["load_limit"] == pytest.approx(sum(abs(x.sp - x.pv) for x in rows), rel=1e-9)
+    own = json.loads((where / "reference" / "score.json").read_text())
+    assert own["gains"] == ref.pid_dict() and own["load_limit"] is None
+    conds = ("nominal", "valve50", "flowkp50")
+    assert r["iae_limits"] == {c: own[f"iae_{c}"] for c in conds}
     scores = [json.loads((where / f"trial-{n:03d}" / "score.json").read_text()) for n in (1, 2, 3)]
     assert [s["gains"] for s in scores] == r["starts"][:3]
     for s in scores:
         iaes = [s[f"iae_{c}"] for c in ("nominal", "valve50", "flowkp50")]
         assert s["merit"] == pytest.approx(sum(iaes) / 3) and s["load_limit"] == r["load_limit"]
+        assert {c: s[f"cap_{c}"] for c in conds} == r["iae_limits"]
     # each condition's IAE is that trial's own evaluation under it
     ev = run_json(capsys, "metrics", str(where / "trial-002" / "valve50"))
     assert ev["average"]["iae"] == pytest.approx(scores[1]["iae_valve50"], rel=1e-6)

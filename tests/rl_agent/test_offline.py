@@ -59,7 +59,7 @@ def _rig_robust() -> tuple[float, float]:
     """The rig's robust best (the robust oracle on the noise-free rig, the study's reference
     SIMC Tc = 20 s for its load step): its robust merit, and that reference's load IAE."""
     quiet = best.quiet(Tank())
-    found, limits = best.robust_oracles([quiet], batch.step_test([quiet]), 200, screen=32,
+    found, limits, _, _ = best.robust_oracles([quiet], batch.step_test([quiet]), 200, screen=32,
                                         restarts=2, reference_tc_s=[20.0])  # fmt: skip
     return found[0].best.iae, limits[0]
 

@@ -6,7 +6,8 @@ FOPDT fit, and the relay test."""
 from __future__ import annotations
 
 import json
-from collections.abc import Awaitable, Callable
+import math
+from collections.abc import Awaitable, Callable, Mapping
 from pathlib import Path
 from typing import Any, NamedTuple, TypeVar
 
@@ -213,6 +214,7 @@ async def robust_score(
     out_dir: Path,
     *,
     load_limit: float,
+    iae_limits: Mapping[str, float] | None = None,
     hold_s: float = 240.0,
     settle_s: float = 300.0,
     perturbed_settle_s: float = PERTURBED_SETTLE_S,
@@ -222,7 +224,8 @@ async def robust_score(
 ) -> RobustScore:
     """``gains``' robust score on the PLC (``loopmath.robust``): the evaluation under each
     condition (``out_dir/CONDITION``) and the load step (``out_dir/load``), against the
-    reference's load IAE ``load_limit``; ``out_dir/score.json`` holds it."""
+    reference's load IAE ``load_limit`` and, if given, its IAE under each condition
+    (``iae_limits``); ``out_dir/score.json`` holds it."""
     outcomes: dict[str, Outcome] = {}
     for c in CONDITIONS:
         r = await evaluate(
@@ -234,7 +237,7 @@ async def robust_score(
     load = await load_step(conn, gains, out_dir / "load", hold_s=load_hold_s,
                            settle_s=perturbed_settle_s, setpoint=sp, release=release)  # fmt: skip
     score = RobustScore(outcomes, load, load_limit, load_rtol=MEASURED_LOAD_RTOL,
-                        os_tol=MEASURED_OS_TOL)  # fmt: skip
+                        os_tol=MEASURED_OS_TOL, iae_limits=iae_limits)  # fmt: skip
     (out_dir / "score.json").write_text(
         json.dumps({"gains": gains.pid_dict(), **score.as_dict()}, indent=2), encoding="utf-8"
     )
@@ -245,8 +248,9 @@ class RobustBest(NamedTuple):
     """The robust oracle's search on the PLC, with what it was judged against."""
 
     oracle: Oracle
-    reference: Tuning  # the load step's reference tuning (SIMC)
+    reference: Tuning  # the reference tuning (SIMC)
     load_limit: float  # its load IAE, PV units x s
+    iae_limits: dict[str, float]  # its IAE under each condition (the caps)
     scores: dict[int, RobustScore]  # each trial's, by trial number
 
 
@@ -268,13 +272,17 @@ async def find_best_robust(
 ) -> RobustBest:
     """The oracle on the robust merit, on the PLC: each trial is the evaluation under the
     three conditions and the load step (``robust_score``, in ``out_dir/trial-NNN``), its IAE
-    the mean over the conditions, its constraint the overshoot limits and a load IAE no worse
-    than ``reference``'s (run first, in ``out_dir/reference-load``). ``starts`` first
+    the mean over the conditions, its constraints the overshoot limits, a load IAE and an IAE
+    under each condition no worse than ``reference``'s ("no worse than SIMC Tc = 20 under any
+    single condition"; its own robust score, run first, in ``out_dir/reference``). ``starts`` first
     (``loopmath.robust.robust_starts``), then compass searches (``restarts`` more from the
     next-best starts) to ``budget`` trials; the history in ``out_dir/search.csv``."""
-    sp = None if setpoints is None else setpoints[-1]
-    limit = await load_step(conn, reference, out_dir / "reference-load", hold_s=load_hold_s,
-                            settle_s=perturbed_settle_s, setpoint=sp, release=release)  # fmt: skip
+    ref = await robust_score(
+        conn, reference, out_dir / "reference", load_limit=math.inf, hold_s=hold_s,
+        settle_s=settle_s, perturbed_settle_s=perturbed_settle_s, load_hold_s=load_hold_s,
+        release=release, setpoints=setpoints,
+    )  # fmt: skip
+    limit, caps = ref.load_iae, {c: ref.outcomes[c].iae for c in CONDITIONS}
     record = trial_history(out_dir, on_trial)
     oracle = Oracle(budget=budget, max_os=MAX_OS_PCT["nominal"], starts=starts, restarts=restarts)
     scores: dict[int, RobustScore] = {}
@@ -282,14 +290,14 @@ async def find_best_robust(
         g = oracle.ask()
         n = len(oracle.trials) + 1
         sc = await robust_score(
-            conn, g, out_dir / f"trial-{n:03d}", load_limit=limit, hold_s=hold_s,
+            conn, g, out_dir / f"trial-{n:03d}", load_limit=limit, iae_limits=caps, hold_s=hold_s,
             settle_s=settle_s, perturbed_settle_s=perturbed_settle_s, load_hold_s=load_hold_s,
             release=release, setpoints=setpoints,
         )  # fmt: skip
         t = oracle.tell(g, sc.merit, sc.worst_os_pct, excess=sc.excess)
         scores[t.number] = sc
         record(t)
-    return RobustBest(oracle, reference, limit, scores)
+    return RobustBest(oracle, reference, limit, caps, scores)
 
 
 class Sensitivity(NamedTuple):
