@@ -80,6 +80,21 @@ class PretrainConfig(BaseModel):
         default=32, ge=0, description="the robust teacher's spread starts around its reference"
     )
     restarts: int = Field(default=2, ge=0, description="the robust teacher's further searches")
+    margin_budget: int = Field(
+        default=40, ge=0,
+        description="the robust teacher's second search, from its best, inside the constraints "
+        "by the margins below (twotank.best.robust_margin; 0 = none: the target is the robust "
+        "best itself, on the constraints' edge)",
+    )  # fmt: skip
+    margin_os: float = Field(
+        default=2.0, ge=0.0, lt=10.0,
+        description="that search's overshoot margin, % points under each limit",
+    )
+    margin_iae: float = Field(
+        default=0.05, ge=0.0, lt=0.5,
+        description="its margin under the reference's load IAE and under each condition's "
+        "(no worse than SIMC Tc = 20's), as a fraction",
+    )
     perturb: float = Field(
         default=0.4, ge=0.0, le=1.0,
         description="share of rollout episodes run on a changed plant (valve at 50 % or flow "
@@ -301,9 +316,10 @@ def teacher_unit(job: dict[str, Any]) -> dict[str, Any]:
     models = batch.step_test(tanks)
     robust = job.get("teacher", "nominal") == "robust"
     limits: list[float] = []
-    if robust:
-        os_, limits = best.robust_oracles(tanks, models, job["budget"], screen=job["screen"],
-                                          restarts=job["restarts"])  # fmt: skip
+    if robust:  # the robust best, without the caps (the margin's search adds them)
+        search = best.robust_oracles(tanks, models, job["budget"], screen=job["screen"],
+                                     restarts=job["restarts"], caps=False)  # fmt: skip
+        os_, limits = search.oracles, search.load_limits
     else:
         os_ = best.oracles(tanks, models, job["budget"])
     found = [o.best for o in os_]
@@ -325,6 +341,33 @@ def teacher_unit(job: dict[str, Any]) -> dict[str, Any]:
     fits = [(m.sopdt.k_pct, m.sopdt.tau, m.sopdt.theta, m.sopdt.tau2) for m in models]
     return {"x": xs.tolist(), "iae": [f.iae for f in found], "model": fits,
             "hess": np.array(hess).tolist(), "limit": limits or [math.inf] * len(tanks)}  # fmt: skip
+
+
+def margin_unit(job: dict[str, Any]) -> dict[str, Any]:
+    """The robust teacher's second search on one chunk (``twotank.best.robust_margin``): from
+    each tank's robust best (``job["x"]``, log-gains), the target held inside the constraints
+    by the margins, as log-gains, and the curvature of log(merit) there under the same
+    tightened constraints (as :func:`teacher_unit`)."""
+    torch.set_num_threads(1)
+    tanks = [best.quiet(Tank(**t)) for t in job["tanks"]]
+    models = batch.step_test(tanks)
+    starts = [context.from_log([float(v) for v in x]) for x in job["x"]]
+    search = best.robust_margin(tanks, models, starts, job["budget"], os_margin=job["os"],
+                                iae_margin=job["iae"])  # fmt: skip
+    gs = [feasible_gains(*clip_bounds(o.best.gains, BOUNDS).pid) for o in search.oracles]
+    xs = _logs(gs)
+    h = CURVATURE_STEP
+    probes = [(k, context.from_log([float(v) for v in p])) for k, x in enumerate(xs)
+              for p in [x, *_probes(x, h)]]  # fmt: skip
+    merits = [penalised(sc.merit, sc.excess) for sc in search.scores(probes, tanks)]
+    n = 1 + len(_probes(xs[0], h))
+    hess = []
+    for k in range(len(tanks)):
+        f = np.log(np.maximum(merits[k * n : (k + 1) * n], 1e-9))
+        hess.append(curvature(float(f[0]), list(f[1:]), h))
+    return {"x": xs.tolist(), "iae": [o.best.iae for o in search.oracles],
+            "feasible": [o.best.feasible for o in search.oracles],
+            "hess": np.array(hess).tolist()}  # fmt: skip
 
 
 def rollout_unit(job: dict[str, Any]) -> dict[str, Any]:
@@ -425,16 +468,16 @@ def heldout_check(
     quiet = [best.quiet(t) for t in held]
     models = batch.step_test(quiet)
     robust = teacher == "robust"
-    limits: list[float] = []
+    search = None
     if robust:
-        os_, limits = best.robust_oracles(quiet, models, budget)
-        bests = [o.best for o in os_]
+        search = best.robust_oracles(quiet, models, budget)
+        bests = [o.best for o in search.oracles]
     else:
         bests = [o.best for o in best.oracles(quiet, models, budget)]
 
     def judge(gs: Sequence[Tuning]) -> list[tuple[float, bool]]:
-        if robust:
-            scores = best.robust_scores(list(enumerate(gs)), quiet, limits)
+        if search is not None:
+            scores = search.scores(list(enumerate(gs)), quiet)
             return [(sc.merit, sc.feasible) for sc in scores]
         return [(e.iae, True) for e in batch.evaluate(quiet, gs)]
 
@@ -508,6 +551,7 @@ class Pretraining:
         self.tanks = family.sample(cfg.tanks, cfg.seed, ranges)
         self.t0 = time.monotonic()
         self.timing: dict[str, float] = {}
+        self.reused: dict[str, str] = {}  # units a resumed run read from the work directory
         self.model_ranges: dict[str, tuple[float, float]] = {}
 
     def _chunks(self) -> list[list[dict[str, Any]]]:
@@ -519,10 +563,12 @@ class Pretraining:
         paths: list[Path], save: Callable[[Path, dict[str, Any]], None],
     ) -> None:  # fmt: skip
         todo = [(j, p) for j, p in zip(jobs, paths, strict=True) if not p.exists()]
+        done0 = len(jobs) - len(todo)
+        if done0:
+            self.reused[stage] = f"{done0} of {len(jobs)}"
         if not todo:
             return
         t0 = time.monotonic()
-        done0 = len(jobs) - len(todo)
 
         def on_done(i: int, result: dict[str, Any], done: int) -> None:
             save(todo[i][1], result)
@@ -550,6 +596,16 @@ class Pretraining:
                                          limit=np.array(r["limit"])))  # fmt: skip
         best_x = [np.load(p)["x"] for p in tpaths]
         hess = [np.load(p)["hess"] for p in tpaths]
+        if cfg.teacher == "robust" and cfg.margin_budget:
+            mpaths = [self.work / f"margin-{k:03d}.npz" for k in range(len(chunks))]
+            mjobs = [{"tanks": c, "x": best_x[k].tolist(), "budget": cfg.margin_budget,
+                      "os": cfg.margin_os, "iae": cfg.margin_iae} for k, c in enumerate(chunks)]  # fmt: skip
+            self._map("teacher's margin", margin_unit, mjobs, mpaths,
+                      lambda p, r: _save_npz(p, x=np.array(r["x"]), iae=np.array(r["iae"]),
+                                             feasible=np.array(r["feasible"]),
+                                             hess=np.array(r["hess"])))  # fmt: skip
+            best_x = [np.load(p)["x"] for p in mpaths]
+            hess = [np.load(p)["hess"] for p in mpaths]
         fits = np.concatenate([np.load(p)["model"] for p in tpaths])
         self.model_ranges = {k: (float(fits[:, j].min()), float(fits[:, j].max()))
                              for j, k in enumerate(("k", "tau_s", "theta_s", "tau2_s"))}  # fmt: skip
@@ -578,6 +634,7 @@ class Pretraining:
                     data_y.append(z["y"])
                     data_h.append(z["h"])
             if mpath.exists():
+                self.reused[f"round {rnd} training"] = mpath.name
                 blob = torch.load(mpath, weights_only=True)
                 model.load_state_dict(blob["model"])
                 opt.load_state_dict(blob["opt"])
@@ -621,11 +678,12 @@ class Pretraining:
             "model_ranges": self.model_ranges,
             "rollouts": (cfg.rounds + 1) * cfg.repeats * cfg.tanks,
             "gradient_steps": (cfg.rounds + 1) * cfg.steps,
-            "oracle_evaluations": cfg.budget * cfg.tanks,
+            "oracle_evaluations": (cfg.budget + cfg.margin_budget) * cfg.tanks,
             "plant_s": (cfg.rounds + 1) * cfg.repeats * cfg.tanks * (SETTLE_S + cfg.episodes * (HOLD_S + 1)),
             "losses": losses,
             "workers": self.workers if not self.address else f"cluster {self.address}",
             "wall_s": {k: round(v, 1) for k, v in self.timing.items()},
+            "units_reused": self.reused,
             "factor": cfg.factor,
             "bounds": BOUNDS.model_dump(),
             "heldout": {k: v for k, v in check.items() if k != "rows"},
@@ -645,6 +703,13 @@ def model_card_text(card: dict[str, Any]) -> str:
             f"robust scores each ({cfg['screen']} spread starts, {cfg['restarts']} restarts; "
             f"{card['oracle_evaluations']:,} scores)"
         )
+        if cfg.get("margin_budget"):
+            teacher += (
+                f", then held inside those constraints by {cfg['margin_os']:g} points of "
+                f"overshoot and {cfg['margin_iae']:.0%} of the load IAE, each condition's IAE "
+                f"also no worse than SIMC's (a {cfg['margin_budget']}-score search from it, "
+                "so that the tuner's own error does not cross them)"
+            )
         plants = (f"; {cfg['perturb']:.0%} of the episodes on a changed plant (valve at 50 % or "
                   "flow Gain halved, drawn per tank and episode)")  # fmt: skip
         judged = (f"robust merit over the tank's robust best (the robust oracle, "
@@ -685,7 +750,9 @@ def model_card_text(card: dict[str, Any]) -> str:
         f"final loss {card['losses'][-1]:.4f}",
         f"- step limit: each gain within x/÷ {cfg['factor']:g} per episode (kd also up to {TD_S:g} s x kp), "
         f"bounds {card['bounds']}",
-        f"- compute: {card['workers']} worker(s); wall s by stage {card['wall_s']}",
+        f"- compute: {card['workers']} worker(s); wall s by stage {card['wall_s']}"
+        + (f"; units read from the work directory of an earlier run (their time is that run's, "
+           f"not counted here): {card['units_reused']}" if card.get("units_reused") else ""),
         "",
         "## Held-out results (in process, noise on, without the real path's Ms check)",
         "",

@@ -22,8 +22,9 @@ from rl_agent import cli, meta, pretrain
 from twotank.family import scaled_start
 from twotank.tank import Tank
 
-TINY = ["--tanks", "8", "--chunk", "2", "--budget", "4", "--rounds", "1", "--repeats", "1",
-        "--episodes", "3", "--steps", "30", "--batch-size", "8", "--check-budget", "3"]  # fmt: skip
+TINY = ["--tanks", "8", "--chunk", "2", "--budget", "4", "--margin-budget", "3", "--rounds", "1",
+        "--repeats", "1", "--episodes", "3", "--steps", "30", "--batch-size", "8",
+        "--check-budget", "3"]  # fmt: skip
 
 
 def _pretrain(*args: str) -> subprocess.Popen[str]:
@@ -64,9 +65,14 @@ def test_a_pretraining_killed_and_resumed_redoes_no_finished_unit(tmp_path: Path
     for name, mtime in done.items():  # finished units were read, not redone
         assert (work / name).stat().st_mtime_ns == mtime, name
     assert "rl-agent pretrain [teacher 4/4]" in err  # progress, with the time left
+    assert "rl-agent pretrain [teacher's margin 4/4]" in err
+    assert len(list(work.glob("margin-*.npz"))) == 4
+    with np.load(work / "round-0-000.npz") as r, np.load(work / "margin-000.npz") as m:
+        assert np.allclose(r["y"][: len(m["x"])], m["x"])  # the rollouts learn the margin's target
     assert "min left" in err
     _, card = meta.load(out)
     assert card["config"]["tanks"] == 8
+    assert card["units_reused"]["teacher"].endswith(" of 4")  # the card says what it did not time
     assert card["heldout_split"] == "heldout-v1"
     assert set(card["model_ranges"]) == {"k", "tau_s", "theta_s", "tau2_s"}
     assert len(card["heldout_rows"]) == 40  # 20 held-out tanks x 2 starts
