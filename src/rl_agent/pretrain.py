@@ -304,6 +304,23 @@ def curvature(f0: float, f: Sequence[float], h: float) -> F64:
     return np.asarray((v * np.maximum(w, CURVATURE_FLOOR)) @ v.T)
 
 
+def _curvatures(
+    xs: F64, merits: Callable[[list[tuple[int, Tuning]]], list[float]]
+) -> list[F64]:
+    """Each tank's :func:`curvature` of log(merit) at its log-gains ``xs[k]``, from one batch
+    of ``merits`` of (tank index, tuning) at each point and its :func:`_probes`."""
+    h = CURVATURE_STEP
+    probes = [(k, context.from_log([float(v) for v in p])) for k, x in enumerate(xs)
+              for p in [x, *_probes(x, h)]]  # fmt: skip
+    got = merits(probes)
+    n = 1 + len(_probes(xs[0], h))
+    out = []
+    for k in range(len(xs)):
+        f = np.log(np.maximum(got[k * n : (k + 1) * n], 1e-9))
+        out.append(curvature(float(f[0]), list(f[1:]), h))
+    return out
+
+
 def teacher_unit(job: dict[str, Any]) -> dict[str, Any]:
     """The privileged teacher and critic on one chunk of tanks (noise-free): each tank's best
     PID (the oracle: with ``teacher`` "robust", ``twotank.best.robust_oracles`` on the robust
@@ -325,19 +342,14 @@ def teacher_unit(job: dict[str, Any]) -> dict[str, Any]:
     found = [o.best for o in os_]
     gs = [feasible_gains(*clip_bounds(f.gains, BOUNDS).pid) for f in found]
     xs = _logs(gs)
-    h = CURVATURE_STEP
-    probes = [(k, context.from_log([float(v) for v in p])) for k, x in enumerate(xs)
-              for p in [x, *_probes(x, h)]]  # fmt: skip
-    if robust:
-        merits = [penalised(sc.merit, sc.excess)
-                  for sc in best.robust_scores(probes, tanks, limits)]  # fmt: skip
-    else:
-        merits = [merit(iae, os_, best.MAX_OS) for iae, os_ in best.evaluate_many(probes, tanks)]
-    n = 1 + len(_probes(xs[0], h))
-    hess = []
-    for k in range(len(tanks)):
-        f = np.log(np.maximum(merits[k * n : (k + 1) * n], 1e-9))
-        hess.append(curvature(float(f[0]), list(f[1:]), h))
+
+    def merits(probes: list[tuple[int, Tuning]]) -> list[float]:
+        if robust:
+            return [penalised(sc.merit, sc.excess)
+                    for sc in best.robust_scores(probes, tanks, limits)]  # fmt: skip
+        return [merit(iae, os_, best.MAX_OS) for iae, os_ in best.evaluate_many(probes, tanks)]
+
+    hess = _curvatures(xs, merits)
     fits = [(m.sopdt.k_pct, m.sopdt.tau, m.sopdt.theta, m.sopdt.tau2) for m in models]
     return {"x": xs.tolist(), "iae": [f.iae for f in found], "model": fits,
             "hess": np.array(hess).tolist(), "limit": limits or [math.inf] * len(tanks)}  # fmt: skip
@@ -356,15 +368,8 @@ def margin_unit(job: dict[str, Any]) -> dict[str, Any]:
                                 iae_margin=job["iae"])  # fmt: skip
     gs = [feasible_gains(*clip_bounds(o.best.gains, BOUNDS).pid) for o in search.oracles]
     xs = _logs(gs)
-    h = CURVATURE_STEP
-    probes = [(k, context.from_log([float(v) for v in p])) for k, x in enumerate(xs)
-              for p in [x, *_probes(x, h)]]  # fmt: skip
-    merits = [penalised(sc.merit, sc.excess) for sc in search.scores(probes, tanks)]
-    n = 1 + len(_probes(xs[0], h))
-    hess = []
-    for k in range(len(tanks)):
-        f = np.log(np.maximum(merits[k * n : (k + 1) * n], 1e-9))
-        hess.append(curvature(float(f[0]), list(f[1:]), h))
+    hess = _curvatures(xs, lambda probes: [penalised(sc.merit, sc.excess)
+                                           for sc in search.scores(probes, tanks)])  # fmt: skip
     return {"x": xs.tolist(), "iae": [o.best.iae for o in search.oracles],
             "feasible": [o.best.feasible for o in search.oracles],
             "hess": np.array(hess).tolist()}  # fmt: skip
