@@ -172,13 +172,20 @@ def robust_oracles(
         )
         for t, m, r in zip(tanks, models, refs, strict=True)
     ]  # fmt: skip
+    return _in_lockstep(RobustSearch(os_, limits, iae_caps), tanks, timing)
+
+
+def _in_lockstep(
+    search: RobustSearch, tanks: Sequence[Tank], timing: Mapping[str, float] | None = None
+) -> RobustSearch:
+    """``search``'s oracles run to their ends in lockstep: each round's asks (one per tank
+    still searching) scored in one batch against its limits (``RobustSearch.scores``)."""
+    os_ = search.oracles
     while not all(o.done for o in os_):
         asks = [(j, os_[j].ask()) for j, o in enumerate(os_) if not o.done]
-        scores = robust_scores(asks, tanks, limits, iae_limits=iae_caps, load_hold_s=hold,
-                               timing=timing)  # fmt: skip
-        for (j, g), sc in zip(asks, scores, strict=True):
+        for (j, g), sc in zip(asks, search.scores(asks, tanks, timing), strict=True):
             os_[j].tell(g, sc.merit, sc.worst_os_pct, excess=sc.excess)
-    return RobustSearch(os_, limits, iae_caps)
+    return search
 
 
 POLISH_STEP = 0.1  # the margin search's first compass step, in log-gain (a factor 1.1)
@@ -210,13 +217,7 @@ def robust_margin(
                step=POLISH_STEP)
         for g in starts
     ]  # fmt: skip
-    while not all(o.done for o in os_):
-        asks = [(j, os_[j].ask()) for j, o in enumerate(os_) if not o.done]
-        scores = robust_scores(asks, tanks, limits, iae_limits=caps, os_tol=-os_margin,
-                               load_hold_s=hold)  # fmt: skip
-        for (j, g), sc in zip(asks, scores, strict=True):
-            os_[j].tell(g, sc.merit, sc.worst_os_pct, excess=sc.excess)
-    return RobustSearch(os_, limits, caps, -os_margin)
+    return _in_lockstep(RobustSearch(os_, limits, caps, -os_margin), tanks)
 
 
 def oracles(
